@@ -1,0 +1,21 @@
+"""Shared figure style: readable defaults, AUV colours in the paper's numbering."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+
+AUV_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#7f7f7f")
+
+
+def auv_colour(auv: int) -> str:
+    """Colour of AUV ``auv`` (1-based, the paper's numbering)."""
+    return AUV_COLOURS[(auv - 1) % len(AUV_COLOURS)]
+
+
+def new_figure(width: float = 6.4, height: float = 4.2, **kw):
+    plt.rcParams.update({"font.size": 10, "axes.grid": True, "grid.alpha": 0.3})
+    return plt.figure(figsize=(width, height), **kw)
+
+
+def close(fig) -> None:
+    plt.close(fig)

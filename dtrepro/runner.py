@@ -1,0 +1,208 @@
+"""Stage runner: output directories, atomic writes, per-stage RNG streams and the run manifest.
+
+A stage is a function ``(cfg, ctx) -> None`` that reads its inputs through ``ctx`` and writes its
+artifacts through ``ctx.writer``; it holds the science, the runner holds the I/O bookkeeping.
+Every run updates ``<out>/<scenario>/manifest.json`` with the resolved config and its hash, the
+seed, package versions, the git commit (with a dirty flag), and per stage its wall time and the
+SHA-256 of every artifact it wrote.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dtrepro.config import Scenario, canonical_json, config_hash
+
+PACKAGES = ("numpy", "scipy", "casadi", "networkx", "matplotlib", "pandas", "pydantic", "numba")
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same directory and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def json_dumps(obj: Any) -> str:
+    """Deterministic JSON (sorted keys, numpy scalars and arrays converted)."""
+
+    def default(o: Any) -> Any:
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, Path):
+            return str(o)
+        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+    return json.dumps(obj, sort_keys=True, indent=2, default=default) + "\n"
+
+
+@dataclass
+class ArtifactWriter:
+    """Writes a stage's artifacts atomically into ``directory`` and records their hashes."""
+
+    directory: Path
+    written: dict[str, str] = field(default_factory=dict)
+
+    def _record(self, path: Path) -> Path:
+        self.written[str(path.relative_to(self.directory.parent.parent))] = sha256_file(path)
+        return path
+
+    def bytes(self, name: str, data: bytes) -> Path:
+        path = self.directory / name
+        atomic_write_bytes(path, data)
+        return self._record(path)
+
+    def text(self, name: str, text: str) -> Path:
+        return self.bytes(name, text.encode())
+
+    def json(self, name: str, obj: Any) -> Path:
+        return self.text(name, json_dumps(obj))
+
+    def csv(self, name: str, frame: Any) -> Path:
+        buf = io.StringIO()
+        frame.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
+        return self.text(name, buf.getvalue())
+
+    def figure(self, stem: str, fig: Any) -> list[Path]:
+        """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata)."""
+        paths = []
+        for ext, meta in (("png", {"Software": None}), ("pdf", {"CreationDate": None, "Producer": None})):
+            buf = io.BytesIO()
+            fig.savefig(buf, format=ext, dpi=150, metadata=meta, bbox_inches="tight")
+            paths.append(self.bytes(f"{stem}.{ext}", buf.getvalue()))
+        return paths
+
+
+@dataclass
+class StageContext:
+    """What a stage gets: where its outputs go, where other stages' outputs are, its RNG."""
+
+    cfg: Scenario
+    scenario_dir: Path
+    stage: str
+    writer: ArtifactWriter
+    rng: np.random.Generator
+    progress: Callable[[str, int], Any] | None = None
+
+    def input_path(self, stage: str, name: str) -> Path:
+        path = self.scenario_dir / stage / name
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path} is missing: run the '{stage}' stage first (e.g. `dtrepro run {self.cfg.name}`)"
+            )
+        return path
+
+    def sub_rng(self, key: str) -> np.random.Generator:
+        """An independent generator for a named part of the stage (stable across code changes)."""
+        return stage_rng(self.cfg.seed, f"{self.stage}/{key}")
+
+
+def stage_rng(seed: int, name: str) -> np.random.Generator:
+    """Child generator of the root seed for a named stage: adding a stage never shifts another."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
+
+
+def git_state() -> dict[str, Any]:
+    def run(*args: str) -> str | None:
+        try:
+            return subprocess.run(
+                ["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=5, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    commit = run("rev-parse", "HEAD")
+    status = run("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("dtrepro", *PACKAGES):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def scenario_dir(out: Path, cfg: Scenario) -> Path:
+    return Path(out) / cfg.name
+
+
+def run_stage(
+    stage: str,
+    fn: Callable[[Scenario, StageContext], Any],
+    cfg: Scenario,
+    out: Path,
+    progress: Callable[[str, int], Any] | None = None,
+) -> dict[str, Any]:
+    """Run one stage, write its artifacts under ``<out>/<scenario>/<stage>/``, update the manifest."""
+    sdir = scenario_dir(out, cfg)
+    writer = ArtifactWriter(sdir / stage)
+    ctx = StageContext(cfg, sdir, stage, writer, stage_rng(cfg.seed, stage), progress)
+    t0 = time.perf_counter()
+    result = fn(cfg, ctx)
+    seconds = time.perf_counter() - t0
+    entry = {
+        "seconds": round(seconds, 4),
+        "config_hash": config_hash(cfg),
+        "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "artifacts": dict(sorted(writer.written.items())),
+    }
+    update_manifest(sdir, cfg, stage, entry)
+    return {"seconds": seconds, "artifacts": writer.written, "result": result}
+
+
+def update_manifest(sdir: Path, cfg: Scenario, stage: str, entry: dict[str, Any]) -> Path:
+    path = sdir / "manifest.json"
+    manifest: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            manifest = {}
+    h = config_hash(cfg)
+    stages = manifest.get("stages", {}) if manifest.get("config_hash") == h else {}
+    stages[stage] = entry
+    manifest = {
+        "scenario": cfg.name,
+        "config_hash": h,
+        "seed": cfg.seed,
+        "config": json.loads(canonical_json(cfg)),
+        "versions": package_versions(),
+        "git": git_state(),
+        "stages": dict(sorted(stages.items())),
+    }
+    atomic_write_bytes(path, json_dumps(manifest).encode())
+    return path
