@@ -53,6 +53,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 __all__ = [
+    "ExplorationSignal",
     "FilteredNoise",
     "IRLDataError",
     "IRLProblem",
@@ -106,6 +107,7 @@ class IRLProblem:
     input_weight : ndarray
         ``R`` of eq (10): shape ``(m,)`` (the diagonal ``r_k``) or ``(m, m)`` symmetric positive
         definite (the paper uses a diagonal ``R``; a full one is handled by the same equations).
+        Stored as the read-only ``(m, m)`` matrix.
     value_basis : callable
         ``varpi_v``: ``(K, n) -> (K, n_v)``, eq (14). Should not contain a constant (it cancels in
         ``varpi_v(x(t+T)) - varpi_v(x(t))`` and makes the data matrix rank deficient).
@@ -280,7 +282,7 @@ def matrix_to_quadratic_weights(matrix: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TrajectoryData:
     """One sampled trajectory: what the learner sees.
 
@@ -329,7 +331,7 @@ class TrajectoryData:
         return "zoh" if self.u.shape[0] == self.n_steps else "knots"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class IntervalIntegrals:
     """Per-interval integrals from which every iteration's regression of eq (16) is built.
 
@@ -354,6 +356,34 @@ class IntervalIntegrals:
     policy_basis_gram: np.ndarray
     policy_basis_input: np.ndarray
     durations: np.ndarray
+
+    def __post_init__(self) -> None:
+        n_rows = np.shape(self.state_cost)[0] if np.ndim(self.state_cost) == 1 else -1
+        shapes_ok = (
+            n_rows >= 0
+            and np.ndim(self.value_basis_increment) == 2
+            and np.ndim(self.policy_basis_gram) == 3
+            and np.ndim(self.policy_basis_input) == 3
+            and np.ndim(self.durations) == 1
+            and {
+                np.shape(self.value_basis_increment)[0],
+                np.shape(self.policy_basis_gram)[0],
+                np.shape(self.policy_basis_input)[0],
+                np.shape(self.durations)[0],
+            }
+            == {n_rows}
+        )
+        if not shapes_ok:
+            raise ValueError("IntervalIntegrals arrays must share their first dimension N")
+        for name in (
+            "value_basis_increment",
+            "state_cost",
+            "policy_basis_gram",
+            "policy_basis_input",
+            "durations",
+        ):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"IntervalIntegrals.{name} contains non-finite values")
 
     @property
     def n_intervals(self) -> int:
@@ -435,8 +465,6 @@ def compute_interval_integrals(
         value_features = problem.evaluate_value_basis(x)
         policy_features = problem.evaluate_policy_basis(x)
         state_cost = problem.evaluate_state_cost(x)
-        if policy_features.shape[0] != x.shape[0] or value_features.shape[0] != x.shape[0]:
-            raise ValueError("bases must return one row per state sample")
 
         half_h = 0.5 * h
         cost_steps = half_h * (state_cost[:-1] + state_cost[1:])
@@ -710,7 +738,7 @@ class IRLDataError(ValueError):
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class IterationRecord:
     """Diagnostics of one policy-iteration step ``n`` (evaluation of ``u^n``, eq 15-17).
 
@@ -756,7 +784,7 @@ class IterationRecord:
     relative_met: bool
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class IRLResult:
     """Outcome of :func:`solve_off_policy_irl`.
 

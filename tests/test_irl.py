@@ -325,7 +325,7 @@ def test_realised_inputs_are_what_counts():
         return exact(x, np.clip(u, -1.0, 1.0), dt)
 
     p_true, k_true = riccati(UNSTABLE_A, UNSTABLE_B, q, r)
-    errors = {}
+    errors, residuals = {}, {}
     for name, step in (("realised", saturating), ("commanded", saturating_silent)):
         rng = np.random.default_rng(6)
         x0s = rng.uniform(-0.3, 0.3, (10, 2))
@@ -335,11 +335,14 @@ def test_realised_inputs_are_what_counts():
         saturated = np.mean([np.mean(np.abs(d.u) >= 1.0) for d in data])
         result = solve_off_policy_irl(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
         errors[name] = relative_error(-result.policy_weights, k_true)
+        residuals[name] = result.history[-1].relative_residual
         if name == "realised":
             assert saturated > 0.2  # the actuator really saturates in these data
             assert np.all(np.abs(np.concatenate([d.u for d in data])) <= 1.0)
     assert errors["realised"] < 1e-2
     assert errors["commanded"] > 0.3
+    # the fit residual is the diagnostic that exposes the mismatch
+    assert residuals["realised"] < 1e-3 < 0.1 < residuals["commanded"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -402,6 +405,40 @@ def test_rank_deficient_data_detected(behaviour_gain):
     assert fallback.history[0].rank_deficient
     assert np.all(np.isfinite(fallback.value_weights))
     assert np.all(np.isfinite(fallback.policy_weights))
+
+
+def test_unbatched_simulator_and_realised_input_tuple():
+    """A one-rollout-at-a-time simulator gives the same data as the batched one."""
+    batched_step = exact_zoh_step(UNSTABLE_A, UNSTABLE_B, 0.01)
+
+    def single_step(x, u, dt):
+        applied = np.clip(u, -0.5, 0.5)
+        return batched_step(x[None], applied[None], dt)[0], applied
+
+    def batch_step(x, u, dt):
+        applied = np.clip(u, -0.5, 0.5)
+        return batched_step(x, applied, dt), applied
+
+    runs = []
+    for step, batched in ((single_step, False), (batch_step, True)):
+        rng = np.random.default_rng(8)
+        policy = (lambda x: -UNSTABLE_K0 @ x) if not batched else (lambda x: -x @ UNSTABLE_K0.T)
+        runs.append(
+            collect_rollouts(
+                step,
+                policy,
+                rng.uniform(-1, 1, (3, 2)),
+                0.01,
+                50,
+                FilteredNoise(0.5),
+                rng,
+                batched=batched,
+            )
+        )
+    for single, batch in zip(*runs, strict=True):
+        np.testing.assert_allclose(single.x, batch.x, atol=1e-14)
+        np.testing.assert_allclose(single.u, batch.u, atol=1e-14)
+        assert np.max(np.abs(single.u)) <= 0.5
 
 
 def test_too_few_intervals_detected():
