@@ -97,12 +97,16 @@ def _rbf_neuron_velocity_terms(dx: Any, dy: Any, dz: Any, omega: Any, sigma: Any
         contributions (m/s), ``g = phi_p / sigma_p^4`` and ``inv_sigma2 = 1 / sigma_p^2``
         (reused by the Jacobian).
     """
+    # Per-neuron constants first, so the numpy path does fewer (K, P)-sized operations.
     inv_sigma2 = 1.0 / (sigma * sigma)
-    phi = omega * ops.exp(-0.5 * (dx * dx + dy * dy + dz * dz) * inv_sigma2)
-    g = phi * inv_sigma2 * inv_sigma2
-    vx_p = 0.5 * g * dy * dz  # 1/2 d2phi/dydz
-    vy_p = -g * dx * dz  # -d2phi/dxdz
-    vz_p = 0.5 * g * dx * dy  # 1/2 d2phi/dxdy
+    # g = phi_p / sigma_p^4 with phi_p = omega_p exp(-|p - c_p|^2 / (2 sigma_p^2))
+    g = (omega * inv_sigma2 * inv_sigma2) * ops.exp(
+        (dx * dx + dy * dy + dz * dz) * (-0.5 * inv_sigma2)
+    )
+    g_dz = g * dz
+    vx_p = (0.5 * g_dz) * dy  # 1/2 d2phi/dydz
+    vy_p = -g_dz * dx  # -d2phi/dxdz
+    vz_p = (0.5 * g) * (dx * dy)  # 1/2 d2phi/dxdy
     return vx_p, vy_p, vz_p, g, inv_sigma2
 
 
