@@ -275,6 +275,8 @@ def _casadi_terms(p: Any, alpha: Any):
     alpha = _to_casadi(alpha)
     if p.numel() != 3:
         raise ValueError(f"p must have 3 elements, got {p.numel()}")
+    if not alpha.is_vector():
+        raise ValueError("alpha must be a 5P vector (row-major flattening of (P, 5)), not a matrix")
     if alpha.numel() == 0 or alpha.numel() % 5 != 0:
         raise ValueError(f"alpha must have 5P elements, got {alpha.numel()}")
     n_neurons = alpha.numel() // 5

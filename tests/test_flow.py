@@ -171,6 +171,12 @@ def test_casadi_accepts_numeric_inputs_and_gives_column(rng):
     np.testing.assert_allclose(np.array(v_dm).ravel(), rbf_velocity(point, alpha), rtol=1e-13)
 
 
+def test_casadi_rejects_matrix_alpha(rng):
+    alpha = random_alpha(rng, 3)
+    with pytest.raises(ValueError, match="5P vector"):
+        rbf_velocity_casadi(np.zeros(3), ca.DM(alpha))  # casadi would flatten column-major
+
+
 def test_casadi_analytic_jacobian_equals_symbolic_jacobian(rng):
     alpha = random_alpha(rng, 5)
     p = ca.SX.sym("p", 3)
