@@ -196,6 +196,8 @@ class SensorConfig(Strict):
     position_sigma_m: NonNegFloat = 0.02
     depth_sigma_m: NonNegFloat = 0.01
     yaw_sigma_deg: NonNegFloat = 0.5
+    velocity_sigma_mps: NonNegFloat = Field(0.005, description="DVL/IMU ground-velocity noise")
+    yaw_rate_sigma_deg_s: NonNegFloat = 0.2
 
 
 # --------------------------------------------------------------------------- obstacles / safety
@@ -253,9 +255,22 @@ class ControlConfig(Strict):
     beta_leader: PositiveFloat = Field(1.0, description="Table 1: β = 1 for the leader")
     k_ij: NonNegFloat = Field(0.4, description="Table 1: inter-AUV barrier weight (formula)")
     k_o: NonNegFloat = Field(0.6, description="Table 1: obstacle barrier weight (formula)")
-    input_weight_R: PositiveVec4 = Field([4.0, 4.0, 4.0, 4.0], description="R on the learned input")
+    input_weight_R: PositiveVec4 = Field(
+        [50.0, 50.0, 50.0, 5.0], description="R on the learned input (inertial acceleration)"
+    )
     yaw_weight: PositiveFloat = 1.0
-    barrier_cap: PositiveFloat = Field(25.0, description="bound on each barrier term")
+    barrier_auv_range_m: PositiveFloat = Field(
+        0.15, description="inter-AUV barrier active while ‖p_i − p_j‖ − R# < this (m)"
+    )
+    barrier_obstacle_range_m: PositiveFloat = Field(
+        0.5, description="obstacle barrier active while (surface distance − ρ) < this (m)"
+    )
+    barrier_gain: PositiveFloat = Field(2e-4, description="gain on −∇(barrier cost) (m/s² per unit)")
+    barrier_gradient_cap: PositiveFloat = Field(5000.0, description="bound on |∇ barrier|")
+    barrier_tie_break: NonNegFloat = Field(0.5, description="tangential share round cylinders")
+    max_error_m: PositiveFloat = Field(
+        1.0, description="formation error seen by the policy is saturated to this norm (m)"
+    )
     delta_V: PositiveFloat = Field(0.3, description="Table 1: δ_V")
     delta_tau: PositiveFloat = Field(0.4, description="Table 1: δ_τ")
     irl_rel_tol: PositiveFloat = 1e-6
@@ -264,7 +279,6 @@ class ControlConfig(Strict):
     irl_rollouts: int = Field(6, ge=1)
     irl_rollout_s: PositiveFloat = 20.0
     irl_exploration_mps2: PositiveFloat = 0.02
-    max_accel_mps2: PositiveFloat = 0.3
     safety_layer: bool = Field(False, description="off in the paper scenarios")
 
 
@@ -273,7 +287,8 @@ class MatchingConfig(Strict):
 
     enabled: bool = True
     mu: PositiveFloat = Field(1.0, description="Table 1: μ")
-    prior_weight_Q: NonNegFloat = 1e-4
+    prior_weight_Q: NonNegFloat = Field(0.02, description="Q on the change of φ per window (kg⁻²)")
+    terminal_time_s: NonNegFloat = Field(1.0, description="weight of the end error, V_ei(e(t+T))")
     delta_Ve: PositiveFloat = Field(0.5, description="Table 1: δ_Ve")
     delta_phi: PositiveFloat = Field(0.6, description="Table 1: δ_φ")
     max_iterations: int = Field(20, ge=1)

@@ -1,0 +1,445 @@
+"""The swarm controller of eq (10)-(17), built on the generic IRL solver (:mod:`dtrepro.irl`).
+
+Structure (docs/paper-mapping.md, "Controller"):
+
+* **Cost of eq (10), local form.** For AUV i with neighbours N_i held at their current positions,
+  Σ_j ᾱ‖e_ij‖² + β‖e_1tar‖² = q_i ‖p_i − p_i^ref‖² + const, with q_i = ᾱ|N_i| + β_i and
+  p_i^ref = (ᾱ Σ_j (p_j − γ_ij) + β_i p_t) / q_i (γ_ij = p_j − p_i). The learned part of the policy
+  acts on X_i = [p_i − p_i^ref, ψ_i − ψ_des, ṗ_i, r_i] (8 states).
+* **Model-based layer.** The learned input is the inertial acceleration a = [p̈; ψ̈] (per unit of
+  the learned weights R). The thrust that realises it is computed from the vehicle model of eq (1)
+  with the *twin's* parameter set Ξ^DT and the *estimated* flow (inverse dynamics,
+  :func:`inverse_dynamics`). This is where the twin parameters enter the controller: a wrong mass
+  or buoyancy in Ξ^DT means the realised acceleration differs from the learned one, which is what
+  the matching of eq (18)-(20) corrects.
+* **IRL (eq 11-17).** The policy a = W_τ X is learnt off-policy in the twin (noise-free virtual
+  data, as PITFALLS recommends): rollouts of the twin vehicle under the model layer, behaviour
+  policy = initial policy + small exploration, regression on the *realised* acceleration. The
+  learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets data only).
+* **Barriers of eq (10).** The inter-AUV term k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term
+  k_o/(d_io − ρ)² are bounded and switched on only inside an activation range; the learned value
+  function does not represent them (exploration data never come near an obstacle), so they enter
+  as the gradient of the barrier cost added to the learned policy (``barrier_mode = "gradient"``
+  in the run's metrics). A tangential tie-break steers round a cylinder on the side of the goal.
+
+Everything here is vectorised over vehicles; no function integrates the plant or reads true
+parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtrepro import irl
+from dtrepro.dynamics import THETA_INDEX, rhs, rk4_step
+
+N_LEARNED_STATE = 8
+N_LEARNED_INPUT = 4
+
+
+# --------------------------------------------------------------------------- model-based layer
+def inertia_diagonal(theta: np.ndarray) -> np.ndarray:
+    """Diagonal of M = M_RB + M_A for parameter vectors θ (N, nθ) → (N, 4)."""
+    th = np.atleast_2d(theta)
+    m = th[:, THETA_INDEX["mass_kg"]]
+    iz = th[:, THETA_INDEX["inertia_z_kg_m2"]]
+    added = th[:, [THETA_INDEX[f"added_mass_{d}"] for d in "uvwr"]]
+    return np.stack([m, m, m, iz], axis=1) + added
+
+
+def ground_velocity(x: np.ndarray) -> np.ndarray:
+    """Inertial velocity [ẋ, ẏ, ż, ψ̇] = J(ψ) ν for states (N, 8) → (N, 4)."""
+    psi = x[:, 3]
+    c, s = np.cos(psi), np.sin(psi)
+    u, v = x[:, 4], x[:, 5]
+    return np.stack([c * u - s * v, s * u + c * v, x[:, 6], x[:, 7]], axis=1)
+
+
+def inverse_dynamics(
+    x: np.ndarray,
+    accel: np.ndarray,
+    theta: np.ndarray,
+    current: np.ndarray | None,
+    current_jacobian: np.ndarray | None,
+) -> np.ndarray:
+    """Thrust τ (N, 4) that gives the inertial acceleration ``accel`` = [p̈; ψ̈] under eq (1).
+
+    Uses the model's own right-hand side (surface off: the controller assumes a submerged
+    vehicle): ν̇_des = −S(r)ν + J(ψ)ᵀ a and τ = M (ν̇_des − ν̇|_{τ=0}).
+
+    Parameters
+    ----------
+    x : (N, 8) model state (measured for an AUV, the twin's own for a twin).
+    accel : (N, 4) desired inertial accelerations (m/s², m/s², m/s², rad/s²).
+    theta : (N, nθ) parameters the controller believes (the twin set Ξ^DT).
+    current, current_jacobian : the *estimated* flow at the vehicles (m/s, 1/s), or None.
+    """
+    psi, r = x[:, 3], x[:, 7]
+    c, s = np.cos(psi), np.sin(psi)
+    ax, ay = accel[:, 0], accel[:, 1]
+    nu_dot = np.stack(
+        [
+            r * x[:, 5] + c * ax + s * ay,
+            -r * x[:, 4] - s * ax + c * ay,
+            accel[:, 2],
+            accel[:, 3],
+        ],
+        axis=1,
+    )
+    free = rhs(x, np.zeros((x.shape[0], 4)), current, current_jacobian, theta, surface=False)[:, 4:]
+    return inertia_diagonal(theta) * (nu_dot - free)
+
+
+# --------------------------------------------------------------------------- local cost (eq 10)
+@dataclass(frozen=True)
+class SwarmGeometry:
+    """Formation data every controller needs.
+
+    Parameters
+    ----------
+    offsets_m : (N, 3) desired position of each AUV relative to the leader (γ_ij = o_j − o_i).
+    adjacency : (N, N) bool, the planned communication topology N_i (eq 8).
+    target_m : (3,) the leader's destination p_t (known to the leader only: β_i = 0 otherwise).
+    beta : (N,) β_i of eq (10) (1 for the leader, 0 for the followers).
+    alpha_bar : ᾱ of eq (10).
+    desired_yaw_rad : heading every AUV holds (not given by the paper).
+    """
+
+    offsets_m: np.ndarray
+    adjacency: np.ndarray
+    target_m: np.ndarray
+    beta: np.ndarray
+    alpha_bar: float
+    desired_yaw_rad: float
+
+    @property
+    def n(self) -> int:
+        return self.offsets_m.shape[0]
+
+    @property
+    def q(self) -> np.ndarray:
+        """Weight q_i = ᾱ|N_i| + β_i of the local quadratic cost (N,)."""
+        return self.alpha_bar * self.adjacency.sum(axis=1) + self.beta
+
+
+def reference_positions(
+    geometry: SwarmGeometry, own_m: np.ndarray, neighbour_view_m: np.ndarray
+) -> np.ndarray:
+    """p_i^ref (N, 3) minimising AUV i's quadratic cost of eq (10) for fixed neighbours.
+
+    Parameters
+    ----------
+    own_m : (N, 3) positions the AUVs use for themselves (unused except for shape; kept for
+        symmetry with callers that pass views).
+    neighbour_view_m : (N, N, 3) position of AUV j as seen by AUV i (measured in the sync part
+        of T_w, the twin's otherwise: eq 9).
+    """
+    a = geometry.adjacency.astype(float)
+    off = geometry.offsets_m
+    # p_j − γ_ij = p_j − o_j + o_i
+    desired_from_j = neighbour_view_m - off[None, :, :] + off[:, None, :]
+    num = geometry.alpha_bar * np.einsum("ij,ijk->ik", a, desired_from_j)
+    num += geometry.beta[:, None] * geometry.target_m[None, :]
+    return num / geometry.q[:, None]
+
+
+def learned_state(
+    x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
+) -> np.ndarray:
+    """X_i = [p − p_ref (saturated to ``max_error_m``), wrap(ψ − ψ_des), ṗ, r] (N, 8)."""
+    err = x[:, :3] - reference_m
+    norm = np.linalg.norm(err, axis=1, keepdims=True)
+    err = err * np.minimum(1.0, max_error_m / np.maximum(norm, 1e-12))
+    dpsi = np.angle(np.exp(1j * (x[:, 3] - desired_yaw_rad)))
+    return np.concatenate([err, dpsi[:, None], ground_velocity(x)], axis=1)
+
+
+# --------------------------------------------------------------------------- barriers (eq 10)
+@dataclass(frozen=True)
+class BarrierSettings:
+    """Bounded, range-limited barrier terms of eq (10).
+
+    Each term k/g² (g = distance − safe distance) is replaced by
+    b(g) = k (1/g² − 1/g_on²) for 0 < g < g_on and 0 beyond g_on; its gradient magnitude 2k/g³ is
+    capped at ``gradient_cap`` (also applied for g ≤ 0), and the policy adds
+    −``gain`` · ∇b to the learned acceleration.
+    """
+
+    k_ij: float
+    k_o: float
+    min_separation_m: float  # R#
+    safe_distance_m: float  # ρ
+    auv_range_m: float  # g_on for AUV pairs
+    obstacle_range_m: float  # g_on for obstacles
+    gain: float
+    gradient_cap: float
+    tie_break: float
+
+
+def _barrier_gradient_magnitude(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
+    safe_g = np.maximum(g, 1e-6)
+    mag = np.minimum(2.0 * k / safe_g**3, cap)
+    mag = np.where(g <= 0.0, cap, mag)
+    return np.where(g < g_on, mag, 0.0)
+
+
+def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
+    """Bounded barrier value b(g) (for reporting; the policy uses its gradient)."""
+    safe_g = np.maximum(g, 1e-6)
+    val = k * (1.0 / safe_g**2 - 1.0 / g_on**2)
+    return np.where(g < g_on, np.minimum(val, cap), 0.0)
+
+
+def auv_barrier_accel(positions_seen_m: np.ndarray, settings: BarrierSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Repulsion from every other AUV (all AUVs in range are dynamic obstacles, R#).
+
+    Parameters
+    ----------
+    positions_seen_m : (N, N, 3) position of AUV j as sensed by AUV i (the diagonal is own).
+
+    Returns
+    -------
+    accel (N, 3), active (N,) bool — whether any pair term acted.
+    """
+    own = np.einsum("iik->ik", positions_seen_m)
+    diff = own[:, None, :] - positions_seen_m  # p_i - p_j
+    dist = np.linalg.norm(diff, axis=-1)
+    n = own.shape[0]
+    np.fill_diagonal(dist, np.inf)
+    g = dist - settings.min_separation_m
+    mag = _barrier_gradient_magnitude(g, settings.k_ij, settings.auv_range_m, settings.gradient_cap)
+    unit = diff / np.maximum(dist, 1e-9)[..., None]
+    unit[np.arange(n), np.arange(n)] = 0.0
+    accel = settings.gain * np.einsum("ij,ijk->ik", mag, unit)
+    return accel, (mag > 0).any(axis=1)
+
+
+def cylinder_offsets(
+    points_m: np.ndarray, base_m: np.ndarray, height_m: np.ndarray, radius_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vector from the nearest point of each vertical cylinder's surface to each point.
+
+    Parameters
+    ----------
+    points_m : (N, 3); base_m : (K, 3) base centres; height_m, radius_m : (K,).
+
+    Returns
+    -------
+    vec (N, K, 3) from the surface point to the point (outward), dist (N, K) signed distance to
+    the surface (negative inside).
+    """
+    rel = points_m[:, None, :] - base_m[None, :, :]
+    zc = np.clip(rel[..., 2], 0.0, height_m[None, :])
+    radial = rel[..., :2]
+    rho = np.linalg.norm(radial, axis=-1)
+    dir_xy = radial / np.maximum(rho, 1e-9)[..., None]
+    dir_xy = np.where(rho[..., None] > 1e-9, dir_xy, np.array([1.0, 0.0]))
+    inside_h = (rel[..., 2] >= 0.0) & (rel[..., 2] <= height_m[None, :])
+    # nearest surface point: side wall (clipped height) or cap disc
+    r_clip = np.minimum(rho, radius_m[None, :])
+    on_side = np.where(inside_h[..., None], radius_m[None, :, None] * dir_xy, r_clip[..., None] * dir_xy)
+    nearest = np.concatenate([on_side, zc[..., None]], axis=-1)
+    vec = rel - nearest
+    dist = np.linalg.norm(vec, axis=-1)
+    inside = inside_h & (rho < radius_m[None, :])
+    dist = np.where(inside, -(radius_m[None, :] - rho), dist)
+    vec = np.where(inside[..., None], np.concatenate([dir_xy, np.zeros_like(zc)[..., None]], -1), vec)
+    return vec, dist
+
+
+def obstacle_barrier_accel(
+    positions_m: np.ndarray,
+    goal_direction: np.ndarray,
+    obstacles_base_m: np.ndarray,
+    obstacles_height_m: np.ndarray,
+    obstacles_radius_m: np.ndarray,
+    known: np.ndarray,
+    settings: BarrierSettings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Repulsion from the obstacles each AUV knows (Θ_i), with a tangential tie-break.
+
+    Parameters
+    ----------
+    positions_m : (N, 3); goal_direction : (N, 3) direction towards p_i^ref;
+    obstacles_* : (K, …) cylinders; known : (N, K) bool, obstacle m ∈ Θ_i.
+    """
+    n = positions_m.shape[0]
+    if obstacles_base_m.shape[0] == 0:
+        return np.zeros((n, 3)), np.zeros(n, dtype=bool)
+    vec, dist = cylinder_offsets(positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m)
+    g = dist - settings.safe_distance_m
+    mag = _barrier_gradient_magnitude(g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap)
+    mag = np.where(known, mag, 0.0)
+    unit = vec / np.maximum(np.linalg.norm(vec, axis=-1), 1e-9)[..., None]
+    # tie-break: horizontal tangent, on the side the goal lies
+    tangent = np.stack([-unit[..., 1], unit[..., 0], np.zeros_like(unit[..., 0])], axis=-1)
+    side = np.sign(np.einsum("nkc,nc->nk", tangent, goal_direction))
+    side = np.where(side == 0, 1.0, side)
+    push = unit + settings.tie_break * side[..., None] * tangent
+    accel = settings.gain * np.einsum("nk,nkc->nc", mag, push)
+    return accel, (mag > 0).any(axis=1)
+
+
+# --------------------------------------------------------------------------- the learned policy
+@dataclass(frozen=True)
+class LearnedPolicy:
+    """Learned weights of eq (14) for a group of vehicles.
+
+    policy_weights : (N, 4, 8) actor weights Ŵ_τ (a = Ŵ_τ X, linear basis ϖ_τ(X) = X);
+    value_weights : (N, 36) critic weights Ŵ_v on the quadratic basis of X;
+    iterations, converged, table1_iteration : per vehicle.
+    """
+
+    policy_weights: np.ndarray
+    value_weights: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    table1_iteration: np.ndarray
+    history: tuple
+
+    def accel(self, learned_x: np.ndarray) -> np.ndarray:
+        """a (N, 4) = Ŵ_τ X for X (N, 8)."""
+        return np.einsum("nij,nj->ni", self.policy_weights, learned_x)
+
+
+@dataclass(frozen=True)
+class IRLSettings:
+    """Data and stopping settings for learning a group's policies in the twin."""
+
+    input_weight: np.ndarray  # R (4,)
+    yaw_weight: float
+    delta_V: float
+    delta_tau: float
+    rel_tol: float
+    max_iterations: int
+    interval_s: float
+    rollouts: int
+    rollout_s: float
+    exploration_mps2: float
+    dt_s: float
+    initial_gain: tuple[float, float] = (0.02, 0.3)
+
+
+def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """P and K of ẍ = u with cost q x² + r u² (closed form), for validating the learned weights."""
+    kp = np.sqrt(q / r)
+    kd = np.sqrt(2.0 * kp)
+    p = np.array([[np.sqrt(q) * np.sqrt(2.0 * np.sqrt(q * r)), np.sqrt(q * r)], [np.sqrt(q * r), r * kd]])
+    return p, np.array([kp, kd])
+
+
+def learn_policies(
+    q: np.ndarray,
+    twin_theta: np.ndarray,
+    flow_fn,
+    settings: IRLSettings,
+    rng: np.random.Generator,
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+) -> LearnedPolicy:
+    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
+
+    Each vehicle's twin (its parameters θ̂, the estimated flow ``flow_fn``) is rolled out in the
+    virtual replica from random states around ``anchor_m`` (its place in the formation), under the
+    initial policy plus a small sum-of-sinusoids exploration; the realised accelerations are
+    recorded. The learner sees only (X, a) samples and the cost Q(X) = q_i‖δp‖² + q_ψ δψ², R.
+    """
+    n = q.shape[0]
+    b = settings.rollouts
+    dt = settings.dt_s
+    n_steps = int(round(settings.rollout_s / dt))
+    interval_steps = max(1, int(round(settings.interval_s / dt)))
+    theta_rep = np.repeat(twin_theta, b, axis=0)
+    anchor_rep = np.repeat(anchor_m, b, axis=0)
+    k0p, k0d = settings.initial_gain
+    w0 = np.zeros((4, 8))
+    for axis in range(4):
+        w0[axis, axis] = -k0p if axis < 3 else -4 * k0p
+        w0[axis, axis + 4] = -k0d if axis < 3 else -2 * k0d
+
+    def to_vehicle(xl: np.ndarray) -> np.ndarray:
+        psi = xl[:, 3] + desired_yaw_rad
+        c, s = np.cos(psi), np.sin(psi)
+        vx, vy = xl[:, 4], xl[:, 5]
+        return np.stack(
+            [
+                xl[:, 0] + anchor_rep[:, 0],
+                xl[:, 1] + anchor_rep[:, 1],
+                xl[:, 2] + anchor_rep[:, 2],
+                psi,
+                c * vx + s * vy,
+                -s * vx + c * vy,
+                xl[:, 6],
+                xl[:, 7],
+            ],
+            axis=1,
+        )
+
+    def to_learned(xv: np.ndarray) -> np.ndarray:
+        dpsi = np.angle(np.exp(1j * (xv[:, 3] - desired_yaw_rad)))
+        return np.concatenate([xv[:, :3] - anchor_rep, dpsi[:, None], ground_velocity(xv)], axis=1)
+
+    def simulate_step(xl: np.ndarray, a: np.ndarray, step: float):
+        xv = to_vehicle(xl)
+        vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
+        tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
+        xv_next = rk4_step(xv, tau, step, theta_rep, flow_fn, surface=False)
+        xl_next = to_learned(xv_next)
+        realised = (xl_next[:, 4:] - xl[:, 4:]) / step
+        return xl_next, realised
+
+    x0 = np.concatenate(
+        [
+            rng.uniform(-0.6, 0.6, (n * b, 3)),
+            rng.uniform(-0.3, 0.3, (n * b, 1)),
+            rng.uniform(-0.05, 0.05, (n * b, 3)),
+            rng.uniform(-0.05, 0.05, (n * b, 1)),
+        ],
+        axis=1,
+    )
+    explore = irl.SumOfSinusoids(amplitude=settings.exploration_mps2, n_components=6)
+    data = irl.collect_rollouts(
+        simulate_step, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
+    )
+    policies, values, iters, conv, t1, hist = [], [], [], [], [], []
+    r_diag = np.asarray(settings.input_weight, dtype=float)
+    for i in range(n):
+        qi, qpsi = float(q[i]), float(settings.yaw_weight)
+
+        def state_cost(x: np.ndarray, qi: float = qi, qpsi: float = qpsi) -> np.ndarray:
+            return qi * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
+
+        problem = irl.IRLProblem(
+            state_dim=8,
+            input_dim=4,
+            state_cost=state_cost,
+            input_weight=r_diag,
+            value_basis=irl.quadratic_basis(8),
+            policy_basis=irl.linear_basis(8),
+        )
+        result = irl.solve_off_policy_irl(
+            problem,
+            data[i * b : (i + 1) * b],
+            w0,
+            interval_steps,
+            delta_V=settings.delta_V,
+            delta_tau=settings.delta_tau,
+            rel_tol=settings.rel_tol,
+            max_iterations=settings.max_iterations,
+        )
+        policies.append(result.policy_weights)
+        values.append(result.value_weights)
+        iters.append(result.iterations)
+        conv.append(result.converged)
+        t1.append(-1 if result.table1_iteration is None else result.table1_iteration)
+        hist.append(result.history)
+    return LearnedPolicy(
+        policy_weights=np.stack(policies),
+        value_weights=np.stack(values),
+        iterations=np.asarray(iters),
+        converged=np.asarray(conv),
+        table1_iteration=np.asarray(t1),
+        history=tuple(hist),
+    )

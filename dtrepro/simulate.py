@@ -1,0 +1,428 @@
+"""The closed loop: plant AUVs, sensors, windowed communication (eq 9), twins and controllers.
+
+One fixed-step loop over time, vectorised over vehicles, writing into preallocated arrays and
+returning an immutable :class:`SimResult`. It does no I/O and no plotting.
+
+Per step (dt):
+1. sensors measure the plant (position, depth, heading, ground velocity, yaw rate) with noise;
+2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
+   planned links (each directed message goes into the ledger); otherwise AUV i sees its
+   neighbours' twins. In the ``no-dt`` variant there are no twins and every step is a sync step;
+3. every AUV evaluates its learned policy on its local formation error, adds the barrier gradients
+   (all AUVs and obstacles within sensing range), and turns the acceleration into thrust with the
+   model layer (twin parameters, estimated flow); thrust saturates;
+4. the twins do the same on their own states (the virtual swarm);
+5. plant (true parameters, true flow, surface) and twins (Ξ^DT, estimated flow) are integrated;
+6. at the end of each sync part the twins take a filtered correction towards the measurements and,
+   when matching is on, their mass is matched (eq 18-20).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dtrepro.control import (
+    BarrierSettings,
+    LearnedPolicy,
+    SwarmGeometry,
+    auv_barrier_accel,
+    cylinder_offsets,
+    ground_velocity,
+    inverse_dynamics,
+    learned_state,
+    obstacle_barrier_accel,
+    reference_positions,
+)
+from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
+from dtrepro.energy import EnergyModel, message_energy_J
+from dtrepro.flow import FlowField
+from dtrepro.twin import MatchingSettings, match_mass
+
+MASS = THETA_INDEX["mass_kg"]
+
+
+@dataclass(frozen=True)
+class Variant:
+    """Which parts of the method run: twins, windowed exchange (eq 9), matching, the change."""
+
+    name: str
+    twins: bool
+    windowed: bool
+    matching: bool
+    change: bool
+
+
+VARIANTS = {
+    "dt": Variant("dt", twins=True, windowed=True, matching=True, change=False),
+    "no-dt": Variant("no-dt", twins=False, windowed=False, matching=False, change=False),
+    "no-matching": Variant("no-matching", twins=True, windowed=True, matching=False, change=True),
+    "matching": Variant("matching", twins=True, windowed=True, matching=True, change=True),
+}
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    position_sigma_m: float = 0.02
+    depth_sigma_m: float = 0.01
+    yaw_sigma_rad: float = np.deg2rad(0.5)
+    velocity_sigma_mps: float = 0.005
+    yaw_rate_sigma_rad_s: float = np.deg2rad(0.2)
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Vertical cylinders: base centres (K, 3), heights (K,), radii (K,), drifting (K,) bool."""
+
+    base_m: np.ndarray
+    height_m: np.ndarray
+    radius_m: np.ndarray
+    drifting: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.base_m.shape[0])
+
+
+@dataclass(frozen=True)
+class MassChange:
+    """At ``time_s`` the true mass of ``auvs`` (0-based) drops by ``fraction`` and their
+    desired offsets become ``new_offsets_m`` (their new operating depth)."""
+
+    time_s: float
+    auvs: np.ndarray
+    fraction: float
+    new_offsets_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    """Everything the loop needs (built from a config by the stage layer)."""
+
+    dt_s: float
+    horizon_s: float
+    start_states: np.ndarray  # (N, 8)
+    plant_theta: np.ndarray  # (N, nθ) true parameters Ξ
+    twin_theta: np.ndarray  # (N, nθ) twin prior Ξ^DT
+    true_flow: FlowField
+    estimated_flow: FlowField | None
+    estimated_alpha: np.ndarray | None
+    geometry: SwarmGeometry
+    links: np.ndarray  # (E, 2) planned topology, 0-based
+    barrier: BarrierSettings
+    obstacles: Obstacles
+    sensing_radius_m: float
+    noise: SensorNoise
+    thrust_limits: np.ndarray
+    window_s: float
+    sync_s: float
+    message_bits: float
+    energy: EnergyModel
+    max_error_m: float
+    twin_sync_gain: float
+    matching: MatchingSettings
+    change: MassChange | None
+    policy_auv: LearnedPolicy
+    policy_twin: LearnedPolicy
+    own_position: str = "measured"
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Immutable trajectory of one run (SI units; AUV index 0-based in arrays).
+
+    t (K+1,) s; x (K+1, N, 8) plant states; x_twin (K+1, N, 8) or None; tau, tau_twin (K, N, 4);
+    obstacles_base_m (K+1, M, 3); ledger_* (L,) message table; matching_* per sync window;
+    barrier_active (K, N) bool; sync (K,) bool.
+    """
+
+    variant: str
+    t: np.ndarray
+    x: np.ndarray
+    x_twin: np.ndarray | None
+    tau: np.ndarray
+    tau_twin: np.ndarray | None
+    obstacles_base_m: np.ndarray
+    obstacles_height_m: np.ndarray
+    obstacles_radius_m: np.ndarray
+    links: np.ndarray
+    offsets_m: np.ndarray  # (K+1, N, 3) desired offsets in force
+    target_m: np.ndarray
+    ledger_t: np.ndarray
+    ledger_src: np.ndarray
+    ledger_dst: np.ndarray
+    ledger_bits: np.ndarray
+    ledger_distance_m: np.ndarray
+    ledger_energy_J: np.ndarray
+    matching_t: np.ndarray
+    matching_mass_kg: np.ndarray  # (W, N)
+    matching_true_mass_kg: np.ndarray  # (W, N)
+    matching_iterations: np.ndarray  # (W, N)
+    matching_converged: np.ndarray  # (W, N)
+    barrier_active: np.ndarray
+    sync: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def _flow_fn(field: FlowField | None):
+    if field is None:
+        return None
+    return lambda points, t: field.velocity_and_jacobian(points, t)
+
+
+def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.ndarray:
+    """Measured state (N, 8): noisy position, depth, yaw; body velocity from a noisy ground velocity."""
+    n = x.shape[0]
+    meas = np.empty_like(x)
+    meas[:, 0:2] = x[:, 0:2] + noise.position_sigma_m * rng.standard_normal((n, 2))
+    meas[:, 2] = x[:, 2] + noise.depth_sigma_m * rng.standard_normal(n)
+    meas[:, 3] = x[:, 3] + noise.yaw_sigma_rad * rng.standard_normal(n)
+    vel = ground_velocity(x)
+    vel[:, :3] += noise.velocity_sigma_mps * rng.standard_normal((n, 3))
+    vel[:, 3] += noise.yaw_rate_sigma_rad_s * rng.standard_normal(n)
+    c, s = np.cos(meas[:, 3]), np.sin(meas[:, 3])
+    meas[:, 4] = c * vel[:, 0] + s * vel[:, 1]
+    meas[:, 5] = -s * vel[:, 0] + c * vel[:, 1]
+    meas[:, 6] = vel[:, 2]
+    meas[:, 7] = vel[:, 3]
+    return meas
+
+
+def _command(
+    setup: SimSetup,
+    geometry: SwarmGeometry,
+    policy: LearnedPolicy,
+    own_state: np.ndarray,
+    neighbour_view: np.ndarray,
+    sensed_positions: np.ndarray,
+    obstacle_base: np.ndarray,
+    theta_model: np.ndarray,
+    flow: FlowField | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Thrust for a group of vehicles from their view of the swarm (eq 10-17 policy + barriers)."""
+    ref = reference_positions(geometry, own_state[:, :3], neighbour_view)
+    xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
+    accel = policy.accel(xl)
+    a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
+    obs = setup.obstacles
+    if obs.count:
+        _, dist = cylinder_offsets(own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m)
+        known = dist <= setup.sensing_radius_m
+        a_obs, act_obs = obstacle_barrier_accel(
+            own_state[:, :3], ref - own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m,
+            known, setup.barrier,
+        )
+    else:
+        a_obs, act_obs = 0.0, np.zeros(own_state.shape[0], dtype=bool)
+    accel[:, :3] += a_auv + a_obs
+    if flow is None:
+        vc, jac = None, None
+    else:
+        vc, jac = flow.velocity_and_jacobian(own_state[:, :3], 0.0)
+    tau = inverse_dynamics(own_state, accel, theta_model, vc, jac)
+    return saturate_thrust(tau, setup.thrust_limits), act_auv | act_obs
+
+
+def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progress=None) -> SimResult:
+    """Run one variant of the closed loop and return its trajectory."""
+    dt = setup.dt_s
+    k_steps = int(round(setup.horizon_s / dt))
+    n = setup.start_states.shape[0]
+    links = np.asarray(setup.links, dtype=int).reshape(-1, 2)
+    directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
+    obs = setup.obstacles
+    twins = variant.twins
+    matching_on = variant.matching and twins
+    change = setup.change if variant.change else None
+
+    # ---- preallocated records
+    t = dt * np.arange(k_steps + 1)
+    xs = np.empty((k_steps + 1, n, 8))
+    xs_twin = np.empty((k_steps + 1, n, 8)) if twins else None
+    taus = np.empty((k_steps, n, 4))
+    taus_twin = np.empty((k_steps, n, 4)) if twins else None
+    obstacle_track = np.empty((k_steps + 1, obs.count, 3))
+    offsets_track = np.empty((k_steps + 1, n, 3))
+    barrier_active = np.zeros((k_steps, n), dtype=bool)
+    phase = np.mod(t[:-1] + 1e-9, setup.window_s)
+    sync = (phase < setup.sync_s - 1e-9) if variant.windowed else np.ones(k_steps, dtype=bool)
+    n_sync = int(sync.sum())
+    n_msg = n_sync * directed.shape[0]
+    led_t = np.empty(n_msg)
+    led_src = np.empty(n_msg, dtype=int)
+    led_dst = np.empty(n_msg, dtype=int)
+    led_d = np.empty(n_msg)
+    sync_ends = np.flatnonzero(sync[:-1] & ~sync[1:]) + 1 if variant.windowed else np.array([], int)
+    n_windows = sync_ends.size
+    m_t = np.empty(n_windows)
+    m_mass = np.empty((n_windows, n))
+    m_true = np.empty((n_windows, n))
+    m_iter = np.zeros((n_windows, n), dtype=int)
+    m_conv = np.zeros((n_windows, n), dtype=bool)
+
+    # ---- state
+    x = np.array(setup.start_states, dtype=float)
+    x_twin = x.copy() if twins else None
+    plant_theta = np.array(setup.plant_theta, dtype=float)
+    twin_theta = np.array(setup.twin_theta, dtype=float)
+    geometry = setup.geometry
+    base = np.array(obs.base_m, dtype=float)
+    true_fn = _flow_fn(setup.true_flow)
+    est_fn = _flow_fn(setup.estimated_flow)
+    sync_meas: list[np.ndarray] = []
+    sync_twin: list[np.ndarray] = []
+    sync_tau: list[np.ndarray] = []
+    sync_start_meas: np.ndarray | None = None
+    changed = False
+    msg = 0
+    window = 0
+    meas_rng, = rng.spawn(1)
+
+    xs[0] = x
+    if twins:
+        xs_twin[0] = x_twin
+    obstacle_track[0] = base
+    offsets_track[0] = geometry.offsets_m
+    tick = max(1, k_steps // 100)
+    for k in range(k_steps):
+        tk = t[k]
+        if change is not None and not changed and tk >= change.time_s - 1e-9:
+            plant_theta[change.auvs, MASS] *= 1.0 - change.fraction
+            geometry = SwarmGeometry(
+                change.new_offsets_m, geometry.adjacency, geometry.target_m, geometry.beta,
+                geometry.alpha_bar, geometry.desired_yaw_rad,
+            )
+            changed = True
+        meas = _measure(x, setup.noise, meas_rng)
+        in_sync = bool(sync[k])
+        # --- AUV controllers: view of neighbours per eq (9)
+        if in_sync or not twins:
+            view_pos = meas[:, :3]
+            own = meas
+        else:
+            view_pos = x_twin[:, :3]
+            own = meas
+            if setup.own_position == "twin":
+                own = meas.copy()
+                own[:, :3] = x_twin[:, :3]
+        view = np.broadcast_to(view_pos[None, :, :], (n, n, 3))
+        sensed = _sensed_positions(meas[:, :3], setup.sensing_radius_m)
+        tau, act = _command(
+            setup, geometry, setup.policy_auv, own, view, sensed, base, twin_theta, setup.estimated_flow
+        )
+        taus[k] = tau
+        barrier_active[k] = act
+        if in_sync and directed.size:
+            sl = slice(msg, msg + directed.shape[0])
+            led_t[sl] = tk
+            led_src[sl] = directed[:, 0]
+            led_dst[sl] = directed[:, 1]
+            led_d[sl] = np.linalg.norm(x[directed[:, 0], :3] - x[directed[:, 1], :3], axis=1)
+            msg += directed.shape[0]
+        # --- twins: the virtual swarm on its own states (measured neighbours in the sync part)
+        if twins:
+            twin_view_pos = meas[:, :3] if in_sync else x_twin[:, :3]
+            twin_view = np.broadcast_to(twin_view_pos[None, :, :], (n, n, 3)).copy()
+            idx = np.arange(n)
+            twin_view[idx, idx] = x_twin[:, :3]
+            twin_sensed = np.broadcast_to(x_twin[None, :, :3], (n, n, 3))
+            tau_twin, _ = _command(
+                setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base,
+                twin_theta, setup.estimated_flow,
+            )
+            taus_twin[k] = tau_twin
+            if in_sync:
+                sync_meas.append(meas)
+                sync_twin.append(x_twin.copy())
+                sync_tau.append(tau)
+                if sync_start_meas is None:
+                    sync_start_meas = meas
+        # --- integrate
+        x_next = rk4_step(x, tau, dt, plant_theta, true_fn, t=tk, surface=True)
+        if twins:
+            x_twin = rk4_step(x_twin, tau_twin, dt, twin_theta, est_fn, t=tk, surface=False)
+        if obs.count:
+            drift = obs.drifting
+            if drift.any():
+                mid = base[drift] + np.array([0.0, 0.0, 1.0]) * (0.5 * obs.height_m[drift])[:, None]
+                base[drift] += dt * setup.true_flow.velocity(mid, tk)
+        x = x_next
+        # --- end of a sync part: filtered twin correction and matching
+        if twins and window < n_windows and k + 1 == sync_ends[window]:
+            meas_arr = np.stack(sync_meas)
+            twin_arr = np.stack(sync_twin)
+            if matching_on and len(sync_tau) > 1:
+                step = match_mass(
+                    sync_start_meas,
+                    np.stack(sync_tau)[:-1],
+                    meas_arr[1:, :, :3],
+                    dt,
+                    twin_theta,
+                    setup.estimated_alpha,
+                    setup.matching,
+                    twin_theta[:, MASS].copy(),
+                )
+                twin_theta[:, MASS] = step.mass_kg
+                m_iter[window] = step.iterations
+                m_conv[window] = step.converged
+            m_t[window] = t[k + 1]
+            m_mass[window] = twin_theta[:, MASS]
+            m_true[window] = plant_theta[:, MASS]
+            gain = setup.twin_sync_gain
+            correction = (meas_arr - twin_arr).mean(axis=0)
+            correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
+            x_twin = x_twin + gain * correction
+            sync_meas, sync_twin, sync_tau, sync_start_meas = [], [], [], None
+            window += 1
+        xs[k + 1] = x
+        if twins:
+            xs_twin[k + 1] = x_twin
+        obstacle_track[k + 1] = base
+        offsets_track[k + 1] = geometry.offsets_m
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError(f"plant state became non-finite at t = {t[k + 1]:.2f} s")
+        if progress is not None and (k + 1) % tick == 0:
+            progress.advance(tick)
+
+    energy = message_energy_J(setup.message_bits, led_d[:msg], setup.energy)
+    return SimResult(
+        variant=variant.name,
+        t=t,
+        x=xs,
+        x_twin=xs_twin,
+        tau=taus,
+        tau_twin=taus_twin,
+        obstacles_base_m=obstacle_track,
+        obstacles_height_m=np.asarray(obs.height_m, dtype=float),
+        obstacles_radius_m=np.asarray(obs.radius_m, dtype=float),
+        links=links,
+        offsets_m=offsets_track,
+        target_m=np.asarray(setup.geometry.target_m, dtype=float),
+        ledger_t=led_t[:msg],
+        ledger_src=led_src[:msg],
+        ledger_dst=led_dst[:msg],
+        ledger_bits=np.full(msg, float(setup.message_bits)),
+        ledger_distance_m=led_d[:msg],
+        ledger_energy_J=energy,
+        matching_t=m_t[:window],
+        matching_mass_kg=m_mass[:window],
+        matching_true_mass_kg=m_true[:window],
+        matching_iterations=m_iter[:window],
+        matching_converged=m_conv[:window],
+        barrier_active=barrier_active,
+        sync=sync,
+        info={"barrier_mode": "gradient", "own_position": setup.own_position},
+    )
+
+
+def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
+    """(N, N, 3): AUV j as sensed by AUV i (its measured position); out of range → far away."""
+    n = positions.shape[0]
+    seen = np.broadcast_to(positions[None, :, :], (n, n, 3)).copy()
+    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
+    far = d > sensing_radius_m
+    seen[far] = 1e6
+    idx = np.arange(n)
+    seen[idx, idx] = positions
+    return seen
