@@ -172,7 +172,10 @@ class VehicleParamsConfig(Strict):
     )
     water_density_kg_m3: PositiveFloat = 1000.0
     gravity_m_s2: PositiveFloat = 9.82
-    hull_height_m: PositiveFloat = 0.25
+    hull_height_m: PositiveFloat = Field(
+        0.15, description="band over which buoyancy and thrust fade at the surface (the paper's "
+        "leader depth −0.1 m must be fully submerged)"
+    )
 
 
 class TwinErrorConfig(Strict):
@@ -256,7 +259,7 @@ class ControlConfig(Strict):
     k_ij: NonNegFloat = Field(0.4, description="Table 1: inter-AUV barrier weight (formula)")
     k_o: NonNegFloat = Field(0.6, description="Table 1: obstacle barrier weight (formula)")
     input_weight_R: PositiveVec4 = Field(
-        [50.0, 50.0, 50.0, 5.0], description="R on the learned input (inertial acceleration)"
+        [50.0, 50.0, 2.0, 5.0], description="R on the learned input (inertial acceleration)"
     )
     yaw_weight: PositiveFloat = 1.0
     barrier_auv_range_m: PositiveFloat = Field(
@@ -287,8 +290,12 @@ class MatchingConfig(Strict):
 
     enabled: bool = True
     mu: PositiveFloat = Field(1.0, description="Table 1: μ")
-    prior_weight_Q: NonNegFloat = Field(0.02, description="Q on the change of φ per window (kg⁻²)")
+    prior_weight_Q: NonNegFloat = Field(1e-5, description="Q on the change of φ per window (kg⁻²)")
     terminal_time_s: NonNegFloat = Field(1.0, description="weight of the end error, V_ei(e(t+T))")
+    forgetting: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.8, description="Q of the next window = forgetting × (Q + this window's information)"
+    )
+    change_sigma: PositiveFloat = Field(4.0, description="|Δφ| in σ that signals a changed vehicle")
     delta_Ve: PositiveFloat = Field(0.5, description="Table 1: δ_Ve")
     delta_phi: PositiveFloat = Field(0.6, description="Table 1: δ_φ")
     max_iterations: int = Field(20, ge=1)
@@ -298,7 +305,7 @@ class MatchingConfig(Strict):
 class ChangeConfig(Strict):
     """The changing-environment experiment (issue: matching)."""
 
-    time_s: PositiveFloat = 40.0
+    time_s: PositiveFloat = Field(42.0, description="mid-window, so one sync straddles it")
     auvs: list[Annotated[int, Field(ge=1)]] = [3, 4]
     mass_drop_fraction: Annotated[float, Field(gt=0, le=0.5)] = 0.3
     new_depth_m: FiniteFloat = -0.2

@@ -38,7 +38,7 @@ from dtrepro.control import (
 from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField
-from dtrepro.twin import MatchingSettings, match_mass
+from dtrepro.twin import MatchingSettings, MatchingStep, match_mass
 
 MASS = THETA_INDEX["mass_kg"]
 
@@ -275,6 +275,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     sync_tau: list[np.ndarray] = []
     sync_start_meas: np.ndarray | None = None
     changed = False
+    mass_info = np.full(n, setup.matching.prior_weight_Q)
     msg = 0
     window = 0
     meas_rng, = rng.spawn(1)
@@ -341,7 +342,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
         # --- integrate
         x_next = rk4_step(x, tau, dt, plant_theta, true_fn, t=tk, surface=True)
         if twins:
-            x_twin = rk4_step(x_twin, tau_twin, dt, twin_theta, est_fn, t=tk, surface=False)
+            x_twin = rk4_step(x_twin, tau_twin, dt, twin_theta, est_fn, t=tk, surface=True)
         if obs.count:
             drift = obs.drifting
             if drift.any():
@@ -353,15 +354,9 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
             meas_arr = np.stack(sync_meas)
             twin_arr = np.stack(sync_twin)
             if matching_on and len(sync_tau) > 1:
-                step = match_mass(
-                    sync_start_meas,
-                    np.stack(sync_tau)[:-1],
-                    meas_arr[1:, :, :3],
-                    dt,
-                    twin_theta,
-                    setup.estimated_alpha,
-                    setup.matching,
-                    twin_theta[:, MASS].copy(),
+                step, mass_info = _matching_window(
+                    setup, sync_start_meas, np.stack(sync_tau)[:-1], meas_arr[1:, :, :3],
+                    twin_theta, mass_info,
                 )
                 twin_theta[:, MASS] = step.mass_kg
                 m_iter[window] = step.iterations
@@ -414,6 +409,40 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
         sync=sync,
         info={"barrier_mode": "gradient", "own_position": setup.own_position},
     )
+
+
+def _matching_window(setup, x0_meas, tau, positions_meas, twin_theta, mass_info):
+    """One window of eq (18)-(20) with recursive information and a change test.
+
+    Pass 1 fits the window with the small base prior Q0. If the fitted mass is inconsistent with
+    the accumulated estimate (|Δm| > ``change_sigma`` standard deviations), the vehicle has changed:
+    the accumulated information is dropped and the pass-1 estimate is taken. Otherwise pass 2 uses
+    the accumulated information as Q (recursive least squares), then Q ← forgetting·(Q + info).
+    """
+    ms = setup.matching
+    prior = twin_theta[:, MASS].copy()
+    q0 = np.full(prior.shape, ms.prior_weight_Q)
+    first = match_mass(x0_meas, tau, positions_meas, setup.dt_s, twin_theta, setup.estimated_alpha,
+                       ms, prior, prior_weight=q0)
+    info = np.maximum(first.information, 1e-12)
+    # cost weights are μ·Δt (not 1/σ²), so a mass estimate's standard deviation is σ_n·sqrt(1/info)
+    noise = max(setup.noise.position_sigma_m, setup.noise.depth_sigma_m, 1e-4)
+    sigma = noise * np.sqrt(1.0 / info + 1.0 / mass_info)
+    changed = np.abs(first.mass_kg - prior) > ms.change_sigma * sigma
+    second = match_mass(x0_meas, tau, positions_meas, setup.dt_s, twin_theta, setup.estimated_alpha,
+                        ms, prior, prior_weight=mass_info)
+    pick = changed
+    step = MatchingStep(
+        mass_kg=np.where(pick, first.mass_kg, second.mass_kg),
+        information=info,
+        cost_before=first.cost_before,
+        cost_after=np.where(pick, first.cost_after, second.cost_after),
+        iterations=np.where(pick, first.iterations, second.iterations),
+        converged=np.where(pick, first.converged, second.converged),
+    )
+    accumulated = np.where(changed, q0, mass_info)
+    new_info = np.maximum(ms.forgetting * (accumulated + info), ms.prior_weight_Q)
+    return step, new_info
 
 
 def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:

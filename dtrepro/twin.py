@@ -38,12 +38,14 @@ NFREE = 4  # initial position (3) + mass
 @dataclass(frozen=True)
 class MatchingSettings:
     mu: float = 1.0
-    prior_weight_Q: float = 0.02
+    prior_weight_Q: float = 1e-5
     delta_Ve: float = 0.5
     delta_phi: float = 0.6
     rel_tol: float = 1e-4
     max_iterations: int = 20
     terminal_time_s: float = 1.0
+    forgetting: float = 0.8
+    change_sigma: float = 4.0
     mass_bounds_factor: tuple[float, float] = (0.3, 3.0)
 
 
@@ -52,6 +54,7 @@ class MatchingStep:
     """Result of one matching step for all AUVs (arrays over AUVs)."""
 
     mass_kg: np.ndarray
+    information: np.ndarray
     cost_before: np.ndarray
     cost_after: np.ndarray
     iterations: np.ndarray
@@ -62,16 +65,18 @@ class MatchingStep:
 def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Function]:
     """CasADi replay of the twin over ``n_steps`` held-thrust steps and its Jacobian.
 
-    ``replay(x0[8], tau[4 x S], dt, theta[nθ], alpha[5P]) -> positions[3 x S]`` (after each step)
+    ``replay(x0[8], tau[4 x S], dt, theta[nθ], alpha[5P]) -> positions[3 x S]`` (after each step).
+    The replay includes the surface (the twin is the plant model: a vehicle floating at the surface
+    is explained by its buoyancy, which is what lets matching recover a surfaced vehicle's mass)
     and ``replay_jac(...) -> (positions, d positions / d [p0, m])`` with the 4 free inputs: the
     initial position (3, a nuisance of the noisy initial fix) and the mass; the initial velocity
     is the measured one (freeing it too made the mass estimate noise-dominated).
     """
     n_flow = 5 * n_neurons
     if n_neurons > 0:
-        step = casadi_rk4_step(rbf_velocity_casadi, n_flow, surface=False)
+        step = casadi_rk4_step(rbf_velocity_casadi, n_flow, surface=True)
     else:
-        step = casadi_rk4_step(None, 0, surface=False)
+        step = casadi_rk4_step(None, 0, surface=True)
     x0 = ca.SX.sym("x0", N_STATE)
     tau = ca.SX.sym("tau", N_INPUT, n_steps)
     dt = ca.SX.sym("dt")
@@ -99,6 +104,7 @@ def match_mass(
     flow_alpha: np.ndarray | None,
     settings: MatchingSettings,
     prior_mass_kg: np.ndarray,
+    prior_weight: np.ndarray | None = None,
 ) -> MatchingStep:
     """One matching step (eq 18-20) for every AUV.
 
@@ -110,6 +116,8 @@ def match_mass(
     twin_theta : (N, nθ) the twins' current parameters (mass is the start value).
     flow_alpha : (P, 5) estimated flow, or None.
     prior_mass_kg : (N,) the masses before this step (the penalty's centre).
+    prior_weight : (N,) Q per AUV (kg⁻²); default ``settings.prior_weight_Q``. The simulator passes
+        the information accumulated over past windows (recursive least squares with forgetting).
     """
     s_steps, n, _ = tau.shape
     n_neurons = 0 if flow_alpha is None else flow_alpha.shape[0]
@@ -135,22 +143,25 @@ def match_mass(
         jac = np.asarray(jac).reshape(3 * s_steps, n, NFREE).transpose(1, 0, 2)  # (N, 3S, 4)
         return pos - target, jac
 
+    q_prior = np.full(n, settings.prior_weight_Q) if prior_weight is None else np.asarray(prior_weight)
+
     def cost(res: np.ndarray, m: np.ndarray) -> np.ndarray:
-        return (res**2 * wrow).sum(axis=1) + settings.prior_weight_Q * (m - prior_mass_kg) ** 2
+        return (res**2 * wrow).sum(axis=1) + q_prior * (m - prior_mass_kg) ** 2
 
     res, jac = evaluate(x0, theta)
     v_before = cost(res, theta[:, MASS])
     v_prev = v_before.copy()
     iters = np.zeros(n, dtype=int)
     done = np.zeros(n, dtype=bool)
-    damping = 1e-9
+    damping = np.full(n, 1e-6)  # Levenberg-Marquardt, per AUV
     for it in range(settings.max_iterations):
         jw = jac * wrow[None, :, None]
         h = np.einsum("nri,nrj->nij", jw, jac)
         grad = np.einsum("nri,nr->ni", jw, res)
-        h[:, 3, 3] += settings.prior_weight_Q
-        grad[:, 3] += settings.prior_weight_Q * (theta[:, MASS] - prior_mass_kg)
-        h += damping * np.eye(NFREE)[None] * (1.0 + np.abs(np.einsum("nii->ni", h)))[:, :, None]
+        h[:, 3, 3] += q_prior
+        grad[:, 3] += q_prior * (theta[:, MASS] - prior_mass_kg)
+        diag = np.einsum("nii->ni", h)
+        h = h + damping[:, None, None] * np.eye(NFREE)[None] * (1e-12 + diag)[:, :, None]
         step = -np.linalg.solve(h, grad[..., None])[..., 0]
         step[done] = 0.0
         x0_new = x0.copy()
@@ -160,6 +171,7 @@ def match_mass(
         res_new, jac_new = evaluate(x0_new, th_new)
         v_new = cost(res_new, th_new[:, MASS])
         better = (v_new <= v_prev) | done
+        damping = np.where(better, np.maximum(damping / 3.0, 1e-9), damping * 10.0)
         dphi = np.abs(th_new[:, MASS] - theta[:, MASS])
         x0 = np.where(better[:, None], x0_new, x0)
         theta = np.where(better[:, None], th_new, theta)
@@ -170,11 +182,18 @@ def match_mass(
         iters = np.where(done, iters, it + 1)
         stop = (dv <= settings.delta_Ve) & (dphi <= settings.delta_phi)
         stop &= dphi <= settings.rel_tol * np.maximum(theta[:, MASS], 1e-9)
-        done |= stop & better
+        done |= (stop & better) | (damping > 1e8)
         if done.all():
             break
+    jw = jac * wrow[None, :, None]
+    h = np.einsum("nri,nrj->nij", jw, jac)
+    # information on the mass from this window alone (Schur complement of the nuisance p0)
+    h_pp = h[:, :3, :3] + 1e-12 * np.eye(3)[None]
+    h_pm = h[:, :3, 3]
+    info = h[:, 3, 3] - np.einsum("ni,ni->n", h_pm, np.linalg.solve(h_pp, h_pm[..., None])[..., 0])
     return MatchingStep(
         mass_kg=theta[:, MASS].copy(),
+        information=np.maximum(info, 0.0),
         cost_before=v_before,
         cost_after=v_prev,
         iterations=iters,
