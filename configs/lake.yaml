@@ -49,10 +49,10 @@ swarm:
 vehicle:
   plant: {}              # BlueROV2 Heavy (shared/reference/vehicle-parameters.md), trimmed neutral
   twin:                  # the twin's prior Xi^DT: the plant's parameters with modelling errors
-    mass_factor: 1.0
-    added_mass_factor: 1.05
-    linear_damping_factor: 0.95
-    quadratic_damping_factor: 1.05
+    mass_factor: 1.0               # not given: prior errors of +-2 % on added mass and damping
+    added_mass_factor: 1.02
+    linear_damping_factor: 0.98
+    quadratic_damping_factor: 1.02
   thrust_limits: [80.0, 80.0, 80.0, 10.0]
 
 sensors:                 # the paper's sensor class: UWB/USBL position, depth sensor, IMU yaw
@@ -88,7 +88,7 @@ energy:
   f_bar_kHz: 10.0                # paper Table 1 printed "10Hz"
 
 change:                  # changing-environment experiment (paper: mass of AUVs 3, 4 drops)
-  time_s: 40.0
+  time_s: 42.0
   auvs: [3, 4]
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m

@@ -14,12 +14,13 @@ flow:
   adcp_position_m: [4.5, 5.3, -0.4]            # paper: p_c
   adcp_velocity_mps: [-0.2, -0.28, -0.15]   # paper: v^c (m/s)
   # Truth "alpha*": P = 4 Gaussian neurons (layout not given), omega solved so v(p_c) = v^c exactly.
+  # Layout chosen (random search) so the field stays near the reading: mean 0.25, max 0.48 m/s.
   neuron_centres_m:
-    - [-1.5, 2.0, -1.2]
-    - [2.5, 3.0, 0.2]
-    - [0.5, 6.5, 0.4]
-    - [5.0, 6.5, -1.4]
-  neuron_widths_m: [1.8, 2.0, 1.8, 1.6]
+    - [5.5, -1.2, -0.3]
+    - [0.9, 7.1, 0.2]
+    - [2.2, 7.7, -1.7]
+    - [3.0, 2.1, -1.1]
+  neuron_widths_m: [1.8, 2.9, 2.8, 1.8]
   estimator:
     windows_M: 6            # paper Table 1: M
     samples_per_window: 10
@@ -49,10 +50,10 @@ swarm:
 vehicle:
   plant: {}              # BlueROV2 Heavy (shared/reference/vehicle-parameters.md), trimmed neutral
   twin:                  # the twin's prior Xi^DT: the plant's parameters with modelling errors
-    mass_factor: 1.0
-    added_mass_factor: 1.05
-    linear_damping_factor: 0.95
-    quadratic_damping_factor: 1.05
+    mass_factor: 1.0               # not given: prior errors of +-2 % on added mass and damping
+    added_mass_factor: 1.02
+    linear_damping_factor: 0.98
+    quadratic_damping_factor: 1.02
   thrust_limits: [80.0, 80.0, 80.0, 10.0]
 
 sensors:                 # the paper's sensor class: UWB/USBL position, depth sensor, IMU yaw
@@ -89,7 +90,7 @@ energy:
   f_bar_kHz: 10.0                # paper Table 1 printed "10Hz"
 
 change:                  # changing-environment experiment (paper: mass of AUVs 3, 4 drops)
-  time_s: 40.0
+  time_s: 42.0
   auvs: [3, 4]
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m

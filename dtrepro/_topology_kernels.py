@@ -39,6 +39,7 @@ _KIND_UPPER = 0  # Volgenant branching at a vertex above its degree cap
 _KIND_EDGE = 1  # binary branching on one edge: OUT, then IN
 _KIND_LOWER = 2  # chain branching at a vertex below its required degree
 _KIND_PAIR = 3  # two deficient non-adjacent vertices (maximal variant)
+_KIND_STATUS = 4  # decide whether an undecided vertex ends at the cap (maximal variant)
 
 _INF = np.inf
 
@@ -539,11 +540,12 @@ def improve_tree(W, d, parent):
 
 
 @njit(cache=True)
-def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub):
+def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub, deadline):
     """Capped Prim on reduced weights ``W + lam_i + lam_j`` + local search on W.
 
     Local search is run only on constructions costing at most
-    ``accept_ratio * ub``.  Returns the best cost found (inf if none).
+    ``accept_ratio * ub``.  Starts after the first stop at ``deadline``
+    (perf_counter seconds).  Returns the best cost found (inf if none).
     """
     n = W.shape[0]
     Wm = np.empty((n, n))
@@ -554,6 +556,8 @@ def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub):
     best = _INF
     step = max(1, n // max(1, n_starts))
     for s in range(0, n, step):
+        if s > 0 and _now() > deadline:
+            break
         if not capped_prim(Wm, d, s, par):
             continue
         c = _tree_cost(W, par)
@@ -568,7 +572,7 @@ def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub):
 @njit(cache=True)
 def _dc_subgradient(W, d, st, lam, iters, theta0, patience, integral, rel_tol,
                     parent, best_parent, best_lam, deg, g, kcls, kw, intree,
-                    inc_parent, inc_cost, heur_every, n_in):
+                    inc_parent, inc_cost, heur_every, n_in, deadline):
     """Subgradient ascent on the Lagrangian dual of the degree caps.
 
     Returns (best bound, outcome, incumbent cost) where outcome is 0 = open,
@@ -582,6 +586,8 @@ def _dc_subgradient(W, d, st, lam, iters, theta0, patience, integral, rel_tol,
     noimp = 0
     hpar = np.empty(n, dtype=np.int64)
     for it in range(iters):
+        if (it & 7) == 7 and _now() > deadline:
+            break
         tw, nin, ok = _prim(W, lam, st, parent, kcls, kw, intree)
         if not ok or nin < n_in:
             return best_L, 2, inc_cost
@@ -617,7 +623,7 @@ def _dc_subgradient(W, d, st, lam, iters, theta0, patience, integral, rel_tol,
                 inc_cost = c
                 inc_parent[:] = parent
         elif heur_every > 0 and it % heur_every == 0:
-            c = dcmst_heuristic(W, d, lam, hpar, 1, 1.05, inc_cost)
+            c = dcmst_heuristic(W, d, lam, hpar, 1, 1.05, inc_cost, deadline)
             if c < inc_cost:
                 inc_cost = c
                 inc_parent[:] = hpar
@@ -777,7 +783,7 @@ def _dc_reduced_cost_fixing(W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, pare
 
 
 @njit(cache=True)
-def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, inc_cost,
+def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_cost,
                  root_iters, node_iters, fix_in_max_n):
     """Exact depth-first branch-and-bound for the degree-constrained MST.
 
@@ -787,7 +793,7 @@ def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, in
     d : degree cap.
     integral : all weights are integers (enables the ``ub - 1`` pruning rule).
     rel_tol : relative optimality tolerance for non-integral weights.
-    time_limit : seconds (wall) for the search.
+    deadline : absolute ``time.perf_counter()`` value at which to stop, s.
     node_limit : maximum number of branch-and-bound nodes.
     inc_parent : (n,) int64, a feasible tree (parent pointers), updated in place.
     inc_cost : its cost.
@@ -796,7 +802,6 @@ def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, in
     -------
     (incumbent cost, lower bound, nodes, status)
     """
-    t0 = _now()
     n = W.shape[0]
     st = np.zeros((n, n), dtype=np.int8)
     incnt = np.zeros(n, dtype=np.int64)
@@ -846,7 +851,7 @@ def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, in
             L, outcome, inc_cost = _dc_subgradient(
                 W, d, st, lam, iters, theta0, patience, integral, rel_tol,
                 parent, best_parent, best_lam, deg, g, kcls, kw, intree,
-                inc_parent, inc_cost, heur_every, n_in)
+                inc_parent, inc_cost, heur_every, n_in, deadline)
             if L > bound:
                 bound = L
             if outcome != 0:
@@ -906,7 +911,7 @@ def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, in
             # global incumbent refresh with the root multipliers
             if outcome == 0:
                 hpar = np.empty(n, dtype=np.int64)
-                c = dcmst_heuristic(W, d, best_lam, hpar, n, 1.05, inc_cost)
+                c = dcmst_heuristic(W, d, best_lam, hpar, n, 1.05, inc_cost, deadline)
                 if c < inc_cost:
                     inc_cost = c
                     inc_parent[:] = hpar
@@ -1004,7 +1009,7 @@ def dcmst_search(W, d, integral, rel_tol, time_limit, node_limit, inc_parent, in
             if node_limit > 0 and nodes >= node_limit:
                 status = STATUS_NODE_LIMIT
                 break
-            if (nodes & 15) == 0 and _now() - t0 > time_limit:
+            if (nodes & 15) == 0 and _now() > deadline:
                 status = STATUS_TIME_LIMIT
                 break
             f = top - 1
@@ -1393,7 +1398,7 @@ def _graph_cost(W, A):
 
 
 @njit(cache=True)
-def maximal_local_search(W, d, A, max_passes):
+def maximal_local_search(W, d, A, max_passes, deadline):
     """Local search keeping the graph connected, capped and maximal.
 
     Moves: (1) drop one edge and add one (only vertices below the cap after
@@ -1409,6 +1414,8 @@ def maximal_local_search(W, d, A, max_passes):
     tol = 1e-12 * max(1.0, np.abs(W).max())
     cand = np.empty(n, dtype=np.int64)
     for _ in range(max_passes):
+        if _now() > deadline:
+            break
         improved = False
         # (1) 1-1 exchange
         for a in range(n):
@@ -1545,7 +1552,122 @@ def maximal_construct(Wm, d, start, A):
 
 
 @njit(cache=True)
-def maximal_heuristic(W, d, lam, A_out, n_starts, accept_ratio, ub):
+def maximal_repair(W, d, A):
+    """Turn a connected graph with degree violations into a feasible maximal one.
+
+    (1) while a vertex exceeds d, drop its most expensive edge, preferring edges
+    whose other end also exceeds d and that are not bridges; (2) reconnect
+    components with the cheapest edges between vertices below the cap;
+    (3) add the cheapest edges between vertices below the cap until maximal.
+    ``A`` is modified in place.  Returns the cost, or inf on failure.
+    """
+    n = W.shape[0]
+    deg = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for j in range(n):
+            if A[i, j]:
+                deg[i] += 1
+    for _ in range(n * n):
+        v = -1
+        bex = 0
+        for i in range(n):
+            if deg[i] - d > bex:
+                bex = deg[i] - d
+                v = i
+        if v < 0:
+            break
+        bu = -1
+        bs = -_INF
+        for pas in range(2):
+            for u in range(n):
+                if not A[v, u]:
+                    continue
+                sc = W[v, u] + (1e300 if deg[u] > d else 0.0)
+                if sc <= bs:
+                    continue
+                if pas == 0:
+                    A[v, u] = False
+                    A[u, v] = False
+                    conn = _connected(A)
+                    A[v, u] = True
+                    A[u, v] = True
+                    if not conn:
+                        continue
+                bs = sc
+                bu = u
+            if bu >= 0:
+                break
+        A[v, bu] = False
+        A[bu, v] = False
+        deg[v] -= 1
+        deg[bu] -= 1
+    # (2) reconnect
+    comp = np.empty(n, dtype=np.int64)
+    stack = np.empty(n, dtype=np.int64)
+    for _ in range(n):
+        for i in range(n):
+            comp[i] = -1
+        nc = 0
+        for r in range(n):
+            if comp[r] >= 0:
+                continue
+            comp[r] = nc
+            stack[0] = r
+            top = 1
+            while top > 0:
+                top -= 1
+                x = stack[top]
+                for y in range(n):
+                    if A[x, y] and comp[y] < 0:
+                        comp[y] = nc
+                        stack[top] = y
+                        top += 1
+            nc += 1
+        if nc == 1:
+            break
+        bi = -1
+        bj = -1
+        bw = _INF
+        for i in range(n):
+            if comp[i] != 0 or deg[i] >= d:
+                continue
+            for j in range(n):
+                if comp[j] != 0 and deg[j] < d and W[i, j] < bw:
+                    bw = W[i, j]
+                    bi = i
+                    bj = j
+        if bi < 0:
+            return _INF
+        A[bi, bj] = True
+        A[bj, bi] = True
+        deg[bi] += 1
+        deg[bj] += 1
+    # (3) complete to maximal
+    while True:
+        bi = -1
+        bj = -1
+        bw = _INF
+        for i in range(n):
+            if deg[i] >= d:
+                continue
+            for j in range(i + 1, n):
+                if deg[j] < d and not A[i, j] and W[i, j] < bw:
+                    bw = W[i, j]
+                    bi = i
+                    bj = j
+        if bi < 0:
+            break
+        A[bi, bj] = True
+        A[bj, bi] = True
+        deg[bi] += 1
+        deg[bj] += 1
+    if not maximal_check(A, d):
+        return _INF
+    return _graph_cost(W, A)
+
+
+@njit(cache=True)
+def maximal_heuristic(W, d, lam, A_out, n_starts, accept_ratio, ub, deadline):
     """Construction on reduced weights from several starts + local search on W."""
     n = W.shape[0]
     Wm = np.empty((n, n))
@@ -1556,11 +1678,13 @@ def maximal_heuristic(W, d, lam, A_out, n_starts, accept_ratio, ub):
     best = _INF
     step = max(1, n // max(1, n_starts))
     for s in range(0, n, step):
+        if s > 0 and _now() > deadline:
+            break
         if not maximal_construct(Wm, d, s, A):
             continue
         c = _graph_cost(W, A)
         if c <= accept_ratio * min(ub, best):
-            c = maximal_local_search(W, d, A, 50)
+            c = maximal_local_search(W, d, A, 50, deadline)
         if c < best:
             best = c
             A_out[:, :] = A
@@ -1610,7 +1734,7 @@ def _mx_x_feasible(xsel, eu, ev, deg, d, n, A):
 @njit(cache=True)
 def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters,
                     theta0, patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf,
-                    corr_sel, tvec, g, A, inc_A, inc_cost, heur_every):
+                    corr_sel, tvec, g, A, inc_A, inc_cost, heur_every, repair_every, deadline):
     """Subgradient ascent for the maximal-variant bound.
 
     Returns (best bound, outcome, incumbent cost); outcome 0 open, 1 pruned or
@@ -1622,6 +1746,8 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
     noimp = 0
     HA = np.zeros((n, n), dtype=np.bool_)
     for it in range(iters):
+        if (it & 7) == 7 and _now() > deadline:
+            break
         L, ok = _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum, xsel,
                          deg, uf, wbuf, corr_sel, tvec)
         if not ok:
@@ -1642,8 +1768,16 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
             if c < inc_cost:
                 inc_cost = c
                 inc_A[:, :] = A
-        elif heur_every > 0 and it % heur_every == 0:
-            ch = maximal_heuristic(W, d, lam, HA, 1, 1.05, inc_cost)
+        elif repair_every > 0 and it % repair_every == 0:
+            HA[:, :] = A
+            ch = maximal_repair(W, d, HA)
+            if ch < inc_cost * 1.02:
+                ch = maximal_local_search(W, d, HA, 50, deadline)
+            if ch < inc_cost:
+                inc_cost = ch
+                inc_A[:, :] = HA
+        if heur_every > 0 and it % heur_every == 0 and not feas:
+            ch = maximal_heuristic(W, d, lam, HA, 1, 1.05, inc_cost, deadline)
             if ch < inc_cost:
                 inc_cost = ch
                 inc_A[:, :] = HA
@@ -1679,8 +1813,8 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
 
 
 @njit(cache=True)
-def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_cost,
-                   kallowed, minsum, maxsum, root_iters, node_iters):
+def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cost,
+                   kallowed, minsum, maxsum, root_iters, node_iters, status_first=True):
     """Exact depth-first branch-and-bound for eq (8) with the maximality constraint.
 
     ``kallowed[k]`` says whether a feasible graph with exactly k vertices below
@@ -1688,7 +1822,6 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
     k vertices.  ``inc_A`` (bool adjacency) holds a feasible graph of cost
     ``inc_cost`` and is updated in place.  Returns (cost, bound, nodes, status).
     """
-    t0 = _now()
     n = W.shape[0]
     ne = n * (n - 1) // 2
     eu = np.empty(ne, dtype=np.int64)
@@ -1743,13 +1876,14 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
     theta0 = 2.0
     patience = 20
     heur_every = 5
+    repair_every = 1
     first = True
     while True:
         nodes += 1
         bound, outcome, inc_cost = _mx_subgradient(
             W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters, theta0,
             patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf, corr_sel, tvec, g, A,
-            inc_A, inc_cost, heur_every)
+            inc_A, inc_cost, heur_every, repair_every, deadline)
         if outcome == 0:
             lam[:] = best_lam
             L2, ok = _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum,
@@ -1765,6 +1899,14 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
                     if c < inc_cost:
                         inc_cost = c
                         inc_A[:, :] = A
+                else:
+                    HA = A.copy()
+                    c = maximal_repair(W, d, HA)
+                    if c < inc_cost * 1.02:
+                        c = maximal_local_search(W, d, HA, 50, deadline)
+                    if c < inc_cost:
+                        inc_cost = c
+                        inc_A[:, :] = HA
                 if bound > _prune_level(inc_cost, integral, rel_tol):
                     outcome = 1
         if first:
@@ -1773,9 +1915,10 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
             theta0 = 0.5
             patience = 5
             heur_every = 0
+            repair_every = 0
             if outcome == 0:
                 HA = np.zeros((n, n), dtype=np.bool_)
-                c = maximal_heuristic(W, d, best_lam, HA, n, 1.05, inc_cost)
+                c = maximal_heuristic(W, d, best_lam, HA, n, 1.05, inc_cost, deadline)
                 if c < inc_cost:
                     inc_cost = c
                     inc_A[:, :] = HA
@@ -1822,6 +1965,18 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
             fr_lam[top, :] = best_lam
             fr_next[top] = 0
             kind = -1
+            # rule 0: the bound leans on an undecided vertex staying below the cap
+            bv = -1
+            bc = 0.0
+            for v in range(n):
+                if vst[v] == UNK and corr_sel[v] > 0.0 and -best_lam[v] * corr_sel[v] > bc:
+                    bc = -best_lam[v] * corr_sel[v]
+                    bv = v
+            if bv >= 0 and status_first:
+                kind = _KIND_STATUS
+                fr_v[top] = bv
+                fr_k[top] = 0
+                fr_r[top] = 0
             # rule 1: a vertex above its cap (d, or d - 1 when DEF)
             bv = -1
             bex = 0
@@ -1831,7 +1986,7 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
                 if ex > bex:
                     bex = ex
                     bv = v
-            if bv >= 0:
+            if bv >= 0 and kind < 0:
                 kk = 0
                 for u in range(n):
                     if u != bv and A[bv, u] and st[bv, u] == FREE:
@@ -1935,7 +2090,7 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
             if node_limit > 0 and nodes >= node_limit:
                 status = STATUS_NODE_LIMIT
                 break
-            if (nodes & 15) == 0 and _now() - t0 > time_limit:
+            if (nodes & 15) == 0 and _now() > deadline:
                 status = STATUS_TIME_LIMIT
                 break
             f = top - 1
@@ -1987,6 +2142,11 @@ def maximal_search(W, d, integral, rel_tol, time_limit, node_limit, inc_A, inc_c
                     tr_len = _push(st, incnt, tr_u, tr_v, tr_s, tr_len, v, e, IN)
                 else:
                     ok = False
+            elif kind == _KIND_STATUS:
+                if vst[v] != UNK:
+                    ok = False
+                else:
+                    tr_len = _mx_setv(vst, tr_u, tr_v, tr_s, tr_len, v, SAT if j == 0 else DEF)
             elif kind == _KIND_PAIR:
                 e = fr_edges[f, 0]
                 jj = j if fr_r[f] == 1 else j + 1

@@ -182,9 +182,9 @@ class TwinErrorConfig(Strict):
     """How the twin's prior parameter set Ξ^DT differs from the plant's Ξ (relative factors)."""
 
     mass_factor: PositiveFloat = 1.0
-    added_mass_factor: PositiveFloat = 1.05
-    linear_damping_factor: PositiveFloat = 0.95
-    quadratic_damping_factor: PositiveFloat = 1.05
+    added_mass_factor: PositiveFloat = 1.02
+    linear_damping_factor: PositiveFloat = 0.98
+    quadratic_damping_factor: PositiveFloat = 1.02
 
 
 class VehicleConfig(Strict):
@@ -209,6 +209,11 @@ class ObstacleConfig(Strict):
     height_m: PositiveFloat
     radius_m: PositiveFloat = Field(description="not given by the paper: documented default")
     drifting: bool = Field(False, description="moves with the true current (lake, sea)")
+    tether_time_s: PositiveFloat | None = Field(
+        10.0,
+        description="a drifting tube is moored: it moves with the current and relaxes back to its "
+        "anchor with this time constant (null = free drift, which leaves the work space in seconds)",
+    )
 
 
 class SafetyConfig(Strict):
@@ -259,7 +264,7 @@ class ControlConfig(Strict):
     k_ij: NonNegFloat = Field(0.4, description="Table 1: inter-AUV barrier weight (formula)")
     k_o: NonNegFloat = Field(0.6, description="Table 1: obstacle barrier weight (formula)")
     input_weight_R: PositiveVec4 = Field(
-        [50.0, 50.0, 2.0, 5.0], description="R on the learned input (inertial acceleration)"
+        [0.5, 0.5, 0.5, 5.0], description="R on the learned input (inertial acceleration)"
     )
     yaw_weight: PositiveFloat = 1.0
     barrier_auv_range_m: PositiveFloat = Field(
@@ -268,11 +273,11 @@ class ControlConfig(Strict):
     barrier_obstacle_range_m: PositiveFloat = Field(
         0.5, description="obstacle barrier active while (surface distance − ρ) < this (m)"
     )
-    barrier_gain: PositiveFloat = Field(2e-4, description="gain on −∇(barrier cost) (m/s² per unit)")
+    barrier_gain: PositiveFloat = Field(1e-3, description="gain on −∇(barrier cost) (m/s² per unit)")
     barrier_gradient_cap: PositiveFloat = Field(5000.0, description="bound on |∇ barrier|")
     barrier_tie_break: NonNegFloat = Field(0.5, description="tangential share round cylinders")
     max_error_m: PositiveFloat = Field(
-        1.0, description="formation error seen by the policy is saturated to this norm (m)"
+        0.35, description="formation error seen by the policy is saturated to this norm (m)"
     )
     delta_V: PositiveFloat = Field(0.3, description="Table 1: δ_V")
     delta_tau: PositiveFloat = Field(0.4, description="Table 1: δ_τ")
@@ -290,10 +295,14 @@ class MatchingConfig(Strict):
 
     enabled: bool = True
     mu: PositiveFloat = Field(1.0, description="Table 1: μ")
-    prior_weight_Q: NonNegFloat = Field(1e-5, description="Q on the change of φ per window (kg⁻²)")
-    terminal_time_s: NonNegFloat = Field(1.0, description="weight of the end error, V_ei(e(t+T))")
+    prior_weight_Q_mass: PositiveFloat = Field(1e-5, description="base Q on the change of mass (kg⁻²)")
+    prior_weight_Q_drag: PositiveFloat = Field(1e-2, description="base Q on the drag factor change")
+    terminal_time_s: NonNegFloat = Field(
+        0.0, description="extra weight (s) on the interval's end error; 0: V_ei(e(t+T)) is carried "
+        "by the recursive information instead (a terminal weight amplified the last sample's noise)"
+    )
     forgetting: Annotated[float, Field(ge=0, le=1)] = Field(
-        0.8, description="Q of the next window = forgetting × (Q + this window's information)"
+        0.95, description="Q of the next window = forgetting × (Q + this window's information)"
     )
     change_sigma: PositiveFloat = Field(4.0, description="|Δφ| in σ that signals a changed vehicle")
     delta_Ve: PositiveFloat = Field(0.5, description="Table 1: δ_Ve")

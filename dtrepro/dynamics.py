@@ -240,11 +240,15 @@ def _rhs_columns(
     G: Sequence[Sequence[Any]] | None,
     th: Sequence[Any],
     surface: bool,
+    current_rate: Callable[[Sequence[Any]], Sequence[Any]] | None = None,
 ) -> list[Any]:
     """Eq (1) right-hand side as 8 column expressions (numpy arrays or CasADi scalars).
 
     ``x``: 8 state columns, ``tau``: 4 input columns, ``vc``: 3 inertial current columns,
     ``G[a][b] = ∂v^c_a/∂p_b`` (or None for a zero Jacobian), ``th``: N_THETA parameter columns.
+    ``current_rate``, if given, replaces ``G``: a callable mapping the inertial velocity ṗ (3
+    columns) to the rate G ṗ of the current seen along the path (a directional derivative, which
+    CasADi forms more cheaply than the full Jacobian).
     """
     _, _, z, psi, u, v, w, r = x
     m, iz = th[0], th[1]
@@ -264,12 +268,15 @@ def _rhs_columns(
     wc = vc[2]
     ur, vr, wr = u - uc, v - vcb, w - wc
     # ν̇_c = −S(r) ν_c + R_zᵀ G ṗ (G ṗ = rate of the current seen along the path)
-    if G is None:
-        duc, dvc, dwc = r * vcb, -r * uc, 0.0
-    else:
+    if current_rate is not None:
+        g0, g1, g2 = current_rate([xd, yd, zd])
+    elif G is not None:
         g0 = G[0][0] * xd + G[0][1] * yd + G[0][2] * zd
         g1 = G[1][0] * xd + G[1][1] * yd + G[1][2] * zd
         g2 = G[2][0] * xd + G[2][1] * yd + G[2][2] * zd
+    if G is None and current_rate is None:
+        duc, dvc, dwc = r * vcb, -r * uc, 0.0
+    else:
         duc = r * vcb + c * g0 + s * g1
         dvc = -r * uc - s * g0 + c * g1
         dwc = g2
@@ -458,6 +465,57 @@ CasadiFlow = Callable[[ca.SX, ca.SX], ca.SX] | ca.Function
 """Symbolic flow ``flow(p SX(3,), params SX(n,)) -> v SX(3,)`` or a CasADi Function (p, params)."""
 
 
+def casadi_rhs_with_flow(
+    x: ca.SX,
+    tau: ca.SX,
+    theta: ca.SX,
+    flow: CasadiFlow | None,
+    flow_params: ca.SX,
+    surface: bool = False,
+) -> ca.SX:
+    """Eq (1) ẋ as an SX expression with a symbolic current field v^c(p; params).
+
+    The added-mass term needs only the rate G ṗ of the current along the path; it is formed as
+    a directional derivative (``casadi.jtimes``) of ``flow`` along ṗ = R_z(ψ) ν_lin, cheaper for
+    CasADi than the full 3 × 3 Jacobian and identical in value.
+
+    Parameters
+    ----------
+    x, tau, theta : casadi.SX
+        State (8,), input (4,) and parameters (N_THETA,), symbolic or expressions.
+    flow : callable, casadi.Function or None
+        ``flow(p, params) -> v`` (inertial current, m/s); None = no current.
+    flow_params : casadi.SX
+        Parameters of the field (e.g. the flattened RBF α).
+    surface : bool
+        Surface model (default False, as for twins and estimators).
+    """
+    cols_x = [x[k] for k in range(N_STATE)]
+    cols_tau = [tau[k] for k in range(N_INPUT)]
+    cols_th = [theta[k] for k in range(N_THETA)]
+    if flow is None:
+        cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
+                            surface)
+        return ca.vertcat(*cols)
+    p = ca.SX.sym("p", 3)
+    v_p = flow(p, flow_params)
+    if isinstance(v_p, (tuple, list)):  # a Function returning (v, G, ...): take v
+        v_p = v_p[0]
+    v_p = ca.reshape(ca.SX(v_p), 3, 1)
+    direction = ca.SX.sym("direction", 3)
+    field = ca.Function("field", [p, direction, flow_params],
+                        [v_p, ca.jtimes(v_p, p, direction)])
+    velocity, _ = field(x[0:3], ca.SX.zeros(3), flow_params)
+
+    def current_rate(p_dot: Sequence[Any]) -> list[Any]:
+        _, rate = field(x[0:3], ca.vertcat(*p_dot), flow_params)
+        return [rate[k] for k in range(3)]
+
+    cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
+                        cols_th, surface, current_rate=current_rate)
+    return ca.vertcat(*cols)
+
+
 def casadi_rk4_step(
     flow: CasadiFlow | None = None,
     n_flow_params: int = 0,
@@ -469,8 +527,8 @@ def casadi_rk4_step(
     ----------
     flow : callable, casadi.Function or None
         Symbolic current ``flow(p, params) -> v`` (e.g. ``flow.rbf_velocity_casadi`` with the
-        flattened α as ``params``); the Jacobian G = ∂v/∂p needed by the M_A ν̇_c term is taken by
-        CasADi. None means no current.
+        flattened α as ``params``); the rate of the current along the path needed by the
+        M_A ν̇_c term is taken by CasADi (see :func:`casadi_rhs_with_flow`). None = no current.
     n_flow_params : int
         Length of the flow parameter vector (5P for the RBF field, 3 for a constant current).
     surface : bool
@@ -488,25 +546,13 @@ def casadi_rk4_step(
     dt = ca.SX.sym("dt")
     theta = ca.SX.sym("theta", N_THETA)
     params = ca.SX.sym("flow_params", n_flow_params)
-
-    if flow is not None:
-        p = ca.SX.sym("p", 3)
-        v = flow(p, params)
-        if not isinstance(v, ca.SX):
-            v = ca.vertcat(*[v[k] for k in range(3)])
-        v = ca.reshape(v, 3, 1)
-        velocity_and_jacobian = ca.Function("vj", [p, params], [v, ca.jacobian(v, p)])
-
-    def f(state: ca.SX) -> ca.SX:
-        if flow is None:
-            return _rhs_sx(state, tau, ca.SX.zeros(3), None, theta, surface)
-        v_at, g_at = velocity_and_jacobian(state[0:3], params)
-        return _rhs_sx(state, tau, v_at, g_at, theta, surface)
-
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
+    xs = ca.SX.sym("xs", N_STATE)
+    f = ca.Function("f", [xs, tau, theta, params],
+                    [casadi_rhs_with_flow(xs, tau, theta, flow, params, surface)])
+    k1 = f(x, tau, theta, params)
+    k2 = f(x + 0.5 * dt * k1, tau, theta, params)
+    k3 = f(x + 0.5 * dt * k2, tau, theta, params)
+    k4 = f(x + dt * k3, tau, theta, params)
     x_next = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return ca.Function("rk4_step", [x, tau, dt, theta, params], [x_next],
                        ["x", "tau", "dt", "theta", "flow_params"], ["x_next"])

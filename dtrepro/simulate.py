@@ -38,7 +38,7 @@ from dtrepro.control import (
 from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField
-from dtrepro.twin import MatchingSettings, MatchingStep, match_mass
+from dtrepro.twin import MatchingSettings, apply_phi, match_parameters
 
 MASS = THETA_INDEX["mass_kg"]
 
@@ -73,12 +73,17 @@ class SensorNoise:
 
 @dataclass(frozen=True)
 class Obstacles:
-    """Vertical cylinders: base centres (K, 3), heights (K,), radii (K,), drifting (K,) bool."""
+    """Vertical cylinders: base centres (K, 3), heights (K,), radii (K,), drifting (K,) bool.
+
+    A drifting cylinder moves with the true current at its mid-height centre and, when moored
+    (finite ``tether_time_s``), relaxes back to its anchor: ṗ_o = v^c(p_o) − (p_o − anchor)/T.
+    """
 
     base_m: np.ndarray
     height_m: np.ndarray
     radius_m: np.ndarray
     drifting: np.ndarray
+    tether_time_s: np.ndarray | None = None  # (K,) s, inf = free drift
 
     @property
     def count(self) -> int:
@@ -157,9 +162,11 @@ class SimResult:
     ledger_energy_J: np.ndarray
     matching_t: np.ndarray
     matching_mass_kg: np.ndarray  # (W, N)
+    matching_drag_factor: np.ndarray  # (W, N) drag factor relative to the prior damping
     matching_true_mass_kg: np.ndarray  # (W, N)
     matching_iterations: np.ndarray  # (W, N)
     matching_converged: np.ndarray  # (W, N)
+    matching_change_detected: np.ndarray  # (W, N)
     barrier_active: np.ndarray
     sync: np.ndarray
     info: dict = field(default_factory=dict)
@@ -257,9 +264,11 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     n_windows = sync_ends.size
     m_t = np.empty(n_windows)
     m_mass = np.empty((n_windows, n))
+    m_drag = np.empty((n_windows, n))
     m_true = np.empty((n_windows, n))
     m_iter = np.zeros((n_windows, n), dtype=int)
     m_conv = np.zeros((n_windows, n), dtype=bool)
+    m_flag = np.zeros((n_windows, n), dtype=bool)
 
     # ---- state
     x = np.array(setup.start_states, dtype=float)
@@ -268,6 +277,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     twin_theta = np.array(setup.twin_theta, dtype=float)
     geometry = setup.geometry
     base = np.array(obs.base_m, dtype=float)
+    anchor = base.copy()
     true_fn = _flow_fn(setup.true_flow)
     est_fn = _flow_fn(setup.estimated_flow)
     sync_meas: list[np.ndarray] = []
@@ -275,7 +285,9 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     sync_tau: list[np.ndarray] = []
     sync_start_meas: np.ndarray | None = None
     changed = False
-    mass_info = np.full(n, setup.matching.prior_weight_Q)
+    prior_theta = np.array(setup.twin_theta, dtype=float)
+    phi = np.stack([prior_theta[:, MASS], np.ones(n)], axis=1)
+    q_acc = np.tile(np.diag(setup.matching.prior_weight_Q)[None], (n, 1, 1))
     msg = 0
     window = 0
     meas_rng, = rng.spawn(1)
@@ -347,22 +359,28 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
             drift = obs.drifting
             if drift.any():
                 mid = base[drift] + np.array([0.0, 0.0, 1.0]) * (0.5 * obs.height_m[drift])[:, None]
-                base[drift] += dt * setup.true_flow.velocity(mid, tk)
+                vel = setup.true_flow.velocity(mid, tk)
+                if obs.tether_time_s is not None:
+                    vel = vel - (base[drift] - anchor[drift]) / obs.tether_time_s[drift, None]
+                base[drift] += dt * vel
         x = x_next
         # --- end of a sync part: filtered twin correction and matching
         if twins and window < n_windows and k + 1 == sync_ends[window]:
             meas_arr = np.stack(sync_meas)
             twin_arr = np.stack(sync_twin)
             if matching_on and len(sync_tau) > 1:
-                step, mass_info = _matching_window(
+                step, q_acc, flagged = _matching_window(
                     setup, sync_start_meas, np.stack(sync_tau)[:-1], meas_arr[1:, :, :3],
-                    twin_theta, mass_info,
+                    prior_theta, phi, q_acc,
                 )
-                twin_theta[:, MASS] = step.mass_kg
+                phi = step.phi
+                twin_theta = apply_phi(prior_theta, phi)
                 m_iter[window] = step.iterations
                 m_conv[window] = step.converged
+                m_flag[window] = flagged
             m_t[window] = t[k + 1]
             m_mass[window] = twin_theta[:, MASS]
+            m_drag[window] = phi[:, 1]
             m_true[window] = plant_theta[:, MASS]
             gain = setup.twin_sync_gain
             correction = (meas_arr - twin_arr).mean(axis=0)
@@ -402,47 +420,45 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
         ledger_energy_J=energy,
         matching_t=m_t[:window],
         matching_mass_kg=m_mass[:window],
+        matching_drag_factor=m_drag[:window],
         matching_true_mass_kg=m_true[:window],
         matching_iterations=m_iter[:window],
         matching_converged=m_conv[:window],
+        matching_change_detected=m_flag[:window],
         barrier_active=barrier_active,
         sync=sync,
         info={"barrier_mode": "gradient", "own_position": setup.own_position},
     )
 
 
-def _matching_window(setup, x0_meas, tau, positions_meas, twin_theta, mass_info):
+def _matching_window(setup, x0_meas, tau, positions_meas, prior_theta, phi, q_acc):
     """One window of eq (18)-(20) with recursive information and a change test.
 
-    Pass 1 fits the window with the small base prior Q0. If the fitted mass is inconsistent with
-    the accumulated estimate (|Δm| > ``change_sigma`` standard deviations), the vehicle has changed:
-    the accumulated information is dropped and the pass-1 estimate is taken. Otherwise pass 2 uses
-    the accumulated information as Q (recursive least squares), then Q ← forgetting·(Q + info).
+    Pass 1 fits the window with the small base prior Q0 only to test for a change: a parameter
+    whose pass-1 estimate is inconsistent with the accumulated one (|Δφ_k| > ``change_sigma``
+    standard deviations) has changed, and its accumulated information is dropped. Pass 2 solves
+    with the (possibly reset) accumulated information as Q (recursive least squares); then
+    Q ← forgetting · (Q + this window's information).
     """
     ms = setup.matching
-    prior = twin_theta[:, MASS].copy()
-    q0 = np.full(prior.shape, ms.prior_weight_Q)
-    first = match_mass(x0_meas, tau, positions_meas, setup.dt_s, twin_theta, setup.estimated_alpha,
-                       ms, prior, prior_weight=q0)
-    info = np.maximum(first.information, 1e-12)
-    # cost weights are μ·Δt (not 1/σ²), so a mass estimate's standard deviation is σ_n·sqrt(1/info)
+    n = phi.shape[0]
+    q0 = np.tile(np.diag(ms.prior_weight_Q)[None], (n, 1, 1))
+    args = (x0_meas, tau, positions_meas, setup.dt_s, prior_theta, phi, setup.estimated_alpha, ms)
+    first = match_parameters(*args, prior_weight=q0)
+    info = first.information + 1e-12 * np.eye(2)[None]
+    # the cost weighs each sample by w = μ·Δt (not 1/σ²), so an estimate's variance is
+    # σ_n² · w · (information)⁻¹
     noise = max(setup.noise.position_sigma_m, setup.noise.depth_sigma_m, 1e-4)
-    sigma = noise * np.sqrt(1.0 / info + 1.0 / mass_info)
-    changed = np.abs(first.mass_kg - prior) > ms.change_sigma * sigma
-    second = match_mass(x0_meas, tau, positions_meas, setup.dt_s, twin_theta, setup.estimated_alpha,
-                        ms, prior, prior_weight=mass_info)
-    pick = changed
-    step = MatchingStep(
-        mass_kg=np.where(pick, first.mass_kg, second.mass_kg),
-        information=info,
-        cost_before=first.cost_before,
-        cost_after=np.where(pick, first.cost_after, second.cost_after),
-        iterations=np.where(pick, first.iterations, second.iterations),
-        converged=np.where(pick, first.converged, second.converged),
-    )
-    accumulated = np.where(changed, q0, mass_info)
-    new_info = np.maximum(ms.forgetting * (accumulated + info), ms.prior_weight_Q)
-    return step, new_info
+    w = ms.mu * setup.dt_s
+    var = w * (np.einsum("nii->ni", np.linalg.inv(info)) + np.einsum("nii->ni", np.linalg.inv(q_acc)))
+    changed = np.abs(first.phi - phi) > ms.change_sigma * noise * np.sqrt(var)  # (N, 2)
+    keep = ~changed
+    q_use = q_acc * (keep[:, :, None] & keep[:, None, :]) + q0 * changed[:, :, None] * np.eye(2)[None]
+    step = match_parameters(*args, prior_weight=q_use)
+    new_q = ms.forgetting * (q_use + step.information)
+    eye = np.eye(2)[None]
+    new_q = np.maximum(new_q, q0) * eye + new_q * (1 - eye)
+    return step, new_q, changed.any(axis=1)
 
 
 def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:

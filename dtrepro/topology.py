@@ -408,20 +408,20 @@ def plan_topology(
         return finish(es, c, c, True, 0)
 
     integral = _is_integral(w)
-    budget = float(time_limit_s) - (time.perf_counter() - t_start)
+    deadline = t_start + float(time_limit_s)
     if maximal:
         allowed, minsum, maxsum = maximal_degree_pattern(n, d)
         adj = np.zeros((n, n), dtype=np.bool_)
-        c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf)
+        c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.maximal_search(
-            w, d, integral, float(rel_tol), budget, int(node_limit), adj, c0,
+            w, d, integral, float(rel_tol), deadline, int(node_limit), adj, c0,
             allowed, minsum, maxsum, _ROOT_ITERS, _NODE_ITERS)
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
-        c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf)
+        c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.dcmst_search(
-            w, d, integral, float(rel_tol), budget, int(node_limit), parent, c0,
+            w, d, integral, float(rel_tol), deadline, int(node_limit), parent, c0,
             _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)

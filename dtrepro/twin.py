@@ -4,20 +4,25 @@ A twin is the plant model of eq (1) with the twin parameter set Ξ^DT and the *e
 never sees the plant except through measurements (positions, heading, velocity) exchanged in the
 first part of each window T_w and the thrust its AUV applied.
 
-Matching (eq 18-20). φ_i = the twin's rigid-body mass m̂_i (buoyancy B = ρ g ∇ stays known: the
-hull volume does not change, and at hover only m g − B is observable, so mass and buoyancy cannot
-be matched together — PITFALLS). In the sync part of a window, the twin's prediction of AUV i's
+Matching (eq 18-20). φ_i = [m̂_i, d̂_i]: the twin's rigid-body mass (kg) and a drag factor that
+scales the prior linear and quadratic damping of surge, sway and heave. Buoyancy B = ρ g ∇ stays
+known (the hull volume does not change; at hover only m g − B is observable, so mass and buoyancy
+cannot be matched together — PITFALLS); added mass is left at its prior (it acts only through
+accelerations and is weakly identifiable from one-second windows). In the sync part of a window, the twin's prediction of AUV i's
 motion is replayed from the measured state at the start of the interval with the thrust the AUV
 applied; φ_i minimises
 
-    V_ei = μ Σ_k ‖ê_i(t_k)‖² Δt + (φ_i − φ_i^prev)ᵀ Q (φ_i − φ_i^prev) + μ T_rest ‖ê_i(t_end)‖²
+    V_ei = μ Σ_k ‖ê_i(t_k)‖² Δt + (φ_i − φ_i^prev)ᵀ Q (φ_i − φ_i^prev) + μ T_end ‖ê_i(t_end)‖²
 
 where ê_i = p̂_i − p_i over the interval (eq 18 with the prior penalty read as a penalty on the
 change of φ, so Q does not pull masses to zero) and the last term stands for V_ei(e_i(t+T)) of
 eq (19): the error at the end of the interval persisting over the rest of the window. The replay
 also frees the initial position (a nuisance term of the noisy initial fix).
-Gauss-Newton with CasADi sensitivities; stop when |V_ei^n − V_ei^{n−1}| ≤ δ_Ve and
-|φ^{n+1} − φ^n| ≤ δ_φ (Table 1), plus a relative tolerance; masses stay within physical bounds.
+Levenberg-Marquardt with CasADi sensitivities; stop when |V_ei^n − V_ei^{n−1}| ≤ δ_Ve and
+‖φ^{n+1} − φ^n‖ ≤ δ_φ (Table 1), plus a relative tolerance; φ stays within physical bounds.
+Q is the information accumulated over past windows (recursive least squares with forgetting), reset
+when a window's estimate is inconsistent with it (a changed vehicle): see
+:func:`dtrepro.simulate` (``_matching_window``).
 """
 
 from __future__ import annotations
@@ -38,23 +43,38 @@ NFREE = 4  # initial position (3) + mass
 @dataclass(frozen=True)
 class MatchingSettings:
     mu: float = 1.0
-    prior_weight_Q: float = 1e-5
+    prior_weight_Q: tuple[float, float] = (1e-5, 1e-4)
     delta_Ve: float = 0.5
     delta_phi: float = 0.6
     rel_tol: float = 1e-4
     max_iterations: int = 20
-    terminal_time_s: float = 1.0
-    forgetting: float = 0.8
+    terminal_time_s: float = 0.0
+    forgetting: float = 0.95
     change_sigma: float = 4.0
     mass_bounds_factor: tuple[float, float] = (0.3, 3.0)
+    drag_bounds: tuple[float, float] = (0.5, 2.0)
+
+
+PHI_NAMES = ("mass_kg", "drag_factor")
+N_PHI = len(PHI_NAMES)
+NFREE = 3 + N_PHI  # initial position (3) + φ
+DAMPING = [THETA_INDEX[f"{kind}_damping_{d}"] for kind in ("linear", "quadratic") for d in "uvw"]
+
+
+def apply_phi(prior_theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Twin parameters from the prior set and φ = [mass, drag factor] (N, nθ)."""
+    theta = np.array(prior_theta, dtype=float)
+    theta[:, MASS] = phi[:, 0]
+    theta[:, DAMPING] = prior_theta[:, DAMPING] * phi[:, 1:2]
+    return theta
 
 
 @dataclass(frozen=True)
 class MatchingStep:
     """Result of one matching step for all AUVs (arrays over AUVs)."""
 
-    mass_kg: np.ndarray
-    information: np.ndarray
+    phi: np.ndarray  # (N, 2)
+    information: np.ndarray  # (N, 2, 2) of this window alone
     cost_before: np.ndarray
     cost_after: np.ndarray
     iterations: np.ndarray
@@ -65,12 +85,12 @@ class MatchingStep:
 def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Function]:
     """CasADi replay of the twin over ``n_steps`` held-thrust steps and its Jacobian.
 
-    ``replay(x0[8], tau[4 x S], dt, theta[nθ], alpha[5P]) -> positions[3 x S]`` (after each step).
-    The replay includes the surface (the twin is the plant model: a vehicle floating at the surface
-    is explained by its buoyancy, which is what lets matching recover a surfaced vehicle's mass)
-    and ``replay_jac(...) -> (positions, d positions / d [p0, m])`` with the 4 free inputs: the
-    initial position (3, a nuisance of the noisy initial fix) and the mass; the initial velocity
-    is the measured one (freeing it too made the mass estimate noise-dominated).
+    ``replay(x0[8], tau[4 x S], dt, theta[nθ], alpha[5P], phi[2]) -> positions[3 x S]`` with θ the
+    prior set and φ applied as in :func:`apply_phi`; ``replay_jac`` also returns
+    d positions / d [p0, φ]. The initial position is free (a nuisance of the noisy fix); the initial
+    velocity is the measured one (freeing it too made the estimates noise-dominated). The replay
+    includes the surface: the twin is the plant model, and a vehicle floating at the surface is
+    explained by its buoyancy, which is what lets matching recover a surfaced vehicle's mass.
     """
     n_flow = 5 * n_neurons
     if n_neurons > 0:
@@ -82,74 +102,84 @@ def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Func
     dt = ca.SX.sym("dt")
     theta = ca.SX.sym("theta", N_THETA)
     alpha = ca.SX.sym("alpha", n_flow)
+    phi = ca.SX.sym("phi", N_PHI)
+    entries = [theta[k] for k in range(N_THETA)]
+    entries[MASS] = phi[0]
+    for k in DAMPING:
+        entries[k] = theta[k] * phi[1]
+    theta_eff = ca.vertcat(*entries)
     x = x0
     cols = []
     for k in range(n_steps):
-        x = step(x, tau[:, k], dt, theta, alpha)
+        x = step(x, tau[:, k], dt, theta_eff, alpha)
         cols.append(x[0:3])
     pos = ca.horzcat(*cols)
-    free = ca.vertcat(x0[0:3], theta[MASS])
+    free = ca.vertcat(x0[0:3], phi)
     jac = ca.jacobian(ca.vec(pos), free)
-    replay = ca.Function("replay", [x0, tau, dt, theta, alpha], [pos])
-    replay_jac = ca.Function("replay_jac", [x0, tau, dt, theta, alpha], [ca.vec(pos), jac])
+    replay = ca.Function("replay", [x0, tau, dt, theta, alpha, phi], [pos])
+    replay_jac = ca.Function("replay_jac", [x0, tau, dt, theta, alpha, phi], [ca.vec(pos), jac])
     return replay, replay_jac
 
 
-def match_mass(
+def match_parameters(
     x0_meas: np.ndarray,
     tau: np.ndarray,
     positions_meas: np.ndarray,
     dt: float,
-    twin_theta: np.ndarray,
+    prior_theta: np.ndarray,
+    phi_start: np.ndarray,
     flow_alpha: np.ndarray | None,
     settings: MatchingSettings,
-    prior_mass_kg: np.ndarray,
     prior_weight: np.ndarray | None = None,
 ) -> MatchingStep:
-    """One matching step (eq 18-20) for every AUV.
+    """One matching step (eq 18-20) for every AUV: φ minimising V_ei over one sync interval.
 
     Parameters
     ----------
     x0_meas : (N, 8) measured state at the start of the sync interval.
     tau : (S, N, 4) thrust applied by each AUV over the interval.
     positions_meas : (S, N, 3) measured positions after each step.
-    twin_theta : (N, nθ) the twins' current parameters (mass is the start value).
+    prior_theta : (N, nθ) the twins' prior parameters (damping at the prior values).
+    phi_start : (N, 2) current φ (the centre of the penalty).
     flow_alpha : (P, 5) estimated flow, or None.
-    prior_mass_kg : (N,) the masses before this step (the penalty's centre).
-    prior_weight : (N,) Q per AUV (kg⁻²); default ``settings.prior_weight_Q``. The simulator passes
-        the information accumulated over past windows (recursive least squares with forgetting).
+    prior_weight : (N, 2, 2) Q per AUV; default diag(``settings.prior_weight_Q``).
     """
     s_steps, n, _ = tau.shape
     n_neurons = 0 if flow_alpha is None else flow_alpha.shape[0]
     alpha_vec = np.zeros(0) if flow_alpha is None else np.asarray(flow_alpha).reshape(-1)
     _, replay_jac = replay_functions(s_steps, n_neurons)
     jac_map = replay_jac.map(n)
-    theta = np.array(twin_theta, dtype=float)
+    theta = np.asarray(prior_theta, dtype=float)
     x0 = np.array(x0_meas, dtype=float)
-    lo, hi = settings.mass_bounds_factor
-    m_lo, m_hi = lo * prior_mass_kg, hi * prior_mass_kg
+    phi0 = np.array(phi_start, dtype=float)
+    phi = phi0.copy()
+    lower = np.stack([settings.mass_bounds_factor[0] * prior_theta[:, MASS],
+                      np.full(n, settings.drag_bounds[0])], axis=1)
+    upper = np.stack([settings.mass_bounds_factor[1] * prior_theta[:, MASS],
+                      np.full(n, settings.drag_bounds[1])], axis=1)
     w = np.full(s_steps, settings.mu * dt)
     w[-1] += settings.mu * settings.terminal_time_s
-    wrow = np.repeat(w, 3)  # vec(pos) is column-major: (x,y,z) of step 0, then step 1, ...
-    # per AUV, vec(pos (3, S)) column-major = [x_1, y_1, z_1, x_2, ...]
+    wrow = np.repeat(w, 3)  # vec(pos) is column-major: (x, y, z) of step 1, then step 2, ...
     target = np.transpose(positions_meas, (1, 0, 2)).reshape(n, 3 * s_steps)
-    # map() stacks the AUVs' inputs side by side: tau blocks (4, S) per AUV
-    tau_h = np.transpose(tau, (2, 1, 0)).reshape(4, n * s_steps)
+    tau_h = np.transpose(tau, (2, 1, 0)).reshape(4, n * s_steps)  # map(): AUV blocks side by side
     alpha_h = np.tile(alpha_vec[:, None], (1, n))
+    if prior_weight is None:
+        q_prior = np.tile(np.diag(settings.prior_weight_Q)[None], (n, 1, 1))
+    else:
+        q_prior = np.asarray(prior_weight, dtype=float)
 
-    def evaluate(x0_: np.ndarray, th: np.ndarray):
-        pos, jac = jac_map(x0_.T, tau_h, dt, th.T, alpha_h)
+    def evaluate(x0_: np.ndarray, phi_: np.ndarray):
+        pos, jac = jac_map(x0_.T, tau_h, dt, theta.T, alpha_h, phi_.T)
         pos = np.asarray(pos).T  # (N, 3S)
-        jac = np.asarray(jac).reshape(3 * s_steps, n, NFREE).transpose(1, 0, 2)  # (N, 3S, 4)
+        jac = np.asarray(jac).reshape(3 * s_steps, n, NFREE).transpose(1, 0, 2)  # (N, 3S, NFREE)
         return pos - target, jac
 
-    q_prior = np.full(n, settings.prior_weight_Q) if prior_weight is None else np.asarray(prior_weight)
+    def cost(res: np.ndarray, phi_: np.ndarray) -> np.ndarray:
+        d = phi_ - phi0
+        return (res**2 * wrow).sum(axis=1) + np.einsum("ni,nij,nj->n", d, q_prior, d)
 
-    def cost(res: np.ndarray, m: np.ndarray) -> np.ndarray:
-        return (res**2 * wrow).sum(axis=1) + q_prior * (m - prior_mass_kg) ** 2
-
-    res, jac = evaluate(x0, theta)
-    v_before = cost(res, theta[:, MASS])
+    res, jac = evaluate(x0, phi)
+    v_before = cost(res, phi)
     v_prev = v_before.copy()
     iters = np.zeros(n, dtype=int)
     done = np.zeros(n, dtype=bool)
@@ -158,42 +188,41 @@ def match_mass(
         jw = jac * wrow[None, :, None]
         h = np.einsum("nri,nrj->nij", jw, jac)
         grad = np.einsum("nri,nr->ni", jw, res)
-        h[:, 3, 3] += q_prior
-        grad[:, 3] += q_prior * (theta[:, MASS] - prior_mass_kg)
+        h[:, 3:, 3:] += q_prior
+        grad[:, 3:] += np.einsum("nij,nj->ni", q_prior, phi - phi0)
         diag = np.einsum("nii->ni", h)
         h = h + damping[:, None, None] * np.eye(NFREE)[None] * (1e-12 + diag)[:, :, None]
         step = -np.linalg.solve(h, grad[..., None])[..., 0]
         step[done] = 0.0
         x0_new = x0.copy()
         x0_new[:, 0:3] += step[:, 0:3]
-        th_new = theta.copy()
-        th_new[:, MASS] = np.clip(theta[:, MASS] + step[:, 3], m_lo, m_hi)
-        res_new, jac_new = evaluate(x0_new, th_new)
-        v_new = cost(res_new, th_new[:, MASS])
+        phi_new = np.clip(phi + step[:, 3:], lower, upper)
+        res_new, jac_new = evaluate(x0_new, phi_new)
+        v_new = cost(res_new, phi_new)
         better = (v_new <= v_prev) | done
         damping = np.where(better, np.maximum(damping / 3.0, 1e-9), damping * 10.0)
-        dphi = np.abs(th_new[:, MASS] - theta[:, MASS])
+        dphi = np.linalg.norm(phi_new - phi, axis=1)
+        rel = np.max(np.abs(phi_new - phi) / np.maximum(np.abs(phi), 1e-9), axis=1)
         x0 = np.where(better[:, None], x0_new, x0)
-        theta = np.where(better[:, None], th_new, theta)
+        phi = np.where(better[:, None], phi_new, phi)
         res = np.where(better[:, None], res_new, res)
         jac = np.where(better[:, None, None], jac_new, jac)
         dv = np.abs(v_prev - np.where(better, v_new, v_prev))
         v_prev = np.where(better, v_new, v_prev)
         iters = np.where(done, iters, it + 1)
-        stop = (dv <= settings.delta_Ve) & (dphi <= settings.delta_phi)
-        stop &= dphi <= settings.rel_tol * np.maximum(theta[:, MASS], 1e-9)
+        stop = (dv <= settings.delta_Ve) & (dphi <= settings.delta_phi) & (rel <= settings.rel_tol)
         done |= (stop & better) | (damping > 1e8)
         if done.all():
             break
     jw = jac * wrow[None, :, None]
     h = np.einsum("nri,nrj->nij", jw, jac)
-    # information on the mass from this window alone (Schur complement of the nuisance p0)
+    # information on φ from this window alone (Schur complement of the nuisance p0)
     h_pp = h[:, :3, :3] + 1e-12 * np.eye(3)[None]
-    h_pm = h[:, :3, 3]
-    info = h[:, 3, 3] - np.einsum("ni,ni->n", h_pm, np.linalg.solve(h_pp, h_pm[..., None])[..., 0])
+    h_pf = h[:, :3, 3:]
+    info = h[:, 3:, 3:] - np.einsum("npi,npj->nij", h_pf, np.linalg.solve(h_pp, h_pf))
     return MatchingStep(
-        mass_kg=theta[:, MASS].copy(),
-        information=np.maximum(info, 0.0),
+        phi=phi,
+        information=info,
         cost_before=v_before,
         cost_after=v_prev,
         iterations=iters,

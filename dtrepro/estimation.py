@@ -1,0 +1,807 @@
+"""Eq (4)-(7): the flow-field estimator from measured motion-integral errors.
+
+Data side (what sensors gave, :class:`dtrepro.survey.SurveyLog`)
+----------------------------------------------------------------
+The survey time line [t^0, t^K] is cut into M cumulative windows T^m = [t^0, t^m] (Table 1:
+M = 6) with t^m = t^0 + m (t^K − t^0) / M. For each vehicle i the *dead-reckoned* position
+p̄_i(t) is the twin's model (eq 1 with the twin's parameters θ_i, which may differ from the
+plant's) with **zero current** (eq 4 with v^c = 0), driven by the applied thrust and the measured
+heading, from the measured start at rest. The measured motion-integral errors are
+
+* e^A_i(t^m) = p_i,meas(t^m) − p̄_i(t^m),                                  (eq 4)
+* e^R_ij(t^m_s) = p_ij,meas(t^m_s) − p̄_ij(t^m_s),  p_ij = p_j − p_i,            (eq 5)
+
+at S instants t^m_s = t^{m−1} + s (t^m − t^{m−1}) / S, s = 1..S, inside every window, for the
+neighbour pairs (i, j) (default: the ring 1-2, 2-3, …, N-1). Stacked they are δ^E (eq 6), with
+3 (N M + |pairs| M S) rows (792 for 4 AUVs, M = 6, S = 10, ring pairs).
+
+Model side
+----------
+V^E(α) is the same stack with p_meas replaced by the positions the same twin model predicts
+WITH the RBF current v(p; α) of eq (2)-(3). The residual is V^E(α) − δ^E; p̄ cancels in this
+difference, so the fit is "the twin model with current α reproduces the measured positions"
+(p̄ is still computed: it defines δ^E, which :func:`motion_integral_errors` returns).
+
+Heading: at the start of every step the model's yaw is set to the measured yaw (the heading is
+an input, as in dead reckoning; the model's own yaw rate acts only inside a step). The model is
+integrated with the same RK4 step and zero-order hold as the log, so with θ_twin = θ_plant, noise
+off and the truth in the model class, the residual vanishes exactly at α*.
+
+V^E(α) and L = ∂V^E/∂α are built with CasADi (SX): the RK4 step of eq (1) augmented with its
+forward sensitivity S = ∂x/∂α (the RK4 scheme applied to the variational equation, which for an
+explicit Runge–Kutta method *is* the derivative of the discrete map), folded over the K steps
+with ``mapaccum`` and mapped over the vehicles: one Function evaluation per iteration, no Python
+loop over time.
+
+Solver (eq 7)
+-------------
+Gauss–Newton α ← α + λ (LᵀL)⁻¹ Lᵀ (δ^E − V^E(α)) with step λ (Table 1: λ = 1). Plain GN from a
+poor start diverges on the 5P parameters (PITFALLS), so by default the step is safeguarded by
+Levenberg–Marquardt damping (Marquardt scaling, Nielsen's update, steps that increase the cost or
+make a width σ_p < ``min_width_m`` are rejected). ``method="gn"`` runs the literal eq (7) and
+reports divergence / rank deficiency in ``status``. Stop: an accepted step with ‖Δα‖ ≤ δ_α
+(Table 1: 0.3, loose) *and* a relative tolerance (‖Δα‖ ≤ rel_tol (‖α‖ + rel_tol) or a relative
+cost decrease ≤ rel_tol); ``rel_tol = 0`` gives the paper's rule alone.
+
+The estimator never reads α* or the true field: its only inputs are the log, the twin's
+parameters, the initial α and the settings.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from dtrepro import dynamics as dyn
+from dtrepro.flow import alpha_from_vector, rbf_velocity_casadi
+from dtrepro.survey import SurveyLog
+
+# --------------------------------------------------------------------------- settings / results
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Settings of the eq (7) estimator.
+
+    Parameters
+    ----------
+    windows : int
+        Number of cumulative windows M (Table 1: 6).
+    samples_per_window : int
+        Relative-error instants S per window (eq 5).
+    absolute_samples_per_window : int
+        Absolute-error instants per window (paper, eq 4: 1, at the window end t^m).
+    step_lambda : float
+        Step λ of eq (7) (Table 1: 1).
+    delta_alpha : float
+        Paper's stop rule ‖α^(s+1) − α^(s)‖ ≤ δ_α (Table 1: 0.3).
+    rel_tol : float
+        Relative tolerance added to the stop rule (0: paper's rule alone).
+    max_iterations : int
+        Maximum number of iterations (trial steps, accepted or rejected).
+    lm_initial_damping : float
+        Initial Levenberg–Marquardt damping μ (relative to diag(LᵀL)).
+    pairs : tuple of (int, int) or None
+        Neighbour pairs (0-based) for the relative errors; None = ring (0,1), (1,2), …, (N−1,0).
+    free : {"all", "weights"}
+        Estimate the full 5P vector (ω, centres, widths) or the weights ω only (layout fixed at
+        the initial α).
+    method : {"lm", "gn"}
+        Safeguarded Levenberg–Marquardt (default) or the literal Gauss–Newton of eq (7).
+    min_width_m : float
+        Smallest admissible RBF width σ_p (m); LM rejects steps below it, GN reports them.
+    estimate_start : bool
+        Treat each vehicle's start position as unknown (3N nuisance parameters, the measured
+        start becoming one more absolute error at t^0) instead of exact (paper: exact). The
+        measured start's noise otherwise biases every residual of that vehicle.
+    axis_weights : (float, float, float)
+        Weights of the x, y, z components of every position error (paper: unweighted). With
+        1/σ weights (e.g. (1, 1, 2) for 2 cm horizontal and 1 cm depth noise) the fit is the
+        maximum-likelihood one for white sensor noise.
+    backend : {"vm", "jit"}
+        CasADi virtual machine (pure, default) or CasADi's JIT through the system C compiler
+        (CasADi writes and removes temporary files; ~1 s compile per process and problem
+        shape, then ~5x faster iterations).
+    """
+
+    windows: int = 6
+    samples_per_window: int = 10
+    absolute_samples_per_window: int = 1
+    step_lambda: float = 1.0
+    delta_alpha: float = 0.3
+    rel_tol: float = 1e-8
+    max_iterations: int = 50
+    lm_initial_damping: float = 1e-3
+    pairs: tuple[tuple[int, int], ...] | None = None
+    free: str = "all"
+    method: str = "lm"
+    min_width_m: float = 0.05
+    estimate_start: bool = True
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    backend: str = "vm"
+
+    def __post_init__(self) -> None:
+        if min(self.windows, self.samples_per_window, self.absolute_samples_per_window) < 1:
+            raise ValueError("windows and samples per window must be >= 1")
+        if not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0:
+            raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0")
+        if self.max_iterations < 1 or self.lm_initial_damping < 0:
+            raise ValueError("need max_iterations >= 1 and lm_initial_damping >= 0")
+        if self.free not in ("all", "weights"):
+            raise ValueError(f"free must be 'all' or 'weights', got {self.free!r}")
+        if self.method not in ("lm", "gn"):
+            raise ValueError(f"method must be 'lm' or 'gn', got {self.method!r}")
+        if not self.min_width_m > 0:
+            raise ValueError("min_width_m must be > 0")
+        object.__setattr__(self, "axis_weights",
+                           tuple(float(w) for w in np.asarray(self.axis_weights).ravel()))
+        if len(self.axis_weights) != 3 or min(self.axis_weights) <= 0:
+            raise ValueError("axis_weights needs 3 positive entries")
+        if self.backend not in ("vm", "jit"):
+            raise ValueError(f"backend must be 'vm' or 'jit', got {self.backend!r}")
+        if self.pairs is not None:
+            object.__setattr__(self, "pairs", tuple((int(i), int(j)) for i, j in self.pairs))
+
+
+@dataclass(frozen=True)
+class FlowEstimate:
+    """Result of :func:`estimate_flow`.
+
+    Parameters
+    ----------
+    alpha : ndarray, shape (P, 5)
+        Estimated α̂ (rows [ω_p, c_p, σ_p]); the best (lowest-residual) iterate if not converged.
+    initial_alpha : ndarray, shape (P, 5)
+        The start α^(0).
+    iterations : int
+        Trial steps taken (accepted + rejected).
+    converged : bool
+        The stop rule was met.
+    status : str
+        "converged", "max_iterations", "stalled" (damping exhausted), "diverged" or
+        "rank_deficient" (GN: LᵀL singular), with detail after a colon.
+    history : list of dict
+        Per iteration: ``step_norm``, ``residual_norm`` (of the current iterate after the
+        iteration), ``trial_residual_norm``, ``damping``, ``accepted``.
+    seconds : float
+        Wall time of the estimate (s), building the CasADi functions included.
+    n_residuals : int
+        Rows of δ^E.
+    free : str
+        "all" or "weights".
+    residual_norm, initial_residual_norm : float
+        ‖V^E(α̂) − δ^E‖ and ‖V^E(α^(0)) − δ^E‖ (m).
+    singular_values : ndarray
+        Singular values of L at α̂ restricted to the free flow parameters (identifiability).
+    start_offsets : ndarray, shape (N, 3)
+        Estimated start corrections δ_i (m) (zeros unless ``estimate_start``).
+    """
+
+    alpha: np.ndarray
+    initial_alpha: np.ndarray
+    iterations: int
+    converged: bool
+    status: str
+    history: list[dict]
+    seconds: float
+    n_residuals: int
+    free: str = "all"
+    residual_norm: float = float("nan")
+    initial_residual_norm: float = float("nan")
+    singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    start_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+# --------------------------------------------------------------------------- sampling (eq 4-6)
+
+
+@dataclass(frozen=True)
+class SampleSchedule:
+    """Where eq (4)-(5) sample the motion-integral errors (step indices into the log).
+
+    Parameters
+    ----------
+    window_end_steps : ndarray, shape (M,)
+        Step index of t^m, m = 1..M (cumulative windows [t^0, t^m]).
+    absolute_steps : ndarray, shape (M, A)
+        Step indices of the absolute errors e^A, A per window in (t^{m−1}, t^m], the last at
+        t^m (paper: A = 1, at t^m only).
+    relative_steps : ndarray, shape (M, S)
+        Step indices of t^m_s, s = 1..S, in (t^{m−1}, t^m] (the last is t^m).
+    pairs : tuple of (int, int)
+        Neighbour pairs (i, j); e^R_ij is about p_ij = p_j − p_i.
+    """
+
+    window_end_steps: np.ndarray
+    absolute_steps: np.ndarray
+    relative_steps: np.ndarray
+    pairs: tuple[tuple[int, int], ...]
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Sorted union of all sampled step indices."""
+        return np.unique(np.concatenate([self.absolute_steps.ravel(),
+                                         self.relative_steps.ravel()]))
+
+
+def ring_pairs(n_vehicles: int) -> tuple[tuple[int, int], ...]:
+    """The ring (0,1), (1,2), …, (N−1,0) (one pair for N = 2, none for N = 1)."""
+    if n_vehicles < 2:
+        return ()
+    if n_vehicles == 2:
+        return ((0, 1),)
+    return tuple((i, (i + 1) % n_vehicles) for i in range(n_vehicles))
+
+
+def sample_schedule(n_steps: int, n_vehicles: int, settings: EstimatorSettings) -> SampleSchedule:
+    """The M windows and S relative instants per window over a log of ``n_steps`` steps."""
+    m, s = settings.windows, settings.samples_per_window
+    n_abs = settings.absolute_samples_per_window
+    if n_steps < m * max(s, n_abs):
+        raise ValueError(f"a log of {n_steps} steps cannot hold {m} windows x {s} samples")
+    ends = np.rint(np.arange(1, m + 1) * n_steps / m).astype(int)
+    starts = np.concatenate([[0], ends[:-1]])
+
+    def instants(count: int) -> np.ndarray:
+        frac = np.arange(1, count + 1)[None, :] / count
+        return np.rint(starts[:, None] + frac * (ends - starts)[:, None]).astype(int)
+
+    rel = instants(s)
+    pairs = ring_pairs(n_vehicles) if settings.pairs is None else settings.pairs
+    for i, j in pairs:
+        if not (0 <= i < n_vehicles and 0 <= j < n_vehicles and i != j):
+            raise ValueError(f"invalid pair ({i}, {j}) for {n_vehicles} vehicles")
+    return SampleSchedule(ends, instants(n_abs), rel, tuple(pairs))
+
+
+def _stack_errors(positions: np.ndarray, schedule: SampleSchedule) -> np.ndarray:
+    """Stack eq (6) from positions (N, K+1 or sampled, 3) indexed by step: [E^R; E^A] (flat)."""
+    i_idx = np.array([i for i, _ in schedule.pairs], dtype=int)
+    j_idx = np.array([j for _, j in schedule.pairs], dtype=int)
+    rel_steps = schedule.relative_steps.ravel()
+    relative = positions[j_idx][:, rel_steps] - positions[i_idx][:, rel_steps]  # (pairs, MS, 3)
+    absolute = positions[:, schedule.absolute_steps.ravel()]  # (N, M A, 3)
+    return np.concatenate([relative.reshape(-1), absolute.reshape(-1)])
+
+
+def _stack_sensitivities(sens: np.ndarray, schedule: SampleSchedule) -> np.ndarray:
+    """Rows of L = ∂V^E/∂α in the order of :func:`_stack_errors`; sens is (N, steps, 3, n)."""
+    i_idx = np.array([i for i, _ in schedule.pairs], dtype=int)
+    j_idx = np.array([j for _, j in schedule.pairs], dtype=int)
+    n = sens.shape[-1]
+    rel_steps = schedule.relative_steps.ravel()
+    relative = sens[j_idx][:, rel_steps] - sens[i_idx][:, rel_steps]
+    absolute = sens[:, schedule.absolute_steps.ravel()]
+    return np.concatenate([relative.reshape(-1, n), absolute.reshape(-1, n)], axis=0)
+
+
+# --------------------------------------------------------------------------- the model (CasADi)
+
+_FlowExpr = Callable[[Any, Any], Any]
+
+
+def _constant_flow(p: Any, v0: Any) -> Any:
+    return v0
+
+
+_FLOWS: dict[str, _FlowExpr] = {"rbf": rbf_velocity_casadi, "constant": _constant_flow}
+_JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                "jit_options": {"flags": ["-O1"], "verbose": False}}
+
+
+@lru_cache(maxsize=16)
+def _augmented_rhs(
+    flow_kind: str,
+    n_params: int,
+    sens_index: tuple[int, ...] | None,
+    start_sensitivity: bool,
+    backend: str,
+) -> ca.Function:
+    """Eq (1) ẋ with a symbolic current, and (with ``sens_index``) its variational equation
+    Ṡ = (∂ẋ/∂x) S + ∂ẋ/∂(params[sens_index]) [+ 3 zero columns for the start position]."""
+    flow = _FLOWS[flow_kind]
+    x = ca.SX.sym("x", dyn.N_STATE)
+    tau = ca.SX.sym("tau", dyn.N_INPUT)
+    theta = ca.SX.sym("theta", dyn.N_THETA)
+    a = ca.SX.sym("a", n_params)
+    xdot = dyn.casadi_rhs_with_flow(x, tau, theta, flow, a, surface=False)
+    jit = _JIT_OPTIONS if backend == "jit" else {}
+    if sens_index is None:
+        return ca.Function("f", [x, tau, theta, a], [xdot], jit)
+    n_sens = len(sens_index) + (3 if start_sensitivity else 0)
+    sens = ca.SX.sym("S", dyn.N_STATE, n_sens)
+    d_params = ca.jacobian(xdot, ca.vertcat(*[a[k] for k in sens_index]))
+    if start_sensitivity:
+        d_params = ca.horzcat(d_params, ca.SX.zeros(dyn.N_STATE, 3))
+    sdot = ca.mtimes(ca.jacobian(xdot, x), sens) + d_params
+    return ca.Function("f_aug", [x, sens, tau, theta, a], [xdot, sdot], jit)
+
+
+@lru_cache(maxsize=16)
+def _trajectory_function(
+    flow_kind: str,
+    n_params: int,
+    sens_index: tuple[int, ...] | None,
+    start_sensitivity: bool,
+    n_vehicles: int,
+    n_steps: int,
+    dt: float,
+    steps: tuple[int, ...],
+    backend: str,
+) -> ca.Function:
+    """CasADi Function ``(params, x0 (8,N), tau (4,KN), psi (1,KN), theta (nθ,KN))`` ->
+    positions (3, N·n_s) at the sampled steps [and sensitivities (3, N·n_s·n_S)].
+
+    Per-step inputs are vehicle-major (vehicle i, step k at column i K + k). With ``sens_index``
+    the forward sensitivity S = ∂x/∂(params[sens_index], p_i(t^0)) of every vehicle (n_S =
+    len(sens_index) [+ 3 for its own start position]) is folded along with the state.
+    """
+    n_th = dyn.N_THETA
+    with_sensitivity = sens_index is not None
+    f = _augmented_rhs(flow_kind, n_params, sens_index, start_sensitivity, backend)
+    if with_sensitivity:
+        n_a = len(sens_index)
+        n_sens = n_a + (3 if start_sensitivity else 0)
+
+    # one RK4 step with the heading re-anchored to the measured yaw (ψ is an input, so its
+    # sensitivity restarts at zero)
+    xs = ca.MX.sym("x", dyn.N_STATE)
+    psi = ca.MX.sym("psi")
+    tau_m = ca.MX.sym("tau", dyn.N_INPUT)
+    theta_m = ca.MX.sym("theta", n_th)
+    a_m = ca.MX.sym("a", n_params)
+    x0 = ca.vertcat(xs[0:3], psi, xs[4:8])
+    if with_sensitivity:
+        ss = ca.MX.sym("S", dyn.N_STATE, n_sens)
+        s0 = ca.vertcat(ss[0:3, :], ca.MX.zeros(1, n_sens), ss[4:8, :])
+        k1, l1 = f(x0, s0, tau_m, theta_m, a_m)
+        k2, l2 = f(x0 + 0.5 * dt * k1, s0 + 0.5 * dt * l1, tau_m, theta_m, a_m)
+        k3, l3 = f(x0 + 0.5 * dt * k2, s0 + 0.5 * dt * l2, tau_m, theta_m, a_m)
+        k4, l4 = f(x0 + dt * k3, s0 + dt * l3, tau_m, theta_m, a_m)
+        step = ca.Function(
+            "step", [xs, ss, tau_m, psi, theta_m, a_m],
+            [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
+             s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)])
+        fold = step.mapaccum("fold", n_steps, 2)
+    else:
+        k1 = f(x0, tau_m, theta_m, a_m)
+        k2 = f(x0 + 0.5 * dt * k1, tau_m, theta_m, a_m)
+        k3 = f(x0 + 0.5 * dt * k2, tau_m, theta_m, a_m)
+        k4 = f(x0 + dt * k3, tau_m, theta_m, a_m)
+        step = ca.Function("step", [xs, tau_m, psi, theta_m, a_m],
+                           [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+        fold = step.mapaccum("fold", n_steps, 1)
+    swarm = fold.map(n_vehicles)
+
+    params = ca.MX.sym("params", n_params)
+    x_init = ca.MX.sym("x0", dyn.N_STATE, n_vehicles)
+    taus = ca.MX.sym("tau", dyn.N_INPUT, n_steps * n_vehicles)
+    psis = ca.MX.sym("psi", 1, n_steps * n_vehicles)
+    thetas = ca.MX.sym("theta", n_th, n_steps * n_vehicles)
+    a_rep = ca.repmat(params, 1, n_steps * n_vehicles)
+    # the state after step k (time t_{k+1}) of vehicle i is column i K + k
+    steps_arr = np.asarray(steps, dtype=int)
+    cols = (np.arange(n_vehicles)[:, None] * n_steps + (steps_arr - 1)[None, :]).ravel()
+    if with_sensitivity:
+        s_single = np.zeros((dyn.N_STATE, n_sens))
+        if start_sensitivity:
+            s_single[0:3, n_a:] = np.eye(3)
+        s_init = ca.DM(np.tile(s_single, (1, n_vehicles)))
+        x_all, s_all = swarm(x_init, s_init, taus, psis, thetas, a_rep)
+        s_cols = (cols[:, None] * n_sens + np.arange(n_sens)[None, :]).ravel()
+        outputs = [x_all[0:3, cols.tolist()], s_all[0:3, s_cols.tolist()]]
+    else:
+        x_all = swarm(x_init, taus, psis, thetas, a_rep)
+        outputs = [x_all[0:3, cols.tolist()]]
+    return ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
+
+
+class _TwinModel:
+    """The twin's eq (1) model on a survey log: positions at the sampled steps (and their
+    sensitivities to the free flow parameters and to each vehicle's start position)."""
+
+    def __init__(self, log: SurveyLog, twin_theta: np.ndarray, schedule: SampleSchedule,
+                 flow_kind: str, n_params: int, sens_index: tuple[int, ...],
+                 start_sensitivity: bool, backend: str) -> None:
+        n, k = log.n_vehicles, log.n_steps
+        theta = np.asarray(twin_theta, dtype=float)
+        theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
+        if theta.shape != (n, dyn.N_THETA):
+            raise ValueError(f"twin_theta must have shape ({n}, {dyn.N_THETA})")
+        x0 = np.zeros((dyn.N_STATE, n))
+        x0[0:3] = log.position_meas[0].T
+        x0[3] = log.yaw_meas[0]
+        x0[4:8] = log.initial_velocity.T
+        self._x0 = x0
+        self._data = [
+            np.transpose(log.tau_applied, (2, 1, 0)).reshape(dyn.N_INPUT, n * k),
+            log.yaw_meas[:-1].T.reshape(1, n * k),
+            np.repeat(theta.T, k, axis=1),
+        ]
+        self.steps = schedule.steps
+        self.step_slot = np.full(k + 1, -1, dtype=int)
+        self.step_slot[self.steps] = np.arange(self.steps.size)
+        key = (flow_kind, n_params)
+        shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), backend)
+        self._f = _trajectory_function(*key, None, False, *shape)
+        self._fs = _trajectory_function(*key, sens_index, start_sensitivity, *shape)
+        self.n_vehicles = n
+        self.n_sens = len(sens_index) + (3 if start_sensitivity else 0)
+
+    def _start(self, start_offset: np.ndarray | None) -> np.ndarray:
+        if start_offset is None:
+            return self._x0
+        x0 = self._x0.copy()
+        x0[0:3] += start_offset.T
+        return x0
+
+    def positions(self, params: np.ndarray, start_offset: np.ndarray | None = None
+                  ) -> np.ndarray:
+        """Model positions (N, n_s, 3) at the sampled steps."""
+        out = np.asarray(self._f(params, self._start(start_offset), *self._data))
+        return out.T.reshape(self.n_vehicles, self.steps.size, 3)
+
+    def positions_and_sensitivities(self, params: np.ndarray,
+                                    start_offset: np.ndarray | None = None
+                                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, n_s, 3) and their sensitivities (N, n_s, 3, n_S)."""
+        pos, sens = self._fs(params, self._start(start_offset), *self._data)
+        pos = np.asarray(pos).T.reshape(self.n_vehicles, self.steps.size, 3)
+        sens = np.asarray(sens).reshape(3, self.n_vehicles, self.steps.size, self.n_sens)
+        return pos, np.transpose(sens, (1, 2, 0, 3))
+
+
+def _slot_schedule(schedule: SampleSchedule, step_slot: np.ndarray) -> SampleSchedule:
+    """The same schedule with step indices replaced by slots in the model output."""
+    return SampleSchedule(step_slot[schedule.window_end_steps],
+                          step_slot[schedule.absolute_steps],
+                          step_slot[schedule.relative_steps], schedule.pairs)
+
+
+# --------------------------------------------------------------------------- eq (4)-(6) data
+
+
+@dataclass(frozen=True)
+class MotionIntegralErrors:
+    """The measured motion-integral errors δ^E of eq (4)-(6) and where they were sampled.
+
+    Parameters
+    ----------
+    schedule : SampleSchedule
+        Windows, instants and pairs.
+    absolute : ndarray, shape (N, M, A, 3)
+        e^A_i(t) = p_i,meas(t) − p̄_i(t) (m) at the absolute instants (A = 1: t = t^m).
+    relative : ndarray, shape (n_pairs, M, S, 3)
+        e^R_ij(t^m_s) = (p_j − p_i)_meas − (p̄_j − p̄_i) (m).
+    dead_reckoned : ndarray, shape (N, n_s, 3)
+        p̄ at the sampled steps ``schedule.steps`` (m), from the measured start.
+    """
+
+    schedule: SampleSchedule
+    absolute: np.ndarray
+    relative: np.ndarray
+    dead_reckoned: np.ndarray
+
+    @property
+    def vector(self) -> np.ndarray:
+        """δ^E of eq (6): [E^R (pairs, windows, instants); E^A (vehicles, windows)] flattened."""
+        return np.concatenate([self.relative.reshape(-1), self.absolute.reshape(-1)])
+
+
+def _zero_current_params(flow_kind: str, params: np.ndarray) -> np.ndarray:
+    zero = np.array(params, dtype=float, copy=True)
+    if flow_kind == "rbf":
+        zero[0::5] = 0.0  # ω = 0: v ≡ 0 whatever the layout
+    else:
+        zero[:] = 0.0
+    return zero
+
+
+class _Problem:
+    """Residual r(z) = V^E − δ^E and its Jacobian for one log.
+
+    z = [free flow parameters; start offsets δ_i (3N, if ``estimate_start``)]. With the start
+    offsets the model starts from p_i,meas(t^0) + δ_i and the t^0 measurement enters as one more
+    absolute error, e^A_i(t^0) = p_i,meas(t^0) − (p_i,meas(t^0) + δ_i).
+    """
+
+    def __init__(self, log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                 flow_kind: str, params0: np.ndarray, free: np.ndarray) -> None:
+        self.schedule = sample_schedule(log.n_steps, log.n_vehicles, settings)
+        self.params0 = np.array(params0, dtype=float)
+        self.free = np.asarray(free, dtype=bool)
+        self.estimate_start = settings.estimate_start
+        sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
+        self.model = _TwinModel(log, twin_theta, self.schedule, flow_kind, params0.size,
+                                sens_index, self.estimate_start, settings.backend)
+        self.slots = _slot_schedule(self.schedule, self.model.step_slot)
+        self.n_vehicles = log.n_vehicles
+        self.n_free = len(sens_index)
+        measured = log.position_meas[self.model.steps].transpose(1, 0, 2)  # (N, n_s, 3)
+        self.p_bar = self.model.positions(_zero_current_params(flow_kind, params0))
+        self.delta_e = _stack_errors(measured - self.p_bar, self.slots)
+        self.n_residuals = int(self.delta_e.size) + (3 * log.n_vehicles
+                                                     if self.estimate_start else 0)
+        # every residual row is one axis of a position error: weight it per axis
+        self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float),
+                                   self.n_residuals // 3)
+        self.z0 = np.concatenate([self.params0[self.free],
+                                  np.zeros(3 * log.n_vehicles if self.estimate_start else 0)])
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Full flow parameters and start offsets (N, 3) from z."""
+        params = self.params0.copy()
+        params[self.free] = z[: self.n_free]
+        offsets = z[self.n_free:].reshape(-1, 3) if self.estimate_start else None
+        return params, offsets
+
+    def residual(self, z: np.ndarray) -> np.ndarray:
+        params, offsets = self.split(z)
+        v_e = _stack_errors(self.model.positions(params, offsets) - self.p_bar, self.slots)
+        r = v_e - self.delta_e
+        r = np.concatenate([r, offsets.ravel()]) if offsets is not None else r
+        return self.row_weights * r
+
+    def residual_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        params, offsets = self.split(z)
+        pos, sens = self.model.positions_and_sensitivities(params, offsets)
+        r = _stack_errors(pos - self.p_bar, self.slots) - self.delta_e
+        w = self.row_weights
+        if offsets is None:
+            return w * r, w[:, None] * _stack_sensitivities(sens, self.slots)
+        n, n_f = self.n_vehicles, self.n_free
+        # expand each vehicle's own-start columns into the 3N start block
+        full = np.zeros(sens.shape[:3] + (n_f + 3 * n,))
+        full[..., :n_f] = sens[..., :n_f]
+        for i in range(n):
+            full[i, ..., n_f + 3 * i:n_f + 3 * i + 3] = sens[i, ..., n_f:]
+        jac = _stack_sensitivities(full, self.slots)
+        start_rows = np.zeros((3 * n, n_f + 3 * n))
+        start_rows[:, n_f:] = np.eye(3 * n)
+        return (w * np.concatenate([r, offsets.ravel()]),
+                w[:, None] * np.concatenate([jac, start_rows]))
+
+    def errors(self) -> MotionIntegralErrors:
+        m, s = self.schedule.relative_steps.shape
+        n_rel = len(self.schedule.pairs) * m * s * 3
+        rel = self.delta_e[:n_rel].reshape(len(self.schedule.pairs), m, s, 3)
+        absolute = self.delta_e[n_rel:].reshape(self.n_vehicles, m, -1, 3)
+        return MotionIntegralErrors(self.schedule, absolute, rel, self.p_bar)
+
+
+def motion_integral_errors(log: SurveyLog, twin_theta: np.ndarray,
+                           settings: EstimatorSettings | None = None) -> MotionIntegralErrors:
+    """The measured errors δ^E of eq (4)-(6) from a survey log and the twin's parameters."""
+    settings = EstimatorSettings() if settings is None else settings
+    return _Problem(log, twin_theta, settings, "constant", np.zeros(3),
+                    np.ones(3, dtype=bool)).errors()
+
+
+# --------------------------------------------------------------------------- eq (7) solver
+
+
+@dataclass
+class _SolveResult:
+    z: np.ndarray
+    iterations: int
+    converged: bool
+    status: str
+    history: list[dict]
+    residual_norm: float
+    initial_residual_norm: float
+    singular_values: np.ndarray
+
+
+_DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as diverged
+_MU_FLOOR = 1e-12
+
+
+def _gauss_newton(
+    residual: Callable[[np.ndarray], np.ndarray],
+    residual_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    z0: np.ndarray,
+    n_alpha: int,
+    valid: Callable[[np.ndarray], bool],
+    settings: EstimatorSettings,
+) -> _SolveResult:
+    """Eq (7) with step λ; ``settings.method == "lm"`` adds Levenberg–Marquardt damping.
+
+    ``z`` = [free flow parameters (n_alpha); nuisance start offsets]; the paper's rule
+    ‖Δα‖ ≤ δ_α is applied to the flow part, the relative tolerance to the whole step.
+    """
+    lam = settings.step_lambda
+    lm = settings.method == "lm"
+    z = np.array(z0, dtype=float)
+    r, jac = residual_and_jacobian(z)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+        raise ValueError("the model is not finite at the initial parameters")
+    cost = 0.5 * float(r @ r)
+    initial_norm = float(np.linalg.norm(r))
+    best_cost, best_z = cost, z.copy()
+    mu = settings.lm_initial_damping
+    nu = 2.0
+    scale = np.zeros(z.size)
+    history: list[dict] = []
+    status, converged = "max_iterations", False
+    iterations = 0
+    while iterations < settings.max_iterations:
+        iterations += 1
+        normal = jac.T @ jac
+        grad = jac.T @ r
+        if lm:
+            # Marquardt scaling by the largest diag(LᵀL) seen so far (columns that start at zero,
+            # e.g. centres while ω = 0, get a tiny floor)
+            scale = np.maximum(scale, np.diag(normal))
+            floor = 1e-12 * max(float(scale.max()), 1e-300)
+            damped = normal + mu * np.diag(np.maximum(scale, floor))
+            try:
+                delta = -np.linalg.solve(damped, grad)
+            except np.linalg.LinAlgError:
+                delta = -np.linalg.lstsq(damped, grad, rcond=None)[0]
+        else:
+            sv = np.linalg.svd(jac, compute_uv=False)
+            if not np.all(np.isfinite(sv)) or sv[-1] <= 1e-12 * sv[0]:
+                ratio = sv[-1] / sv[0] if sv[0] > 0 else 0.0
+                status = f"rank_deficient: LᵀL is singular (σ_min/σ_max of L = {ratio:.3g})"
+                history.append({"step_norm": 0.0, "residual_norm": float(np.sqrt(2 * cost)),
+                                "trial_residual_norm": float(np.sqrt(2 * cost)),
+                                "damping": 0.0, "accepted": False})
+                break
+            delta = -np.linalg.solve(normal, grad)
+        step = lam * delta
+        step_norm = float(np.linalg.norm(step[:n_alpha]))
+        small_step = (np.linalg.norm(step)
+                      <= settings.rel_tol * (np.linalg.norm(z) + settings.rel_tol))
+        trial = z + step
+        trial_ok = valid(trial)
+        r_trial = residual(trial) if trial_ok else None
+        finite = r_trial is not None and bool(np.all(np.isfinite(r_trial)))
+        cost_trial = 0.5 * float(r_trial @ r_trial) if finite else float("inf")
+        rho = 1.0
+        if lm:
+            predicted = -(grad @ step + 0.5 * step @ (normal @ step))
+            rho = (cost - cost_trial) / predicted if predicted > 0 else -1.0
+            accepted = finite and cost_trial < cost and rho > 0
+        else:
+            accepted = True
+        record = {"step_norm": step_norm, "trial_residual_norm": float(np.sqrt(2 * cost_trial)),
+                  "accepted": bool(accepted), "gain_ratio": float(rho)}
+        if not lm and not finite:
+            reason = ("the predicted trajectory became non-finite" if trial_ok
+                      else f"a width σ_p fell below {settings.min_width_m} m")
+            status = f"diverged: {reason} at iteration {iterations}"
+            history.append({**record, "residual_norm": float(np.sqrt(2 * cost)), "damping": 0.0})
+            break
+        if accepted:
+            cost_old = cost
+            z = trial
+            r, jac = residual_and_jacobian(z)
+            cost = 0.5 * float(r @ r)
+            if cost < best_cost:
+                best_cost, best_z = cost, z.copy()
+            if lm:
+                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+        else:
+            mu = max(mu, _MU_FLOOR) * nu
+            nu *= 2.0
+        history.append({**record, "residual_norm": float(np.sqrt(2 * cost)),
+                        "damping": float(mu) if lm else 0.0})
+        if accepted:
+            paper_rule = step_norm <= settings.delta_alpha
+            relative_rule = (settings.rel_tol == 0.0 or small_step
+                             or (cost_old - cost) <= settings.rel_tol * cost_old)
+            if paper_rule and relative_rule:
+                status, converged = "converged", True
+                break
+            if not lm and np.sqrt(2 * cost) > _DIVERGENCE_FACTOR * max(initial_norm, 1e-300):
+                status = (f"diverged: ‖V^E − δ^E‖ grew from {initial_norm:.3g} to "
+                          f"{np.sqrt(2 * cost):.3g} at iteration {iterations}")
+                break
+        elif small_step:
+            status, converged = "converged", True  # no decrease along a negligible step
+            break
+        elif mu > 1e16:
+            status = "stalled: LM damping exhausted without a decrease"
+            break
+    if not converged and not lm and status == "max_iterations" and best_cost < cost:
+        status = "max_iterations: not converging (the last iterate is worse than the best)"
+    if best_cost < cost:
+        z = best_z
+        r, jac = residual_and_jacobian(z)
+    sv = (np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
+          if np.all(np.isfinite(jac)) else np.zeros(0))
+    return _SolveResult(z, iterations, converged, status, history,
+                        float(np.linalg.norm(r)), initial_norm, sv)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def estimate_flow(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    initial_alpha: np.ndarray,
+    settings: EstimatorSettings | None = None,
+) -> FlowEstimate:
+    """Estimate the RBF flow parameters α from a survey log (eq 4-7).
+
+    Parameters
+    ----------
+    log : SurveyLog
+        Sensor record (the only data; the truth is never read).
+    twin_theta : ndarray, shape (N, N_THETA) or (N_THETA,)
+        The twin's vehicle parameters (may differ from the plant's).
+    initial_alpha : ndarray, shape (P, 5)
+        Start α^(0) (rows [ω_p, c_p^x, c_p^y, c_p^z, σ_p]); with ``free="weights"`` its layout
+        (centres, widths) is kept.
+    settings : EstimatorSettings, optional
+
+    Returns
+    -------
+    FlowEstimate
+        Never NaN: failures are in ``status`` and ``history``.
+    """
+    settings = EstimatorSettings() if settings is None else settings
+    start = time.perf_counter()
+    alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
+    if np.any(alpha0[:, 4] <= 0) or not np.all(np.isfinite(alpha0)):
+        raise ValueError("initial α must be finite with widths σ_p > 0")
+    params0 = alpha0.reshape(-1).copy()
+    free = np.ones(params0.size, dtype=bool)
+    if settings.free == "weights":
+        free[:] = False
+        free[0::5] = True
+    problem = _Problem(log, twin_theta, settings, "rbf", params0, free)
+
+    def valid(z: np.ndarray) -> bool:
+        params, _ = problem.split(z)
+        return bool(np.all(np.isfinite(z)) and np.all(params[4::5] >= settings.min_width_m))
+
+    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0,
+                        problem.n_free, valid, settings)
+    params, offsets = problem.split(res.z)
+    return FlowEstimate(
+        alpha=alpha_from_vector(params),
+        initial_alpha=alpha0.copy(),
+        iterations=res.iterations,
+        converged=res.converged,
+        status=res.status,
+        history=res.history,
+        seconds=time.perf_counter() - start,
+        n_residuals=problem.n_residuals,
+        free=settings.free,
+        residual_norm=res.residual_norm,
+        initial_residual_norm=res.initial_residual_norm,
+        singular_values=res.singular_values,
+        start_offsets=np.zeros((log.n_vehicles, 3)) if offsets is None else offsets,
+    )
+
+
+def fit_constant_current(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    settings: EstimatorSettings | None = None,
+) -> np.ndarray:
+    """The baseline: the constant current v0 (m/s) that best fits the same residuals.
+
+    The model side is the same twin model with v^c(p) ≡ v0 (3 parameters, linear to first order),
+    on the same windows, pairs and start handling, solved by the same machinery (LM from v0 = 0).
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        v0 (m/s).
+    """
+    settings = EstimatorSettings() if settings is None else settings
+    base = replace(settings, step_lambda=1.0, free="all", method="lm")
+    problem = _Problem(log, twin_theta, base, "constant", np.zeros(3), np.ones(3, dtype=bool))
+    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0, 3,
+                        lambda z: bool(np.all(np.isfinite(z))), base)
+    return problem.split(res.z)[0]
