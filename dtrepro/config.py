@@ -81,6 +81,9 @@ class EstimatorConfig(Strict):
     )
     initial_centre_shift_m: Vec3 = Field([0.3, -0.3, 0.2], description="initial centres = layout + shift")
     initial_width_scale: PositiveFloat = Field(1.15, description="initial widths = layout widths × scale")
+    estimate_start: bool = Field(True, description="treat each start position as unknown (nuisance)")
+    axis_weights: Vec3 = Field([1.0, 1.0, 2.0], description="1/σ weights of x, y, z errors")
+    method: Literal["lm", "gn"] = Field("lm", description="LM safeguard or the literal GN of eq (7)")
 
 
 class SurveyConfig(Strict):
@@ -234,6 +237,11 @@ class CommConfig(Strict):
     window_T_w_s: PositiveFloat = Field(5.0, description="Table 1: T_w = 5 s")
     sync_s: PositiveFloat = Field(1.0, description="first part of T_w with real exchange (not given)")
     message_bits: PositiveFloat = Field(256.0, description="bits of one position message")
+    own_position: Literal["measured", "twin"] = Field(
+        "measured",
+        description="what AUV i uses for its own position outside the sync part: its own "
+        "measurement (default) or its twin's (eq 9 literally writes p̂_i − p̂_j)",
+    )
 
     @model_validator(mode="after")
     def _sync_in_window(self) -> CommConfig:
@@ -287,7 +295,6 @@ class ControlConfig(Strict):
     irl_rollouts: int = Field(6, ge=1)
     irl_rollout_s: PositiveFloat = 20.0
     irl_exploration_mps2: PositiveFloat = 0.02
-    safety_layer: bool = Field(False, description="off in the paper scenarios")
 
 
 class MatchingConfig(Strict):

@@ -71,10 +71,12 @@ class ArtifactWriter:
     """Writes a stage's artifacts atomically into ``directory`` and records their hashes."""
 
     directory: Path
+    base: Path | None = None
     written: dict[str, str] = field(default_factory=dict)
 
     def _record(self, path: Path) -> Path:
-        self.written[str(path.relative_to(self.directory.parent.parent))] = sha256_file(path)
+        base = self.base if self.base is not None else self.directory.parent
+        self.written[path.relative_to(base).as_posix()] = sha256_file(path)
         return path
 
     def bytes(self, name: str, data: bytes) -> Path:
@@ -169,7 +171,7 @@ def run_stage(
 ) -> dict[str, Any]:
     """Run one stage, write its artifacts under ``<out>/<scenario>/<stage>/``, update the manifest."""
     sdir = scenario_dir(out, cfg)
-    writer = ArtifactWriter(sdir / stage)
+    writer = ArtifactWriter(sdir / stage, base=sdir)
     ctx = StageContext(cfg, sdir, stage, writer, stage_rng(cfg.seed, stage), progress)
     t0 = time.perf_counter()
     result = fn(cfg, ctx)

@@ -10,9 +10,9 @@ from collections.abc import Callable
 from importlib import import_module
 from typing import Any
 
-PIPELINE = ("flow", "topology", "energy")
+PIPELINE = ("flow", "topology", "sim", "energy")
 
-_MODULES = {"flow": "flow", "topology": "topology", "energy": "energy"}
+_MODULES = {"flow": "flow", "topology": "topology", "sim": "simulate", "energy": "energy"}
 
 
 class _Lazy(dict):

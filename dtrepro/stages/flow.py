@@ -1,0 +1,118 @@
+"""Stage ``flow``: survey data, the eq (4)-(7) estimate of the RBF flow field, its e_c map.
+
+Outputs in ``<out>/<scenario>/flow/``: ``alpha.json`` (true, initial, estimated α per neuron and
+the iterations), ``field.csv`` (grid points with true and predicted velocity, e_c and the
+constant-current baseline's error), ``history.csv`` (per iteration), ``metrics.json`` and the
+Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e) analogues. The estimator is given the survey log only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dtrepro.config import Scenario
+from dtrepro.estimation import EstimatorSettings, estimate_flow, fit_constant_current
+from dtrepro.flow import RBFField, UniformField, field_on_grid
+from dtrepro.formation import desired_positions
+from dtrepro.runner import StageContext
+from dtrepro.stages import common
+from dtrepro.survey import SensorNoise, run_survey
+
+
+def estimator_settings(cfg: Scenario) -> EstimatorSettings:
+    e = cfg.flow.estimator
+    return EstimatorSettings(
+        windows=e.windows_M,
+        samples_per_window=e.samples_per_window,
+        step_lambda=e.step_lambda,
+        delta_alpha=e.delta_alpha,
+        rel_tol=e.rel_tol,
+        max_iterations=e.max_iterations,
+        lm_initial_damping=e.lm_initial_damping,
+        free=e.free,
+        method=e.method,
+        estimate_start=e.estimate_start,
+        axis_weights=tuple(e.axis_weights),
+    )
+
+
+def initial_alpha(cfg: Scenario) -> np.ndarray:
+    """α^(0): the configured layout shifted and widened, with ω = scale·0 (documented start)."""
+    e = cfg.flow.estimator
+    alpha = common.layout_alpha(cfg).copy()
+    alpha[:, 0] = e.initial_omega_scale
+    alpha[:, 1:4] += np.asarray(e.initial_centre_shift_m)
+    alpha[:, 4] *= e.initial_width_scale
+    return alpha
+
+
+def run(cfg: Scenario, ctx: StageContext) -> None:
+    truth = common.true_field(cfg)
+    s = cfg.sensors
+    log = run_survey(
+        common.plant_theta(cfg),
+        truth,
+        np.asarray(cfg.swarm.start_positions_m),
+        desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
+        cfg.flow.survey.duration_s,
+        cfg.flow.survey.dt_s,
+        SensorNoise(s.position_sigma_m, s.depth_sigma_m, np.deg2rad(s.yaw_sigma_deg)),
+        ctx.sub_rng("survey"),
+        cfg.vehicle.thrust_limits,
+        start_yaw=cfg.swarm.start_yaw_rad,
+    )
+    twin = common.twin_theta(cfg)
+    settings = estimator_settings(cfg)
+    alpha0 = initial_alpha(cfg)
+    est = estimate_flow(log, twin, alpha0, settings)
+    v0 = fit_constant_current(log, twin, settings)
+
+    w = cfg.workspace
+    points, v_true = field_on_grid(truth, w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
+    _, v_pred = field_on_grid(RBFField(est.alpha), w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
+    _, v_base = field_on_grid(UniformField(v0), w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
+    e_c = np.linalg.norm(v_true - v_pred, axis=1)
+    e_base = np.linalg.norm(v_true - v_base, axis=1)
+    field = pd.DataFrame(
+        {
+            "x": points[:, 0], "y": points[:, 1], "z": points[:, 2],
+            "vx_true": v_true[:, 0], "vy_true": v_true[:, 1], "vz_true": v_true[:, 2],
+            "vx_pred": v_pred[:, 0], "vy_pred": v_pred[:, 1], "vz_pred": v_pred[:, 2],
+            "e_c": e_c, "e_c_baseline": e_base,
+        }
+    )
+    ctx.writer.csv("field.csv", field)
+    true_alpha = getattr(truth, "alpha", None)
+    ctx.writer.json(
+        "alpha.json",
+        {
+            "columns": ["omega_m2_s", "cx_m", "cy_m", "cz_m", "sigma_m"],
+            "true": None if true_alpha is None else np.asarray(true_alpha).tolist(),
+            "truth_kind": cfg.flow.truth,
+            "initial": alpha0.tolist(),
+            "estimated": np.asarray(est.alpha).tolist(),
+            "iterations": est.iterations,
+            "converged": est.converged,
+            "status": est.status,
+            "baseline_constant_current_mps": np.asarray(v0).tolist(),
+        },
+    )
+    ctx.writer.csv("history.csv", pd.DataFrame(est.history))
+    rmse = float(np.sqrt(np.mean(np.sum((v_true - v_pred) ** 2, axis=1))))
+    metrics = {
+        "flow.e_c_mean_mps": float(e_c.mean()),
+        "flow.e_c_max_mps": float(e_c.max()),
+        "flow.rmse_mps": rmse,
+        "flow.baseline_e_c_mean_mps": float(e_base.mean()),
+        "flow.baseline_over_estimate": float(e_base.mean() / max(e_c.mean(), 1e-15)),
+        "flow.true_speed_mean_mps": float(np.linalg.norm(v_true, axis=1).mean()),
+        "flow.iterations": int(est.iterations),
+        "flow.converged": int(bool(est.converged)),
+        "flow.n_residuals": int(est.n_residuals),
+        "flow.seconds": float(est.seconds),
+    }
+    ctx.writer.json("metrics.json", metrics)
+    from dtrepro.figures import flow_fields
+
+    flow_fields.render(ctx.writer.directory, ctx.writer, cfg.name)

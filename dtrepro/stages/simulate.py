@@ -1,0 +1,296 @@
+"""Stage ``sim``: the closed loop (eq 9-20) for the variants dt, no-dt, no-matching, matching.
+
+Inputs: ``flow/alpha.json`` (the estimated field, the twins' and controllers' flow) and
+``topology/edges.csv`` (the neighbour sets N_i). Outputs per variant in ``sim/<variant>/``:
+``trajectories.csv``, ``obstacles.csv``, ``ledger.csv``, ``irl_history.csv``, ``weights.json``,
+``matching_history.csv`` (twins only), ``metrics.json`` and the figures of Fig 2(f)-(k), 4(a),
+4(c)-(f) (and the lake / sea analogues).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pandas as pd
+
+from dtrepro.config import Scenario
+from dtrepro.control import LearnedPolicy, learn_policies, riccati_double_integrator
+from dtrepro.dynamics import STATE_NAMES
+from dtrepro.flow import RBFField
+from dtrepro.formation import desired_positions, formation_offsets
+from dtrepro.metrics import simulation_metrics
+from dtrepro.runner import StageContext
+from dtrepro.simulate import VARIANTS, MassChange, Obstacles, SensorNoise, SimResult, SimSetup, simulate
+from dtrepro.stages import common
+from dtrepro.stages.energy import energy_model
+from dtrepro.twin import MatchingSettings
+
+ALL_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
+
+
+def read_estimated_flow(ctx: StageContext) -> RBFField:
+    data = json.loads(ctx.input_path("flow", "alpha.json").read_text())
+    return RBFField(np.asarray(data["estimated"], dtype=float))
+
+
+def read_links(ctx: StageContext) -> np.ndarray:
+    edges = pd.read_csv(ctx.input_path("topology", "edges.csv"))
+    return edges[["i", "j"]].to_numpy(dtype=int)
+
+
+def obstacles(cfg: Scenario) -> Obstacles:
+    obs = cfg.obstacles
+    return Obstacles(
+        base_m=np.array([o.base_centre_m for o in obs], dtype=float).reshape(-1, 3),
+        height_m=np.array([o.height_m for o in obs], dtype=float),
+        radius_m=np.array([o.radius_m for o in obs], dtype=float),
+        drifting=np.array([o.drifting for o in obs], dtype=bool),
+        tether_time_s=np.array([o.tether_time_s or np.inf for o in obs], dtype=float),
+    )
+
+
+def mass_change(cfg: Scenario) -> MassChange:
+    c = cfg.change
+    offsets = formation_offsets(cfg.swarm.ring_offsets_m)
+    new = offsets.copy()
+    auvs = np.asarray(c.auvs, dtype=int) - 1
+    new[auvs, 2] = c.new_depth_m - cfg.swarm.target_m[2]
+    return MassChange(c.time_s, auvs, c.mass_drop_fraction, new)
+
+
+def build_setup(
+    cfg: Scenario, links: np.ndarray, estimated: RBFField, policy_auv: LearnedPolicy,
+    policy_twin: LearnedPolicy,
+) -> SimSetup:
+    n = cfg.swarm.n_auv
+    adjacency = np.zeros((n, n), dtype=bool)
+    adjacency[links[:, 0], links[:, 1]] = True
+    adjacency[links[:, 1], links[:, 0]] = True
+    s, m = cfg.sensors, cfg.matching
+    return SimSetup(
+        dt_s=cfg.sim.dt_s,
+        horizon_s=cfg.sim.horizon_s,
+        start_states=common.start_states(cfg),
+        plant_theta=common.plant_theta(cfg),
+        twin_theta=common.twin_theta(cfg),
+        true_flow=common.true_field(cfg),
+        estimated_flow=estimated,
+        estimated_alpha=np.asarray(estimated.alpha),
+        geometry=common.geometry(cfg, adjacency),
+        links=links,
+        barrier=common.barrier_settings(cfg),
+        obstacles=obstacles(cfg),
+        sensing_radius_m=cfg.safety.sensing_radius_m,
+        noise=SensorNoise(
+            s.position_sigma_m, s.depth_sigma_m, np.deg2rad(s.yaw_sigma_deg),
+            s.velocity_sigma_mps, np.deg2rad(s.yaw_rate_sigma_deg_s),
+        ),
+        thrust_limits=np.asarray(cfg.vehicle.thrust_limits, dtype=float),
+        window_s=cfg.comm.window_T_w_s,
+        sync_s=cfg.comm.sync_s,
+        message_bits=cfg.comm.message_bits,
+        energy=energy_model(cfg),
+        max_error_m=cfg.control.max_error_m,
+        twin_sync_gain=m.twin_sync_gain,
+        matching=MatchingSettings(
+            mu=m.mu,
+            prior_weight_Q=(m.prior_weight_Q_mass, m.prior_weight_Q_drag),
+            delta_Ve=m.delta_Ve,
+            delta_phi=m.delta_phi,
+            max_iterations=m.max_iterations,
+            terminal_time_s=m.terminal_time_s,
+            forgetting=m.forgetting,
+            change_sigma=m.change_sigma,
+        ),
+        change=mass_change(cfg),
+        policy_auv=policy_auv,
+        policy_twin=policy_twin,
+        own_position=cfg.comm.own_position,
+    )
+
+
+def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarray):
+    """Learn the AUVs' (τ*) and the twins' (τ̂*) policies by IRL in the twin model (eq 11-17)."""
+    n = cfg.swarm.n_auv
+    adjacency = np.zeros((n, n), dtype=bool)
+    adjacency[links[:, 0], links[:, 1]] = True
+    adjacency[links[:, 1], links[:, 0]] = True
+    geo = common.geometry(cfg, adjacency)
+    anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
+    settings = common.irl_settings(cfg)
+    twin = common.twin_theta(cfg)
+
+    def flow_fn(points, t):
+        return estimated.velocity_and_jacobian(points, t)
+
+    policies = {}
+    for group in ("auv", "twin"):
+        policies[group] = learn_policies(
+            geo.q, twin, flow_fn, settings, ctx.sub_rng(f"irl/{group}"), anchor, geo.desired_yaw_rad
+        )
+    return geo, policies
+
+
+def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy]) -> dict:
+    """IRL convergence and the learned gains against the closed-form Riccati solution."""
+    r = np.asarray(cfg.control.input_weight_R, dtype=float)
+    worst = 0.0
+    for pol in policies.values():
+        for i in range(pol.policy_weights.shape[0]):
+            for axis in range(3):
+                _, k = riccati_double_integrator(float(geo.q[i]), float(r[axis]))
+                learned = -pol.policy_weights[i, axis, [axis, axis + 4]]
+                worst = max(worst, float(np.max(np.abs(learned - k) / k)))
+    iters = np.concatenate([p.iterations for p in policies.values()])
+    conv = np.concatenate([p.converged for p in policies.values()])
+    t1 = np.concatenate([p.table1_iteration for p in policies.values()])
+    return {
+        "irl.iterations": int(iters.max()),
+        "irl.converged": int(bool(conv.all())),
+        "irl.table1_met": int(bool((t1 >= 0).all())),
+        "irl.table1_iteration_max": int(t1.max()),
+        "irl.riccati_gain_rel_error_max": worst,
+    }
+
+
+def trajectories_frame(res: SimResult) -> pd.DataFrame:
+    k1, n, _ = res.x.shape
+    t = np.repeat(res.t, n)
+    auv = np.tile(np.arange(1, n + 1), k1)
+    cols = {"t": t, "auv": auv}
+    for k, name in enumerate(STATE_NAMES):
+        cols[name] = res.x[:, :, k].reshape(-1)
+    tau = np.concatenate([res.tau, res.tau[-1:]], axis=0)
+    for k, name in enumerate(("tau_u", "tau_v", "tau_w", "tau_r")):
+        cols[name] = tau[:, :, k].reshape(-1)
+    if res.x_twin is not None:
+        for k, name in enumerate(("x", "y", "z", "psi")):
+            cols[f"{name}_twin"] = res.x_twin[:, :, k].reshape(-1)
+    for k, name in enumerate(("x", "y", "z")):
+        cols[f"{name}_desired_offset"] = res.offsets_m[:, :, k].reshape(-1)
+    return pd.DataFrame(cols)
+
+
+def obstacles_frame(res: SimResult) -> pd.DataFrame:
+    k1, m, _ = res.obstacles_base_m.shape
+    return pd.DataFrame(
+        {
+            "t": np.repeat(res.t, m),
+            "obstacle": np.tile(np.arange(1, m + 1), k1),
+            "x": res.obstacles_base_m[:, :, 0].reshape(-1),
+            "y": res.obstacles_base_m[:, :, 1].reshape(-1),
+            "z": res.obstacles_base_m[:, :, 2].reshape(-1),
+            "height_m": np.tile(res.obstacles_height_m, k1),
+            "radius_m": np.tile(res.obstacles_radius_m, k1),
+        }
+    )
+
+
+def ledger_frame(res: SimResult) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "t": res.ledger_t,
+            "src": res.ledger_src + 1,
+            "dst": res.ledger_dst + 1,
+            "bits": res.ledger_bits,
+            "distance_m": res.ledger_distance_m,
+            "energy_J": res.ledger_energy_J,
+        }
+    )
+
+
+def matching_frame(res: SimResult) -> pd.DataFrame:
+    w, n = res.matching_mass_kg.shape
+    return pd.DataFrame(
+        {
+            "t": np.repeat(res.matching_t, n),
+            "auv": np.tile(np.arange(1, n + 1), w),
+            "mass_kg": res.matching_mass_kg.reshape(-1),
+            "true_mass_kg": res.matching_true_mass_kg.reshape(-1),
+            "drag_factor": res.matching_drag_factor.reshape(-1),
+            "iterations": res.matching_iterations.reshape(-1),
+            "converged": res.matching_converged.reshape(-1).astype(int),
+            "change_detected": res.matching_change_detected.reshape(-1).astype(int),
+        }
+    )
+
+
+def irl_history_frame(policies: dict[str, LearnedPolicy]) -> pd.DataFrame:
+    rows = []
+    for group, pol in policies.items():
+        for i, hist in enumerate(pol.history):
+            for rec in hist:
+                rows.append(
+                    {
+                        "group": group,
+                        "auv": i + 1,
+                        "iteration": rec.iteration,
+                        "value_weight_change": rec.value_weight_change,
+                        "policy_weight_change": rec.policy_weight_change,
+                        "relative_residual": rec.relative_residual,
+                        "rank": rec.rank,
+                        "condition_number": rec.condition_number,
+                        "table1_met": int(rec.table1_met),
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def weights_doc(policies: dict[str, LearnedPolicy]) -> dict:
+    return {
+        "basis": {
+            "state": "X = [x - x_ref, y - y_ref, z - z_ref, psi - psi_des, xdot, ydot, zdot, r]",
+            "value": "quadratic monomials X_i X_j (i <= j), 36 terms",
+            "policy": "linear X (8 terms) per input; input = [xddot, yddot, zddot, psiddot]",
+        },
+        **{
+            group: {
+                "policy_weights": pol.policy_weights.tolist(),
+                "value_weights": pol.value_weights.tolist(),
+                "iterations": pol.iterations.tolist(),
+                "converged": pol.converged.tolist(),
+                "table1_iteration": pol.table1_iteration.tolist(),
+            }
+            for group, pol in policies.items()
+        },
+    }
+
+
+def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
+    estimated = read_estimated_flow(ctx)
+    links = read_links(ctx)
+    geo, policies = learn(cfg, ctx, estimated, links)
+    summary = policy_summary(cfg, geo, policies)
+    setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
+    root = ctx.writer.directory
+    results = {}
+    for name in variants:
+        variant = VARIANTS[name]
+        ctx.writer.directory = root / name
+        handle = ctx.progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s))) if ctx.progress else None
+        t0 = time.perf_counter()
+        try:
+            res = simulate(setup, variant, ctx.sub_rng(f"plant/{name}"), handle)
+        finally:
+            if handle is not None:
+                handle.close()
+        seconds = time.perf_counter() - t0
+        metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
+        metrics["sim.variant_twins"] = int(variant.twins)
+        ctx.writer.csv("trajectories.csv", trajectories_frame(res))
+        ctx.writer.csv("obstacles.csv", obstacles_frame(res))
+        ctx.writer.csv("ledger.csv", ledger_frame(res))
+        ctx.writer.csv("irl_history.csv", irl_history_frame(policies))
+        ctx.writer.json("weights.json", weights_doc(policies))
+        if res.matching_t.size:
+            ctx.writer.csv("matching_history.csv", matching_frame(res))
+        ctx.writer.json("metrics.json", metrics)
+        ctx.writer.json("timing.json", {"simulate_s": seconds})
+        results[name] = metrics
+    ctx.writer.directory = root
+    from dtrepro.figures import render_simulation_figures
+
+    render_simulation_figures(cfg, root, ctx.writer)
+    return results
