@@ -1208,7 +1208,6 @@ def _mx_structure(W, lam, st, eu, ev, m_lo, m_hi, xsel, deg, uf, wbuf):
     comps = n
     total = 0.0
     m = 0
-    nfree = 0
     for e in range(ne):
         u = eu[e]
         v = ev[e]
@@ -1227,18 +1226,18 @@ def _mx_structure(W, lam, st, eu, ev, m_lo, m_hi, xsel, deg, uf, wbuf):
             if ru != rv:
                 uf[ru] = rv
                 comps -= 1
-        elif s == FREE:
-            nfree += 1
-        else:
+        elif s == OUT:
             wbuf[e] = _INF
     if m > m_hi:
         return total, False
     order = np.argsort(wbuf)
     # pass 1: spanning forest on the contracted graph
-    for k in range(nfree):
+    for k in range(ne):
         if comps == 1:
             break
         e = order[k]
+        if st[eu[e], ev[e]] != FREE:
+            continue
         u = eu[e]
         v = ev[e]
         ru = _uf_find(uf, u)
@@ -1254,11 +1253,11 @@ def _mx_structure(W, lam, st, eu, ev, m_lo, m_hi, xsel, deg, uf, wbuf):
     if comps > 1 or m > m_hi:
         return total, False
     # pass 2: extra edges
-    for k in range(nfree):
+    for k in range(ne):
         if m >= m_hi:
             break
         e = order[k]
-        if xsel[e]:
+        if xsel[e] or st[eu[e], ev[e]] != FREE:
             continue
         if m >= m_lo and wbuf[e] >= 0.0:
             break
