@@ -337,32 +337,24 @@ def rhs(
     """
     x = np.asarray(x, dtype=float)
     single = x.ndim == 1
-    x2 = np.atleast_2d(x)
-    tau2 = np.atleast_2d(np.asarray(tau, dtype=float))
+    x2 = x.reshape(1, N_STATE) if single else x
+    tau2 = np.asarray(tau, dtype=float).reshape(-1, N_INPUT)
     th = np.asarray(theta, dtype=float)
-    th_cols = [th[..., k] for k in range(N_THETA)]
+    # columns as views (iterating a transposed array yields its columns)
+    th_cols = list(th.T) if th.ndim == 2 else list(th)
     if current is None:
         vc_cols: list[Any] = [0.0, 0.0, 0.0]
     else:
-        vc2 = np.atleast_2d(np.asarray(current, dtype=float))
-        vc_cols = [vc2[:, 0], vc2[:, 1], vc2[:, 2]]
+        vc_cols = list(np.asarray(current, dtype=float).reshape(-1, 3).T)
     if current_jacobian is None:
         g_cols = None
     else:
-        g = np.asarray(current_jacobian, dtype=float)
-        if g.ndim == 2:
-            g = g[None]
-        g_cols = [[g[:, a, b] for b in range(3)] for a in range(3)]
-    cols = _rhs_columns(
-        _NUMPY_OPS,
-        [x2[:, k] for k in range(N_STATE)],
-        [tau2[:, k] for k in range(N_INPUT)],
-        vc_cols,
-        g_cols,
-        th_cols,
-        surface,
-    )
-    out = np.empty(np.broadcast_shapes(x2.shape, (tau2.shape[0], N_STATE)))
+        g = list(np.asarray(current_jacobian, dtype=float).reshape(-1, 9).T)
+        g_cols = [g[0:3], g[3:6], g[6:9]]
+    cols = _rhs_columns(_NUMPY_OPS, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
+                        surface)
+    n = max(x2.shape[0], tau2.shape[0], th.shape[0] if th.ndim == 2 else 1)
+    out = np.empty((n, N_STATE))
     for k, col in enumerate(cols):
         out[:, k] = col
     return out[0] if single else out

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dtrepro import dynamics as dyn
+from dtrepro import flow
 
 RNG_SEED = 20240611
 
@@ -298,6 +299,23 @@ def test_casadi_rk4_matches_numpy_rk4(rng, surface):
     np.testing.assert_allclose(
         free_np[0], casadi_eval(free_ca, x[0], tau[0], 0.05, theta[0], ca.DM.zeros(0, 1)),
         atol=1e-12)
+
+
+def test_casadi_rk4_with_rbf_flow_matches_numpy_plant_step(rng):
+    """The symbolic step with α as a parameter equals the numpy step driven by RBFField."""
+    alpha = flow.make_alpha([0.6, -0.4, 0.3], [[0, 1, -1], [1.5, 2, 0.2], [-1, 0.5, -0.8]],
+                            [1.4, 1.7, 1.2])
+    field = flow.RBFField(alpha)
+    n = 5
+    x = random_states(rng, n)
+    tau = rng.uniform(-40, 40, (n, 4))
+    theta = random_theta(rng, n)
+    ref = dyn.rk4_step(x, tau, 0.05, theta, field.velocity_and_jacobian, surface=False)
+    for flow_expr in (flow.rbf_velocity_casadi, flow.rbf_velocity_casadi_function(3)):
+        step = dyn.casadi_rk4_step(flow_expr, alpha.size, surface=False)
+        for k in range(n):
+            out = casadi_eval(step, x[k], tau[k], 0.05, theta[k], alpha.ravel())
+            np.testing.assert_allclose(out, ref[k], rtol=0, atol=1e-12)
 
 
 def test_casadi_rk4_with_parametric_constant_current_and_theta_sensitivity(rng):
