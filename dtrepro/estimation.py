@@ -84,9 +84,12 @@ class EstimatorSettings:
     rel_tol : float
         Relative tolerance added to the stop rule (0: paper's rule alone).
     max_iterations : int
-        Maximum number of iterations (trial steps, accepted or rejected).
+        Maximum number of iterations (linearisations of eq 7).
     lm_initial_damping : float
         Initial Levenberg–Marquardt damping μ (relative to diag(LᵀL)).
+    max_backtracks : int
+        LM safeguard: a step that does not decrease the cost is halved up to this many times
+        (residual evaluations only) before the damping μ is raised.
     pairs : tuple of (int, int) or None
         Neighbour pairs (0-based) for the relative errors; None = ring (0,1), (1,2), …, (N−1,0).
     free : {"all", "weights"}
@@ -118,6 +121,7 @@ class EstimatorSettings:
     rel_tol: float = 1e-8
     max_iterations: int = 50
     lm_initial_damping: float = 1e-3
+    max_backtracks: int = 3
     pairs: tuple[tuple[int, int], ...] | None = None
     free: str = "all"
     method: str = "lm"
@@ -131,8 +135,9 @@ class EstimatorSettings:
             raise ValueError("windows and samples per window must be >= 1")
         if not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0:
             raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0")
-        if self.max_iterations < 1 or self.lm_initial_damping < 0:
-            raise ValueError("need max_iterations >= 1 and lm_initial_damping >= 0")
+        if self.max_iterations < 1 or self.lm_initial_damping < 0 or self.max_backtracks < 0:
+            raise ValueError("need max_iterations >= 1, lm_initial_damping >= 0 and "
+                             "max_backtracks >= 0")
         if self.free not in ("all", "weights"):
             raise ValueError(f"free must be 'all' or 'weights', got {self.free!r}")
         if self.method not in ("lm", "gn"):
@@ -160,7 +165,8 @@ class FlowEstimate:
     initial_alpha : ndarray, shape (P, 5)
         The start α^(0).
     iterations : int
-        Trial steps taken (accepted + rejected).
+        Iterations of eq (7): one linearisation (L evaluated) and one LM step each, accepted
+        or rejected (backtracking halvings inside an iteration are not counted).
     converged : bool
         The stop rule was met.
     status : str
@@ -349,6 +355,8 @@ def _trajectory_function(
         n_a = len(sens_index)
         n_sens = n_a + (3 if start_sensitivity else 0)
 
+    # two levels of nested unrolled loops build fastest (CasADi's default base 10 nests more)
+    fold_options = {"base": max(10, int(np.ceil(np.sqrt(n_steps))))}
     # one RK4 step with the heading re-anchored to the measured yaw (ψ is an input, so its
     # sensitivity restarts at zero)
     xs = ca.MX.sym("x", dyn.N_STATE)
@@ -368,7 +376,7 @@ def _trajectory_function(
             "step", [xs, ss, tau_m, psi, theta_m, a_m],
             [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
              s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)])
-        fold = step.mapaccum("fold", n_steps, 2)
+        fold = step.mapaccum("fold", n_steps, 2, fold_options)
     else:
         k1 = f(x0, tau_m, theta_m, a_m)
         k2 = f(x0 + 0.5 * dt * k1, tau_m, theta_m, a_m)
@@ -376,7 +384,7 @@ def _trajectory_function(
         k4 = f(x0 + dt * k3, tau_m, theta_m, a_m)
         step = ca.Function("step", [xs, tau_m, psi, theta_m, a_m],
                            [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
-        fold = step.mapaccum("fold", n_steps, 1)
+        fold = step.mapaccum("fold", n_steps, 1, fold_options)
     swarm = fold.map(n_vehicles)
 
     params = ca.MX.sym("params", n_params)
@@ -429,8 +437,9 @@ class _TwinModel:
         self.step_slot[self.steps] = np.arange(self.steps.size)
         key = (flow_kind, n_params)
         shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), backend)
-        self._f = _trajectory_function(*key, None, False, *shape)
-        self._fs = _trajectory_function(*key, sens_index, start_sensitivity, *shape)
+        # positions only (p̄, backtracking trials): few calls, the VM is enough
+        self._f = _trajectory_function(*key, None, False, *shape[:-1], "vm")
+        self._fs_key = (*key, sens_index, start_sensitivity, *shape)  # built on first use
         self.n_vehicles = n
         self.n_sens = len(sens_index) + (3 if start_sensitivity else 0)
 
@@ -451,7 +460,8 @@ class _TwinModel:
                                     start_offset: np.ndarray | None = None
                                     ) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, n_s, 3) and their sensitivities (N, n_s, 3, n_S)."""
-        pos, sens = self._fs(params, self._start(start_offset), *self._data)
+        fs = _trajectory_function(*self._fs_key)
+        pos, sens = fs(params, self._start(start_offset), *self._data)
         pos = np.asarray(pos).T.reshape(self.n_vehicles, self.steps.size, 3)
         sens = np.asarray(sens).reshape(3, self.n_vehicles, self.steps.size, self.n_sens)
         return pos, np.transpose(sens, (1, 2, 0, 3))
@@ -655,23 +665,39 @@ def _gauss_newton(
                 break
             delta = -np.linalg.solve(normal, grad)
         step = lam * delta
-        step_norm = float(np.linalg.norm(step[:n_alpha]))
-        small_step = (np.linalg.norm(step)
-                      <= settings.rel_tol * (np.linalg.norm(z) + settings.rel_tol))
-        trial = z + step
-        trial_ok = valid(trial)
-        r_trial = residual(trial) if trial_ok else None
-        finite = r_trial is not None and bool(np.all(np.isfinite(r_trial)))
-        cost_trial = 0.5 * float(r_trial @ r_trial) if finite else float("inf")
-        rho = 1.0
-        if lm:
+        # LM only: a rejected step is first halved (a backtracking line search, at the cost of
+        # residual evaluations only) before the damping is raised
+        backtracks = 0
+        while True:
+            step_norm = float(np.linalg.norm(step[:n_alpha]))
+            small_step = (np.linalg.norm(step)
+                          <= settings.rel_tol * (np.linalg.norm(z) + settings.rel_tol))
+            trial = z + step
+            trial_ok = valid(trial)
+            jac_trial = None
+            if not trial_ok:
+                r_trial = None
+            elif backtracks == 0:
+                # the first trial of an iteration is usually accepted: linearise there at once
+                r_trial, jac_trial = residual_and_jacobian(trial)
+            else:
+                r_trial = residual(trial)
+            finite = r_trial is not None and bool(np.all(np.isfinite(r_trial)))
+            cost_trial = 0.5 * float(r_trial @ r_trial) if finite else float("inf")
+            rho = 1.0
+            if not lm:
+                accepted = True
+                break
             predicted = -(grad @ step + 0.5 * step @ (normal @ step))
             rho = (cost - cost_trial) / predicted if predicted > 0 else -1.0
             accepted = finite and cost_trial < cost and rho > 0
-        else:
-            accepted = True
+            if accepted or backtracks >= settings.max_backtracks or small_step:
+                break
+            backtracks += 1
+            step = 0.5 * step
         record = {"step_norm": step_norm, "trial_residual_norm": float(np.sqrt(2 * cost_trial)),
-                  "accepted": bool(accepted), "gain_ratio": float(rho)}
+                  "accepted": bool(accepted), "gain_ratio": float(rho),
+                  "backtracks": backtracks}
         if not lm and not finite:
             reason = ("the predicted trajectory became non-finite" if trial_ok
                       else f"a width σ_p fell below {settings.min_width_m} m")
@@ -681,7 +707,10 @@ def _gauss_newton(
         if accepted:
             cost_old = cost
             z = trial
-            r, jac = residual_and_jacobian(z)
+            if jac_trial is None:
+                r, jac = residual_and_jacobian(z)
+            else:
+                r, jac = r_trial, jac_trial
             cost = 0.5 * float(r @ r)
             if cost < best_cost:
                 best_cost, best_z = cost, z.copy()

@@ -121,8 +121,9 @@ class GuidanceGains:
 
     The inertial force is F = k_d (v_cmd − v̂) with v_cmd = (k_p / k_d)(p_goal − p_meas), its
     horizontal part clipped to ``max_speed_mps`` in norm and its vertical part to
-    ±``max_speed_mps`` (so depth is held while travelling), i.e. the PD F = k_p (p_goal − p_meas) − k_d v̂ while the command
-    is not saturated; v̂ is a low-pass filtered finite difference of the measured positions.
+    ±``max_speed_mps`` (so depth is held while travelling), i.e. the PD
+    F = k_p (p_goal − p_meas) − k_d v̂ while the command is not saturated; v̂ is a low-pass
+    filtered finite difference of the measured positions.
 
     Parameters
     ----------
