@@ -29,11 +29,14 @@ parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from dtrepro import irl
-from dtrepro.dynamics import THETA_INDEX, rhs, rk4_step
+from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
+from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
 N_LEARNED_STATE = 8
 N_LEARNED_INPUT = 4
@@ -57,6 +60,17 @@ def ground_velocity(x: np.ndarray) -> np.ndarray:
     return np.stack([c * u - s * v, s * u + c * v, x[:, 6], x[:, 7]], axis=1)
 
 
+def _desired_body_rates(ops, x: list, accel: list) -> list:
+    """ν̇_des = −S(r)ν + J(ψ)ᵀ a (one expression for numpy columns and CasADi scalars)."""
+    psi, u, v, r = x[3], x[4], x[5], x[7]
+    c, s = ops.cos(psi), ops.sin(psi)
+    return [r * v + c * accel[0] + s * accel[1], -r * u - s * accel[0] + c * accel[1], accel[2], accel[3]]
+
+
+def _inertia_columns(th: list) -> list:
+    return [th[0] + th[2], th[0] + th[3], th[0] + th[4], th[1] + th[5]]
+
+
 def inverse_dynamics(
     x: np.ndarray,
     accel: np.ndarray,
@@ -76,20 +90,26 @@ def inverse_dynamics(
     theta : (N, nθ) parameters the controller believes (the twin set Ξ^DT).
     current, current_jacobian : the *estimated* flow at the vehicles (m/s, 1/s), or None.
     """
-    psi, r = x[:, 3], x[:, 7]
-    c, s = np.cos(psi), np.sin(psi)
-    ax, ay = accel[:, 0], accel[:, 1]
-    nu_dot = np.stack(
-        [
-            r * x[:, 5] + c * ax + s * ay,
-            -r * x[:, 4] - s * ax + c * ay,
-            accel[:, 2],
-            accel[:, 3],
-        ],
-        axis=1,
-    )
+    nu_dot = np.stack(_desired_body_rates(np, list(x.T), list(accel.T)), axis=1)
     free = rhs(x, np.zeros((x.shape[0], 4)), current, current_jacobian, theta, surface=False)[:, 4:]
     return inertia_diagonal(theta) * (nu_dot - free)
+
+
+@lru_cache(maxsize=16)
+def casadi_inverse_dynamics(n_neurons: int, n_vehicles: int) -> ca.Function:
+    """:func:`inverse_dynamics` with the RBF flow of eq (2) inside, compiled by CasADi and mapped
+    over ``n_vehicles``: ``(x[8×n], a[4×n], theta[nθ×n], alpha[5P×n]) -> tau[4×n]``."""
+    x = ca.SX.sym("x", 8)
+    a = ca.SX.sym("a", 4)
+    th = ca.SX.sym("theta", N_THETA)
+    alpha = ca.SX.sym("alpha", 5 * n_neurons)
+    v, g = rbf_velocity_casadi_function(n_neurons)(x[0:3], alpha)
+    free = casadi_rhs(surface=False)(x, ca.SX.zeros(4), v, g, th)[4:8]
+    desired = _desired_body_rates(ca, [x[k] for k in range(8)], [a[k] for k in range(4)])
+    inertia = _inertia_columns([th[k] for k in range(N_THETA)])
+    tau = ca.vertcat(*[inertia[k] * (desired[k] - free[k]) for k in range(4)])
+    fn = ca.Function("inverse_dynamics", [x, a, th, alpha], [tau])
+    return fn.map(n_vehicles)
 
 
 # --------------------------------------------------------------------------- local cost (eq 10)
@@ -255,7 +275,7 @@ def obstacle_barrier_accel(
     obstacles_base_m: np.ndarray,
     obstacles_height_m: np.ndarray,
     obstacles_radius_m: np.ndarray,
-    known: np.ndarray,
+    sensing_radius_m: float,
     settings: BarrierSettings,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Repulsion from the obstacles each AUV knows (Θ_i), with a tangential tie-break.
@@ -263,12 +283,14 @@ def obstacle_barrier_accel(
     Parameters
     ----------
     positions_m : (N, 3); goal_direction : (N, 3) direction towards p_i^ref;
-    obstacles_* : (K, …) cylinders; known : (N, K) bool, obstacle m ∈ Θ_i.
+    obstacles_* : (K, …) cylinders; an obstacle is in Θ_i while its surface is within
+    ``sensing_radius_m`` of AUV i.
     """
     n = positions_m.shape[0]
     if obstacles_base_m.shape[0] == 0:
         return np.zeros((n, 3)), np.zeros(n, dtype=bool)
     vec, dist = cylinder_offsets(positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m)
+    known = dist <= sensing_radius_m
     g = dist - settings.safe_distance_m
     mag = _barrier_gradient_magnitude(g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap)
     mag = np.where(known, mag, 0.0)
@@ -338,6 +360,7 @@ def learn_policies(
     rng: np.random.Generator,
     anchor_m: np.ndarray,
     desired_yaw_rad: float,
+    flow_alpha: np.ndarray | None = None,
 ) -> LearnedPolicy:
     """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
 
@@ -345,6 +368,8 @@ def learn_policies(
     virtual replica from random states around ``anchor_m`` (its place in the formation), under the
     initial policy plus a small sum-of-sinusoids exploration; the realised accelerations are
     recorded. The learner sees only (X, a) samples and the cost Q(X) = q_i‖δp‖² + q_ψ δψ², R.
+    With ``flow_alpha`` (an RBF estimate) the rollouts run on compiled CasADi functions of the
+    same model; otherwise on the numpy path with ``flow_fn``.
     """
     n = q.shape[0]
     b = settings.rollouts
@@ -381,11 +406,21 @@ def learn_policies(
         dpsi = np.angle(np.exp(1j * (xv[:, 3] - desired_yaw_rad)))
         return np.concatenate([xv[:, :3] - anchor_rep, dpsi[:, None], ground_velocity(xv)], axis=1)
 
+    if flow_alpha is not None:
+        p = flow_alpha.shape[0]
+        alpha_cols = np.tile(np.asarray(flow_alpha).reshape(-1, 1), (1, n * b))
+        id_fn = casadi_inverse_dynamics(p, n * b)
+        step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=False).map(n * b)
+
     def simulate_step(xl: np.ndarray, a: np.ndarray, step: float):
         xv = to_vehicle(xl)
-        vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
-        tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
-        xv_next = rk4_step(xv, tau, step, theta_rep, flow_fn, surface=False)
+        if flow_alpha is not None:
+            tau = np.asarray(id_fn(xv.T, a.T, theta_rep.T, alpha_cols)).T
+            xv_next = np.asarray(step_fn(xv.T, tau.T, step, theta_rep.T, alpha_cols)).T
+        else:
+            vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
+            tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
+            xv_next = rk4_step(xv, tau, step, theta_rep, flow_fn, surface=False)
         xl_next = to_learned(xv_next)
         realised = (xl_next[:, 4:] - xl[:, 4:]) / step
         return xl_next, realised

@@ -859,13 +859,24 @@ def _solve_least_squares(
     max_condition: float,
     rank_deficiency: Literal["raise", "min_norm"],
 ) -> tuple[np.ndarray, int, float, bool]:
-    """Solve ``min ||X w - y||`` via SVD of the column-equilibrated ``X`` (eq 17)."""
+    """Solve ``min ||X w - y||`` (eq 17) for the column-equilibrated ``X``.
+
+    The normal equations of eq (17), ``(X Xᵀ) W = X Y`` in the paper's layout, are solved through
+    the eigen-decomposition of the (small, n_unknowns²) Gram matrix: its eigenvalues are the
+    squared singular values of ``X``, which give the rank and the condition number. This avoids
+    an SVD of the tall data matrix (thousands of rows), which was the learner's bottleneck.
+    """
     n_rows, n_unknowns = matrix.shape
     scales = np.linalg.norm(matrix, axis=0)
     scales[scales == 0.0] = 1.0
     scaled = matrix / scales
-    left, singular, right_t = np.linalg.svd(scaled, full_matrices=False)
-    tolerance = singular[0] * max(n_rows, n_unknowns) * np.finfo(float).eps if singular.size else 0
+    gram = scaled.T @ scaled
+    eigenvalues, vectors = np.linalg.eigh(gram)
+    order = np.argsort(eigenvalues)[::-1]
+    eigenvalues, vectors = eigenvalues[order], vectors[:, order]
+    singular = np.sqrt(np.maximum(eigenvalues, 0.0))
+    # the Gram matrix squares the condition number: resolve singular values down to sqrt(eps)
+    tolerance = singular[0] * max(n_rows, n_unknowns) * np.sqrt(np.finfo(float).eps) if singular.size else 0
     kept = singular > tolerance
     rank = int(np.count_nonzero(kept))
     smallest = singular[-1] if singular.size == n_unknowns else 0.0
@@ -879,8 +890,8 @@ def _solve_least_squares(
         # minimum-norm solution of the equilibrated problem: drop directions below the
         # tolerance and those that make the kept block worse than max_condition
         kept &= singular >= singular[0] / max_condition
-    coefficients = (left[:, kept].T @ target) / singular[kept]
-    solution = (right_t[kept].T @ coefficients) / scales
+    projected = vectors[:, kept].T @ (scaled.T @ target)
+    solution = (vectors[:, kept] @ (projected / eigenvalues[kept])) / scales
     if not np.all(np.isfinite(solution)):
         raise FloatingPointError(f"non-finite IRL weights at iteration {iteration}")
     return solution, rank, condition, deficient

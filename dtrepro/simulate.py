@@ -28,16 +28,16 @@ from dtrepro.control import (
     LearnedPolicy,
     SwarmGeometry,
     auv_barrier_accel,
-    cylinder_offsets,
+    casadi_inverse_dynamics,
     ground_velocity,
     inverse_dynamics,
     learned_state,
     obstacle_barrier_accel,
     reference_positions,
 )
-from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
+from dtrepro.dynamics import THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
-from dtrepro.flow import FlowField
+from dtrepro.flow import FlowField, rbf_velocity_casadi
 from dtrepro.twin import MatchingSettings, apply_phi, match_parameters
 
 MASS = THETA_INDEX["mass_kg"]
@@ -196,7 +196,7 @@ def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.
     return meas
 
 
-def _command(
+def _accel(
     setup: SimSetup,
     geometry: SwarmGeometry,
     policy: LearnedPolicy,
@@ -204,31 +204,67 @@ def _command(
     neighbour_view: np.ndarray,
     sensed_positions: np.ndarray,
     obstacle_base: np.ndarray,
-    theta_model: np.ndarray,
-    flow: FlowField | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Thrust for a group of vehicles from their view of the swarm (eq 10-17 policy + barriers)."""
+    """Acceleration command of a group from its view of the swarm: learned policy + barriers."""
     ref = reference_positions(geometry, own_state[:, :3], neighbour_view)
     xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
     accel = policy.accel(xl)
     a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
     obs = setup.obstacles
-    if obs.count:
-        _, dist = cylinder_offsets(own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m)
-        known = dist <= setup.sensing_radius_m
-        a_obs, act_obs = obstacle_barrier_accel(
-            own_state[:, :3], ref - own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m,
-            known, setup.barrier,
-        )
-    else:
-        a_obs, act_obs = 0.0, np.zeros(own_state.shape[0], dtype=bool)
+    a_obs, act_obs = obstacle_barrier_accel(
+        own_state[:, :3], ref - own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m,
+        setup.sensing_radius_m, setup.barrier,
+    )
     accel[:, :3] += a_auv + a_obs
-    if flow is None:
-        vc, jac = None, None
-    else:
-        vc, jac = flow.velocity_and_jacobian(own_state[:, :3], 0.0)
-    tau = inverse_dynamics(own_state, accel, theta_model, vc, jac)
-    return saturate_thrust(tau, setup.thrust_limits), act_auv | act_obs
+    return accel, act_auv | act_obs
+
+
+class _Models:
+    """Model layer and integrator for a stack of vehicles: plants (true flow) then twins.
+
+    With RBF fields for both the truth and the estimate, the inverse dynamics of the controllers
+    and one RK4 step of all vehicles are single calls of CasADi functions mapped over the stack
+    (built from the same eq (1) / eq (2) expressions as the numpy path); otherwise the numpy
+    functions are used.
+    """
+
+    def __init__(self, setup: SimSetup, n_plants: int, n_twins: int) -> None:
+        self.n_plants, self.n_twins = n_plants, n_twins
+        self.true_flow, self.est_flow = setup.true_flow, setup.estimated_flow
+        self.dt = setup.dt_s
+        total = n_plants + n_twins
+        true_alpha = getattr(setup.true_flow, "alpha", None)
+        est_alpha = setup.estimated_alpha
+        self.compiled = true_alpha is not None and est_alpha is not None
+        if self.compiled:
+            p = max(true_alpha.shape[0], est_alpha.shape[0])
+            pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
+            t_col = pad(np.asarray(true_alpha)).reshape(-1, 1)
+            e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
+            self.step_alpha = np.hstack([np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))])
+            self.id_alpha = np.tile(e_col, (1, total))
+            self.step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=True).map(total)
+            self.id_fn = casadi_inverse_dynamics(p, total)
+
+    def thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Controller thrust for the stacked states (every row uses the estimated flow)."""
+        if self.compiled:
+            return np.asarray(self.id_fn(x.T, accel.T, theta.T, self.id_alpha)).T
+        if self.est_flow is None:
+            vc, jac = None, None
+        else:
+            vc, jac = self.est_flow.velocity_and_jacobian(x[:, :3], 0.0)
+        return inverse_dynamics(x, accel, theta, vc, jac)
+
+    def step(self, x: np.ndarray, tau: np.ndarray, theta: np.ndarray, t: float) -> np.ndarray:
+        if self.compiled:
+            return np.asarray(self.step_fn(x.T, tau.T, self.dt, theta.T, self.step_alpha)).T
+        n = self.n_plants
+        out = np.empty_like(x)
+        out[:n] = rk4_step(x[:n], tau[:n], self.dt, theta[:n], _flow_fn(self.true_flow), t=t)
+        if self.n_twins:
+            out[n:] = rk4_step(x[n:], tau[n:], self.dt, theta[n:], _flow_fn(self.est_flow), t=t)
+        return out
 
 
 def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progress=None) -> SimResult:
@@ -278,8 +314,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     geometry = setup.geometry
     base = np.array(obs.base_m, dtype=float)
     anchor = base.copy()
-    true_fn = _flow_fn(setup.true_flow)
-    est_fn = _flow_fn(setup.estimated_flow)
+    models = _Models(setup, n, n if twins else 0)
     sync_meas: list[np.ndarray] = []
     sync_twin: list[np.ndarray] = []
     sync_tau: list[np.ndarray] = []
@@ -321,10 +356,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
                 own[:, :3] = x_twin[:, :3]
         view = np.broadcast_to(view_pos[None, :, :], (n, n, 3))
         sensed = _sensed_positions(meas[:, :3], setup.sensing_radius_m)
-        tau, act = _command(
-            setup, geometry, setup.policy_auv, own, view, sensed, base, twin_theta, setup.estimated_flow
-        )
-        taus[k] = tau
+        accel, act = _accel(setup, geometry, setup.policy_auv, own, view, sensed, base)
         barrier_active[k] = act
         if in_sync and directed.size:
             sl = slice(msg, msg + directed.shape[0])
@@ -340,10 +372,19 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
             idx = np.arange(n)
             twin_view[idx, idx] = x_twin[:, :3]
             twin_sensed = np.broadcast_to(x_twin[None, :, :3], (n, n, 3))
-            tau_twin, _ = _command(
-                setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base,
-                twin_theta, setup.estimated_flow,
+            accel_twin, _ = _accel(
+                setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base
             )
+            stack_x = np.concatenate([own, x_twin])
+            stack_a = np.concatenate([accel, accel_twin])
+            stack_theta = np.concatenate([twin_theta, twin_theta])
+        else:
+            stack_x, stack_a, stack_theta = own, accel, twin_theta
+        stack_tau = saturate_thrust(models.thrust(stack_x, stack_a, stack_theta), setup.thrust_limits)
+        tau = stack_tau[:n]
+        taus[k] = tau
+        if twins:
+            tau_twin = stack_tau[n:]
             taus_twin[k] = tau_twin
             if in_sync:
                 sync_meas.append(meas)
@@ -351,10 +392,14 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
                 sync_tau.append(tau)
                 if sync_start_meas is None:
                     sync_start_meas = meas
-        # --- integrate
-        x_next = rk4_step(x, tau, dt, plant_theta, true_fn, t=tk, surface=True)
+        # --- integrate plants (true parameters, true flow) and twins (Ξ^DT, estimated flow)
         if twins:
-            x_twin = rk4_step(x_twin, tau_twin, dt, twin_theta, est_fn, t=tk, surface=True)
+            nxt = models.step(
+                np.concatenate([x, x_twin]), stack_tau, np.concatenate([plant_theta, twin_theta]), tk
+            )
+            x_next, x_twin = nxt[:n], nxt[n:]
+        else:
+            x_next = models.step(x, tau, plant_theta, tk)
         if obs.count:
             drift = obs.drifting
             if drift.any():

@@ -128,7 +128,8 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     policies = {}
     for group in ("auv", "twin"):
         policies[group] = learn_policies(
-            geo.q, twin, flow_fn, settings, ctx.sub_rng(f"irl/{group}"), anchor, geo.desired_yaw_rad
+            geo.q, twin, flow_fn, settings, ctx.sub_rng(f"irl/{group}"), anchor, geo.desired_yaw_rad,
+            flow_alpha=np.asarray(estimated.alpha),
         )
     return geo, policies
 
