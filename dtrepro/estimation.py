@@ -13,7 +13,8 @@ heading, from the measured start at rest. The measured motion-integral errors ar
 
 at S instants t^m_s = t^{m−1} + s (t^m − t^{m−1}) / S, s = 1..S, inside every window, for the
 neighbour pairs (i, j) (default: the ring 1-2, 2-3, …, N-1). Stacked they are δ^E (eq 6), with
-3 (N M + |pairs| M S) rows (792 for 4 AUVs, M = 6, S = 10, ring pairs).
+3 (N M + |pairs| M S) rows (792 for 4 AUVs, M = 6, S = 10, ring pairs). Going beyond the paper,
+``absolute_samples_per_window`` > 1 adds absolute errors inside the windows too.
 
 Model side
 ----------
@@ -21,6 +22,13 @@ V^E(α) is the same stack with p_meas replaced by the positions the same twin mo
 WITH the RBF current v(p; α) of eq (2)-(3). The residual is V^E(α) − δ^E; p̄ cancels in this
 difference, so the fit is "the twin model with current α reproduces the measured positions"
 (p̄ is still computed: it defines δ^E, which :func:`motion_integral_errors` returns).
+
+Start (a deviation from the literal eq 4, ``estimate_start=True`` by default): the measured
+start p_i,meas(t^0) carries the sensor noise into every residual of vehicle i (with 2 cm noise it
+was the largest error source: e_c 2-3e-3 m/s instead of ~7e-4). The start is therefore treated
+as unknown: the model starts at p_i,meas(t^0) + δ_i, δ_i are 3N nuisance parameters estimated
+with α, and the t^0 measurement is one more absolute error, p_i,meas(t^0) − (p_i,meas(t^0) + δ_i).
+``estimate_start=False`` is the paper's reading (measured start exact).
 
 Heading: at the start of every step the model's yaw is set to the measured yaw (the heading is
 an input, as in dead reckoning; the model's own yaw rate acts only inside a step). The model is
@@ -37,11 +45,13 @@ Solver (eq 7)
 -------------
 Gauss–Newton α ← α + λ (LᵀL)⁻¹ Lᵀ (δ^E − V^E(α)) with step λ (Table 1: λ = 1). Plain GN from a
 poor start diverges on the 5P parameters (PITFALLS), so by default the step is safeguarded by
-Levenberg–Marquardt damping (Marquardt scaling, Nielsen's update, steps that increase the cost or
-make a width σ_p < ``min_width_m`` are rejected). ``method="gn"`` runs the literal eq (7) and
-reports divergence / rank deficiency in ``status``. Stop: an accepted step with ‖Δα‖ ≤ δ_α
-(Table 1: 0.3, loose) *and* a relative tolerance (‖Δα‖ ≤ rel_tol (‖α‖ + rel_tol) or a relative
-cost decrease ≤ rel_tol); ``rel_tol = 0`` gives the paper's rule alone.
+Levenberg–Marquardt damping (Marquardt scaling, Nielsen's update) and a backtracking line search:
+a step that does not decrease the cost, or makes a width σ_p < ``min_width_m``, is halved up to
+``max_backtracks`` times before the damping is raised (this halved the iteration count).
+``method="gn"`` runs the literal eq (7) and reports divergence / rank deficiency in ``status``.
+Stop: an accepted step with ‖Δα‖ ≤ δ_α (Table 1: 0.3, loose) *and* a relative tolerance
+(‖Δz‖ ≤ rel_tol (‖z‖ + rel_tol) or a relative cost decrease ≤ rel_tol); ``rel_tol = 0`` gives
+the paper's rule alone.
 
 The estimator never reads α* or the true field: its only inputs are the log, the twin's
 parameters, the initial α and the settings.
@@ -829,7 +839,8 @@ def fit_constant_current(
         v0 (m/s).
     """
     settings = EstimatorSettings() if settings is None else settings
-    base = replace(settings, step_lambda=1.0, free="all", method="lm")
+    # three parameters: the CasADi VM is as fast as compiling
+    base = replace(settings, step_lambda=1.0, free="all", method="lm", backend="vm")
     problem = _Problem(log, twin_theta, base, "constant", np.zeros(3), np.ones(3, dtype=bool))
     res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0, 3,
                         lambda z: bool(np.all(np.isfinite(z))), base)

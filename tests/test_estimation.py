@@ -1,0 +1,254 @@
+"""Tests of the survey log and the flow estimator of eq (4)-(7) (dtrepro.survey, .estimation)."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import shutil
+
+import numpy as np
+import pytest
+
+from dtrepro import dynamics as dyn
+from dtrepro import estimation as est
+from dtrepro import flow, survey
+
+# the heavy (pool-size) tests use CasADi's JIT when a C compiler is there; results are identical
+BACKEND = "jit" if shutil.which("gcc") or shutil.which("cc") else "vm"
+
+# pool-like setup (configs/pool.yaml): 4 neurons, ADCP reading of the paper, BlueROV2 Heavy
+CENTRES = np.array([[-1.5, 1.5, -1.2], [1.5, 2.5, 0.2], [-1.0, 5.0, 0.4], [2.0, 5.5, -1.4]])
+WIDTHS = np.array([1.6, 1.8, 1.7, 1.5])
+ADCP_P, ADCP_V = [1.0, 4.6, -0.2], [-0.017, 0.052, -0.038]
+STARTS = np.array([[-0.9, 0.5, -0.3], [0.9, 0.5, -0.3], [-1.5, 0.0, -1.0], [1.5, 0.0, -1.0]])
+GOALS = STARTS + np.array([0.0, 5.4, 0.0])
+LIMITS = [80.0, 80.0, 80.0, 10.0]
+WORKSPACE = ([-3.0, -1.0, -1.6], [3.0, 7.0, 0.0])
+# the documented perturbed start: no current (ω = 0), centres moved by (0.3, −0.3, 0.2) m,
+# widths 15 % too wide
+SHIFT, WIDTH_SCALE = np.array([0.3, -0.3, 0.2]), 1.15
+
+
+def perturbed_start() -> np.ndarray:
+    return flow.make_alpha(np.zeros(4), CENTRES + SHIFT, WIDTHS * WIDTH_SCALE)
+
+
+@pytest.fixture(scope="module")
+def truth() -> flow.RBFField:
+    return flow.rbf_truth_for_scenario(CENTRES, WIDTHS, ADCP_P, ADCP_V)
+
+
+@pytest.fixture(scope="module")
+def theta() -> np.ndarray:
+    return np.tile(dyn.bluerov2_heavy().with_neutral_buoyancy().to_vector(), (4, 1))
+
+
+@pytest.fixture(scope="module")
+def grid(truth):
+    return flow.field_on_grid(truth, *WORKSPACE, (17, 19, 5))
+
+
+def pool_log(truth, theta, noise, seed=0, duration=60.0):
+    return survey.run_survey(theta, truth, STARTS, GOALS, duration, 0.05, noise,
+                             np.random.default_rng(seed), LIMITS, start_yaw=np.pi / 2)
+
+
+@pytest.fixture(scope="module")
+def clean_log(truth, theta):
+    return pool_log(truth, theta, survey.NO_NOISE)
+
+
+@pytest.fixture(scope="module")
+def noisy_log(truth, theta):
+    return pool_log(truth, theta, survey.SensorNoise())
+
+
+def flow_error(grid, alpha) -> np.ndarray:
+    points, v_true = grid
+    return np.linalg.norm(v_true - flow.rbf_velocity(points, alpha), axis=1)
+
+
+def small_log(field, noise=survey.NO_NOISE, duration=20.0, dt=0.1, seed=3):
+    theta = dyn.bluerov2_heavy().with_neutral_buoyancy().to_vector()
+    starts = np.array([[0.0, 0.0, -0.8], [1.0, 0.0, -0.6]])
+    goals = starts + np.array([0.5, 2.0, -0.2])
+    log = survey.run_survey(np.tile(theta, (2, 1)), field, starts, goals, duration, dt, noise,
+                            np.random.default_rng(seed), LIMITS)
+    return log, theta
+
+
+# --------------------------------------------------------------------------- data side
+def test_survey_log_shapes_and_sensor_noise(truth, theta, clean_log):
+    log = clean_log
+    assert log.n_vehicles == 4 and log.n_steps == 1200 and log.dt == 0.05
+    assert log.position_meas.shape == (1201, 4, 3) and log.tau_applied.shape == (1200, 4, 4)
+    np.testing.assert_array_equal(log.initial_velocity, 0.0)
+    np.testing.assert_allclose(log.position_meas[0], STARTS, atol=0)
+    # the vehicles stay submerged (the twin model has no surface) and travel towards the goals
+    assert np.all(log.position_meas[:, :, 2] < -0.125)
+    assert np.all(log.position_meas[-1, :, 1] - STARTS[:, 1] > 3.5)
+    assert np.all(np.abs(log.tau_applied) <= np.array(LIMITS) + 1e-12)
+    # same seed, noise on: the measurement errors have the configured spread
+    noisy = pool_log(truth, theta, survey.SensorNoise(0.02, 0.01, np.radians(0.5)), seed=11)
+    rerun = pool_log(truth, theta, survey.SensorNoise(0.02, 0.01, np.radians(0.5)), seed=11)
+    np.testing.assert_array_equal(noisy.position_meas, rerun.position_meas)
+    with pytest.raises(ValueError):
+        dataclasses.replace(log, dt=0.1)  # times no longer spaced by dt
+
+
+def test_schedule_and_residual_count():
+    settings = est.EstimatorSettings(estimate_start=False)
+    sched = est.sample_schedule(1200, 4, settings)
+    np.testing.assert_array_equal(sched.window_end_steps, [200, 400, 600, 800, 1000, 1200])
+    np.testing.assert_array_equal(sched.relative_steps[0], np.arange(20, 201, 20))
+    np.testing.assert_array_equal(sched.relative_steps[:, -1], sched.window_end_steps)
+    assert sched.pairs == ((0, 1), (1, 2), (2, 3), (3, 0))
+    # paper eq (6): 3 (N M + |pairs| M S) = 3 (24 + 240) = 792 rows (PITFALLS' count)
+    assert 3 * (4 * 6 + len(sched.pairs) * 6 * 10) == 792
+    assert est.ring_pairs(2) == ((0, 1),) and est.ring_pairs(1) == ()
+    with pytest.raises(ValueError):
+        est.sample_schedule(30, 4, settings)
+
+
+def test_no_current_gives_zero_motion_integral_errors():
+    """Eq (4) with twin θ = plant θ and no current: dead reckoning is exact, δ^E = 0."""
+    log, theta = small_log(flow.UniformField([0.0, 0.0, 0.0]))
+    errors = est.motion_integral_errors(log, theta, est.EstimatorSettings(windows=4))
+    assert errors.absolute.shape == (2, 4, 1, 3) and errors.relative.shape == (1, 4, 10, 3)
+    np.testing.assert_allclose(errors.vector, 0.0, atol=1e-12)
+
+
+def test_uniform_current_errors_grow_with_the_drift():
+    """A uniform current v0: e^A(t^m) ≈ v0 (t^m − t^0) minus the start-up lag (τ ≈ 1.5 s)."""
+    v0 = np.array([0.03, -0.02, 0.01])
+    log, theta = small_log(flow.UniformField(v0), duration=40.0)
+    errors = est.motion_integral_errors(log, theta, est.EstimatorSettings(windows=4))
+    t_end = log.t[errors.schedule.window_end_steps]
+    expected = v0[None, None, :] * t_end[None, :, None]
+    lag = np.linalg.norm(v0) * 2.0 * 1.45
+    assert np.max(np.abs(errors.absolute[:, :, 0, :] - expected)) < lag
+    assert np.max(np.abs(errors.relative)) < 0.1 * np.max(np.abs(errors.absolute))
+
+
+def test_constant_current_fit_recovers_a_uniform_current():
+    v0 = np.array([0.03, -0.02, 0.01])
+    log, theta = small_log(flow.UniformField(v0), duration=40.0)
+    fit = est.fit_constant_current(log, theta, est.EstimatorSettings(windows=4))
+    np.testing.assert_allclose(fit, v0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- known answers
+def test_noise_free_recovery_from_a_perturbed_start(truth, theta, clean_log, grid):
+    """In-model truth, no noise, twin θ = plant θ: α* to 1e-8 from ω = 0, shifted centres and
+    widths 15 % off, using only the log."""
+    start = perturbed_start()
+    assert np.max(np.abs(start - truth.alpha)) > 0.25
+    e = est.estimate_flow(clean_log, theta, start, est.EstimatorSettings(backend=BACKEND))
+    assert e.converged and e.status == "converged", e.status
+    np.testing.assert_allclose(e.alpha, truth.alpha, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(e.start_offsets, 0.0, atol=1e-8)
+    assert e.residual_norm < 1e-8 < e.initial_residual_norm
+    assert e.n_residuals == 792 + 12  # eq (6) plus the three start rows per vehicle
+    assert np.max(flow_error(grid, e.alpha)) < 1e-9
+    assert e.singular_values.size == 20 and e.singular_values.min() > 0
+    np.testing.assert_array_equal(e.initial_alpha, start)
+    # the history is finite and ends with a negligible step
+    assert all(np.isfinite(h["residual_norm"]) for h in e.history)
+    assert e.history[-1]["step_norm"] <= 0.3
+
+
+def test_noise_free_weights_only_with_the_true_layout(truth, theta, clean_log):
+    start = truth.alpha.copy()
+    start[:, 0] = 0.0
+    e = est.estimate_flow(clean_log, theta, start,
+                          est.EstimatorSettings(free="weights", estimate_start=False,
+                                                backend=BACKEND))
+    assert e.converged
+    np.testing.assert_allclose(e.alpha, truth.alpha, rtol=0, atol=1e-8)
+    assert e.singular_values.size == 4
+    assert e.n_residuals == 792
+
+
+def test_default_noise_degrades_gracefully_and_beats_the_baseline(truth, theta, noisy_log,
+                                                                 grid):
+    """2 cm / 1 cm / 0.5° noise, 4 AUVs, 60 s: e_c mean over the work space ~1e-3 m/s; the
+    constant current fitted to the same data is ≥ 10x worse."""
+    settings = est.EstimatorSettings(backend=BACKEND)
+    e = est.estimate_flow(noisy_log, theta, perturbed_start(), settings)
+    assert e.converged, e.status
+    e_c = flow_error(grid, e.alpha)
+    speed = np.linalg.norm(grid[1], axis=1).mean()
+    assert 0.03 < speed < 0.07  # in-model truth of ~5 cm/s mean speed
+    assert e_c.mean() < 2e-3
+    assert e_c.max() < 1e-2
+    v0 = est.fit_constant_current(noisy_log, theta, settings)
+    baseline = np.linalg.norm(grid[1] - v0, axis=1)
+    assert baseline.mean() > 10 * e_c.mean()
+    # the residual is at the noise level: rms ~ the 2 cm sensor noise
+    rms = e.residual_norm / np.sqrt(e.n_residuals)
+    assert 0.01 < rms < 0.04
+
+
+def test_plain_gauss_newton_from_a_poor_start_reports_divergence(theta, noisy_log):
+    """Eq (7) literally (λ = 1, no safeguard) from a poor start: a status, never NaN."""
+    poor = flow.make_alpha(np.full(4, 0.3), CENTRES + SHIFT, WIDTHS * WIDTH_SCALE)
+    gn = est.estimate_flow(noisy_log, theta, poor,
+                           est.EstimatorSettings(method="gn", backend=BACKEND))
+    assert not gn.converged and gn.status.startswith("diverged"), gn.status
+    assert np.all(np.isfinite(gn.alpha)) and np.isfinite(gn.residual_norm)
+    assert gn.residual_norm <= gn.initial_residual_norm  # the best iterate is returned
+    # from ω = 0 the centre and width columns of L vanish: LᵀL is singular
+    rank = est.estimate_flow(noisy_log, theta, perturbed_start(),
+                             est.EstimatorSettings(method="gn", backend=BACKEND))
+    assert rank.status.startswith("rank_deficient") and np.all(np.isfinite(rank.alpha))
+    # the safeguarded default converges from the same poor start
+    lm = est.estimate_flow(noisy_log, theta, poor, est.EstimatorSettings(backend=BACKEND))
+    assert lm.converged and lm.residual_norm < 0.05 * gn.residual_norm
+
+
+def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
+    """The estimator's inputs are the log, θ_twin, α^(0) and settings; numeric field
+    evaluations are disabled while it runs."""
+    assert list(inspect.signature(est.estimate_flow).parameters) == [
+        "log", "twin_theta", "initial_alpha", "settings"]
+    assert [f.name for f in dataclasses.fields(survey.SurveyLog)] == [
+        "t", "position_meas", "yaw_meas", "tau_applied", "initial_velocity", "dt"]
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the estimator evaluated a numeric flow field")
+
+    for name in ("rbf_velocity", "rbf_velocity_and_jacobian"):
+        monkeypatch.setattr(flow, name, forbidden)
+    for cls in (flow.RBFField, flow.UniformField, flow.VortexField):
+        monkeypatch.setattr(cls, "velocity", forbidden)
+        monkeypatch.setattr(cls, "velocity_and_jacobian", forbidden)
+    e = est.estimate_flow(clean_log, theta, perturbed_start(),
+                          est.EstimatorSettings(max_iterations=2, backend=BACKEND))
+    assert e.iterations == 2 and e.status == "max_iterations"
+
+
+@pytest.mark.skipif(BACKEND != "jit", reason="no C compiler for CasADi's JIT")
+def test_vm_and_jit_backends_agree():
+    alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
+                            [1.5, 1.6, 1.3])
+    log, theta = small_log(flow.RBFField(alpha), duration=12.0)
+    start = alpha.copy()
+    start[:, 0] *= 0.5
+    start[:, 1:4] += 0.1
+    out = [est.estimate_flow(log, theta, start, est.EstimatorSettings(windows=3, backend=b))
+           for b in ("vm", "jit")]
+    assert out[0].iterations == out[1].iterations
+    np.testing.assert_allclose(out[0].alpha, out[1].alpha, rtol=0, atol=1e-10)
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(free="centres")
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(method="newton")
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(axis_weights=(1.0, 0.0, 1.0))
+    s = est.EstimatorSettings(pairs=[[0, 2], [1, 3]])
+    assert s.pairs == ((0, 2), (1, 3))
+    with pytest.raises(ValueError):
+        est.sample_schedule(1200, 2, s)  # the pairs name vehicles 2 and 3 of a two-vehicle log
