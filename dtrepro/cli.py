@@ -92,10 +92,15 @@ def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
     from dtrepro import runner
     from dtrepro.stages import STAGES
 
+    from dtrepro.irl import IRLDataError
+
     try:
         info = runner.run_stage(stage, STAGES[stage], cfg, out, progress_factory())
     except FileNotFoundError as exc:
         fail(str(exc))
+        raise
+    except IRLDataError as exc:
+        fail(f"control: {str(exc).splitlines()[0]} (more control.irl_rollouts or irl_rollout_s?)")
         raise
     console.print(
         f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
@@ -113,6 +118,109 @@ def estimate_flow(
     _run("flow", load(scenario, seed, set_), out)
 
 
+@app.command("plan-topology")
+def plan_topology_cmd(
+    scenario: Annotated[
+        str | None,
+        typer.Argument(help="pool | lake | sea or a YAML path (omit with --weights)", show_default=False),
+    ] = None,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="CSV of an N×N symmetric weight matrix (no header)"),
+    ] = None,
+    cap: Annotated[int, typer.Option("--cap", help="degree cap d (with --weights)")] = 3,
+    maximal: Annotated[
+        bool, typer.Option("--maximal/--no-maximal", help="eq (8)'s maximality constraint")
+    ] = True,
+    time_limit: Annotated[float, typer.Option("--time-limit", help="seconds before the incumbent is returned")] = 60.0,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Plan the degree-capped communication topology of eq (8) by branch-and-bound.
+
+    With SCENARIO the weights are mission_ij · dis_ij of the desired formation and the results go
+    to OUT/<scenario>/topology/. With --weights W.csv any swarm can be planned; results go to
+    OUT/topology/ (edges.csv: i, j, weight, 0-based; summary.json: cost, bound, optimal, nodes,
+    seconds, cap, maximal).
+    """
+    if (scenario is None) == (weights is None):
+        fail("give either SCENARIO or --weights W.csv (not both)")
+    if scenario is not None:
+        _run("topology", load(scenario, seed, set_), out)
+        return
+    from dtrepro.topology_io import plan_from_csv
+
+    try:
+        summary = plan_from_csv(weights, cap, maximal, time_limit, Path(out) / "topology")
+    except (ValueError, OSError) as exc:
+        fail(str(exc))
+        raise
+    state = "optimal" if summary["optimal"] else f"gap {summary['gap']:.2%}"
+    console.print(
+        f"[green]topology[/]: cost {summary['cost']:.6g} ({state}), {summary['nodes']} nodes, "
+        f"{summary['seconds']:.3f} s → {Path(out) / 'topology'}",
+        highlight=False,
+    )
+
+
+@app.command("simulate")
+def simulate_cmd(
+    scenario: ScenarioArg,
+    variant: Annotated[
+        str,
+        typer.Option(
+            "--variant",
+            help="dt (twins + matching), no-dt (exchange every step), no-matching and matching "
+            "(the changing-environment pair), or all",
+        ),
+    ] = "all",
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Run the closed loop (eq 9-20) and write OUT/<scenario>/sim/<variant>/ artifacts and figures."""
+    from functools import partial
+
+    from dtrepro import runner
+    from dtrepro.stages import simulate as sim_stage
+
+    choices = sim_stage.ALL_VARIANTS
+    variants = choices if variant == "all" else tuple(v.strip() for v in variant.split(","))
+    bad = [v for v in variants if v not in choices]
+    if bad:
+        fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(choices)} or all")
+    cfg = load(scenario, seed, set_)
+    try:
+        info = runner.run_stage(
+            "sim", partial(sim_stage.run, variants=variants), cfg, out, progress_factory()
+        )
+    except FileNotFoundError as exc:
+        fail(str(exc))
+        raise
+    console.print(
+        f"[green]{cfg.name}/sim[/] ({', '.join(variants)}): {len(info['artifacts'])} artifacts in "
+        f"{info['seconds']:.2f} s",
+        highlight=False,
+    )
+
+
+@app.command("figures")
+def figures_cmd(
+    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+) -> None:
+    """Re-draw every figure of a scenario from its artifacts (no simulation is run)."""
+    from dtrepro.figures import render_all
+
+    cfg = load(scenario, seed, set_)
+    try:
+        paths = render_all(cfg, Path(out) / cfg.name)
+    except FileNotFoundError as exc:
+        fail(str(exc))
+        raise
+    console.print(f"[green]{cfg.name}[/]: {len(paths)} figure files", highlight=False)
+
+
 @app.command("energy")
 def energy(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
@@ -125,13 +233,17 @@ def energy(
 def run(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Run every stage of a scenario in order, then print the threshold check."""
+    """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
+
+    Exits 1 if a threshold of the config fails (the table says which).
+    """
     from dtrepro.stages import PIPELINE
 
     cfg = load(scenario, seed, set_)
     for stage in PIPELINE:
         _run(stage, cfg, out)
-    _print_check(cfg, out)
+    if not _print_check(cfg, out):
+        raise typer.Exit(1)
 
 
 def _print_check(cfg: Scenario, out: Path) -> bool:

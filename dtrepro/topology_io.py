@@ -1,0 +1,45 @@
+"""File front end of the planner: ``dtrepro plan-topology --weights W.csv``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dtrepro.runner import ArtifactWriter
+from dtrepro.topology import plan_topology
+
+
+def read_weight_csv(path: Path) -> np.ndarray:
+    """An N×N matrix of numbers without header; raises ValueError with a readable message."""
+    try:
+        w = np.loadtxt(Path(path), delimiter=",", ndmin=2)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a CSV of numbers ({exc})") from None
+    if w.shape[0] != w.shape[1]:
+        raise ValueError(f"{path}: weight matrix must be square, got {w.shape[0]}×{w.shape[1]}")
+    return w
+
+
+def plan_from_csv(path: Path, cap: int, maximal: bool, time_limit_s: float, out_dir: Path) -> dict:
+    w = read_weight_csv(path)
+    result = plan_topology(w, cap, maximal, time_limit_s=time_limit_s)
+    edges = np.asarray(result.edges, dtype=int).reshape(-1, 2)
+    writer = ArtifactWriter(Path(out_dir))
+    writer.csv(
+        "edges.csv",
+        pd.DataFrame({"i": edges[:, 0], "j": edges[:, 1], "weight": w[edges[:, 0], edges[:, 1]]}),
+    )
+    summary = {
+        "cost": result.cost,
+        "bound": result.bound,
+        "gap": result.gap,
+        "optimal": bool(result.optimal),
+        "nodes": int(result.nodes),
+        "seconds": float(result.seconds),
+        "cap": int(cap),
+        "maximal": bool(maximal),
+    }
+    writer.json("summary.json", summary)
+    return summary

@@ -1,0 +1,112 @@
+"""Config: strict schema, one-line errors naming the field, overrides, hashing."""
+
+import math
+
+import pytest
+import yaml
+
+from dtrepro.config import (
+    ConfigError,
+    apply_overrides,
+    config_hash,
+    load_scenario,
+    scenario_path,
+    validate_scenario,
+)
+
+
+def pool_dict():
+    return yaml.safe_load(scenario_path("pool").read_text())
+
+
+@pytest.mark.parametrize("name", ["pool", "lake", "sea"])
+def test_builtin_scenarios_load(name):
+    cfg = load_scenario(name)
+    assert cfg.name == name
+    assert cfg.swarm.n_auv == 4
+    assert cfg.flow.estimator.windows_M == 6  # Table 1
+    assert cfg.control.alpha_bar == 0.5 and cfg.control.k_ij == 0.4 and cfg.control.k_o == 0.6
+    assert cfg.safety.safe_distance_rho_m == 0.25 and cfg.safety.min_separation_R_m == 0.2
+    assert cfg.comm.window_T_w_s == 5.0
+    assert cfg.energy.P_f_per_m == 0.035 and cfg.energy.H_m == 0.15
+    assert math.isclose(cfg.energy.C, 4.2 * 10 ** (-9.5), rel_tol=1e-12)
+    assert any(t.metric == "flow.e_c_mean_mps" for t in cfg.thresholds)
+
+
+def test_paper_numbers_pool():
+    cfg = load_scenario("pool")
+    assert cfg.flow.adcp_position_m == [1.0, 4.6, -0.2]
+    assert cfg.flow.adcp_velocity_mps == pytest.approx([-0.017, 0.052, -0.038])
+    assert cfg.swarm.target_m == [-0.9, 5.9, -0.1]
+    assert [o.height_m for o in cfg.obstacles] == [0.7, 1.4]
+
+
+def _error(data) -> str:
+    with pytest.raises(ConfigError) as err:
+        validate_scenario(data)
+    msg = str(err.value)
+    assert "\n" not in msg
+    return msg
+
+
+def test_unknown_key_is_named():
+    d = pool_dict()
+    d["flow"]["estimatr"] = {}
+    assert _error(d).startswith("flow.estimatr: unknown key")
+
+
+def test_missing_key_is_named():
+    d = pool_dict()
+    del d["swarm"]["target_m"]
+    assert _error(d).startswith("swarm.target_m: missing")
+
+
+def test_wrong_type_and_nonpositive_mass_and_nan():
+    d = pool_dict()
+    d["sim"]["dt_s"] = "fast"
+    assert _error(d).startswith("sim.dt_s")
+    d = pool_dict()
+    d["vehicle"]["plant"]["mass_kg"] = -1.0
+    assert _error(d).startswith("vehicle.plant.mass_kg")
+    d = pool_dict()
+    d["obstacles"][0]["radius_m"] = float("nan")
+    assert _error(d).startswith("obstacles.0.radius_m")
+    d = pool_dict()
+    d["flow"]["neuron_widths_m"][0] = 0.0
+    assert _error(d).startswith("flow.neuron_widths_m.0")
+
+
+def test_offsets_must_close():
+    d = pool_dict()
+    d["swarm"]["ring_offsets_m"][0] = [1.9, 0.0, 0.0]
+    msg = _error(d)
+    assert msg.startswith("swarm.ring_offsets_m") and "do not close" in msg
+
+
+def test_obstacle_enclosing_start():
+    d = pool_dict()
+    d["swarm"]["start_positions_m"][0] = [1.5, 4.0, -0.5]
+    msg = _error(d)
+    assert "obstacles[0] encloses swarm.start_positions_m[0]" in msg
+
+
+def test_unknown_scenario():
+    with pytest.raises(ConfigError, match="unknown scenario 'ocean'"):
+        load_scenario("ocean")
+
+
+def test_overrides_and_hash():
+    a = load_scenario("pool")
+    b = load_scenario("pool", ["sim.horizon_s=60", "swarm.target_m.2=-0.2"])
+    assert b.sim.horizon_s == 60.0 and b.swarm.target_m[2] == -0.2
+    assert config_hash(a) != config_hash(b)
+    assert config_hash(a) == config_hash(load_scenario("pool"))
+    with pytest.raises(ConfigError, match="expected key.path=value"):
+        load_scenario("pool", ["sim.horizon_s"])
+    with pytest.raises(ConfigError, match="sim.horizon_s"):
+        load_scenario("pool", ["sim.horizon_s=-5"])
+    assert apply_overrides({"a": {"b": 1}}, ["a.c=[1, 2]"]) == {"a": {"b": 1, "c": [1, 2]}}
+
+
+def test_seed_override():
+    assert load_scenario("pool", seed=7).seed == 7

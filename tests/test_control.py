@@ -1,0 +1,156 @@
+"""Controller pieces: model layer, local cost, barriers, IRL-learned gains vs Riccati."""
+
+import numpy as np
+import pytest
+
+from dtrepro.control import (
+    BarrierSettings,
+    IRLSettings,
+    SwarmGeometry,
+    auv_barrier_accel,
+    casadi_inverse_dynamics,
+    cylinder_offsets,
+    ground_velocity,
+    inverse_dynamics,
+    learn_policies,
+    obstacle_barrier_accel,
+    reference_positions,
+    riccati_double_integrator,
+)
+from dtrepro.dynamics import bluerov2_heavy, rhs, stack_theta
+from dtrepro.flow import RBFField
+
+ALPHA = np.array(
+    [[0.5, 0, 0, 0, 2.0], [-0.3, 1, 2, -1, 1.5], [0.2, -1, 3, 0, 2.2], [0.1, 2, 1, -2, 1.8]]
+)
+
+
+def _states(n, rng):
+    x = rng.normal(size=(n, 8)) * 0.3
+    x[:, 2] -= 1.0
+    return x
+
+
+def test_inverse_dynamics_realises_the_acceleration():
+    rng = np.random.default_rng(0)
+    n = 6
+    x = _states(n, rng)
+    a = rng.normal(size=(n, 4)) * 0.2
+    theta = stack_theta([bluerov2_heavy()] * n)
+    field = RBFField(ALPHA)
+    v, g = field.velocity_and_jacobian(x[:, :3])
+    tau = inverse_dynamics(x, a, theta, v, g)
+    xdot = rhs(x, tau, v, g, theta, surface=False)
+    # realised inertial acceleration d/dt [J(ψ)ν] = J(ψ)(ν̇ + S(r)ν)
+    psi, r = x[:, 3], x[:, 7]
+    c, s = np.cos(psi), np.sin(psi)
+    nud = xdot[:, 4:]
+    ax = c * (nud[:, 0] - r * x[:, 5]) - s * (nud[:, 1] + r * x[:, 4])
+    ay = s * (nud[:, 0] - r * x[:, 5]) + c * (nud[:, 1] + r * x[:, 4])
+    np.testing.assert_allclose(np.stack([ax, ay, nud[:, 2], nud[:, 3]], 1), a, atol=1e-12)
+    fn = casadi_inverse_dynamics(ALPHA.shape[0], n)
+    tau_c = np.asarray(fn(x.T, a.T, theta.T, np.tile(ALPHA.reshape(-1, 1), (1, n)))).T
+    np.testing.assert_allclose(tau_c, tau, atol=1e-10)
+
+
+def test_ground_velocity_rotates_body_velocity():
+    x = np.zeros((1, 8))
+    x[0, 3] = np.pi / 2
+    x[0, 4] = 1.0  # surge while facing +y
+    np.testing.assert_allclose(ground_velocity(x)[0], [0.0, 1.0, 0.0, 0.0], atol=1e-15)
+
+
+def test_reference_positions_minimise_the_local_cost():
+    offsets = np.array([[0, 0, 0], [1.8, 0, 0], [-0.6, -0.5, -0.7], [2.4, -0.5, -0.7]])
+    adj = ~np.eye(4, dtype=bool)
+    geo = SwarmGeometry(offsets, adj, np.array([-0.9, 5.9, -0.1]), np.array([1.0, 0, 0, 0]), 0.5, 0.0)
+    rng = np.random.default_rng(1)
+    pos = rng.normal(size=(4, 3))
+    view = np.broadcast_to(pos[None], (4, 4, 3))
+    ref = reference_positions(geo, pos, view)
+
+    def cost(i, p):
+        c = sum(0.5 * np.sum(((pos[j] - p) - (offsets[j] - offsets[i])) ** 2) for j in range(4) if j != i)
+        return c + geo.beta[i] * np.sum((p - geo.target_m) ** 2)
+
+    for i in range(4):
+        base = cost(i, ref[i])
+        for d in np.eye(3) * 1e-3:
+            assert cost(i, ref[i] + d) > base and cost(i, ref[i] - d) > base
+    # in formation at the target every reference is the AUV's own desired position
+    desired = geo.target_m + offsets
+    ref0 = reference_positions(geo, desired, np.broadcast_to(desired[None], (4, 4, 3)))
+    np.testing.assert_allclose(ref0, desired, atol=1e-12)
+
+
+SETTINGS = BarrierSettings(
+    k_ij=0.4, k_o=0.6, min_separation_m=0.2, safe_distance_m=0.25, auv_range_m=0.15,
+    obstacle_range_m=0.5, gain=1e-3, gradient_cap=5000.0, tie_break=0.5,
+)
+
+
+def test_auv_barrier_repels_only_in_range():
+    pos = np.array([[0.0, 0, -1], [0.3, 0, -1], [3.0, 0, -1]])
+    seen = np.broadcast_to(pos[None], (3, 3, 3))
+    acc, active = auv_barrier_accel(seen, SETTINGS)
+    assert acc[0, 0] < 0 < acc[1, 0]  # pushed apart along x
+    np.testing.assert_allclose(acc[0], -acc[1])
+    np.testing.assert_allclose(acc[2], 0.0)
+    assert list(active) == [True, True, False]
+
+
+def test_cylinder_offsets_and_obstacle_barrier():
+    base = np.array([[0.0, 0.0, -1.0]])
+    h, r = np.array([1.0]), np.array([0.15])
+    pts = np.array([[0.5, 0.0, -0.5], [0.0, 0.0, 0.5], [0.05, 0.0, -0.5], [3.0, 0, -0.5]])
+    vec, dist = cylinder_offsets(pts, base, h, r)
+    np.testing.assert_allclose(dist[:, 0], [0.35, 0.5, -0.10, 2.85], atol=1e-12)
+    goal = np.array([[0.0, 1.0, 0.0]] * 4)
+    acc, active = obstacle_barrier_accel(pts, goal, base, h, r, 1.5, SETTINGS)
+    assert acc[0, 0] > 0  # pushed away from the wall
+    assert acc[0, 1] > 0  # tie-break towards the goal side
+    assert acc[1, 2] > 0  # above the cap: pushed up
+    assert not active[3] and np.all(acc[3] == 0)
+
+
+def test_learned_gains_match_riccati():
+    theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
+    q = np.array([2.5, 1.5])
+    r = np.array([0.5, 0.5, 0.5, 5.0])
+    s = IRLSettings(
+        input_weight=r, yaw_weight=1.0, delta_V=0.3, delta_tau=0.4, rel_tol=1e-6,
+        max_iterations=30, interval_s=0.5, rollouts=6, rollout_s=20, exploration_mps2=0.02, dt_s=0.05,
+    )
+    pol = learn_policies(q, theta, None, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0,
+                         flow_alpha=ALPHA)
+    assert pol.converged.all()
+    assert (pol.table1_iteration >= 0).all()
+    for i in range(2):
+        for axis in range(3):
+            _, k = riccati_double_integrator(q[i], r[axis])
+            learned = -pol.policy_weights[i, axis, [axis, axis + 4]]
+            np.testing.assert_allclose(learned, k, rtol=0.01)
+        _, k = riccati_double_integrator(1.0, r[3])
+        np.testing.assert_allclose(-pol.policy_weights[i, 3, [3, 7]], k, rtol=0.02)
+
+
+def test_riccati_closed_form():
+    from scipy.linalg import solve_continuous_are
+
+    a = np.array([[0.0, 1.0], [0.0, 0.0]])
+    b = np.array([[0.0], [1.0]])
+    p_ref = solve_continuous_are(a, b, np.diag([2.0, 0.0]), np.array([[3.0]]))
+    p, k = riccati_double_integrator(2.0, 3.0)
+    np.testing.assert_allclose(p, p_ref, rtol=1e-10)
+    np.testing.assert_allclose(k, (b.T @ p_ref / 3.0)[0], rtol=1e-10)
+
+
+@pytest.mark.parametrize("n", [4, 64])
+def test_inverse_dynamics_is_batched(n):
+    rng = np.random.default_rng(n)
+    x = _states(n, rng)
+    a = rng.normal(size=(n, 4)) * 0.1
+    theta = stack_theta([bluerov2_heavy()] * n)
+    full = inverse_dynamics(x, a, theta, None, None)
+    one = np.concatenate([inverse_dynamics(x[k : k + 1], a[k : k + 1], theta[k : k + 1], None, None) for k in range(n)])
+    np.testing.assert_allclose(full, one, atol=1e-12)

@@ -1,0 +1,117 @@
+"""End to end through the CLI on a short CI profile, manifest, determinism, stress start."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dtrepro.cli import app
+
+CI = [
+    "--set", "flow.survey.duration_s=30",
+    "--set", "sim.horizon_s=20",
+    "--set", "change.time_s=12",
+]
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def pool_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    result = runner.invoke(app, ["run", "pool", "--out", str(out), *CI])
+    return out, result
+
+
+def test_run_writes_every_stage(pool_run):
+    out, result = pool_run
+    assert result.exit_code in (0, 1), result.output
+    assert "metrics vs thresholds" in result.output
+    sdir = out / "pool"
+    for rel in [
+        "flow/alpha.json", "flow/field.csv", "flow/history.csv", "flow/metrics.json", "flow/fig_flow.png",
+        "topology/edges.csv", "topology/summary.json", "topology/fig_topology.pdf",
+        "sim/dt/trajectories.csv", "sim/dt/obstacles.csv", "sim/dt/ledger.csv", "sim/dt/weights.json",
+        "sim/dt/irl_history.csv", "sim/dt/metrics.json", "sim/dt/matching_history.csv",
+        "sim/no-dt/metrics.json", "sim/matching/metrics.json", "sim/no-matching/metrics.json",
+        "energy/ledger_dt.csv", "energy/ledger_nodt.csv", "energy/metrics.json", "energy/fig_energy.png",
+    ]:
+        assert (sdir / rel).is_file(), rel
+    manifest = json.loads((sdir / "manifest.json").read_text())
+    assert set(manifest["stages"]) == {"flow", "topology", "sim", "energy"}
+    assert len(manifest["config_hash"]) == 64
+    assert manifest["seed"] == manifest["config"]["seed"]
+    assert "numpy" in manifest["versions"] and "commit" in manifest["git"]
+    for entry in manifest["stages"].values():
+        assert entry["seconds"] >= 0 and entry["artifacts"]
+        assert all(len(h) == 64 for h in entry["artifacts"].values())
+    energy = json.loads((sdir / "energy/metrics.json").read_text())
+    assert energy["energy.ratio_nodt_over_dt"] > 3.0  # simulated ledgers, eq (9) windows
+    traj = (sdir / "sim/dt/trajectories.csv").read_text().splitlines()[0].split(",")
+    for col in ("t", "auv", "x", "psi", "tau_r", "x_twin", "psi_twin"):
+        assert col in traj
+
+
+def test_check_agrees_with_run(pool_run):
+    out, result = pool_run
+    check = runner.invoke(app, ["check", "pool", "--out", str(out), *CI])
+    assert check.exit_code == result.exit_code
+    assert "pass" in check.output or "FAIL" in check.output
+
+
+def test_same_seed_same_numbers(pool_run, tmp_path):
+    out, _ = pool_run
+    again = runner.invoke(app, ["estimate-flow", "pool", "--out", str(tmp_path), *CI])
+    assert again.exit_code == 0, again.output
+    a = json.loads((out / "pool/flow/alpha.json").read_text())
+    b = json.loads((tmp_path / "pool/flow/alpha.json").read_text())
+    assert a["estimated"] == b["estimated"]
+    fa = (out / "pool/flow/field.csv").read_bytes()
+    fb = (tmp_path / "pool/flow/field.csv").read_bytes()
+    assert fa == fb
+
+
+def test_bad_inputs_exit_2_with_one_line(tmp_path):
+    for args, needle in [
+        (["run", "ocean"], "unknown scenario"),
+        (["estimate-flow", "pool", "--set", "sim.dt_s=-1"], "sim.dt_s"),
+        (["estimate-flow", "pool", "--set", "nonsense.key=1"], "nonsense: unknown key"),
+        (["check", "pool", "--out", str(tmp_path / "nothing")], "no results"),
+        (["simulate", "pool", "--variant", "bogus"], "--variant"),
+        (["plan-topology"], "either SCENARIO or --weights"),
+    ]:
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2, (args, res.output)
+        assert needle in res.output
+        assert "Traceback" not in res.output
+
+
+def test_stage_needs_its_inputs(tmp_path):
+    res = runner.invoke(app, ["simulate", "pool", "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "run the 'flow' stage first" in res.output
+
+
+def test_plan_topology_from_weights(tmp_path):
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 10, (7, 2))
+    w = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    np.savetxt(tmp_path / "W.csv", w, delimiter=",")
+    res = runner.invoke(app, ["plan-topology", "--weights", str(tmp_path / "W.csv"), "--cap", "2",
+                              "--no-maximal", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "topology/summary.json").read_text())
+    assert summary["optimal"] and summary["cap"] == 2 and summary["maximal"] is False
+    edges = (tmp_path / "topology/edges.csv").read_text().splitlines()
+    assert edges[0] == "i,j,weight" and len(edges) == 1 + 6  # a spanning tree on 7 nodes
+    np.savetxt(tmp_path / "bad.csv", w[:, :5], delimiter=",")
+    bad = runner.invoke(app, ["plan-topology", "--weights", str(tmp_path / "bad.csv"), "--out", str(tmp_path)])
+    assert bad.exit_code == 2 and "square" in bad.output
+
+
+def test_help_lists_stages():
+    res = runner.invoke(app, ["--help"])
+    assert res.exit_code == 0
+    for cmd in ("estimate-flow", "plan-topology", "simulate", "energy", "run", "check", "figures"):
+        assert cmd in res.output
