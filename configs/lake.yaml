@@ -101,3 +101,26 @@ thresholds:
   - {metric: flow.e_c_mean_mps, op: "<=", bound: 1.0e-3, paper: "~1e-3 m/s (Fig 5e)"}
   - {metric: flow.baseline_over_estimate, op: ">=", bound: 10.0, paper: "n/a (constant-current baseline)"}
   - {metric: flow.iterations, op: "<=", bound: 10, paper: "n/a"}
+  # closed loop with the twin (issue: closed loop); 'final' = mean over the last 10 % of the horizon
+  - {metric: "sim/dt:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 5(h))"}
+  - {metric: "sim/dt:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "reaches p_t (Property 3)"}
+  - {metric: "sim/dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m (Fig 5(j))"}
+  - {metric: "sim/dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision (Fig 5(i))"}
+  - {metric: "sim/dt:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 5(k))"}
+  - {metric: "sim/dt:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1"}
+  # without the twin: exchange at every control step (refs 8-15)
+  - {metric: "sim/no-dt:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "swarm still achieved (Fig 6(a))"}
+  - {metric: "sim/no-dt:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "swarm still achieved"}
+  - {metric: "sim/no-dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
+  - {metric: "sim/no-dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
+  - {metric: "energy.ratio_nodt_over_dt", op: ">=", bound: 3.0, paper: "higher without DT (Fig 6(b))"}
+  # changing environment, with matching (the full method)
+  - {metric: "sim/matching:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "approaches 0 (Fig 6(e)-(f))"}
+  - {metric: "sim/matching:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "approaches 0"}
+  - {metric: "sim/matching:matching.changed_mass_error_final", op: "<=", bound: 0.1, paper: "Xi^DT -> Xi (Property 1)"}
+  - {metric: "sim/matching:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
+  - {metric: "sim/matching:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
+  # changing environment, without matching (refs 23-24): the paper's failure
+  - {metric: "sim/no-matching:twin.final_matching_error_max_m", op: ">=", bound: 0.1, paper: "0.4 m (Fig 6(c)-(d))"}
+  - {metric: "sim:matching.error_ratio_nomatch_over_match", op: ">=", bound: 5.0, paper: "0.4 m vs -> 0"}
+  # paper: lake swarm error without matching -> 0 (converges): reported, no bound
