@@ -84,14 +84,27 @@ class EstimatorConfig(Strict):
     estimate_start: bool = Field(True, description="treat each start position as unknown (nuisance)")
     axis_weights: Vec3 = Field([1.0, 1.0, 2.0], description="1/σ weights of x, y, z errors")
     method: Literal["lm", "gn"] = Field("lm", description="LM safeguard or the literal GN of eq (7)")
+    backend: Literal["vm", "jit"] = Field(
+        "jit", description="CasADi VM, or JIT through the system C compiler (~2.5x faster)"
+    )
 
 
 class SurveyConfig(Strict):
     """Where the estimator's data come from (until the swarm run provides its own windows)."""
 
-    source: Literal["guidance", "swarm"] = "guidance"
+    source: Literal["guidance"] = "guidance"
     duration_s: PositiveFloat = 60.0
     dt_s: PositiveFloat = 0.05
+    guidance_kp_n_per_m: PositiveFloat = Field(100.0, description="stand-in survey guidance P gain")
+    guidance_kd_n_s_per_m: PositiveFloat = Field(
+        200.0, description="its D gain: strong enough to hold station in the lake and sea currents"
+    )
+    guidance_max_speed_mps: PositiveFloat = 0.15
+    max_goal_depth_m: FiniteFloat = Field(
+        -0.3,
+        description="survey goals are kept at or below this depth: near the surface the hull "
+        "breaches and the (submerged) twin model no longer explains the motion",
+    )
 
 
 class FlowConfig(Strict):
@@ -108,6 +121,11 @@ class FlowConfig(Strict):
         19,
         5,
     ]
+    grid_margin_m: Vec3 = Field(
+        [0.5, 0.5, 0.3],
+        description="e_c is evaluated on a grid over the swarm's operating region (the box of the "
+        "start and desired final positions) grown by this margin (the surface caps it at z = 0)",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> FlowConfig:

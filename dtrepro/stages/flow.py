@@ -17,7 +17,7 @@ from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
-from dtrepro.survey import SensorNoise, run_survey
+from dtrepro.survey import GuidanceGains, SensorNoise, run_survey
 
 
 def estimator_settings(cfg: Scenario) -> EstimatorSettings:
@@ -34,6 +34,7 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
         method=e.method,
         estimate_start=e.estimate_start,
         axis_weights=tuple(e.axis_weights),
+        backend=e.backend,
     )
 
 
@@ -47,20 +48,38 @@ def initial_alpha(cfg: Scenario) -> np.ndarray:
     return alpha
 
 
+def operating_region(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Box of the start and desired final positions grown by ``flow.grid_margin_m`` (z ≤ 0)."""
+    pts = np.vstack(
+        [np.asarray(cfg.swarm.start_positions_m), desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)]
+    )
+    margin = np.asarray(cfg.flow.grid_margin_m)
+    lower, upper = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    upper[2] = min(upper[2], 0.0)
+    return lower, upper
+
+
 def run(cfg: Scenario, ctx: StageContext) -> None:
     truth = common.true_field(cfg)
     s = cfg.sensors
+    goals = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
+    goals[:, 2] = np.minimum(goals[:, 2], cfg.flow.survey.max_goal_depth_m)
     log = run_survey(
         common.plant_theta(cfg),
         truth,
         np.asarray(cfg.swarm.start_positions_m),
-        desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
+        goals,
         cfg.flow.survey.duration_s,
         cfg.flow.survey.dt_s,
         SensorNoise(s.position_sigma_m, s.depth_sigma_m, np.deg2rad(s.yaw_sigma_deg)),
         ctx.sub_rng("survey"),
         cfg.vehicle.thrust_limits,
         start_yaw=cfg.swarm.start_yaw_rad,
+        gains=GuidanceGains(
+            kp_n_per_m=cfg.flow.survey.guidance_kp_n_per_m,
+            kd_n_s_per_m=cfg.flow.survey.guidance_kd_n_s_per_m,
+            max_speed_mps=cfg.flow.survey.guidance_max_speed_mps,
+        ),
     )
     twin = common.twin_theta(cfg)
     settings = estimator_settings(cfg)
@@ -68,10 +87,11 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     est = estimate_flow(log, twin, alpha0, settings)
     v0 = fit_constant_current(log, twin, settings)
 
-    w = cfg.workspace
-    points, v_true = field_on_grid(truth, w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
-    _, v_pred = field_on_grid(RBFField(est.alpha), w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
-    _, v_base = field_on_grid(UniformField(v0), w.lower_m, w.upper_m, tuple(cfg.flow.grid_shape))
+    lower, upper = operating_region(cfg)
+    shape = tuple(cfg.flow.grid_shape)
+    points, v_true = field_on_grid(truth, lower, upper, shape)
+    _, v_pred = field_on_grid(RBFField(est.alpha), lower, upper, shape)
+    _, v_base = field_on_grid(UniformField(v0), lower, upper, shape)
     e_c = np.linalg.norm(v_true - v_pred, axis=1)
     e_base = np.linalg.norm(v_true - v_base, axis=1)
     field = pd.DataFrame(

@@ -259,6 +259,19 @@ def weights_doc(policies: dict[str, LearnedPolicy]) -> dict:
     }
 
 
+def comparison_metrics(sim_dir) -> dict:
+    """Cross-variant numbers from the variants' metrics files on disk (matching vs no matching)."""
+    out = {}
+    files = {v: sim_dir / v / "metrics.json" for v in ("matching", "no-matching")}
+    if all(f.is_file() for f in files.values()):
+        m = {v: json.loads(f.read_text()) for v, f in files.items()}
+        key = "twin.final_matching_error_max_m"
+        out["matching.error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(m["matching"][key], 1e-12)
+        key = "swarm.final_error_max_m"
+        out["matching.swarm_error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(m["matching"][key], 1e-12)
+    return out
+
+
 def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
     estimated = read_estimated_flow(ctx)
     links = read_links(ctx)
@@ -291,6 +304,9 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
         ctx.writer.json("timing.json", {"simulate_s": seconds})
         results[name] = metrics
     ctx.writer.directory = root
+    comparison = comparison_metrics(root)
+    if comparison:
+        ctx.writer.json("metrics.json", comparison)
     from dtrepro.figures import render_simulation_figures
 
     render_simulation_figures(cfg, root, ctx.writer)
