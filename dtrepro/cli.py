@@ -175,6 +175,9 @@ def simulate_cmd(
             "(the changing-environment pair), or all",
         ),
     ] = "all",
+    figures: Annotated[
+        bool, typer.Option("--figures/--no-figures", help="draw the figures (or later: dtrepro figures)")
+    ] = True,
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
@@ -193,7 +196,8 @@ def simulate_cmd(
     cfg = load(scenario, seed, set_)
     try:
         info = runner.run_stage(
-            "sim", partial(sim_stage.run, variants=variants), cfg, out, progress_factory()
+            "sim", partial(sim_stage.run, variants=variants, figures=figures), cfg, out,
+            progress_factory(),
         )
     except FileNotFoundError as exc:
         fail(str(exc))

@@ -272,7 +272,9 @@ def comparison_metrics(sim_dir) -> dict:
     return out
 
 
-def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
+def run(
+    cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS, figures: bool = True
+) -> dict:
     estimated = read_estimated_flow(ctx)
     links = read_links(ctx)
     geo, policies = learn(cfg, ctx, estimated, links)
@@ -307,7 +309,8 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
     comparison = comparison_metrics(root)
     if comparison:
         ctx.writer.json("metrics.json", comparison)
-    from dtrepro.figures import render_simulation_figures
+    if figures:
+        from dtrepro.figures import render_simulation_figures
 
-    render_simulation_figures(cfg, root, ctx.writer)
+        render_simulation_figures(cfg, root, ctx.writer)
     return results
