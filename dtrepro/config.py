@@ -82,6 +82,16 @@ class EstimatorConfig(Strict):
     initial_centre_shift_m: Vec3 = Field([0.3, -0.3, 0.2], description="initial centres = layout + shift")
     initial_width_scale: PositiveFloat = Field(1.15, description="initial widths = layout widths × scale")
     estimate_start: bool = Field(True, description="treat each start position as unknown (nuisance)")
+    start_strategy: Literal["direct", "weights_first"] = Field(
+        "direct",
+        description="'direct': LM on all 5P parameters from α^(0); 'weights_first': a few "
+        "iterations on ω with the initial layout fixed, then all parameters (documented two-phase "
+        "start, iterations of both phases counted)",
+    )
+    weight_phase_iterations: int = Field(3, ge=1, description="iterations of the weights phase")
+    absolute_samples_per_window: int = Field(
+        1, ge=1, description="absolute-error instants per window (paper, eq 4: 1 at t^m)"
+    )
     axis_weights: Vec3 = Field([1.0, 1.0, 2.0], description="1/σ weights of x, y, z errors")
     method: Literal["lm", "gn"] = Field("lm", description="LM safeguard or the literal GN of eq (7)")
     backend: Literal["vm", "jit"] = Field(

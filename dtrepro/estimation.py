@@ -823,6 +823,56 @@ def estimate_flow(
     )
 
 
+def estimate_flow_weights_first(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    initial_alpha: np.ndarray,
+    settings: EstimatorSettings | None = None,
+    weight_iterations: int = 3,
+) -> FlowEstimate:
+    """Two-phase start of eq (7): the weights ω first (layout fixed), then the full 5P vector.
+
+    From α^(0) with ω = 0 the centre and width columns of L vanish (the derivative of eq (3)
+    with respect to c_p and σ_p is proportional to ω_p), so the first full steps are steered by
+    the weights alone and, with currents of 0.1-0.3 m/s, LM then crawls along a long valley. The
+    weights enter eq (3) linearly and the trajectories only weakly (the guidance holds the path),
+    so a few LM iterations on ω alone (``free="weights"``) give a start whose ω is close to the
+    best fit for the initial layout; the full estimate starts from there.
+
+    Parameters
+    ----------
+    log, twin_theta, initial_alpha, settings
+        As for :func:`estimate_flow` (``settings.free`` must be "all").
+    weight_iterations : int
+        Maximum iterations of the weights-only phase (it stops earlier on the stop rule).
+
+    Returns
+    -------
+    FlowEstimate
+        The full phase's estimate with ``initial_alpha`` = the given α^(0), ``iterations``,
+        ``seconds`` and ``history`` summed / concatenated over both phases (history rows carry
+        ``phase`` = "weights" or "all"), ``initial_residual_norm`` at α^(0).
+    """
+    settings = EstimatorSettings() if settings is None else settings
+    if settings.free != "all":
+        raise ValueError("the two-phase start estimates all parameters in its second phase")
+    if weight_iterations < 1:
+        raise ValueError("weight_iterations must be >= 1")
+    first = estimate_flow(log, twin_theta, initial_alpha,
+                          replace(settings, free="weights", max_iterations=weight_iterations))
+    second = estimate_flow(log, twin_theta, first.alpha, settings)
+    history = ([{**h, "phase": "weights"} for h in first.history]
+               + [{**h, "phase": "all"} for h in second.history])
+    return replace(
+        second,
+        initial_alpha=first.initial_alpha,
+        iterations=first.iterations + second.iterations,
+        history=history,
+        seconds=first.seconds + second.seconds,
+        initial_residual_norm=first.initial_residual_norm,
+    )
+
+
 def fit_constant_current(
     log: SurveyLog,
     twin_theta: np.ndarray,

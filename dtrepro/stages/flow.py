@@ -12,7 +12,12 @@ import numpy as np
 import pandas as pd
 
 from dtrepro.config import Scenario
-from dtrepro.estimation import EstimatorSettings, estimate_flow, fit_constant_current
+from dtrepro.estimation import (
+    EstimatorSettings,
+    estimate_flow,
+    estimate_flow_weights_first,
+    fit_constant_current,
+)
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
 from dtrepro.runner import StageContext
@@ -25,6 +30,7 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
     return EstimatorSettings(
         windows=e.windows_M,
         samples_per_window=e.samples_per_window,
+        absolute_samples_per_window=e.absolute_samples_per_window,
         step_lambda=e.step_lambda,
         delta_alpha=e.delta_alpha,
         rel_tol=e.rel_tol,
@@ -84,7 +90,12 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     twin = common.twin_theta(cfg)
     settings = estimator_settings(cfg)
     alpha0 = initial_alpha(cfg)
-    est = estimate_flow(log, twin, alpha0, settings)
+    if cfg.flow.estimator.start_strategy == "weights_first":
+        est = estimate_flow_weights_first(
+            log, twin, alpha0, settings, cfg.flow.estimator.weight_phase_iterations
+        )
+    else:
+        est = estimate_flow(log, twin, alpha0, settings)
     v0 = fit_constant_current(log, twin, settings)
 
     lower, upper = operating_region(cfg)
