@@ -75,10 +75,13 @@ def highs_dcmst(w: np.ndarray, cap: int, rel_gap: float | None = None,
         opts["mip_rel_gap"] = rel_gap
     t0 = time.perf_counter()
     while True:
-        opts["time_limit"] = max(1.0, time_limit - (time.perf_counter() - t0))
+        left = time_limit - (time.perf_counter() - t0)
+        if left <= 0:
+            return float("nan"), False
+        opts["time_limit"] = left
         res = milp(c, constraints=cons, integrality=np.ones(m), bounds=Bounds(0, 1),
                    options=opts)
-        if res.x is None:
+        if res.x is None or res.status != 0:
             return float("nan"), False
         x = res.x > 0.5
         g = nx.Graph()
@@ -239,7 +242,7 @@ def euclid_dcmst_table(sizes: list[int], seeds: int, highs_limit: float) -> None
     for n in sizes:
         for cap in (2, 3):
             rng = np.random.default_rng(1000 * n + cap)
-            pts, hts, nds, agree = [], [], [], True
+            pts, hts, nds, agree, h_unsolved = [], [], [], True, 0
             for _ in range(seeds):
                 w = euclid(rng, n)
                 res, dt = timed(plan_topology, w, cap, False, time_limit_s=600.0)
@@ -247,13 +250,15 @@ def euclid_dcmst_table(sizes: list[int], seeds: int, highs_limit: float) -> None
                 pts.append(dt)
                 hts.append(dh)
                 nds.append(res.nodes)
+                h_unsolved += not hopt
                 if hopt and res.optimal:
                     agree &= abs(hc - res.cost) <= 1e-6 * res.cost
                 elif not res.optimal:
                     agree = False
+            note = f" ({h_unsolved} hit the limit)" if h_unsolved else ""
             print(f"| {n} | {cap} | {fmt_s(statistics.median(pts))} | {fmt_s(max(pts))} | "
                   f"{int(statistics.median(nds))} / {max(nds)} | "
-                  f"{fmt_s(statistics.median(hts))} | {fmt_s(max(hts))} | "
+                  f"{fmt_s(statistics.median(hts))} | {fmt_s(max(hts))}{note} | "
                   f"{'yes' if agree else 'NO'} |")
     print()
 
@@ -299,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="SHRD table only")
     ap.add_argument("--seeds", type=int, default=3, help="instances per random row")
     ap.add_argument("--euclid-sizes", type=int, nargs="+", default=[50, 75, 100])
-    ap.add_argument("--highs-limit", type=float, default=120.0)
+    ap.add_argument("--highs-limit", type=float, default=60.0)
     ap.add_argument("--maximal-sizes", type=int, nargs="+",
                     default=[4, 6, 8, 10, 12, 14, 16, 20, 24, 30])
     ap.add_argument("--maximal-milp-max-n", type=int, default=12)

@@ -784,7 +784,7 @@ def _dc_reduced_cost_fixing(W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, pare
 
 @njit(cache=True)
 def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_cost,
-                 root_iters, node_iters, fix_in_max_n):
+                 root_iters, node_iters, fix_in_max_n, node_theta=2.0, node_patience=5):
     """Exact depth-first branch-and-bound for the degree-constrained MST.
 
     Parameters
@@ -905,8 +905,8 @@ def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_
         if first:
             first = False
             iters = node_iters
-            theta0 = 0.5
-            patience = 5
+            theta0 = node_theta
+            patience = node_patience
             heur_every = 0
             # global incumbent refresh with the root multipliers
             if outcome == 0:
@@ -1813,7 +1813,8 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
 
 @njit(cache=True)
 def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cost,
-                   kallowed, minsum, maxsum, root_iters, node_iters, status_first=True):
+                   kallowed, minsum, maxsum, root_iters, node_iters, status_first=True,
+                   node_theta=2.0, node_patience=5):
     """Exact depth-first branch-and-bound for eq (8) with the maximality constraint.
 
     ``kallowed[k]`` says whether a feasible graph with exactly k vertices below
@@ -1911,8 +1912,8 @@ def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cos
         if first:
             first = False
             iters = node_iters
-            theta0 = 0.5
-            patience = 5
+            theta0 = node_theta
+            patience = node_patience
             heur_every = 0
             repair_every = 0
             if outcome == 0:
