@@ -26,6 +26,9 @@ flow:
     samples_per_window: 10
     step_lambda: 1.0        # paper Table 1: lambda
     delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a relative tolerance is added)
+    start_strategy: weights_first   # 3 LM iterations on omega (layout fixed), then all 5P (notes)
+    weight_phase_iterations: 3
+    max_iterations: 250     # the sea fit crawls along a long valley (~200 LM iterations): see benchmarks
   survey:
     source: guidance
     duration_s: 60.0
