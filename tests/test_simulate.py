@@ -1,0 +1,86 @@
+"""Closed loop on short horizons: stress start, determinism, ledger structure, twins."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dtrepro.config import load_scenario
+from dtrepro.flow import RBFField
+from dtrepro.metrics import inter_auv_distances, simulation_metrics
+from dtrepro.runner import ArtifactWriter, StageContext, stage_rng
+from dtrepro.simulate import VARIANTS, simulate
+from dtrepro.stages import common
+from dtrepro.stages import simulate as sim_stage
+
+K4 = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
+
+
+@pytest.fixture(scope="module")
+def pool_setup():
+    cfg = load_scenario("pool", ["sim.horizon_s=20"])
+    ctx = StageContext(cfg, Path("."), "sim", ArtifactWriter(Path(".")), stage_rng(cfg.seed, "sim"))
+    # the estimate the controllers get: the configured layout with no current knowledge
+    estimated = RBFField(common.layout_alpha(cfg))
+    geo, policies = sim_stage.learn(cfg, ctx, estimated, K4)
+    return cfg, sim_stage.build_setup(cfg, K4, estimated, policies["auv"], policies["twin"])
+
+
+def test_stress_start_keeps_every_pair_apart(pool_setup):
+    cfg, setup = pool_setup
+    starts = setup.start_states.copy()
+    starts[:, :3] = [[-0.2, 0.5, -0.5], [0.2, 0.5, -0.5], [-0.2, 0.1, -0.5], [0.2, 0.1, -0.5]]
+    d0 = np.linalg.norm(starts[:, None, :3] - starts[None, :, :3], axis=-1)
+    assert d0[np.triu_indices(4, 1)].min() == pytest.approx(0.4)
+    stress = replace(setup, start_states=starts)
+    for name in ("no-dt", "dt"):
+        res = simulate(stress, VARIANTS[name], np.random.default_rng(5))
+        dist, _ = inter_auv_distances(res)
+        assert dist.min() > 0.25, name
+        assert res.barrier_active.any()
+
+
+def test_same_seed_same_trajectory(pool_setup):
+    _, setup = pool_setup
+    short = replace(setup, horizon_s=6.0)
+    a = simulate(short, VARIANTS["dt"], np.random.default_rng(11))
+    b = simulate(short, VARIANTS["dt"], np.random.default_rng(11))
+    c = simulate(short, VARIANTS["dt"], np.random.default_rng(12))
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.x_twin, b.x_twin)
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_windowed_ledger_and_twins(pool_setup):
+    cfg, setup = pool_setup
+    short = replace(setup, horizon_s=10.0)
+    dt_res = simulate(short, VARIANTS["dt"], np.random.default_rng(1))
+    nodt = simulate(short, VARIANTS["no-dt"], np.random.default_rng(1))
+    steps = int(round(10.0 / cfg.sim.dt_s))
+    sync_steps = int(round(2 * cfg.comm.sync_s / cfg.sim.dt_s))  # two windows of 5 s
+    assert dt_res.ledger_t.size == sync_steps * 2 * len(K4)
+    assert nodt.ledger_t.size == steps * 2 * len(K4)
+    phase = np.mod(dt_res.ledger_t + 1e-9, cfg.comm.window_T_w_s)
+    assert phase.max() < cfg.comm.sync_s  # messages only in the first part of each T_w (eq 9)
+    assert nodt.x_twin is None and dt_res.x_twin is not None
+    assert dt_res.matching_t.size == 2  # one matching step per window
+    np.testing.assert_allclose(dt_res.ledger_distance_m,
+                               np.linalg.norm(dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_src, :3]
+                                              - dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_dst, :3], axis=1))
+    m = simulation_metrics(dt_res, cfg.safety.safe_distance_rho_m, {})
+    for key in ("swarm.final_error_max_m", "twin.final_matching_error_max_m", "matching.param_error_final",
+                "swarm.min_obstacle_clearance_m", "energy.total_J"):
+        assert np.isfinite(m[key]), key
+    assert m["irl.barrier_mode"] == "gradient"
+
+
+def test_mass_change_is_applied_to_the_plant_only(pool_setup):
+    cfg, setup = pool_setup
+    res = simulate(replace(setup, horizon_s=cfg.change.time_s + 6.0), VARIANTS["no-matching"],
+                   np.random.default_rng(2))
+    true_mass = res.matching_true_mass_kg
+    assert true_mass[0, 2] == pytest.approx(13.5) and true_mass[-1, 2] == pytest.approx(13.5 * 0.7)
+    assert np.all(res.matching_mass_kg == res.matching_mass_kg[0])  # the twins are not told
+    # the desired depth of AUVs 3 and 4 rises to -0.2 m
+    assert res.target_m[2] + res.offsets_m[-1, 2, 2] == pytest.approx(-0.2)
