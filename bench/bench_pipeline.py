@@ -36,7 +36,12 @@ def stage_times() -> list[tuple[str, float]]:
             rows.append((f"pool {stage}", time.perf_counter() - t0))
         t0 = time.perf_counter()
         runner.run_stage("sim", partial(sim_stage.run, variants=("dt", "no-dt")), cfg, Path(out))
-        rows.append(("pool simulate --variant dt,no-dt (incl. IRL learning, files, figures)", time.perf_counter() - t0))
+        rows.append(
+            (
+                "pool simulate --variant dt,no-dt (incl. IRL learning, files, figures)",
+                time.perf_counter() - t0,
+            )
+        )
         t0 = time.perf_counter()
         runner.run_stage("sim", sim_stage.run, cfg, Path(out))
         rows.append(("pool simulate --variant all", time.perf_counter() - t0))
@@ -63,8 +68,16 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
     geo = SwarmGeometry(offsets, adjacency, target, beta, 0.5, np.pi / 2)
     theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * n)
     estimated = RBFField(common.true_field(cfg).alpha * 0.9)
-    pol = learn_policies(geo.q, theta, None, common.irl_settings(cfg), np.random.default_rng(0),
-                         target + offsets, np.pi / 2, flow_alpha=np.asarray(estimated.alpha))
+    pol = learn_policies(
+        geo.q,
+        theta,
+        None,
+        common.irl_settings(cfg),
+        np.random.default_rng(0),
+        target + offsets,
+        np.pi / 2,
+        flow_alpha=np.asarray(estimated.alpha),
+    )
     starts = np.zeros((n, 8))
     starts[:, :3] = target + offsets + np.array([0.0, -1.0, 0.0])
     starts[:, 3] = np.pi / 2
@@ -72,9 +85,16 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
     base = sim_stage.build_setup(cfg, k4, estimated, pol, pol)
     fields = dict(base.__dict__)
     fields.update(
-        start_states=starts, plant_theta=theta, twin_theta=theta.copy(), geometry=geo, links=links,
-        horizon_s=horizon_s, change=None,
-        obstacles=sim_stage.Obstacles(np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool)),
+        start_states=starts,
+        plant_theta=theta,
+        twin_theta=theta.copy(),
+        geometry=geo,
+        links=links,
+        horizon_s=horizon_s,
+        change=None,
+        obstacles=sim_stage.Obstacles(
+            np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool)
+        ),
     )
     return SimSetup(**fields), n
 

@@ -32,7 +32,8 @@ console = Console(stderr=True)
 out_console = Console()
 
 ScenarioArg = Annotated[
-    str, typer.Argument(help="pool | lake | sea, or a path to a scenario YAML file", show_default=False)
+    str,
+    typer.Argument(help="pool | lake | sea, or a path to a scenario YAML file", show_default=False),
 ]
 OutOpt = Annotated[Path, typer.Option("--out", help="output directory")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="root seed (default: the config's)")]
@@ -90,9 +91,8 @@ class _ProgressHandle:
 
 def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
     from dtrepro import runner
-    from dtrepro.stages import STAGES
-
     from dtrepro.irl import IRLDataError
+    from dtrepro.stages import STAGES
 
     try:
         info = runner.run_stage(stage, STAGES[stage], cfg, out, progress_factory())
@@ -114,7 +114,7 @@ def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
 def estimate_flow(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ artifacts and figures."""
+    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures."""
     _run("flow", load(scenario, seed, set_), out)
 
 
@@ -122,7 +122,9 @@ def estimate_flow(
 def plan_topology_cmd(
     scenario: Annotated[
         str | None,
-        typer.Argument(help="pool | lake | sea or a YAML path (omit with --weights)", show_default=False),
+        typer.Argument(
+            help="pool | lake | sea or a YAML path (omit with --weights)", show_default=False
+        ),
     ] = None,
     weights: Annotated[
         Path | None,
@@ -132,7 +134,9 @@ def plan_topology_cmd(
     maximal: Annotated[
         bool, typer.Option("--maximal/--no-maximal", help="eq (8)'s maximality constraint")
     ] = True,
-    time_limit: Annotated[float, typer.Option("--time-limit", help="seconds before the incumbent is returned")] = 60.0,
+    time_limit: Annotated[
+        float, typer.Option("--time-limit", help="seconds before the incumbent is returned")
+    ] = 60.0,
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
@@ -176,13 +180,14 @@ def simulate_cmd(
         ),
     ] = "all",
     figures: Annotated[
-        bool, typer.Option("--figures/--no-figures", help="draw the figures (or later: dtrepro figures)")
+        bool,
+        typer.Option("--figures/--no-figures", help="draw the figures (or later: dtrepro figures)"),
     ] = True,
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
 ) -> None:
-    """Run the closed loop (eq 9-20) and write OUT/<scenario>/sim/<variant>/ artifacts and figures."""
+    """Run the closed loop (eq 9-20); write OUT/<scenario>/sim/<variant>/ and the figures."""
     from functools import partial
 
     from dtrepro import runner
@@ -196,7 +201,10 @@ def simulate_cmd(
     cfg = load(scenario, seed, set_)
     try:
         info = runner.run_stage(
-            "sim", partial(sim_stage.run, variants=variants, figures=figures), cfg, out,
+            "sim",
+            partial(sim_stage.run, variants=variants, figures=figures),
+            cfg,
+            out,
             progress_factory(),
         )
     except FileNotFoundError as exc:

@@ -60,7 +60,9 @@ class VortexTruth(Strict):
     @model_validator(mode="after")
     def _same_length(self) -> VortexTruth:
         n = len(self.axes_points_m)
-        if not (len(self.axes_directions) == len(self.core_radii_m) == len(self.circulations_m2_s) == n):
+        if not (
+            len(self.axes_directions) == len(self.core_radii_m) == len(self.circulations_m2_s) == n
+        ):
             raise ValueError("vortex lists must all have the same length")
         return self
 
@@ -77,11 +79,18 @@ class EstimatorConfig(Strict):
     lm_initial_damping: NonNegFloat = 1e-3
     free: Literal["all", "weights"] = "all"
     initial_omega_scale: FiniteFloat = Field(
-        0.0, description="initial ω = scale · (a guess of 0 by default: the estimator starts from no current)"
+        0.0,
+        description="initial ω (0 by default: the estimator starts from no current)",
     )
-    initial_centre_shift_m: Vec3 = Field([0.3, -0.3, 0.2], description="initial centres = layout + shift")
-    initial_width_scale: PositiveFloat = Field(1.15, description="initial widths = layout widths × scale")
-    estimate_start: bool = Field(True, description="treat each start position as unknown (nuisance)")
+    initial_centre_shift_m: Vec3 = Field(
+        [0.3, -0.3, 0.2], description="initial centres = layout + shift"
+    )
+    initial_width_scale: PositiveFloat = Field(
+        1.15, description="initial widths = layout widths × scale"
+    )
+    estimate_start: bool = Field(
+        True, description="treat each start position as unknown (nuisance)"
+    )
     start_strategy: Literal["direct", "weights_first"] = Field(
         "direct",
         description="'direct': LM on all 5P parameters from α^(0); 'weights_first': a few "
@@ -93,7 +102,9 @@ class EstimatorConfig(Strict):
         1, ge=1, description="absolute-error instants per window (paper, eq 4: 1 at t^m)"
     )
     axis_weights: Vec3 = Field([1.0, 1.0, 2.0], description="1/σ weights of x, y, z errors")
-    method: Literal["lm", "gn"] = Field("lm", description="LM safeguard or the literal GN of eq (7)")
+    method: Literal["lm", "gn"] = Field(
+        "lm", description="LM safeguard or the literal GN of eq (7)"
+    )
     backend: Literal["vm", "jit"] = Field(
         "jit", description="CasADi VM, or JIT through the system C compiler (~2.5x faster)"
     )
@@ -153,7 +164,7 @@ class WorkspaceConfig(Strict):
 
     @model_validator(mode="after")
     def _ordered(self) -> WorkspaceConfig:
-        if any(lo >= hi for lo, hi in zip(self.lower_m, self.upper_m)):
+        if any(lo >= hi for lo, hi in zip(self.lower_m, self.upper_m, strict=False)):
             raise ValueError("lower_m must be below upper_m on every axis")
         return self
 
@@ -204,8 +215,9 @@ class VehicleParamsConfig(Strict):
     water_density_kg_m3: PositiveFloat = 1000.0
     gravity_m_s2: PositiveFloat = 9.82
     hull_height_m: PositiveFloat = Field(
-        0.15, description="band over which buoyancy and thrust fade at the surface (the paper's "
-        "leader depth −0.1 m must be fully submerged)"
+        0.15,
+        description="band over which buoyancy and thrust fade at the surface (the paper's "
+        "leader depth −0.1 m must be fully submerged)",
     )
 
 
@@ -243,7 +255,7 @@ class ObstacleConfig(Strict):
     tether_time_s: PositiveFloat | None = Field(
         10.0,
         description="a drifting tube is moored: it moves with the current and relaxes back to its "
-        "anchor with this time constant (null = free drift, which leaves the work space in seconds)",
+        "anchor with this time constant (null = free drift: it leaves the work space in seconds)",
     )
 
 
@@ -253,7 +265,7 @@ class SafetyConfig(Strict):
     sensing_radius_m: PositiveFloat = 1.5
 
 
-# --------------------------------------------------------------------------- topology / comm / energy
+# ---------------------------------------------------------------- topology / comm / energy
 class TopologyConfig(Strict):
     cap: int = Field(3, ge=1, description="eq (8) degree cap d (text d < 3, eq d ≤ 3)")
     maximal: bool = Field(True, description="eq (8)'s third constraint")
@@ -263,7 +275,9 @@ class TopologyConfig(Strict):
 
 class CommConfig(Strict):
     window_T_w_s: PositiveFloat = Field(5.0, description="Table 1: T_w = 5 s")
-    sync_s: PositiveFloat = Field(1.0, description="first part of T_w with real exchange (not given)")
+    sync_s: PositiveFloat = Field(
+        1.0, description="first part of T_w with real exchange (not given)"
+    )
     message_bits: PositiveFloat = Field(256.0, description="bits of one position message")
     own_position: Literal["measured", "twin"] = Field(
         "measured",
@@ -309,7 +323,9 @@ class ControlConfig(Strict):
     barrier_obstacle_range_m: PositiveFloat = Field(
         0.5, description="obstacle barrier active while (surface distance − ρ) < this (m)"
     )
-    barrier_gain: PositiveFloat = Field(1e-3, description="gain on −∇(barrier cost) (m/s² per unit)")
+    barrier_gain: PositiveFloat = Field(
+        1e-3, description="gain on −∇(barrier cost) (m/s² per unit)"
+    )
     barrier_gradient_cap: PositiveFloat = Field(5000.0, description="bound on |∇ barrier|")
     barrier_tie_break: NonNegFloat = Field(0.5, description="tangential share round cylinders")
     max_error_m: PositiveFloat = Field(
@@ -330,11 +346,14 @@ class MatchingConfig(Strict):
 
     enabled: bool = True
     mu: PositiveFloat = Field(1.0, description="Table 1: μ")
-    prior_weight_Q_mass: PositiveFloat = Field(1e-5, description="base Q on the change of mass (kg⁻²)")
+    prior_weight_Q_mass: PositiveFloat = Field(
+        1e-5, description="base Q on the change of mass (kg⁻²)"
+    )
     prior_weight_Q_drag: PositiveFloat = Field(1e-2, description="base Q on the drag factor change")
     terminal_time_s: NonNegFloat = Field(
-        0.0, description="extra weight (s) on the interval's end error; 0: V_ei(e(t+T)) is carried "
-        "by the recursive information instead (a terminal weight amplified the last sample's noise)"
+        0.0,
+        description="extra weight (s) on the interval's end error; 0: V_ei(e(t+T)) is carried "
+        "by the recursive information (a terminal weight amplified the last sample's noise)",
     )
     forgetting: Annotated[float, Field(ge=0, le=1)] = Field(
         0.95, description="Q of the next window = forgetting × (Q + this window's information)"
@@ -398,9 +417,7 @@ class Scenario(Strict):
             for i, p in enumerate(self.swarm.start_positions_m):
                 inside_h = cz <= p[2] <= cz + obst.height_m
                 if inside_h and math.hypot(p[0] - cx, p[1] - cy) <= obst.radius_m:
-                    raise ValueError(
-                        f"obstacles[{k}] encloses swarm.start_positions_m[{i}] = {p}"
-                    )
+                    raise ValueError(f"obstacles[{k}] encloses swarm.start_positions_m[{i}] = {p}")
         return self
 
 
@@ -460,7 +477,9 @@ def _index(part: str, path: list[str], depth: int) -> int:
     try:
         return int(part)
     except ValueError as exc:
-        raise ConfigError(f"--set {'.'.join(path)}: {'.'.join(path[:depth + 1])} needs an index") from exc
+        raise ConfigError(
+            f"--set {'.'.join(path)}: {'.'.join(path[: depth + 1])} needs an index"
+        ) from exc
 
 
 def scenario_path(name_or_path: str) -> Path:
@@ -474,14 +493,15 @@ def scenario_path(name_or_path: str) -> Path:
     if candidate.is_file():
         return candidate
     raise ConfigError(
-        f"unknown scenario {name_or_path!r}: use one of {', '.join(BUILTIN_SCENARIOS)} or a .yaml path"
+        f"unknown scenario {name_or_path!r}: "
+        f"use one of {', '.join(BUILTIN_SCENARIOS)} or a .yaml path"
     )
 
 
 def load_scenario(
     name_or_path: str, overrides: list[str] | tuple[str, ...] = (), seed: int | None = None
 ) -> Scenario:
-    """Load, override and validate a scenario; raise :class:`ConfigError` with one line on failure."""
+    """Load, override and validate a scenario; :class:`ConfigError` (one line) on failure."""
     path = scenario_path(name_or_path)
     try:
         data = yaml.safe_load(path.read_text())

@@ -64,7 +64,12 @@ def _desired_body_rates(ops, x: list, accel: list) -> list:
     """ν̇_des = −S(r)ν + J(ψ)ᵀ a (one expression for numpy columns and CasADi scalars)."""
     psi, u, v, r = x[3], x[4], x[5], x[7]
     c, s = ops.cos(psi), ops.sin(psi)
-    return [r * v + c * accel[0] + s * accel[1], -r * u - s * accel[0] + c * accel[1], accel[2], accel[3]]
+    return [
+        r * v + c * accel[0] + s * accel[1],
+        -r * u - s * accel[0] + c * accel[1],
+        accel[2],
+        accel[3],
+    ]
 
 
 def _inertia_columns(th: list) -> list:
@@ -212,7 +217,9 @@ def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray
     return np.where(g < g_on, np.minimum(val, cap), 0.0)
 
 
-def auv_barrier_accel(positions_seen_m: np.ndarray, settings: BarrierSettings) -> tuple[np.ndarray, np.ndarray]:
+def auv_barrier_accel(
+    positions_seen_m: np.ndarray, settings: BarrierSettings
+) -> tuple[np.ndarray, np.ndarray]:
     """Repulsion from every other AUV (all AUVs in range are dynamic obstacles, R#).
 
     Parameters
@@ -259,13 +266,17 @@ def cylinder_offsets(
     inside_h = (rel[..., 2] >= 0.0) & (rel[..., 2] <= height_m[None, :])
     # nearest surface point: side wall (clipped height) or cap disc
     r_clip = np.minimum(rho, radius_m[None, :])
-    on_side = np.where(inside_h[..., None], radius_m[None, :, None] * dir_xy, r_clip[..., None] * dir_xy)
+    on_side = np.where(
+        inside_h[..., None], radius_m[None, :, None] * dir_xy, r_clip[..., None] * dir_xy
+    )
     nearest = np.concatenate([on_side, zc[..., None]], axis=-1)
     vec = rel - nearest
     dist = np.linalg.norm(vec, axis=-1)
     inside = inside_h & (rho < radius_m[None, :])
     dist = np.where(inside, -(radius_m[None, :] - rho), dist)
-    vec = np.where(inside[..., None], np.concatenate([dir_xy, np.zeros_like(zc)[..., None]], -1), vec)
+    vec = np.where(
+        inside[..., None], np.concatenate([dir_xy, np.zeros_like(zc)[..., None]], -1), vec
+    )
     return vec, dist
 
 
@@ -289,10 +300,14 @@ def obstacle_barrier_accel(
     n = positions_m.shape[0]
     if obstacles_base_m.shape[0] == 0:
         return np.zeros((n, 3)), np.zeros(n, dtype=bool)
-    vec, dist = cylinder_offsets(positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m)
+    vec, dist = cylinder_offsets(
+        positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m
+    )
     known = dist <= sensing_radius_m
     g = dist - settings.safe_distance_m
-    mag = _barrier_gradient_magnitude(g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap)
+    mag = _barrier_gradient_magnitude(
+        g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
+    )
     mag = np.where(known, mag, 0.0)
     unit = vec / np.maximum(np.linalg.norm(vec, axis=-1), 1e-9)[..., None]
     # tie-break: horizontal tangent, on the side the goal lies
@@ -348,7 +363,9 @@ def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarra
     """P and K of ẍ = u with cost q x² + r u² (closed form), for validating the learned weights."""
     kp = np.sqrt(q / r)
     kd = np.sqrt(2.0 * kp)
-    p = np.array([[np.sqrt(q) * np.sqrt(2.0 * np.sqrt(q * r)), np.sqrt(q * r)], [np.sqrt(q * r), r * kd]])
+    p = np.array(
+        [[np.sqrt(q) * np.sqrt(2.0 * np.sqrt(q * r)), np.sqrt(q * r)], [np.sqrt(q * r), r * kd]]
+    )
     return p, np.array([kp, kd])
 
 

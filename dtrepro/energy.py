@@ -67,7 +67,9 @@ def thorp_attenuation(distance_m: float | np.ndarray, f_kHz: float, k: float) ->
     return np.power(np.maximum(l, 0.0), k) * np.power(a_lin, l / 1000.0)
 
 
-def message_energy_J(bits: float | np.ndarray, distance_m: float | np.ndarray, model: EnergyModel) -> np.ndarray:
+def message_energy_J(
+    bits: float | np.ndarray, distance_m: float | np.ndarray, model: EnergyModel
+) -> np.ndarray:
     """E_total(m, l) in joules for ``bits`` sent over ``distance_m`` (vectorised)."""
     m = np.asarray(bits, dtype=float)
     l = np.asarray(distance_m, dtype=float)
@@ -117,7 +119,9 @@ def ledger_from_schedule(
             "distance_m": dd,
         }
     )
-    frame["energy_J"] = message_energy_J(frame["bits"].to_numpy(), frame["distance_m"].to_numpy(), model)
+    frame["energy_J"] = message_energy_J(
+        frame["bits"].to_numpy(), frame["distance_m"].to_numpy(), model
+    )
     return frame
 
 

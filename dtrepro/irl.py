@@ -876,7 +876,8 @@ def _solve_least_squares(
     eigenvalues, vectors = eigenvalues[order], vectors[:, order]
     singular = np.sqrt(np.maximum(eigenvalues, 0.0))
     # the Gram matrix squares the condition number: resolve singular values down to sqrt(eps)
-    tolerance = singular[0] * max(n_rows, n_unknowns) * np.sqrt(np.finfo(float).eps) if singular.size else 0
+    eps = np.sqrt(np.finfo(float).eps)
+    tolerance = singular[0] * max(n_rows, n_unknowns) * eps if singular.size else 0
     kept = singular > tolerance
     rank = int(np.count_nonzero(kept))
     smallest = singular[-1] if singular.size == n_unknowns else 0.0

@@ -54,7 +54,7 @@ def inter_auv_distances(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def obstacle_clearances(res: SimResult, safe_distance_m: float) -> np.ndarray:
-    """Distance to each cylinder's surface minus ρ, (K+1, N, M) (empty last axis without obstacles)."""
+    """Distance to each cylinder's surface minus ρ, (K+1, N, M) (M = 0 without obstacles)."""
     k1, n = res.x.shape[:2]
     m = res.obstacles_base_m.shape[1]
     out = np.empty((k1, n, m))
@@ -103,5 +103,7 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
         changed = res.matching_true_mass_kg[-1] != res.matching_true_mass_kg[0]
         if changed.any():
             out["matching.changed_mass_error_final"] = float(rel[changed].max())
-        out["matching.drag_factor_final_max_dev"] = float(np.abs(res.matching_drag_factor[-1] - 1).max())
+        out["matching.drag_factor_final_max_dev"] = float(
+            np.abs(res.matching_drag_factor[-1] - 1).max()
+        )
     return out

@@ -98,7 +98,10 @@ class ArtifactWriter:
     def figure(self, stem: str, fig: Any) -> list[Path]:
         """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata)."""
         paths = []
-        for ext, meta in (("png", {"Software": None}), ("pdf", {"CreationDate": None, "Producer": None})):
+        for ext, meta in (
+            ("png", {"Software": None}),
+            ("pdf", {"CreationDate": None, "Producer": None}),
+        ):
             buf = io.BytesIO()
             fig.savefig(buf, format=ext, dpi=150, metadata=meta, bbox_inches="tight")
             paths.append(self.bytes(f"{stem}.{ext}", buf.getvalue()))
@@ -120,7 +123,8 @@ class StageContext:
         path = self.scenario_dir / stage / name
         if not path.is_file():
             raise FileNotFoundError(
-                f"{path} is missing: run the '{stage}' stage first (e.g. `dtrepro run {self.cfg.name}`)"
+                f"{path} is missing: run the '{stage}' stage first "
+                f"(e.g. `dtrepro run {self.cfg.name}`)"
             )
         return path
 
@@ -131,7 +135,9 @@ class StageContext:
 
 def stage_rng(seed: int, name: str) -> np.random.Generator:
     """Child generator of the root seed for a named stage: adding a stage never shifts another."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
+    return np.random.default_rng(
+        np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),))
+    )
 
 
 def git_state() -> dict[str, Any]:
@@ -169,7 +175,7 @@ def run_stage(
     out: Path,
     progress: Callable[[str, int], Any] | None = None,
 ) -> dict[str, Any]:
-    """Run one stage, write its artifacts under ``<out>/<scenario>/<stage>/``, update the manifest."""
+    """Run one stage into ``<out>/<scenario>/<stage>/`` and update the manifest."""
     sdir = scenario_dir(out, cfg)
     writer = ArtifactWriter(sdir / stage, base=sdir)
     ctx = StageContext(cfg, sdir, stage, writer, stage_rng(cfg.seed, stage), progress)

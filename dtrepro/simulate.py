@@ -179,7 +179,7 @@ def _flow_fn(field: FlowField | None):
 
 
 def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.ndarray:
-    """Measured state (N, 8): noisy position, depth, yaw; body velocity from a noisy ground velocity."""
+    """Measured state (N, 8): noisy position, depth, yaw; body velocity from noisy ground speed."""
     n = x.shape[0]
     meas = np.empty_like(x)
     meas[:, 0:2] = x[:, 0:2] + noise.position_sigma_m * rng.standard_normal((n, 2))
@@ -212,8 +212,13 @@ def _accel(
     a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
     obs = setup.obstacles
     a_obs, act_obs = obstacle_barrier_accel(
-        own_state[:, :3], ref - own_state[:, :3], obstacle_base, obs.height_m, obs.radius_m,
-        setup.sensing_radius_m, setup.barrier,
+        own_state[:, :3],
+        ref - own_state[:, :3],
+        obstacle_base,
+        obs.height_m,
+        obs.radius_m,
+        setup.sensing_radius_m,
+        setup.barrier,
     )
     accel[:, :3] += a_auv + a_obs
     return accel, act_auv | act_obs
@@ -241,7 +246,9 @@ class _Models:
             pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
             t_col = pad(np.asarray(true_alpha)).reshape(-1, 1)
             e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
-            self.step_alpha = np.hstack([np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))])
+            self.step_alpha = np.hstack(
+                [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
+            )
             self.id_alpha = np.tile(e_col, (1, total))
             self.step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=True).map(total)
             self.id_fn = casadi_inverse_dynamics(p, total)
@@ -267,7 +274,9 @@ class _Models:
         return out
 
 
-def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progress=None) -> SimResult:
+def simulate(
+    setup: SimSetup, variant: Variant, rng: np.random.Generator, progress=None
+) -> SimResult:
     """Run one variant of the closed loop and return its trajectory."""
     dt = setup.dt_s
     k_steps = int(round(setup.horizon_s / dt))
@@ -325,7 +334,7 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
     q_acc = np.tile(np.diag(setup.matching.prior_weight_Q)[None], (n, 1, 1))
     msg = 0
     window = 0
-    meas_rng, = rng.spawn(1)
+    (meas_rng,) = rng.spawn(1)
 
     xs[0] = x
     if twins:
@@ -338,8 +347,12 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
         if change is not None and not changed and tk >= change.time_s - 1e-9:
             plant_theta[change.auvs, MASS] *= 1.0 - change.fraction
             geometry = SwarmGeometry(
-                change.new_offsets_m, geometry.adjacency, geometry.target_m, geometry.beta,
-                geometry.alpha_bar, geometry.desired_yaw_rad,
+                change.new_offsets_m,
+                geometry.adjacency,
+                geometry.target_m,
+                geometry.beta,
+                geometry.alpha_bar,
+                geometry.desired_yaw_rad,
             )
             changed = True
         meas = _measure(x, setup.noise, meas_rng)
@@ -380,7 +393,9 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
             stack_theta = np.concatenate([twin_theta, twin_theta])
         else:
             stack_x, stack_a, stack_theta = own, accel, twin_theta
-        stack_tau = saturate_thrust(models.thrust(stack_x, stack_a, stack_theta), setup.thrust_limits)
+        stack_tau = saturate_thrust(
+            models.thrust(stack_x, stack_a, stack_theta), setup.thrust_limits
+        )
         tau = stack_tau[:n]
         taus[k] = tau
         if twins:
@@ -395,7 +410,10 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
         # --- integrate plants (true parameters, true flow) and twins (Ξ^DT, estimated flow)
         if twins:
             nxt = models.step(
-                np.concatenate([x, x_twin]), stack_tau, np.concatenate([plant_theta, twin_theta]), tk
+                np.concatenate([x, x_twin]),
+                stack_tau,
+                np.concatenate([plant_theta, twin_theta]),
+                tk,
             )
             x_next, x_twin = nxt[:n], nxt[n:]
         else:
@@ -415,8 +433,13 @@ def simulate(setup: SimSetup, variant: Variant, rng: np.random.Generator, progre
             twin_arr = np.stack(sync_twin)
             if matching_on and len(sync_tau) > 1:
                 step, q_acc, flagged = _matching_window(
-                    setup, sync_start_meas, np.stack(sync_tau)[:-1], meas_arr[1:, :, :3],
-                    prior_theta, phi, q_acc,
+                    setup,
+                    sync_start_meas,
+                    np.stack(sync_tau)[:-1],
+                    meas_arr[1:, :, :3],
+                    prior_theta,
+                    phi,
+                    q_acc,
                 )
                 phi = step.phi
                 twin_theta = apply_phi(prior_theta, phi)
@@ -495,10 +518,14 @@ def _matching_window(setup, x0_meas, tau, positions_meas, prior_theta, phi, q_ac
     # σ_n² · w · (information)⁻¹
     noise = max(setup.noise.position_sigma_m, setup.noise.depth_sigma_m, 1e-4)
     w = ms.mu * setup.dt_s
-    var = w * (np.einsum("nii->ni", np.linalg.inv(info)) + np.einsum("nii->ni", np.linalg.inv(q_acc)))
+    var = w * (
+        np.einsum("nii->ni", np.linalg.inv(info)) + np.einsum("nii->ni", np.linalg.inv(q_acc))
+    )
     changed = np.abs(first.phi - phi) > ms.change_sigma * noise * np.sqrt(var)  # (N, 2)
     keep = ~changed
-    q_use = q_acc * (keep[:, :, None] & keep[:, None, :]) + q0 * changed[:, :, None] * np.eye(2)[None]
+    q_use = (
+        q_acc * (keep[:, :, None] & keep[:, None, :]) + q0 * changed[:, :, None] * np.eye(2)[None]
+    )
     step = match_parameters(*args, prior_weight=q_use)
     new_q = ms.forgetting * (q_use + step.information)
     eye = np.eye(2)[None]

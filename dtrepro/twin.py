@@ -8,21 +8,21 @@ Matching (eq 18-20). φ_i = [m̂_i, d̂_i]: the twin's rigid-body mass (kg) and 
 scales the prior linear and quadratic damping of surge, sway and heave. Buoyancy B = ρ g ∇ stays
 known (the hull volume does not change; at hover only m g − B is observable, so mass and buoyancy
 cannot be matched together — PITFALLS); added mass is left at its prior (it acts only through
-accelerations and is weakly identifiable from one-second windows). In the sync part of a window, the twin's prediction of AUV i's
-motion is replayed from the measured state at the start of the interval with the thrust the AUV
-applied; φ_i minimises
+accelerations and is weakly identifiable from one-second windows). In the sync part of a window,
+the twin's prediction of AUV i's motion is replayed from the measured state at the start of the
+interval with the thrust the AUV applied; φ_i minimises
 
     V_ei = μ Σ_k ‖ê_i(t_k)‖² Δt + (φ_i − φ_i^prev)ᵀ Q (φ_i − φ_i^prev) + μ T_end ‖ê_i(t_end)‖²
 
 where ê_i = p̂_i − p_i over the interval (eq 18 with the prior penalty read as a penalty on the
-change of φ, so Q does not pull masses to zero) and the last term stands for V_ei(e_i(t+T)) of
-eq (19): the error at the end of the interval persisting over the rest of the window. The replay
-also frees the initial position (a nuisance term of the noisy initial fix).
+change of φ, so Q does not pull masses to zero). V_ei(e_i(t+T)) of eq (19), the value of what
+follows, is carried by Q: the information accumulated over past windows; the optional end-error
+weight T_end is 0 by default. The replay also frees the initial position (a nuisance term of the
+noisy initial fix).
 Levenberg-Marquardt with CasADi sensitivities; stop when |V_ei^n − V_ei^{n−1}| ≤ δ_Ve and
 ‖φ^{n+1} − φ^n‖ ≤ δ_φ (Table 1), plus a relative tolerance; φ stays within physical bounds.
-Q is the information accumulated over past windows (recursive least squares with forgetting), reset
-when a window's estimate is inconsistent with it (a changed vehicle): see
-:func:`dtrepro.simulate` (``_matching_window``).
+Q (recursive least squares with forgetting) is reset when a window's estimate is inconsistent with
+it (a changed vehicle): see ``dtrepro.simulate._matching_window``.
 """
 
 from __future__ import annotations
@@ -153,10 +153,20 @@ def match_parameters(
     x0 = np.array(x0_meas, dtype=float)
     phi0 = np.array(phi_start, dtype=float)
     phi = phi0.copy()
-    lower = np.stack([settings.mass_bounds_factor[0] * prior_theta[:, MASS],
-                      np.full(n, settings.drag_bounds[0])], axis=1)
-    upper = np.stack([settings.mass_bounds_factor[1] * prior_theta[:, MASS],
-                      np.full(n, settings.drag_bounds[1])], axis=1)
+    lower = np.stack(
+        [
+            settings.mass_bounds_factor[0] * prior_theta[:, MASS],
+            np.full(n, settings.drag_bounds[0]),
+        ],
+        axis=1,
+    )
+    upper = np.stack(
+        [
+            settings.mass_bounds_factor[1] * prior_theta[:, MASS],
+            np.full(n, settings.drag_bounds[1]),
+        ],
+        axis=1,
+    )
     w = np.full(s_steps, settings.mu * dt)
     w[-1] += settings.mu * settings.terminal_time_s
     wrow = np.repeat(w, 3)  # vec(pos) is column-major: (x, y, z) of step 1, then step 2, ...

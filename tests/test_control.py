@@ -63,14 +63,20 @@ def test_ground_velocity_rotates_body_velocity():
 def test_reference_positions_minimise_the_local_cost():
     offsets = np.array([[0, 0, 0], [1.8, 0, 0], [-0.6, -0.5, -0.7], [2.4, -0.5, -0.7]])
     adj = ~np.eye(4, dtype=bool)
-    geo = SwarmGeometry(offsets, adj, np.array([-0.9, 5.9, -0.1]), np.array([1.0, 0, 0, 0]), 0.5, 0.0)
+    geo = SwarmGeometry(
+        offsets, adj, np.array([-0.9, 5.9, -0.1]), np.array([1.0, 0, 0, 0]), 0.5, 0.0
+    )
     rng = np.random.default_rng(1)
     pos = rng.normal(size=(4, 3))
     view = np.broadcast_to(pos[None], (4, 4, 3))
     ref = reference_positions(geo, pos, view)
 
     def cost(i, p):
-        c = sum(0.5 * np.sum(((pos[j] - p) - (offsets[j] - offsets[i])) ** 2) for j in range(4) if j != i)
+        c = sum(
+            0.5 * np.sum(((pos[j] - p) - (offsets[j] - offsets[i])) ** 2)
+            for j in range(4)
+            if j != i
+        )
         return c + geo.beta[i] * np.sum((p - geo.target_m) ** 2)
 
     for i in range(4):
@@ -84,8 +90,15 @@ def test_reference_positions_minimise_the_local_cost():
 
 
 SETTINGS = BarrierSettings(
-    k_ij=0.4, k_o=0.6, min_separation_m=0.2, safe_distance_m=0.25, auv_range_m=0.15,
-    obstacle_range_m=0.5, gain=1e-3, gradient_cap=5000.0, tie_break=0.5,
+    k_ij=0.4,
+    k_o=0.6,
+    min_separation_m=0.2,
+    safe_distance_m=0.25,
+    auv_range_m=0.15,
+    obstacle_range_m=0.5,
+    gain=1e-3,
+    gradient_cap=5000.0,
+    tie_break=0.5,
 )
 
 
@@ -118,11 +131,21 @@ def test_learned_gains_match_riccati():
     q = np.array([2.5, 1.5])
     r = np.array([0.5, 0.5, 0.5, 5.0])
     s = IRLSettings(
-        input_weight=r, yaw_weight=1.0, delta_V=0.3, delta_tau=0.4, rel_tol=1e-6,
-        max_iterations=30, interval_s=0.5, rollouts=6, rollout_s=20, exploration_mps2=0.02, dt_s=0.05,
+        input_weight=r,
+        yaw_weight=1.0,
+        delta_V=0.3,
+        delta_tau=0.4,
+        rel_tol=1e-6,
+        max_iterations=30,
+        interval_s=0.5,
+        rollouts=6,
+        rollout_s=20,
+        exploration_mps2=0.02,
+        dt_s=0.05,
     )
-    pol = learn_policies(q, theta, None, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0,
-                         flow_alpha=ALPHA)
+    pol = learn_policies(
+        q, theta, None, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0, flow_alpha=ALPHA
+    )
     assert pol.converged.all()
     assert (pol.table1_iteration >= 0).all()
     for i in range(2):
@@ -152,5 +175,10 @@ def test_inverse_dynamics_is_batched(n):
     a = rng.normal(size=(n, 4)) * 0.1
     theta = stack_theta([bluerov2_heavy()] * n)
     full = inverse_dynamics(x, a, theta, None, None)
-    one = np.concatenate([inverse_dynamics(x[k : k + 1], a[k : k + 1], theta[k : k + 1], None, None) for k in range(n)])
+    one = np.concatenate(
+        [
+            inverse_dynamics(x[k : k + 1], a[k : k + 1], theta[k : k + 1], None, None)
+            for k in range(n)
+        ]
+    )
     np.testing.assert_allclose(full, one, atol=1e-12)

@@ -39,7 +39,9 @@ def test_thorp_variant():
     a_lin = 10 ** (1.18703 / 10)
     assert thorp_attenuation(1000.0, 10.0, 1.5) == pytest.approx(1000.0**1.5 * a_lin, rel=1e-5)
     e = message_energy_J(8.0, 2.0, model)
-    assert e == pytest.approx(16 * 50e-9 + 8 * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * 2**1.5 * a_lin**0.002, rel=1e-5)
+    assert e == pytest.approx(
+        16 * 50e-9 + 8 * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * 2**1.5 * a_lin**0.002, rel=1e-5
+    )
     with pytest.raises(ValueError):
         EnergyModel(kind="nope")
 

@@ -9,9 +9,12 @@ from typer.testing import CliRunner
 from dtrepro.cli import app
 
 CI = [
-    "--set", "flow.survey.duration_s=30",
-    "--set", "sim.horizon_s=20",
-    "--set", "change.time_s=12",
+    "--set",
+    "flow.survey.duration_s=30",
+    "--set",
+    "sim.horizon_s=20",
+    "--set",
+    "change.time_s=12",
 ]
 
 runner = CliRunner()
@@ -30,12 +33,28 @@ def test_run_writes_every_stage(pool_run):
     assert "metrics vs thresholds" in result.output
     sdir = out / "pool"
     for rel in [
-        "flow/alpha.json", "flow/field.csv", "flow/history.csv", "flow/metrics.json", "flow/fig_flow.png",
-        "topology/edges.csv", "topology/summary.json", "topology/fig_topology.pdf",
-        "sim/dt/trajectories.csv", "sim/dt/obstacles.csv", "sim/dt/ledger.csv", "sim/dt/weights.json",
-        "sim/dt/irl_history.csv", "sim/dt/metrics.json", "sim/dt/matching_history.csv",
-        "sim/no-dt/metrics.json", "sim/matching/metrics.json", "sim/no-matching/metrics.json",
-        "energy/ledger_dt.csv", "energy/ledger_nodt.csv", "energy/metrics.json", "energy/fig_energy.png",
+        "flow/alpha.json",
+        "flow/field.csv",
+        "flow/history.csv",
+        "flow/metrics.json",
+        "flow/fig_flow.png",
+        "topology/edges.csv",
+        "topology/summary.json",
+        "topology/fig_topology.pdf",
+        "sim/dt/trajectories.csv",
+        "sim/dt/obstacles.csv",
+        "sim/dt/ledger.csv",
+        "sim/dt/weights.json",
+        "sim/dt/irl_history.csv",
+        "sim/dt/metrics.json",
+        "sim/dt/matching_history.csv",
+        "sim/no-dt/metrics.json",
+        "sim/matching/metrics.json",
+        "sim/no-matching/metrics.json",
+        "energy/ledger_dt.csv",
+        "energy/ledger_nodt.csv",
+        "energy/metrics.json",
+        "energy/fig_energy.png",
     ]:
         assert (sdir / rel).is_file(), rel
     manifest = json.loads((sdir / "manifest.json").read_text())
@@ -98,15 +117,28 @@ def test_plan_topology_from_weights(tmp_path):
     pts = rng.uniform(0, 10, (7, 2))
     w = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
     np.savetxt(tmp_path / "W.csv", w, delimiter=",")
-    res = runner.invoke(app, ["plan-topology", "--weights", str(tmp_path / "W.csv"), "--cap", "2",
-                              "--no-maximal", "--out", str(tmp_path)])
+    res = runner.invoke(
+        app,
+        [
+            "plan-topology",
+            "--weights",
+            str(tmp_path / "W.csv"),
+            "--cap",
+            "2",
+            "--no-maximal",
+            "--out",
+            str(tmp_path),
+        ],
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads((tmp_path / "topology/summary.json").read_text())
     assert summary["optimal"] and summary["cap"] == 2 and summary["maximal"] is False
     edges = (tmp_path / "topology/edges.csv").read_text().splitlines()
     assert edges[0] == "i,j,weight" and len(edges) == 1 + 6  # a spanning tree on 7 nodes
     np.savetxt(tmp_path / "bad.csv", w[:, :5], delimiter=",")
-    bad = runner.invoke(app, ["plan-topology", "--weights", str(tmp_path / "bad.csv"), "--out", str(tmp_path)])
+    bad = runner.invoke(
+        app, ["plan-topology", "--weights", str(tmp_path / "bad.csv"), "--out", str(tmp_path)]
+    )
     assert bad.exit_code == 2 and "square" in bad.output
 
 

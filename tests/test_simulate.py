@@ -65,20 +65,33 @@ def test_windowed_ledger_and_twins(pool_setup):
     assert phase.max() < cfg.comm.sync_s  # messages only in the first part of each T_w (eq 9)
     assert nodt.x_twin is None and dt_res.x_twin is not None
     assert dt_res.matching_t.size == 2  # one matching step per window
-    np.testing.assert_allclose(dt_res.ledger_distance_m,
-                               np.linalg.norm(dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_src, :3]
-                                              - dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_dst, :3], axis=1))
+    np.testing.assert_allclose(
+        dt_res.ledger_distance_m,
+        np.linalg.norm(
+            dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_src, :3]
+            - dt_res.x[np.rint(dt_res.ledger_t / cfg.sim.dt_s).astype(int), dt_res.ledger_dst, :3],
+            axis=1,
+        ),
+    )
     m = simulation_metrics(dt_res, cfg.safety.safe_distance_rho_m, {})
-    for key in ("swarm.final_error_max_m", "twin.final_matching_error_max_m", "matching.param_error_final",
-                "swarm.min_obstacle_clearance_m", "energy.total_J"):
+    for key in (
+        "swarm.final_error_max_m",
+        "twin.final_matching_error_max_m",
+        "matching.param_error_final",
+        "swarm.min_obstacle_clearance_m",
+        "energy.total_J",
+    ):
         assert np.isfinite(m[key]), key
     assert m["irl.barrier_mode"] == "gradient"
 
 
 def test_mass_change_is_applied_to_the_plant_only(pool_setup):
     cfg, setup = pool_setup
-    res = simulate(replace(setup, horizon_s=cfg.change.time_s + 6.0), VARIANTS["no-matching"],
-                   np.random.default_rng(2))
+    res = simulate(
+        replace(setup, horizon_s=cfg.change.time_s + 6.0),
+        VARIANTS["no-matching"],
+        np.random.default_rng(2),
+    )
     true_mass = res.matching_true_mass_kg
     assert true_mass[0, 2] == pytest.approx(13.5) and true_mass[-1, 2] == pytest.approx(13.5 * 0.7)
     assert np.all(res.matching_mass_kg == res.matching_mass_kg[0])  # the twins are not told

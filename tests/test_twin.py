@@ -8,7 +8,9 @@ from dtrepro.flow import RBFField
 from dtrepro.simulate import SensorNoise, _measure
 from dtrepro.twin import DAMPING, MatchingSettings, apply_phi, match_parameters
 
-ALPHA = np.array([[0.6, -1.0, 1.0, -1.5, 2.0], [-0.4, 2.0, 3.0, 0.0, 2.5], [0.3, 0.0, 5.0, -1.0, 2.2]])
+ALPHA = np.array(
+    [[0.6, -1.0, 1.0, -1.5, 2.0], [-0.4, 2.0, 3.0, 0.0, 2.5], [0.3, 0.0, 5.0, -1.0, 2.2]]
+)
 
 
 def _record(theta_true, x0, taus, field):
@@ -28,7 +30,9 @@ def _case(mass_factor, drag_factor, start_depth=-0.8):
     truth[0, DAMPING] *= drag_factor
     x0 = np.array([[1.0, 3.0, start_depth, np.pi / 2, 0.2, 0.0, 0.0, 0.0]])
     k = np.arange(20)
-    taus = np.stack([np.array([[10.0 + 5 * np.sin(0.4 * i), 2.0, -3.0 + np.cos(0.3 * i), 0.0]]) for i in k])
+    taus = np.stack(
+        [np.array([[10.0 + 5 * np.sin(0.4 * i), 2.0, -3.0 + np.cos(0.3 * i), 0.0]]) for i in k]
+    )
     return prior, truth, x0, taus
 
 
@@ -38,8 +42,16 @@ def test_noise_free_recovers_mass_and_drag(mass_factor, drag_factor):
     prior, truth, x0, taus = _case(mass_factor, drag_factor)
     xs = _record(truth, x0, taus, field)
     phi0 = np.array([[prior[0, 0], 1.0]])
-    step = match_parameters(xs[0], taus, xs[1:, :, :3], 0.05, prior, phi0, ALPHA,
-                            MatchingSettings(prior_weight_Q=(1e-9, 1e-9), rel_tol=1e-10, max_iterations=40))
+    step = match_parameters(
+        xs[0],
+        taus,
+        xs[1:, :, :3],
+        0.05,
+        prior,
+        phi0,
+        ALPHA,
+        MatchingSettings(prior_weight_Q=(1e-9, 1e-9), rel_tol=1e-10, max_iterations=40),
+    )
     assert step.converged.all()
     np.testing.assert_allclose(step.phi[0], [truth[0, 0], drag_factor], rtol=1e-5)
     np.testing.assert_allclose(apply_phi(prior, step.phi), truth, rtol=1e-5)
@@ -56,8 +68,16 @@ def test_noisy_mass_drop_recovered_within_ten_percent():
         xs = _record(truth, x0, taus, field)
         meas = np.stack([_measure(x, noise, rng) for x in xs])
         phi0 = np.array([[prior[0, 0], 1.0]])
-        step = match_parameters(meas[0], taus, meas[1:, :, :3], 0.05, prior, phi0, ALPHA,
-                                MatchingSettings(prior_weight_Q=(1e-5, 1e-2)))
+        step = match_parameters(
+            meas[0],
+            taus,
+            meas[1:, :, :3],
+            0.05,
+            prior,
+            phi0,
+            ALPHA,
+            MatchingSettings(prior_weight_Q=(1e-5, 1e-2)),
+        )
         estimates.append(step.phi[0, 0])
     err = abs(np.mean(estimates) - truth[0, 0]) / truth[0, 0]
     assert err < 0.1
@@ -78,6 +98,14 @@ def test_surfaced_vehicle_mass_from_its_floating_depth():
     assert x[0, 2] > -0.1  # floating
     taus = np.repeat(tau[None], 20, axis=0)
     xs = _record(truth, x, taus, field)
-    step = match_parameters(xs[0], taus, xs[1:, :, :3], 0.05, prior, np.array([[13.5, 1.0]]), ALPHA,
-                            MatchingSettings(prior_weight_Q=(1e-9, 1e2)))
+    step = match_parameters(
+        xs[0],
+        taus,
+        xs[1:, :, :3],
+        0.05,
+        prior,
+        np.array([[13.5, 1.0]]),
+        ALPHA,
+        MatchingSettings(prior_weight_Q=(1e-9, 1e2)),
+    )
     assert step.phi[0, 0] == pytest.approx(truth[0, 0], rel=0.02)

@@ -25,7 +25,11 @@ def render_all(cfg, scenario_dir):
     if not sdir.is_dir():
         raise FileNotFoundError(f"{sdir} does not exist: run `dtrepro run {cfg.name}` first")
     written = []
-    for stage, module in (("flow", flow_fields), ("topology", topology_fig), ("energy", energy_fig)):
+    for stage, module in (
+        ("flow", flow_fields),
+        ("topology", topology_fig),
+        ("energy", energy_fig),
+    ):
         if (sdir / stage).is_dir():
             writer = ArtifactWriter(sdir / stage, base=sdir)
             module.render(sdir / stage, writer, cfg.name)

@@ -15,11 +15,15 @@ def render(energy_dir: Path, writer, scenario: str) -> None:
     cum = pd.read_csv(Path(energy_dir) / "cumulative.csv")
     fig = new_figure()
     ax = fig.add_subplot(111)
-    ax.plot(cum["t"], cum["nodt_J"] * 1e3, label="without DT (exchange every step)", color="#d62728")
+    ax.plot(
+        cum["t"], cum["nodt_J"] * 1e3, label="without DT (exchange every step)", color="#d62728"
+    )
     ax.plot(cum["t"], cum["dt_J"] * 1e3, label="with DT (eq 9 windows)", color="#1f77b4")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("cumulative communication energy (mJ)")
-    ax.set_title(f"{scenario}: communication energy ({FIG_LABEL.get(scenario, 'Fig (b)')} analogue)")
+    ax.set_title(
+        f"{scenario}: communication energy ({FIG_LABEL.get(scenario, 'Fig (b)')} analogue)"
+    )
     ax.legend()
     writer.figure("fig_energy", fig)
     close(fig)

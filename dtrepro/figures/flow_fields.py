@@ -36,7 +36,8 @@ def render(flow_dir: Path, writer, scenario: str) -> None:
         ("pred", "d", "predicted flow field"),
     ]
     speed_max = max(
-        np.sqrt(sl[f"vx_{k}"] ** 2 + sl[f"vy_{k}"] ** 2 + sl[f"vz_{k}"] ** 2).max() for k, _, _ in panels
+        np.sqrt(sl[f"vx_{k}"] ** 2 + sl[f"vy_{k}"] ** 2 + sl[f"vz_{k}"] ** 2).max()
+        for k, _, _ in panels
     )
     fig = new_figure(15, 4.4)
     for idx, (key, letter, title) in enumerate(panels):

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import matplotlib.pyplot as plt
 
-AUV_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#7f7f7f")
+AUV_COLOURS = (
+    "#1f77b4",
+    "#d62728",
+    "#2ca02c",
+    "#9467bd",
+    "#ff7f0e",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+)
 
 
 def auv_colour(auv: int) -> str:

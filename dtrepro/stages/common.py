@@ -1,4 +1,4 @@
-"""Build the domain objects of a scenario from its config (the wiring between config and library)."""
+"""Build a scenario's domain objects from its config (the wiring of config and library)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,15 @@ import numpy as np
 from dtrepro.config import Scenario, VehicleParamsConfig
 from dtrepro.control import BarrierSettings, IRLSettings, SwarmGeometry
 from dtrepro.dynamics import VehicleParams, stack_theta
-from dtrepro.flow import FlowField, RBFField, VortexField, VortexTube, make_alpha, rbf_truth_for_scenario
-from dtrepro.flow import vortex_truth_for_reading
+from dtrepro.flow import (
+    FlowField,
+    RBFField,
+    VortexField,
+    VortexTube,
+    make_alpha,
+    rbf_truth_for_scenario,
+    vortex_truth_for_reading,
+)
 from dtrepro.formation import formation_offsets
 
 
@@ -56,7 +63,11 @@ def twin_theta(cfg: Scenario) -> np.ndarray:
 def layout_alpha(cfg: Scenario) -> np.ndarray:
     """The configured neuron layout with zero weights (P, 5)."""
     f = cfg.flow
-    return make_alpha(np.zeros(len(f.neuron_widths_m)), np.asarray(f.neuron_centres_m), np.asarray(f.neuron_widths_m))
+    return make_alpha(
+        np.zeros(len(f.neuron_widths_m)),
+        np.asarray(f.neuron_centres_m),
+        np.asarray(f.neuron_widths_m),
+    )
 
 
 def true_field(cfg: Scenario) -> FlowField:
@@ -64,13 +75,17 @@ def true_field(cfg: Scenario) -> FlowField:
     f = cfg.flow
     if f.truth == "rbf":
         return rbf_truth_for_scenario(
-            np.asarray(f.neuron_centres_m), np.asarray(f.neuron_widths_m),
-            np.asarray(f.adcp_position_m), np.asarray(f.adcp_velocity_mps),
+            np.asarray(f.neuron_centres_m),
+            np.asarray(f.neuron_widths_m),
+            np.asarray(f.adcp_position_m),
+            np.asarray(f.adcp_velocity_mps),
         )
     v = f.vortex
     tubes = tuple(
         VortexTube(centre_m=np.asarray(c), axis=np.asarray(a), circulation_m2ps=g, core_radius_m=r)
-        for c, a, g, r in zip(v.axes_points_m, v.axes_directions, v.circulations_m2_s, v.core_radii_m)
+        for c, a, g, r in zip(
+            v.axes_points_m, v.axes_directions, v.circulations_m2_s, v.core_radii_m, strict=False
+        )
     )
     return vortex_truth_for_reading(
         tubes, np.asarray(f.adcp_position_m), np.asarray(f.adcp_velocity_mps), mode="circulations"

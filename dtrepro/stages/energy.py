@@ -50,7 +50,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
             sources[variant] = f"sim/{sim_variant}/ledger.csv"
     if len(ledgers) < 2:
         edges = pd.read_csv(ctx.input_path("topology", "edges.csv"))
-        links = list(zip(edges["i"].astype(int), edges["j"].astype(int)))
+        links = list(zip(edges["i"].astype(int), edges["j"].astype(int), strict=False))
         rel = formation_offsets(cfg.swarm.ring_offsets_m)
         dist = np.array([np.linalg.norm(rel[j] - rel[i]) for i, j in links])
         horizon, dt = cfg.sim.horizon_s, cfg.sim.dt_s

@@ -57,7 +57,10 @@ def initial_alpha(cfg: Scenario) -> np.ndarray:
 def operating_region(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """Box of the start and desired final positions grown by ``flow.grid_margin_m`` (z ≤ 0)."""
     pts = np.vstack(
-        [np.asarray(cfg.swarm.start_positions_m), desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)]
+        [
+            np.asarray(cfg.swarm.start_positions_m),
+            desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
+        ]
     )
     margin = np.asarray(cfg.flow.grid_margin_m)
     lower, upper = pts.min(axis=0) - margin, pts.max(axis=0) + margin
@@ -107,10 +110,17 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     e_base = np.linalg.norm(v_true - v_base, axis=1)
     field = pd.DataFrame(
         {
-            "x": points[:, 0], "y": points[:, 1], "z": points[:, 2],
-            "vx_true": v_true[:, 0], "vy_true": v_true[:, 1], "vz_true": v_true[:, 2],
-            "vx_pred": v_pred[:, 0], "vy_pred": v_pred[:, 1], "vz_pred": v_pred[:, 2],
-            "e_c": e_c, "e_c_baseline": e_base,
+            "x": points[:, 0],
+            "y": points[:, 1],
+            "z": points[:, 2],
+            "vx_true": v_true[:, 0],
+            "vy_true": v_true[:, 1],
+            "vz_true": v_true[:, 2],
+            "vx_pred": v_pred[:, 0],
+            "vy_pred": v_pred[:, 1],
+            "vz_pred": v_pred[:, 2],
+            "e_c": e_c,
+            "e_c_baseline": e_base,
         }
     )
     ctx.writer.csv("field.csv", field)

@@ -22,7 +22,15 @@ from dtrepro.flow import RBFField
 from dtrepro.formation import desired_positions, formation_offsets
 from dtrepro.metrics import simulation_metrics
 from dtrepro.runner import StageContext
-from dtrepro.simulate import VARIANTS, MassChange, Obstacles, SensorNoise, SimResult, SimSetup, simulate
+from dtrepro.simulate import (
+    VARIANTS,
+    MassChange,
+    Obstacles,
+    SensorNoise,
+    SimResult,
+    SimSetup,
+    simulate,
+)
 from dtrepro.stages import common
 from dtrepro.stages.energy import energy_model
 from dtrepro.twin import MatchingSettings
@@ -61,7 +69,10 @@ def mass_change(cfg: Scenario) -> MassChange:
 
 
 def build_setup(
-    cfg: Scenario, links: np.ndarray, estimated: RBFField, policy_auv: LearnedPolicy,
+    cfg: Scenario,
+    links: np.ndarray,
+    estimated: RBFField,
+    policy_auv: LearnedPolicy,
     policy_twin: LearnedPolicy,
 ) -> SimSetup:
     n = cfg.swarm.n_auv
@@ -84,8 +95,11 @@ def build_setup(
         obstacles=obstacles(cfg),
         sensing_radius_m=cfg.safety.sensing_radius_m,
         noise=SensorNoise(
-            s.position_sigma_m, s.depth_sigma_m, np.deg2rad(s.yaw_sigma_deg),
-            s.velocity_sigma_mps, np.deg2rad(s.yaw_rate_sigma_deg_s),
+            s.position_sigma_m,
+            s.depth_sigma_m,
+            np.deg2rad(s.yaw_sigma_deg),
+            s.velocity_sigma_mps,
+            np.deg2rad(s.yaw_rate_sigma_deg_s),
         ),
         thrust_limits=np.asarray(cfg.vehicle.thrust_limits, dtype=float),
         window_s=cfg.comm.window_T_w_s,
@@ -128,7 +142,13 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     policies = {}
     for group in ("auv", "twin"):
         policies[group] = learn_policies(
-            geo.q, twin, flow_fn, settings, ctx.sub_rng(f"irl/{group}"), anchor, geo.desired_yaw_rad,
+            geo.q,
+            twin,
+            flow_fn,
+            settings,
+            ctx.sub_rng(f"irl/{group}"),
+            anchor,
+            geo.desired_yaw_rad,
             flow_alpha=np.asarray(estimated.alpha),
         )
     return geo, policies
@@ -266,9 +286,13 @@ def comparison_metrics(sim_dir) -> dict:
     if all(f.is_file() for f in files.values()):
         m = {v: json.loads(f.read_text()) for v, f in files.items()}
         key = "twin.final_matching_error_max_m"
-        out["matching.error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(m["matching"][key], 1e-12)
+        out["matching.error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(
+            m["matching"][key], 1e-12
+        )
         key = "swarm.final_error_max_m"
-        out["matching.swarm_error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(m["matching"][key], 1e-12)
+        out["matching.swarm_error_ratio_nomatch_over_match"] = m["no-matching"][key] / max(
+            m["matching"][key], 1e-12
+        )
     return out
 
 
@@ -285,7 +309,11 @@ def run(
     for name in variants:
         variant = VARIANTS[name]
         ctx.writer.directory = root / name
-        handle = ctx.progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s))) if ctx.progress else None
+        handle = (
+            ctx.progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s)))
+            if ctx.progress
+            else None
+        )
         t0 = time.perf_counter()
         try:
             res = simulate(setup, variant, ctx.sub_rng(f"plant/{name}"), handle)

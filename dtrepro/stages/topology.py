@@ -65,7 +65,14 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     )
     ctx.writer.csv(
         "formation.csv",
-        pd.DataFrame({"auv": np.arange(1, len(offsets) + 1), "x": offsets[:, 0], "y": offsets[:, 1], "z": offsets[:, 2]}),
+        pd.DataFrame(
+            {
+                "auv": np.arange(1, len(offsets) + 1),
+                "x": offsets[:, 0],
+                "y": offsets[:, 1],
+                "z": offsets[:, 2],
+            }
+        ),
     )
     from dtrepro.figures import topology_fig
 
