@@ -38,6 +38,7 @@ from dtrepro.control import (
 from dtrepro.dynamics import THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField, rbf_velocity_casadi
+from dtrepro.survey import SensorNoise
 from dtrepro.twin import MatchingSettings, apply_phi, match_parameters
 
 MASS = THETA_INDEX["mass_kg"]
@@ -60,15 +61,6 @@ VARIANTS = {
     "no-matching": Variant("no-matching", twins=True, windowed=True, matching=False, change=True),
     "matching": Variant("matching", twins=True, windowed=True, matching=True, change=True),
 }
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    position_sigma_m: float = 0.02
-    depth_sigma_m: float = 0.01
-    yaw_sigma_rad: float = np.deg2rad(0.5)
-    velocity_sigma_mps: float = 0.005
-    yaw_rate_sigma_rad_s: float = np.deg2rad(0.2)
 
 
 @dataclass(frozen=True)

@@ -35,19 +35,26 @@ class SensorNoise:
         Depth sensor z (m).
     yaw_sigma_rad : float
         IMU yaw (rad).
+    velocity_sigma_mps : float
+        Ground velocity (DVL/IMU) per axis (m/s); used by the closed loop's own-state feedback.
+    yaw_rate_sigma_rad_s : float
+        Yaw rate (rad/s); closed loop only.
     """
 
     position_sigma_m: float = 0.02
     depth_sigma_m: float = 0.01
     yaw_sigma_rad: float = math.radians(0.5)
+    velocity_sigma_mps: float = 0.005
+    yaw_rate_sigma_rad_s: float = math.radians(0.2)
 
     def __post_init__(self) -> None:
-        for name in ("position_sigma_m", "depth_sigma_m", "yaw_sigma_rad"):
+        for name in ("position_sigma_m", "depth_sigma_m", "yaw_sigma_rad", "velocity_sigma_mps",
+                     "yaw_rate_sigma_rad_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0")
 
 
-NO_NOISE = SensorNoise(0.0, 0.0, 0.0)
+NO_NOISE = SensorNoise(0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
