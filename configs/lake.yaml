@@ -20,6 +20,14 @@ flow:
     - [0.0, 6.5, 0.4]
     - [4.0, 6.0, -1.4]
   neuron_widths_m: [1.8, 2.0, 1.8, 1.6]
+  # Out-of-class truth (select with --set flow.truth=vortex): finite Lamb-Oseen tubes, circulations
+  # solved so the field reproduces the ADCP reading; reported as e_c / RMSE, no threshold of its own.
+  vortex:
+    axes_points_m: [[-1.0, 2.0, -1.0], [1.5, 5.0, -1.0], [0.0, 4.0, -1.0]]
+    axes_directions: [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0]]
+    core_radii_m: [1.5, 1.5, 1.5]
+    circulations_m2_s: [0.2, -0.2, 0.1]
+    axial_lengths_m: [3.0, 3.0, 3.0]
   estimator:
     windows_M: 6            # paper Table 1: M
     samples_per_window: 10

@@ -55,11 +55,18 @@ class VortexTruth(Strict):
     axes_points_m: list[Vec3] = Field(description="a point on each vortex axis (m)")
     axes_directions: list[Vec3] = Field(description="direction of each vortex axis")
     core_radii_m: list[PositiveFloat]
-    circulations_m2_s: list[FiniteFloat]
+    circulations_m2_s: list[FiniteFloat] = Field(
+        description="start values; solved so the field reproduces the ADCP reading exactly"
+    )
+    axial_lengths_m: list[PositiveFloat] | None = Field(
+        None, description="axial fade length of each tube (null: infinite tubes)"
+    )
 
     @model_validator(mode="after")
     def _same_length(self) -> VortexTruth:
         n = len(self.axes_points_m)
+        if self.axial_lengths_m is not None and len(self.axial_lengths_m) != n:
+            raise ValueError("axial_lengths_m must have one entry per vortex")
         if not (
             len(self.axes_directions) == len(self.core_radii_m) == len(self.circulations_m2_s) == n
         ):

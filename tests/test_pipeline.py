@@ -147,3 +147,26 @@ def test_help_lists_stages():
     assert res.exit_code == 0
     for cmd in ("estimate-flow", "plan-topology", "simulate", "energy", "run", "check", "figures"):
         assert cmd in res.output
+
+
+def test_out_of_class_truth_is_reported(tmp_path):
+    res = runner.invoke(
+        app,
+        [
+            "estimate-flow",
+            "pool",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "flow.truth=vortex",
+            "--set",
+            "flow.survey.duration_s=20",
+            "--set",
+            "flow.estimator.max_iterations=5",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
+    assert np.isfinite(metrics["flow.rmse_mps"]) and metrics["flow.rmse_mps"] > 0
+    alpha = json.loads((tmp_path / "pool/flow/alpha.json").read_text())
+    assert alpha["truth_kind"] == "vortex" and alpha["true"] is None

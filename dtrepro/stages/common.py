@@ -81,10 +81,22 @@ def true_field(cfg: Scenario) -> FlowField:
             np.asarray(f.adcp_velocity_mps),
         )
     v = f.vortex
+    lengths = v.axial_lengths_m or [np.inf] * len(v.core_radii_m)
     tubes = tuple(
-        VortexTube(centre_m=np.asarray(c), axis=np.asarray(a), circulation_m2ps=g, core_radius_m=r)
-        for c, a, g, r in zip(
-            v.axes_points_m, v.axes_directions, v.circulations_m2_s, v.core_radii_m, strict=False
+        VortexTube(
+            centre_m=np.asarray(c),
+            axis=np.asarray(a),
+            circulation_m2ps=g,
+            core_radius_m=r,
+            axial_length_m=length,
+        )
+        for c, a, g, r, length in zip(
+            v.axes_points_m,
+            v.axes_directions,
+            v.circulations_m2_s,
+            v.core_radii_m,
+            lengths,
+            strict=False,
         )
     )
     return vortex_truth_for_reading(
