@@ -622,7 +622,7 @@ def _dc_subgradient(W, d, st, lam, iters, theta0, patience, integral, rel_tol,
             if c < inc_cost:
                 inc_cost = c
                 inc_parent[:] = parent
-        elif heur_every > 0 and it % heur_every == 0:
+        elif heur_every > 0 and it % heur_every == 0 and (it < 200 or it % (5 * heur_every) == 0):
             c = dcmst_heuristic(W, d, lam, hpar, 1, 1.05, inc_cost, deadline)
             if c < inc_cost:
                 inc_cost = c
@@ -1733,7 +1733,8 @@ def _mx_x_feasible(xsel, eu, ev, deg, d, n, A):
 @njit(cache=True)
 def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters,
                     theta0, patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf,
-                    corr_sel, tvec, g, A, inc_A, inc_cost, heur_every, repair_every, deadline):
+                    corr_sel, tvec, g, A, inc_A, inc_cost, heur_every, repair_every, deadline,
+                    ls_ratio):
     """Subgradient ascent for the maximal-variant bound.
 
     Returns (best bound, outcome, incumbent cost); outcome 0 open, 1 pruned or
@@ -1744,6 +1745,7 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
     theta = theta0
     noimp = 0
     HA = np.zeros((n, n), dtype=np.bool_)
+    last_repair = -_INF
     for it in range(iters):
         if (it & 7) == 7 and _now() > deadline:
             break
@@ -1767,15 +1769,19 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
             if c < inc_cost:
                 inc_cost = c
                 inc_A[:, :] = A
-        elif repair_every > 0 and it % repair_every == 0:
+        elif repair_every > 0 and it % repair_every == 0 and (
+                it < 200 or it % (5 * repair_every) == 0):
             HA[:, :] = A
             ch = maximal_repair(W, d, HA)
-            if ch < inc_cost * 1.02:
+            # repeated structures repair to the same graph: search it only once
+            if ch < inc_cost * ls_ratio and ch != last_repair:
+                last_repair = ch
                 ch = maximal_local_search(W, d, HA, 50, deadline)
             if ch < inc_cost:
                 inc_cost = ch
                 inc_A[:, :] = HA
-        if heur_every > 0 and it % heur_every == 0 and not feas:
+        if heur_every > 0 and it % heur_every == 0 and not feas and (
+                it < 200 or it % (5 * heur_every) == 0):
             ch = maximal_heuristic(W, d, lam, HA, 1, 1.05, inc_cost, deadline)
             if ch < inc_cost:
                 inc_cost = ch
@@ -1814,7 +1820,7 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
 @njit(cache=True)
 def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cost,
                    kallowed, minsum, maxsum, root_iters, node_iters, status_first=True,
-                   node_theta=2.0, node_patience=5):
+                   node_theta=2.0, node_patience=5, root_repair_every=1, ls_ratio=1.02):
     """Exact depth-first branch-and-bound for eq (8) with the maximality constraint.
 
     ``kallowed[k]`` says whether a feasible graph with exactly k vertices below
@@ -1876,14 +1882,14 @@ def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cos
     theta0 = 2.0
     patience = 20
     heur_every = 5
-    repair_every = 1
+    repair_every = root_repair_every
     first = True
     while True:
         nodes += 1
         bound, outcome, inc_cost = _mx_subgradient(
             W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters, theta0,
             patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf, corr_sel, tvec, g, A,
-            inc_A, inc_cost, heur_every, repair_every, deadline)
+            inc_A, inc_cost, heur_every, repair_every, deadline, ls_ratio)
         if outcome == 0:
             lam[:] = best_lam
             L2, ok = _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum,
@@ -1902,7 +1908,7 @@ def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cos
                 else:
                     HA = A.copy()
                     c = maximal_repair(W, d, HA)
-                    if c < inc_cost * 1.02:
+                    if c < inc_cost * ls_ratio:
                         c = maximal_local_search(W, d, HA, 50, deadline)
                     if c < inc_cost:
                         inc_cost = c

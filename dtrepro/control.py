@@ -250,33 +250,32 @@ def cylinder_offsets(
 
     Parameters
     ----------
-    points_m : (N, 3); base_m : (K, 3) base centres; height_m, radius_m : (K,).
+    points_m : (..., N, 3); base_m : (..., K, 3) base centres (leading axes broadcast, e.g. time);
+    height_m, radius_m : (K,).
 
     Returns
     -------
-    vec (N, K, 3) from the surface point to the point (outward), dist (N, K) signed distance to
-    the surface (negative inside).
+    vec (..., N, K, 3) from the surface point to the point (outward), dist (..., N, K) signed
+    distance to the surface (negative inside).
     """
-    rel = points_m[:, None, :] - base_m[None, :, :]
-    zc = np.clip(rel[..., 2], 0.0, height_m[None, :])
-    radial = rel[..., :2]
-    rho = np.linalg.norm(radial, axis=-1)
-    dir_xy = radial / np.maximum(rho, 1e-9)[..., None]
-    dir_xy = np.where(rho[..., None] > 1e-9, dir_xy, np.array([1.0, 0.0]))
-    inside_h = (rel[..., 2] >= 0.0) & (rel[..., 2] <= height_m[None, :])
+    rel = points_m[..., :, None, :] - base_m[..., None, :, :]
+    h = np.asarray(height_m, dtype=float)
+    r = np.asarray(radius_m, dtype=float)
+    z = rel[..., 2]
+    zc = np.clip(z, 0.0, h)
+    rho = np.hypot(rel[..., 0], rel[..., 1])
+    safe = np.maximum(rho, 1e-9)
+    dx = np.where(rho > 1e-9, rel[..., 0] / safe, 1.0)
+    dy = np.where(rho > 1e-9, rel[..., 1] / safe, 0.0)
+    inside_h = (z >= 0.0) & (z <= h)
     # nearest surface point: side wall (clipped height) or cap disc
-    r_clip = np.minimum(rho, radius_m[None, :])
-    on_side = np.where(
-        inside_h[..., None], radius_m[None, :, None] * dir_xy, r_clip[..., None] * dir_xy
-    )
-    nearest = np.concatenate([on_side, zc[..., None]], axis=-1)
-    vec = rel - nearest
-    dist = np.linalg.norm(vec, axis=-1)
-    inside = inside_h & (rho < radius_m[None, :])
-    dist = np.where(inside, -(radius_m[None, :] - rho), dist)
-    vec = np.where(
-        inside[..., None], np.concatenate([dir_xy, np.zeros_like(zc)[..., None]], -1), vec
-    )
+    ring = np.where(inside_h, r, np.minimum(rho, r))
+    vec = np.stack([rel[..., 0] - ring * dx, rel[..., 1] - ring * dy, z - zc], axis=-1)
+    dist = np.sqrt(np.sum(vec * vec, axis=-1))
+    inside = inside_h & (rho < r)
+    dist = np.where(inside, rho - r, dist)
+    outward = np.stack([dx, dy, np.zeros_like(dx)], axis=-1)
+    vec = np.where(inside[..., None], outward, vec)
     return vec, dist
 
 

@@ -57,15 +57,12 @@ def obstacle_clearances(res: SimResult, safe_distance_m: float) -> np.ndarray:
     """Distance to each cylinder's surface minus ρ, (K+1, N, M) (M = 0 without obstacles)."""
     k1, n = res.x.shape[:2]
     m = res.obstacles_base_m.shape[1]
-    out = np.empty((k1, n, m))
     if m == 0:
-        return out
-    for k in range(k1):  # K+1 small cylinder queries; vectorised over AUVs and obstacles
-        _, dist = cylinder_offsets(
-            res.x[k, :, :3], res.obstacles_base_m[k], res.obstacles_height_m, res.obstacles_radius_m
-        )
-        out[k] = dist - safe_distance_m
-    return out
+        return np.empty((k1, n, 0))
+    _, dist = cylinder_offsets(
+        res.x[:, :, :3], res.obstacles_base_m, res.obstacles_height_m, res.obstacles_radius_m
+    )
+    return dist - safe_distance_m
 
 
 def leader_target_error(res: SimResult) -> np.ndarray:

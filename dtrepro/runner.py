@@ -91,8 +91,16 @@ class ArtifactWriter:
         return self.text(name, json_dumps(obj))
 
     def csv(self, name: str, frame: Any) -> Path:
+        """Write a DataFrame as CSV (numbers with 9 significant digits, header, no index)."""
         buf = io.StringIO()
-        frame.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
+        from pandas.api.types import is_bool_dtype, is_numeric_dtype
+
+        numeric = all(is_numeric_dtype(t) or is_bool_dtype(t) for t in frame.dtypes)
+        if numeric and len(frame.columns):
+            buf.write(",".join(str(c) for c in frame.columns) + "\n")
+            np.savetxt(buf, frame.to_numpy(dtype=float), fmt="%.9g", delimiter=",")
+        else:
+            frame.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
         return self.text(name, buf.getvalue())
 
     def figure(self, stem: str, fig: Any) -> list[Path]:

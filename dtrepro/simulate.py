@@ -20,7 +20,9 @@ Per step (dt):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from dtrepro.control import (
@@ -35,7 +37,7 @@ from dtrepro.control import (
     obstacle_barrier_accel,
     reference_positions,
 )
-from dtrepro.dynamics import THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
+from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField, rbf_velocity_casadi
 from dtrepro.survey import SensorNoise
@@ -244,6 +246,8 @@ class _Models:
             self.id_alpha = np.tile(e_col, (1, total))
             self.step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=True).map(total)
             self.id_fn = casadi_inverse_dynamics(p, total)
+            self.advance_fn = _compiled_advance(p, total)
+            self.limits = np.asarray(setup.thrust_limits, dtype=float).reshape(4, 1)
 
     def thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Controller thrust for the stacked states (every row uses the estimated flow)."""
@@ -255,6 +259,37 @@ class _Models:
             vc, jac = self.est_flow.velocity_and_jacobian(x[:, :3], 0.0)
         return inverse_dynamics(x, accel, theta, vc, jac)
 
+    def advance(
+        self,
+        x_ctrl: np.ndarray,
+        accel: np.ndarray,
+        theta_ctrl: np.ndarray,
+        x_true: np.ndarray,
+        theta_true: np.ndarray,
+        limits: np.ndarray,
+        t: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Saturated controller thrust and the next true state of every stacked vehicle.
+
+        Equivalent to ``saturate_thrust(thrust(...))`` followed by ``step(...)``; with compiled
+        models both happen in one CasADi call.
+        """
+        if self.compiled:
+            tau, nxt = self.advance_fn(
+                x_ctrl.T,
+                accel.T,
+                theta_ctrl.T,
+                self.id_alpha,
+                x_true.T,
+                theta_true.T,
+                self.step_alpha,
+                self.limits,
+                self.dt,
+            )
+            return np.asarray(tau).T, np.asarray(nxt).T
+        tau = saturate_thrust(self.thrust(x_ctrl, accel, theta_ctrl), limits)
+        return tau, self.step(x_true, tau, theta_true, t)
+
     def step(self, x: np.ndarray, tau: np.ndarray, theta: np.ndarray, t: float) -> np.ndarray:
         if self.compiled:
             return np.asarray(self.step_fn(x.T, tau.T, self.dt, theta.T, self.step_alpha)).T
@@ -264,6 +299,26 @@ class _Models:
         if self.n_twins:
             out[n:] = rk4_step(x[n:], tau[n:], self.dt, theta[n:], _flow_fn(self.est_flow), t=t)
         return out
+
+
+@lru_cache(maxsize=16)
+def _compiled_advance(n_neurons: int, n_vehicles: int) -> ca.Function:
+    """One CasADi call for a control step: model-layer thrust, saturation, RK4 of the vehicle."""
+    idf = casadi_inverse_dynamics(n_neurons, 1)
+    step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
+    x_c = ca.SX.sym("x_ctrl", 8)
+    a = ca.SX.sym("a", 4)
+    th_c = ca.SX.sym("theta_ctrl", N_THETA)
+    al_c = ca.SX.sym("alpha_ctrl", 5 * n_neurons)
+    x_t = ca.SX.sym("x_true", 8)
+    th_t = ca.SX.sym("theta_true", N_THETA)
+    al_t = ca.SX.sym("alpha_true", 5 * n_neurons)
+    lim = ca.SX.sym("limits", 4)
+    dt = ca.SX.sym("dt")
+    tau = ca.fmin(ca.fmax(idf(x_c, a, th_c, al_c), -lim), lim)
+    nxt = step(x_t, tau, dt, th_t, al_t)
+    fn = ca.Function("advance", [x_c, a, th_c, al_c, x_t, th_t, al_t, lim, dt], [tau, nxt])
+    return fn.map(n_vehicles)
 
 
 def simulate(
@@ -385,8 +440,12 @@ def simulate(
             stack_theta = np.concatenate([twin_theta, twin_theta])
         else:
             stack_x, stack_a, stack_theta = own, accel, twin_theta
-        stack_tau = saturate_thrust(
-            models.thrust(stack_x, stack_a, stack_theta), setup.thrust_limits
+        true_x = np.concatenate([x, x_twin]) if twins else x
+        true_theta = np.concatenate([plant_theta, twin_theta]) if twins else plant_theta
+        # model-layer thrust (Ξ^DT, estimated flow), saturation, and one RK4 step of plants (true
+        # parameters and flow, surface) and twins (Ξ^DT, estimated flow)
+        stack_tau, nxt = models.advance(
+            stack_x, stack_a, stack_theta, true_x, true_theta, setup.thrust_limits, tk
         )
         tau = stack_tau[:n]
         taus[k] = tau
@@ -399,17 +458,9 @@ def simulate(
                 sync_tau.append(tau)
                 if sync_start_meas is None:
                     sync_start_meas = meas
-        # --- integrate plants (true parameters, true flow) and twins (Ξ^DT, estimated flow)
-        if twins:
-            nxt = models.step(
-                np.concatenate([x, x_twin]),
-                stack_tau,
-                np.concatenate([plant_theta, twin_theta]),
-                tk,
-            )
             x_next, x_twin = nxt[:n], nxt[n:]
         else:
-            x_next = models.step(x, tau, plant_theta, tk)
+            x_next = nxt
         if obs.count:
             drift = obs.drifting
             if drift.any():
