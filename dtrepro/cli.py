@@ -21,6 +21,7 @@ from dtrepro.config import ConfigError, Scenario, load_scenario
 
 app = typer.Typer(
     add_completion=False,
+    rich_markup_mode="markdown",
     no_args_is_help=True,
     help=(
         "Reproduce 'Digital Twin-Driven Swarm of AUVs for Marine Exploration' (Yan et al.) in "
@@ -144,7 +145,7 @@ def plan_topology_cmd(
     """Plan the degree-capped communication topology of eq (8) by branch-and-bound.
 
     With SCENARIO the weights are mission_ij · dis_ij of the desired formation and the results go
-    to OUT/<scenario>/topology/. With --weights W.csv any swarm can be planned; results go to
+    to `OUT/<scenario>/topology/`. With --weights W.csv any swarm can be planned; results go to
     OUT/topology/ (edges.csv: i, j, weight, 0-based; summary.json: cost, bound, optimal, nodes,
     seconds, cap, maximal).
     """
@@ -187,7 +188,7 @@ def simulate_cmd(
     seed: SeedOpt = None,
     set_: SetOpt = None,
 ) -> None:
-    """Run the closed loop (eq 9-20); write OUT/<scenario>/sim/<variant>/ and the figures."""
+    """Run the closed loop (eq 9-20); write `OUT/<scenario>/sim/<variant>/` and the figures."""
     from functools import partial
 
     from dtrepro import runner
@@ -277,7 +278,7 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
 def check(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Compare OUT/<scenario>/**/metrics.json with the config's thresholds; exit 1 if any fails."""
+    """Compare `OUT/<scenario>/**/metrics.json` with the config's thresholds; exit 1 if any fails."""
     cfg = load(scenario, seed, set_)
     if not (Path(out) / cfg.name).is_dir():
         fail(f"no results for {cfg.name} under {out}: run `dtrepro run {scenario}` first")
