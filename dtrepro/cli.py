@@ -278,7 +278,7 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
 def check(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Compare `OUT/<scenario>/**/metrics.json` with the config's thresholds; exit 1 if any fails."""
+    """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails."""
     cfg = load(scenario, seed, set_)
     if not (Path(out) / cfg.name).is_dir():
         fail(f"no results for {cfg.name} under {out}: run `dtrepro run {scenario}` first")
