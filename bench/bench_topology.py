@@ -188,9 +188,14 @@ def shrd_table(shrd_dir: Path, reps: int) -> None:
     names = sorted(SHRD_OPT)
     ws = {nm: parse_shrd((shrd_dir / f"{nm}.txt").read_text()) for nm in names}
     print("### SHRD DCMST instances (maximal off), planner vs HiGHS\n")
+    if not cache_present:
+        numba_note = "numba COMPILE, no cache on disk"
+    elif t_first > 5.0:
+        numba_note = "numba cache stale, recompiled"
+    else:
+        numba_note = "numba cache load"
     print(f"Start-up (once per process, excluded below): `import dtrepro.topology` "
-          f"{fmt_s(t_import)}; first planner calls (numba cache "
-          f"{'load' if cache_present else 'COMPILE (no cache on disk)'}) {fmt_s(t_first)}; "
+          f"{fmt_s(t_import)}; first planner calls ({numba_note}) {fmt_s(t_first)}; "
           f"first HiGHS call {fmt_s(t_highs_first)}.  Totals are the median of {reps} "
           f"repetitions over all 8 instances; process start to here "
           f"{fmt_s(time.perf_counter() - T_PROCESS)}.\n")
@@ -306,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--euclid-sizes", type=int, nargs="+", default=[50, 75, 100])
     ap.add_argument("--highs-limit", type=float, default=60.0)
     ap.add_argument("--maximal-sizes", type=int, nargs="+",
-                    default=[4, 6, 8, 10, 12, 14, 16, 20, 24, 30])
+                    default=[4, 6, 8, 10, 12, 14, 16, 20, 24, 30, 40, 50])
     ap.add_argument("--maximal-milp-max-n", type=int, default=12)
     ap.add_argument("--maximal-time-limit", type=float, default=60.0)
     args = ap.parse_args(argv)

@@ -1412,6 +1412,8 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                 deg[i] += 1
     tol = 1e-12 * max(1.0, np.abs(W).max())
     cand = np.empty(n, dtype=np.int64)
+    eu_ = np.empty(n * d, dtype=np.int64)
+    ev_ = np.empty(n * d, dtype=np.int64)
     for _ in range(max_passes):
         if _now() > deadline:
             break
@@ -1463,45 +1465,59 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                     A[b, a] = True
                     deg[a] += 1
                     deg[b] += 1
-        # (2) 2-swaps
+        # (2) degree-preserving 2-swaps ab, ce -> ac, be (or ae, bc) over edge pairs
+        m = 0
         for a in range(n):
-            for b in range(n):
+            for b in range(a + 1, n):
+                if A[a, b]:
+                    eu_[m] = a
+                    ev_[m] = b
+                    m += 1
+        for p in range(m):
+            a = eu_[p]
+            b = ev_[p]
+            for q in range(p + 1, m):
                 if not A[a, b]:
+                    break
+                c = eu_[q]
+                e = ev_[q]
+                if c == a or c == b or e == a or e == b or not A[c, e]:
                     continue
-                for c in range(n):
-                    if c == a or c == b:
+                # a non-edge between two below-cap vertices would break maximality
+                if (deg[a] < d and deg[b] < d) or (deg[c] < d and deg[e] < d):
+                    continue
+                for flip in range(2):
+                    x = c if flip == 0 else e
+                    y = e if flip == 0 else c
+                    # ab, xy -> ax, by
+                    if A[a, x] or A[b, y]:
                         continue
-                    for e in range(c + 1, n):
-                        if e == a or e == b or not A[c, e] or not A[a, b]:
-                            continue
-                        for flip in range(2):
-                            x = c if flip == 0 else e
-                            y = e if flip == 0 else c
-                            # ab, xy -> ax, by
-                            if A[a, x] or A[b, y]:
-                                continue
-                            gain = W[a, b] + W[x, y] - W[a, x] - W[b, y]
-                            if gain <= tol:
-                                continue
-                            A[a, b] = False
-                            A[b, a] = False
-                            A[x, y] = False
-                            A[y, x] = False
-                            A[a, x] = True
-                            A[x, a] = True
-                            A[b, y] = True
-                            A[y, b] = True
-                            if maximal_check(A, d):
-                                improved = True
-                                break
-                            A[a, x] = False
-                            A[x, a] = False
-                            A[b, y] = False
-                            A[y, b] = False
-                            A[a, b] = True
-                            A[b, a] = True
-                            A[x, y] = True
-                            A[y, x] = True
+                    gain = W[a, b] + W[x, y] - W[a, x] - W[b, y]
+                    if gain <= tol:
+                        continue
+                    A[a, b] = False
+                    A[b, a] = False
+                    A[x, y] = False
+                    A[y, x] = False
+                    A[a, x] = True
+                    A[x, a] = True
+                    A[b, y] = True
+                    A[y, b] = True
+                    if _connected(A):
+                        improved = True
+                        eu_[p] = min(a, x)
+                        ev_[p] = max(a, x)
+                        eu_[q] = min(b, y)
+                        ev_[q] = max(b, y)
+                        break
+                    A[a, x] = False
+                    A[x, a] = False
+                    A[b, y] = False
+                    A[y, b] = False
+                    A[a, b] = True
+                    A[b, a] = True
+                    A[x, y] = True
+                    A[y, x] = True
         if not improved:
             break
     return _graph_cost(W, A)
@@ -1820,7 +1836,7 @@ def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum,
 @njit(cache=True)
 def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cost,
                    kallowed, minsum, maxsum, root_iters, node_iters, status_first=True,
-                   node_theta=2.0, node_patience=5, root_repair_every=1, ls_ratio=1.02):
+                   node_theta=2.0, node_patience=5, root_repair_every=1, ls_ratio=1.05):
     """Exact depth-first branch-and-bound for eq (8) with the maximality constraint.
 
     ``kallowed[k]`` says whether a feasible graph with exactly k vertices below
