@@ -2,6 +2,7 @@
 
 Run:  .venv/bin/python bench/bench_topology.py            (prints markdown tables)
       .venv/bin/python bench/bench_topology.py --quick    (SHRD table only)
+      .venv/bin/python bench/bench_topology.py --tables large maximal
 
 Tables
 1. SHRD DCMST instances (maximal off), d = 2, 3, 4: total solve time of the
@@ -10,8 +11,9 @@ Tables
    (imports, numba cache load or compile, first HiGHS call) are reported
    separately and excluded from the totals.
 2. Random Euclidean DCMST (maximal off), N = 50..100, d = 2, 3.
-3. The maximal variant (eq 8 as written), random Euclidean, N = 4..30, d = 2, 3, 4,
+3. The maximal variant (eq 8 as written), random Euclidean, N = 4..50, d = 2, 3, 4,
    against a flow MILP with "at cap" binaries for N <= --maximal-milp-max-n.
+4. Large N (100..500) under a short time limit: incumbent, nodes and proven gap.
 
 Every planner answer is checked against HiGHS where both finish.
 """
@@ -302,6 +304,26 @@ def maximal_table(sizes: list[int], seeds: int, milp_max_n: int, time_limit: flo
     print()
 
 
+def large_table(cases: list[tuple[int, int, bool]], time_limit: float) -> None:
+    from dtrepro.topology import plan_topology
+
+    print(f"### Beyond exact: large N with time_limit_s = {time_limit:g} (random Euclidean)\n")
+    print("The search stops at the limit and returns its incumbent (always feasible) with "
+          "the proven Lagrangian bound.\n")
+    print("| N | d | maximal | wall time | nodes | proven optimal | gap |")
+    print("|---|---|---|---|---|---|---|")
+    for n, cap, maximal in cases:
+        w = euclid(np.random.default_rng(90_000 + n + cap), n)
+        res = plan_topology(w, cap, maximal, time_limit_s=time_limit)
+        print(f"| {n} | {cap} | {'on' if maximal else 'off'} | {fmt_s(res.seconds)} | "
+              f"{res.nodes} | {'yes' if res.optimal else 'no'} | {res.gap:.2%} |")
+    print()
+
+
+LARGE_CASES = [(100, 3, True), (100, 4, True), (200, 2, True), (200, 3, True), (200, 4, True),
+               (500, 3, True), (200, 2, False), (300, 2, False), (300, 3, False)]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--shrd-dir", type=Path, default=SHRD_DIR_DEFAULT)
@@ -314,15 +336,22 @@ def main(argv: list[str] | None = None) -> int:
                     default=[4, 6, 8, 10, 12, 14, 16, 20, 24, 30, 40, 50])
     ap.add_argument("--maximal-milp-max-n", type=int, default=12)
     ap.add_argument("--maximal-time-limit", type=float, default=60.0)
+    ap.add_argument("--large-time-limit", type=float, default=2.0)
+    ap.add_argument("--tables", nargs="+", default=["shrd", "euclid", "maximal", "large"],
+                    choices=["shrd", "euclid", "maximal", "large"])
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
     print(f"Command: `.venv/bin/python bench/bench_topology.py {' '.join(argv or sys.argv[1:])}`\n")
-    shrd_table(args.shrd_dir, args.reps)
-    if args.quick:
-        return 0
-    euclid_dcmst_table(args.euclid_sizes, args.seeds, args.highs_limit)
-    maximal_table(args.maximal_sizes, args.seeds, args.maximal_milp_max_n,
-                  args.maximal_time_limit)
+    tables = ["shrd"] if args.quick else args.tables
+    if "shrd" in tables:
+        shrd_table(args.shrd_dir, args.reps)
+    if "euclid" in tables:
+        euclid_dcmst_table(args.euclid_sizes, args.seeds, args.highs_limit)
+    if "maximal" in tables:
+        maximal_table(args.maximal_sizes, args.seeds, args.maximal_milp_max_n,
+                      args.maximal_time_limit)
+    if "large" in tables:
+        large_table(LARGE_CASES, args.large_time_limit)
     return 0
 
 

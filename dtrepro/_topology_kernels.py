@@ -1009,7 +1009,7 @@ def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_
             if node_limit > 0 and nodes >= node_limit:
                 status = STATUS_NODE_LIMIT
                 break
-            if (nodes & 15) == 0 and _now() > deadline:
+            if _now() > deadline:
                 status = STATUS_TIME_LIMIT
                 break
             f = top - 1
@@ -1386,6 +1386,47 @@ def _connected(A):
 
 
 @njit(cache=True)
+def _edges_connected(eu, ev, m, n, uf):
+    """Is the graph with edges (eu[k], ev[k]), k < m, on n vertices connected?"""
+    for i in range(n):
+        uf[i] = i
+    comps = n
+    for k in range(m):
+        ru = _uf_find(uf, eu[k])
+        rv = _uf_find(uf, ev[k])
+        if ru != rv:
+            uf[ru] = rv
+            comps -= 1
+    return comps == 1
+
+
+@njit(cache=True)
+def _components(A, comp):
+    """Label connected components of adjacency ``A`` into ``comp``; returns the count."""
+    n = A.shape[0]
+    for i in range(n):
+        comp[i] = -1
+    stack = np.empty(n, dtype=np.int64)
+    nc = 0
+    for r in range(n):
+        if comp[r] >= 0:
+            continue
+        comp[r] = nc
+        stack[0] = r
+        top = 1
+        while top > 0:
+            top -= 1
+            x = stack[top]
+            for y in range(n):
+                if A[x, y] and comp[y] < 0:
+                    comp[y] = nc
+                    stack[top] = y
+                    top += 1
+        nc += 1
+    return nc
+
+
+@njit(cache=True)
 def _graph_cost(W, A):
     n = W.shape[0]
     c = 0.0
@@ -1414,6 +1455,8 @@ def maximal_local_search(W, d, A, max_passes, deadline):
     cand = np.empty(n, dtype=np.int64)
     eu_ = np.empty(n * d, dtype=np.int64)
     ev_ = np.empty(n * d, dtype=np.int64)
+    comp = np.empty(n, dtype=np.int64)
+    uf = np.empty(n, dtype=np.int64)
     for _ in range(max_passes):
         if _now() > deadline:
             break
@@ -1435,6 +1478,7 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                 best = W[a, b] - tol
                 bc = -1
                 be = -1
+                ncomp = -1
                 if nc <= d + 2:
                     for i in range(nc):
                         for j in range(i + 1, nc):
@@ -1446,7 +1490,28 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                             A[e, c] = True
                             deg[c] += 1
                             deg[e] += 1
-                            if maximal_check(A, d):
+                            # only the candidates can be below the cap afterwards
+                            ok = True
+                            for i2 in range(nc):
+                                x = cand[i2]
+                                if deg[x] >= d:
+                                    continue
+                                for j2 in range(i2 + 1, nc):
+                                    y = cand[j2]
+                                    if deg[y] < d and not A[x, y]:
+                                        ok = False
+                                        break
+                                if not ok:
+                                    break
+                            if ok:
+                                if ncomp < 0:  # components without ab, computed once
+                                    A[c, e] = False
+                                    A[e, c] = False
+                                    ncomp = _components(A, comp)
+                                    A[c, e] = True
+                                    A[e, c] = True
+                                ok = ncomp == 1 or (ncomp == 2 and comp[c] != comp[e])
+                            if ok:
                                 best = W[c, e]
                                 bc = c
                                 be = e
@@ -1503,13 +1568,17 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                     A[x, a] = True
                     A[b, y] = True
                     A[y, b] = True
-                    if _connected(A):
+                    eu_[p] = a
+                    ev_[p] = x
+                    eu_[q] = b
+                    ev_[q] = y
+                    if _edges_connected(eu_, ev_, m, n, uf):
                         improved = True
-                        eu_[p] = min(a, x)
-                        ev_[p] = max(a, x)
-                        eu_[q] = min(b, y)
-                        ev_[q] = max(b, y)
                         break
+                    eu_[p] = a
+                    ev_[p] = b
+                    eu_[q] = c
+                    ev_[q] = e
                     A[a, x] = False
                     A[x, a] = False
                     A[b, y] = False
@@ -2112,7 +2181,7 @@ def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cos
             if node_limit > 0 and nodes >= node_limit:
                 status = STATUS_NODE_LIMIT
                 break
-            if (nodes & 15) == 0 and _now() > deadline:
+            if _now() > deadline:
                 status = STATUS_TIME_LIMIT
                 break
             f = top - 1
