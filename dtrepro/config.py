@@ -120,7 +120,11 @@ class EstimatorConfig(Strict):
 class SurveyConfig(Strict):
     """Where the estimator's data come from (until the swarm run provides its own windows)."""
 
-    source: Literal["guidance"] = "guidance"
+    source: Literal["guidance", "swarm"] = Field(
+        "guidance",
+        description="guidance: stand-in PD towards the formation; swarm: the first duration_s of "
+        "the learned swarm's own run (no-dt exchange, controllers without any current knowledge)",
+    )
     duration_s: PositiveFloat = 60.0
     dt_s: PositiveFloat = 0.05
     guidance_kp_n_per_m: PositiveFloat = Field(100.0, description="stand-in survey guidance P gain")

@@ -162,6 +162,8 @@ class SimResult:
     matching_converged: np.ndarray  # (W, N)
     matching_change_detected: np.ndarray  # (W, N)
     barrier_active: np.ndarray
+    position_meas: np.ndarray  # (K+1, N, 3) what the AUVs' own sensors gave
+    yaw_meas: np.ndarray  # (K+1, N)
     sync: np.ndarray
     info: dict = field(default_factory=dict)
 
@@ -384,6 +386,8 @@ def simulate(
     (meas_rng,) = rng.spawn(1)
 
     xs[0] = x
+    pos_meas = np.empty((k_steps + 1, n, 3))
+    yaw_meas = np.empty((k_steps + 1, n))
     if twins:
         xs_twin[0] = x_twin
     obstacle_track[0] = base
@@ -403,6 +407,8 @@ def simulate(
             )
             changed = True
         meas = _measure(x, setup.noise, meas_rng)
+        pos_meas[k] = meas[:, :3]
+        yaw_meas[k] = meas[:, 3]
         in_sync = bool(sync[k])
         # --- AUV controllers: view of neighbours per eq (9)
         if in_sync or not twins:
@@ -509,6 +515,8 @@ def simulate(
         if progress is not None and (k + 1) % tick == 0:
             progress.advance(tick)
 
+    last = _measure(x, setup.noise, meas_rng)
+    pos_meas[k_steps], yaw_meas[k_steps] = last[:, :3], last[:, 3]
     energy = message_energy_J(setup.message_bits, led_d[:msg], setup.energy)
     return SimResult(
         variant=variant.name,
@@ -537,6 +545,8 @@ def simulate(
         matching_converged=m_conv[:window],
         matching_change_detected=m_flag[:window],
         barrier_active=barrier_active,
+        position_meas=pos_meas,
+        yaw_meas=yaw_meas,
         sync=sync,
         info={"barrier_mode": "gradient", "own_position": setup.own_position},
     )

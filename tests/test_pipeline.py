@@ -170,3 +170,23 @@ def test_out_of_class_truth_is_reported(tmp_path):
     assert np.isfinite(metrics["flow.rmse_mps"]) and metrics["flow.rmse_mps"] > 0
     alpha = json.loads((tmp_path / "pool/flow/alpha.json").read_text())
     assert alpha["truth_kind"] == "vortex" and alpha["true"] is None
+
+
+def test_flow_from_the_swarms_own_windows(tmp_path):
+    res = runner.invoke(
+        app,
+        [
+            "estimate-flow",
+            "pool",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "flow.survey.source=swarm",
+            "--set",
+            "flow.survey.duration_s=30",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
+    assert metrics["flow.baseline_over_estimate"] > 1.0  # better than a constant current
+    assert metrics["flow.n_residuals"] > 0

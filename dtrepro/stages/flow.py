@@ -22,7 +22,7 @@ from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
-from dtrepro.survey import GuidanceGains, SensorNoise, run_survey
+from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
 
 
 def estimator_settings(cfg: Scenario) -> EstimatorSettings:
@@ -68,12 +68,12 @@ def operating_region(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
-def run(cfg: Scenario, ctx: StageContext) -> None:
-    truth = common.true_field(cfg)
+def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
+    """Survey data from the stand-in guidance towards the formation at the target."""
     s = cfg.sensors
     goals = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
     goals[:, 2] = np.minimum(goals[:, 2], cfg.flow.survey.max_goal_depth_m)
-    log = run_survey(
+    return run_survey(
         common.plant_theta(cfg),
         truth,
         np.asarray(cfg.swarm.start_positions_m),
@@ -89,6 +89,43 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
             kd_n_s_per_m=cfg.flow.survey.guidance_kd_n_s_per_m,
             max_speed_mps=cfg.flow.survey.guidance_max_speed_mps,
         ),
+    )
+
+
+def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
+    """Survey data from the swarm's own first windows (``flow.survey.source: swarm``).
+
+    The learned swarm (eq 10-17, planned topology, exchange at every step) runs for
+    ``flow.survey.duration_s`` with no knowledge of the current (the controllers' flow is the
+    configured layout with ω = 0); the log is what its sensors measured and the thrust applied.
+    """
+    from dataclasses import replace
+
+    from dtrepro.simulate import VARIANTS, simulate
+    from dtrepro.stages import simulate as sim_stage
+    from dtrepro.stages.topology import plan_for
+
+    result, _ = plan_for(cfg)
+    links = np.asarray(result.edges, dtype=int).reshape(-1, 2)
+    no_current = RBFField(common.layout_alpha(cfg))
+    _, policies = sim_stage.learn(cfg, ctx, no_current, links)
+    setup = sim_stage.build_setup(cfg, links, no_current, policies["auv"], policies["twin"])
+    setup = replace(setup, horizon_s=cfg.flow.survey.duration_s, dt_s=cfg.flow.survey.dt_s)
+    res = simulate(setup, VARIANTS["no-dt"], ctx.sub_rng("survey"))
+    return SurveyLog(
+        t=res.t,
+        position_meas=res.position_meas,
+        yaw_meas=res.yaw_meas,
+        tau_applied=res.tau,
+        initial_velocity=np.zeros((cfg.swarm.n_auv, 4)),
+        dt=cfg.flow.survey.dt_s,
+    )
+
+
+def run(cfg: Scenario, ctx: StageContext) -> None:
+    truth = common.true_field(cfg)
+    log = (
+        swarm_log(cfg, ctx) if cfg.flow.survey.source == "swarm" else guidance_log(cfg, ctx, truth)
     )
     twin = common.twin_theta(cfg)
     settings = estimator_settings(cfg)

@@ -30,13 +30,20 @@ def summary(result: TopologyResult) -> dict:
     }
 
 
-def run(cfg: Scenario, ctx: StageContext) -> None:
+def plan_for(cfg: Scenario) -> tuple[TopologyResult, np.ndarray]:
+    """Eq (8) for the scenario's formation: the result and the weight matrix."""
     offsets = formation_offsets(cfg.swarm.ring_offsets_m)
-    bits = cfg.topology.mission_bits
-    weights = weights_from_formation(offsets, bits)
+    weights = weights_from_formation(offsets, cfg.topology.mission_bits)
     result = plan_topology(
         weights, cfg.topology.cap, cfg.topology.maximal, time_limit_s=cfg.topology.time_limit_s
     )
+    return result, weights
+
+
+def run(cfg: Scenario, ctx: StageContext) -> None:
+    offsets = formation_offsets(cfg.swarm.ring_offsets_m)
+    bits = cfg.topology.mission_bits
+    result, weights = plan_for(cfg)
     dist = distance_matrix(offsets)
     edges = np.asarray(result.edges, dtype=int).reshape(-1, 2)
     frame = pd.DataFrame(
