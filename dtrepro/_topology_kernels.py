@@ -1574,6 +1574,10 @@ def maximal_local_search(W, d, A, max_passes, deadline):
                     ev_[q] = y
                     if _edges_connected(eu_, ev_, m, n, uf):
                         improved = True
+                        eu_[p] = min(a, x)
+                        ev_[p] = max(a, x)
+                        eu_[q] = min(b, y)
+                        ev_[q] = max(b, y)
                         break
                     eu_[p] = a
                     ev_[p] = b
