@@ -5,10 +5,6 @@ name: lake
 description: "Four AUVs in a lake, one drifting cylinder (Fig 5, Fig 6)."
 seed: 20252
 
-workspace:              # not given: a box around starts, target and obstacles
-  lower_m: [-3.0, -1.0, -1.6]
-  upper_m: [5.0, 9.0, 0.0]
-
 flow:
   truth: rbf
   adcp_position_m: [3.5, 4.1, -0.3]            # paper: p_c

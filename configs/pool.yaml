@@ -5,10 +5,6 @@ name: pool
 description: Four AUVs in a pool, two static cylinders (Fig 2, Fig 4).
 seed: 20251
 
-workspace:              # not given: a box around starts, target and obstacles
-  lower_m: [-3.0, -1.0, -1.6]
-  upper_m: [3.0, 7.0, 0.0]
-
 flow:
   truth: rbf
   adcp_position_m: [1.0, 4.6, -0.2]            # paper: p_c

@@ -5,10 +5,6 @@ name: sea
 description: "Near-shore sea, two drifting cylinders (Fig 7, Fig 8)."
 seed: 20253
 
-workspace:              # not given: a box around starts, target and obstacles
-  lower_m: [-3.0, -1.0, -1.6]
-  upper_m: [6.0, 9.0, 0.0]
-
 flow:
   truth: rbf
   adcp_position_m: [4.5, 5.3, -0.4]            # paper: p_c

@@ -169,17 +169,6 @@ class FlowConfig(Strict):
 
 
 # --------------------------------------------------------------------------- swarm
-class WorkspaceConfig(Strict):
-    lower_m: Vec3
-    upper_m: Vec3
-
-    @model_validator(mode="after")
-    def _ordered(self) -> WorkspaceConfig:
-        if any(lo >= hi for lo, hi in zip(self.lower_m, self.upper_m, strict=False)):
-            raise ValueError("lower_m must be below upper_m on every axis")
-        return self
-
-
 class SwarmConfig(Strict):
     target_m: Vec3 = Field(description="p_t, the leader's destination")
     ring_offsets_m: list[Vec3] = Field(
@@ -355,7 +344,6 @@ class ControlConfig(Strict):
 class MatchingConfig(Strict):
     """Eq (18)-(20)."""
 
-    enabled: bool = True
     mu: PositiveFloat = Field(1.0, description="Table 1: μ")
     prior_weight_Q_mass: PositiveFloat = Field(
         1e-5, description="base Q on the change of mass (kg⁻²)"
@@ -401,7 +389,6 @@ class Scenario(Strict):
     name: str
     description: str = ""
     seed: int = 0
-    workspace: WorkspaceConfig
     flow: FlowConfig
     swarm: SwarmConfig
     vehicle: VehicleConfig = VehicleConfig()

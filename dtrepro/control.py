@@ -149,15 +149,11 @@ class SwarmGeometry:
         return self.alpha_bar * self.adjacency.sum(axis=1) + self.beta
 
 
-def reference_positions(
-    geometry: SwarmGeometry, own_m: np.ndarray, neighbour_view_m: np.ndarray
-) -> np.ndarray:
+def reference_positions(geometry: SwarmGeometry, neighbour_view_m: np.ndarray) -> np.ndarray:
     """p_i^ref (N, 3) minimising AUV i's quadratic cost of eq (10) for fixed neighbours.
 
     Parameters
     ----------
-    own_m : (N, 3) positions the AUVs use for themselves (unused except for shape; kept for
-        symmetry with callers that pass views).
     neighbour_view_m : (N, N, 3) position of AUV j as seen by AUV i (measured in the sync part
         of T_w, the twin's otherwise: eq 9).
     """

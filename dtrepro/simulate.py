@@ -202,7 +202,7 @@ def _accel(
     obstacle_base: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Acceleration command of a group from its view of the swarm: learned policy + barriers."""
-    ref = reference_positions(geometry, own_state[:, :3], neighbour_view)
+    ref = reference_positions(geometry, neighbour_view)
     xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
     accel = policy.accel(xl)
     a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
@@ -246,15 +246,11 @@ class _Models:
                 [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
             )
             self.id_alpha = np.tile(e_col, (1, total))
-            self.step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=True).map(total)
-            self.id_fn = casadi_inverse_dynamics(p, total)
             self.advance_fn = _compiled_advance(p, total)
             self.limits = np.asarray(setup.thrust_limits, dtype=float).reshape(4, 1)
 
-    def thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Controller thrust for the stacked states (every row uses the estimated flow)."""
-        if self.compiled:
-            return np.asarray(self.id_fn(x.T, accel.T, theta.T, self.id_alpha)).T
+    def _thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """numpy path: controller thrust for the stacked states (estimated flow on every row)."""
         if self.est_flow is None:
             vc, jac = None, None
         else:
@@ -273,8 +269,7 @@ class _Models:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Saturated controller thrust and the next true state of every stacked vehicle.
 
-        Equivalent to ``saturate_thrust(thrust(...))`` followed by ``step(...)``; with compiled
-        models both happen in one CasADi call.
+        With compiled models both happen in one CasADi call; otherwise the numpy functions.
         """
         if self.compiled:
             tau, nxt = self.advance_fn(
@@ -289,12 +284,11 @@ class _Models:
                 self.dt,
             )
             return np.asarray(tau).T, np.asarray(nxt).T
-        tau = saturate_thrust(self.thrust(x_ctrl, accel, theta_ctrl), limits)
-        return tau, self.step(x_true, tau, theta_true, t)
+        tau = saturate_thrust(self._thrust(x_ctrl, accel, theta_ctrl), limits)
+        return tau, self._step(x_true, tau, theta_true, t)
 
-    def step(self, x: np.ndarray, tau: np.ndarray, theta: np.ndarray, t: float) -> np.ndarray:
-        if self.compiled:
-            return np.asarray(self.step_fn(x.T, tau.T, self.dt, theta.T, self.step_alpha)).T
+    def _step(self, x: np.ndarray, tau: np.ndarray, theta: np.ndarray, t: float) -> np.ndarray:
+        """numpy path: one RK4 step, plants in the true flow, twins in the estimated one."""
         n = self.n_plants
         out = np.empty_like(x)
         out[:n] = rk4_step(x[:n], tau[:n], self.dt, theta[:n], _flow_fn(self.true_flow), t=t)

@@ -69,7 +69,7 @@ def test_reference_positions_minimise_the_local_cost():
     rng = np.random.default_rng(1)
     pos = rng.normal(size=(4, 3))
     view = np.broadcast_to(pos[None], (4, 4, 3))
-    ref = reference_positions(geo, pos, view)
+    ref = reference_positions(geo, view)
 
     def cost(i, p):
         c = sum(
@@ -85,7 +85,7 @@ def test_reference_positions_minimise_the_local_cost():
             assert cost(i, ref[i] + d) > base and cost(i, ref[i] - d) > base
     # in formation at the target every reference is the AUV's own desired position
     desired = geo.target_m + offsets
-    ref0 = reference_positions(geo, desired, np.broadcast_to(desired[None], (4, 4, 3)))
+    ref0 = reference_positions(geo, np.broadcast_to(desired[None], (4, 4, 3)))
     np.testing.assert_allclose(ref0, desired, atol=1e-12)
 
 
