@@ -25,6 +25,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from dtrepro.compiled import BufferedFunction, compile_cached
 from dtrepro.control import (
     BarrierSettings,
     LearnedPolicy,
@@ -246,7 +247,7 @@ class _Models:
                 [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
             )
             self.id_alpha = np.tile(e_col, (1, total))
-            self.advance_fn = _compiled_advance(p, total)
+            self.advance_fn = BufferedFunction(compile_cached(_compiled_advance(p, total)))
             self.limits = np.asarray(setup.thrust_limits, dtype=float).reshape(4, 1)
 
     def _thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -283,7 +284,7 @@ class _Models:
                 self.limits,
                 self.dt,
             )
-            return np.asarray(tau).T, np.asarray(nxt).T
+            return tau.T, nxt.T
         tau = saturate_thrust(self._thrust(x_ctrl, accel, theta_ctrl), limits)
         return tau, self._step(x_true, tau, theta_true, t)
 

@@ -1,0 +1,158 @@
+"""CasADi functions compiled to C once per machine and cached on disk.
+
+CasADi evaluates a :class:`casadi.Function` in its virtual machine, which costs ~0.3 ms per call
+of the closed loop's step function for 8 vehicles — 3000 calls per simulated variant. Generated
+C runs the same expression graph ~10x faster, but compiling it costs 1-3 s per process (CasADi's
+own ``jit`` option compiles again in every process). :func:`compile_cached` generates the C
+source, keys a shared library on the SHA-256 of that source (and of the compiler flags), builds
+it with the system C compiler only when the cache has no such library, and loads it with
+:func:`casadi.external`. The expression stays the one the numpy/CasADi model layer defines; only
+its evaluation changes, so results agree with the VM to rounding (tests check this).
+
+Cache directory: ``$DTREPRO_CACHE_DIR`` or ``~/.cache/dtrepro`` (``casadi/`` inside). Set
+``DTREPRO_COMPILE=0`` to use the VM everywhere (also the automatic fallback when no C compiler
+is found or compiling fails; a warning says so once).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def cache_directory() -> Path:
+    """Where compiled libraries are kept (created on demand)."""
+    root = os.environ.get("DTREPRO_CACHE_DIR") or os.path.join(
+        os.path.expanduser("~"), ".cache", "dtrepro"
+    )
+    return Path(root) / "casadi"
+
+
+@lru_cache(maxsize=1)
+def _compiler() -> str | None:
+    if os.environ.get("DTREPRO_COMPILE", "1") == "0":
+        return None
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+_warned: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _warned:
+        _warned.add(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+def compile_cached(fn: ca.Function) -> ca.Function:
+    """``fn`` evaluated by compiled C (built once per machine, then loaded from the cache).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Any code-generatable function (SX, MX, ``map`` of them).
+
+    Returns
+    -------
+    casadi.Function
+        A :func:`casadi.external` with the same name, inputs and outputs, or ``fn`` itself when
+        compiling is switched off or impossible.
+    """
+    compiler = _compiler()
+    if compiler is None:
+        return fn
+    name = fn.name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    generator.add(fn)
+    source = generator.dump()
+    key = hashlib.sha256(
+        "\0".join([source, compiler, *_FLAGS, ca.__version__]).encode()
+    ).hexdigest()[:20]
+    directory = cache_directory()
+    library = directory / f"{name}_{key}.so"
+    if not library.exists():
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=directory) as tmp:
+                c_file = Path(tmp) / f"{name}.c"
+                c_file.write_text(source)
+                built = Path(tmp) / f"{name}.so"
+                subprocess.run(
+                    [compiler, *_FLAGS, "-o", str(built), str(c_file), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    timeout=600,
+                )
+                os.replace(built, library)  # atomic: concurrent builders never see half a file
+        except (OSError, subprocess.SubprocessError) as exc:
+            _warn_once(f"compiling CasADi function {name!r} failed ({exc}); using the VM")
+            return fn
+    return ca.external(name, str(library))
+
+
+class BufferedFunction:
+    """Low-overhead repeated evaluation of a dense CasADi function on numpy data.
+
+    Converting numpy arguments to CasADi matrices costs ~10 µs per argument and call, more than
+    evaluating a compiled step for 8 vehicles (~5 µs). This wrapper binds preallocated
+    column-major buffers once (:meth:`casadi.Function.buffer`) and copies the arguments into them
+    on each call.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        A function with dense inputs and outputs (e.g. the ``map`` of a per-vehicle function).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.shapes_in = [tuple(fn.size_in(i)) for i in range(fn.n_in())]
+        self.shapes_out = [tuple(fn.size_out(i)) for i in range(fn.n_out())]
+        for i in range(fn.n_in()):
+            if not fn.sparsity_in(i).is_dense():
+                raise ValueError(f"input {fn.name_in(i)!r} of {fn.name()!r} is not dense")
+        self._in = [np.zeros(int(np.prod(s))) for s in self.shapes_in]
+        self._out = [np.zeros(int(np.prod(s))) for s in self.shapes_out]
+        self._in_views = [
+            b.reshape(s, order="F") for b, s in zip(self._in, self.shapes_in, strict=True)
+        ]
+        self._out_views = [
+            b.reshape(s, order="F") for b, s in zip(self._out, self.shapes_out, strict=True)
+        ]
+        self._eval = None
+        if hasattr(fn, "buffer"):
+            buffer, evaluate = fn.buffer()
+            for i, b in enumerate(self._in):
+                buffer.set_arg(i, memoryview(b))
+            for i, b in enumerate(self._out):
+                buffer.set_res(i, memoryview(b))
+            self._buffer, self._eval = buffer, evaluate
+
+    def __call__(self, *args: np.ndarray | float) -> tuple[np.ndarray, ...]:
+        """Evaluate; arguments broadcast to the input shapes; returns copies of the outputs."""
+        if len(args) != len(self._in):
+            raise TypeError(f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}")
+        for view, value in zip(self._in_views, args, strict=True):
+            view[...] = value
+        if self._eval is None:  # CasADi without FunctionBuffer: the ordinary call
+            res = self.fn(*self._in_views)
+            res = res if isinstance(res, (list, tuple)) else [res]
+            return tuple(
+                np.asarray(r, dtype=float).reshape(s)
+                for r, s in zip(res, self.shapes_out, strict=True)
+            )
+        self._eval()
+        if self._buffer.ret() != 0:
+            raise RuntimeError(f"evaluating {self.fn.name()!r} failed (code {self._buffer.ret()})")
+        return tuple(v.copy() for v in self._out_views)
