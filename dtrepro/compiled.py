@@ -140,10 +140,13 @@ class BufferedFunction:
             self._buffer, self._eval = buffer, evaluate
 
     def __call__(self, *args: np.ndarray | float) -> tuple[np.ndarray, ...]:
-        """Evaluate; arguments broadcast to the input shapes; returns copies of the outputs."""
+        """Evaluate; arguments broadcast to the input shapes (1-D arrays as columns); returns
+        copies of the outputs."""
         if len(args) != len(self._in):
             raise TypeError(f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}")
         for view, value in zip(self._in_views, args, strict=True):
+            if np.ndim(value) == 1 and view.shape[1] == 1:
+                value = np.reshape(value, (-1, 1))  # a 1-D array is a column, as in CasADi
             view[...] = value
         if self._eval is None:  # CasADi without FunctionBuffer: the ordinary call
             res = self.fn(*self._in_views)

@@ -52,12 +52,15 @@ def inertia_diagonal(theta: np.ndarray) -> np.ndarray:
     return np.stack([m, m, m, iz], axis=1) + added
 
 
+def _ground_velocity_terms(ops, x: list) -> list:
+    """[ẋ, ẏ, ż, ψ̇] = J(ψ) ν from the state components (numpy columns or CasADi scalars)."""
+    c, s = ops.cos(x[3]), ops.sin(x[3])
+    return [c * x[4] - s * x[5], s * x[4] + c * x[5], x[6], x[7]]
+
+
 def ground_velocity(x: np.ndarray) -> np.ndarray:
     """Inertial velocity [ẋ, ẏ, ż, ψ̇] = J(ψ) ν for states (N, 8) → (N, 4)."""
-    psi = x[:, 3]
-    c, s = np.cos(psi), np.sin(psi)
-    u, v = x[:, 4], x[:, 5]
-    return np.stack([c * u - s * v, s * u + c * v, x[:, 6], x[:, 7]], axis=1)
+    return np.stack(_ground_velocity_terms(np, list(x.T)), axis=1)
 
 
 def _desired_body_rates(ops, x: list, accel: list) -> list:
@@ -166,15 +169,58 @@ def reference_positions(geometry: SwarmGeometry, neighbour_view_m: np.ndarray) -
     return num / geometry.q[:, None]
 
 
+class _NumpyOps:
+    """Elementwise operations of the controller kernels on numpy arrays (any broadcast shape)."""
+
+    where = staticmethod(np.where)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+    sqrt = staticmethod(np.sqrt)
+    sign = staticmethod(np.sign)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    atan2 = staticmethod(np.arctan2)
+    logical_and = staticmethod(np.logical_and)
+
+    @staticmethod
+    def sum_last(a):
+        return np.sum(a, axis=-1)
+
+
+class _CasadiOps:
+    """The same operations on CasADi SX rows (one vehicle's pairs / obstacles as columns)."""
+
+    where = staticmethod(ca.if_else)
+    minimum = staticmethod(ca.fmin)
+    maximum = staticmethod(ca.fmax)
+    sqrt = staticmethod(ca.sqrt)
+    sign = staticmethod(ca.sign)
+    sin = staticmethod(ca.sin)
+    cos = staticmethod(ca.cos)
+    atan2 = staticmethod(ca.atan2)
+    logical_and = staticmethod(ca.logic_and)
+    sum_last = staticmethod(ca.sum2)
+
+
+def _wrap_angle(ops, a):
+    """Angle wrapped to (−π, π] (the same as ``np.angle(np.exp(1j a))``)."""
+    return ops.atan2(ops.sin(a), ops.cos(a))
+
+
+def _saturated_error(ops, ex, ey, ez, max_error_m: float):
+    """Position error scaled down to norm ``max_error_m`` if it is longer."""
+    norm = ops.sqrt(ex * ex + ey * ey + ez * ez)
+    scale = ops.minimum(1.0, max_error_m / ops.maximum(norm, 1e-12))
+    return ex * scale, ey * scale, ez * scale
+
+
 def learned_state(
     x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
 ) -> np.ndarray:
     """X_i = [p − p_ref (saturated to ``max_error_m``), wrap(ψ − ψ_des), ṗ, r] (N, 8)."""
-    err = x[:, :3] - reference_m
-    norm = np.linalg.norm(err, axis=1, keepdims=True)
-    err = err * np.minimum(1.0, max_error_m / np.maximum(norm, 1e-12))
-    dpsi = np.angle(np.exp(1j * (x[:, 3] - desired_yaw_rad)))
-    return np.concatenate([err, dpsi[:, None], ground_velocity(x)], axis=1)
+    err = _saturated_error(_NumpyOps, *(x[:, :3] - reference_m).T, max_error_m)
+    dpsi = _wrap_angle(_NumpyOps, x[:, 3] - desired_yaw_rad)
+    return np.concatenate([np.stack(err, axis=1), dpsi[:, None], ground_velocity(x)], axis=1)
 
 
 # --------------------------------------------------------------------------- barriers (eq 10)
@@ -199,11 +245,11 @@ class BarrierSettings:
     tie_break: float
 
 
-def _barrier_gradient_magnitude(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
-    safe_g = np.maximum(g, 1e-6)
-    mag = np.minimum(2.0 * k / safe_g**3, cap)
-    mag = np.where(g <= 0.0, cap, mag)
-    return np.where(g < g_on, mag, 0.0)
+def _barrier_gradient_magnitude(ops, g, k: float, g_on: float, cap: float):
+    safe_g = ops.maximum(g, 1e-6)
+    mag = ops.minimum(2.0 * k / safe_g**3, cap)
+    mag = ops.where(g <= 0.0, cap, mag)
+    return ops.where(g < g_on, mag, 0.0)
 
 
 def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
@@ -211,6 +257,20 @@ def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray
     safe_g = np.maximum(g, 1e-6)
     val = k * (1.0 / safe_g**2 - 1.0 / g_on**2)
     return np.where(g < g_on, np.minimum(val, cap), 0.0)
+
+
+def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
+    """Gradient magnitude and its push components for pair differences d = p_i − p_j."""
+    dist = ops.sqrt(dx * dx + dy * dy + dz * dz)
+    mag = _barrier_gradient_magnitude(
+        ops,
+        dist - settings.min_separation_m,
+        settings.k_ij,
+        settings.auv_range_m,
+        settings.gradient_cap,
+    )
+    inv = mag / ops.maximum(dist, 1e-9)
+    return mag, dx * inv, dy * inv, dz * inv
 
 
 def auv_barrier_accel(
@@ -228,15 +288,34 @@ def auv_barrier_accel(
     """
     own = np.einsum("iik->ik", positions_seen_m)
     diff = own[:, None, :] - positions_seen_m  # p_i - p_j
-    dist = np.linalg.norm(diff, axis=-1)
     n = own.shape[0]
-    np.fill_diagonal(dist, np.inf)
-    g = dist - settings.min_separation_m
-    mag = _barrier_gradient_magnitude(g, settings.k_ij, settings.auv_range_m, settings.gradient_cap)
-    unit = diff / np.maximum(dist, 1e-9)[..., None]
-    unit[np.arange(n), np.arange(n)] = 0.0
-    accel = settings.gain * np.einsum("ij,ijk->ik", mag, unit)
-    return accel, (mag > 0).any(axis=1)
+    mag, *push = _auv_repulsion(_NumpyOps, diff[..., 0], diff[..., 1], diff[..., 2], settings)
+    mag[np.arange(n), np.arange(n)] = 0.0
+    accel = np.stack([np.where(np.eye(n, dtype=bool), 0.0, c).sum(axis=1) for c in push], axis=1)
+    return settings.gain * accel, (mag > 0).any(axis=1)
+
+
+def _cylinder_surface_offset(ops, rx, ry, rz, height_m, radius_m):
+    """Vector from the nearest surface point of a vertical cylinder to a point and its signed
+    distance (negative inside), for the point relative to the base centre (rx, ry, rz)."""
+    zc = ops.minimum(ops.maximum(rz, 0.0), height_m)
+    rho = ops.sqrt(rx * rx + ry * ry)
+    safe = ops.maximum(rho, 1e-9)
+    off_axis = rho > 1e-9
+    ux = ops.where(off_axis, rx / safe, 1.0)
+    uy = ops.where(off_axis, ry / safe, 0.0)
+    inside_h = ops.logical_and(rz >= 0.0, rz <= height_m)
+    # nearest surface point: side wall (clipped height) or cap disc
+    ring = ops.where(inside_h, radius_m, ops.minimum(rho, radius_m))
+    vx, vy, vz = rx - ring * ux, ry - ring * uy, rz - zc
+    dist = ops.sqrt(vx * vx + vy * vy + vz * vz)
+    inside = ops.logical_and(inside_h, rho < radius_m)
+    return (
+        ops.where(inside, ux, vx),
+        ops.where(inside, uy, vy),
+        ops.where(inside, 0.0, vz),
+        ops.where(inside, rho - radius_m, dist),
+    )
 
 
 def cylinder_offsets(
@@ -257,22 +336,25 @@ def cylinder_offsets(
     rel = points_m[..., :, None, :] - base_m[..., None, :, :]
     h = np.asarray(height_m, dtype=float)
     r = np.asarray(radius_m, dtype=float)
-    z = rel[..., 2]
-    zc = np.clip(z, 0.0, h)
-    rho = np.hypot(rel[..., 0], rel[..., 1])
-    safe = np.maximum(rho, 1e-9)
-    dx = np.where(rho > 1e-9, rel[..., 0] / safe, 1.0)
-    dy = np.where(rho > 1e-9, rel[..., 1] / safe, 0.0)
-    inside_h = (z >= 0.0) & (z <= h)
-    # nearest surface point: side wall (clipped height) or cap disc
-    ring = np.where(inside_h, r, np.minimum(rho, r))
-    vec = np.stack([rel[..., 0] - ring * dx, rel[..., 1] - ring * dy, z - zc], axis=-1)
-    dist = np.sqrt(np.sum(vec * vec, axis=-1))
-    inside = inside_h & (rho < r)
-    dist = np.where(inside, rho - r, dist)
-    outward = np.stack([dx, dy, np.zeros_like(dx)], axis=-1)
-    vec = np.where(inside[..., None], outward, vec)
-    return vec, dist
+    vx, vy, vz, dist = _cylinder_surface_offset(
+        _NumpyOps, rel[..., 0], rel[..., 1], rel[..., 2], h, r
+    )
+    return np.stack([vx, vy, vz], axis=-1), dist
+
+
+def _obstacle_repulsion(ops, vx, vy, vz, dist, gx, gy, sensing_radius_m, settings):
+    """Gradient magnitude and push (with the tie-break) for surface offsets v, goal direction g."""
+    g = dist - settings.safe_distance_m
+    mag = _barrier_gradient_magnitude(
+        ops, g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
+    )
+    mag = ops.where(dist <= sensing_radius_m, mag, 0.0)
+    inv = 1.0 / ops.maximum(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
+    ux, uy, uz = vx * inv, vy * inv, vz * inv
+    # tie-break: horizontal tangent (−u_y, u_x, 0), on the side the goal lies
+    side = ops.sign(-uy * gx + ux * gy)
+    side = ops.where(side == 0.0, 1.0, side) * settings.tie_break
+    return mag, mag * (ux - side * uy), mag * (uy + side * ux), mag * uz
 
 
 def obstacle_barrier_accel(
@@ -298,20 +380,137 @@ def obstacle_barrier_accel(
     vec, dist = cylinder_offsets(
         positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m
     )
-    known = dist <= sensing_radius_m
-    g = dist - settings.safe_distance_m
-    mag = _barrier_gradient_magnitude(
-        g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
+    mag, *push = _obstacle_repulsion(
+        _NumpyOps,
+        vec[..., 0],
+        vec[..., 1],
+        vec[..., 2],
+        dist,
+        goal_direction[:, 0:1],
+        goal_direction[:, 1:2],
+        sensing_radius_m,
+        settings,
     )
-    mag = np.where(known, mag, 0.0)
-    unit = vec / np.maximum(np.linalg.norm(vec, axis=-1), 1e-9)[..., None]
-    # tie-break: horizontal tangent, on the side the goal lies
-    tangent = np.stack([-unit[..., 1], unit[..., 0], np.zeros_like(unit[..., 0])], axis=-1)
-    side = np.sign(np.einsum("nkc,nc->nk", tangent, goal_direction))
-    side = np.where(side == 0, 1.0, side)
-    push = unit + settings.tie_break * side[..., None] * tangent
-    accel = settings.gain * np.einsum("nk,nkc->nc", mag, push)
-    return accel, (mag > 0).any(axis=1)
+    accel = np.stack([c.sum(axis=1) for c in push], axis=1)
+    return settings.gain * accel, (mag > 0).any(axis=1)
+
+
+CONTROLLER_PARAMETERS = (
+    "alpha_bar",
+    "max_error_m",
+    "desired_yaw_rad",
+    "sensing_radius_m",
+    *BarrierSettings.__dataclass_fields__,
+)
+"""Order of the ``params`` input of :func:`casadi_vehicle_accel`."""
+
+
+def controller_parameters(
+    alpha_bar: float,
+    max_error_m: float,
+    desired_yaw_rad: float,
+    sensing_radius_m: float,
+    barrier: BarrierSettings,
+) -> np.ndarray:
+    """The ``params`` vector of :func:`casadi_vehicle_accel` (order: CONTROLLER_PARAMETERS)."""
+    fields = [getattr(barrier, name) for name in BarrierSettings.__dataclass_fields__]
+    return np.array([alpha_bar, max_error_m, desired_yaw_rad, sensing_radius_m, *fields], float)
+
+
+@lru_cache(maxsize=16)
+def casadi_vehicle_accel(n_auv: int, n_obstacles: int) -> ca.Function:
+    """One vehicle's acceleration command (learned policy + barrier gradients) as CasADi.
+
+    The same kernels as the numpy path (:func:`reference_positions`, :func:`learned_state`,
+    :func:`auv_barrier_accel`, :func:`obstacle_barrier_accel`) on symbolic rows: the AUVs and
+    the obstacles are columns. Inputs: ``own`` (8) the controller's state; ``view`` (3×N)
+    neighbours' positions as seen (eq 9); ``adjacency`` (1×N) this vehicle's row of N_i;
+    ``offsets`` (3×N) formation offsets and ``own_offset`` (3); ``beta``; ``target`` (3);
+    ``policy_weights`` (4×8) Ŵ_τ; ``sensed`` (3×N) other AUVs as sensed and ``others`` (1×N) 1 for
+    j ≠ i; ``obstacle_base`` (3×K), ``obstacle_height``, ``obstacle_radius`` (1×K); ``params``
+    (:data:`CONTROLLER_PARAMETERS`). Outputs: ``accel`` (4) and ``active`` (1 if a barrier acted).
+    """
+    ops = _CasadiOps
+    own = ca.SX.sym("own", 8)
+    view = ca.SX.sym("view", 3, n_auv)
+    adjacency = ca.SX.sym("adjacency", 1, n_auv)
+    offsets = ca.SX.sym("offsets", 3, n_auv)
+    own_offset = ca.SX.sym("own_offset", 3)
+    beta = ca.SX.sym("beta")
+    target = ca.SX.sym("target", 3)
+    weights = ca.SX.sym("policy_weights", 4, 8)
+    sensed = ca.SX.sym("sensed", 3, n_auv)
+    others = ca.SX.sym("others", 1, n_auv)
+    base = ca.SX.sym("obstacle_base", 3, n_obstacles)
+    height = ca.SX.sym("obstacle_height", 1, n_obstacles)
+    radius = ca.SX.sym("obstacle_radius", 1, n_obstacles)
+    params = ca.SX.sym("params", len(CONTROLLER_PARAMETERS))
+    alpha_bar, max_error, desired_yaw, sensing = (params[k] for k in range(4))
+    barrier = BarrierSettings(
+        *(params[4 + k] for k in range(len(BarrierSettings.__dataclass_fields__)))
+    )
+
+    q = alpha_bar * ca.sum2(adjacency) + beta
+    ref = [
+        (
+            alpha_bar * ca.sum2(adjacency * (view[c, :] - offsets[c, :] + own_offset[c]))
+            + beta * target[c]
+        )
+        / q
+        for c in range(3)
+    ]
+    err = _saturated_error(ops, own[0] - ref[0], own[1] - ref[1], own[2] - ref[2], max_error)
+    dpsi = _wrap_angle(ops, own[3] - desired_yaw)
+    state = ca.vertcat(*err, dpsi, *_ground_velocity_terms(ops, [own[k] for k in range(8)]))
+    accel = ca.mtimes(weights, state)
+
+    mag, *push = _auv_repulsion(
+        ops, own[0] - sensed[0, :], own[1] - sensed[1, :], own[2] - sensed[2, :], barrier
+    )
+    repulsion = [ca.sum2(c * others) for c in push]
+    active = ca.sum2(mag * others)
+    if n_obstacles:
+        rel = [own[c] - base[c, :] for c in range(3)]
+        vx, vy, vz, dist = _cylinder_surface_offset(ops, *rel, height, radius)
+        mag_o, *push_o = _obstacle_repulsion(
+            ops, vx, vy, vz, dist, ref[0] - own[0], ref[1] - own[1], sensing, barrier
+        )
+        repulsion = [a + ca.sum2(b) for a, b in zip(repulsion, push_o, strict=True)]
+        active = active + ca.sum2(mag_o)
+    accel = accel + ca.vertcat(*(barrier.gain * c for c in repulsion), 0.0)
+    inputs = [
+        own,
+        view,
+        adjacency,
+        offsets,
+        own_offset,
+        beta,
+        target,
+        weights,
+        sensed,
+        others,
+        base,
+        height,
+        radius,
+        params,
+    ]
+    names = [
+        "own",
+        "view",
+        "adjacency",
+        "offsets",
+        "own_offset",
+        "beta",
+        "target",
+        "policy_weights",
+        "sensed",
+        "others",
+        "obstacle_base",
+        "obstacle_height",
+        "obstacle_radius",
+        "params",
+    ]
+    return ca.Function("vehicle_accel", inputs, [accel, active > 0], names, ["accel", "active"])
 
 
 # --------------------------------------------------------------------------- the learned policy

@@ -32,6 +32,8 @@ from dtrepro.control import (
     SwarmGeometry,
     auv_barrier_accel,
     casadi_inverse_dynamics,
+    casadi_vehicle_accel,
+    controller_parameters,
     ground_velocity,
     inverse_dynamics,
     learned_state,
@@ -126,6 +128,7 @@ class SimSetup:
     policy_auv: LearnedPolicy
     policy_twin: LearnedPolicy
     own_position: str = "measured"
+    compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
 
 @dataclass(frozen=True)
@@ -237,7 +240,7 @@ class _Models:
         total = n_plants + n_twins
         true_alpha = getattr(setup.true_flow, "alpha", None)
         est_alpha = setup.estimated_alpha
-        self.compiled = true_alpha is not None and est_alpha is not None
+        self.compiled = setup.compiled_models and true_alpha is not None and est_alpha is not None
         if self.compiled:
             p = max(true_alpha.shape[0], est_alpha.shape[0])
             pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
@@ -246,9 +249,36 @@ class _Models:
             self.step_alpha = np.hstack(
                 [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
             )
-            self.id_alpha = np.tile(e_col, (1, total))
-            self.advance_fn = BufferedFunction(compile_cached(_compiled_advance(p, total)))
+            self.est_alpha_col = e_col
             self.limits = np.asarray(setup.thrust_limits, dtype=float).reshape(4, 1)
+            n = n_plants
+            obs = setup.obstacles
+            self.n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
+            self.step_fn = BufferedFunction(
+                compile_cached(_compiled_step(p, total, n, self.n_obstacles))
+            )
+            geometry = setup.geometry
+            groups = total // n
+            policies = [setup.policy_auv, setup.policy_twin][:groups]
+            weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
+            self.weights = weights.transpose(1, 0, 2).reshape(4, -1)
+            self.adjacency = np.tile(geometry.adjacency.astype(float), (groups, 1)).reshape(1, -1)
+            self.beta = np.tile(geometry.beta, groups)[None]
+            others = 1.0 - np.eye(n)
+            self.others = np.tile(others, (groups, 1)).reshape(1, -1)
+            self.params = controller_parameters(
+                geometry.alpha_bar,
+                setup.max_error_m,
+                geometry.desired_yaw_rad,
+                setup.sensing_radius_m,
+                setup.barrier,
+            )
+            self.groups = groups
+            if obs.count:
+                self.obstacle_height = np.asarray(obs.height_m, dtype=float)[None]
+                self.obstacle_radius = np.asarray(obs.radius_m, dtype=float)[None]
+            else:
+                self.obstacle_height, self.obstacle_radius = np.ones((1, 1)), np.full((1, 1), 0.1)
 
     def _thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """numpy path: controller thrust for the stacked states (estimated flow on every row)."""
@@ -257,6 +287,51 @@ class _Models:
         else:
             vc, jac = self.est_flow.velocity_and_jacobian(x[:, :3], 0.0)
         return inverse_dynamics(x, accel, theta, vc, jac)
+
+    def controlled_step(
+        self,
+        x_ctrl: np.ndarray,
+        views_m: np.ndarray,
+        sensed_m: np.ndarray,
+        geometry: SwarmGeometry,
+        obstacle_base_m: np.ndarray,
+        theta_ctrl: np.ndarray,
+        x_true: np.ndarray,
+        theta_true: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Compiled models only: controller (learned policy + barriers), model-layer thrust,
+        saturation and the RK4 step of every stacked vehicle in one call.
+
+        ``x_ctrl`` (M, 8) the controllers' states, ``views_m`` / ``sensed_m`` (M, N, 3) what each
+        controller sees of the AUVs (M = N plants, then N twins). Returns thrust (M, 4), next
+        true states (M, 8) and whether a barrier acted (M,).
+        """
+        base = obstacle_base_m if obstacle_base_m.shape[0] else np.array([[1e6, 1e6, -1e6]])
+        own_offsets = np.tile(geometry.offsets_m, (self.groups, 1))
+        tau, nxt, active = self.step_fn(
+            x_ctrl.T,
+            views_m.reshape(-1, 3).T,
+            self.adjacency,
+            geometry.offsets_m.T,
+            own_offsets.T,
+            self.beta,
+            geometry.target_m,
+            self.weights,
+            sensed_m.reshape(-1, 3).T,
+            self.others,
+            base.T,
+            self.obstacle_height,
+            self.obstacle_radius,
+            self.params,
+            theta_ctrl.T,
+            self.est_alpha_col,
+            x_true.T,
+            theta_true.T,
+            self.step_alpha,
+            self.limits,
+            self.dt,
+        )
+        return tau.T, nxt.T, active[0] > 0.5
 
     def advance(
         self,
@@ -268,23 +343,7 @@ class _Models:
         limits: np.ndarray,
         t: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Saturated controller thrust and the next true state of every stacked vehicle.
-
-        With compiled models both happen in one CasADi call; otherwise the numpy functions.
-        """
-        if self.compiled:
-            tau, nxt = self.advance_fn(
-                x_ctrl.T,
-                accel.T,
-                theta_ctrl.T,
-                self.id_alpha,
-                x_true.T,
-                theta_true.T,
-                self.step_alpha,
-                self.limits,
-                self.dt,
-            )
-            return tau.T, nxt.T
+        """numpy path: saturated controller thrust and the next true state of every vehicle."""
         tau = saturate_thrust(self._thrust(x_ctrl, accel, theta_ctrl), limits)
         return tau, self._step(x_true, tau, theta_true, t)
 
@@ -298,24 +357,52 @@ class _Models:
         return out
 
 
+_SHARED_STEP_INPUTS = (
+    "offsets",
+    "target",
+    "obstacle_base",
+    "obstacle_height",
+    "obstacle_radius",
+    "params",
+    "alpha_ctrl",
+    "limits",
+    "dt",
+)
+
+
 @lru_cache(maxsize=16)
-def _compiled_advance(n_neurons: int, n_vehicles: int) -> ca.Function:
-    """One CasADi call for a control step: model-layer thrust, saturation, RK4 of the vehicle."""
+def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """One CasADi function for a control step of ``n_vehicles`` stacked vehicles: controller
+    (:func:`dtrepro.control.casadi_vehicle_accel`), model-layer thrust, saturation, RK4 of eq (1)
+    with the surface model. Inputs in :data:`_SHARED_STEP_INPUTS` are shared by all vehicles."""
+    ctrl = casadi_vehicle_accel(n_auv, n_obstacles)
     idf = casadi_inverse_dynamics(n_neurons, 1)
     step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
-    x_c = ca.SX.sym("x_ctrl", 8)
-    a = ca.SX.sym("a", 4)
-    th_c = ca.SX.sym("theta_ctrl", N_THETA)
-    al_c = ca.SX.sym("alpha_ctrl", 5 * n_neurons)
-    x_t = ca.SX.sym("x_true", 8)
-    th_t = ca.SX.sym("theta_true", N_THETA)
-    al_t = ca.SX.sym("alpha_true", 5 * n_neurons)
-    lim = ca.SX.sym("limits", 4)
-    dt = ca.SX.sym("dt")
-    tau = ca.fmin(ca.fmax(idf(x_c, a, th_c, al_c), -lim), lim)
-    nxt = step(x_t, tau, dt, th_t, al_t)
-    fn = ca.Function("advance", [x_c, a, th_c, al_c, x_t, th_t, al_t, lim, dt], [tau, nxt])
-    return fn.map(n_vehicles)
+    names = list(ctrl.name_in())
+    syms = [ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(names)]
+    accel, active = ctrl(*syms)
+    extra = {
+        "theta_ctrl": ca.SX.sym("theta_ctrl", N_THETA),
+        "alpha_ctrl": ca.SX.sym("alpha_ctrl", 5 * n_neurons),
+        "x_true": ca.SX.sym("x_true", 8),
+        "theta_true": ca.SX.sym("theta_true", N_THETA),
+        "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
+        "limits": ca.SX.sym("limits", 4),
+        "dt": ca.SX.sym("dt"),
+    }
+    lim = extra["limits"]
+    tau = ca.fmin(ca.fmax(idf(syms[0], accel, extra["theta_ctrl"], extra["alpha_ctrl"]), -lim), lim)
+    nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
+    names += list(extra)
+    fn = ca.Function(
+        "swarm_step",
+        syms + list(extra.values()),
+        [tau, nxt, active],
+        names,
+        ["tau", "x_next", "active"],
+    )
+    shared = [names.index(name) for name in _SHARED_STEP_INPUTS]
+    return fn.map("swarm_step_map", "serial", n_vehicles, shared, [])
 
 
 def simulate(
@@ -417,8 +504,9 @@ def simulate(
                 own[:, :3] = x_twin[:, :3]
         view = np.broadcast_to(view_pos[None, :, :], (n, n, 3))
         sensed = _sensed_positions(meas[:, :3], setup.sensing_radius_m)
-        accel, act = _accel(setup, geometry, setup.policy_auv, own, view, sensed, base)
-        barrier_active[k] = act
+        if not models.compiled:
+            accel, act = _accel(setup, geometry, setup.policy_auv, own, view, sensed, base)
+            barrier_active[k] = act
         if in_sync and directed.size:
             sl = slice(msg, msg + directed.shape[0])
             led_t[sl] = tk
@@ -433,21 +521,32 @@ def simulate(
             idx = np.arange(n)
             twin_view[idx, idx] = x_twin[:, :3]
             twin_sensed = np.broadcast_to(x_twin[None, :, :3], (n, n, 3))
-            accel_twin, _ = _accel(
-                setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base
-            )
             stack_x = np.concatenate([own, x_twin])
-            stack_a = np.concatenate([accel, accel_twin])
             stack_theta = np.concatenate([twin_theta, twin_theta])
         else:
-            stack_x, stack_a, stack_theta = own, accel, twin_theta
+            stack_x, stack_theta = own, twin_theta
         true_x = np.concatenate([x, x_twin]) if twins else x
         true_theta = np.concatenate([plant_theta, twin_theta]) if twins else plant_theta
-        # model-layer thrust (Ξ^DT, estimated flow), saturation, and one RK4 step of plants (true
-        # parameters and flow, surface) and twins (Ξ^DT, estimated flow)
-        stack_tau, nxt = models.advance(
-            stack_x, stack_a, stack_theta, true_x, true_theta, setup.thrust_limits, tk
-        )
+        # controllers (learned policy + barriers), model-layer thrust (Ξ^DT, estimated flow),
+        # saturation, and one RK4 step of plants (true parameters and flow, surface) and twins
+        # (Ξ^DT, estimated flow)
+        if models.compiled:
+            views = np.concatenate([view, twin_view]) if twins else view
+            seen = np.concatenate([sensed, twin_sensed]) if twins else sensed
+            stack_tau, nxt, act_all = models.controlled_step(
+                stack_x, views, seen, geometry, base, stack_theta, true_x, true_theta
+            )
+            barrier_active[k] = act_all[:n]
+        else:
+            stack_a = accel
+            if twins:
+                accel_twin, _ = _accel(
+                    setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base
+                )
+                stack_a = np.concatenate([accel, accel_twin])
+            stack_tau, nxt = models.advance(
+                stack_x, stack_a, stack_theta, true_x, true_theta, setup.thrust_limits, tk
+            )
         tau = stack_tau[:n]
         taus[k] = tau
         if twins:

@@ -9,10 +9,13 @@ from dtrepro.control import (
     SwarmGeometry,
     auv_barrier_accel,
     casadi_inverse_dynamics,
+    casadi_vehicle_accel,
+    controller_parameters,
     cylinder_offsets,
     ground_velocity,
     inverse_dynamics,
     learn_policies,
+    learned_state,
     obstacle_barrier_accel,
     reference_positions,
     riccati_double_integrator,
@@ -124,6 +127,66 @@ def test_cylinder_offsets_and_obstacle_barrier():
     assert acc[0, 1] > 0  # tie-break towards the goal side
     assert acc[1, 2] > 0  # above the cap: pushed up
     assert not active[3] and np.all(acc[3] == 0)
+
+
+def test_casadi_vehicle_accel_equals_the_numpy_controller():
+    """The compiled step's controller is the numpy one: policy + AUV + obstacle barriers."""
+    rng = np.random.default_rng(7)
+    n, k = 5, 3
+    offsets = rng.normal(size=(n, 3))
+    adj = rng.random((n, n)) < 0.6
+    adj = (adj | adj.T) & ~np.eye(n, dtype=bool)
+    adj[0, 1] = adj[1, 0] = True
+    beta = np.zeros(n)
+    beta[0] = 1.0
+    geo = SwarmGeometry(offsets, adj, np.array([0.5, 6.0, -0.3]), beta, 0.7, 0.4)
+    weights = rng.normal(size=(n, 4, 8))
+    base = np.array([[0.0, 0.0, -1.5], [0.3, 0.2, -1.0], [2.0, 1.0, -2.0]])
+    height, radius = np.array([1.4, 0.8, 1.0]), np.array([0.15, 0.3, 0.2])
+    fn = casadi_vehicle_accel(n, k)
+    params = controller_parameters(geo.alpha_bar, 0.35, geo.desired_yaw_rad, 1.5, SETTINGS)
+    n_active = 0
+    for trial in range(20):
+        own = rng.normal(size=(n, 8)) * 0.4
+        own[:, 2] -= 1.0
+        if trial == 0:
+            own[0, :3] = [0.02, 0.0, -1.0]  # inside a cylinder
+            own[1, :3] = [0.0, 0.0, -1.0]  # on its axis
+            own[2, :3] = own[3, :3] + [0.1, 0.0, 0.0]  # two AUVs closer than R#
+        view = np.broadcast_to(rng.normal(size=(n, 3))[None], (n, n, 3))
+        sensed = np.broadcast_to(own[None, :, :3], (n, n, 3))
+        ref = reference_positions(geo, view)
+        expected = np.einsum("nij,nj->ni", weights, learned_state(own, ref, 0.4, 0.35))
+        a_auv, act_auv = auv_barrier_accel(sensed, SETTINGS)
+        a_obs, act_obs = obstacle_barrier_accel(
+            own[:, :3], ref - own[:, :3], base, height, radius, 1.5, SETTINGS
+        )
+        expected[:, :3] += a_auv + a_obs
+        for i in range(n):
+            others = np.ones(n)
+            others[i] = 0.0
+            accel, active = fn(
+                own[i],
+                view[i].T,
+                adj[i][None].astype(float),
+                offsets.T,
+                offsets[i],
+                beta[i],
+                geo.target_m,
+                weights[i],
+                sensed[i].T,
+                others[None],
+                base.T,
+                height[None],
+                radius[None],
+                params,
+            )
+            np.testing.assert_allclose(
+                np.asarray(accel).ravel(), expected[i], rtol=1e-12, atol=1e-12
+            )
+            assert bool(float(active)) == bool(act_auv[i] | act_obs[i])
+            n_active += bool(float(active))
+    assert n_active >= 3  # the barrier branches were exercised
 
 
 def test_learned_gains_match_riccati():

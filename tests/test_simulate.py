@@ -52,6 +52,25 @@ def test_same_seed_same_trajectory(pool_setup):
     assert not np.array_equal(a.x, c.x)
 
 
+@pytest.mark.parametrize("variant", ["dt", "no-dt", "matching"])
+def test_compiled_step_equals_the_numpy_path(pool_setup, variant):
+    """The compiled controller + model step is the numpy controller + model step."""
+    _, setup = pool_setup
+    starts = setup.start_states.copy()  # 0.4 m apart: the inter-AUV barriers act
+    starts[:, :3] = [[-0.2, 0.5, -0.5], [0.2, 0.5, -0.5], [-0.2, 0.1, -0.5], [0.2, 0.1, -0.5]]
+    short = replace(setup, horizon_s=8.0, start_states=starts)
+    fast = simulate(short, VARIANTS[variant], np.random.default_rng(3))
+    slow = simulate(
+        replace(short, compiled_models=False), VARIANTS[variant], np.random.default_rng(3)
+    )
+    np.testing.assert_allclose(fast.x, slow.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.tau, slow.tau, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(fast.barrier_active, slow.barrier_active)
+    assert fast.barrier_active.any()
+    if fast.x_twin is not None:
+        np.testing.assert_allclose(fast.x_twin, slow.x_twin, rtol=0, atol=1e-9)
+
+
 def test_windowed_ledger_and_twins(pool_setup):
     cfg, setup = pool_setup
     short = replace(setup, horizon_s=10.0)
