@@ -56,8 +56,8 @@ def test_same_seed_same_trajectory(pool_setup):
 def test_compiled_step_equals_the_numpy_path(pool_setup, variant):
     """The compiled controller + model step is the numpy controller + model step."""
     _, setup = pool_setup
-    starts = setup.start_states.copy()  # 0.4 m apart: the inter-AUV barriers act
-    starts[:, :3] = [[-0.2, 0.5, -0.5], [0.2, 0.5, -0.5], [-0.2, 0.1, -0.5], [0.2, 0.1, -0.5]]
+    starts = setup.start_states.copy()  # 0.32 m apart: the inter-AUV barriers act at once
+    starts[:, :3] = [[-0.16, 0.5, -0.5], [0.16, 0.5, -0.5], [-0.16, 0.18, -0.5], [0.16, 0.18, -0.5]]
     short = replace(setup, horizon_s=8.0, start_states=starts)
     fast = simulate(short, VARIANTS[variant], np.random.default_rng(3))
     slow = simulate(
