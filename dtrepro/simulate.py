@@ -254,9 +254,7 @@ class _Models:
             n = n_plants
             obs = setup.obstacles
             self.n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
-            self.step_fn = BufferedFunction(
-                compile_cached(_compiled_step(p, total, n, self.n_obstacles))
-            )
+            self.step_fn = BufferedFunction(_compiled_step(p, total, n, self.n_obstacles))
             geometry = setup.geometry
             groups = total // n
             policies = [setup.policy_auv, setup.policy_twin][:groups]
@@ -374,7 +372,8 @@ _SHARED_STEP_INPUTS = (
 def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int) -> ca.Function:
     """One CasADi function for a control step of ``n_vehicles`` stacked vehicles: controller
     (:func:`dtrepro.control.casadi_vehicle_accel`), model-layer thrust, saturation, RK4 of eq (1)
-    with the surface model. Inputs in :data:`_SHARED_STEP_INPUTS` are shared by all vehicles."""
+    with the surface model; compiled to C once per machine (:mod:`dtrepro.compiled`) and mapped
+    over the vehicles. Inputs in :data:`_SHARED_STEP_INPUTS` are shared by all vehicles."""
     ctrl = casadi_vehicle_accel(n_auv, n_obstacles)
     idf = casadi_inverse_dynamics(n_neurons, 1)
     step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
@@ -402,7 +401,7 @@ def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
         ["tau", "x_next", "active"],
     )
     shared = [names.index(name) for name in _SHARED_STEP_INPUTS]
-    return fn.map("swarm_step_map", "serial", n_vehicles, shared, [])
+    return compile_cached(fn).map("swarm_step_map", "serial", n_vehicles, shared, [])
 
 
 def simulate(

@@ -33,6 +33,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from dtrepro.compiled import compile_cached
 from dtrepro.dynamics import N_INPUT, N_STATE, N_THETA, THETA_INDEX, casadi_rk4_step
 from dtrepro.flow import rbf_velocity_casadi
 
@@ -97,28 +98,48 @@ def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Func
         step = casadi_rk4_step(rbf_velocity_casadi, n_flow, surface=True)
     else:
         step = casadi_rk4_step(None, 0, surface=True)
-    x0 = ca.SX.sym("x0", N_STATE)
-    tau = ca.SX.sym("tau", N_INPUT, n_steps)
-    dt = ca.SX.sym("dt")
-    theta = ca.SX.sym("theta", N_THETA)
-    alpha = ca.SX.sym("alpha", n_flow)
-    phi = ca.SX.sym("phi", N_PHI)
-    entries = [theta[k] for k in range(N_THETA)]
-    entries[MASS] = phi[0]
+    # one held-thrust step with its forward sensitivity S = d x / d [p0, φ] (the derivative of the
+    # discrete RK4 map, so the replayed Jacobian is exact); folded over the steps by mapaccum
+    x = ca.SX.sym("x", N_STATE)
+    sens = ca.SX.sym("S", N_STATE, NFREE)
+    tau_k = ca.SX.sym("tau", N_INPUT)
+    dt_s = ca.SX.sym("dt")
+    theta_s = ca.SX.sym("theta", N_THETA)
+    alpha_s = ca.SX.sym("alpha", n_flow)
+    phi_s = ca.SX.sym("phi", N_PHI)
+    entries = [theta_s[k] for k in range(N_THETA)]
+    entries[MASS] = phi_s[0]
     for k in DAMPING:
-        entries[k] = theta[k] * phi[1]
-    theta_eff = ca.vertcat(*entries)
-    x = x0
-    cols = []
-    for k in range(n_steps):
-        x = step(x, tau[:, k], dt, theta_eff, alpha)
-        cols.append(x[0:3])
-    pos = ca.horzcat(*cols)
-    free = ca.vertcat(x0[0:3], phi)
-    jac = ca.jacobian(ca.vec(pos), free)
+        entries[k] = theta_s[k] * phi_s[1]
+    x_next = step(x, tau_k, dt_s, ca.vertcat(*entries), alpha_s)
+    sens_next = ca.mtimes(ca.jacobian(x_next, x), sens) + ca.horzcat(
+        ca.SX.zeros(N_STATE, 3), ca.jacobian(x_next, phi_s)
+    )
+    aug = ca.Function(
+        "replay_step", [x, sens, tau_k, dt_s, theta_s, alpha_s, phi_s], [x_next, sens_next]
+    )
+    fold = aug.mapaccum("replay_fold", n_steps, 2)
+    x0 = ca.MX.sym("x0", N_STATE)
+    tau = ca.MX.sym("tau", N_INPUT, n_steps)
+    dt = ca.MX.sym("dt")
+    theta = ca.MX.sym("theta", N_THETA)
+    alpha = ca.MX.sym("alpha", n_flow)
+    phi = ca.MX.sym("phi", N_PHI)
+    s0 = ca.DM.zeros(N_STATE, NFREE)
+    s0[0:3, 0:3] = ca.DM.eye(3)  # the free initial position
+    xs, ss = fold(x0, s0, tau, dt, theta, alpha, phi)
+    pos = xs[0:3, :]
+    jac = ca.vertcat(*ca.horzsplit(ss[0:3, :], NFREE))  # rows (x, y, z) of step 1, step 2, ...
     replay = ca.Function("replay", [x0, tau, dt, theta, alpha, phi], [pos])
     replay_jac = ca.Function("replay_jac", [x0, tau, dt, theta, alpha, phi], [ca.vec(pos), jac])
     return replay, replay_jac
+
+
+@lru_cache(maxsize=8)
+def _compiled_replay_jacobian(n_steps: int, n_neurons: int, n_vehicles: int) -> ca.Function:
+    """``replay_jac`` compiled to C once per machine (:mod:`dtrepro.compiled`), mapped over the
+    AUVs (one library serves every swarm size)."""
+    return compile_cached(replay_functions(n_steps, n_neurons)[1]).map(n_vehicles)
 
 
 def match_parameters(
@@ -147,8 +168,7 @@ def match_parameters(
     s_steps, n, _ = tau.shape
     n_neurons = 0 if flow_alpha is None else flow_alpha.shape[0]
     alpha_vec = np.zeros(0) if flow_alpha is None else np.asarray(flow_alpha).reshape(-1)
-    _, replay_jac = replay_functions(s_steps, n_neurons)
-    jac_map = replay_jac.map(n)
+    jac_map = _compiled_replay_jacobian(s_steps, n_neurons, n)
     theta = np.asarray(prior_theta, dtype=float)
     x0 = np.array(x0_meas, dtype=float)
     phi0 = np.array(phi_start, dtype=float)
