@@ -111,7 +111,7 @@ class ArtifactWriter:
             ("pdf", {"CreationDate": None, "Producer": None}),
         ):
             buf = io.BytesIO()
-            fig.savefig(buf, format=ext, dpi=150, metadata=meta, bbox_inches="tight")
+            fig.savefig(buf, format=ext, dpi=150, metadata=meta)
             paths.append(self.bytes(f"{stem}.{ext}", buf.getvalue()))
         return paths
 

@@ -617,7 +617,7 @@ def render_variant(
         close(fig)
 
 
-def render(cfg, sim_dir: Path, writer) -> None:
+def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) -> None:
     """Draw the effectiveness figures into every ``sim/<variant>/`` that has twins.
 
     Parameters
@@ -628,6 +628,8 @@ def render(cfg, sim_dir: Path, writer) -> None:
         ``<out>/<scenario>/sim/`` holding the variant folders; absent variants are skipped.
     writer : dtrepro.runner.ArtifactWriter
         Figures go to ``writer.directory / <variant>``; the directory is restored afterwards.
+    variants : tuple of str, optional
+        Only these variants (default: all of ``VARIANT_ORDER``).
 
     Notes
     -----
@@ -637,6 +639,8 @@ def render(cfg, sim_dir: Path, writer) -> None:
     """
     sim_dir = Path(sim_dir)
     for variant in VARIANT_ORDER:
+        if variants is not None and variant not in variants:
+            continue
         run = load_run(sim_dir / variant)
         if run is None or run.p_twin is None:
             continue
