@@ -4,7 +4,9 @@ Run: ``.venv/bin/python bench/bench_pipeline.py`` (prints a markdown table).
 
 * wall time of each stage of the pool scenario (fresh output directory, one process);
 * closed-loop throughput in vehicle-steps per second (plant + twins) for the pool swarm (N = 4)
-  and a generated N = 64 formation (8 × 8 grid, nearest-neighbour links), dt variant.
+  and a generated N = 64 formation (8 × 8 grid, nearest-neighbour links), dt variant, after a
+  short warm-up run (the compiled CasADi functions are built once per machine and cached on disk;
+  loading them is part of the warm-up).
 """
 
 from __future__ import annotations
@@ -102,6 +104,9 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
 def throughput(n_side: int, horizon_s: float, variant: str) -> tuple[int, float, float]:
     setup, n = grid_setup(n_side, horizon_s)
     steps = int(round(horizon_s / setup.dt_s))
+    # warm-up: builds (or loads from the disk cache) the compiled step and replay functions
+    warm = SimSetup(**{**setup.__dict__, "horizon_s": 2.0 * setup.window_s})
+    simulate(warm, VARIANTS[variant], np.random.default_rng(0))
     t0 = time.perf_counter()
     simulate(setup, VARIANTS[variant], np.random.default_rng(0))
     seconds = time.perf_counter() - t0
