@@ -452,7 +452,7 @@ def path_local_search(W, order, max_passes):
                             best_q = q
                             best_rev = rev
                 if best_q > -2:
-                    segv = order[i : i + seg].copy()
+                    segv = order[i:i + seg].copy()
                     if best_rev:
                         segv = segv[::-1].copy()
                     rest = np.empty(n - seg, dtype=order.dtype)
@@ -570,30 +570,9 @@ def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub, deadline)
 
 
 @njit(cache=True)
-def _dc_subgradient(
-    W,
-    d,
-    st,
-    lam,
-    iters,
-    theta0,
-    patience,
-    integral,
-    rel_tol,
-    parent,
-    best_parent,
-    best_lam,
-    deg,
-    g,
-    kcls,
-    kw,
-    intree,
-    inc_parent,
-    inc_cost,
-    heur_every,
-    n_in,
-    deadline,
-):
+def _dc_subgradient(W, d, st, lam, iters, theta0, patience, integral, rel_tol,
+                    parent, best_parent, best_lam, deg, g, kcls, kw, intree,
+                    inc_parent, inc_cost, heur_every, n_in, deadline):
     """Subgradient ascent on the Lagrangian dual of the degree caps.
 
     Returns (best bound, outcome, incumbent cost) where outcome is 0 = open,
@@ -675,7 +654,8 @@ def _dc_subgradient(
 
 
 @njit(cache=True)
-def _dc_reduced_cost_fixing(W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, parent, L, lvl, fix_in):
+def _dc_reduced_cost_fixing(W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, parent, L,
+                            lvl, fix_in):
     """Fix edges OUT/IN when forcing the opposite would lift the bound above ``lvl``.
 
     Uses the tree ``parent`` optimal for multipliers ``lam`` (bound ``L``).
@@ -803,21 +783,8 @@ def _dc_reduced_cost_fixing(W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, pare
 
 
 @njit(cache=True)
-def dcmst_search(
-    W,
-    d,
-    integral,
-    rel_tol,
-    deadline,
-    node_limit,
-    inc_parent,
-    inc_cost,
-    root_iters,
-    node_iters,
-    fix_in_max_n,
-    node_theta=2.0,
-    node_patience=5,
-):
+def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_cost,
+                 root_iters, node_iters, fix_in_max_n, node_theta=2.0, node_patience=5):
     """Exact depth-first branch-and-bound for the degree-constrained MST.
 
     Parameters
@@ -882,29 +849,9 @@ def dcmst_search(
         outcome = 0
         for _round in range(3):
             L, outcome, inc_cost = _dc_subgradient(
-                W,
-                d,
-                st,
-                lam,
-                iters,
-                theta0,
-                patience,
-                integral,
-                rel_tol,
-                parent,
-                best_parent,
-                best_lam,
-                deg,
-                g,
-                kcls,
-                kw,
-                intree,
-                inc_parent,
-                inc_cost,
-                heur_every,
-                n_in,
-                deadline,
-            )
+                W, d, st, lam, iters, theta0, patience, integral, rel_tol,
+                parent, best_parent, best_lam, deg, g, kcls, kw, intree,
+                inc_parent, inc_cost, heur_every, n_in, deadline)
             if L > bound:
                 bound = L
             if outcome != 0:
@@ -912,20 +859,8 @@ def dcmst_search(
             lam[:] = best_lam
             lvl = _prune_level(inc_cost, integral, rel_tol)
             tr_len, ok, nfix = _dc_reduced_cost_fixing(
-                W,
-                d,
-                st,
-                incnt,
-                tr_u,
-                tr_v,
-                tr_s,
-                tr_len,
-                lam,
-                best_parent,
-                L,
-                lvl,
-                n <= fix_in_max_n or first,
-            )
+                W, d, st, incnt, tr_u, tr_v, tr_s, tr_len, lam, best_parent, L, lvl,
+                n <= fix_in_max_n or first)
             if not ok:
                 outcome = 2
                 break
@@ -1099,9 +1034,8 @@ def dcmst_search(
                     if st[v, fr_edges[f, i]] != FREE:
                         ok = False
                         break
-                    tr_len, ok1 = _dc_fix_in(
-                        st, incnt, tr_u, tr_v, tr_s, tr_len, v, fr_edges[f, i], d
-                    )
+                    tr_len, ok1 = _dc_fix_in(st, incnt, tr_u, tr_v, tr_s, tr_len, v,
+                                             fr_edges[f, i], d)
                     if not ok1:
                         ok = False
                         break
@@ -1846,9 +1780,8 @@ def maximal_heuristic(W, d, lam, A_out, n_starts, accept_ratio, ub, deadline):
 
 
 @njit(cache=True)
-def _mx_eval(
-    W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum, xsel, deg, uf, wbuf, corr_sel, tvec
-):
+def _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum, xsel, deg, uf,
+             wbuf, corr_sel, tvec):
     """One Lagrangian evaluation. Returns (L, ok)."""
     n = W.shape[0]
     m_lo, m_hi, ndef, nunk = _mx_node_m_range(vst, d, kallowed, minsum, maxsum)
@@ -1887,39 +1820,10 @@ def _mx_x_feasible(xsel, eu, ev, deg, d, n, A):
 
 
 @njit(cache=True)
-def _mx_subgradient(
-    W,
-    d,
-    st,
-    vst,
-    incnt,
-    lam,
-    eu,
-    ev,
-    kallowed,
-    minsum,
-    maxsum,
-    iters,
-    theta0,
-    patience,
-    integral,
-    rel_tol,
-    best_lam,
-    xsel,
-    deg,
-    uf,
-    wbuf,
-    corr_sel,
-    tvec,
-    g,
-    A,
-    inc_A,
-    inc_cost,
-    heur_every,
-    repair_every,
-    deadline,
-    ls_ratio,
-):
+def _mx_subgradient(W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters,
+                    theta0, patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf,
+                    corr_sel, tvec, g, A, inc_A, inc_cost, heur_every, repair_every, deadline,
+                    ls_ratio):
     """Subgradient ascent for the maximal-variant bound.
 
     Returns (best bound, outcome, incumbent cost); outcome 0 open, 1 pruned or
@@ -1934,25 +1838,8 @@ def _mx_subgradient(
     for it in range(iters):
         if (it & 7) == 7 and _now() > deadline:
             break
-        L, ok = _mx_eval(
-            W,
-            lam,
-            st,
-            vst,
-            incnt,
-            eu,
-            ev,
-            d,
-            kallowed,
-            minsum,
-            maxsum,
-            xsel,
-            deg,
-            uf,
-            wbuf,
-            corr_sel,
-            tvec,
-        )
+        L, ok = _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum, xsel,
+                         deg, uf, wbuf, corr_sel, tvec)
         if not ok:
             return best_L, 2, inc_cost
         if L > best_L + 1e-12 * max(1.0, abs(L)):
@@ -1971,11 +1858,8 @@ def _mx_subgradient(
             if c < inc_cost:
                 inc_cost = c
                 inc_A[:, :] = A
-        elif (
-            repair_every > 0
-            and it % repair_every == 0
-            and (it < 200 or it % (5 * repair_every) == 0)
-        ):
+        elif repair_every > 0 and it % repair_every == 0 and (
+                it < 200 or it % (5 * repair_every) == 0):
             HA[:, :] = A
             ch = maximal_repair(W, d, HA)
             # repeated structures repair to the same graph: search it only once
@@ -1985,12 +1869,8 @@ def _mx_subgradient(
             if ch < inc_cost:
                 inc_cost = ch
                 inc_A[:, :] = HA
-        if (
-            heur_every > 0
-            and it % heur_every == 0
-            and not feas
-            and (it < 200 or it % (5 * heur_every) == 0)
-        ):
+        if heur_every > 0 and it % heur_every == 0 and not feas and (
+                it < 200 or it % (5 * heur_every) == 0):
             ch = maximal_heuristic(W, d, lam, HA, 1, 1.05, inc_cost, deadline)
             if ch < inc_cost:
                 inc_cost = ch
@@ -2027,26 +1907,9 @@ def _mx_subgradient(
 
 
 @njit(cache=True)
-def maximal_search(
-    W,
-    d,
-    integral,
-    rel_tol,
-    deadline,
-    node_limit,
-    inc_A,
-    inc_cost,
-    kallowed,
-    minsum,
-    maxsum,
-    root_iters,
-    node_iters,
-    status_first=True,
-    node_theta=2.0,
-    node_patience=5,
-    root_repair_every=1,
-    ls_ratio=1.05,
-):
+def maximal_search(W, d, integral, rel_tol, deadline, node_limit, inc_A, inc_cost,
+                   kallowed, minsum, maxsum, root_iters, node_iters, status_first=True,
+                   node_theta=2.0, node_patience=5, root_repair_every=1, ls_ratio=1.05):
     """Exact depth-first branch-and-bound for eq (8) with the maximality constraint.
 
     ``kallowed[k]`` says whether a feasible graph with exactly k vertices below
@@ -2113,59 +1976,13 @@ def maximal_search(
     while True:
         nodes += 1
         bound, outcome, inc_cost = _mx_subgradient(
-            W,
-            d,
-            st,
-            vst,
-            incnt,
-            lam,
-            eu,
-            ev,
-            kallowed,
-            minsum,
-            maxsum,
-            iters,
-            theta0,
-            patience,
-            integral,
-            rel_tol,
-            best_lam,
-            xsel,
-            deg,
-            uf,
-            wbuf,
-            corr_sel,
-            tvec,
-            g,
-            A,
-            inc_A,
-            inc_cost,
-            heur_every,
-            repair_every,
-            deadline,
-            ls_ratio,
-        )
+            W, d, st, vst, incnt, lam, eu, ev, kallowed, minsum, maxsum, iters, theta0,
+            patience, integral, rel_tol, best_lam, xsel, deg, uf, wbuf, corr_sel, tvec, g, A,
+            inc_A, inc_cost, heur_every, repair_every, deadline, ls_ratio)
         if outcome == 0:
             lam[:] = best_lam
-            L2, ok = _mx_eval(
-                W,
-                lam,
-                st,
-                vst,
-                incnt,
-                eu,
-                ev,
-                d,
-                kallowed,
-                minsum,
-                maxsum,
-                xsel,
-                deg,
-                uf,
-                wbuf,
-                corr_sel,
-                tvec,
-            )
+            L2, ok = _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum,
+                              xsel, deg, uf, wbuf, corr_sel, tvec)
             if not ok:
                 outcome = 2
             else:
@@ -2204,25 +2021,8 @@ def maximal_search(
                     outcome = 1
                 # the structure arrays must describe best_lam again
                 lam[:] = best_lam
-                _mx_eval(
-                    W,
-                    lam,
-                    st,
-                    vst,
-                    incnt,
-                    eu,
-                    ev,
-                    d,
-                    kallowed,
-                    minsum,
-                    maxsum,
-                    xsel,
-                    deg,
-                    uf,
-                    wbuf,
-                    corr_sel,
-                    tvec,
-                )
+                _mx_eval(W, lam, st, vst, incnt, eu, ev, d, kallowed, minsum, maxsum,
+                         xsel, deg, uf, wbuf, corr_sel, tvec)
                 _mx_x_feasible(xsel, eu, ev, deg, d, n, A)
         if outcome == 0:
             if top == cap:

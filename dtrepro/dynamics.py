@@ -136,23 +136,16 @@ class VehicleParams:
             "hull_height_m",
         ):
             object.__setattr__(self, name, float(getattr(self, name)))
-        positive = (
-            "mass_kg",
-            "inertia_z_kg_m2",
-            "water_density_kg_m3",
-            "gravity_m_s2",
-            "hull_height_m",
-        )
+        positive = ("mass_kg", "inertia_z_kg_m2", "water_density_kg_m3", "gravity_m_s2",
+                    "hull_height_m")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.volume_m3 >= 0.0:
             raise ValueError(f"volume_m3 must be >= 0, got {self.volume_m3}")
-        if (
-            min(self.added_mass) < 0
-            or min(self.linear_damping) < 0
-            or min(self.quadratic_damping) < 0
-        ):
+        if min(self.added_mass) < 0 or min(self.linear_damping) < 0 or min(
+            self.quadratic_damping
+        ) < 0:
             raise ValueError("added mass and damping are magnitudes and must be >= 0")
 
     @property
@@ -179,17 +172,9 @@ class VehicleParams:
     def to_vector(self) -> np.ndarray:
         """Flat parameter vector θ, ordered as :data:`THETA_NAMES`."""
         return np.array(
-            [
-                self.mass_kg,
-                self.inertia_z_kg_m2,
-                *self.added_mass,
-                *self.linear_damping,
-                *self.quadratic_damping,
-                self.volume_m3,
-                self.water_density_kg_m3,
-                self.gravity_m_s2,
-                self.hull_height_m,
-            ],
+            [self.mass_kg, self.inertia_z_kg_m2, *self.added_mass, *self.linear_damping,
+             *self.quadratic_damping, self.volume_m3, self.water_density_kg_m3,
+             self.gravity_m_s2, self.hull_height_m],
             dtype=float,
         )
 
@@ -237,7 +222,8 @@ def stack_theta(params: Sequence[VehicleParams]) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the one builder
-_NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin, fabs=np.abs, fmin=np.minimum, fmax=np.maximum)
+_NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin, fabs=np.abs, fmin=np.minimum,
+                             fmax=np.maximum)
 _CASADI_OPS = SimpleNamespace(cos=ca.cos, sin=ca.sin, fabs=ca.fabs, fmin=ca.fmin, fmax=ca.fmax)
 
 
@@ -302,10 +288,10 @@ def _rhs_columns(
         t_u, t_v, t_w, t_r = tau
         buoyancy = rho * grav * volume
     weight = m * grav
-    f_u = t_u + m * r * v + a_v * vr * r - (dl_u + dq_u * ops.fabs(ur)) * ur + a_u * duc
-    f_v = t_v - m * r * u - a_u * ur * r - (dl_v + dq_v * ops.fabs(vr)) * vr + a_v * dvc
-    f_w = t_w + (buoyancy - weight) - (dl_w + dq_w * ops.fabs(wr)) * wr + a_w * dwc
-    f_r = t_r - (a_v - a_u) * ur * vr - (dl_r + dq_r * ops.fabs(r)) * r
+    f_u = (t_u + m * r * v + a_v * vr * r - (dl_u + dq_u * ops.fabs(ur)) * ur + a_u * duc)
+    f_v = (t_v - m * r * u - a_u * ur * r - (dl_v + dq_v * ops.fabs(vr)) * vr + a_v * dvc)
+    f_w = (t_w + (buoyancy - weight) - (dl_w + dq_w * ops.fabs(wr)) * wr + a_w * dwc)
+    f_r = (t_r - (a_v - a_u) * ur * vr - (dl_r + dq_r * ops.fabs(r)) * r)
     return [
         xd,
         yd,
@@ -365,7 +351,8 @@ def rhs(
     else:
         g = list(np.asarray(current_jacobian, dtype=float).reshape(-1, 9).T)
         g_cols = [g[0:3], g[3:6], g[6:9]]
-    cols = _rhs_columns(_NUMPY_OPS, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols, surface)
+    cols = _rhs_columns(_NUMPY_OPS, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
+                        surface)
     n = max(x2.shape[0], tau2.shape[0], th.shape[0] if th.ndim == 2 else 1)
     out = np.empty((n, N_STATE))
     for k, col in enumerate(cols):
@@ -435,7 +422,8 @@ def saturate_thrust(tau: np.ndarray, limits: Sequence[float] | np.ndarray) -> np
 
 
 # --------------------------------------------------------------------------- CasADi
-def _rhs_sx(x: ca.SX, tau: ca.SX, vc: ca.SX, G: ca.SX | None, theta: ca.SX, surface: bool) -> ca.SX:
+def _rhs_sx(x: ca.SX, tau: ca.SX, vc: ca.SX, G: ca.SX | None, theta: ca.SX,
+            surface: bool) -> ca.SX:
     g_cols = None if G is None else [[G[a, b] for b in range(3)] for a in range(3)]
     cols = _rhs_columns(
         _CASADI_OPS,
@@ -461,9 +449,8 @@ def casadi_rhs(surface: bool = False) -> ca.Function:
     G = ca.SX.sym("G", 3, 3)
     theta = ca.SX.sym("theta", N_THETA)
     xdot = _rhs_sx(x, tau, vc, G, theta, surface)
-    return ca.Function(
-        "rhs", [x, tau, vc, G, theta], [xdot], ["x", "tau", "vc", "G", "theta"], ["xdot"]
-    )
+    return ca.Function("rhs", [x, tau, vc, G, theta], [xdot],
+                       ["x", "tau", "vc", "G", "theta"], ["xdot"])
 
 
 CasadiFlow = Callable[[ca.SX, ca.SX], ca.SX] | ca.Function
@@ -499,7 +486,8 @@ def casadi_rhs_with_flow(
     cols_tau = [tau[k] for k in range(N_INPUT)]
     cols_th = [theta[k] for k in range(N_THETA)]
     if flow is None:
-        cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th, surface)
+        cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
+                            surface)
         return ca.vertcat(*cols)
     p = ca.SX.sym("p", 3)
     v_p = flow(p, flow_params)
@@ -507,23 +495,16 @@ def casadi_rhs_with_flow(
         v_p = v_p[0]
     v_p = ca.reshape(ca.SX(v_p), 3, 1)
     direction = ca.SX.sym("direction", 3)
-    field = ca.Function("field", [p, direction, flow_params], [v_p, ca.jtimes(v_p, p, direction)])
+    field = ca.Function("field", [p, direction, flow_params],
+                        [v_p, ca.jtimes(v_p, p, direction)])
     velocity, _ = field(x[0:3], ca.SX.zeros(3), flow_params)
 
     def current_rate(p_dot: Sequence[Any]) -> list[Any]:
         _, rate = field(x[0:3], ca.vertcat(*p_dot), flow_params)
         return [rate[k] for k in range(3)]
 
-    cols = _rhs_columns(
-        _CASADI_OPS,
-        cols_x,
-        cols_tau,
-        [velocity[k] for k in range(3)],
-        None,
-        cols_th,
-        surface,
-        current_rate=current_rate,
-    )
+    cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
+                        cols_th, surface, current_rate=current_rate)
     return ca.vertcat(*cols)
 
 
@@ -558,18 +539,12 @@ def casadi_rk4_step(
     theta = ca.SX.sym("theta", N_THETA)
     params = ca.SX.sym("flow_params", n_flow_params)
     xs = ca.SX.sym("xs", N_STATE)
-    f = ca.Function(
-        "f", [xs, tau, theta, params], [casadi_rhs_with_flow(xs, tau, theta, flow, params, surface)]
-    )
+    f = ca.Function("f", [xs, tau, theta, params],
+                    [casadi_rhs_with_flow(xs, tau, theta, flow, params, surface)])
     k1 = f(x, tau, theta, params)
     k2 = f(x + 0.5 * dt * k1, tau, theta, params)
     k3 = f(x + 0.5 * dt * k2, tau, theta, params)
     k4 = f(x + dt * k3, tau, theta, params)
     x_next = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function(
-        "rk4_step",
-        [x, tau, dt, theta, params],
-        [x_next],
-        ["x", "tau", "dt", "theta", "flow_params"],
-        ["x_next"],
-    )
+    return ca.Function("rk4_step", [x, tau, dt, theta, params], [x_next],
+                       ["x", "tau", "dt", "theta", "flow_params"], ["x_next"])

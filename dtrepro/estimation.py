@@ -146,18 +146,16 @@ class EstimatorSettings:
         if not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0:
             raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0")
         if self.max_iterations < 1 or self.lm_initial_damping < 0 or self.max_backtracks < 0:
-            raise ValueError(
-                "need max_iterations >= 1, lm_initial_damping >= 0 and max_backtracks >= 0"
-            )
+            raise ValueError("need max_iterations >= 1, lm_initial_damping >= 0 and "
+                             "max_backtracks >= 0")
         if self.free not in ("all", "weights"):
             raise ValueError(f"free must be 'all' or 'weights', got {self.free!r}")
         if self.method not in ("lm", "gn"):
             raise ValueError(f"method must be 'lm' or 'gn', got {self.method!r}")
         if not self.min_width_m > 0:
             raise ValueError("min_width_m must be > 0")
-        object.__setattr__(
-            self, "axis_weights", tuple(float(w) for w in np.asarray(self.axis_weights).ravel())
-        )
+        object.__setattr__(self, "axis_weights",
+                           tuple(float(w) for w in np.asarray(self.axis_weights).ravel()))
         if len(self.axis_weights) != 3 or min(self.axis_weights) <= 0:
             raise ValueError("axis_weights needs 3 positive entries")
         if self.backend not in ("vm", "jit"):
@@ -244,7 +242,8 @@ class SampleSchedule:
     @property
     def steps(self) -> np.ndarray:
         """Sorted union of all sampled step indices."""
-        return np.unique(np.concatenate([self.absolute_steps.ravel(), self.relative_steps.ravel()]))
+        return np.unique(np.concatenate([self.absolute_steps.ravel(),
+                                         self.relative_steps.ravel()]))
 
 
 def ring_pairs(n_vehicles: int) -> tuple[tuple[int, int], ...]:
@@ -308,12 +307,8 @@ def _constant_flow(p: Any, v0: Any) -> Any:
 
 
 _FLOWS: dict[str, _FlowExpr] = {"rbf": rbf_velocity_casadi, "constant": _constant_flow}
-_JIT_OPTIONS = {
-    "jit": True,
-    "compiler": "shell",
-    "jit_cleanup": True,
-    "jit_options": {"flags": ["-O1"], "verbose": False},
-}
+_JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
 @lru_cache(maxsize=16)
@@ -388,22 +383,17 @@ def _trajectory_function(
         k3, l3 = f(x0 + 0.5 * dt * k2, s0 + 0.5 * dt * l2, tau_m, theta_m, a_m)
         k4, l4 = f(x0 + dt * k3, s0 + dt * l3, tau_m, theta_m, a_m)
         step = ca.Function(
-            "step",
-            [xs, ss, tau_m, psi, theta_m, a_m],
-            [
-                x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
-                s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4),
-            ],
-        )
+            "step", [xs, ss, tau_m, psi, theta_m, a_m],
+            [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
+             s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)])
         fold = step.mapaccum("fold", n_steps, 2, fold_options)
     else:
         k1 = f(x0, tau_m, theta_m, a_m)
         k2 = f(x0 + 0.5 * dt * k1, tau_m, theta_m, a_m)
         k3 = f(x0 + 0.5 * dt * k2, tau_m, theta_m, a_m)
         k4 = f(x0 + dt * k3, tau_m, theta_m, a_m)
-        step = ca.Function(
-            "step", [xs, tau_m, psi, theta_m, a_m], [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)]
-        )
+        step = ca.Function("step", [xs, tau_m, psi, theta_m, a_m],
+                           [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
         fold = step.mapaccum("fold", n_steps, 1, fold_options)
     swarm = fold.map(n_vehicles)
 
@@ -434,17 +424,9 @@ class _TwinModel:
     """The twin's eq (1) model on a survey log: positions at the sampled steps (and their
     sensitivities to the free flow parameters and to each vehicle's start position)."""
 
-    def __init__(
-        self,
-        log: SurveyLog,
-        twin_theta: np.ndarray,
-        schedule: SampleSchedule,
-        flow_kind: str,
-        n_params: int,
-        sens_index: tuple[int, ...],
-        start_sensitivity: bool,
-        backend: str,
-    ) -> None:
+    def __init__(self, log: SurveyLog, twin_theta: np.ndarray, schedule: SampleSchedule,
+                 flow_kind: str, n_params: int, sens_index: tuple[int, ...],
+                 start_sensitivity: bool, backend: str) -> None:
         n, k = log.n_vehicles, log.n_steps
         theta = np.asarray(twin_theta, dtype=float)
         theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
@@ -478,14 +460,15 @@ class _TwinModel:
         x0[0:3] += start_offset.T
         return x0
 
-    def positions(self, params: np.ndarray, start_offset: np.ndarray | None = None) -> np.ndarray:
+    def positions(self, params: np.ndarray, start_offset: np.ndarray | None = None
+                  ) -> np.ndarray:
         """Model positions (N, n_s, 3) at the sampled steps."""
         out = np.asarray(self._f(params, self._start(start_offset), *self._data))
         return out.T.reshape(self.n_vehicles, self.steps.size, 3)
 
-    def positions_and_sensitivities(
-        self, params: np.ndarray, start_offset: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def positions_and_sensitivities(self, params: np.ndarray,
+                                    start_offset: np.ndarray | None = None
+                                    ) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, n_s, 3) and their sensitivities (N, n_s, 3, n_S)."""
         fs = _trajectory_function(*self._fs_key)
         pos, sens = fs(params, self._start(start_offset), *self._data)
@@ -496,12 +479,9 @@ class _TwinModel:
 
 def _slot_schedule(schedule: SampleSchedule, step_slot: np.ndarray) -> SampleSchedule:
     """The same schedule with step indices replaced by slots in the model output."""
-    return SampleSchedule(
-        step_slot[schedule.window_end_steps],
-        step_slot[schedule.absolute_steps],
-        step_slot[schedule.relative_steps],
-        schedule.pairs,
-    )
+    return SampleSchedule(step_slot[schedule.window_end_steps],
+                          step_slot[schedule.absolute_steps],
+                          step_slot[schedule.relative_steps], schedule.pairs)
 
 
 # --------------------------------------------------------------------------- eq (4)-(6) data
@@ -551,52 +531,34 @@ class _Problem:
     absolute error, e^A_i(t^0) = p_i,meas(t^0) − (p_i,meas(t^0) + δ_i).
     """
 
-    def __init__(
-        self,
-        log: SurveyLog,
-        twin_theta: np.ndarray,
-        settings: EstimatorSettings,
-        flow_kind: str,
-        params0: np.ndarray,
-        free: np.ndarray,
-    ) -> None:
+    def __init__(self, log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                 flow_kind: str, params0: np.ndarray, free: np.ndarray) -> None:
         self.schedule = sample_schedule(log.n_steps, log.n_vehicles, settings)
         self.params0 = np.array(params0, dtype=float)
         self.free = np.asarray(free, dtype=bool)
         self.estimate_start = settings.estimate_start
         sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
-        self.model = _TwinModel(
-            log,
-            twin_theta,
-            self.schedule,
-            flow_kind,
-            params0.size,
-            sens_index,
-            self.estimate_start,
-            settings.backend,
-        )
+        self.model = _TwinModel(log, twin_theta, self.schedule, flow_kind, params0.size,
+                                sens_index, self.estimate_start, settings.backend)
         self.slots = _slot_schedule(self.schedule, self.model.step_slot)
         self.n_vehicles = log.n_vehicles
         self.n_free = len(sens_index)
         measured = log.position_meas[self.model.steps].transpose(1, 0, 2)  # (N, n_s, 3)
         self.p_bar = self.model.positions(_zero_current_params(flow_kind, params0))
         self.delta_e = _stack_errors(measured - self.p_bar, self.slots)
-        self.n_residuals = int(self.delta_e.size) + (
-            3 * log.n_vehicles if self.estimate_start else 0
-        )
+        self.n_residuals = int(self.delta_e.size) + (3 * log.n_vehicles
+                                                     if self.estimate_start else 0)
         # every residual row is one axis of a position error: weight it per axis
-        self.row_weights = np.tile(
-            np.asarray(settings.axis_weights, dtype=float), self.n_residuals // 3
-        )
-        self.z0 = np.concatenate(
-            [self.params0[self.free], np.zeros(3 * log.n_vehicles if self.estimate_start else 0)]
-        )
+        self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float),
+                                   self.n_residuals // 3)
+        self.z0 = np.concatenate([self.params0[self.free],
+                                  np.zeros(3 * log.n_vehicles if self.estimate_start else 0)])
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Full flow parameters and start offsets (N, 3) from z."""
         params = self.params0.copy()
         params[self.free] = z[: self.n_free]
-        offsets = z[self.n_free :].reshape(-1, 3) if self.estimate_start else None
+        offsets = z[self.n_free:].reshape(-1, 3) if self.estimate_start else None
         return params, offsets
 
     def residual(self, z: np.ndarray) -> np.ndarray:
@@ -618,14 +580,12 @@ class _Problem:
         full = np.zeros(sens.shape[:3] + (n_f + 3 * n,))
         full[..., :n_f] = sens[..., :n_f]
         for i in range(n):
-            full[i, ..., n_f + 3 * i : n_f + 3 * i + 3] = sens[i, ..., n_f:]
+            full[i, ..., n_f + 3 * i:n_f + 3 * i + 3] = sens[i, ..., n_f:]
         jac = _stack_sensitivities(full, self.slots)
         start_rows = np.zeros((3 * n, n_f + 3 * n))
         start_rows[:, n_f:] = np.eye(3 * n)
-        return (
-            w * np.concatenate([r, offsets.ravel()]),
-            w[:, None] * np.concatenate([jac, start_rows]),
-        )
+        return (w * np.concatenate([r, offsets.ravel()]),
+                w[:, None] * np.concatenate([jac, start_rows]))
 
     def errors(self) -> MotionIntegralErrors:
         m, s = self.schedule.relative_steps.shape
@@ -635,14 +595,12 @@ class _Problem:
         return MotionIntegralErrors(self.schedule, absolute, rel, self.p_bar)
 
 
-def motion_integral_errors(
-    log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings | None = None
-) -> MotionIntegralErrors:
+def motion_integral_errors(log: SurveyLog, twin_theta: np.ndarray,
+                           settings: EstimatorSettings | None = None) -> MotionIntegralErrors:
     """The measured errors δ^E of eq (4)-(6) from a survey log and the twin's parameters."""
     settings = EstimatorSettings() if settings is None else settings
-    return _Problem(
-        log, twin_theta, settings, "constant", np.zeros(3), np.ones(3, dtype=bool)
-    ).errors()
+    return _Problem(log, twin_theta, settings, "constant", np.zeros(3),
+                    np.ones(3, dtype=bool)).errors()
 
 
 # --------------------------------------------------------------------------- eq (7) solver
@@ -711,15 +669,9 @@ def _gauss_newton(
             if not np.all(np.isfinite(sv)) or sv[-1] <= 1e-12 * sv[0]:
                 ratio = sv[-1] / sv[0] if sv[0] > 0 else 0.0
                 status = f"rank_deficient: LᵀL is singular (σ_min/σ_max of L = {ratio:.3g})"
-                history.append(
-                    {
-                        "step_norm": 0.0,
-                        "residual_norm": float(np.sqrt(2 * cost)),
-                        "trial_residual_norm": float(np.sqrt(2 * cost)),
-                        "damping": 0.0,
-                        "accepted": False,
-                    }
-                )
+                history.append({"step_norm": 0.0, "residual_norm": float(np.sqrt(2 * cost)),
+                                "trial_residual_norm": float(np.sqrt(2 * cost)),
+                                "damping": 0.0, "accepted": False})
                 break
             delta = -np.linalg.solve(normal, grad)
         step = lam * delta
@@ -728,9 +680,8 @@ def _gauss_newton(
         backtracks = 0
         while True:
             step_norm = float(np.linalg.norm(step[:n_alpha]))
-            small_step = np.linalg.norm(step) <= settings.rel_tol * (
-                np.linalg.norm(z) + settings.rel_tol
-            )
+            small_step = (np.linalg.norm(step)
+                          <= settings.rel_tol * (np.linalg.norm(z) + settings.rel_tol))
             trial = z + step
             trial_ok = valid(trial)
             jac_trial = None
@@ -754,19 +705,12 @@ def _gauss_newton(
                 break
             backtracks += 1
             step = 0.5 * step
-        record = {
-            "step_norm": step_norm,
-            "trial_residual_norm": float(np.sqrt(2 * cost_trial)),
-            "accepted": bool(accepted),
-            "gain_ratio": float(rho),
-            "backtracks": backtracks,
-        }
+        record = {"step_norm": step_norm, "trial_residual_norm": float(np.sqrt(2 * cost_trial)),
+                  "accepted": bool(accepted), "gain_ratio": float(rho),
+                  "backtracks": backtracks}
         if not lm and not finite:
-            reason = (
-                "the predicted trajectory became non-finite"
-                if trial_ok
-                else f"a width σ_p fell below {settings.min_width_m} m"
-            )
+            reason = ("the predicted trajectory became non-finite" if trial_ok
+                      else f"a width σ_p fell below {settings.min_width_m} m")
             status = f"diverged: {reason} at iteration {iterations}"
             history.append({**record, "residual_norm": float(np.sqrt(2 * cost)), "damping": 0.0})
             break
@@ -786,28 +730,18 @@ def _gauss_newton(
         else:
             mu = max(mu, _MU_FLOOR) * nu
             nu *= 2.0
-        history.append(
-            {
-                **record,
-                "residual_norm": float(np.sqrt(2 * cost)),
-                "damping": float(mu) if lm else 0.0,
-            }
-        )
+        history.append({**record, "residual_norm": float(np.sqrt(2 * cost)),
+                        "damping": float(mu) if lm else 0.0})
         if accepted:
             paper_rule = step_norm <= settings.delta_alpha
-            relative_rule = (
-                settings.rel_tol == 0.0
-                or small_step
-                or (cost_old - cost) <= settings.rel_tol * cost_old
-            )
+            relative_rule = (settings.rel_tol == 0.0 or small_step
+                             or (cost_old - cost) <= settings.rel_tol * cost_old)
             if paper_rule and relative_rule:
                 status, converged = "converged", True
                 break
             if not lm and np.sqrt(2 * cost) > _DIVERGENCE_FACTOR * max(initial_norm, 1e-300):
-                status = (
-                    f"diverged: ‖V^E − δ^E‖ grew from {initial_norm:.3g} to "
-                    f"{np.sqrt(2 * cost):.3g} at iteration {iterations}"
-                )
+                status = (f"diverged: ‖V^E − δ^E‖ grew from {initial_norm:.3g} to "
+                          f"{np.sqrt(2 * cost):.3g} at iteration {iterations}")
                 break
         elif small_step:
             status, converged = "converged", True  # no decrease along a negligible step
@@ -820,14 +754,10 @@ def _gauss_newton(
     if best_cost < cost:
         z = best_z
         r, jac = residual_and_jacobian(z)
-    sv = (
-        np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
-        if np.all(np.isfinite(jac))
-        else np.zeros(0)
-    )
-    return _SolveResult(
-        z, iterations, converged, status, history, float(np.linalg.norm(r)), initial_norm, sv
-    )
+    sv = (np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
+          if np.all(np.isfinite(jac)) else np.zeros(0))
+    return _SolveResult(z, iterations, converged, status, history,
+                        float(np.linalg.norm(r)), initial_norm, sv)
 
 
 # --------------------------------------------------------------------------- public API
@@ -873,9 +803,8 @@ def estimate_flow(
         params, _ = problem.split(z)
         return bool(np.all(np.isfinite(z)) and np.all(params[4::5] >= settings.min_width_m))
 
-    res = _gauss_newton(
-        problem.residual, problem.residual_and_jacobian, problem.z0, problem.n_free, valid, settings
-    )
+    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0,
+                        problem.n_free, valid, settings)
     params, offsets = problem.split(res.z)
     return FlowEstimate(
         alpha=alpha_from_vector(params),
@@ -929,16 +858,11 @@ def estimate_flow_weights_first(
         raise ValueError("the two-phase start estimates all parameters in its second phase")
     if weight_iterations < 1:
         raise ValueError("weight_iterations must be >= 1")
-    first = estimate_flow(
-        log,
-        twin_theta,
-        initial_alpha,
-        replace(settings, free="weights", max_iterations=weight_iterations),
-    )
+    first = estimate_flow(log, twin_theta, initial_alpha,
+                          replace(settings, free="weights", max_iterations=weight_iterations))
     second = estimate_flow(log, twin_theta, first.alpha, settings)
-    history = [{**h, "phase": "weights"} for h in first.history] + [
-        {**h, "phase": "all"} for h in second.history
-    ]
+    history = ([{**h, "phase": "weights"} for h in first.history]
+               + [{**h, "phase": "all"} for h in second.history])
     return replace(
         second,
         initial_alpha=first.initial_alpha,
@@ -968,12 +892,6 @@ def fit_constant_current(
     # three parameters: the CasADi VM is as fast as compiling
     base = replace(settings, step_lambda=1.0, free="all", method="lm", backend="vm")
     problem = _Problem(log, twin_theta, base, "constant", np.zeros(3), np.ones(3, dtype=bool))
-    res = _gauss_newton(
-        problem.residual,
-        problem.residual_and_jacobian,
-        problem.z0,
-        3,
-        lambda z: bool(np.all(np.isfinite(z))),
-        base,
-    )
+    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0, 3,
+                        lambda z: bool(np.all(np.isfinite(z))), base)
     return problem.split(res.z)[0]

@@ -48,13 +48,8 @@ class SensorNoise:
     yaw_rate_sigma_rad_s: float = math.radians(0.2)
 
     def __post_init__(self) -> None:
-        for name in (
-            "position_sigma_m",
-            "depth_sigma_m",
-            "yaw_sigma_rad",
-            "velocity_sigma_mps",
-            "yaw_rate_sigma_rad_s",
-        ):
+        for name in ("position_sigma_m", "depth_sigma_m", "yaw_sigma_rad", "velocity_sigma_mps",
+                     "yaw_rate_sigma_rad_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0")
 
@@ -253,9 +248,8 @@ def run_survey(
         tau[:, 0] = c * force[:, 0] + s * force[:, 1]  # R_z(ψ_meas)ᵀ F
         tau[:, 1] = -s * force[:, 0] + c * force[:, 1]
         tau[:, 2] = force[:, 2]
-        tau[:, 3] = (
-            -gains.kp_yaw_nm_per_rad * _wrap(yaw_m - yaw_ref) - gains.kd_yaw_nm_s_per_rad * rate_est
-        )
+        tau[:, 3] = (-gains.kp_yaw_nm_per_rad * _wrap(yaw_m - yaw_ref)
+                     - gains.kd_yaw_nm_s_per_rad * rate_est)
         tau = dyn.saturate_thrust(tau, limits)
         taus[k] = tau
         x = dyn.rk4_step(x, tau, dt, theta, flow_fn, t=k * dt, surface=True)

@@ -387,22 +387,17 @@ def plan_topology(
     n = w.shape[0]
     maximal = bool(maximal)
     if d == 1 and n > 2:
-        raise InfeasibleTopologyError(f"cap 1 admits no connected graph on N = {n} > 2 vehicles")
+        raise InfeasibleTopologyError(
+            f"cap 1 admits no connected graph on N = {n} > 2 vehicles")
 
     def finish(edges, cost, bound, optimal, nodes):
         edges = tuple(edges)
         if not is_feasible(n, edges, d, maximal):  # pragma: no cover - internal guard
             raise RuntimeError("planner produced an infeasible topology (bug)")
-        return TopologyResult(
-            edges=edges,
-            cost=float(cost),
-            bound=float(cost if optimal else min(bound, cost)),
-            optimal=bool(optimal),
-            nodes=int(nodes),
-            seconds=time.perf_counter() - t_start,
-            cap=d,
-            maximal=maximal,
-        )
+        return TopologyResult(edges=edges, cost=float(cost),
+                              bound=float(cost if optimal else min(bound, cost)),
+                              optimal=bool(optimal), nodes=int(nodes),
+                              seconds=time.perf_counter() - t_start, cap=d, maximal=maximal)
 
     if n == 2:
         return finish(((0, 1),), w[0, 1], w[0, 1], True, 0)
@@ -419,37 +414,15 @@ def plan_topology(
         adj = np.zeros((n, n), dtype=np.bool_)
         c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.maximal_search(
-            w,
-            d,
-            integral,
-            float(rel_tol),
-            deadline,
-            int(node_limit),
-            adj,
-            c0,
-            allowed,
-            minsum,
-            maxsum,
-            _ROOT_ITERS,
-            _NODE_ITERS,
-        )
+            w, d, integral, float(rel_tol), deadline, int(node_limit), adj, c0,
+            allowed, minsum, maxsum, _ROOT_ITERS, _NODE_ITERS)
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
         c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.dcmst_search(
-            w,
-            d,
-            integral,
-            float(rel_tol),
-            deadline,
-            int(node_limit),
-            parent,
-            c0,
-            _ROOT_ITERS,
-            _NODE_ITERS,
-            _FIX_IN_MAX_N,
-        )
+            w, d, integral, float(rel_tol), deadline, int(node_limit), parent, c0,
+            _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)
     optimal = status == _k.STATUS_OPTIMAL
