@@ -16,11 +16,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from dtrepro import dynamics as dyn
-from dtrepro.flow import FlowField
+from dtrepro.compiled import BufferedFunction, compile_cached
+from dtrepro.flow import FlowField, rbf_velocity_casadi
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,14 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+@lru_cache(maxsize=8)
+def _compiled_plant_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
+    """RK4 step of eq (1) with the surface model in an RBF current, compiled (one library per
+    machine, :mod:`dtrepro.compiled`) and mapped over the vehicles (dt and α shared)."""
+    step = compile_cached(dyn.casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True))
+    return BufferedFunction(step.map("survey_step", "serial", n_vehicles, [2, 4], []))
+
+
 def run_survey(
     plant_theta: np.ndarray,
     true_field: FlowField,
@@ -169,6 +179,7 @@ def run_survey(
     thrust_limits: Sequence[float] | np.ndarray,
     start_yaw: float | np.ndarray = 0.0,
     gains: GuidanceGains | None = None,
+    compiled: bool = True,
 ) -> SurveyLog:
     """Simulate the plant AUVs under the true current and record what the sensors give.
 
@@ -194,6 +205,9 @@ def run_survey(
         Initial yaw (rad), held by the guidance.
     gains : GuidanceGains, optional
         Guidance gains (defaults: :class:`GuidanceGains`).
+    compiled : bool
+        For an RBF truth, integrate with the compiled CasADi step (the same eq (1) expression;
+        equal to the numpy path to rounding); otherwise, or if False, with :func:`rk4_step`.
 
     Returns
     -------
@@ -225,6 +239,13 @@ def run_survey(
     def flow_fn(points: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         return true_field.velocity_and_jacobian(points, t)
 
+    true_alpha = getattr(true_field, "alpha", None)
+    stepper = None
+    if compiled and true_alpha is not None:
+        stepper = _compiled_plant_step(int(np.shape(true_alpha)[0]), n)
+        alpha_col = np.asarray(true_alpha, dtype=float).reshape(-1)
+        theta_cols = np.broadcast_to(theta, (n, dyn.N_THETA)).T
+
     positions = np.empty((n_steps + 1, n, 3))
     yaws = np.empty((n_steps + 1, n))
     taus = np.empty((n_steps, n, 4))
@@ -252,7 +273,10 @@ def run_survey(
                      - gains.kd_yaw_nm_s_per_rad * rate_est)
         tau = dyn.saturate_thrust(tau, limits)
         taus[k] = tau
-        x = dyn.rk4_step(x, tau, dt, theta, flow_fn, t=k * dt, surface=True)
+        if stepper is None:
+            x = dyn.rk4_step(x, tau, dt, theta, flow_fn, t=k * dt, surface=True)
+        else:
+            x = stepper(x.T, tau.T, dt, theta_cols, alpha_col)[0].T
         positions[k + 1], yaws[k + 1] = measure(x)
     return SurveyLog(
         t=np.arange(n_steps + 1) * dt,

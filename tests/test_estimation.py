@@ -252,3 +252,13 @@ def test_settings_validation():
     assert s.pairs == ((0, 2), (1, 3))
     with pytest.raises(ValueError):
         est.sample_schedule(1200, 2, s)  # the pairs name vehicles 2 and 3 of a two-vehicle log
+
+
+def test_compiled_survey_equals_the_numpy_survey(truth, theta):
+    """The survey's compiled RK4 step is the numpy eq (1) step (same noise draws)."""
+    args = (theta, truth, STARTS, GOALS, 10.0, 0.05, survey.SensorNoise())
+    fast = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2)
+    slow = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2,
+                             compiled=False)
+    np.testing.assert_allclose(fast.position_meas, slow.position_meas, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast.tau_applied, slow.tau_applied, rtol=0, atol=1e-7)
