@@ -113,7 +113,7 @@ class EstimatorConfig(Strict):
         "lm", description="LM safeguard or the literal GN of eq (7)"
     )
     backend: Literal["vm", "jit"] = Field(
-        "jit", description="CasADi VM, or JIT through the system C compiler (~2.5x faster)"
+        "jit", description="CasADi VM, or C compiled once per machine and cached (~2x faster)"
     )
 
 

@@ -69,6 +69,7 @@ import casadi as ca
 import numpy as np
 
 from dtrepro import dynamics as dyn
+from dtrepro.compiled import compile_cached
 from dtrepro.flow import alpha_from_vector, rbf_velocity_casadi
 from dtrepro.survey import SurveyLog
 
@@ -118,9 +119,10 @@ class EstimatorSettings:
         1/σ weights (e.g. (1, 1, 2) for 2 cm horizontal and 1 cm depth noise) the fit is the
         maximum-likelihood one for white sensor noise.
     backend : {"vm", "jit"}
-        CasADi virtual machine (pure, default) or CasADi's JIT through the system C compiler
-        (CasADi writes and removes temporary files; ~1 s compile per process and problem
-        shape, then ~5x faster iterations).
+        CasADi virtual machine (pure, default) or generated C for the whole trajectory and
+        sensitivity function, compiled by the system C compiler once per machine and problem
+        shape and cached on disk (:mod:`dtrepro.compiled`; ~1-2 s the first time, then loaded
+        in ~0.1 s; ~2x faster iterations than the VM).
     """
 
     windows: int = 6
@@ -307,8 +309,6 @@ def _constant_flow(p: Any, v0: Any) -> Any:
 
 
 _FLOWS: dict[str, _FlowExpr] = {"rbf": rbf_velocity_casadi, "constant": _constant_flow}
-_JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_cleanup": True,
-                "jit_options": {"flags": ["-O1"], "verbose": False}}
 
 
 @lru_cache(maxsize=16)
@@ -317,7 +317,6 @@ def _augmented_rhs(
     n_params: int,
     sens_index: tuple[int, ...] | None,
     start_sensitivity: bool,
-    backend: str,
 ) -> ca.Function:
     """Eq (1) ẋ with a symbolic current, and (with ``sens_index``) its variational equation
     Ṡ = (∂ẋ/∂x) S + ∂ẋ/∂(params[sens_index]) [+ 3 zero columns for the start position]."""
@@ -327,16 +326,15 @@ def _augmented_rhs(
     theta = ca.SX.sym("theta", dyn.N_THETA)
     a = ca.SX.sym("a", n_params)
     xdot = dyn.casadi_rhs_with_flow(x, tau, theta, flow, a, surface=False)
-    jit = _JIT_OPTIONS if backend == "jit" else {}
     if sens_index is None:
-        return ca.Function("f", [x, tau, theta, a], [xdot], jit)
+        return ca.Function("f", [x, tau, theta, a], [xdot])
     n_sens = len(sens_index) + (3 if start_sensitivity else 0)
     sens = ca.SX.sym("S", dyn.N_STATE, n_sens)
     d_params = ca.jacobian(xdot, ca.vertcat(*[a[k] for k in sens_index]))
     if start_sensitivity:
         d_params = ca.horzcat(d_params, ca.SX.zeros(dyn.N_STATE, 3))
     sdot = ca.mtimes(ca.jacobian(xdot, x), sens) + d_params
-    return ca.Function("f_aug", [x, sens, tau, theta, a], [xdot, sdot], jit)
+    return ca.Function("f_aug", [x, sens, tau, theta, a], [xdot, sdot])
 
 
 @lru_cache(maxsize=16)
@@ -360,7 +358,7 @@ def _trajectory_function(
     """
     n_th = dyn.N_THETA
     with_sensitivity = sens_index is not None
-    f = _augmented_rhs(flow_kind, n_params, sens_index, start_sensitivity, backend)
+    f = _augmented_rhs(flow_kind, n_params, sens_index, start_sensitivity)
     if with_sensitivity:
         n_a = len(sens_index)
         n_sens = n_a + (3 if start_sensitivity else 0)
@@ -417,7 +415,8 @@ def _trajectory_function(
     else:
         x_all = swarm(x_init, taus, psis, thetas, a_rep)
         outputs = [x_all[0:3, cols.tolist()]]
-    return ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
+    fn = ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
+    return compile_cached(fn) if backend == "jit" else fn
 
 
 class _TwinModel:
@@ -447,8 +446,8 @@ class _TwinModel:
         self.step_slot[self.steps] = np.arange(self.steps.size)
         key = (flow_kind, n_params)
         shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), backend)
-        # positions only (p̄, backtracking trials): few calls, the VM is enough
-        self._f = _trajectory_function(*key, None, False, *shape[:-1], "vm")
+        # positions only (p̄, backtracking trials)
+        self._f = _trajectory_function(*key, None, False, *shape)
         self._fs_key = (*key, sens_index, start_sensitivity, *shape)  # built on first use
         self.n_vehicles = n
         self.n_sens = len(sens_index) + (3 if start_sensitivity else 0)
@@ -889,8 +888,8 @@ def fit_constant_current(
         v0 (m/s).
     """
     settings = EstimatorSettings() if settings is None else settings
-    # three parameters: the CasADi VM is as fast as compiling
-    base = replace(settings, step_lambda=1.0, free="all", method="lm", backend="vm")
+    # three parameters; compiled like the estimate (cached on disk)
+    base = replace(settings, step_lambda=1.0, free="all", method="lm")
     problem = _Problem(log, twin_theta, base, "constant", np.zeros(3), np.ones(3, dtype=bool))
     res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0, 3,
                         lambda z: bool(np.all(np.isfinite(z))), base)
