@@ -768,6 +768,7 @@ def estimate_flow(
     twin_theta: np.ndarray,
     initial_alpha: np.ndarray,
     settings: EstimatorSettings | None = None,
+    initial_start_offsets: np.ndarray | None = None,
 ) -> FlowEstimate:
     """Estimate the RBF flow parameters α from a survey log (eq 4-7).
 
@@ -781,6 +782,9 @@ def estimate_flow(
         Start α^(0) (rows [ω_p, c_p^x, c_p^y, c_p^z, σ_p]); with ``free="weights"`` its layout
         (centres, widths) is kept.
     settings : EstimatorSettings, optional
+    initial_start_offsets : ndarray, shape (N, 3), optional
+        Start values of the nuisance start offsets δ_i (default zeros; used only with
+        ``estimate_start``), e.g. those of a previous phase.
 
     Returns
     -------
@@ -798,12 +802,19 @@ def estimate_flow(
         free[:] = False
         free[0::5] = True
     problem = _Problem(log, twin_theta, settings, "rbf", params0, free)
+    z0 = problem.z0.copy()
+    if initial_start_offsets is not None and settings.estimate_start:
+        offsets0 = np.asarray(initial_start_offsets, dtype=float)
+        if offsets0.shape != (log.n_vehicles, 3) or not np.all(np.isfinite(offsets0)):
+            raise ValueError(f"initial_start_offsets must be finite with shape "
+                             f"({log.n_vehicles}, 3)")
+        z0[problem.n_free:] = offsets0.ravel()
 
     def valid(z: np.ndarray) -> bool:
         params, _ = problem.split(z)
         return bool(np.all(np.isfinite(z)) and np.all(params[4::5] >= settings.min_width_m))
 
-    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, problem.z0,
+    res = _gauss_newton(problem.residual, problem.residual_and_jacobian, z0,
                         problem.n_free, valid, settings)
     params, offsets = problem.split(res.z)
     return FlowEstimate(
@@ -860,7 +871,8 @@ def estimate_flow_weights_first(
         raise ValueError("weight_iterations must be >= 1")
     first = estimate_flow(log, twin_theta, initial_alpha,
                           replace(settings, free="weights", max_iterations=weight_iterations))
-    second = estimate_flow(log, twin_theta, first.alpha, settings)
+    # the second phase starts where the first stopped: its α and its start offsets
+    second = estimate_flow(log, twin_theta, first.alpha, settings, first.start_offsets)
     history = ([{**h, "phase": "weights"} for h in first.history]
                + [{**h, "phase": "all"} for h in second.history])
     return replace(

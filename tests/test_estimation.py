@@ -169,6 +169,27 @@ def test_noise_free_weights_only_with_the_true_layout(truth, theta, clean_log):
     assert e.n_residuals == 792
 
 
+def test_start_offsets_carry_over_between_phases(theta, noisy_log):
+    """A second estimate given the first one's α̂ and start offsets starts at its residual (known
+    answer: the same point), and the weights-first start hands its phase-1 offsets to phase 2
+    (no jump of the residual at the phase change)."""
+    settings = est.EstimatorSettings(free="weights", max_iterations=3, backend=BACKEND)
+    first = est.estimate_flow(noisy_log, theta, perturbed_start(), settings)
+    assert np.max(np.abs(first.start_offsets)) > 1e-3  # the offsets moved
+    again = est.estimate_flow(noisy_log, theta, first.alpha, settings, first.start_offsets)
+    assert again.initial_residual_norm == pytest.approx(first.residual_norm, rel=1e-9)
+    fresh = est.estimate_flow(noisy_log, theta, first.alpha, settings)
+    assert fresh.initial_residual_norm > 1.05 * first.residual_norm
+    two = est.estimate_flow_weights_first(
+        noisy_log, theta, perturbed_start(),
+        est.EstimatorSettings(max_iterations=1, backend=BACKEND), weight_iterations=3)
+    phase1 = [h for h in two.history if h["phase"] == "weights"]
+    phase2 = [h for h in two.history if h["phase"] == "all"]
+    assert phase2[0]["residual_norm"] <= phase1[-1]["residual_norm"]
+    with pytest.raises(ValueError):
+        est.estimate_flow(noisy_log, theta, first.alpha, settings, np.zeros((3, 3)))
+
+
 def test_default_noise_degrades_gracefully_and_beats_the_baseline(truth, theta, noisy_log,
                                                                  grid):
     """2 cm / 1 cm / 0.5° noise, 4 AUVs, 60 s: e_c mean over the work space ~1e-3 m/s; the
@@ -210,7 +231,7 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     """The estimator's inputs are the log, θ_twin, α^(0) and settings; numeric field
     evaluations are disabled while it runs."""
     assert list(inspect.signature(est.estimate_flow).parameters) == [
-        "log", "twin_theta", "initial_alpha", "settings"]
+        "log", "twin_theta", "initial_alpha", "settings", "initial_start_offsets"]
     assert [f.name for f in dataclasses.fields(survey.SurveyLog)] == [
         "t", "position_meas", "yaw_meas", "tau_applied", "initial_velocity", "dt"]
 
