@@ -82,6 +82,12 @@ class EstimatorConfig(Strict):
     step_lambda: PositiveFloat = Field(1.0, description="Table 1: λ = 1")
     delta_alpha: PositiveFloat = Field(0.3, description="Table 1: δ_α = 0.3 (absolute, loose)")
     rel_tol: PositiveFloat = 1e-8
+    stat_tol: NonNegFloat = Field(
+        0.0,
+        description="statistical stop (0: off, rel_tol used): stop when the undamped GN step from "
+        "the new iterate predicts a cost decrease <= stat_tol * residual variance (the remaining "
+        "step is within sqrt(2 stat_tol) standard errors); replaces rel_tol when > 0",
+    )
     max_iterations: int = Field(50, ge=1)
     lm_initial_damping: NonNegFloat = 1e-3
     free: Literal["all", "weights"] = "all"
@@ -98,11 +104,16 @@ class EstimatorConfig(Strict):
     estimate_start: bool = Field(
         True, description="treat each start position as unknown (nuisance)"
     )
-    start_strategy: Literal["direct", "weights_first"] = Field(
+    start_strategy: Literal["direct", "weights_first", "local_currents"] = Field(
         "direct",
         description="'direct': LM on all 5P parameters from α^(0); 'weights_first': a few "
         "iterations on ω with the initial layout fixed, then all parameters (documented two-phase "
-        "start, iterations of both phases counted)",
+        "start, iterations of both phases counted); 'local_currents': constant currents fitted on "
+        "short segments of the log, an RBF fitted to them, then eq (7) (the start's own "
+        "iterations and seconds reported as flow.init_iterations / flow.init_seconds)",
+    )
+    init_segment_s: PositiveFloat = Field(
+        3.0, description="segment length of the local_currents start (s)"
     )
     weight_phase_iterations: int = Field(3, ge=1, description="iterations of the weights phase")
     absolute_samples_per_window: int = Field(

@@ -93,6 +93,12 @@ class EstimatorSettings:
         Paper's stop rule ‖α^(s+1) − α^(s)‖ ≤ δ_α (Table 1: 0.3).
     rel_tol : float
         Relative tolerance added to the stop rule (0: paper's rule alone).
+    stat_tol : float
+        Statistical stop (0: off): after an accepted step, stop (with the paper's rule) when the
+        undamped Gauss–Newton step from the new iterate predicts a cost decrease
+        ≤ ``stat_tol`` · σ̂², σ̂² = ‖r‖² / (rows − unknowns) the residual variance: the remaining
+        improvement is then within √(2 stat_tol) standard errors of the estimate (Mahalanobis
+        norm of the step in the fit's own covariance). Used instead of ``rel_tol``.
     max_iterations : int
         Maximum number of iterations (linearisations of eq 7).
     lm_initial_damping : float
@@ -129,6 +135,7 @@ class EstimatorSettings:
     step_lambda: float = 1.0
     delta_alpha: float = 0.3
     rel_tol: float = 1e-8
+    stat_tol: float = 0.0
     max_iterations: int = 50
     lm_initial_damping: float = 1e-3
     max_backtracks: int = 3
@@ -143,8 +150,10 @@ class EstimatorSettings:
     def __post_init__(self) -> None:
         if min(self.windows, self.samples_per_window, self.absolute_samples_per_window) < 1:
             raise ValueError("windows and samples per window must be >= 1")
-        if not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0:
-            raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0")
+        if (not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0
+                or self.stat_tol < 0):
+            raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0, "
+                             "stat_tol >= 0")
         if self.max_iterations < 1 or self.lm_initial_damping < 0 or self.max_backtracks < 0:
             raise ValueError("need max_iterations >= 1, lm_initial_damping >= 0 and "
                              "max_backtracks >= 0")
@@ -197,6 +206,11 @@ class FlowEstimate:
         Singular values of L at α̂ restricted to the free flow parameters (identifiability).
     start_offsets : ndarray, shape (N, 3)
         Estimated start corrections δ_i (m) (zeros unless ``estimate_start``).
+    init_iterations : int
+        Iterations of a data-driven start before eq (7) (``local_currents``: batched segment
+        Gauss–Newton iterations plus static RBF-fit LM iterations); not in ``iterations``.
+    init_seconds : float
+        Wall time of that start (s); included in ``seconds``.
     """
 
     alpha: np.ndarray
@@ -212,6 +226,8 @@ class FlowEstimate:
     initial_residual_norm: float = float("nan")
     singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
     start_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    init_iterations: int = 0
+    init_seconds: float = 0.0
 
 
 # --------------------------------------------------------------------------- sampling (eq 4-6)
@@ -339,6 +355,39 @@ def _augmented_rhs(
     return ca.Function("f_aug", [x, sens, tau, theta, a], [xdot, sdot], jit)
 
 
+def _heading_rk4_step(f: ca.Function, dt: float, n_params: int,
+                      n_sens: int | None) -> ca.Function:
+    """One RK4 step of ``f`` with the heading re-anchored to the measured yaw.
+
+    ψ is an input, so its sensitivity restarts at zero. Without ``n_sens``:
+    ``step(x, tau, psi, theta, a) -> x⁺``; with it (``f`` the augmented right-hand side):
+    ``step(x, S, tau, psi, theta, a) -> (x⁺, S⁺)``.
+    """
+    xs = ca.MX.sym("x", dyn.N_STATE)
+    psi = ca.MX.sym("psi")
+    tau_m = ca.MX.sym("tau", dyn.N_INPUT)
+    theta_m = ca.MX.sym("theta", dyn.N_THETA)
+    a_m = ca.MX.sym("a", n_params)
+    x0 = ca.vertcat(xs[0:3], psi, xs[4:8])
+    if n_sens is not None:
+        ss = ca.MX.sym("S", dyn.N_STATE, n_sens)
+        s0 = ca.vertcat(ss[0:3, :], ca.MX.zeros(1, n_sens), ss[4:8, :])
+        k1, l1 = f(x0, s0, tau_m, theta_m, a_m)
+        k2, l2 = f(x0 + 0.5 * dt * k1, s0 + 0.5 * dt * l1, tau_m, theta_m, a_m)
+        k3, l3 = f(x0 + 0.5 * dt * k2, s0 + 0.5 * dt * l2, tau_m, theta_m, a_m)
+        k4, l4 = f(x0 + dt * k3, s0 + dt * l3, tau_m, theta_m, a_m)
+        return ca.Function(
+            "step", [xs, ss, tau_m, psi, theta_m, a_m],
+            [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
+             s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)])
+    k1 = f(x0, tau_m, theta_m, a_m)
+    k2 = f(x0 + 0.5 * dt * k1, tau_m, theta_m, a_m)
+    k3 = f(x0 + 0.5 * dt * k2, tau_m, theta_m, a_m)
+    k4 = f(x0 + dt * k3, tau_m, theta_m, a_m)
+    return ca.Function("step", [xs, tau_m, psi, theta_m, a_m],
+                       [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
 @lru_cache(maxsize=16)
 def _trajectory_function(
     flow_kind: str,
@@ -361,40 +410,13 @@ def _trajectory_function(
     n_th = dyn.N_THETA
     with_sensitivity = sens_index is not None
     f = _augmented_rhs(flow_kind, n_params, sens_index, start_sensitivity, backend)
-    if with_sensitivity:
-        n_a = len(sens_index)
-        n_sens = n_a + (3 if start_sensitivity else 0)
+    n_a = len(sens_index) if with_sensitivity else 0
+    n_sens = n_a + (3 if start_sensitivity else 0) if with_sensitivity else None
 
     # two levels of nested unrolled loops build fastest (CasADi's default base 10 nests more)
     fold_options = {"base": max(10, int(np.ceil(np.sqrt(n_steps))))}
-    # one RK4 step with the heading re-anchored to the measured yaw (ψ is an input, so its
-    # sensitivity restarts at zero)
-    xs = ca.MX.sym("x", dyn.N_STATE)
-    psi = ca.MX.sym("psi")
-    tau_m = ca.MX.sym("tau", dyn.N_INPUT)
-    theta_m = ca.MX.sym("theta", n_th)
-    a_m = ca.MX.sym("a", n_params)
-    x0 = ca.vertcat(xs[0:3], psi, xs[4:8])
-    if with_sensitivity:
-        ss = ca.MX.sym("S", dyn.N_STATE, n_sens)
-        s0 = ca.vertcat(ss[0:3, :], ca.MX.zeros(1, n_sens), ss[4:8, :])
-        k1, l1 = f(x0, s0, tau_m, theta_m, a_m)
-        k2, l2 = f(x0 + 0.5 * dt * k1, s0 + 0.5 * dt * l1, tau_m, theta_m, a_m)
-        k3, l3 = f(x0 + 0.5 * dt * k2, s0 + 0.5 * dt * l2, tau_m, theta_m, a_m)
-        k4, l4 = f(x0 + dt * k3, s0 + dt * l3, tau_m, theta_m, a_m)
-        step = ca.Function(
-            "step", [xs, ss, tau_m, psi, theta_m, a_m],
-            [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4),
-             s0 + (dt / 6.0) * (l1 + 2 * l2 + 2 * l3 + l4)])
-        fold = step.mapaccum("fold", n_steps, 2, fold_options)
-    else:
-        k1 = f(x0, tau_m, theta_m, a_m)
-        k2 = f(x0 + 0.5 * dt * k1, tau_m, theta_m, a_m)
-        k3 = f(x0 + 0.5 * dt * k2, tau_m, theta_m, a_m)
-        k4 = f(x0 + dt * k3, tau_m, theta_m, a_m)
-        step = ca.Function("step", [xs, tau_m, psi, theta_m, a_m],
-                           [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
-        fold = step.mapaccum("fold", n_steps, 1, fold_options)
+    step = _heading_rk4_step(f, dt, n_params, n_sens)
+    fold = step.mapaccum("fold", n_steps, 2 if with_sensitivity else 1, fold_options)
     swarm = fold.map(n_vehicles)
 
     params = ca.MX.sym("params", n_params)
@@ -622,6 +644,12 @@ _DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as 
 _MU_FLOOR = 1e-12
 
 
+def _predicted_gn_decrease(r: np.ndarray, jac: np.ndarray) -> float:
+    """Cost decrease ½‖L δ‖² predicted for the undamped GN step δ = −L⁺ r (least squares)."""
+    delta = np.linalg.lstsq(jac, -r, rcond=None)[0]
+    return 0.5 * float(np.sum((jac @ delta) ** 2))
+
+
 def _gauss_newton(
     residual: Callable[[np.ndarray], np.ndarray],
     residual_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
@@ -734,8 +762,13 @@ def _gauss_newton(
                         "damping": float(mu) if lm else 0.0})
         if accepted:
             paper_rule = step_norm <= settings.delta_alpha
-            relative_rule = (settings.rel_tol == 0.0 or small_step
-                             or (cost_old - cost) <= settings.rel_tol * cost_old)
+            if settings.stat_tol > 0.0:
+                relative_rule = small_step or (
+                    _predicted_gn_decrease(r, jac)
+                    <= settings.stat_tol * 2.0 * cost / max(r.size - z.size, 1))
+            else:
+                relative_rule = (settings.rel_tol == 0.0 or small_step
+                                 or (cost_old - cost) <= settings.rel_tol * cost_old)
             if paper_rule and relative_rule:
                 status, converged = "converged", True
                 break
@@ -758,6 +791,242 @@ def _gauss_newton(
           if np.all(np.isfinite(jac)) else np.zeros(0))
     return _SolveResult(z, iterations, converged, status, history,
                         float(np.linalg.norm(r)), initial_norm, sv)
+
+
+# --------------------------------------------------------------------------- data-driven start
+
+
+@dataclass(frozen=True)
+class LocalCurrents:
+    """Current samples along the path from short open-loop replays (the ``local_currents`` start).
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_seg, 3)
+        Mean measured position of each segment (m): where its current sample is placed.
+    currents : ndarray, shape (n_seg, 3)
+        Constant current v̂_s (m/s) that best explains the segment.
+    information : ndarray, shape (n_seg, 3, 3)
+        Inverse covariance of v̂_s (s²/m²), from the segment's Gauss–Newton normal matrix and the
+        pooled residual variance.
+    start_offsets : ndarray, shape (N, 3)
+        Fitted start of each vehicle's first segment minus its measured start (m).
+    iterations : int
+        Batched Gauss–Newton iterations (all segments linearised together count as one).
+    """
+
+    positions: np.ndarray
+    currents: np.ndarray
+    information: np.ndarray
+    start_offsets: np.ndarray
+    iterations: int
+
+
+@lru_cache(maxsize=8)
+def _segment_function(n_steps: int, dt: float, n_segments: int) -> ca.Function:
+    """``(z (9, n), tau (4, n L), psi (1, n L), theta (nθ, n L))`` -> positions (3 (L+1), n) and
+    their Jacobian (3 (L+1), 9 n) for n segments of L steps of the twin model (eq 1) under a
+    constant current; z = [v^c (3); p(t_0) (3); body velocity u, v, w at t_0 (3)]."""
+    f = _augmented_rhs("constant", 3, None, False, "vm")
+    step = _heading_rk4_step(f, dt, 3, None)
+    fold = step.mapaccum("fold", n_steps, 1, {"base": max(10, int(np.ceil(np.sqrt(n_steps))))})
+    z = ca.MX.sym("z", 9)
+    taus = ca.MX.sym("tau", dyn.N_INPUT, n_steps)
+    psis = ca.MX.sym("psi", 1, n_steps)
+    thetas = ca.MX.sym("theta", dyn.N_THETA, n_steps)
+    x0 = ca.vertcat(z[3:6], psis[0], z[6:9], 0.0)
+    x_all = fold(x0, taus, psis, thetas, ca.repmat(z[0:3], 1, n_steps))
+    pos = ca.vec(ca.horzcat(z[3:6], x_all[0:3, :]))
+    single = ca.Function("segment", [z, taus, psis, thetas], [pos, ca.jacobian(pos, z)])
+    return single.map(n_segments)
+
+
+def local_currents(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    segment_s: float = 3.0,
+    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    max_iterations: int = 10,
+) -> LocalCurrents:
+    """Piecewise-constant currents along each vehicle's path from the log alone.
+
+    Each vehicle's log is cut into segments of ``segment_s``; on every segment the twin model
+    (eq 1, heading re-anchored to the measured yaw, as in eq 4-7) is replayed open loop under an
+    unknown constant current v̂_s from an unknown start (position and body velocity: 6 nuisance
+    parameters), fitted to the segment's measured positions by batched Gauss–Newton (9 unknowns
+    per segment; the segments are independent, so the normal matrices are block diagonal). Short
+    replays keep each fit nearly linear, unlike the 60 s replay of eq (7).
+
+    Parameters
+    ----------
+    log : SurveyLog
+        Sensor record (the only data).
+    twin_theta : ndarray, shape (N, N_THETA) or (N_THETA,)
+        The twin's parameters.
+    segment_s : float
+        Segment length (s).
+    axis_weights : (float, float, float)
+        Weights of the x, y, z position errors (1/σ up to a common factor).
+    max_iterations : int
+        Maximum batched Gauss–Newton iterations.
+
+    Returns
+    -------
+    LocalCurrents
+    """
+    n, k = log.n_vehicles, log.n_steps
+    length = int(round(segment_s / log.dt))
+    if length < 5 or length > k:
+        raise ValueError(f"segment_s = {segment_s} s gives {length} steps; need 5..{k}")
+    per_vehicle = k // length
+    theta = np.asarray(twin_theta, dtype=float)
+    theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
+    vehicles = np.repeat(np.arange(n), per_vehicle)
+    starts = np.tile(np.arange(per_vehicle) * length, n)
+    n_seg = vehicles.size
+    cols = (starts[:, None] + np.arange(length)[None, :])  # (n_seg, L) steps held
+    taus = log.tau_applied[cols, vehicles[:, None]]  # (n_seg, L, 4)
+    data = [taus.transpose(2, 0, 1).reshape(dyn.N_INPUT, n_seg * length),
+            log.yaw_meas[cols, vehicles[:, None]].reshape(1, n_seg * length),
+            np.repeat(theta[vehicles].T, length, axis=1)]
+    meas_cols = starts[:, None] + np.arange(length + 1)[None, :]
+    measured = log.position_meas[meas_cols, vehicles[:, None]]  # (n_seg, L+1, 3)
+    fun = _segment_function(length, float(log.dt), n_seg)
+    w = np.tile(np.asarray(axis_weights, dtype=float), length + 1)  # (3 (L+1),)
+
+    def evaluate(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, jac = fun(z.T, *data)
+        pos = np.asarray(pos).T  # (n_seg, 3 (L+1))
+        jac = np.asarray(jac).reshape(3 * (length + 1), n_seg, 9).transpose(1, 0, 2)
+        r = w * (pos - measured.reshape(n_seg, -1))
+        return r, w[None, :, None] * jac
+
+    z = np.zeros((n_seg, 9))
+    z[:, 3:6] = measured[:, 0]
+    iterations = 0
+    r, jac = evaluate(z)
+    normal = np.einsum("sri,srj->sij", jac, jac)
+    while iterations < max_iterations:
+        iterations += 1
+        grad = np.einsum("sri,sr->si", jac, r)
+        delta = -np.linalg.solve(normal, grad[..., None])[..., 0]
+        z = z + delta
+        r, jac = evaluate(z)
+        normal = np.einsum("sri,srj->sij", jac, jac)
+        # 0.1 mm/s and 0.1 mm: ~1 % of a sample's standard error (~1 cm/s) with cm-class noise
+        if np.max(np.abs(delta[:, 0:6])) < 1e-4:
+            break
+    dof = r.size - z.size
+    variance = float(np.sum(r * r)) / max(dof, 1)
+    cov = np.linalg.inv(normal)[:, 0:3, 0:3] * variance
+    first = np.flatnonzero(starts == 0)
+    return LocalCurrents(
+        positions=measured.mean(axis=1),
+        currents=z[:, 0:3].copy(),
+        information=np.linalg.inv(cov),
+        start_offsets=z[first, 3:6] - log.position_meas[0, vehicles[first]],
+        iterations=iterations,
+    )
+
+
+@lru_cache(maxsize=8)
+def _static_rbf_function(n_params: int, n_points: int) -> ca.Function:
+    """``(alpha (5P), points (3, n)) -> (v (3, n), ∂vec(v)/∂alpha (3 n, 5P))`` (eq 3)."""
+    a = ca.SX.sym("a", n_params)
+    p = ca.SX.sym("p", 3)
+    v = rbf_velocity_casadi(p, a)
+    single = ca.Function("v", [a, p], [v, ca.jacobian(v, a)])
+    mapped = single.map(n_points)
+    a_m = ca.MX.sym("a", n_params)
+    pts = ca.MX.sym("p", 3, n_points)
+    v_all, j_all = mapped(a_m, pts)
+    # columns of j_all: point-major blocks of 5P columns -> stack as rows
+    jac = ca.vertcat(*[j_all[:, i * n_params:(i + 1) * n_params] for i in range(n_points)])
+    return ca.Function("static_rbf", [a_m, pts], [v_all, jac])
+
+
+def fit_rbf_to_currents(
+    samples: LocalCurrents,
+    initial_alpha: np.ndarray,
+    settings: EstimatorSettings | None = None,
+    max_iterations: int = 200,
+    layout_prior_m: float = 0.5,
+) -> tuple[np.ndarray, int]:
+    """The RBF α of eq (3) that best fits current samples (a cheap static nonlinear fit).
+
+    Minimises Σ_s (v(p_s; α) − v̂_s)ᵀ W_s (v(p_s; α) − v̂_s) (W_s: the samples' information)
+    by the same safeguarded LM as eq (7): first the weights ω with the layout of
+    ``initial_alpha`` fixed (linear, one step), then all 5P parameters, run to convergence
+    (the paper's δ_α is not applied: the fit costs milliseconds).
+
+    Parameters
+    ----------
+    samples : LocalCurrents
+        Current samples (from :func:`local_currents`).
+    initial_alpha : ndarray, shape (P, 5)
+        Start (its layout is kept in the weights phase).
+    settings : EstimatorSettings, optional
+        LM settings (``min_width_m``, damping, backtracks, ``rel_tol``).
+    max_iterations : int
+        Maximum LM iterations of the full phase.
+    layout_prior_m : float
+        Weak prior on the layout: rows (c_p − c_p^(0)) / s and (σ_p − σ_p^(0)) / s with this s
+        (m). Without it a neuron that the samples hardly see (a weak one far from the path) can
+        drift away and shrink to a vanishing width, from which eq (7) cannot revive it.
+
+    Returns
+    -------
+    alpha : ndarray, shape (P, 5)
+    iterations : int
+        LM iterations of both phases.
+    """
+    settings = EstimatorSettings() if settings is None else settings
+    alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
+    params0 = alpha0.reshape(-1)
+    n_pts = samples.positions.shape[0]
+    fun = _static_rbf_function(params0.size, n_pts)
+    chol = np.linalg.cholesky(samples.information)  # W_s = C Cᵀ: residual Cᵀ (v − v̂)
+    pts = samples.positions.T
+    target = samples.currents
+    if not layout_prior_m > 0:
+        raise ValueError("layout_prior_m must be > 0 (inf: no prior)")
+    layout = np.arange(params0.size) % 5 != 0
+    prior_weight = 1.0 / layout_prior_m
+
+    def make(free: np.ndarray) -> tuple[Callable, Callable, Callable]:
+        def full(z: np.ndarray) -> np.ndarray:
+            params = params_base.copy()
+            params[free] = z
+            return params
+
+        def res_jac(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            v, jac = fun(full(z), pts)
+            diff = np.asarray(v).T - target  # (n, 3)
+            r = np.einsum("sji,sj->si", chol, diff).ravel()
+            j = np.asarray(jac).reshape(n_pts, 3, -1)[:, :, free]
+            j = np.einsum("sji,sjk->sik", chol, j).reshape(3 * n_pts, -1)
+            prior_rows = np.eye(params0.size)[layout][:, free] * prior_weight
+            r_prior = prior_weight * (full(z) - params0)[layout]
+            return np.concatenate([r, r_prior]), np.concatenate([j, prior_rows])
+
+        def valid(z: np.ndarray) -> bool:
+            return bool(np.all(np.isfinite(z))
+                        and np.all(full(z)[4::5] >= settings.min_width_m))
+
+        return res_jac, (lambda z: res_jac(z)[0]), valid
+
+    static = replace(settings, delta_alpha=0.0, method="lm", stat_tol=0.0)
+    iterations = 0
+    params_base = params0.copy()
+    for free in (np.arange(params0.size) % 5 == 0, np.ones(params0.size, dtype=bool)):
+        res_jac, res, valid = make(free)
+        out = _gauss_newton(res, res_jac, params_base[free], int(free.sum()), valid,
+                            replace(static, max_iterations=1 if free.sum() < free.size
+                                    else max_iterations))
+        params_base = params_base.copy()
+        params_base[free] = out.z
+        iterations += out.iterations
+    return alpha_from_vector(params_base), iterations
 
 
 # --------------------------------------------------------------------------- public API
@@ -882,6 +1151,50 @@ def estimate_flow_weights_first(
         history=history,
         seconds=first.seconds + second.seconds,
         initial_residual_norm=first.initial_residual_norm,
+    )
+
+
+def estimate_flow_local_currents(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    initial_alpha: np.ndarray,
+    settings: EstimatorSettings | None = None,
+    segment_s: float = 3.0,
+) -> FlowEstimate:
+    """Eq (7) from a data-driven start: local currents along the path, an RBF fitted to them.
+
+    1. :func:`local_currents`: piecewise-constant currents on ``segment_s`` segments of every
+       vehicle's log (short open-loop replays of the twin model, each segment's start state a
+       nuisance parameter);
+    2. :func:`fit_rbf_to_currents`: the RBF α (layout of ``initial_alpha`` as its start) that
+       best fits those samples (static, cheap);
+    3. :func:`estimate_flow` (all 5P parameters, the cumulative-window errors of eq 4-7) from
+       that α, the start offsets initialised from the first segments' fitted starts.
+
+    Uses the log only (never the truth).
+
+    Returns
+    -------
+    FlowEstimate
+        ``iterations`` = linearisations of eq (7) (step 3 only); ``init_iterations`` = batched
+        segment GN iterations + static LM iterations (steps 1-2); ``init_seconds`` their wall
+        time; ``seconds`` the total; ``initial_alpha`` the given α^(0).
+    """
+    settings = EstimatorSettings() if settings is None else settings
+    if settings.free != "all":
+        raise ValueError("the local-currents start estimates all parameters")
+    start = time.perf_counter()
+    samples = local_currents(log, twin_theta, segment_s, settings.axis_weights)
+    alpha1, static_iterations = fit_rbf_to_currents(samples, initial_alpha, settings)
+    init_seconds = time.perf_counter() - start
+    offsets = samples.start_offsets if settings.estimate_start else None
+    fit = estimate_flow(log, twin_theta, alpha1, settings, offsets)
+    return replace(
+        fit,
+        initial_alpha=np.asarray(initial_alpha, dtype=float).reshape(-1, 5).copy(),
+        seconds=fit.seconds + init_seconds,
+        init_iterations=samples.iterations + static_iterations,
+        init_seconds=init_seconds,
     )
 
 

@@ -248,6 +248,61 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     assert e.iterations == 2 and e.status == "max_iterations"
 
 
+def test_local_currents_recover_a_uniform_current_without_noise():
+    """Known answer: noise-free log under a uniform current (in the segment model's class) with
+    twin = plant: every segment's current is the true one and the first segments' starts are
+    the measured starts."""
+    v = np.array([0.08, -0.05, 0.02])
+    log, theta = small_log(flow.UniformField(v), duration=12.0)
+    lc = est.local_currents(log, theta, segment_s=2.0)
+    assert lc.currents.shape == (2 * 6, 3) and lc.positions.shape == (12, 3)
+    np.testing.assert_allclose(lc.currents, np.tile(v, (12, 1)), rtol=0, atol=2e-4)
+    np.testing.assert_allclose(lc.start_offsets, 0.0, atol=1e-4)
+    assert 1 <= lc.iterations <= 10
+    assert np.all(np.linalg.eigvalsh(lc.information) > 0)
+    with pytest.raises(ValueError):
+        est.local_currents(log, theta, segment_s=0.2)  # 2 steps per segment
+
+
+def test_static_rbf_fit_recovers_the_field_from_its_samples(truth):
+    """Known answer: exact current samples of the in-model truth at scattered points give back
+    α* (weights first with the perturbed layout, then all 5P; the layout prior switched off)."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(*WORKSPACE, size=(120, 3))
+    information = np.tile(np.eye(3) * 1e4, (120, 1, 1))
+    samples = est.LocalCurrents(points, truth.velocity(points), information, np.zeros((4, 3)), 0)
+    alpha, iterations = est.fit_rbf_to_currents(samples, perturbed_start(),
+                                                layout_prior_m=float("inf"))
+    np.testing.assert_allclose(alpha, truth.alpha, rtol=0, atol=1e-6)
+    assert iterations >= 2
+    # the default weak prior (0.5 m) pulls the layout towards the start, but stays close
+    pulled, _ = est.fit_rbf_to_currents(samples, perturbed_start())
+    assert 1e-4 < np.max(np.abs(pulled - truth.alpha)) < 0.3
+    with pytest.raises(ValueError):
+        est.fit_rbf_to_currents(samples, perturbed_start(), layout_prior_m=0.0)
+
+
+def test_local_currents_start_and_statistical_stop(truth, theta, noisy_log, grid):
+    """The data-driven start reaches the eq (7) minimum in fewer eq (7) iterations than the
+    documented start, reports its own iterations and seconds, and the statistical stop ends
+    earlier than the relative tolerance at the same e_c (within 5 %)."""
+    base = est.EstimatorSettings(backend=BACKEND)
+    direct = est.estimate_flow(noisy_log, theta, perturbed_start(), base)
+    local = est.estimate_flow_local_currents(
+        noisy_log, theta, perturbed_start(), dataclasses.replace(base, lm_initial_damping=1e-3))
+    assert local.converged, local.status
+    assert local.iterations < direct.iterations
+    assert local.init_iterations > 0 and 0 < local.init_seconds < local.seconds
+    np.testing.assert_array_equal(local.initial_alpha, perturbed_start())
+    assert local.residual_norm == pytest.approx(direct.residual_norm, rel=1e-3)
+    e_direct, e_local = flow_error(grid, direct.alpha).mean(), flow_error(grid, local.alpha).mean()
+    assert e_local == pytest.approx(e_direct, rel=0.05)
+    stat = est.estimate_flow(noisy_log, theta, perturbed_start(),
+                             dataclasses.replace(base, stat_tol=0.01))
+    assert stat.converged and stat.iterations <= direct.iterations
+    assert flow_error(grid, stat.alpha).mean() == pytest.approx(e_direct, rel=0.05)
+
+
 @pytest.mark.skipif(BACKEND != "jit", reason="no C compiler for CasADi's JIT")
 def test_vm_and_jit_backends_agree():
     alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
@@ -269,6 +324,8 @@ def test_settings_validation():
         est.EstimatorSettings(method="newton")
     with pytest.raises(ValueError):
         est.EstimatorSettings(axis_weights=(1.0, 0.0, 1.0))
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(stat_tol=-1.0)
     s = est.EstimatorSettings(pairs=[[0, 2], [1, 3]])
     assert s.pairs == ((0, 2), (1, 3))
     with pytest.raises(ValueError):

@@ -15,6 +15,7 @@ from dtrepro.config import Scenario
 from dtrepro.estimation import (
     EstimatorSettings,
     estimate_flow,
+    estimate_flow_local_currents,
     estimate_flow_weights_first,
     fit_constant_current,
 )
@@ -34,6 +35,7 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
         step_lambda=e.step_lambda,
         delta_alpha=e.delta_alpha,
         rel_tol=e.rel_tol,
+        stat_tol=e.stat_tol,
         max_iterations=e.max_iterations,
         lm_initial_damping=e.lm_initial_damping,
         free=e.free,
@@ -134,6 +136,10 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         est = estimate_flow_weights_first(
             log, twin, alpha0, settings, cfg.flow.estimator.weight_phase_iterations
         )
+    elif cfg.flow.estimator.start_strategy == "local_currents":
+        est = estimate_flow_local_currents(
+            log, twin, alpha0, settings, cfg.flow.estimator.init_segment_s
+        )
     else:
         est = estimate_flow(log, twin, alpha0, settings)
     v0 = fit_constant_current(log, twin, settings)
@@ -189,6 +195,8 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         "flow.converged": int(bool(est.converged)),
         "flow.n_residuals": int(est.n_residuals),
         "flow.seconds": float(est.seconds),
+        "flow.init_iterations": int(est.init_iterations),
+        "flow.init_seconds": float(est.init_seconds),
     }
     ctx.writer.json("metrics.json", metrics)
     from dtrepro.figures import flow_fields
