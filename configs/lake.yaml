@@ -26,11 +26,18 @@ flow:
     axial_lengths_m: [3.0, 3.0, 3.0]
   estimator:
     windows_M: 6            # paper Table 1: M
-    samples_per_window: 10
+    # not given: every 2nd logged instant of each window (200 steps) as a relative and an absolute
+    # error (the paper's eq 4 samples once per window); 10/1 left e_c at 2.1e-3 (noise floor)
+    samples_per_window: 100
+    absolute_samples_per_window: 100
     step_lambda: 1.0        # paper Table 1: lambda
-    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a relative tolerance is added)
-    start_strategy: weights_first   # 3 LM iterations on omega (layout fixed), then all 5P (notes)
-    weight_phase_iterations: 3
+    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a statistical stop is added)
+    # data-driven start (notes): constant currents on 3 s segments of the log, an RBF fitted to
+    # them, then eq (7); its own iterations/seconds are flow.init_iterations / flow.init_seconds
+    start_strategy: local_currents
+    init_segment_s: 3.0
+    lm_initial_damping: 1.0e-5   # the start is close: begin near Gauss-Newton (1e-3: 13 it)
+    stat_tol: 0.01          # stop when the GN step left is < 0.14 standard errors (notes)
   survey:
     source: guidance
     duration_s: 60.0
