@@ -28,7 +28,9 @@ flow:
     windows_M: 6            # paper Table 1: M
     samples_per_window: 10
     step_lambda: 1.0        # paper Table 1: lambda
-    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a relative tolerance is added)
+    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a statistical stop is added)
+    stat_tol: 0.01          # stop when the GN step left is < 0.14 standard errors (notes):
+                            # 8 iterations, e_c 8.12e-4 (rel_tol 1e-8 alone: 10 it, 8.11e-4)
   survey:
     source: guidance
     duration_s: 60.0

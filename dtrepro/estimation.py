@@ -51,7 +51,14 @@ a step that does not decrease the cost, or makes a width σ_p < ``min_width_m``,
 ``method="gn"`` runs the literal eq (7) and reports divergence / rank deficiency in ``status``.
 Stop: an accepted step with ‖Δα‖ ≤ δ_α (Table 1: 0.3, loose) *and* a relative tolerance
 (‖Δz‖ ≤ rel_tol (‖z‖ + rel_tol) or a relative cost decrease ≤ rel_tol); ``rel_tol = 0`` gives
-the paper's rule alone.
+the paper's rule alone. ``stat_tol > 0`` replaces the relative tolerance by a statistical rule
+(the undamped GN step left predicts a cost decrease ≤ stat_tol · σ̂², see
+:class:`EstimatorSettings`).
+
+Starts: :func:`estimate_flow` from a given α^(0); :func:`estimate_flow_weights_first` (ω first,
+then all 5P); :func:`estimate_flow_local_currents` (a data-driven α^(0): constant currents on
+short segments of the log, :func:`local_currents`, and an RBF fitted to them,
+:func:`fit_rbf_to_currents`; its own iterations are reported apart from eq 7's).
 
 The estimator never reads α* or the true field: its only inputs are the log, the twin's
 parameters, the initial α and the settings.
