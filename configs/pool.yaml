@@ -26,11 +26,15 @@ flow:
     axial_lengths_m: [3.0, 3.0, 3.0]
   estimator:
     windows_M: 6            # paper Table 1: M
-    samples_per_window: 10
+    # not given: every 2nd logged instant of each window (200 steps) as a relative and an absolute
+    # error (the paper's eq 4 samples once per window): e_c 8.1e-4 -> 6.6e-4, and seeds 1-3 pass
+    # (1.1-1.5e-3 with 10 / 1), at the same estimator time (notes)
+    samples_per_window: 100
+    absolute_samples_per_window: 100
     step_lambda: 1.0        # paper Table 1: lambda
     delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a statistical stop is added)
     stat_tol: 0.01          # stop when the GN step left is < 0.14 standard errors (notes):
-                            # 8 iterations, e_c 8.12e-4 (rel_tol 1e-8 alone: 10 it, 8.11e-4)
+                            # 8 iterations, e_c 6.58e-4 (rel_tol 1e-8 alone: 10 it, 6.58e-4)
   survey:
     source: guidance
     duration_s: 60.0
