@@ -916,7 +916,9 @@ def local_currents(
     while iterations < max_iterations:
         iterations += 1
         grad = np.einsum("sri,sr->si", jac, r)
-        delta = -np.linalg.solve(normal, grad[..., None])[..., 0]
+        # a relative ridge of 1e-10 guards against a (near) singular segment (e.g. at rest)
+        ridge = 1e-10 * np.einsum("sii->si", normal)[..., None] * np.eye(9)
+        delta = -np.linalg.solve(normal + ridge, grad[..., None])[..., 0]
         z = z + delta
         r, jac = evaluate(z)
         normal = np.einsum("sri,srj->sij", jac, jac)
@@ -925,7 +927,7 @@ def local_currents(
             break
     dof = r.size - z.size
     variance = float(np.sum(r * r)) / max(dof, 1)
-    cov = np.linalg.inv(normal)[:, 0:3, 0:3] * variance
+    cov = np.linalg.pinv(normal, hermitian=True)[:, 0:3, 0:3] * variance
     first = np.flatnonzero(starts == 0)
     return LocalCurrents(
         positions=measured.mean(axis=1),
