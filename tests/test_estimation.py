@@ -246,6 +246,13 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     e = est.estimate_flow(clean_log, theta, perturbed_start(),
                           est.EstimatorSettings(max_iterations=2, backend=BACKEND))
     assert e.iterations == 2 and e.status == "max_iterations"
+    # the data-driven start as well: its inputs are the same, and it evaluates no numeric field
+    assert list(inspect.signature(est.estimate_flow_local_currents).parameters) == [
+        "log", "twin_theta", "initial_alpha", "settings", "segment_s"]
+    local = est.estimate_flow_local_currents(
+        clean_log, theta, perturbed_start(),
+        est.EstimatorSettings(max_iterations=1, backend=BACKEND))
+    assert local.iterations == 1 and local.init_iterations > 0
 
 
 def test_local_currents_recover_a_uniform_current_without_noise():
