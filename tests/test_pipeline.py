@@ -168,6 +168,8 @@ def test_out_of_class_truth_is_reported(tmp_path):
     assert res.exit_code == 0, res.output
     metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
     assert np.isfinite(metrics["flow.rmse_mps"]) and metrics["flow.rmse_mps"] > 0
+    # the configured 100 instants per window are capped at the 400 / 6 = 66 logged steps
+    assert metrics["flow.samples_per_window"] == metrics["flow.absolute_samples_per_window"] == 66
     alpha = json.loads((tmp_path / "pool/flow/alpha.json").read_text())
     assert alpha["truth_kind"] == "vortex" and alpha["true"] is None
 

@@ -8,6 +8,8 @@ Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e) analogues. The estimator is given the survey 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 
@@ -43,6 +45,18 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
         estimate_start=e.estimate_start,
         axis_weights=tuple(e.axis_weights),
         backend=e.backend,
+    )
+
+
+def fit_sampling_to_log(settings: EstimatorSettings, n_steps: int) -> EstimatorSettings:
+    """Cap the instants per window at the logged steps per window (a shorter survey than the
+    configured sampling assumes, e.g. ``--set flow.survey.duration_s=20``); the values used are
+    reported in the metrics."""
+    per_window = max(n_steps // settings.windows, 1)
+    return replace(
+        settings,
+        samples_per_window=min(settings.samples_per_window, per_window),
+        absolute_samples_per_window=min(settings.absolute_samples_per_window, per_window),
     )
 
 
@@ -101,8 +115,6 @@ def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
     ``flow.survey.duration_s`` with no knowledge of the current (the controllers' flow is the
     configured layout with ω = 0); the log is what its sensors measured and the thrust applied.
     """
-    from dataclasses import replace
-
     from dtrepro.simulate import VARIANTS, simulate
     from dtrepro.stages import simulate as sim_stage
     from dtrepro.stages.topology import plan_for
@@ -130,7 +142,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         swarm_log(cfg, ctx) if cfg.flow.survey.source == "swarm" else guidance_log(cfg, ctx, truth)
     )
     twin = common.twin_theta(cfg)
-    settings = estimator_settings(cfg)
+    settings = fit_sampling_to_log(estimator_settings(cfg), log.n_steps)
     alpha0 = initial_alpha(cfg)
     if cfg.flow.estimator.start_strategy == "weights_first":
         est = estimate_flow_weights_first(
@@ -197,6 +209,8 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         "flow.seconds": float(est.seconds),
         "flow.init_iterations": int(est.init_iterations),
         "flow.init_seconds": float(est.init_seconds),
+        "flow.samples_per_window": int(settings.samples_per_window),
+        "flow.absolute_samples_per_window": int(settings.absolute_samples_per_window),
     }
     ctx.writer.json("metrics.json", metrics)
     from dtrepro.figures import flow_fields
