@@ -169,6 +169,27 @@ def test_noise_free_weights_only_with_the_true_layout(truth, theta, clean_log):
     assert e.n_residuals == 792
 
 
+def test_start_offsets_carry_over_between_phases(theta, noisy_log):
+    """A second estimate given the first one's α̂ and start offsets starts at its residual (known
+    answer: the same point), and the weights-first start hands its phase-1 offsets to phase 2
+    (no jump of the residual at the phase change)."""
+    settings = est.EstimatorSettings(free="weights", max_iterations=3, backend=BACKEND)
+    first = est.estimate_flow(noisy_log, theta, perturbed_start(), settings)
+    assert np.max(np.abs(first.start_offsets)) > 1e-3  # the offsets moved
+    again = est.estimate_flow(noisy_log, theta, first.alpha, settings, first.start_offsets)
+    assert again.initial_residual_norm == pytest.approx(first.residual_norm, rel=1e-9)
+    fresh = est.estimate_flow(noisy_log, theta, first.alpha, settings)
+    assert fresh.initial_residual_norm > 1.05 * first.residual_norm
+    two = est.estimate_flow_weights_first(
+        noisy_log, theta, perturbed_start(),
+        est.EstimatorSettings(max_iterations=1, backend=BACKEND), weight_iterations=3)
+    phase1 = [h for h in two.history if h["phase"] == "weights"]
+    phase2 = [h for h in two.history if h["phase"] == "all"]
+    assert phase2[0]["residual_norm"] <= phase1[-1]["residual_norm"]
+    with pytest.raises(ValueError):
+        est.estimate_flow(noisy_log, theta, first.alpha, settings, np.zeros((3, 3)))
+
+
 def test_default_noise_degrades_gracefully_and_beats_the_baseline(truth, theta, noisy_log,
                                                                  grid):
     """2 cm / 1 cm / 0.5° noise, 4 AUVs, 60 s: e_c mean over the work space ~1e-3 m/s; the
@@ -210,7 +231,7 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     """The estimator's inputs are the log, θ_twin, α^(0) and settings; numeric field
     evaluations are disabled while it runs."""
     assert list(inspect.signature(est.estimate_flow).parameters) == [
-        "log", "twin_theta", "initial_alpha", "settings"]
+        "log", "twin_theta", "initial_alpha", "settings", "initial_start_offsets"]
     assert [f.name for f in dataclasses.fields(survey.SurveyLog)] == [
         "t", "position_meas", "yaw_meas", "tau_applied", "initial_velocity", "dt"]
 
@@ -225,6 +246,68 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     e = est.estimate_flow(clean_log, theta, perturbed_start(),
                           est.EstimatorSettings(max_iterations=2, backend=BACKEND))
     assert e.iterations == 2 and e.status == "max_iterations"
+    # the data-driven start as well: its inputs are the same, and it evaluates no numeric field
+    assert list(inspect.signature(est.estimate_flow_local_currents).parameters) == [
+        "log", "twin_theta", "initial_alpha", "settings", "segment_s"]
+    local = est.estimate_flow_local_currents(
+        clean_log, theta, perturbed_start(),
+        est.EstimatorSettings(max_iterations=1, backend=BACKEND))
+    assert local.iterations == 1 and local.init_iterations > 0
+
+
+def test_local_currents_recover_a_uniform_current_without_noise():
+    """Known answer: noise-free log under a uniform current (in the segment model's class) with
+    twin = plant: every segment's current is the true one and the first segments' starts are
+    the measured starts."""
+    v = np.array([0.08, -0.05, 0.02])
+    log, theta = small_log(flow.UniformField(v), duration=12.0)
+    lc = est.local_currents(log, theta, segment_s=2.0)
+    assert lc.currents.shape == (2 * 6, 3) and lc.positions.shape == (12, 3)
+    np.testing.assert_allclose(lc.currents, np.tile(v, (12, 1)), rtol=0, atol=2e-4)
+    np.testing.assert_allclose(lc.start_offsets, 0.0, atol=1e-4)
+    assert 1 <= lc.iterations <= 10
+    assert np.all(np.linalg.eigvalsh(lc.information) > 0)
+    with pytest.raises(ValueError):
+        est.local_currents(log, theta, segment_s=0.2)  # 2 steps per segment
+
+
+def test_static_rbf_fit_recovers_the_field_from_its_samples(truth):
+    """Known answer: exact current samples of the in-model truth at scattered points give back
+    α* (weights first with the perturbed layout, then all 5P; the layout prior switched off)."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform(*WORKSPACE, size=(120, 3))
+    information = np.tile(np.eye(3) * 1e4, (120, 1, 1))
+    samples = est.LocalCurrents(points, truth.velocity(points), information, np.zeros((4, 3)), 0)
+    alpha, iterations = est.fit_rbf_to_currents(samples, perturbed_start(),
+                                                layout_prior_m=float("inf"))
+    np.testing.assert_allclose(alpha, truth.alpha, rtol=0, atol=1e-6)
+    assert iterations >= 2
+    # the default weak prior (0.5 m) pulls the layout towards the start, but stays close
+    pulled, _ = est.fit_rbf_to_currents(samples, perturbed_start())
+    assert 1e-4 < np.max(np.abs(pulled - truth.alpha)) < 0.3
+    with pytest.raises(ValueError):
+        est.fit_rbf_to_currents(samples, perturbed_start(), layout_prior_m=0.0)
+
+
+def test_local_currents_start_and_statistical_stop(truth, theta, noisy_log, grid):
+    """The data-driven start reaches the eq (7) minimum in fewer eq (7) iterations than the
+    documented start, reports its own iterations and seconds, and the statistical stop ends
+    earlier than the relative tolerance at the same e_c (within 5 %)."""
+    base = est.EstimatorSettings(backend=BACKEND)
+    direct = est.estimate_flow(noisy_log, theta, perturbed_start(), base)
+    local = est.estimate_flow_local_currents(
+        noisy_log, theta, perturbed_start(), dataclasses.replace(base, lm_initial_damping=1e-3))
+    assert local.converged, local.status
+    assert local.iterations < direct.iterations
+    assert local.init_iterations > 0 and 0 < local.init_seconds < local.seconds
+    np.testing.assert_array_equal(local.initial_alpha, perturbed_start())
+    assert local.residual_norm == pytest.approx(direct.residual_norm, rel=1e-3)
+    e_direct, e_local = flow_error(grid, direct.alpha).mean(), flow_error(grid, local.alpha).mean()
+    assert e_local == pytest.approx(e_direct, rel=0.05)
+    stat = est.estimate_flow(noisy_log, theta, perturbed_start(),
+                             dataclasses.replace(base, stat_tol=0.01))
+    assert stat.converged and stat.iterations <= direct.iterations
+    assert flow_error(grid, stat.alpha).mean() == pytest.approx(e_direct, rel=0.05)
 
 
 @pytest.mark.skipif(BACKEND != "jit", reason="no C compiler for CasADi's JIT")
@@ -248,6 +331,8 @@ def test_settings_validation():
         est.EstimatorSettings(method="newton")
     with pytest.raises(ValueError):
         est.EstimatorSettings(axis_weights=(1.0, 0.0, 1.0))
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(stat_tol=-1.0)
     s = est.EstimatorSettings(pairs=[[0, 2], [1, 3]])
     assert s.pairs == ((0, 2), (1, 3))
     with pytest.raises(ValueError):
