@@ -104,14 +104,18 @@ class ArtifactWriter:
         return self.text(name, buf.getvalue())
 
     def figure(self, stem: str, fig: Any) -> list[Path]:
-        """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata)."""
+        """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata).
+
+        PNG uses zlib level 1: encoding at the default level took ~2/3 of a figure's PNG time
+        for ~20 % smaller files.
+        """
         paths = []
-        for ext, meta in (
-            ("png", {"Software": None}),
-            ("pdf", {"CreationDate": None, "Producer": None}),
+        for ext, extra in (
+            ("png", {"metadata": {"Software": None}, "pil_kwargs": {"compress_level": 1}}),
+            ("pdf", {"metadata": {"CreationDate": None, "Producer": None}}),
         ):
             buf = io.BytesIO()
-            fig.savefig(buf, format=ext, dpi=150, metadata=meta)
+            fig.savefig(buf, format=ext, dpi=150, **extra)
             paths.append(self.bytes(f"{stem}.{ext}", buf.getvalue()))
         return paths
 
