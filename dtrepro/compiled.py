@@ -139,15 +139,25 @@ class BufferedFunction:
                 buffer.set_res(i, memoryview(b))
             self._buffer, self._eval = buffer, evaluate
 
-    def __call__(self, *args: np.ndarray | float) -> tuple[np.ndarray, ...]:
-        """Evaluate; arguments broadcast to the input shapes (1-D arrays as columns); returns
-        copies of the outputs."""
+    @staticmethod
+    def _assign(view: np.ndarray, value: np.ndarray | float) -> None:
+        if np.ndim(value) == 1 and view.shape[1] == 1:
+            value = np.reshape(value, (-1, 1))  # a 1-D array is a column, as in CasADi
+        view[...] = value
+
+    def bind(self, index: int, value: np.ndarray | float) -> None:
+        """Set input ``index`` once; later calls pass ``None`` there to keep it."""
+        self._assign(self._in_views[index], value)
+
+    def __call__(self, *args: np.ndarray | float | None) -> tuple[np.ndarray, ...]:
+        """Evaluate; arguments broadcast to the input shapes (1-D arrays as columns); ``None``
+        keeps the value of the previous call (inputs that never change need not be copied
+        again, see :meth:`bind`). Returns copies of the outputs."""
         if len(args) != len(self._in):
             raise TypeError(f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}")
         for view, value in zip(self._in_views, args, strict=True):
-            if np.ndim(value) == 1 and view.shape[1] == 1:
-                value = np.reshape(value, (-1, 1))  # a 1-D array is a column, as in CasADi
-            view[...] = value
+            if value is not None:
+                self._assign(view, value)
         if self._eval is None:  # CasADi without FunctionBuffer: the ordinary call
             res = self.fn(*self._in_views)
             res = res if isinstance(res, (list, tuple)) else [res]

@@ -273,10 +273,28 @@ class _Models:
             )
             self.groups = groups
             if obs.count:
-                self.obstacle_height = np.asarray(obs.height_m, dtype=float)[None]
-                self.obstacle_radius = np.asarray(obs.radius_m, dtype=float)[None]
+                heights = np.asarray(obs.height_m, dtype=float)[None]
+                radii = np.asarray(obs.radius_m, dtype=float)[None]
             else:
-                self.obstacle_height, self.obstacle_radius = np.ones((1, 1)), np.full((1, 1), 0.1)
+                heights, radii = np.ones((1, 1)), np.full((1, 1), 0.1)
+            # inputs that never change are copied into the step's buffers once
+            constants = {
+                "adjacency": self.adjacency,
+                "beta": self.beta,
+                "policy_weights": self.weights,
+                "others": self.others,
+                "obstacle_height": heights,
+                "obstacle_radius": radii,
+                "params": self.params,
+                "alpha_ctrl": self.est_alpha_col,
+                "alpha_true": self.step_alpha,
+                "limits": self.limits,
+                "dt": self.dt,
+            }
+            names = [self.step_fn.fn.name_in(i) for i in range(self.step_fn.fn.n_in())]
+            for name, value in constants.items():
+                self.step_fn.bind(names.index(name), value)
+            self._geometry = None
 
     def _thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """numpy path: controller thrust for the stacked states (estimated flow on every row)."""
@@ -305,29 +323,30 @@ class _Models:
         true states (M, 8) and whether a barrier acted (M,).
         """
         base = obstacle_base_m if obstacle_base_m.shape[0] else np.array([[1e6, 1e6, -1e6]])
-        own_offsets = np.tile(geometry.offsets_m, (self.groups, 1))
+        fresh = geometry is not self._geometry  # the desired offsets change with the geometry
+        self._geometry = geometry
         tau, nxt, active = self.step_fn(
             x_ctrl.T,
             views_m.reshape(-1, 3).T,
-            self.adjacency,
-            geometry.offsets_m.T,
-            own_offsets.T,
-            self.beta,
-            geometry.target_m,
-            self.weights,
+            None,  # adjacency, bound
+            geometry.offsets_m.T if fresh else None,
+            np.tile(geometry.offsets_m, (self.groups, 1)).T if fresh else None,
+            None,  # beta
+            geometry.target_m if fresh else None,
+            None,  # policy weights
             sensed_m.reshape(-1, 3).T,
-            self.others,
+            None,  # others
             base.T,
-            self.obstacle_height,
-            self.obstacle_radius,
-            self.params,
+            None,  # obstacle heights
+            None,  # obstacle radii
+            None,  # controller parameters
             theta_ctrl.T,
-            self.est_alpha_col,
+            None,  # estimated α
             x_true.T,
             theta_true.T,
-            self.step_alpha,
-            self.limits,
-            self.dt,
+            None,  # α of each stacked vehicle's world
+            None,  # thrust limits
+            None,  # dt
         )
         return tau.T, nxt.T, active[0] > 0.5
 

@@ -55,3 +55,15 @@ def test_compile_switch_off(monkeypatch):
         assert compiled.compile_cached(fn) is fn
     finally:
         compiled._compiler.cache_clear()
+
+
+def test_bound_inputs_are_kept_between_calls():
+    fn = _example_function()
+    buffered = compiled.BufferedFunction(fn)
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(2, 4))
+    buffered.bind(1, p)
+    for _ in range(2):
+        x = rng.normal(size=(3, 4))
+        y, _ = buffered(x, None)
+        np.testing.assert_array_equal(y, np.asarray(fn(x, p)[0]))
