@@ -98,7 +98,9 @@ class ArtifactWriter:
         numeric = all(is_numeric_dtype(t) or is_bool_dtype(t) for t in frame.dtypes)
         if numeric and len(frame.columns):
             buf.write(",".join(str(c) for c in frame.columns) + "\n")
-            np.savetxt(buf, frame.to_numpy(dtype=float), fmt="%.9g", delimiter=",")
+            values = frame.to_numpy(dtype=float)
+            row = ",".join(["%.9g"] * values.shape[1]) + "\n"  # as np.savetxt, ~2x faster
+            buf.write((row * values.shape[0]) % tuple(values.ravel().tolist()))
         else:
             frame.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
         return self.text(name, buf.getvalue())
