@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from dtrepro import irl
+from dtrepro.compiled import BufferedFunction, compile_cached
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
@@ -563,6 +564,25 @@ def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarra
     return p, np.array([kp, kd])
 
 
+@lru_cache(maxsize=8)
+def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
+    """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts, compiled once
+    per machine and mapped: ``(x, a, theta, alpha, dt) -> x⁺`` (α and dt shared)."""
+    x = ca.SX.sym("x", 8)
+    a = ca.SX.sym("a", 4)
+    th = ca.SX.sym("theta", N_THETA)
+    alpha = ca.SX.sym("alpha", 5 * n_neurons)
+    dt = ca.SX.sym("dt")
+    tau = casadi_inverse_dynamics(n_neurons, 1)(x, a, th, alpha)
+    x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
+        x, tau, dt, th, alpha
+    )
+    fn = ca.Function("irl_rollout_step", [x, a, th, alpha, dt], [x_next])
+    return BufferedFunction(
+        compile_cached(fn).map("irl_rollout_map", "serial", n_vehicles, [3, 4], [])
+    )
+
+
 def learn_policies(
     q: np.ndarray,
     twin_theta: np.ndarray,
@@ -618,16 +638,14 @@ def learn_policies(
         return np.concatenate([xv[:, :3] - anchor_rep, dpsi[:, None], ground_velocity(xv)], axis=1)
 
     if flow_alpha is not None:
-        p = flow_alpha.shape[0]
-        alpha_cols = np.tile(np.asarray(flow_alpha).reshape(-1, 1), (1, n * b))
-        id_fn = casadi_inverse_dynamics(p, n * b)
-        step_fn = casadi_rk4_step(rbf_velocity_casadi, 5 * p, surface=False).map(n * b)
+        rollout = _compiled_rollout_step(flow_alpha.shape[0], n * b)
+        rollout.bind(2, theta_rep.T)
+        rollout.bind(3, np.asarray(flow_alpha, dtype=float).reshape(-1))
 
     def simulate_step(xl: np.ndarray, a: np.ndarray, step: float):
         xv = to_vehicle(xl)
         if flow_alpha is not None:
-            tau = np.asarray(id_fn(xv.T, a.T, theta_rep.T, alpha_cols)).T
-            xv_next = np.asarray(step_fn(xv.T, tau.T, step, theta_rep.T, alpha_cols)).T
+            xv_next = rollout(xv.T, a.T, None, None, step)[0].T
         else:
             vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
             tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
