@@ -271,3 +271,21 @@ def test_obstacle_surface_distance_known_answers():
 def test_final_value_is_mean_of_last_tenth():
     series = np.concatenate([np.zeros(90), np.ones(11)])
     assert fig_effectiveness.final_value(series) == pytest.approx(1.0)
+
+
+def test_parallel_figure_jobs_write_the_same_files(tmp_path, cfg):
+    """Figures drawn by worker processes are byte-identical to the in-process ones, and the
+    parent writer records every file with its hash."""
+    from dtrepro.figures import render_simulation_figures
+
+    written = []
+    for workers in (1, 2):
+        root = tmp_path / f"w{workers}"
+        sim = build_artifacts(root, cfg, variants=("no-dt", "matching"))
+        writer = ArtifactWriter(directory=sim, base=root)
+        render_simulation_figures(cfg, sim, writer, workers=workers)
+        assert writer.directory == sim
+        written.append(dict(writer.written))
+    assert written[0] == written[1]
+    assert "sim/matching/fig_effectiveness.png" in written[1]
+    assert "sim/fig_comparison.pdf" in written[1]
