@@ -25,5 +25,6 @@ def render(energy_dir: Path, writer, scenario: str) -> None:
         f"{scenario}: communication energy ({FIG_LABEL.get(scenario, 'Fig (b)')} analogue)"
     )
     ax.legend()
+    fig.tight_layout()
     writer.figure("fig_energy", fig)
     close(fig)

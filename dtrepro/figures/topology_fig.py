@@ -45,5 +45,6 @@ def render(topology_dir: Path, writer, scenario: str) -> None:
     fig.suptitle(
         f"{scenario}: communication topology, cap d = {summ['cap']}, maximal = {summ['maximal']}"
     )
+    fig.tight_layout()
     writer.figure("fig_topology", fig)
     close(fig)
