@@ -93,7 +93,7 @@ def draw_drag(ax, hist: pd.DataFrame, cfg, changed: bool) -> None:
     _mark_change(ax, cfg, changed)
     ax.set_xlabel("time at the end of the sync part (s)")
     ax.set_ylabel(r"drag factor $\varphi_{i,2}$ (relative to prior)")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="best")  # ~30 points per line: "best" is cheap here
 
 
 def draw_irl(ax, irl: pd.DataFrame, column: str, threshold: float, symbol: str) -> None:
