@@ -183,10 +183,6 @@ class _NumpyOps:
     atan2 = staticmethod(np.arctan2)
     logical_and = staticmethod(np.logical_and)
 
-    @staticmethod
-    def sum_last(a):
-        return np.sum(a, axis=-1)
-
 
 class _CasadiOps:
     """The same operations on CasADi SX rows (one vehicle's pairs / obstacles as columns)."""
@@ -200,7 +196,6 @@ class _CasadiOps:
     cos = staticmethod(ca.cos)
     atan2 = staticmethod(ca.atan2)
     logical_and = staticmethod(ca.logic_and)
-    sum_last = staticmethod(ca.sum2)
 
 
 def _wrap_angle(ops, a):
