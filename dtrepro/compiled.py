@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 import warnings
 from functools import lru_cache
@@ -77,7 +79,10 @@ def compile_cached(fn: ca.Function) -> ca.Function:
     generator.add(fn)
     source = generator.dump()
     key = hashlib.sha256(
-        "\0".join([source, compiler, *_FLAGS, ca.__version__]).encode()
+        # a cache shared across machines (cluster home directories) must not mix architectures
+        "\0".join(
+            [source, compiler, *_FLAGS, ca.__version__, platform.machine(), sys.platform]
+        ).encode()
     ).hexdigest()[:20]
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
