@@ -347,3 +347,18 @@ def test_compiled_survey_equals_the_numpy_survey(truth, theta):
                              compiled=False)
     np.testing.assert_allclose(fast.position_meas, slow.position_meas, rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast.tau_applied, slow.tau_applied, rtol=0, atol=1e-7)
+
+
+def test_compiled_backend_equals_the_vm(truth, theta):
+    """backend="jit" (generated C, disk-cached) evaluates the same eq (4)-(7) model as the VM."""
+    if BACKEND != "jit":
+        pytest.skip("no C compiler: only the VM is available")
+    log = pool_log(truth, theta, survey.SensorNoise(), seed=5, duration=12.0)
+    results = [
+        est.estimate_flow(log, theta, perturbed_start(),
+                          est.EstimatorSettings(max_iterations=2, samples_per_window=5,
+                                                backend=backend))
+        for backend in ("vm", "jit")
+    ]
+    np.testing.assert_allclose(results[1].alpha, results[0].alpha, rtol=0, atol=1e-9)
+    assert results[1].iterations == results[0].iterations
