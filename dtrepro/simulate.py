@@ -246,32 +246,14 @@ class _Models:
             pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
             t_col = pad(np.asarray(true_alpha)).reshape(-1, 1)
             e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
-            self.step_alpha = np.hstack(
-                [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
-            )
-            self.est_alpha_col = e_col
-            self.limits = np.asarray(setup.thrust_limits, dtype=float).reshape(4, 1)
             n = n_plants
             obs = setup.obstacles
-            self.n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
-            self.step_fn = BufferedFunction(_compiled_step(p, total, n, self.n_obstacles))
+            n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
+            self.step_fn = BufferedFunction(_compiled_step(p, total, n, n_obstacles))
             geometry = setup.geometry
-            groups = total // n
-            policies = [setup.policy_auv, setup.policy_twin][:groups]
+            self.groups = total // n
+            policies = [setup.policy_auv, setup.policy_twin][: self.groups]
             weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
-            self.weights = weights.transpose(1, 0, 2).reshape(4, -1)
-            self.adjacency = np.tile(geometry.adjacency.astype(float), (groups, 1)).reshape(1, -1)
-            self.beta = np.tile(geometry.beta, groups)[None]
-            others = 1.0 - np.eye(n)
-            self.others = np.tile(others, (groups, 1)).reshape(1, -1)
-            self.params = controller_parameters(
-                geometry.alpha_bar,
-                setup.max_error_m,
-                geometry.desired_yaw_rad,
-                setup.sensing_radius_m,
-                setup.barrier,
-            )
-            self.groups = groups
             if obs.count:
                 heights = np.asarray(obs.height_m, dtype=float)[None]
                 radii = np.asarray(obs.radius_m, dtype=float)[None]
@@ -279,16 +261,24 @@ class _Models:
                 heights, radii = np.ones((1, 1)), np.full((1, 1), 0.1)
             # inputs that never change are copied into the step's buffers once
             constants = {
-                "adjacency": self.adjacency,
-                "beta": self.beta,
-                "policy_weights": self.weights,
-                "others": self.others,
+                "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
+                "beta": np.tile(geometry.beta, self.groups)[None],
+                "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
+                "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
                 "obstacle_height": heights,
                 "obstacle_radius": radii,
-                "params": self.params,
-                "alpha_ctrl": self.est_alpha_col,
-                "alpha_true": self.step_alpha,
-                "limits": self.limits,
+                "params": controller_parameters(
+                    geometry.alpha_bar,
+                    setup.max_error_m,
+                    geometry.desired_yaw_rad,
+                    setup.sensing_radius_m,
+                    setup.barrier,
+                ),
+                "alpha_ctrl": e_col,
+                "alpha_true": np.hstack(
+                    [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
+                ),
+                "limits": np.asarray(setup.thrust_limits, dtype=float),
                 "dt": self.dt,
             }
             names = [self.step_fn.fn.name_in(i) for i in range(self.step_fn.fn.n_in())]
