@@ -9,6 +9,12 @@ it with the system C compiler only when the cache has no such library, and loads
 :func:`casadi.external`. The expression stays the one the numpy/CasADi model layer defines; only
 its evaluation changes, so results agree with the VM to rounding (tests check this).
 
+Building the expression graph and generating its C source costs 0.1-0.3 s per function and
+process, even when the library is already cached. :func:`compiled_build` therefore keys a library
+on *how the function is built* — the builder's name, its arguments and the source of its module
+and of the ``dtrepro`` modules that one imports, transitively — and loads a cached library
+without building the graph at all; only a cache miss builds, generates and compiles.
+
 Cache directory: ``$DTREPRO_CACHE_DIR`` or ``~/.cache/dtrepro`` (``casadi/`` inside). Set
 ``DTREPRO_COMPILE=0`` to use the VM everywhere (also the automatic fallback when no C compiler
 is found or compiling fails; a warning says so once).
@@ -19,11 +25,13 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import warnings
+from collections.abc import Callable, Hashable
 from functools import lru_cache
 from pathlib import Path
 
@@ -57,8 +65,43 @@ def _warn_once(message: str) -> None:
         warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
+def _platform_key() -> list[str]:
+    compiler = _compiler() or ""
+    # a cache shared across machines (cluster home directories) must not mix architectures
+    return [compiler, *_FLAGS, ca.__version__, platform.machine(), sys.platform]
+
+
+def _build_library(fn: ca.Function, library: Path) -> bool:
+    """Generate C for ``fn`` and compile it to ``library`` (atomically); False on failure."""
+    compiler = _compiler()
+    if compiler is None:
+        return False
+    generator = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+    generator.add(fn)
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
+            c_file = Path(tmp) / f"{fn.name()}.c"
+            c_file.write_text(generator.dump())
+            built = Path(tmp) / f"{fn.name()}.so"
+            subprocess.run(
+                [compiler, *_FLAGS, "-o", str(built), str(c_file), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=600,
+            )
+            os.replace(built, library)  # atomic: concurrent builders never see half a file
+    except (OSError, subprocess.SubprocessError) as exc:
+        _warn_once(f"compiling CasADi function {fn.name()!r} failed ({exc}); using the VM")
+        return False
+    return True
+
+
 def compile_cached(fn: ca.Function) -> ca.Function:
     """``fn`` evaluated by compiled C (built once per machine, then loaded from the cache).
+
+    The library is keyed on the generated source, so ``fn`` is always built and its C generated
+    (0.1-0.3 s for a large graph); :func:`compiled_build` skips both on a cache hit.
 
     Parameters
     ----------
@@ -71,39 +114,95 @@ def compile_cached(fn: ca.Function) -> ca.Function:
         A :func:`casadi.external` with the same name, inputs and outputs, or ``fn`` itself when
         compiling is switched off or impossible.
     """
-    compiler = _compiler()
-    if compiler is None:
+    if _compiler() is None:
         return fn
     name = fn.name()
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(fn)
-    source = generator.dump()
+    key = hashlib.sha256("\0".join([generator.dump(), *_platform_key()]).encode()).hexdigest()
+    library = cache_directory() / f"{name}_{key[:20]}.so"
+    if not library.exists() and not _build_library(fn, library):
+        return fn
+    return ca.external(name, str(library))
+
+
+_IMPORT = re.compile(
+    r"^[ \t]*(?:from[ \t]+dtrepro\.(\w+)"  # from dtrepro.flow import ...
+    # from dtrepro import (a, b) / from dtrepro import a as b
+    r"|from[ \t]+dtrepro[ \t]+import[ \t]+(?:\(([\w\s,]+)\)|([\w ,]+))"
+    r"|import[ \t]+dtrepro\.(\w+))",  # import dtrepro.flow
+    re.M,
+)
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """The ``dtrepro`` top-level modules a source file imports (any indentation)."""
+    found = set()
+    for sub, grouped, names, plain in _IMPORT.findall(path.read_text()):
+        if sub or plain:
+            found.add(sub or plain)
+        else:
+            found.update(n.split()[0] for n in (grouped or names).split(",") if n.strip())
+    return found
+
+
+@lru_cache(maxsize=32)
+def model_source_digest(module: str) -> str:
+    """SHA-256 of a ``dtrepro`` module's source and of every ``dtrepro`` module it imports,
+    transitively.
+
+    Part of :func:`compiled_build`'s key: editing a module a builder's expression can depend on
+    invalidates the libraries built from the old code; editing the CLI or the figures does not.
+    """
+    package = Path(__file__).resolve().parent
+    seen: set[str] = set()
+    todo = [module.removeprefix("dtrepro.")]
+    while todo:
+        name = todo.pop()
+        path = package / f"{name}.py"
+        if name in seen or not path.is_file():
+            continue
+        seen.add(name)
+        todo.extend(_imported_modules(path))
+    digest = hashlib.sha256()
+    for name in sorted(seen):
+        digest.update(name.encode() + b"\0" + (package / f"{name}.py").read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def compiled_build(build: Callable[..., ca.Function], *args: Hashable) -> ca.Function:
+    """Compiled C for ``build(*args)``, loaded from the cache without building the graph.
+
+    Parameters
+    ----------
+    build : callable
+        A module-level function of a ``dtrepro`` module returning a code-generatable
+        :class:`casadi.Function` that depends only on its arguments and on the code of that
+        module and the ``dtrepro`` modules it imports.
+    *args : hashable
+        Its arguments; their ``repr`` is part of the key (ints, floats, strings, tuples).
+
+    Returns
+    -------
+    casadi.Function
+        A :func:`casadi.external` (same name, inputs and outputs as ``build(*args)``), or
+        ``build(*args)`` itself when compiling is switched off or impossible.
+    """
+    if _compiler() is None:
+        return build(*args)
+    label = f"{build.__module__}.{build.__qualname__}{args!r}"
     key = hashlib.sha256(
-        # a cache shared across machines (cluster home directories) must not mix architectures
-        "\0".join(
-            [source, compiler, *_FLAGS, ca.__version__, platform.machine(), sys.platform]
-        ).encode()
+        "\0".join([label, model_source_digest(build.__module__), *_platform_key()]).encode()
     ).hexdigest()[:20]
     directory = cache_directory()
-    library = directory / f"{name}_{key}.so"
-    if not library.exists():
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=directory) as tmp:
-                c_file = Path(tmp) / f"{name}.c"
-                c_file.write_text(source)
-                built = Path(tmp) / f"{name}.so"
-                subprocess.run(
-                    [compiler, *_FLAGS, "-o", str(built), str(c_file), "-lm"],
-                    check=True,
-                    capture_output=True,
-                    timeout=600,
-                )
-                os.replace(built, library)  # atomic: concurrent builders never see half a file
-        except (OSError, subprocess.SubprocessError) as exc:
-            _warn_once(f"compiling CasADi function {name!r} failed ({exc}); using the VM")
-            return fn
-    return ca.external(name, str(library))
+    found = sorted(directory.glob(f"*__{key}.so")) if directory.is_dir() else []
+    if found:
+        return ca.external(found[0].name[: -len(f"__{key}.so")], str(found[0]))
+    fn = build(*args)
+    library = directory / f"{fn.name()}__{key}.so"
+    if not _build_library(fn, library):
+        return fn
+    return ca.external(fn.name(), str(library))
 
 
 class BufferedFunction:

@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 
 from dtrepro import irl
-from dtrepro.compiled import BufferedFunction, compile_cached
+from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
@@ -561,8 +561,15 @@ def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarra
 
 @lru_cache(maxsize=8)
 def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
-    """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts, compiled once
-    per machine and mapped: ``(x, a, theta, alpha, dt) -> x⁺`` (α and dt shared)."""
+    """:func:`_rollout_step` compiled once per machine and mapped over ``n_vehicles``
+    (α and dt shared)."""
+    fn = compiled_build(_rollout_step, n_neurons)
+    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, [3, 4], []))
+
+
+def _rollout_step(n_neurons: int) -> ca.Function:
+    """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts:
+    ``(x, a, theta, alpha, dt) -> x⁺``."""
     x = ca.SX.sym("x", 8)
     a = ca.SX.sym("a", 4)
     th = ca.SX.sym("theta", N_THETA)
@@ -572,10 +579,7 @@ def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
     x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
         x, tau, dt, th, alpha
     )
-    fn = ca.Function("irl_rollout_step", [x, a, th, alpha, dt], [x_next])
-    return BufferedFunction(
-        compile_cached(fn).map("irl_rollout_map", "serial", n_vehicles, [3, 4], [])
-    )
+    return ca.Function("irl_rollout_step", [x, a, th, alpha, dt], [x_next])
 
 
 def learn_policies(

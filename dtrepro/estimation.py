@@ -76,7 +76,7 @@ import casadi as ca
 import numpy as np
 
 from dtrepro import dynamics as dyn
-from dtrepro.compiled import compile_cached
+from dtrepro.compiled import compiled_build
 from dtrepro.flow import alpha_from_vector, rbf_velocity_casadi
 from dtrepro.survey import SurveyLog
 
@@ -405,6 +405,23 @@ def _trajectory_function(
     steps: tuple[int, ...],
     backend: str,
 ) -> ca.Function:
+    """:func:`_trajectory_graph`, in CasADi's VM (``backend="vm"``) or as cached C ("jit")."""
+    args = (flow_kind, n_params, sens_index, start_sensitivity, n_vehicles, n_steps, dt, steps)
+    if backend == "jit":
+        return compiled_build(_trajectory_graph, *args)
+    return _trajectory_graph(*args)
+
+
+def _trajectory_graph(
+    flow_kind: str,
+    n_params: int,
+    sens_index: tuple[int, ...] | None,
+    start_sensitivity: bool,
+    n_vehicles: int,
+    n_steps: int,
+    dt: float,
+    steps: tuple[int, ...],
+) -> ca.Function:
     """CasADi Function ``(params, x0 (8,N), tau (4,KN), psi (1,KN), theta (nθ,KN))`` ->
     positions (3, N·n_s) at the sampled steps [and sensitivities (3, N·n_s·n_S)].
 
@@ -444,8 +461,7 @@ def _trajectory_function(
     else:
         x_all = swarm(x_init, taus, psis, thetas, a_rep)
         outputs = [x_all[0:3, cols.tolist()]]
-    fn = ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
-    return compile_cached(fn) if backend == "jit" else fn
+    return ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
 
 
 class _TwinModel:
@@ -830,6 +846,11 @@ class LocalCurrents:
 
 @lru_cache(maxsize=8)
 def _segment_function(n_steps: int, dt: float, n_segments: int) -> ca.Function:
+    """:func:`_segment_graph` as cached C, mapped over ``n_segments`` segments."""
+    return compiled_build(_segment_graph, n_steps, dt).map(n_segments)
+
+
+def _segment_graph(n_steps: int, dt: float) -> ca.Function:
     """``(z (9, n), tau (4, n L), psi (1, n L), theta (nθ, n L))`` -> positions (3 (L+1), n) and
     their Jacobian (3 (L+1), 9 n) for n segments of L steps of the twin model (eq 1) under a
     constant current; z = [v^c (3); p(t_0) (3); body velocity u, v, w at t_0 (3)]."""
@@ -843,8 +864,7 @@ def _segment_function(n_steps: int, dt: float, n_segments: int) -> ca.Function:
     x0 = ca.vertcat(z[3:6], psis[0], z[6:9], 0.0)
     x_all = fold(x0, taus, psis, thetas, ca.repmat(z[0:3], 1, n_steps))
     pos = ca.vec(ca.horzcat(z[3:6], x_all[0:3, :]))
-    single = ca.Function("segment", [z, taus, psis, thetas], [pos, ca.jacobian(pos, z)])
-    return compile_cached(single).map(n_segments)
+    return ca.Function("segment", [z, taus, psis, thetas], [pos, ca.jacobian(pos, z)])
 
 
 def local_currents(

@@ -25,7 +25,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from dtrepro.compiled import BufferedFunction, compile_cached
+from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.control import (
     BarrierSettings,
     LearnedPolicy,
@@ -379,10 +379,17 @@ _SHARED_STEP_INPUTS = (
 
 @lru_cache(maxsize=16)
 def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int) -> ca.Function:
-    """One CasADi function for a control step of ``n_vehicles`` stacked vehicles: controller
+    """:func:`_vehicle_step` compiled to C once per machine (:mod:`dtrepro.compiled`) and mapped
+    over ``n_vehicles`` stacked vehicles. Inputs in :data:`_SHARED_STEP_INPUTS` are shared."""
+    fn = compiled_build(_vehicle_step, n_neurons, n_auv, n_obstacles)
+    shared = [fn.index_in(name) for name in _SHARED_STEP_INPUTS]
+    return fn.map("swarm_step_map", "serial", n_vehicles, shared, [])
+
+
+def _vehicle_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """One CasADi function for a control step of one vehicle: controller
     (:func:`dtrepro.control.casadi_vehicle_accel`), model-layer thrust, saturation, RK4 of eq (1)
-    with the surface model; compiled to C once per machine (:mod:`dtrepro.compiled`) and mapped
-    over the vehicles. Inputs in :data:`_SHARED_STEP_INPUTS` are shared by all vehicles."""
+    with the surface model."""
     ctrl = casadi_vehicle_accel(n_auv, n_obstacles)
     idf = casadi_inverse_dynamics(n_neurons, 1)
     step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
@@ -402,15 +409,13 @@ def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
     tau = ca.fmin(ca.fmax(idf(syms[0], accel, extra["theta_ctrl"], extra["alpha_ctrl"]), -lim), lim)
     nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
     names += list(extra)
-    fn = ca.Function(
+    return ca.Function(
         "swarm_step",
         syms + list(extra.values()),
         [tau, nxt, active],
         names,
         ["tau", "x_next", "active"],
     )
-    shared = [names.index(name) for name in _SHARED_STEP_INPUTS]
-    return compile_cached(fn).map("swarm_step_map", "serial", n_vehicles, shared, [])
 
 
 def simulate(

@@ -18,10 +18,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from dtrepro import dynamics as dyn
-from dtrepro.compiled import BufferedFunction, compile_cached
+from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.flow import FlowField, rbf_velocity_casadi
 
 
@@ -163,8 +164,12 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 def _compiled_plant_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
     """RK4 step of eq (1) with the surface model in an RBF current, compiled (one library per
     machine, :mod:`dtrepro.compiled`) and mapped over the vehicles (dt and α shared)."""
-    step = compile_cached(dyn.casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True))
+    step = compiled_build(_plant_step, n_neurons)
     return BufferedFunction(step.map("survey_step", "serial", n_vehicles, [2, 4], []))
+
+
+def _plant_step(n_neurons: int) -> ca.Function:
+    return dyn.casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
 
 
 def run_survey(

@@ -33,7 +33,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from dtrepro.compiled import compile_cached
+from dtrepro.compiled import compiled_build
 from dtrepro.dynamics import N_INPUT, N_STATE, N_THETA, THETA_INDEX, casadi_rk4_step
 from dtrepro.flow import rbf_velocity_casadi
 
@@ -139,7 +139,11 @@ def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Func
 def _compiled_replay_jacobian(n_steps: int, n_neurons: int, n_vehicles: int) -> ca.Function:
     """``replay_jac`` compiled to C once per machine (:mod:`dtrepro.compiled`), mapped over the
     AUVs (one library serves every swarm size)."""
-    return compile_cached(replay_functions(n_steps, n_neurons)[1]).map(n_vehicles)
+    return compiled_build(_replay_jacobian, n_steps, n_neurons).map(n_vehicles)
+
+
+def _replay_jacobian(n_steps: int, n_neurons: int) -> ca.Function:
+    return replay_functions(n_steps, n_neurons)[1]
 
 
 def match_parameters(

@@ -1,5 +1,7 @@
 """The compiled-and-cached CasADi path agrees with CasADi's VM."""
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -67,3 +69,62 @@ def test_bound_inputs_are_kept_between_calls():
         x = rng.normal(size=(3, 4))
         y, _ = buffered(x, None)
         np.testing.assert_array_equal(y, np.asarray(fn(x, p)[0]))
+
+
+_BUILDS = []
+
+
+def _counted_builder(n: int, scale: float) -> ca.Function:
+    _BUILDS.append((n, scale))
+    x = ca.SX.sym("x", n)
+    return ca.Function("counted_fn", [x], [scale * ca.sin(x)])
+
+
+def test_compiled_build_loads_without_building_the_graph(tmp_path, monkeypatch):
+    monkeypatch.setenv("DTREPRO_CACHE_DIR", str(tmp_path))
+    if compiled._compiler() is None:
+        pytest.skip("no C compiler on this machine: the VM is used")
+    _BUILDS.clear()
+    first = compiled.compiled_build(_counted_builder, 3, 2.0)
+    again = compiled.compiled_build(_counted_builder, 3, 2.0)
+    other = compiled.compiled_build(_counted_builder, 3, 0.5)  # other arguments: other library
+    assert _BUILDS == [(3, 2.0), (3, 0.5)]  # the second call only loaded the library
+    assert len(list((tmp_path / "casadi").glob("counted_fn__*.so"))) == 2
+    x = np.array([0.1, -0.4, 2.0])
+    for fn, scale in ((first, 2.0), (again, 2.0), (other, 0.5)):
+        assert fn.name() == "counted_fn"
+        np.testing.assert_allclose(np.asarray(fn(x)).ravel(), scale * np.sin(x), atol=1e-15)
+
+
+def test_compiled_build_falls_back_to_the_vm(monkeypatch):
+    monkeypatch.setenv("DTREPRO_COMPILE", "0")
+    compiled._compiler.cache_clear()
+    try:
+        fn = compiled.compiled_build(_counted_builder, 2, 1.0)
+        assert fn.class_name() != "External"
+        np.testing.assert_allclose(np.asarray(fn([0.3, 0.2])).ravel(), np.sin([0.3, 0.2]))
+    finally:
+        compiled._compiler.cache_clear()
+
+
+def test_source_digest_follows_the_imports(tmp_path):
+    source = "from dtrepro import dynamics as dyn, flow\nfrom dtrepro.twin import x\n"
+    source += "    import dtrepro.survey\nfrom dtrepro import (\n    control,\n    irl,\n)\n"
+    (tmp_path / "mod.py").write_text(source)
+    assert compiled._imported_modules(tmp_path / "mod.py") == {
+        "dynamics", "flow", "twin", "survey", "control", "irl"
+    }
+    # the simulate step's key covers the model it compiles, not the CLI or the figures
+    package = Path(compiled.__file__).parent
+    closure = set()
+    todo = ["simulate"]
+    while todo:
+        name = todo.pop()
+        if name not in closure and (package / f"{name}.py").is_file():
+            closure.add(name)
+            todo.extend(compiled._imported_modules(package / f"{name}.py"))
+    assert {"dynamics", "flow", "control", "simulate"} <= closure
+    assert not {"cli", "runner"} & closure
+    assert compiled.model_source_digest("dtrepro.simulate") != compiled.model_source_digest(
+        "dtrepro.flow"
+    )
