@@ -109,8 +109,14 @@ class ArtifactWriter:
         """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata).
 
         PNG uses zlib level 1: encoding at the default level took ~2/3 of a figure's PNG time
-        for ~20 % smaller files.
+        for ~20 % smaller files. The inert placeholder layout engine that ``tight_layout`` leaves
+        behind is dropped first: with any layout engine set, every ``savefig`` draws the figure
+        twice (a layout pass, then the real one), ~1/3 of the saving time; the files are the same.
         """
+        from matplotlib.layout_engine import PlaceHolderLayoutEngine
+
+        if isinstance(fig.get_layout_engine(), PlaceHolderLayoutEngine):
+            fig.set_layout_engine(None)
         paths = []
         for ext, extra in (
             ("png", {"metadata": {"Software": None}, "pil_kwargs": {"compress_level": 1}}),
