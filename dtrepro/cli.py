@@ -184,11 +184,23 @@ def simulate_cmd(
         bool,
         typer.Option("--figures/--no-figures", help="draw the figures (or later: dtrepro figures)"),
     ] = True,
+    all_figures: Annotated[
+        bool,
+        typer.Option(
+            "--all-figures",
+            help="also one file per panel and the Fig 2 layout for the changing-scenario runs "
+            "(default: the analogues of the paper's figures)",
+        ),
+    ] = False,
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
 ) -> None:
-    """Run the closed loop (eq 9-20); write `OUT/<scenario>/sim/<variant>/` and the figures."""
+    """Run the closed loop (eq 9-20); write `OUT/<scenario>/sim/<variant>/` and the figures.
+
+    Figures are drawn in worker processes while the next variant is simulated
+    ($DTREPRO_FIGURE_WORKERS, default 2).
+    """
     from functools import partial
 
     from dtrepro import runner
@@ -203,7 +215,11 @@ def simulate_cmd(
     try:
         info = runner.run_stage(
             "sim",
-            partial(sim_stage.run, variants=variants, figures=figures),
+            partial(
+                sim_stage.run,
+                variants=variants,
+                figures=("all" if all_figures else "paper") if figures else "none",
+            ),
             cfg,
             out,
             progress_factory(),
@@ -220,14 +236,25 @@ def simulate_cmd(
 
 @app.command("figures")
 def figures_cmd(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    all_figures: Annotated[
+        bool,
+        typer.Option(
+            "--all",
+            help="also one file per closed-loop panel and the Fig 2 layout for the "
+            "changing-scenario runs",
+        ),
+    ] = False,
 ) -> None:
     """Re-draw every figure of a scenario from its artifacts (no simulation is run)."""
     from dtrepro.figures import render_all
 
     cfg = load(scenario, seed, set_)
     try:
-        paths = render_all(cfg, Path(out) / cfg.name)
+        paths = render_all(cfg, Path(out) / cfg.name, "all" if all_figures else "paper")
     except FileNotFoundError as exc:
         fail(str(exc))
         raise

@@ -289,3 +289,66 @@ def test_parallel_figure_jobs_write_the_same_files(tmp_path, cfg):
     assert written[0] == written[1]
     assert "sim/matching/fig_effectiveness.png" in written[1]
     assert "sim/fig_comparison.pdf" in written[1]
+
+
+PAPER_SET = {
+    "sim/dt/fig_effectiveness",
+    "sim/dt/fig_matching_parameters",
+    "sim/matching/fig_matching_parameters",
+    "sim/fig_comparison",
+    "sim/fig_change_errors",
+}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_paper_set_streams_jobs_as_variants_finish(tmp_path, cfg, workers):
+    """The stage's default set: the paper analogues only; a job runs once the variants it reads
+    are done, and jobs reading none of the planned variants wait for finish()."""
+    from dtrepro.figures import SimulationFigures
+
+    sim = build_artifacts(tmp_path, cfg)
+    writer = ArtifactWriter(directory=sim, base=tmp_path)
+    with SimulationFigures(cfg, sim, writer, ("dt",), "paper", workers) as figures:
+        figures.variant_done("dt")
+        if workers == 1:  # drawn at once, in this process
+            assert_figure(sim / "dt" / "fig_effectiveness")
+            assert not (sim / "fig_comparison.png").exists()
+        figures.finish()
+    stems = {name.rsplit(".", 1)[0] for name in writer.written}
+    assert stems == PAPER_SET
+    for stem in PAPER_SET:
+        assert_figure(tmp_path / stem)
+    assert not (sim / "dt" / "fig_2f_trajectories.png").exists()
+    assert not (sim / "matching" / "fig_effectiveness.png").exists()
+
+
+def test_unknown_figure_set_is_refused(tmp_path, cfg):
+    from dtrepro.figures import SimulationFigures
+
+    with pytest.raises(ValueError, match="figure_set"):
+        SimulationFigures(cfg, tmp_path, ArtifactWriter(directory=tmp_path), (), "some", 1)
+
+
+def test_writer_draws_a_tight_layout_figure_once_per_file(tmp_path, monkeypatch):
+    """tight_layout leaves a placeholder layout engine that makes savefig draw twice; the writer
+    drops it (one draw per PNG and per PDF)."""
+    import matplotlib.figure
+    import matplotlib.pyplot as plt
+
+    draws = []
+    original = matplotlib.figure.Figure.draw
+
+    def counting_draw(self, renderer):
+        draws.append(type(renderer).__name__)
+        return original(self, renderer)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "draw", counting_draw)
+    fig = plt.figure()
+    image = fig.add_subplot(111).imshow(np.eye(3))
+    fig.colorbar(image)
+    fig.tight_layout()
+    draws.clear()
+    ArtifactWriter(directory=tmp_path).figure("one", fig)
+    plt.close(fig)
+    assert len(draws) == 2  # PNG and PDF, once each
+    assert_figure(tmp_path / "one")

@@ -1,16 +1,65 @@
-"""One module per paper figure. Each reads artifacts only (Agg backend, PNG + PDF)."""
+"""One module per paper figure. Each reads artifacts only (Agg backend, PNG + PDF).
+
+The closed-loop figures are independent jobs (:data:`SIMULATION_JOBS`), each reading the folders
+of some variants. :class:`SimulationFigures` draws them in worker processes while the simulation
+goes on: a job starts as soon as the variants it reads are on disk.
+
+Two sets: ``"paper"`` (the default of the stages) holds the analogues of the paper's figures —
+``dt/fig_effectiveness`` (Fig 2(f)-(k)), ``fig_comparison`` (Fig 4(a), (c)-(f)),
+``fig_change_errors`` and ``fig_matching_parameters`` (φ_i converging, in ``dt/`` and
+``matching/``); ``"all"`` adds one file per panel of the first two and the Fig 2 layout applied to
+the ``no-matching`` and ``matching`` runs (``dtrepro simulate --all-figures``,
+``dtrepro figures --all``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 
+FIGURE_SETS = ("paper", "all")
 
-# Independent figure jobs of the simulate stage, heaviest first: (module, keyword arguments).
-_SIMULATION_JOBS = (
-    ("fig_effectiveness", {"variants": ("dt",)}),
-    ("fig_comparison", {}),
-    ("fig_effectiveness", {"variants": ("no-matching", "matching")}),
-    ("fig_matching", {}),
+
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure module call: ``module.render(cfg, sim_dir, writer, **kwargs)``.
+
+    ``reads`` are the variant folders it draws from; ``sets`` the figure sets it belongs to.
+    """
+
+    module: str
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    reads: tuple[str, ...] = ()
+    sets: tuple[str, ...] = FIGURE_SETS
+
+
+# heaviest first within each group of equal readiness
+SIMULATION_JOBS = (
+    FigureJob(
+        "fig_effectiveness", {"variants": ("dt",), "panel_files": False}, ("dt",), ("paper",)
+    ),
+    FigureJob("fig_effectiveness", {"variants": ("dt",), "panel_files": True}, ("dt",), ("all",)),
+    FigureJob("fig_matching", {"variants": ("dt",)}, ("dt",)),
+    FigureJob("fig_matching", {"variants": ("matching",)}, ("matching",)),
+    FigureJob(
+        "fig_comparison",
+        {"panel_files": False},
+        ("no-dt", "no-matching", "matching"),
+        ("paper",),
+    ),
+    FigureJob(
+        "fig_comparison", {"panel_files": True}, ("no-dt", "no-matching", "matching"), ("all",)
+    ),
+    FigureJob(
+        "fig_effectiveness",
+        {"variants": ("no-matching", "matching")},
+        ("no-matching", "matching"),
+        ("all",),
+    ),
 )
 
 
@@ -27,47 +76,143 @@ def figure_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def _render_job(module: str, kwargs: dict, cfg, sim_dir, directory, base) -> dict[str, str]:
+def _render_job(job: FigureJob, cfg, sim_dir, directory, base) -> dict[str, str]:
     """Run one figure module into its own writer; returns the files written with their hashes."""
     import importlib
 
     from dtrepro.runner import ArtifactWriter
 
     writer = ArtifactWriter(directory, base=base)
-    importlib.import_module(f"dtrepro.figures.{module}").render(cfg, sim_dir, writer, **kwargs)
+    importlib.import_module(f"dtrepro.figures.{job.module}").render(
+        cfg, sim_dir, writer, **job.kwargs
+    )
     return writer.written
 
 
-def render_simulation_figures(cfg, sim_dir, writer, workers: int | None = None) -> None:
-    """Render every closed-loop figure from the ``sim/<variant>/`` artifacts present.
+def _warm_up() -> None:
+    """Import the plotting stack and draw a tiny figure once (fonts, both backends), so the
+    first real job of a worker does not pay for it."""
+    import io
 
-    The figure modules only read artifacts, so they run as independent jobs; with ``workers`` > 1
-    (default :func:`figure_workers`) they are drawn in that many processes (forked when this
-    process runs no other thread, spawned otherwise). The files and hashes each job wrote are
-    recorded in ``writer`` as if it had written them.
+    import matplotlib.pyplot as plt
+
+    from dtrepro.figures import fig_comparison, fig_effectiveness, fig_matching  # noqa: F401
+
+    fig = plt.figure(figsize=(1, 1))
+    fig.add_subplot(111, projection="3d").set_title("x")
+    for fmt in ("png", "pdf"):
+        fig.savefig(io.BytesIO(), format=fmt)
+    plt.close(fig)
+
+
+class SimulationFigures:
+    """Draw the closed-loop figures of ``sim_dir`` while its variants are being simulated.
+
+    Parameters
+    ----------
+    cfg : dtrepro.config.Scenario
+        The scenario (passed to every figure module).
+    sim_dir : Path
+        ``<out>/<scenario>/sim/``.
+    writer : dtrepro.runner.ArtifactWriter
+        Records the files the jobs write (with their hashes) as if it had written them.
+    planned : tuple of str
+        Variants this run will write; a job starts when those of them it reads are done
+        (:meth:`variant_done`). Jobs reading only unplanned variants (drawn from what is on
+        disk) start in :meth:`finish`.
+    figure_set : {"paper", "all"}
+        Which figures (module docstring).
+    workers : int, optional
+        Worker processes (default :func:`figure_workers`); 1 draws in this process, in order.
+        Workers are forked when this process runs no other thread, spawned otherwise, and warm
+        up (imports, fonts) while the simulation runs.
+
+    Use as a context manager; :meth:`finish` waits for every job.
     """
-    import multiprocessing
-    import threading
-    from concurrent.futures import ProcessPoolExecutor
 
-    workers = figure_workers() if workers is None else workers
-    args = (cfg, sim_dir, writer.directory, writer.base)
-    if workers <= 1:
-        for module, kwargs in _SIMULATION_JOBS:
-            writer.written.update(_render_job(module, kwargs, *args))
-        return
-    method = (
-        "fork"
-        if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
-        else "spawn"
-    )
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method)) as pool:
-        futures = [pool.submit(_render_job, m, kw, *args) for m, kw in _SIMULATION_JOBS]
-        for future in futures:
-            writer.written.update(future.result())
+    def __init__(
+        self,
+        cfg,
+        sim_dir,
+        writer,
+        planned: tuple[str, ...] = (),
+        figure_set: str = "paper",
+        workers: int | None = None,
+    ) -> None:
+        if figure_set not in FIGURE_SETS:
+            raise ValueError(f"figure_set must be one of {FIGURE_SETS}, got {figure_set!r}")
+        self._args = (cfg, sim_dir, writer.directory, writer.base)
+        self._writer = writer
+        self._planned = set(planned)
+        self._done: set[str] = set()
+        self._pending = [job for job in SIMULATION_JOBS if figure_set in job.sets]
+        self._results: list[tuple[int, Any]] = []
+        self._pool = None
+        workers = figure_workers() if workers is None else workers
+        if workers > 1:
+            import multiprocessing
+            import threading
+            from concurrent.futures import ProcessPoolExecutor
+
+            method = (
+                "fork"
+                if "fork" in multiprocessing.get_all_start_methods()
+                and threading.active_count() == 1
+                else "spawn"
+            )
+            self._pool = ProcessPoolExecutor(
+                workers, mp_context=multiprocessing.get_context(method)
+            )
+            for _ in range(workers):
+                self._pool.submit(_warm_up)
+
+    def __enter__(self) -> SimulationFigures:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+            self._pool = None
+
+    def _ready(self, job: FigureJob, final: bool) -> bool:
+        planned = [v for v in job.reads if v in self._planned]
+        if not final and not planned:
+            return False
+        return all(v in self._done for v in planned)
+
+    def _submit_ready(self, final: bool) -> None:
+        for job in [j for j in self._pending if self._ready(j, final)]:
+            self._pending.remove(job)
+            order = SIMULATION_JOBS.index(job)
+            if self._pool is None:
+                self._results.append((order, _render_job(job, *self._args)))
+            else:
+                self._results.append((order, self._pool.submit(_render_job, job, *self._args)))
+
+    def variant_done(self, variant: str) -> None:
+        """``sim/<variant>/`` is complete: start the jobs that were waiting for it."""
+        self._done.add(variant)
+        self._submit_ready(final=False)
+
+    def finish(self) -> None:
+        """Start the remaining jobs, wait for all, and record their files in the writer."""
+        self._submit_ready(final=True)
+        for _, result in sorted(self._results, key=lambda item: item[0]):
+            self._writer.written.update(result if isinstance(result, dict) else result.result())
+        self._results = []
+        self.__exit__(None, None, None)
 
 
-def render_all(cfg, scenario_dir):
+def render_simulation_figures(
+    cfg, sim_dir, writer, workers: int | None = None, figure_set: str = "all"
+) -> None:
+    """Render every closed-loop figure of ``figure_set`` from the ``sim/<variant>/`` artifacts
+    present (in ``workers`` processes, :class:`SimulationFigures`)."""
+    with SimulationFigures(cfg, sim_dir, writer, (), figure_set, workers) as figures:
+        figures.finish()
+
+
+def render_all(cfg, scenario_dir, figure_set: str = "paper"):
     """Re-draw every figure of a scenario from the artifacts on disk; returns the files written."""
     from pathlib import Path
 
@@ -89,6 +234,6 @@ def render_all(cfg, scenario_dir):
             written += list(writer.written)
     if (sdir / "sim").is_dir():
         writer = ArtifactWriter(sdir / "sim", base=sdir)
-        render_simulation_figures(cfg, sdir / "sim", writer)
+        render_simulation_figures(cfg, sdir / "sim", writer, figure_set=figure_set)
         written += list(writer.written)
     return written

@@ -78,8 +78,9 @@ def _draw(ax, run: RunData, cfg, twins: bool, legend: bool = True) -> None:
     draw_trajectories_3d(ax, run, cfg, twins=twins, mark_time=mark, legend=legend)
 
 
-def render_panels(cfg, runs: dict[str, RunData], writer) -> None:
-    """``fig_comparison`` (2 x 3 grid, slot (b) left to the energy stage) and one file per panel."""
+def render_panels(cfg, runs: dict[str, RunData], writer, panel_files: bool = True) -> None:
+    """``fig_comparison`` (2 x 3 grid, slot (b) left to the energy stage) [and one file per
+    panel]."""
     paper, prefix = _paper(cfg)
     present = [p for p in PANELS if p[1] in runs and (not p[2] or runs[p[1]].p_twin is not None)]
     if not present:
@@ -117,6 +118,8 @@ def render_panels(cfg, runs: dict[str, RunData], writer) -> None:
     fig.tight_layout()
     writer.figure("fig_comparison", fig)
     close(fig)
+    if not panel_files:
+        return
     for letter, variant, twins, title, stem in present:
         run = runs[variant]
         fig = new_figure(7.5, 6.0)
@@ -189,7 +192,7 @@ def render_change_errors(
     close(fig)
 
 
-def render(cfg, sim_dir: Path, writer) -> None:
+def render(cfg, sim_dir: Path, writer, panel_files: bool = True) -> None:
     """Draw ``fig_comparison`` (+ per-panel files) and ``fig_change_errors`` into the writer.
 
     Parameters
@@ -200,6 +203,8 @@ def render(cfg, sim_dir: Path, writer) -> None:
         ``<out>/<scenario>/sim/``; panels whose variant folder is absent are skipped.
     writer : dtrepro.runner.ArtifactWriter
         Writes into its current directory (``sim/`` in the simulate stage).
+    panel_files : bool
+        Also write one file per panel (``fig_4a_no_dt_trajectories`` ...).
     """
     sim_dir = Path(sim_dir)
     runs = {}
@@ -209,7 +214,7 @@ def render(cfg, sim_dir: Path, writer) -> None:
             runs[variant] = run
     if not runs:
         return
-    render_panels(cfg, runs, writer)
+    render_panels(cfg, runs, writer, panel_files)
     n_auv = next(iter(runs.values())).n_auv
     edges, note = load_edges(sim_dir, n_auv)
     render_change_errors(cfg, runs, edges, note, writer)

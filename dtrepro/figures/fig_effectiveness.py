@@ -617,7 +617,13 @@ def render_variant(
         close(fig)
 
 
-def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) -> None:
+def render(
+    cfg,
+    sim_dir: Path,
+    writer,
+    variants: tuple[str, ...] | None = None,
+    panel_files: bool = True,
+) -> None:
     """Draw the effectiveness figures into every ``sim/<variant>/`` that has twins.
 
     Parameters
@@ -630,6 +636,8 @@ def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) 
         Figures go to ``writer.directory / <variant>``; the directory is restored afterwards.
     variants : tuple of str, optional
         Only these variants (default: all of ``VARIANT_ORDER``).
+    panel_files : bool
+        Also write one file per panel for the ``dt`` run.
 
     Notes
     -----
@@ -646,4 +654,6 @@ def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) 
             continue
         edges, note = load_edges(sim_dir, run.n_auv)
         with in_subfolder(writer, variant):
-            render_variant(cfg, run, edges, note, writer, panel_files=variant == "dt")
+            render_variant(
+                cfg, run, edges, note, writer, panel_files=panel_files and variant == "dt"
+            )

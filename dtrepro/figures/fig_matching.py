@@ -195,7 +195,7 @@ def _read(path: Path) -> pd.DataFrame | None:
     return frame if len(frame) else None
 
 
-def render(cfg, sim_dir: Path, writer) -> None:
+def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) -> None:
     """Draw ``fig_matching_parameters`` into ``sim/matching/`` and ``sim/dt/`` where present.
 
     Parameters
@@ -207,9 +207,13 @@ def render(cfg, sim_dir: Path, writer) -> None:
         ``irl_history.csv`` is skipped.
     writer : dtrepro.runner.ArtifactWriter
         Figures go to ``writer.directory / <variant>``; the directory is restored afterwards.
+    variants : tuple of str, optional
+        Only these variants (default: ``MATCHING_VARIANTS``).
     """
     sim_dir = Path(sim_dir)
     for variant in MATCHING_VARIANTS:
+        if variants is not None and variant not in variants:
+            continue
         folder = sim_dir / variant
         hist = _read(folder / "matching_history.csv")
         irl = _read(folder / "irl_history.csv")

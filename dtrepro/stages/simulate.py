@@ -297,10 +297,33 @@ def comparison_metrics(sim_dir) -> dict:
 
 
 def run(
-    cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS, figures: bool = True
+    cfg: Scenario,
+    ctx: StageContext,
+    variants: tuple[str, ...] = ALL_VARIANTS,
+    figures: str = "paper",
 ) -> dict:
+    """Simulate ``variants`` and write their artifacts; ``figures`` is a figure set of
+    :mod:`dtrepro.figures` ("paper", "all") or "none". The figures of a variant are drawn in
+    worker processes while the next variants are simulated."""
+    from contextlib import nullcontext
+
     estimated = read_estimated_flow(ctx)
     links = read_links(ctx)
+    root = ctx.writer.directory
+    if figures == "none":
+        drawing = nullcontext()
+    else:
+        from dtrepro.figures import SimulationFigures
+
+        drawing = SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures)
+    with drawing as drawer:
+        results = _simulate_variants(cfg, ctx, variants, estimated, links, drawer)
+        if drawer is not None:
+            drawer.finish()
+    return results
+
+
+def _simulate_variants(cfg, ctx, variants, estimated, links, drawer) -> dict:
     geo, policies = learn(cfg, ctx, estimated, links)
     summary = policy_summary(cfg, geo, policies)
     setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
@@ -333,12 +356,11 @@ def run(
         ctx.writer.json("metrics.json", metrics)
         ctx.writer.json("timing.json", {"simulate_s": seconds})
         results[name] = metrics
+        ctx.writer.directory = root
+        if drawer is not None:
+            drawer.variant_done(name)
     ctx.writer.directory = root
     comparison = comparison_metrics(root)
     if comparison:
         ctx.writer.json("metrics.json", comparison)
-    if figures:
-        from dtrepro.figures import render_simulation_figures
-
-        render_simulation_figures(cfg, root, ctx.writer)
     return results
