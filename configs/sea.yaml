@@ -27,12 +27,24 @@ flow:
     axial_lengths_m: [3.0, 3.0, 3.0]
   estimator:
     windows_M: 6            # paper Table 1: M
-    samples_per_window: 10
+    # not given: every 2nd logged instant of each window as a relative and an absolute error (as
+    # pool and lake; the paper's eq 4 samples once per window)
+    samples_per_window: 100
+    absolute_samples_per_window: 100
     step_lambda: 1.0        # paper Table 1: lambda
-    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a relative tolerance is added)
-    start_strategy: weights_first   # 3 LM iterations on omega (layout fixed), then all 5P (notes)
-    weight_phase_iterations: 3
-    max_iterations: 250     # the sea fit crawls along a long valley (~200 LM iterations): see benchmarks
+    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; extra stop rules below)
+    # data-driven start (notes, as the lake): constant currents on 3 s segments, an RBF fitted to
+    # them, then eq (7); its own iterations/seconds are flow.init_iterations / flow.init_seconds
+    start_strategy: local_currents
+    init_segment_s: 3.0
+    lm_initial_damping: 1.0e-5
+    stat_tol: 0.01
+    # field-space small-step stop (notes, "Sea: field-space stop"): the fit then crawls along a
+    # valley (a weak far neuron drifting to absorb the twin's model error) whose steps change the
+    # estimated current where the vehicles went by < 0.1 mm/s; chosen from the default seed's
+    # per-step changes (2.5-7e-4 m/s in the first 8 steps, 6.5e-5 at the 9th), i.e. tuned
+    field_tol_mps: 1.0e-4
+    max_iterations: 250
   survey:
     source: guidance
     duration_s: 60.0

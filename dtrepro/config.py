@@ -88,6 +88,12 @@ class EstimatorConfig(Strict):
         "the new iterate predicts a cost decrease <= stat_tol * residual variance (the remaining "
         "step is within sqrt(2 stat_tol) standard errors); replaces rel_tol when > 0",
     )
+    field_tol_mps: NonNegFloat = Field(
+        0.0,
+        description="field-space stop (0: off), m/s: an accepted step meeting the paper's rule "
+        "that changed the estimated current at the surveyed positions by <= this (rms) also stops "
+        "(alternative to rel_tol / stat_tol)",
+    )
     max_iterations: int = Field(50, ge=1)
     lm_initial_damping: NonNegFloat = 1e-3
     free: Literal["all", "weights"] = "all"

@@ -53,7 +53,10 @@ Stop: an accepted step with ‖Δα‖ ≤ δ_α (Table 1: 0.3, loose) *and* a r
 (‖Δz‖ ≤ rel_tol (‖z‖ + rel_tol) or a relative cost decrease ≤ rel_tol); ``rel_tol = 0`` gives
 the paper's rule alone. ``stat_tol > 0`` replaces the relative tolerance by a statistical rule
 (the undamped GN step left predicts a cost decrease ≤ stat_tol · σ̂², see
-:class:`EstimatorSettings`).
+:class:`EstimatorSettings`). ``field_tol_mps > 0`` adds a field-space small-step rule: an accepted
+step that satisfies the paper's rule and changed the estimated current v(p; α) of eq (3) at the
+surveyed positions by ≤ ``field_tol_mps`` (rms, m/s) also stops (the paper's ‖Δα‖ ≤ δ_α with
+the physical unit of the estimate instead of α's mixed units).
 
 Starts: :func:`estimate_flow` from a given α^(0); :func:`estimate_flow_weights_first` (ω first,
 then all 5P); :func:`estimate_flow_local_currents` (a data-driven α^(0): constant currents on
@@ -107,6 +110,14 @@ class EstimatorSettings:
         ≤ ``stat_tol`` · σ̂², σ̂² = ‖r‖² / (rows − unknowns) the residual variance: the remaining
         improvement is then within √(2 stat_tol) standard errors of the estimate (Mahalanobis
         norm of the step in the fit's own covariance). Used instead of ``rel_tol``.
+    field_tol_mps : float
+        Field-space small-step stop (0: off), m/s: after an accepted step that meets the paper's
+        rule, stop also when the step changed the estimated current of eq (3) at the measured
+        positions of the sampled instants by ≤ ``field_tol_mps`` (root mean square over those
+        points of ‖v(p; α^(s+1)) − v(p; α^(s))‖). Alternative to ``rel_tol`` / ``stat_tol``
+        (either may stop); for "rbf" flow only. Along a long, shallow valley whose remaining
+        descent hardly changes the current where the vehicles went (a weak neuron far from the
+        survey drifting to fit model error, the sea) it stops where the others do not.
     max_iterations : int
         Maximum number of iterations (linearisations of eq 7).
     lm_initial_damping : float
@@ -145,6 +156,7 @@ class EstimatorSettings:
     delta_alpha: float = 0.3
     rel_tol: float = 1e-8
     stat_tol: float = 0.0
+    field_tol_mps: float = 0.0
     max_iterations: int = 50
     lm_initial_damping: float = 1e-3
     max_backtracks: int = 3
@@ -160,9 +172,9 @@ class EstimatorSettings:
         if min(self.windows, self.samples_per_window, self.absolute_samples_per_window) < 1:
             raise ValueError("windows and samples per window must be >= 1")
         if (not self.step_lambda > 0 or self.delta_alpha < 0 or self.rel_tol < 0
-                or self.stat_tol < 0):
+                or self.stat_tol < 0 or self.field_tol_mps < 0):
             raise ValueError("need step_lambda > 0, delta_alpha >= 0, rel_tol >= 0, "
-                             "stat_tol >= 0")
+                             "stat_tol >= 0, field_tol_mps >= 0")
         if self.max_iterations < 1 or self.lm_initial_damping < 0 or self.max_backtracks < 0:
             raise ValueError("need max_iterations >= 1, lm_initial_damping >= 0 and "
                              "max_backtracks >= 0")
@@ -202,7 +214,8 @@ class FlowEstimate:
         "rank_deficient" (GN: LᵀL singular), with detail after a colon.
     history : list of dict
         Per iteration: ``step_norm``, ``residual_norm`` (of the current iterate after the
-        iteration), ``trial_residual_norm``, ``damping``, ``accepted``.
+        iteration), ``trial_residual_norm``, ``damping``, ``accepted`` (and, with
+        ``field_tol_mps > 0``, ``field_change_mps`` of accepted steps, NaN otherwise).
     seconds : float
         Wall time of the estimate (s), building the CasADi functions included.
     n_residuals : int
@@ -663,12 +676,16 @@ def _gauss_newton(
     n_alpha: int,
     valid: Callable[[np.ndarray], bool],
     settings: EstimatorSettings,
+    field_change: Callable[[np.ndarray, np.ndarray], float] | None = None,
 ) -> _SolveResult:
     """Eq (7) with step λ; ``settings.method == "lm"`` adds Levenberg–Marquardt damping.
 
     ``z`` = [free flow parameters (n_alpha); nuisance start offsets]; the paper's rule
     ‖Δα‖ ≤ δ_α is applied to the flow part, the relative tolerance to the whole step.
+    ``field_change(z_old, z_new)`` (m/s; used when ``settings.field_tol_mps > 0``) measures an
+    accepted step in field space for the field-space stop (no linearisation of its own).
     """
+    use_field = settings.field_tol_mps > 0.0 and field_change is not None
     lam = settings.step_lambda
     lm = settings.method == "lm"
     z = np.array(z0, dtype=float)
@@ -750,6 +767,7 @@ def _gauss_newton(
             break
         if accepted:
             cost_old = cost
+            z_old = z
             z = trial
             if jac_trial is None:
                 r, jac = residual_and_jacobian(z)
@@ -764,6 +782,9 @@ def _gauss_newton(
         else:
             mu = max(mu, _MU_FLOOR) * nu
             nu *= 2.0
+        if use_field:
+            record["field_change_mps"] = (float(field_change(z_old, z)) if accepted
+                                          else float("nan"))
         history.append({**record, "residual_norm": float(np.sqrt(2 * cost)),
                         "damping": float(mu) if lm else 0.0})
         if accepted:
@@ -775,6 +796,9 @@ def _gauss_newton(
             else:
                 relative_rule = (settings.rel_tol == 0.0 or small_step
                                  or (cost_old - cost) <= settings.rel_tol * cost_old)
+            if use_field:
+                relative_rule = (relative_rule
+                                 or record["field_change_mps"] <= settings.field_tol_mps)
             if paper_rule and relative_rule:
                 status, converged = "converged", True
                 break
@@ -953,6 +977,29 @@ def _static_rbf_function(n_params: int, n_points: int) -> ca.Function:
     return ca.Function("static_rbf", [a_m, pts], [v_all, jac])
 
 
+@lru_cache(maxsize=8)
+def _rbf_field_function(n_params: int, n_points: int) -> ca.Function:
+    """``(alpha (5P), points (3, n)) -> v (3, n)`` (m/s, eq 3), mapped over the points."""
+    a = ca.SX.sym("a", n_params)
+    p = ca.SX.sym("p", 3)
+    return ca.Function("v", [a, p], [rbf_velocity_casadi(p, a)]).map(n_points)
+
+
+def _field_change_function(problem: _Problem, points: np.ndarray
+                           ) -> Callable[[np.ndarray, np.ndarray], float]:
+    """rms over ``points`` (n, 3) of ‖v(p; α_new) − v(p; α_old)‖ (m/s) for iterates z of
+    ``problem`` (the estimate's own eq (3) field, CasADi; never the truth)."""
+    fun = _rbf_field_function(problem.params0.size, points.shape[0])
+    pts = np.ascontiguousarray(points.T)
+
+    def change(z_old: np.ndarray, z_new: np.ndarray) -> float:
+        v_old = np.asarray(fun(problem.split(z_old)[0], pts))
+        v_new = np.asarray(fun(problem.split(z_new)[0], pts))
+        return float(np.sqrt(np.mean(np.sum((v_new - v_old) ** 2, axis=0))))
+
+    return change
+
+
 def fit_rbf_to_currents(
     samples: LocalCurrents,
     initial_alpha: np.ndarray,
@@ -1091,8 +1138,12 @@ def estimate_flow(
         params, _ = problem.split(z)
         return bool(np.all(np.isfinite(z)) and np.all(params[4::5] >= settings.min_width_m))
 
+    # field-space stop: the estimate's current at the measured positions of the sampled instants
+    change = (_field_change_function(problem, log.position_meas[problem.model.steps]
+                                     .reshape(-1, 3))
+              if settings.field_tol_mps > 0.0 else None)
     res = _gauss_newton(problem.residual, problem.residual_and_jacobian, z0,
-                        problem.n_free, valid, settings)
+                        problem.n_free, valid, settings, change)
     params, offsets = problem.split(res.z)
     return FlowEstimate(
         alpha=alpha_from_vector(params),

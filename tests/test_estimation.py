@@ -253,6 +253,11 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
         clean_log, theta, perturbed_start(),
         est.EstimatorSettings(max_iterations=1, backend=BACKEND))
     assert local.iterations == 1 and local.init_iterations > 0
+    # the field-space stop evaluates the estimate's own eq (3) field with CasADi only
+    fts = est.estimate_flow(clean_log, theta, perturbed_start(),
+                            est.EstimatorSettings(max_iterations=2, field_tol_mps=1e-4,
+                                                  backend=BACKEND))
+    assert fts.iterations == 2 and "field_change_mps" in fts.history[0]
 
 
 def test_local_currents_recover_a_uniform_current_without_noise():
@@ -310,6 +315,47 @@ def test_local_currents_start_and_statistical_stop(truth, theta, noisy_log, grid
     assert flow_error(grid, stat.alpha).mean() == pytest.approx(e_direct, rel=0.05)
 
 
+def test_field_space_stop_recovers_the_truth_and_measures_the_field_change():
+    """Known answer: noise-free log of an in-model truth (twin = plant). A tight field-space
+    stop (1e-7 m/s) recovers α* in no more iterations than the relative tolerance; a loose one
+    (1e-5 m/s) stops far earlier with the current at the surveyed positions recovered (to
+    < 1 % of the start's error) but not α (a field-space rule, not a parameter-space one); the
+    recorded change of every accepted step is the rms change of eq (3) at those positions."""
+    alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
+                            [1.5, 1.6, 1.3])
+    log, theta = small_log(flow.RBFField(alpha), duration=20.0)
+    start = alpha.copy()
+    start[:, 0] *= 0.5
+    start[:, 1:4] += 0.1
+    base = est.EstimatorSettings(windows=3, backend=BACKEND)
+    ref = est.estimate_flow(log, theta, start, base)
+    assert ref.converged
+    tight = est.estimate_flow(log, theta, start, dataclasses.replace(base, field_tol_mps=1e-7))
+    assert tight.converged and tight.iterations <= ref.iterations
+    np.testing.assert_allclose(tight.alpha, alpha, rtol=0, atol=1e-5)
+    changes = [h["field_change_mps"] for h in tight.history if h["accepted"]]
+    assert all(c >= 0 for c in changes) and changes[-1] <= 1e-7 < changes[0]
+    assert all(np.isnan(h["field_change_mps"]) for h in tight.history if not h["accepted"])
+    loose = est.estimate_flow(log, theta, start, dataclasses.replace(base, field_tol_mps=1e-5))
+    assert loose.converged and 2 * loose.iterations <= ref.iterations
+    points = log.position_meas.reshape(-1, 3)
+    v_true = flow.rbf_velocity(points, alpha)
+
+    def rms(a: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((flow.rbf_velocity(points, a) - v_true) ** 2, 1))))
+
+    assert rms(loose.alpha) < 0.01 * rms(start) and np.max(np.abs(loose.alpha - alpha)) > 1e-2
+    # the measure itself: rms over the points of ‖v(p; α_new) − v(p; α_old)‖ (m/s)
+    problem = est._Problem(log, theta, base, "rbf", start.ravel(), np.ones(15, dtype=bool))
+    sampled = log.position_meas[problem.model.steps].reshape(-1, 3)
+    change = est._field_change_function(problem, sampled)
+    z_new = problem.z0.copy()
+    z_new[:15] = alpha.ravel()
+    expected = np.sqrt(np.mean(np.sum((flow.rbf_velocity(sampled, alpha)
+                                       - flow.rbf_velocity(sampled, start)) ** 2, axis=1)))
+    assert change(problem.z0, z_new) == pytest.approx(expected, rel=1e-12)
+
+
 @pytest.mark.skipif(BACKEND != "jit", reason="no C compiler for CasADi's JIT")
 def test_vm_and_jit_backends_agree():
     alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
@@ -325,6 +371,8 @@ def test_vm_and_jit_backends_agree():
 
 
 def test_settings_validation():
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(field_tol_mps=-1e-4)
     with pytest.raises(ValueError):
         est.EstimatorSettings(free="centres")
     with pytest.raises(ValueError):

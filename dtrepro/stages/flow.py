@@ -38,6 +38,7 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
         delta_alpha=e.delta_alpha,
         rel_tol=e.rel_tol,
         stat_tol=e.stat_tol,
+        field_tol_mps=e.field_tol_mps,
         max_iterations=e.max_iterations,
         lm_initial_damping=e.lm_initial_damping,
         free=e.free,
