@@ -29,7 +29,7 @@ from dtrepro.figures.fig_effectiveness import (
     shade_sync_parts,
     swarm_error_norms,
 )
-from dtrepro.figures.style import close, new_figure
+from dtrepro.figures.style import close, fixed_layout, new_figure
 
 COMPARISON_FIG = {"pool": "4", "lake": "6", "sea": "8"}
 ENERGY_PANEL = "(b) communication energy: see energy/fig_energy (drawn by the energy stage)"
@@ -115,7 +115,7 @@ def render_panels(cfg, runs: dict[str, RunData], writer, panel_files: bool = Tru
         f"and their desired depth becomes {change.new_depth_m:g} m",
         fontsize=11,
     )
-    fig.tight_layout()
+    fixed_layout(fig, 0.008, 0.992, 0.013, 0.909, wspace=0.041, hspace=0.108)
     writer.figure("fig_comparison", fig)
     close(fig)
     if not panel_files:
@@ -187,12 +187,18 @@ def render_change_errors(
         f"(quantities the text quotes for {paper}(c)-(f); final = mean over the last 10 %)",
         fontsize=11,
     )
-    fig.tight_layout()
+    fixed_layout(fig, 0.052, 0.989, 0.128, 0.86, wspace=0.133)
     writer.figure("fig_change_errors", fig)
     close(fig)
 
 
-def render(cfg, sim_dir: Path, writer, panel_files: bool = True) -> None:
+def render(
+    cfg,
+    sim_dir: Path,
+    writer,
+    panel_files: bool = True,
+    parts: tuple[str, ...] = ("panels", "errors"),
+) -> None:
     """Draw ``fig_comparison`` (+ per-panel files) and ``fig_change_errors`` into the writer.
 
     Parameters
@@ -205,16 +211,22 @@ def render(cfg, sim_dir: Path, writer, panel_files: bool = True) -> None:
         Writes into its current directory (``sim/`` in the simulate stage).
     panel_files : bool
         Also write one file per panel (``fig_4a_no_dt_trajectories`` ...).
+    parts : tuple of str
+        ``"panels"``: ``fig_comparison`` (and the panel files); ``"errors"``:
+        ``fig_change_errors`` (separate jobs of the simulate stage).
     """
     sim_dir = Path(sim_dir)
     runs = {}
-    for variant in ("no-dt", "no-matching", "matching"):
+    wanted = ("no-dt", "no-matching", "matching") if "panels" in parts else CHANGE_STYLE
+    for variant in wanted:
         run = load_run(sim_dir / variant)
         if run is not None:
             runs[variant] = run
     if not runs:
         return
-    render_panels(cfg, runs, writer, panel_files)
-    n_auv = next(iter(runs.values())).n_auv
-    edges, note = load_edges(sim_dir, n_auv)
-    render_change_errors(cfg, runs, edges, note, writer)
+    if "panels" in parts:
+        render_panels(cfg, runs, writer, panel_files)
+    if "errors" in parts:
+        n_auv = next(iter(runs.values())).n_auv
+        edges, note = load_edges(sim_dir, n_auv)
+        render_change_errors(cfg, runs, edges, note, writer)

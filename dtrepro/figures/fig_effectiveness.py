@@ -29,7 +29,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.ticker import MaxNLocator
 
 from dtrepro.control import cylinder_offsets
-from dtrepro.figures.style import auv_colour, close, new_figure
+from dtrepro.figures.style import auv_colour, close, fixed_layout, new_figure
 
 EFFECTIVENESS_FIG = {"pool": "2", "lake": "5", "sea": "7"}
 VARIANT_ORDER = ("dt", "no-dt", "no-matching", "matching")
@@ -335,14 +335,27 @@ def draw_trajectories_3d(
     assert p is not None
     idx = _thin(run.t.size)
     who = "DT" if twins else "AUV"
+    colours = [auv_colour(a + 1) for a in range(run.n_auv)]
     for a in range(run.n_auv):
-        c = auv_colour(a + 1)
-        ax.plot(p[idx, a, 0], p[idx, a, 1], p[idx, a, 2], color=c, lw=1.4, label=f"{who} {a + 1}")
-        ax.scatter(
-            *p[0, a], color=c, marker="o", s=28, edgecolors="k", linewidths=0.5, depthshade=False
+        ax.plot(
+            p[idx, a, 0],
+            p[idx, a, 1],
+            p[idx, a, 2],
+            color=colours[a],
+            lw=1.4,
+            label=f"{who} {a + 1}",
         )
+    for k, marker in ((0, "o"), (-1, "s")):  # start and end of every vehicle: one artist each
         ax.scatter(
-            *p[-1, a], color=c, marker="s", s=28, edgecolors="k", linewidths=0.5, depthshade=False
+            p[k, :, 0],
+            p[k, :, 1],
+            p[k, :, 2],
+            c=colours,
+            marker=marker,
+            s=28,
+            edgecolors="k",
+            linewidths=0.5,
+            depthshade=False,
         )
     target = np.asarray(cfg.swarm.target_m, float)
     desired = target + run.offsets[-1]
@@ -602,7 +615,7 @@ def render_variant(
     )
     title = f"{head}: effectiveness ({_analogue(paper, 'f)-(k', run)})"
     fig.suptitle(title + (f"\n{summary}" if summary else ""))
-    fig.tight_layout()
+    fixed_layout(fig, 0.036, 0.992, 0.051, 0.92, wspace=0.137, hspace=0.174)
     writer.figure("fig_effectiveness", fig)
     close(fig)
     if not panel_files:

@@ -22,7 +22,7 @@ import pandas as pd
 from matplotlib.ticker import FuncFormatter
 
 from dtrepro.figures.fig_effectiveness import in_subfolder, shade_sync_parts
-from dtrepro.figures.style import auv_colour, close, new_figure
+from dtrepro.figures.style import auv_colour, close, fixed_layout, new_figure
 
 MATCHING_VARIANTS = ("matching", "dt")
 OVERLAP_RTOL = 0.05  # IRL histories this close are listed as overlapping (hidden on a log scale)
@@ -183,7 +183,7 @@ def render_variant(
         f"convergence (diagnostic, no paper panel{note})",
         fontsize=11,
     )
-    fig.tight_layout()
+    fixed_layout(fig, 0.061, 0.989, 0.062, 0.93, wspace=0.13, hspace=0.214)
     writer.figure("fig_matching_parameters", fig)
     close(fig)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from dtrepro.figures.style import close, new_figure
+from dtrepro.figures.style import close, fixed_layout, new_figure
 
 FIGS = {"pool": "Fig 2", "lake": "Fig 5", "sea": "Fig 7"}
 
@@ -50,8 +50,17 @@ def render(flow_dir: Path, writer, scenario: str) -> None:
         # arrows in data units: the fastest horizontal current spans one grid spacing
         spacing = min(np.diff(xs).min(), np.diff(ys).min())
         h_max = max(float(np.hypot(vx, vy).max()), 1e-12)
-        ax.quiver(X, Y, vx, vy, color="white", angles="xy", scale_units="xy",
-                  scale=h_max / spacing, width=0.006)
+        ax.quiver(
+            X,
+            Y,
+            vx,
+            vy,
+            color="white",
+            angles="xy",
+            scale_units="xy",
+            scale=h_max / spacing,
+            width=0.006,
+        )
         ax.set_title(f"({letter}) {title}, z = {z:.2f} m")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
@@ -66,6 +75,6 @@ def render(flow_dir: Path, writer, scenario: str) -> None:
     ax.set_aspect("equal")
     fig.colorbar(im, ax=ax, label="e_c (m/s)", shrink=0.8)
     fig.suptitle(f"{scenario}: flow field ({label}(c)-(e) analogue)")
-    fig.tight_layout()
+    fixed_layout(fig, 0.01, 0.97, 0.133, 0.795, wspace=0.0)
     writer.figure("fig_flow", fig)
     close(fig)

@@ -28,3 +28,23 @@ def new_figure(width: float = 6.4, height: float = 4.2, **kw):
 
 def close(fig) -> None:
     plt.close(fig)
+
+
+def fixed_layout(
+    fig,
+    left: float,
+    right: float,
+    bottom: float,
+    top: float,
+    wspace: float = 0.2,
+    hspace: float = 0.2,
+) -> None:
+    """Place the subplots at fixed margins (figure fractions).
+
+    For figures of fixed size and layout the margins are the ones ``tight_layout`` finds for
+    the pool, lake and sea runs (the widest of the three): the same picture without its layout
+    pass, which costs 0.1-0.5 s per figure (a third of drawing it).
+    """
+    fig.subplots_adjust(
+        left=left, right=right, bottom=bottom, top=top, wspace=wspace, hspace=hspace
+    )
