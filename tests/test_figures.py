@@ -293,7 +293,6 @@ def test_parallel_figure_jobs_write_the_same_files(tmp_path, cfg):
 
 PAPER_SET = {
     "sim/dt/fig_effectiveness",
-    "sim/dt/fig_matching_parameters",
     "sim/matching/fig_matching_parameters",
     "sim/fig_comparison",
     "sim/fig_change_errors",

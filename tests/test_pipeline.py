@@ -192,3 +192,33 @@ def test_flow_from_the_swarms_own_windows(tmp_path):
     metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
     assert metrics["flow.baseline_over_estimate"] > 1.0  # better than a constant current
     assert metrics["flow.n_residuals"] > 0
+
+
+def test_variants_in_worker_processes_give_the_same_numbers(pool_run, tmp_path):
+    """`simulate` runs the last variant in a forked worker and draws figures in others; a run in
+    one process (DTREPRO_FIGURE_WORKERS=1) writes byte-identical trajectories and metrics."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    out, _ = pool_run
+    runs = {}
+    for workers in ("1", "2"):
+        dest = tmp_path / f"w{workers}"
+        for stage in ("flow", "topology"):
+            shutil.copytree(out / "pool" / stage, dest / "pool" / stage)
+        env = {**os.environ, "DTREPRO_FIGURE_WORKERS": workers}
+        cmd = [sys.executable, "-m", "dtrepro.cli", "simulate", "pool", "--out", str(dest), *CI]
+        done = subprocess.run(cmd + ["--no-figures"], env=env, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        runs[workers] = dest / "pool" / "sim"
+    for variant in ("dt", "no-dt", "no-matching", "matching"):
+        for name in ("trajectories.csv", "metrics.json", "ledger.csv"):
+            a = (runs["1"] / variant / name).read_bytes()
+            b = (runs["2"] / variant / name).read_bytes()
+            assert a == b, f"{variant}/{name}"
+    manifests = [json.loads((r.parent / "manifest.json").read_text()) for r in runs.values()]
+    hashes = [m["stages"]["sim"]["artifacts"] for m in manifests]
+    same = {k: v for k, v in hashes[0].items() if "timing" not in k}
+    assert same == {k: v for k, v in hashes[1].items() if "timing" not in k}  # every file recorded

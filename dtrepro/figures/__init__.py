@@ -6,10 +6,10 @@ goes on: a job starts as soon as the variants it reads are on disk.
 
 Two sets: ``"paper"`` (the default of the stages) holds the analogues of the paper's figures —
 ``dt/fig_effectiveness`` (Fig 2(f)-(k)), ``fig_comparison`` (Fig 4(a), (c)-(f)),
-``fig_change_errors`` and ``fig_matching_parameters`` (φ_i converging, in ``dt/`` and
-``matching/``); ``"all"`` adds one file per panel of the first two and the Fig 2 layout applied to
-the ``no-matching`` and ``matching`` runs (``dtrepro simulate --all-figures``,
-``dtrepro figures --all``).
+``fig_change_errors`` and ``matching/fig_matching_parameters`` (φ_i converging to the true
+values, before and after the change); ``"all"`` adds one file per panel of the first two, the
+Fig 2 layout applied to the ``no-matching`` and ``matching`` runs and ``dt/fig_matching_parameters``
+(``dtrepro simulate --all-figures``, ``dtrepro figures --all``).
 """
 
 from __future__ import annotations
@@ -43,17 +43,21 @@ SIMULATION_JOBS = (
         "fig_effectiveness", {"variants": ("dt",), "panel_files": False}, ("dt",), ("paper",)
     ),
     FigureJob("fig_effectiveness", {"variants": ("dt",), "panel_files": True}, ("dt",), ("all",)),
-    FigureJob("fig_matching", {"variants": ("dt",)}, ("dt",)),
+    FigureJob("fig_matching", {"variants": ("dt",)}, ("dt",), ("all",)),
     FigureJob("fig_matching", {"variants": ("matching",)}, ("matching",)),
     FigureJob(
         "fig_comparison",
-        {"panel_files": False},
+        {"panel_files": False, "parts": ("panels",)},
         ("no-dt", "no-matching", "matching"),
         ("paper",),
     ),
     FigureJob(
-        "fig_comparison", {"panel_files": True}, ("no-dt", "no-matching", "matching"), ("all",)
+        "fig_comparison",
+        {"panel_files": True, "parts": ("panels",)},
+        ("no-dt", "no-matching", "matching"),
+        ("all",),
     ),
+    FigureJob("fig_comparison", {"parts": ("errors",)}, ("no-matching", "matching")),
     FigureJob(
         "fig_effectiveness",
         {"variants": ("no-matching", "matching")},
@@ -89,6 +93,66 @@ def _render_job(job: FigureJob, cfg, sim_dir, directory, base) -> dict[str, str]
     return writer.written
 
 
+def _can_fork() -> bool:
+    import multiprocessing
+    import threading
+
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
+def _start_pool(workers: int):
+    """A process pool of ``workers`` and whether it forks (only when this process runs no other
+    thread; spawned workers re-import everything)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    forked = _can_fork()
+    context = multiprocessing.get_context("fork" if forked else "spawn")
+    return ProcessPoolExecutor(workers, mp_context=context), forked
+
+
+def _render_stage_job(module: str, directory, base, scenario: str) -> dict[str, str]:
+    import importlib
+
+    from dtrepro.runner import ArtifactWriter
+
+    writer = ArtifactWriter(directory, base=base)
+    importlib.import_module(f"dtrepro.figures.{module}").render(directory, writer, scenario)
+    return writer.written
+
+
+class BackgroundFigure:
+    """Draw one stage figure (``module.render(directory, writer, scenario)``) in a worker
+    process that imports the plotting stack while the stage is still computing.
+
+    With one worker allowed (``$DTREPRO_FIGURE_WORKERS=1``) the figure is drawn in this process
+    when :meth:`render` is called. Use as a context manager.
+    """
+
+    def __init__(self, workers: int | None = None) -> None:
+        workers = figure_workers() if workers is None else workers
+        self._pool = None
+        if workers > 1:
+            self._pool, _ = _start_pool(1)
+            self._pool.submit(_warm_up)
+
+    def __enter__(self) -> BackgroundFigure:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+            self._pool = None
+
+    def render(self, module: str, writer, scenario: str) -> None:
+        """Draw ``module`` from ``writer.directory`` and record its files in ``writer``."""
+        args = (module, writer.directory, writer.base, scenario)
+        if self._pool is None:
+            writer.written.update(_render_stage_job(*args))
+        else:
+            writer.written.update(self._pool.submit(_render_stage_job, *args).result())
+
+
 def _warm_up() -> None:
     """Import the plotting stack and draw a tiny figure once (fonts, both backends), so the
     first real job of a worker does not pay for it."""
@@ -120,12 +184,13 @@ class SimulationFigures:
         Variants this run will write; a job starts when those of them it reads are done
         (:meth:`variant_done`). Jobs reading only unplanned variants (drawn from what is on
         disk) start in :meth:`finish`.
-    figure_set : {"paper", "all"}
-        Which figures (module docstring).
+    figure_set : {"paper", "all", "none"}
+        Which figures (module docstring); "none" keeps the workers for :meth:`submit`.
     workers : int, optional
         Worker processes (default :func:`figure_workers`); 1 draws in this process, in order.
-        Workers are forked when this process runs no other thread, spawned otherwise, and warm
-        up (imports, fonts) while the simulation runs.
+        Workers are forked when this process runs no other thread (the plotting stack is
+        imported here first, once, and inherited), spawned otherwise (each imports it while the
+        simulation runs).
 
     Use as a context manager; :meth:`finish` waits for every job.
     """
@@ -139,8 +204,10 @@ class SimulationFigures:
         figure_set: str = "paper",
         workers: int | None = None,
     ) -> None:
-        if figure_set not in FIGURE_SETS:
-            raise ValueError(f"figure_set must be one of {FIGURE_SETS}, got {figure_set!r}")
+        if figure_set not in (*FIGURE_SETS, "none"):
+            raise ValueError(
+                f"figure_set must be one of {(*FIGURE_SETS, 'none')}, got {figure_set!r}"
+            )
         self._args = (cfg, sim_dir, writer.directory, writer.base)
         self._writer = writer
         self._planned = set(planned)
@@ -148,23 +215,15 @@ class SimulationFigures:
         self._pending = [job for job in SIMULATION_JOBS if figure_set in job.sets]
         self._results: list[tuple[int, Any]] = []
         self._pool = None
+        self.forked = False
         workers = figure_workers() if workers is None else workers
         if workers > 1:
-            import multiprocessing
-            import threading
-            from concurrent.futures import ProcessPoolExecutor
-
-            method = (
-                "fork"
-                if "fork" in multiprocessing.get_all_start_methods()
-                and threading.active_count() == 1
-                else "spawn"
-            )
-            self._pool = ProcessPoolExecutor(
-                workers, mp_context=multiprocessing.get_context(method)
-            )
-            for _ in range(workers):
-                self._pool.submit(_warm_up)
+            if _can_fork() and self._pending:  # import once here; the forked workers inherit it
+                _warm_up()
+            self._pool, self.forked = _start_pool(workers)
+            if not self.forked:
+                for _ in range(workers):
+                    self._pool.submit(_warm_up)
 
     def __enter__(self) -> SimulationFigures:
         return self
@@ -188,6 +247,14 @@ class SimulationFigures:
                 self._results.append((order, _render_job(job, *self._args)))
             else:
                 self._results.append((order, self._pool.submit(_render_job, job, *self._args)))
+
+    def submit(self, fn, *args):
+        """Run ``fn(*args)`` in a worker (a :class:`concurrent.futures.Future`); only with
+        workers. With fork, the workers start at the first submission and inherit this
+        process's state as it is then."""
+        if self._pool is None:
+            raise RuntimeError("no worker processes (workers=1)")
+        return self._pool.submit(fn, *args)
 
     def variant_done(self, variant: str) -> None:
         """``sim/<variant>/`` is complete: start the jobs that were waiting for it."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -36,6 +37,10 @@ from dtrepro.stages.energy import energy_model
 from dtrepro.twin import MatchingSettings
 
 ALL_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
+# the order the variants are simulated in (results do not depend on it: every variant has its own
+# random stream): no-dt last, so the figures of the others are drawn while it runs and only
+# fig_comparison is left for the end
+SIMULATION_ORDER = ("dt", "no-matching", "matching", "no-dt")
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
@@ -303,64 +308,104 @@ def run(
     figures: str = "paper",
 ) -> dict:
     """Simulate ``variants`` and write their artifacts; ``figures`` is a figure set of
-    :mod:`dtrepro.figures` ("paper", "all") or "none". The figures of a variant are drawn in
-    worker processes while the next variants are simulated."""
-    from contextlib import nullcontext
+    :mod:`dtrepro.figures` ("paper", "all") or "none".
+
+    With worker processes (:class:`dtrepro.figures.SimulationFigures`, forked) the last variant
+    of :data:`SIMULATION_ORDER` is simulated in a worker while this process runs the others, and
+    each variant's figures are drawn as soon as the variants they read are written. Every variant
+    draws from its own random stream, so the numbers do not depend on where or when it ran.
+    """
+    from dtrepro.figures import SimulationFigures
 
     estimated = read_estimated_flow(ctx)
     links = read_links(ctx)
-    root = ctx.writer.directory
-    if figures == "none":
-        drawing = nullcontext()
-    else:
-        from dtrepro.figures import SimulationFigures
-
-        drawing = SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures)
-    with drawing as drawer:
-        results = _simulate_variants(cfg, ctx, variants, estimated, links, drawer)
-        if drawer is not None:
-            drawer.finish()
-    return results
-
-
-def _simulate_variants(cfg, ctx, variants, estimated, links, drawer) -> dict:
     geo, policies = learn(cfg, ctx, estimated, links)
     summary = policy_summary(cfg, geo, policies)
     setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
     root = ctx.writer.directory
+    order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
-    for name in variants:
-        variant = VARIANTS[name]
-        ctx.writer.directory = root / name
-        handle = (
-            ctx.progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s)))
-            if ctx.progress
-            else None
-        )
-        t0 = time.perf_counter()
-        try:
-            res = simulate(setup, variant, ctx.sub_rng(f"plant/{name}"), handle)
-        finally:
-            if handle is not None:
-                handle.close()
-        seconds = time.perf_counter() - t0
-        metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
-        metrics["sim.variant_twins"] = int(variant.twins)
-        ctx.writer.csv("trajectories.csv", trajectories_frame(res))
-        ctx.writer.csv("obstacles.csv", obstacles_frame(res))
-        ctx.writer.csv("ledger.csv", ledger_frame(res))
-        ctx.writer.csv("irl_history.csv", irl_history_frame(policies))
-        ctx.writer.json("weights.json", weights_doc(policies))
-        if res.matching_t.size:
-            ctx.writer.csv("matching_history.csv", matching_frame(res))
-        ctx.writer.json("metrics.json", metrics)
-        ctx.writer.json("timing.json", {"simulate_s": seconds})
-        results[name] = metrics
-        ctx.writer.directory = root
-        if drawer is not None:
-            drawer.variant_done(name)
-    ctx.writer.directory = root
-    comparison = comparison_metrics(root)
-    if comparison:
-        ctx.writer.json("metrics.json", comparison)
-    return results
+    with SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures) as workers:
+        offloaded = None
+        if workers.forked and len(order) > 1:
+            name = order.pop()
+            _FORKED_STATE.update(cfg=cfg, setup=setup, policies=policies, summary=summary)
+            offloaded = (name, workers.submit(_variant_in_worker, name, root, ctx.writer.base))
+        for name in order:
+            writer = replace(ctx.writer, directory=root / name, written={})
+            results[name] = _run_variant(
+                cfg,
+                setup,
+                policies,
+                summary,
+                name,
+                writer,
+                ctx.sub_rng(f"plant/{name}"),
+                ctx.progress,
+            )
+            ctx.writer.written.update(writer.written)
+            workers.variant_done(name)
+            if offloaded is not None and offloaded[1].done():
+                offloaded = _collect(offloaded, results, ctx.writer, workers)
+        if offloaded is not None:
+            _collect(offloaded, results, ctx.writer, workers)
+        _FORKED_STATE.clear()
+        comparison = comparison_metrics(root)
+        if comparison:
+            ctx.writer.json("metrics.json", comparison)
+        workers.finish()
+    return {name: results[name] for name in variants}
+
+
+# what a forked worker simulating a variant inherits from the stage (set before the fork)
+_FORKED_STATE: dict = {}
+
+
+def _variant_in_worker(name: str, root, base) -> tuple[dict, dict[str, str]]:
+    """Simulate one variant in a forked worker (state from :data:`_FORKED_STATE`)."""
+    from dtrepro.runner import ArtifactWriter, stage_rng
+
+    state = _FORKED_STATE
+    cfg = state["cfg"]
+    writer = ArtifactWriter(root / name, base=base)
+    rng = stage_rng(cfg.seed, f"sim/plant/{name}")  # = ctx.sub_rng(f"plant/{name}")
+    metrics = _run_variant(
+        cfg, state["setup"], state["policies"], state["summary"], name, writer, rng, None
+    )
+    return metrics, writer.written
+
+
+def _collect(offloaded, results: dict, writer, workers) -> None:
+    name, future = offloaded
+    results[name], written = future.result()
+    writer.written.update(written)
+    workers.variant_done(name)
+
+
+def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> dict:
+    """Simulate variant ``name`` and write its artifacts into ``writer.directory``."""
+    variant = VARIANTS[name]
+    handle = (
+        progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s)))
+        if progress
+        else None
+    )
+    t0 = time.perf_counter()
+    try:
+        res = simulate(setup, variant, rng, handle)
+    finally:
+        if handle is not None:
+            handle.close()
+    seconds = time.perf_counter() - t0
+    metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
+    metrics["sim.variant_twins"] = int(variant.twins)
+    writer.csv("trajectories.csv", trajectories_frame(res))
+    writer.csv("obstacles.csv", obstacles_frame(res))
+    writer.csv("ledger.csv", ledger_frame(res))
+    writer.csv("irl_history.csv", irl_history_frame(policies))
+    writer.json("weights.json", weights_doc(policies))
+    if res.matching_t.size:
+        writer.csv("matching_history.csv", matching_frame(res))
+    writer.json("metrics.json", metrics)
+    writer.json("timing.json", {"simulate_s": seconds})
+    return metrics
