@@ -18,7 +18,7 @@ import subprocess
 import tempfile
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
@@ -66,6 +66,37 @@ def json_dumps(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, indent=2, default=default) + "\n"
 
 
+def _numeric_csv(columns: list[str], values: np.ndarray) -> str:
+    """Header + rows of ``%.9g`` numbers (as ``np.savetxt``, ~2x faster: one %-operation)."""
+    head = ",".join(str(c) for c in columns) + "\n"
+    row = ",".join(["%.9g"] * values.shape[1]) + "\n"
+    return head + (row * values.shape[0]) % tuple(values.ravel().tolist())
+
+
+def _csv_field(value: Any) -> str:
+    if value is None or (isinstance(value, float) and value != value):
+        return ""
+    if isinstance(value, float):
+        return f"{value:.9g}"
+    return str(value)
+
+
+def _records_csv(rows: list[Mapping[str, Any]]) -> str:
+    """Rows of mixed values as ``pd.DataFrame(rows).to_csv(index=False, float_format="%.9g")``
+    writes them: columns in order of first appearance, missing or NaN values empty."""
+    import csv
+
+    columns: dict[str, None] = {}
+    for row in rows:
+        columns.update(dict.fromkeys(row))
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(columns)
+    for row in rows:
+        out.writerow([_csv_field(row.get(c)) for c in columns])
+    return buf.getvalue()
+
+
 @dataclass
 class ArtifactWriter:
     """Writes a stage's artifacts atomically into ``directory`` and records their hashes."""
@@ -90,19 +121,37 @@ class ArtifactWriter:
     def json(self, name: str, obj: Any) -> Path:
         return self.text(name, json_dumps(obj))
 
-    def csv(self, name: str, frame: Any) -> Path:
-        """Write a DataFrame as CSV (numbers with 9 significant digits, header, no index)."""
-        buf = io.StringIO()
+    def csv(self, name: str, table: Any) -> Path:
+        """Write a table as CSV (numbers with 9 significant digits, header, no index).
+
+        ``table`` is a pandas DataFrame, a mapping of column name to 1-D array, or a list of row
+        mappings (columns in order of first appearance, a missing value an empty field). The
+        last two never import pandas (~0.2 s) and give the bytes ``DataFrame.to_csv`` would.
+        """
+        if isinstance(table, list):
+            keys = list(table[0]) if table else []
+            if keys and all(
+                list(row) == keys and all(isinstance(v, int | float) for v in row.values())
+                for row in table
+            ):  # all numbers (bools too): as a numeric DataFrame
+                table = {k: np.array([row[k] for row in table], dtype=float) for k in keys}
+            else:
+                return self.text(name, _records_csv(table))
+        if isinstance(table, Mapping):
+            columns = {key: np.asarray(value) for key, value in table.items()}
+            if all(v.dtype.kind in "biuf" for v in columns.values()) and columns:
+                values = np.column_stack([v.astype(float) for v in columns.values()])
+                return self.text(name, _numeric_csv(list(columns), values))
+            n = len(next(iter(columns.values()))) if columns else 0
+            rows = [{k: v[i].item() for k, v in columns.items()} for i in range(n)]
+            return self.text(name, _records_csv(rows))
         from pandas.api.types import is_bool_dtype, is_numeric_dtype
 
-        numeric = all(is_numeric_dtype(t) or is_bool_dtype(t) for t in frame.dtypes)
-        if numeric and len(frame.columns):
-            buf.write(",".join(str(c) for c in frame.columns) + "\n")
-            values = frame.to_numpy(dtype=float)
-            row = ",".join(["%.9g"] * values.shape[1]) + "\n"  # as np.savetxt, ~2x faster
-            buf.write((row * values.shape[0]) % tuple(values.ravel().tolist()))
-        else:
-            frame.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
+        numeric = all(is_numeric_dtype(t) or is_bool_dtype(t) for t in table.dtypes)
+        if numeric and len(table.columns):
+            return self.text(name, _numeric_csv(list(table.columns), table.to_numpy(dtype=float)))
+        buf = io.StringIO()
+        table.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
         return self.text(name, buf.getvalue())
 
     def figure(self, stem: str, fig: Any) -> list[Path]:

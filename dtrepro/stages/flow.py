@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
 
 from dtrepro.config import Scenario
 from dtrepro.estimation import (
@@ -138,6 +137,16 @@ def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
 
 
 def run(cfg: Scenario, ctx: StageContext) -> None:
+    """Survey, estimate (eq 2-7), baseline, artifacts; Fig 2(c)-(e) is drawn by a worker that
+    loads the plotting stack while the estimator runs."""
+    from dtrepro.figures import BackgroundFigure
+
+    with BackgroundFigure() as figure:
+        _estimate(cfg, ctx)
+        figure.render("flow_fields", ctx.writer, cfg.name)
+
+
+def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     truth = common.true_field(cfg)
     log = (
         swarm_log(cfg, ctx) if cfg.flow.survey.source == "swarm" else guidance_log(cfg, ctx, truth)
@@ -164,21 +173,19 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     _, v_base = field_on_grid(UniformField(v0), lower, upper, shape)
     e_c = np.linalg.norm(v_true - v_pred, axis=1)
     e_base = np.linalg.norm(v_true - v_base, axis=1)
-    field = pd.DataFrame(
-        {
-            "x": points[:, 0],
-            "y": points[:, 1],
-            "z": points[:, 2],
-            "vx_true": v_true[:, 0],
-            "vy_true": v_true[:, 1],
-            "vz_true": v_true[:, 2],
-            "vx_pred": v_pred[:, 0],
-            "vy_pred": v_pred[:, 1],
-            "vz_pred": v_pred[:, 2],
-            "e_c": e_c,
-            "e_c_baseline": e_base,
-        }
-    )
+    field = {
+        "x": points[:, 0],
+        "y": points[:, 1],
+        "z": points[:, 2],
+        "vx_true": v_true[:, 0],
+        "vy_true": v_true[:, 1],
+        "vz_true": v_true[:, 2],
+        "vx_pred": v_pred[:, 0],
+        "vy_pred": v_pred[:, 1],
+        "vz_pred": v_pred[:, 2],
+        "e_c": e_c,
+        "e_c_baseline": e_base,
+    }
     ctx.writer.csv("field.csv", field)
     true_alpha = getattr(truth, "alpha", None)
     ctx.writer.json(
@@ -195,7 +202,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
             "baseline_constant_current_mps": np.asarray(v0).tolist(),
         },
     )
-    ctx.writer.csv("history.csv", pd.DataFrame(est.history))
+    ctx.writer.csv("history.csv", list(est.history))
     rmse = float(np.sqrt(np.mean(np.sum((v_true - v_pred) ** 2, axis=1))))
     metrics = {
         "flow.e_c_mean_mps": float(e_c.mean()),
@@ -214,6 +221,3 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         "flow.absolute_samples_per_window": int(settings.absolute_samples_per_window),
     }
     ctx.writer.json("metrics.json", metrics)
-    from dtrepro.figures import flow_fields
-
-    flow_fields.render(ctx.writer.directory, ctx.writer, cfg.name)
