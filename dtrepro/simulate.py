@@ -515,7 +515,7 @@ def simulate(
             if setup.own_position == "twin":
                 own = meas.copy()
                 own[:, :3] = x_twin[:, :3]
-        view = np.broadcast_to(view_pos[None, :, :], (n, n, 3))
+        view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
         sensed = _sensed_positions(meas[:, :3], setup.sensing_radius_m)
         if not models.compiled:
             accel, act = _accel(setup, geometry, setup.policy_auv, own, view, sensed, base)
@@ -530,10 +530,10 @@ def simulate(
         # --- twins: the virtual swarm on its own states (measured neighbours in the sync part)
         if twins:
             twin_view_pos = meas[:, :3] if in_sync else x_twin[:, :3]
-            twin_view = np.broadcast_to(twin_view_pos[None, :, :], (n, n, 3)).copy()
+            twin_view = np.repeat(twin_view_pos[None, :, :], n, axis=0)
             idx = np.arange(n)
             twin_view[idx, idx] = x_twin[:, :3]
-            twin_sensed = np.broadcast_to(x_twin[None, :, :3], (n, n, 3))
+            twin_sensed = np.repeat(x_twin[None, :, :3], n, axis=0)
             stack_x = np.concatenate([own, x_twin])
             stack_theta = np.concatenate([twin_theta, twin_theta])
         else:
@@ -696,7 +696,7 @@ def _matching_window(setup, x0_meas, tau, positions_meas, prior_theta, phi, q_ac
 def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
     """(N, N, 3): AUV j as sensed by AUV i (its measured position); out of range → far away."""
     n = positions.shape[0]
-    seen = np.broadcast_to(positions[None, :, :], (n, n, 3)).copy()
+    seen = np.repeat(positions[None, :, :], n, axis=0)  # np.broadcast_to costs ~8 µs a call
     d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
     far = d > sensing_radius_m
     seen[far] = 1e6

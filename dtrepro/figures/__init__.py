@@ -1,5 +1,9 @@
 """One module per paper figure. Each reads artifacts only (Agg backend, PNG + PDF).
 
+This package module itself does not import matplotlib (the stages import it to start their
+figure workers early); :mod:`dtrepro.figures.style`, which every figure module imports, selects
+the Agg backend.
+
 The closed-loop figures are independent jobs (:data:`SIMULATION_JOBS`), each reading the folders
 of some variants. :class:`SimulationFigures` draws them in worker processes while the simulation
 goes on: a job starts as soon as the variants it reads are on disk.
@@ -16,10 +20,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
-
-import matplotlib
-
-matplotlib.use("Agg")
 
 FIGURE_SETS = ("paper", "all")
 
@@ -158,9 +158,8 @@ def _warm_up() -> None:
     first real job of a worker does not pay for it."""
     import io
 
-    import matplotlib.pyplot as plt
-
     from dtrepro.figures import fig_comparison, fig_effectiveness, fig_matching  # noqa: F401
+    from dtrepro.figures.style import plt
 
     fig = plt.figure(figsize=(1, 1))
     fig.add_subplot(111, projection="3d").set_title("x")

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-import matplotlib.pyplot as plt
+import matplotlib
+
+matplotlib.use("Agg")  # files only, never a window; before pyplot is imported
+
+import matplotlib.pyplot as plt  # noqa: E402
 
 AUV_COLOURS = (
     "#1f77b4",
