@@ -14,9 +14,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:  # pandas is imported where a table is built (~0.2 s to import)
+    import pandas as pd
 
 LEDGER_COLUMNS = ("t", "src", "dst", "bits", "distance_m", "energy_J")
 
@@ -110,6 +113,8 @@ def ledger_from_schedule(
     dd = np.tile(np.concatenate([d, d], axis=1), 1).reshape(-1)
     ss = np.tile(src, t.size)
     rr = np.tile(dst, t.size)
+    import pandas as pd
+
     frame = pd.DataFrame(
         {
             "t": tt,

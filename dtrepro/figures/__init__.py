@@ -187,9 +187,8 @@ class SimulationFigures:
         Which figures (module docstring); "none" keeps the workers for :meth:`submit`.
     workers : int, optional
         Worker processes (default :func:`figure_workers`); 1 draws in this process, in order.
-        Workers are forked when this process runs no other thread (the plotting stack is
-        imported here first, once, and inherited), spawned otherwise (each imports it while the
-        simulation runs).
+        Workers are forked when this process runs no other thread, spawned otherwise; they
+        import the plotting stack while the simulation runs.
 
     Use as a context manager; :meth:`finish` waits for every job.
     """
@@ -217,11 +216,10 @@ class SimulationFigures:
         self.forked = False
         workers = figure_workers() if workers is None else workers
         if workers > 1:
-            if _can_fork() and self._pending:  # import once here; the forked workers inherit it
-                _warm_up()
             self._pool, self.forked = _start_pool(workers)
-            if not self.forked:
-                for _ in range(workers):
+            if self._pending:  # forked: one worker imports the plotting stack at once, the
+                # other when it draws its first figure (it may first simulate a variant)
+                for _ in range(1 if self.forked else workers):
                     self._pool.submit(_warm_up)
 
     def __enter__(self) -> SimulationFigures:
@@ -247,10 +245,14 @@ class SimulationFigures:
             else:
                 self._results.append((order, self._pool.submit(_render_job, job, *self._args)))
 
+    @property
+    def parallel(self) -> bool:
+        """Whether there are worker processes (:meth:`submit` works)."""
+        return self._pool is not None
+
     def submit(self, fn, *args):
-        """Run ``fn(*args)`` in a worker (a :class:`concurrent.futures.Future`); only with
-        workers. With fork, the workers start at the first submission and inherit this
-        process's state as it is then."""
+        """Run ``fn(*args)`` in a worker (a :class:`concurrent.futures.Future`; the arguments
+        are pickled); only with workers."""
         if self._pool is None:
             raise RuntimeError("no worker processes (workers=1)")
         return self._pool.submit(fn, *args)

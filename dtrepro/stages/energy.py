@@ -10,7 +10,6 @@ Outputs: ``energy/ledger_dt.csv``, ``energy/ledger_nodt.csv``, ``energy/metrics.
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
 from dtrepro.config import Scenario
 from dtrepro.energy import (
@@ -39,6 +38,8 @@ def energy_model(cfg: Scenario) -> EnergyModel:
 
 
 def run(cfg: Scenario, ctx: StageContext) -> None:
+    import pandas as pd
+
     model = energy_model(cfg)
     sim_dir = ctx.scenario_dir / "sim"
     sources = {}

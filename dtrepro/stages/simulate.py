@@ -14,7 +14,6 @@ import time
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
 
 from dtrepro.config import Scenario
 from dtrepro.control import LearnedPolicy, learn_policies, riccati_double_integrator
@@ -38,9 +37,9 @@ from dtrepro.twin import MatchingSettings
 
 ALL_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
 # the order the variants are simulated in (results do not depend on it: every variant has its own
-# random stream): no-dt last, so the figures of the others are drawn while it runs and only
-# fig_comparison is left for the end
-SIMULATION_ORDER = ("dt", "no-matching", "matching", "no-dt")
+# random stream); with worker processes the last one runs in a worker from the start, and the
+# matching run before no-matching lets its φ figure be drawn while no-matching runs
+SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt")
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
@@ -49,8 +48,11 @@ def read_estimated_flow(ctx: StageContext) -> RBFField:
 
 
 def read_links(ctx: StageContext) -> np.ndarray:
-    edges = pd.read_csv(ctx.input_path("topology", "edges.csv"))
-    return edges[["i", "j"]].to_numpy(dtype=int)
+    import csv
+
+    with ctx.input_path("topology", "edges.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    return np.array([[int(r["i"]), int(r["j"])] for r in rows], dtype=int).reshape(-1, 2)
 
 
 def obstacles(cfg: Scenario) -> Obstacles:
@@ -181,7 +183,7 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy]) -> di
     }
 
 
-def trajectories_frame(res: SimResult) -> pd.DataFrame:
+def trajectories_frame(res: SimResult) -> dict[str, np.ndarray]:
     k1, n, _ = res.x.shape
     t = np.repeat(res.t, n)
     auv = np.tile(np.arange(1, n + 1), k1)
@@ -196,54 +198,48 @@ def trajectories_frame(res: SimResult) -> pd.DataFrame:
             cols[f"{name}_twin"] = res.x_twin[:, :, k].reshape(-1)
     for k, name in enumerate(("x", "y", "z")):
         cols[f"{name}_desired_offset"] = res.offsets_m[:, :, k].reshape(-1)
-    return pd.DataFrame(cols)
+    return cols
 
 
-def obstacles_frame(res: SimResult) -> pd.DataFrame:
+def obstacles_frame(res: SimResult) -> dict[str, np.ndarray]:
     k1, m, _ = res.obstacles_base_m.shape
-    return pd.DataFrame(
-        {
-            "t": np.repeat(res.t, m),
-            "obstacle": np.tile(np.arange(1, m + 1), k1),
-            "x": res.obstacles_base_m[:, :, 0].reshape(-1),
-            "y": res.obstacles_base_m[:, :, 1].reshape(-1),
-            "z": res.obstacles_base_m[:, :, 2].reshape(-1),
-            "height_m": np.tile(res.obstacles_height_m, k1),
-            "radius_m": np.tile(res.obstacles_radius_m, k1),
-        }
-    )
+    return {
+        "t": np.repeat(res.t, m),
+        "obstacle": np.tile(np.arange(1, m + 1), k1),
+        "x": res.obstacles_base_m[:, :, 0].reshape(-1),
+        "y": res.obstacles_base_m[:, :, 1].reshape(-1),
+        "z": res.obstacles_base_m[:, :, 2].reshape(-1),
+        "height_m": np.tile(res.obstacles_height_m, k1),
+        "radius_m": np.tile(res.obstacles_radius_m, k1),
+    }
 
 
-def ledger_frame(res: SimResult) -> pd.DataFrame:
-    return pd.DataFrame(
-        {
-            "t": res.ledger_t,
-            "src": res.ledger_src + 1,
-            "dst": res.ledger_dst + 1,
-            "bits": res.ledger_bits,
-            "distance_m": res.ledger_distance_m,
-            "energy_J": res.ledger_energy_J,
-        }
-    )
+def ledger_frame(res: SimResult) -> dict[str, np.ndarray]:
+    return {
+        "t": res.ledger_t,
+        "src": res.ledger_src + 1,
+        "dst": res.ledger_dst + 1,
+        "bits": res.ledger_bits,
+        "distance_m": res.ledger_distance_m,
+        "energy_J": res.ledger_energy_J,
+    }
 
 
-def matching_frame(res: SimResult) -> pd.DataFrame:
+def matching_frame(res: SimResult) -> dict[str, np.ndarray]:
     w, n = res.matching_mass_kg.shape
-    return pd.DataFrame(
-        {
-            "t": np.repeat(res.matching_t, n),
-            "auv": np.tile(np.arange(1, n + 1), w),
-            "mass_kg": res.matching_mass_kg.reshape(-1),
-            "true_mass_kg": res.matching_true_mass_kg.reshape(-1),
-            "drag_factor": res.matching_drag_factor.reshape(-1),
-            "iterations": res.matching_iterations.reshape(-1),
-            "converged": res.matching_converged.reshape(-1).astype(int),
-            "change_detected": res.matching_change_detected.reshape(-1).astype(int),
-        }
-    )
+    return {
+        "t": np.repeat(res.matching_t, n),
+        "auv": np.tile(np.arange(1, n + 1), w),
+        "mass_kg": res.matching_mass_kg.reshape(-1),
+        "true_mass_kg": res.matching_true_mass_kg.reshape(-1),
+        "drag_factor": res.matching_drag_factor.reshape(-1),
+        "iterations": res.matching_iterations.reshape(-1),
+        "converged": res.matching_converged.reshape(-1).astype(int),
+        "change_detected": res.matching_change_detected.reshape(-1).astype(int),
+    }
 
 
-def irl_history_frame(policies: dict[str, LearnedPolicy]) -> pd.DataFrame:
+def irl_history_frame(policies: dict[str, LearnedPolicy]) -> list[dict]:
     rows = []
     for group, pol in policies.items():
         for i, hist in enumerate(pol.history):
@@ -261,7 +257,7 @@ def irl_history_frame(policies: dict[str, LearnedPolicy]) -> pd.DataFrame:
                         "table1_met": int(rec.table1_met),
                     }
                 )
-    return pd.DataFrame(rows)
+    return rows
 
 
 def weights_doc(policies: dict[str, LearnedPolicy]) -> dict:
@@ -310,27 +306,27 @@ def run(
     """Simulate ``variants`` and write their artifacts; ``figures`` is a figure set of
     :mod:`dtrepro.figures` ("paper", "all") or "none".
 
-    With worker processes (:class:`dtrepro.figures.SimulationFigures`, forked) the last variant
+    With worker processes (:class:`dtrepro.figures.SimulationFigures`) the last variant
     of :data:`SIMULATION_ORDER` is simulated in a worker while this process runs the others, and
     each variant's figures are drawn as soon as the variants they read are written. Every variant
     draws from its own random stream, so the numbers do not depend on where or when it ran.
     """
     from dtrepro.figures import SimulationFigures
 
-    estimated = read_estimated_flow(ctx)
-    links = read_links(ctx)
-    geo, policies = learn(cfg, ctx, estimated, links)
-    summary = policy_summary(cfg, geo, policies)
-    setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
     root = ctx.writer.directory
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
     with SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures) as workers:
+        estimated = read_estimated_flow(ctx)
+        links = read_links(ctx)
+        geo, policies = learn(cfg, ctx, estimated, links)
+        summary = policy_summary(cfg, geo, policies)
+        setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
         offloaded = None
-        if workers.forked and len(order) > 1:
+        if workers.parallel and len(order) > 1:
             name = order.pop()
-            _FORKED_STATE.update(cfg=cfg, setup=setup, policies=policies, summary=summary)
-            offloaded = (name, workers.submit(_variant_in_worker, name, root, ctx.writer.base))
+            job = (cfg, setup, policies, summary, name, root, ctx.writer.base, figures != "none")
+            offloaded = (name, workers.submit(_variant_in_worker, *job))
         for name in order:
             writer = replace(ctx.writer, directory=root / name, written={})
             results[name] = _run_variant(
@@ -349,7 +345,6 @@ def run(
                 offloaded = _collect(offloaded, results, ctx.writer, workers)
         if offloaded is not None:
             _collect(offloaded, results, ctx.writer, workers)
-        _FORKED_STATE.clear()
         comparison = comparison_metrics(root)
         if comparison:
             ctx.writer.json("metrics.json", comparison)
@@ -357,21 +352,21 @@ def run(
     return {name: results[name] for name in variants}
 
 
-# what a forked worker simulating a variant inherits from the stage (set before the fork)
-_FORKED_STATE: dict = {}
-
-
-def _variant_in_worker(name: str, root, base) -> tuple[dict, dict[str, str]]:
-    """Simulate one variant in a forked worker (state from :data:`_FORKED_STATE`)."""
+def _variant_in_worker(
+    cfg, setup, policies, summary, name: str, root, base, warm_up_figures: bool
+) -> tuple[dict, dict[str, str]]:
+    """Simulate one variant in a worker process and write its artifacts there; then (if figures
+    follow) import the plotting stack, which this worker would otherwise do in its first figure
+    job while the other worker and the main process compete for the cores."""
     from dtrepro.runner import ArtifactWriter, stage_rng
 
-    state = _FORKED_STATE
-    cfg = state["cfg"]
     writer = ArtifactWriter(root / name, base=base)
     rng = stage_rng(cfg.seed, f"sim/plant/{name}")  # = ctx.sub_rng(f"plant/{name}")
-    metrics = _run_variant(
-        cfg, state["setup"], state["policies"], state["summary"], name, writer, rng, None
-    )
+    metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
+    if warm_up_figures:
+        from dtrepro.figures import _warm_up
+
+        _warm_up()
     return metrics, writer.written
 
 
