@@ -407,22 +407,13 @@ def _heading_rk4_step(f: ca.Function, dt: float, n_params: int,
 
 
 @lru_cache(maxsize=16)
-def _trajectory_function(
-    flow_kind: str,
-    n_params: int,
-    sens_index: tuple[int, ...] | None,
-    start_sensitivity: bool,
-    n_vehicles: int,
-    n_steps: int,
-    dt: float,
-    steps: tuple[int, ...],
-    backend: str,
-) -> ca.Function:
-    """:func:`_trajectory_graph`, in CasADi's VM (``backend="vm"``) or as cached C ("jit")."""
-    args = (flow_kind, n_params, sens_index, start_sensitivity, n_vehicles, n_steps, dt, steps)
+def _trajectory_function(*args: Any) -> ca.Function:
+    """:func:`_trajectory_graph` of ``args[:-1]``, in CasADi's VM (``args[-1] == "vm"``) or
+    as cached C ("jit")."""
+    *graph_args, backend = args
     if backend == "jit":
-        return compiled_build(_trajectory_graph, *args)
-    return _trajectory_graph(*args)
+        return compiled_build(_trajectory_graph, *graph_args)
+    return _trajectory_graph(*graph_args)
 
 
 def _trajectory_graph(
