@@ -213,13 +213,13 @@ class SimulationFigures:
         self._pending = [job for job in SIMULATION_JOBS if figure_set in job.sets]
         self._results: list[tuple[int, Any]] = []
         self._pool = None
-        self.forked = False
+        self._forked = False
         workers = figure_workers() if workers is None else workers
         if workers > 1:
-            self._pool, self.forked = _start_pool(workers)
+            self._pool, self._forked = _start_pool(workers)
             if self._pending:  # forked: one worker imports the plotting stack at once, the
                 # other when it draws its first figure (it may first simulate a variant)
-                for _ in range(1 if self.forked else workers):
+                for _ in range(1 if self._forked else workers):
                     self._pool.submit(_warm_up)
 
     def __enter__(self) -> SimulationFigures:

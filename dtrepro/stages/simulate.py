@@ -325,8 +325,9 @@ def run(
         offloaded = None
         if workers.parallel and len(order) > 1:
             name = order.pop()
-            job = (cfg, setup, policies, summary, name, root, ctx.writer.base, figures != "none")
-            offloaded = (name, workers.submit(_variant_in_worker, *job))
+            rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
+            job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
+            offloaded = (name, workers.submit(_variant_in_worker, *job, figures != "none"))
         for name in order:
             writer = replace(ctx.writer, directory=root / name, written={})
             results[name] = _run_variant(
@@ -342,7 +343,8 @@ def run(
             ctx.writer.written.update(writer.written)
             workers.variant_done(name)
             if offloaded is not None and offloaded[1].done():
-                offloaded = _collect(offloaded, results, ctx.writer, workers)
+                _collect(offloaded, results, ctx.writer, workers)
+                offloaded = None
         if offloaded is not None:
             _collect(offloaded, results, ctx.writer, workers)
         comparison = comparison_metrics(root)
@@ -353,15 +355,14 @@ def run(
 
 
 def _variant_in_worker(
-    cfg, setup, policies, summary, name: str, root, base, warm_up_figures: bool
+    cfg, setup, policies, summary, name: str, root, base, rng, warm_up_figures: bool
 ) -> tuple[dict, dict[str, str]]:
     """Simulate one variant in a worker process and write its artifacts there; then (if figures
     follow) import the plotting stack, which this worker would otherwise do in its first figure
     job while the other worker and the main process compete for the cores."""
-    from dtrepro.runner import ArtifactWriter, stage_rng
+    from dtrepro.runner import ArtifactWriter
 
     writer = ArtifactWriter(root / name, base=base)
-    rng = stage_rng(cfg.seed, f"sim/plant/{name}")  # = ctx.sub_rng(f"plant/{name}")
     metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
     if warm_up_figures:
         from dtrepro.figures import _warm_up
