@@ -37,6 +37,7 @@ figures: check  ## regenerate every figure (they are written by the stages of `m
 bench: $(STAMP)  ## performance figures recorded in docs/benchmarks.md
 	$(BIN)/python bench/bench_topology.py
 	$(BIN)/python bench/bench_pipeline.py
+	$(BIN)/python bench/cli_wall.py 7
 
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check dtrepro tests bench
