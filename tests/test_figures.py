@@ -351,3 +351,21 @@ def test_writer_draws_a_tight_layout_figure_once_per_file(tmp_path, monkeypatch)
     plt.close(fig)
     assert len(draws) == 2  # PNG and PDF, once each
     assert_figure(tmp_path / "one")
+
+
+def test_figures_of_another_set_are_removed(tmp_path, cfg):
+    """After a paper-set run no single-panel file of an earlier --all run is left (it would show
+    older artifacts); after a run without figures none is left."""
+    from dtrepro.figures import render_simulation_figures
+
+    sim = build_artifacts(tmp_path, cfg)
+    render_simulation_figures(cfg, sim, ArtifactWriter(directory=sim, base=tmp_path), 1, "all")
+    assert (sim / "dt" / "fig_2f_trajectories.png").is_file()
+    writer = ArtifactWriter(directory=sim, base=tmp_path)
+    render_simulation_figures(cfg, sim, writer, 1, "paper")
+    on_disk = {p.relative_to(tmp_path).as_posix() for p in sim.rglob("fig_*")}
+    assert on_disk == set(writer.written)
+    assert {name.rsplit(".", 1)[0] for name in on_disk} == PAPER_SET
+    render_simulation_figures(cfg, sim, ArtifactWriter(directory=sim, base=tmp_path), 1, "none")
+    assert not list(sim.rglob("fig_*"))
+    assert (sim / "dt" / "trajectories.csv").is_file()  # only figures are removed

@@ -263,12 +263,34 @@ class SimulationFigures:
         self._submit_ready(final=False)
 
     def finish(self) -> None:
-        """Start the remaining jobs, wait for all, and record their files in the writer."""
+        """Start the remaining jobs, wait for all, and record their files in the writer.
+
+        Figure files under ``sim_dir`` that this run did not draw (another figure set, or a run
+        without figures) are removed: they would show older artifacts than the ones on disk.
+        """
         self._submit_ready(final=True)
+        drawn: dict[str, str] = {}
         for _, result in sorted(self._results, key=lambda item: item[0]):
-            self._writer.written.update(result if isinstance(result, dict) else result.result())
+            drawn.update(result if isinstance(result, dict) else result.result())
+        self._writer.written.update(drawn)
         self._results = []
         self.__exit__(None, None, None)
+        remove_stale_figures(self._args[1], self._writer, drawn)
+
+
+def remove_stale_figures(sim_dir, writer, drawn: dict[str, str]) -> list:
+    """Delete ``fig_*.png`` / ``fig_*.pdf`` under ``sim_dir`` not in ``drawn`` (paths relative to
+    the writer's base, as the writer records them); returns the removed paths."""
+    from pathlib import Path
+
+    base = Path(writer.base if writer.base is not None else writer.directory.parent)
+    removed = []
+    for path in sorted(Path(sim_dir).rglob("fig_*")):
+        if path.suffix in (".png", ".pdf") and path.is_file():
+            if path.relative_to(base).as_posix() not in drawn:
+                path.unlink()
+                removed.append(path)
+    return removed
 
 
 def render_simulation_figures(
