@@ -121,7 +121,22 @@ def _render_stage_job(module: str, directory, base, scenario: str) -> dict[str, 
     return writer.written
 
 
-class BackgroundFigure:
+class _Workers:
+    """A context manager owning ``self._pool`` (a process pool or None): leaving the block
+    waits for the workers, or cancels what has not started when an exception is raised."""
+
+    _pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+            self._pool = None
+
+
+class BackgroundFigure(_Workers):
     """Draw one stage figure (``module.render(directory, writer, scenario)``) in a worker
     process that imports the plotting stack while the stage is still computing.
 
@@ -136,13 +151,6 @@ class BackgroundFigure:
             self._pool, _ = _start_pool(1)
             self._pool.submit(_warm_up)
 
-    def __enter__(self) -> BackgroundFigure:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
-            self._pool = None
 
     def render(self, module: str, writer, scenario: str) -> None:
         """Draw ``module`` from ``writer.directory`` and record its files in ``writer``."""
@@ -168,7 +176,7 @@ def _warm_up() -> None:
     plt.close(fig)
 
 
-class SimulationFigures:
+class SimulationFigures(_Workers):
     """Draw the closed-loop figures of ``sim_dir`` while its variants are being simulated.
 
     Parameters
@@ -222,13 +230,6 @@ class SimulationFigures:
                 for _ in range(1 if self._forked else workers):
                     self._pool.submit(_warm_up)
 
-    def __enter__(self) -> SimulationFigures:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
-            self._pool = None
 
     def _ready(self, job: FigureJob, final: bool) -> bool:
         planned = [v for v in job.reads if v in self._planned]
