@@ -37,6 +37,10 @@ flow:
     # them, then eq (7); its own iterations/seconds are flow.init_iterations / flow.init_seconds
     start_strategy: local_currents
     init_segment_s: 3.0
+    # not given: a zero-mean prior (scale 20 m^3/s, a neuron peak speed of ~1-2 m/s at
+    # sigma ~2 m) on omega in the start's static fit only, so a neuron the path hardly sees
+    # gets no huge cancelling omega (sea seed 1: -1441) for eq (7) to undo (notes)
+    start_weight_prior_m3ps: 20.0
     lm_initial_damping: 1.0e-5
     stat_tol: 0.01
     # field-space small-step stop (notes, "Sea: field-space stop"): the fit then crawls along a

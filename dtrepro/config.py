@@ -132,6 +132,22 @@ class EstimatorConfig(Strict):
     backend: Literal["vm", "jit"] = Field(
         "jit", description="CasADi VM, or C compiled once per machine and cached (~2x faster)"
     )
+    current_at: Literal["measured", "model"] = Field(
+        "measured",
+        description="where eq (4)'s P(p_i(t), alpha) takes the current: 'measured' = along the "
+        "measured track p_i(t), as eq (4) and the L of eq (7) write it (reading in "
+        "docs/paper-mapping.md); 'model' = at the twin's own predicted position",
+    )
+    backtrack_damping_factor: float = Field(
+        4.0, ge=1.0,
+        description="LM safeguard: a step accepted after k halvings multiplies the damping by "
+        "factor^k (from >= 1e-6); 1 = off",
+    )
+    start_weight_prior_m3ps: NonNegFloat = Field(
+        0.0,
+        description="local_currents start only: zero-mean prior scale on the weights omega "
+        "(m^3/s) in the static RBF fit (0: none); eq (7) itself is not regularised",
+    )
 
 
 class SurveyConfig(Strict):

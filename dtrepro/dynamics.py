@@ -464,6 +464,7 @@ def casadi_rhs_with_flow(
     flow: CasadiFlow | None,
     flow_params: ca.SX,
     surface: bool = False,
+    lookup_offset: ca.SX | None = None,
 ) -> ca.SX:
     """Eq (1) ẋ as an SX expression with a symbolic current field v^c(p; params).
 
@@ -481,6 +482,10 @@ def casadi_rhs_with_flow(
         Parameters of the field (e.g. the flattened RBF α).
     surface : bool
         Surface model (default False, as for twins and estimators).
+    lookup_offset : casadi.SX, optional
+        The current is looked up at p + ``lookup_offset`` instead of the state's own position p
+        (m, shape (3,)): the estimator's measured-path reading of eq (4), where the current is
+        taken along the measured track (see :mod:`dtrepro.estimation`).
     """
     cols_x = [x[k] for k in range(N_STATE)]
     cols_tau = [tau[k] for k in range(N_INPUT)]
@@ -497,10 +502,11 @@ def casadi_rhs_with_flow(
     direction = ca.SX.sym("direction", 3)
     field = ca.Function("field", [p, direction, flow_params],
                         [v_p, ca.jtimes(v_p, p, direction)])
-    velocity, _ = field(x[0:3], ca.SX.zeros(3), flow_params)
+    lookup = x[0:3] if lookup_offset is None else x[0:3] + lookup_offset
+    velocity, _ = field(lookup, ca.SX.zeros(3), flow_params)
 
     def current_rate(p_dot: Sequence[Any]) -> list[Any]:
-        _, rate = field(x[0:3], ca.vertcat(*p_dot), flow_params)
+        _, rate = field(lookup, ca.vertcat(*p_dot), flow_params)
         return [rate[k] for k in range(3)]
 
     cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [velocity[k] for k in range(3)], None,

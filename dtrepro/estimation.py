@@ -142,6 +142,18 @@ class EstimatorSettings:
         Weights of the x, y, z components of every position error (paper: unweighted). With
         1/σ weights (e.g. (1, 1, 2) for 2 cm horizontal and 1 cm depth noise) the fit is the
         maximum-likelihood one for white sensor noise.
+    current_at : {"measured", "model"}
+        Where eq (4)'s 𝒫(p_i(t), α) takes the current: at the measured track ("measured", the
+        paper's p_i(t); the lookup re-anchored to the measured position every step, see
+        :func:`_anchored_rk4_step`) or at the twin's own predicted position ("model": the current
+        then feeds back through the predicted path, which over long windows in a strong,
+        sheared current makes eq (7) far more nonlinear).
+    backtrack_damping_factor : float
+        LM: after a step accepted only after k halvings, μ ← max(μ, 1e-6) · factor^k (1: off),
+        so the next step does not restart near Gauss–Newton where the quadratic model failed.
+    start_weight_prior_m3ps : float
+        Zero-mean prior scale on the weights ω (m³/s) in the static RBF fit of the
+        local-currents start only (0: none); eq (7) itself stays unregularised.
     backend : {"vm", "jit"}
         CasADi virtual machine (pure, default) or generated C for the whole trajectory and
         sensitivity function, compiled by the system C compiler once per machine and problem
@@ -167,6 +179,9 @@ class EstimatorSettings:
     estimate_start: bool = True
     axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     backend: str = "vm"
+    current_at: str = "measured"
+    backtrack_damping_factor: float = 1.0
+    start_weight_prior_m3ps: float = 0.0
 
     def __post_init__(self) -> None:
         if min(self.windows, self.samples_per_window, self.absolute_samples_per_window) < 1:
@@ -190,6 +205,10 @@ class EstimatorSettings:
             raise ValueError("axis_weights needs 3 positive entries")
         if self.backend not in ("vm", "jit"):
             raise ValueError(f"backend must be 'vm' or 'jit', got {self.backend!r}")
+        if not self.backtrack_damping_factor >= 1.0 or self.start_weight_prior_m3ps < 0:
+            raise ValueError("need backtrack_damping_factor >= 1 and start_weight_prior_m3ps >= 0")
+        if self.current_at not in ("model", "measured"):
+            raise ValueError(f"current_at must be 'model' or 'measured', got {self.current_at!r}")
         if self.pairs is not None:
             object.__setattr__(self, "pairs", tuple((int(i), int(j)) for i, j in self.pairs))
 
@@ -406,6 +425,55 @@ def _heading_rk4_step(f: ca.Function, dt: float, n_params: int,
                        [x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
+def _anchored_rk4_step(flow_kind: str, n_params: int, dt: float,
+                       sens_index: tuple[int, ...] | None,
+                       start_sensitivity: bool) -> ca.Function:
+    """One RK4 step of eq (1) with the current taken along the measured track.
+
+    Like :func:`_heading_rk4_step` (heading re-anchored to the measured yaw ψ_k), and the
+    current's lookup position re-anchored to the measured position p_k: within the step the
+    current is v^c(p_k + (p − p(t_k)); α), i.e. at the measured position moved by the model's own
+    displacement during the step (eq 4's 𝒫(p_i(t), α) at the actual p_i(t); with noise-free data
+    and the plant's model this is the plant's RK4 step exactly). The model's position still
+    integrates its own velocity; only the current's argument is anchored, so α no longer feeds
+    back through the predicted path into the current it sees.
+
+    Without ``sens_index``: ``step(x, tau, psi, p_meas, theta, a) -> x⁺``; with it:
+    ``step(x, S, tau, psi, p_meas, theta, a) -> (x⁺, S⁺)``, S⁺ = (∂x⁺/∂x) S + ∂x⁺/∂a_sel
+    [+ 3 zero columns for the start position], the exact derivative of the step map.
+    """
+    flow = _FLOWS[flow_kind]
+    x = ca.SX.sym("x", dyn.N_STATE)
+    tau = ca.SX.sym("tau", dyn.N_INPUT)
+    psi = ca.SX.sym("psi")
+    p_meas = ca.SX.sym("p_meas", 3)
+    theta = ca.SX.sym("theta", dyn.N_THETA)
+    a = ca.SX.sym("a", n_params)
+    x0 = ca.vertcat(x[0:3], psi, x[4:8])
+    offset = p_meas - x[0:3]
+
+    def f(state: ca.SX) -> ca.SX:
+        return dyn.casadi_rhs_with_flow(state, tau, theta, flow, a, surface=False,
+                                        lookup_offset=offset)
+
+    k1 = f(x0)
+    k2 = f(x0 + 0.5 * dt * k1)
+    k3 = f(x0 + 0.5 * dt * k2)
+    k4 = f(x0 + dt * k3)
+    x_next = x0 + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    if sens_index is None:
+        return ca.Function("step", [x, tau, psi, p_meas, theta, a], [x_next])
+    n_a = len(sens_index)
+    n_sens = n_a + (3 if start_sensitivity else 0)
+    sens = ca.SX.sym("S", dyn.N_STATE, n_sens)
+    a_sel = ca.vertcat(*[a[k] for k in sens_index])
+    d_params = ca.jacobian(x_next, a_sel) if n_a else ca.SX.zeros(dyn.N_STATE, 0)
+    if start_sensitivity:
+        d_params = ca.horzcat(d_params, ca.SX.zeros(dyn.N_STATE, 3))
+    s_next = ca.mtimes(ca.jacobian(x_next, x), sens) + d_params
+    return ca.Function("step", [x, sens, tau, psi, p_meas, theta, a], [x_next, s_next])
+
+
 @lru_cache(maxsize=16)
 def _trajectory_function(*args: Any) -> ca.Function:
     """:func:`_trajectory_graph` of ``args[:-1]``, in CasADi's VM (``args[-1] == "vm"``) or
@@ -425,9 +493,13 @@ def _trajectory_graph(
     n_steps: int,
     dt: float,
     steps: tuple[int, ...],
+    current_at: str = "model",
 ) -> ca.Function:
     """CasADi Function ``(params, x0 (8,N), tau (4,KN), psi (1,KN), theta (nθ,KN))`` ->
     positions (3, N·n_s) at the sampled steps [and sensitivities (3, N·n_s·n_S)].
+
+    ``current_at="measured"`` (:func:`_anchored_rk4_step`) adds the input ``p_meas (3,KN)``
+    after ``psi``: the measured positions at the start of every step.
 
     Per-step inputs are vehicle-major (vehicle i, step k at column i K + k). With ``sens_index``
     the forward sensitivity S = ∂x/∂(params[sens_index], p_i(t^0)) of every vehicle (n_S =
@@ -441,7 +513,11 @@ def _trajectory_graph(
 
     # two levels of nested unrolled loops build fastest (CasADi's default base 10 nests more)
     fold_options = {"base": max(10, int(np.ceil(np.sqrt(n_steps))))}
-    step = _heading_rk4_step(f, dt, n_params, n_sens)
+    measured = current_at == "measured"
+    if measured:
+        step = _anchored_rk4_step(flow_kind, n_params, dt, sens_index, start_sensitivity)
+    else:
+        step = _heading_rk4_step(f, dt, n_params, n_sens)
     fold = step.mapaccum("fold", n_steps, 2 if with_sensitivity else 1, fold_options)
     swarm = fold.map(n_vehicles)
 
@@ -449,6 +525,7 @@ def _trajectory_graph(
     x_init = ca.MX.sym("x0", dyn.N_STATE, n_vehicles)
     taus = ca.MX.sym("tau", dyn.N_INPUT, n_steps * n_vehicles)
     psis = ca.MX.sym("psi", 1, n_steps * n_vehicles)
+    pms = [ca.MX.sym("p_meas", 3, n_steps * n_vehicles)] if measured else []
     thetas = ca.MX.sym("theta", n_th, n_steps * n_vehicles)
     a_rep = ca.repmat(params, 1, n_steps * n_vehicles)
     # the state after step k (time t_{k+1}) of vehicle i is column i K + k
@@ -459,13 +536,13 @@ def _trajectory_graph(
         if start_sensitivity:
             s_single[0:3, n_a:] = np.eye(3)
         s_init = ca.DM(np.tile(s_single, (1, n_vehicles)))
-        x_all, s_all = swarm(x_init, s_init, taus, psis, thetas, a_rep)
+        x_all, s_all = swarm(x_init, s_init, taus, psis, *pms, thetas, a_rep)
         s_cols = (cols[:, None] * n_sens + np.arange(n_sens)[None, :]).ravel()
         outputs = [x_all[0:3, cols.tolist()], s_all[0:3, s_cols.tolist()]]
     else:
-        x_all = swarm(x_init, taus, psis, thetas, a_rep)
+        x_all = swarm(x_init, taus, psis, *pms, thetas, a_rep)
         outputs = [x_all[0:3, cols.tolist()]]
-    return ca.Function("trajectory", [params, x_init, taus, psis, thetas], outputs)
+    return ca.Function("trajectory", [params, x_init, taus, psis, *pms, thetas], outputs)
 
 
 class _TwinModel:
@@ -474,7 +551,7 @@ class _TwinModel:
 
     def __init__(self, log: SurveyLog, twin_theta: np.ndarray, schedule: SampleSchedule,
                  flow_kind: str, n_params: int, sens_index: tuple[int, ...],
-                 start_sensitivity: bool, backend: str) -> None:
+                 start_sensitivity: bool, backend: str, current_at: str = "model") -> None:
         n, k = log.n_vehicles, log.n_steps
         theta = np.asarray(twin_theta, dtype=float)
         theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
@@ -490,11 +567,17 @@ class _TwinModel:
             log.yaw_meas[:-1].T.reshape(1, n * k),
             np.repeat(theta.T, k, axis=1),
         ]
+        if current_at == "measured" and flow_kind != "constant":
+            # measured positions at the start of every step, vehicle-major like the others
+            p_meas = np.transpose(log.position_meas[:-1], (2, 1, 0)).reshape(3, n * k)
+            self._data.insert(2, np.ascontiguousarray(p_meas))
+        else:
+            current_at = "model"  # a constant current does not depend on the position
         self.steps = schedule.steps
         self.step_slot = np.full(k + 1, -1, dtype=int)
         self.step_slot[self.steps] = np.arange(self.steps.size)
         key = (flow_kind, n_params)
-        shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), backend)
+        shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), current_at, backend)
         # positions only (p̄, backtracking trials)
         self._f = _trajectory_function(*key, None, False, *shape)
         self._fs_key = (*key, sens_index, start_sensitivity, *shape)  # built on first use
@@ -587,7 +670,8 @@ class _Problem:
         self.estimate_start = settings.estimate_start
         sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
         self.model = _TwinModel(log, twin_theta, self.schedule, flow_kind, params0.size,
-                                sens_index, self.estimate_start, settings.backend)
+                                sens_index, self.estimate_start, settings.backend,
+                                settings.current_at)
         self.slots = _slot_schedule(self.schedule, self.model.step_slot)
         self.n_vehicles = log.n_vehicles
         self.n_free = len(sens_index)
@@ -668,6 +752,7 @@ class _SolveResult:
 
 _DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as diverged
 _MU_FLOOR = 1e-12
+_BACKTRACK_DAMPING_FLOOR = 1e-6  # μ raised after halved steps starts from at least this
 
 
 def _predicted_gn_decrease(r: np.ndarray, jac: np.ndarray) -> float:
@@ -785,6 +870,11 @@ def _gauss_newton(
                 best_cost, best_z = cost, z.copy()
             if lm:
                 mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                if backtracks > 0 and settings.backtrack_damping_factor > 1.0:
+                    # the quadratic model held only over 2^-k of the step: start the next one
+                    # with more damping instead of the near-GN step that had to be halved
+                    mu = (max(mu, _BACKTRACK_DAMPING_FLOOR)
+                          * settings.backtrack_damping_factor ** backtracks)
                 nu = 2.0
         else:
             mu = max(mu, _MU_FLOOR) * nu
@@ -1040,6 +1130,10 @@ def fit_rbf_to_currents(
         (m). Without it a neuron that the samples hardly see (a weak one far from the path) can
         drift away and shrink to a vanishing width, from which eq (7) cannot revive it.
 
+    ``settings.start_weight_prior_m3ps`` (> 0) adds rows ω_p / s_ω (a zero-mean prior on the
+    weights, m³/s): the samples then cannot give a neuron they hardly see (far from the path) a
+    huge ω that only cancels at the path, which eq (7) would then spend its iterations undoing.
+
     Returns
     -------
     alpha : ndarray, shape (P, 5)
@@ -1058,6 +1152,7 @@ def fit_rbf_to_currents(
         raise ValueError("layout_prior_m must be > 0 (inf: no prior)")
     layout = np.arange(params0.size) % 5 != 0
     prior_weight = 1.0 / layout_prior_m
+    weight_prior = settings.start_weight_prior_m3ps
 
     def make(free: np.ndarray) -> tuple[Callable, Callable, Callable]:
         def full(z: np.ndarray) -> np.ndarray:
@@ -1073,6 +1168,10 @@ def fit_rbf_to_currents(
             j = np.einsum("sji,sjk->sik", chol, j).reshape(3 * n_pts, -1)
             prior_rows = np.eye(params0.size)[layout][:, free] * prior_weight
             r_prior = prior_weight * (full(z) - params0)[layout]
+            if weight_prior > 0:
+                weight_rows = np.eye(params0.size)[~layout][:, free] / weight_prior
+                prior_rows = np.concatenate([prior_rows, weight_rows])
+                r_prior = np.concatenate([r_prior, full(z)[~layout] / weight_prior])
             return np.concatenate([r, r_prior]), np.concatenate([j, prior_rows])
 
         def valid(z: np.ndarray) -> bool:

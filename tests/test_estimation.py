@@ -410,3 +410,102 @@ def test_compiled_backend_equals_the_vm(truth, theta):
     ]
     np.testing.assert_allclose(results[1].alpha, results[0].alpha, rtol=0, atol=1e-9)
     assert results[1].iterations == results[0].iterations
+
+
+# --------------------------------------------------------------------------- measured-track reading
+def test_measured_track_sensitivities_match_finite_differences():
+    """The anchored step (current along the measured track, eq 4's P(p_i(t), α)) has exact
+    sensitivities: ∂positions/∂(α, start) equal central differences of the positions."""
+    alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
+                            [1.5, 1.6, 1.3])
+    log, theta = small_log(flow.RBFField(alpha), noise=survey.SensorNoise(), duration=8.0)
+    settings = est.EstimatorSettings(windows=2, samples_per_window=4, current_at="measured")
+    schedule = est.sample_schedule(log.n_steps, log.n_vehicles, settings)
+    sens_index = tuple(range(alpha.size))
+    model = est._TwinModel(log, theta, schedule, "rbf", alpha.size, sens_index, True, "vm",
+                           "measured")
+    params = alpha.ravel() * 1.1 + 0.05
+    offsets = np.array([[0.01, -0.02, 0.005], [-0.01, 0.0, 0.02]])
+    _, sens = model.positions_and_sensitivities(params, offsets)
+    h = 1e-6
+    for k in range(alpha.size):
+        dp = np.zeros_like(params)
+        dp[k] = h
+        fd = (model.positions(params + dp, offsets)
+              - model.positions(params - dp, offsets)) / (2 * h)
+        np.testing.assert_allclose(sens[..., k], fd, rtol=1e-5, atol=1e-8)
+    for i in range(2):
+        for a in range(3):
+            do = np.zeros_like(offsets)
+            do[i, a] = h
+            fd = (model.positions(params, offsets + do)
+                  - model.positions(params, offsets - do)) / (2 * h)
+            np.testing.assert_allclose(sens[i, ..., alpha.size + a], fd[i], rtol=1e-5, atol=1e-8)
+
+
+def test_measured_track_takes_the_current_at_the_measured_positions():
+    """On a noise-free log both readings replay the plant at α*; with noisy positions only the
+    measured-track model moves with them (the current is looked up along the measured track)."""
+    alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
+                            [1.5, 1.6, 1.3])
+    clean, theta = small_log(flow.RBFField(alpha), duration=8.0)
+    settings = est.EstimatorSettings(windows=2, samples_per_window=4)
+    schedule = est.sample_schedule(clean.n_steps, clean.n_vehicles, settings)
+    replay = {}
+    for mode in ("measured", "model"):
+        model = est._TwinModel(clean, theta, schedule, "rbf", alpha.size, (), False, "vm",
+                               mode)
+        replay[mode] = model.positions(alpha.ravel())
+        measured = clean.position_meas[model.steps].transpose(1, 0, 2)
+        np.testing.assert_allclose(replay[mode], measured, rtol=0, atol=1e-9)
+    # the track after t^0 displaced by 1 m in x (same start): only the measured-track replay,
+    # which looks the current up there, changes; the model reading never reads it
+    track = clean.position_meas.copy()
+    track[1:, :, 0] += 1.0
+    shifted = dataclasses.replace(clean, position_meas=track)
+    for mode in ("measured", "model"):
+        model = est._TwinModel(shifted, theta, schedule, "rbf", alpha.size, (), False, "vm", mode)
+        change = np.max(np.abs(model.positions(alpha.ravel()) - replay[mode]))
+        assert change > 1e-3 if mode == "measured" else change == 0.0
+
+
+def test_backtracked_steps_raise_the_damping():
+    """LM safeguard: a step accepted after k halvings multiplies μ by factor^k (from ≥ 1e-6)."""
+    def res_jac(z):
+        x, y = z
+        return np.array([10 * (y - x * x), 1 - x]), np.array([[-20 * x, 10.0], [-1.0, 0.0]])
+
+    out = {}
+    for factor in (1.0, 4.0):
+        settings = est.EstimatorSettings(backtrack_damping_factor=factor, delta_alpha=1e-10,
+                                         rel_tol=1e-12, max_iterations=200,
+                                         lm_initial_damping=1e-8)
+        out[factor] = est._gauss_newton(lambda z: res_jac(z)[0], res_jac,
+                                        np.array([-1.2, 1.0]), 2, lambda z: True, settings)
+        np.testing.assert_allclose(out[factor].z, [1.0, 1.0], atol=1e-6)
+    raised = [h for h in out[4.0].history if h["accepted"] and h["backtracks"] > 0]
+    assert raised, "the Rosenbrock valley needs halved steps"
+    for h in raised:
+        assert h["damping"] >= 1e-6 * 4.0 ** h["backtracks"]
+    with pytest.raises(ValueError):
+        est.EstimatorSettings(backtrack_damping_factor=0.5)
+
+
+def test_start_weight_prior_keeps_an_unseen_neuron_small(truth):
+    """Samples that one neuron hardly sees (far from them) leave its ω free; the start's weight
+    prior keeps it near zero instead of a huge value cancelling at the samples."""
+    rng = np.random.default_rng(7)
+    points = rng.uniform([-2.0, 0.0, -1.2], [0.0, 3.0, -0.2], size=(80, 3))
+    information = np.tile(np.eye(3) * 1e4, (80, 1, 1))
+    samples = est.LocalCurrents(points, truth.velocity(points)
+                                + rng.normal(0.0, 0.01, (80, 3)), information, np.zeros((4, 3)), 0)
+    start = perturbed_start()
+    start[3, 1:4] = [9.0, 9.0, -0.8]   # a neuron ~8 m from every sample
+    free, _ = est.fit_rbf_to_currents(samples, start, est.EstimatorSettings())
+    held, _ = est.fit_rbf_to_currents(
+        samples, start, est.EstimatorSettings(start_weight_prior_m3ps=20.0))
+    assert abs(held[3, 0]) < 5.0 < abs(free[3, 0])
+    # the samples' field is still fitted as well (to the noise)
+    for alpha in (free, held):
+        fit = np.linalg.norm(flow.rbf_velocity(points, alpha) - truth.velocity(points), axis=1)
+        assert fit.mean() < 0.01

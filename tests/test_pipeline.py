@@ -222,3 +222,20 @@ def test_variants_in_worker_processes_give_the_same_numbers(pool_run, tmp_path):
     hashes = [m["stages"]["sim"]["artifacts"] for m in manifests]
     same = {k: v for k, v in hashes[0].items() if "timing" not in k}
     assert same == {k: v for k, v in hashes[1].items() if "timing" not in k}  # every file recorded
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
+    """The sea's flow bars (e_c, baseline ratio, <= 10 eq-7 iterations) are not a property of
+    the configured seed alone: seeds 0 and 1 needed 21 and 28 iterations (and seed 0 missed the
+    e_c bar) before the measured-track reading of eq (4); the 8-seed table is
+    ``bench/flow_seeds.py``."""
+    from dtrepro.check import collect_metrics, evaluate
+    from dtrepro.config import load_scenario
+
+    res = runner.invoke(app, ["estimate-flow", "sea", "--out", str(tmp_path), "--seed", str(seed)])
+    assert res.exit_code == 0, res.output
+    flow_bars = [t for t in load_scenario("sea").thresholds if t.metric.startswith("flow.")]
+    assert {t.metric for t in flow_bars} >= {"flow.e_c_mean_mps", "flow.iterations"}
+    rows = evaluate(flow_bars, collect_metrics(tmp_path / "sea"))
+    assert all(row.passed for row in rows), [(r.metric, r.value, r.bound) for r in rows]

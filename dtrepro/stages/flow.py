@@ -45,6 +45,9 @@ def estimator_settings(cfg: Scenario) -> EstimatorSettings:
         estimate_start=e.estimate_start,
         axis_weights=tuple(e.axis_weights),
         backend=e.backend,
+        current_at=e.current_at,
+        backtrack_damping_factor=e.backtrack_damping_factor,
+        start_weight_prior_m3ps=e.start_weight_prior_m3ps,
     )
 
 
