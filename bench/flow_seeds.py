@@ -1,10 +1,12 @@
 """The flow stage over noise seeds: is a scenario's flow result a property of its seed?
 
-Run: ``.venv/bin/python bench/flow_seeds.py [SCENARIO ...] [--seeds 0,1,...]`` (default: pool,
-lake and sea; the configured seed and seeds 0-6). Each run is the real stage (``estimate-flow``,
-figures included) with only ``--seed`` changed; the table has its metrics: eq (7) iterations
-(+ the start's own), e_c mean (m/s), the constant-current baseline over it, and the estimator's
-seconds, then how many seeds meet each of the scenario's ``flow.*`` thresholds.
+Run: ``.venv/bin/python bench/flow_seeds.py [SCENARIO ...] [--seeds 0,1,...] [--set k=v ...]``
+(default: pool, lake and sea; the configured seed and seeds 0-6; ``--set`` as in the CLI, e.g.
+``--set flow.estimator.current_at=model`` for the other reading of eq 4). Each run is the real
+stage (``estimate-flow``, figures included) with only ``--seed`` changed; the table has its
+metrics: eq (7) iterations (+ the start's own), e_c mean (m/s), the constant-current baseline
+over it, and the estimator's seconds, then how many seeds meet each of the scenario's ``flow.*``
+thresholds.
 """
 
 from __future__ import annotations
@@ -20,10 +22,9 @@ from dtrepro.config import load_scenario
 from dtrepro.stages import STAGES
 
 
-def run_seed(scenario: str, seed: int | None, out: Path) -> dict[str, float]:
-    cfg = load_scenario(scenario)
-    if seed is not None:
-        cfg = cfg.model_copy(update={"seed": seed})
+def run_seed(scenario: str, seed: int | None, out: Path, overrides: list[str]
+             ) -> tuple[dict[str, float], object]:
+    cfg = load_scenario(scenario, overrides, seed)
     runner.run_stage("flow", STAGES["flow"], cfg, out, None)
     return collect_metrics(out / cfg.name)["flow"], cfg
 
@@ -32,17 +33,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scenarios", nargs="*", default=["pool", "lake", "sea"])
     parser.add_argument("--seeds", default="config,0,1,2,3,4,5,6")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        help="config override key.path=value (repeatable)")
     args = parser.parse_args()
     seeds = [None if s == "config" else int(s) for s in args.seeds.split(",")]
     for scenario in args.scenarios:
-        print(f"\n### {scenario}\n")
+        extra = f" ({', '.join(args.overrides)})" if args.overrides else ""
+        print(f"\n### {scenario}{extra}\n")
         print("| seed | eq-7 iterations (+ start) | e_c mean (1e-3 m/s) | baseline / e_c "
               "| flow.seconds |")
         print("|---|---|---|---|---|")
         passes: dict[str, int] = {}
         for seed in seeds:
             with tempfile.TemporaryDirectory() as tmp:
-                metrics, cfg = run_seed(scenario, seed, Path(tmp))
+                metrics, cfg = run_seed(scenario, seed, Path(tmp), args.overrides)
                 rows = evaluate([t for t in cfg.thresholds if t.metric.startswith("flow.")],
                                 collect_metrics(Path(tmp) / cfg.name))
             for row in rows:
