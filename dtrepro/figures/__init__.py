@@ -144,13 +144,15 @@ class BackgroundFigure(_Workers):
     when :meth:`render` is called. Use as a context manager.
     """
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, module: str | None = None) -> None:
         workers = figure_workers() if workers is None else workers
         self._pool = None
         if workers > 1:
             self._pool, _ = _start_pool(1)
-            self._pool.submit(_warm_up)
-
+            # knowing the figure, warm up only its module on a flat (2-D) figure: done sooner
+            # and taking less CPU from the stage it runs beside
+            self._pool.submit(_warm_up, (module,) if module else _SIMULATION_MODULES,
+                              module is None)
 
     def render(self, module: str, writer, scenario: str) -> None:
         """Draw ``module`` from ``writer.directory`` and record its files in ``writer``."""
@@ -161,16 +163,24 @@ class BackgroundFigure(_Workers):
             writer.written.update(self._pool.submit(_render_stage_job, *args).result())
 
 
-def _warm_up() -> None:
-    """Import the plotting stack and draw a tiny figure once (fonts, both backends), so the
-    first real job of a worker does not pay for it."""
+_SIMULATION_MODULES = ("fig_comparison", "fig_effectiveness", "fig_matching")
+
+
+def _warm_up(modules: tuple[str, ...] = _SIMULATION_MODULES, three_d: bool = True) -> None:
+    """Import the plotting stack and ``modules`` and draw a tiny figure once (fonts, both
+    backends; a 3-D axes if ``three_d``), so the first real job of a worker does not pay for it."""
+    import importlib
     import io
 
-    from dtrepro.figures import fig_comparison, fig_effectiveness, fig_matching  # noqa: F401
     from dtrepro.figures.style import plt
 
+    for module in modules:
+        importlib.import_module(f"dtrepro.figures.{module}")
     fig = plt.figure(figsize=(1, 1))
-    fig.add_subplot(111, projection="3d").set_title("x")
+    if three_d:
+        fig.add_subplot(111, projection="3d").set_title("x")
+    else:
+        fig.add_subplot(111).set_title("x")
     for fmt in ("png", "pdf"):
         fig.savefig(io.BytesIO(), format=fmt)
     plt.close(fig)

@@ -144,7 +144,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     loads the plotting stack while the estimator runs."""
     from dtrepro.figures import BackgroundFigure
 
-    with BackgroundFigure() as figure:
+    with BackgroundFigure(module="flow_fields") as figure:
         _estimate(cfg, ctx)
         figure.render("flow_fields", ctx.writer, cfg.name)
 
