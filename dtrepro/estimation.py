@@ -756,9 +756,18 @@ _BACKTRACK_DAMPING_FLOOR = 1e-6  # μ raised after halved steps starts from at l
 
 
 def _predicted_gn_decrease(r: np.ndarray, jac: np.ndarray) -> float:
-    """Cost decrease ½‖L δ‖² predicted for the undamped GN step δ = −L⁺ r (least squares)."""
-    delta = np.linalg.lstsq(jac, -r, rcond=None)[0]
-    return 0.5 * float(np.sum((jac @ delta) ** 2))
+    """Cost decrease ½‖L δ‖² = −½ gᵀδ predicted for the undamped GN step, (LᵀL) δ = −g, g = Lᵀr.
+
+    Solved on the small normal matrix (unknowns²), not by a least-squares solve on L itself
+    (rows × unknowns, ~10 ms a call in the pool); a singular LᵀL falls back to its pseudo-inverse.
+    """
+    grad = jac.T @ r
+    normal = jac.T @ jac
+    try:
+        delta = -np.linalg.solve(normal, grad)
+    except np.linalg.LinAlgError:
+        delta = -np.linalg.lstsq(normal, grad, rcond=None)[0]
+    return max(-0.5 * float(grad @ delta), 0.0)
 
 
 def _gauss_newton(
