@@ -551,7 +551,7 @@ class _TwinModel:
 
     def __init__(self, log: SurveyLog, twin_theta: np.ndarray, schedule: SampleSchedule,
                  flow_kind: str, n_params: int, sens_index: tuple[int, ...],
-                 start_sensitivity: bool, backend: str, current_at: str = "model") -> None:
+                 start_sensitivity: bool, backend: str, current_at: str = "measured") -> None:
         n, k = log.n_vehicles, log.n_steps
         theta = np.asarray(twin_theta, dtype=float)
         theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
