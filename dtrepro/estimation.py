@@ -755,14 +755,12 @@ _MU_FLOOR = 1e-12
 _BACKTRACK_DAMPING_FLOOR = 1e-6  # μ raised after halved steps starts from at least this
 
 
-def _predicted_gn_decrease(r: np.ndarray, jac: np.ndarray) -> float:
+def _predicted_gn_decrease(normal: np.ndarray, grad: np.ndarray) -> float:
     """Cost decrease ½‖L δ‖² = −½ gᵀδ predicted for the undamped GN step, (LᵀL) δ = −g, g = Lᵀr.
 
     Solved on the small normal matrix (unknowns²), not by a least-squares solve on L itself
     (rows × unknowns, ~10 ms a call in the pool); a singular LᵀL falls back to its pseudo-inverse.
     """
-    grad = jac.T @ r
-    normal = jac.T @ jac
     try:
         delta = -np.linalg.solve(normal, grad)
     except np.linalg.LinAlgError:
@@ -799,13 +797,14 @@ def _gauss_newton(
     mu = settings.lm_initial_damping
     nu = 2.0
     scale = np.zeros(z.size)
+    normal = grad = None
     history: list[dict] = []
     status, converged = "max_iterations", False
     iterations = 0
     while iterations < settings.max_iterations:
         iterations += 1
-        normal = jac.T @ jac
-        grad = jac.T @ r
+        if normal is None:  # LᵀL and Lᵀr of the current iterate (kept from the stop test)
+            normal, grad = jac.T @ jac, jac.T @ r
         if lm:
             # Marquardt scaling by the largest diag(LᵀL) seen so far (columns that start at zero,
             # e.g. centres while ω = 0, get a tiny floor)
@@ -874,6 +873,7 @@ def _gauss_newton(
                 r, jac = residual_and_jacobian(z)
             else:
                 r, jac = r_trial, jac_trial
+            normal = grad = None
             cost = 0.5 * float(r @ r)
             if cost < best_cost:
                 best_cost, best_z = cost, z.copy()
@@ -896,8 +896,9 @@ def _gauss_newton(
         if accepted:
             paper_rule = step_norm <= settings.delta_alpha
             if settings.stat_tol > 0.0:
+                normal, grad = jac.T @ jac, jac.T @ r
                 relative_rule = small_step or (
-                    _predicted_gn_decrease(r, jac)
+                    _predicted_gn_decrease(normal, grad)
                     <= settings.stat_tol * 2.0 * cost / max(r.size - z.size, 1))
             else:
                 relative_rule = (settings.rel_tol == 0.0 or small_step
