@@ -26,10 +26,11 @@ test: $(STAMP)  ## set up .venv if needed, then run the test suite (CI profile, 
 test-all: $(STAMP)  ## every test, including the slow ones
 	$(BIN)/python -m pytest -q -n 2
 
-check: $(STAMP)  ## full runs of pool, lake and sea, then the threshold check of each
+check: $(STAMP)  ## full runs of pool, lake and sea, the threshold check of each, the golden hashes
 	@status=0; for s in $(SCENARIOS); do \
 	  $(BIN)/dtrepro run $$s --out $(OUT) || status=1; \
-	done; exit $$status
+	done; \
+	$(BIN)/python tests/test_goldens.py --compare $(OUT) $(SCENARIOS) || status=1; exit $$status
 
 figures: check  ## regenerate every figure (they are written by the stages of `make check`)
 	@ls $(OUT)/*/*/*.png $(OUT)/*/*/*/*.png 2>/dev/null | sed 's/^/  /'

@@ -26,7 +26,10 @@ def run_seed(scenario: str, seed: int | None, out: Path, overrides: list[str]
              ) -> tuple[dict[str, float], object]:
     cfg = load_scenario(scenario, overrides, seed)
     runner.run_stage("flow", STAGES["flow"], cfg, out, None)
-    return collect_metrics(out / cfg.name)["flow"], cfg
+    metrics = dict(collect_metrics(out / cfg.name)["flow"])
+    timing = json.loads((out / cfg.name / "flow" / "timing.json").read_text())
+    metrics["flow.seconds"] = timing["estimator_s"]
+    return metrics, cfg
 
 
 def main() -> None:

@@ -217,10 +217,13 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
         "flow.iterations": int(est.iterations),
         "flow.converged": int(bool(est.converged)),
         "flow.n_residuals": int(est.n_residuals),
-        "flow.seconds": float(est.seconds),
         "flow.init_iterations": int(est.init_iterations),
-        "flow.init_seconds": float(est.init_seconds),
         "flow.samples_per_window": int(settings.samples_per_window),
         "flow.absolute_samples_per_window": int(settings.absolute_samples_per_window),
     }
     ctx.writer.json("metrics.json", metrics)
+    # wall times only here (and in the manifest): metrics.json is byte-identical across reruns
+    ctx.writer.json(
+        "timing.json",
+        {"estimator_s": float(est.seconds), "estimator_init_s": float(est.init_seconds)},
+    )

@@ -24,7 +24,6 @@ def summary(result: TopologyResult) -> dict:
         "gap": result.gap,
         "optimal": bool(result.optimal),
         "nodes": int(result.nodes),
-        "seconds": float(result.seconds),
         "cap": int(result.cap),
         "maximal": bool(result.maximal),
     }
@@ -61,6 +60,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     doc["paper_ring_cost"] = topology_cost(weights, ring)
     doc["paper_ring_edges"] = [list(e) for e in ring]
     ctx.writer.json("summary.json", doc)
+    ctx.writer.json("timing.json", {"search_s": float(result.seconds)})
     ctx.writer.json(
         "metrics.json",
         {
