@@ -55,7 +55,7 @@ def positional_none_placeholders() -> list[str]:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Call):
                 args = node.args
-                for k, arg in enumerate(args[:-1]):  # a None followed by more positionals
+                for arg in args[:-1]:  # a None followed by more positionals
                     if _is_none(arg):
                         out.append(f"{path.relative_to(ROOT)}:{node.lineno}")
                         break
