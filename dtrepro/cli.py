@@ -313,6 +313,65 @@ def check(
         raise typer.Exit(1)
 
 
+@app.command("sweep")
+def sweep_cmd(
+    sweep_file: Annotated[
+        Path, typer.Argument(help="the sweep YAML file (keys below)", show_default=False)
+    ],
+    out: OutOpt = Path("results"),
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", min=1, help="points run at once (default: all cores)"),
+    ] = None,
+    executor: Annotated[
+        str,
+        typer.Option("--executor", help="local (processes) or dask (a LocalCluster of --workers)"),
+    ] = "local",
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="tcp://HOST:PORT of a dask.distributed scheduler"),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="rerun every point, even finished ones")
+    ] = False,
+) -> None:
+    """Run many pipeline runs (points) over seeds and config keys; tabulate their metrics.
+
+    Each point is `dtrepro run SCENARIO --seed S --set k=v ...` in its own process (BLAS and
+    figures on one thread), written to `OUT/sweeps/<name>/points/<point-id>/`. Finished points
+    with the same config and code are reused (`--force` reruns them); a failed, killed or timed-out
+    point is recorded with its reason and the sweep goes on. Writes `points.csv` (one row per
+    point: status, overrides `set:`, every metric `m:<stage>:<key>`, every threshold `pass:`),
+    `summary.csv` (per scenario and swept value: mean, std, 5/50/95 % percentiles, pass rate),
+    `sweep.json` and, for 1-D and 2-D grids, figures. Exits 1 if a point failed or timed out.
+
+    Sweep file keys: **name** (slug); **scenarios** (names or YAML paths); **seeds** (a list, or
+    `{first, count}`; omitted: the config seed); **set** (list of `key.path=value` for every
+    point); **grid** (key path: list of values; Cartesian product); **random** (`count`, `seed`,
+    and per key path `{uniform: [lo, hi]}`, `{loguniform: [lo, hi]}` or `{choice: [...]}`);
+    **cases** (list of override lists, one group of points each, `[]` = unchanged);
+    **timeout_s** (per point, default 900).
+    """
+    from dtrepro.sweep import Executor, SweepError, run_sweep
+
+    if executor not in ("local", "dask"):
+        fail(f"--executor {executor!r}: use local or dask")
+    chosen = Executor("dask" if scheduler else executor, workers, scheduler)  # type: ignore[arg-type]
+    try:
+        result = run_sweep(sweep_file, out, chosen, force, progress_factory())
+    except SweepError as exc:
+        fail(str(exc))
+        raise
+    counts = ", ".join(f"{n} {status}" for status, n in result.counts.items() if n)
+    console.print(
+        f"[green]sweep[/]: {len(result.rows)} points ({counts}; {result.reused} reused) → "
+        f"{result.directory}",
+        highlight=False,
+    )
+    if result.counts["failed"] or result.counts["timeout"]:
+        raise typer.Exit(1)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

@@ -1,0 +1,874 @@
+"""Sweeps: many pipeline runs (points) over seeds and config keys, on local processes or Dask.
+
+A *point* is one ``dtrepro run SCENARIO --seed S --set k=v ... --out POINT_DIR`` executed as a
+subprocess (the CLI is the stable interface: a killed worker loses only its point, and the bytes
+of a point do not depend on the executor that ran it). This module computes no science: it
+expands a sweep file into points, validates every point's config before anything runs, runs the
+points, reuses finished ones, and tabulates the points' ``metrics.json`` files and threshold
+verdicts (:func:`dtrepro.check.evaluate`).
+
+The sweep file (YAML; unknown keys are errors)
+----------------------------------------------
+``name``
+    Slug (letters, digits, ``-``, ``_``); the outputs go to ``OUT/sweeps/<name>/``.
+``scenarios``
+    List of scenario names (``pool``, ``lake``, ``sea``) or scenario YAML paths (a relative path
+    is read relative to the sweep file, then to the working directory).
+``seeds``
+    A list of root seeds, or ``{first: F, count: C}`` for ``F, F+1, ..., F+C-1``. Omitted: each
+    scenario's own config seed.
+``set``
+    List of ``key.path=value`` overrides applied to every point (as ``dtrepro run --set``).
+``grid``
+    Mapping key path -> non-empty list of values; the points take the Cartesian product.
+``random``
+    ``count`` draws (``seed``: their generator's seed, so the draws are reproducible) of the key
+    paths given beside them, each with a distribution ``{uniform: [lo, hi]}``,
+    ``{loguniform: [lo, hi]}`` (0 < lo) or ``{choice: [v1, v2, ...]}``. Combined with ``grid``
+    by the Cartesian product.
+``cases``
+    List of override lists, e.g. ``[[], ["energy.T_b=1.0e-3"], ["comm.sync_s=2.0"]]``: one
+    group of points per case (one-at-a-time switches such as the paper's readings; ``[]`` is the
+    unchanged scenario). Combined with ``grid`` and ``random`` by the Cartesian product.
+``timeout_s``
+    Per-point wall-time limit in seconds (default 900); a point over it is ``timeout``.
+
+Every point is ``scenario x seed x case x grid assignment x random draw``. Its id is a stable
+12-hex-digit hash of (scenario, seed, sorted overrides). Key paths and values are validated by
+loading every (scenario, overrides) pair through :func:`dtrepro.config.load_scenario` before
+the first point runs; a bad sweep file raises :class:`SweepError` with one line naming the sweep
+key.
+
+Outputs (``OUT/sweeps/<name>/``)
+--------------------------------
+``points/<point-id>/``
+    The point's ``--out`` (``<scenario>/...`` with its manifest), ``point.json`` (what it was run
+    from: scenario, seed, overrides, config hash, code version, status) and ``stderr.log``.
+``points.csv``
+    One row per point in expansion order: ``point, scenario, seed, status, reason, wall_s, dir``,
+    then ``set:<key.path>`` (the override as YAML text; empty where the point does not override
+    the key), ``m:<stage>:<key>`` (every metric of every ``metrics.json``; stage = its folder
+    relative to the scenario directory) and ``pass:<threshold metric>`` (1, 0, or empty when the
+    metric is missing). ``status`` is ``ok`` (exit 0, or exit 1 = a threshold failed, with a
+    complete manifest), ``failed`` (``reason``: the last stderr line) or ``timeout``.
+``summary.csv``
+    Long format: ``scenario, group, n_points, n_ok, column, mean, std, p5, p50, p95, pass_rate``;
+    ``group`` is the swept assignment ``k1=v1;k2=v2`` (``""`` when only seeds vary); ``m:`` rows
+    carry the statistics over the ok points (std with ddof = 1), ``pass:`` rows the pass rate.
+``sweep.json``
+    The resolved sweep file, the executor, the code version, the start and end times (UTC).
+
+Reuse: a point whose ``point.json`` says ``ok`` for the same config hash and code version (git
+commit, dirty-tree diff hash, package version) and whose manifest lists every stage of the
+pipeline is not rerun; ``force=True`` reruns every point. A rerun therefore resumes a sweep:
+finished points are reused, failed and timed-out ones run again.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from dtrepro.config import ConfigError, Scenario, config_hash, load_scenario
+
+DEFAULT_TIMEOUT_S = 900.0
+POINT_RECORD = "point.json"
+POINT_STDERR = "stderr.log"
+PINNED_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "DTREPRO_FIGURE_WORKERS": "1",
+}
+SLUG = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+FIXED_COLUMNS = ("point", "scenario", "seed", "status", "reason", "wall_s", "dir")
+
+
+class SweepError(ValueError):
+    """A sweep file, option or scheduler that cannot be used; the message is one line."""
+
+
+# --------------------------------------------------------------------------- the sweep file
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SeedRange(_Strict):
+    """``{first, count}``: the seeds ``first, first + 1, ..., first + count - 1``."""
+
+    first: int = Field(ge=0)
+    count: int = Field(ge=1)
+
+
+Bounds = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class Uniform(_Strict):
+    uniform: Bounds
+
+    @field_validator("uniform")
+    @classmethod
+    def _ordered(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(b) for b in v) or v[0] > v[1]:
+            raise ValueError("bounds must be finite numbers [lo, hi] with lo <= hi")
+        return v
+
+
+class LogUniform(_Strict):
+    loguniform: Bounds
+
+    @field_validator("loguniform")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(b) for b in v) or not 0 < v[0] <= v[1]:
+            raise ValueError("bounds must be finite numbers [lo, hi] with 0 < lo <= hi")
+        return v
+
+
+class Choice(_Strict):
+    choice: list[Any] = Field(min_length=1)
+
+
+Distribution = Uniform | LogUniform | Choice
+
+
+class RandomDraws(_Strict):
+    """``count`` seeded draws of the key paths in ``draws`` (written beside count and seed)."""
+
+    count: int = Field(ge=1)
+    seed: int = Field(0, ge=0)
+    draws: dict[str, Distribution] = Field(min_length=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _gather_key_paths(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or "draws" in data:
+            return data
+        keys = {k: v for k, v in data.items() if k in ("count", "seed")}
+        return {**keys, "draws": {k: v for k, v in data.items() if k not in keys}}
+
+
+class SweepFile(_Strict):
+    """The sweep file; see the module docstring for every key."""
+
+    name: str
+    scenarios: list[str] = Field(min_length=1)
+    seeds: list[Annotated[int, Field(ge=0)]] | SeedRange | None = None
+    set: list[str] = []
+    grid: dict[str, list[Any]] = {}
+    random: RandomDraws | None = None
+    cases: list[list[str]] = Field(default_factory=lambda: [[]], min_length=1)
+    timeout_s: float = Field(DEFAULT_TIMEOUT_S, gt=0, allow_inf_nan=False)
+
+    @field_validator("name")
+    @classmethod
+    def _slug(cls, v: str) -> str:
+        if not SLUG.match(v):
+            raise ValueError(f"{v!r} is not a slug (letters, digits, '-', '_')")
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _some_seeds(cls, v: Any) -> Any:
+        if isinstance(v, list) and not v:
+            raise ValueError("empty list of seeds")
+        return v
+
+    @field_validator("grid")
+    @classmethod
+    def _non_empty(cls, v: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in v.items():
+            if not values:
+                raise ValueError(f"{key}: empty list of values")
+        return v
+
+    @field_validator("set")
+    @classmethod
+    def _assignments(cls, v: list[str]) -> list[str]:
+        for item in v:
+            _split_assignment(item)
+        return v
+
+    @field_validator("cases")
+    @classmethod
+    def _case_assignments(cls, v: list[list[str]]) -> list[list[str]]:
+        for case in v:
+            for item in case:
+                _split_assignment(item)
+        return v
+
+    @model_validator(mode="after")
+    def _grid_given_non_empty(self) -> SweepFile:
+        if "grid" in self.model_fields_set and not self.grid:
+            raise ValueError("grid: empty (give key.path: [values] or leave grid out)")
+        return self
+
+    def seed_list(self) -> list[int | None]:
+        """The seeds of every scenario (``[None]``: each scenario's config seed)."""
+        if self.seeds is None:
+            return [None]
+        if isinstance(self.seeds, SeedRange):
+            return list(range(self.seeds.first, self.seeds.first + self.seeds.count))
+        return list(self.seeds)
+
+
+class _NumberLoader(yaml.SafeLoader):
+    """YAML 1.1 loader that also reads ``1e-3`` (no dot) as a number, as YAML 1.2 does."""
+
+
+_NumberLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.VERBOSE,
+    ),
+    list("-+0123456789."),
+)
+
+
+def _split_assignment(item: str) -> tuple[str, str]:
+    if not isinstance(item, str) or "=" not in item or not item.split("=", 1)[0].strip():
+        raise ValueError(f"{item!r}: expected key.path=value")
+    key, value = item.split("=", 1)
+    return key.strip(), value.strip()
+
+
+def yaml_text(value: Any) -> str:
+    """A value as one line of YAML that ``--set`` parses back to the same value."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip()
+    return text[: -len("...")].strip() if text.endswith("...") else text
+
+
+def _format_validation(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if not str(p).startswith("function-"))
+    msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+    return f"{loc or '<root>'}: {msg}"
+
+
+def load_sweep(path: Path | str) -> SweepFile:
+    """Read and validate a sweep file; :class:`SweepError` (one line) on any problem."""
+    path = Path(path)
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_NumberLoader)  # noqa: S506
+    except OSError as exc:
+        raise SweepError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise SweepError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+    if not isinstance(data, dict):
+        raise SweepError(f"{path}: top level must be a mapping of sweep keys")
+    try:
+        return SweepFile.model_validate(data)
+    except ValidationError as exc:
+        raise SweepError(f"{path}: {_format_validation(exc)}") from None
+
+
+# --------------------------------------------------------------------------- points
+@dataclass(frozen=True)
+class Point:
+    """One pipeline run: a scenario, a seed and the overrides (``set`` first, then swept)."""
+
+    scenario: str
+    seed: int
+    overrides: tuple[str, ...]
+    swept: tuple[tuple[str, str], ...]
+    origins: tuple[str, ...] = field(compare=False)
+    cfg: Scenario = field(compare=False, repr=False)
+
+    @property
+    def id(self) -> str:
+        """Stable short hash of (scenario, seed, sorted overrides)."""
+        key = json.dumps([self.scenario, self.seed, sorted(self.overrides)])
+        return hashlib.sha256(key.encode()).hexdigest()[:12]
+
+    @property
+    def group(self) -> str:
+        """The swept assignment ``k1=v1;k2=v2`` (``""`` when only seeds vary)."""
+        return ";".join(f"{k}={v}" for k, v in self.swept)
+
+    def assignments(self) -> dict[str, str]:
+        """Every overridden key path -> its value as YAML text (the last one wins)."""
+        return dict(_split_assignment(item) for item in self.overrides)
+
+
+def _random_assignments(spec: RandomDraws | None) -> list[list[tuple[str, str, str]]]:
+    """``count`` draws, each ``[(key, yaml text, origin), ...]`` in sorted key order."""
+    if spec is None:
+        return [[]]
+    import numpy as np
+
+    rng = np.random.default_rng(spec.seed)
+    draws = []
+    for _ in range(spec.count):
+        one = []
+        for key in sorted(spec.draws):
+            dist = spec.draws[key]
+            if isinstance(dist, Uniform):
+                value: Any = float(rng.uniform(*dist.uniform))
+            elif isinstance(dist, LogUniform):
+                lo, hi = (math.log(b) for b in dist.loguniform)
+                value = float(math.exp(rng.uniform(lo, hi)))
+            else:
+                value = dist.choice[int(rng.integers(len(dist.choice)))]
+            one.append((key, yaml_text(value), f"random.{key}"))
+        draws.append(one)
+    return draws
+
+
+def _swept_assignments(sweep: SweepFile) -> list[list[tuple[str, str, str]]]:
+    """Every combination of case x grid x random draw as ``[(key, yaml text, origin), ...]``."""
+    cases = [
+        [(*_split_assignment(item), f"cases.{c}") for item in case]
+        for c, case in enumerate(sweep.cases)
+    ]
+    grid_axes = [
+        [(key, yaml_text(v), f"grid.{key}") for v in values] for key, values in sweep.grid.items()
+    ]
+    grids = [list(combo) for combo in itertools.product(*grid_axes)]
+    draws = _random_assignments(sweep.random)
+    return [c + g + r for c in cases for g in grids for r in draws]
+
+
+def resolve_scenario(name: str, sweep_file: Path | None) -> str:
+    """A scenario name unchanged, or a YAML path resolved against the sweep file's folder."""
+    p = Path(name)
+    if p.suffix not in (".yaml", ".yml") or p.is_absolute() or sweep_file is None:
+        return name
+    beside = Path(sweep_file).parent / p
+    return str(beside) if beside.is_file() else name
+
+
+def expand(sweep: SweepFile, sweep_file: Path | None = None) -> list[Point]:
+    """Every point of the sweep, validated: ``scenario x case x grid x draw x seed``.
+
+    Each distinct (scenario, overrides) pair is loaded once through
+    :func:`dtrepro.config.load_scenario`; a :class:`ConfigError` becomes a :class:`SweepError`
+    naming the sweep keys involved. Raises on duplicate points (the same overrides twice).
+    """
+    fixed = [(*_split_assignment(item), "set") for item in sweep.set]
+    points: list[Point] = []
+    for scenario in sweep.scenarios:
+        source = resolve_scenario(scenario, sweep_file)
+        for swept in _swept_assignments(sweep):
+            overrides = tuple(f"{k}={v}" for k, v, _ in fixed + swept)
+            origins = tuple(dict.fromkeys(o for *_, o in fixed + swept))
+            base = _load_point_config(source, overrides, None, origins, scenario)
+            for seed in sweep.seed_list():
+                cfg = base if seed is None else base.model_copy(update={"seed": seed})
+                swept_pairs = tuple((k, v) for k, v, _ in swept)
+                points.append(Point(source, cfg.seed, overrides, swept_pairs, origins, cfg))
+    ids = [p.id for p in points]
+    if len(set(ids)) != len(ids):
+        dup = next(p for p in points if ids.count(p.id) > 1)
+        raise SweepError(
+            f"the sweep names the same point twice ({dup.scenario}, seed {dup.seed}, "
+            f"{dup.group or 'no swept keys'}): check cases, grid and seeds"
+        )
+    return points
+
+
+def _load_point_config(
+    source: str, overrides: Sequence[str], seed: int | None, origins: Sequence[str], label: str
+) -> Scenario:
+    try:
+        return load_scenario(source, list(overrides), seed)
+    except ConfigError as exc:
+        where = ", ".join(origins) or "scenarios"
+        message = " ".join(str(exc).split())
+        raise SweepError(f"{where} (scenario {label}): {message}") from None
+
+
+# --------------------------------------------------------------------------- running one point
+def code_version() -> dict[str, Any]:
+    """What the points are computed by: package version, git commit, a hash of uncommitted edits.
+
+    The diff hash makes a dirty tree's points reusable only by the same uncommitted code.
+    """
+    from dtrepro import __version__
+    from dtrepro.runner import REPO_ROOT, git_state
+
+    state = git_state()
+    version: dict[str, Any] = {"dtrepro": __version__, **state}
+    if state.get("dirty"):
+        try:
+            diff = subprocess.run(
+                ["git", "diff", "HEAD", "--binary"],
+                cwd=REPO_ROOT,
+                capture_output=True,
+                timeout=10,
+                check=True,
+            ).stdout
+            version["diff_sha256"] = hashlib.sha256(diff).hexdigest()
+        except (OSError, subprocess.SubprocessError):
+            version["diff_sha256"] = None
+    return version
+
+
+def pipeline_stages(cfg: Scenario) -> tuple[str, ...]:
+    """The stages ``dtrepro run`` executes for ``cfg`` (every one must be in a point's manifest)."""
+    from dtrepro import stages
+
+    order = getattr(stages, "pipeline", None)
+    return tuple(order(cfg)) if callable(order) else tuple(stages.PIPELINE)
+
+
+def manifest_complete(scenario_dir: Path, cfg: Scenario) -> bool:
+    """True if ``scenario_dir/manifest.json`` is of ``cfg`` and lists every pipeline stage."""
+    try:
+        manifest = json.loads((Path(scenario_dir) / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    if not isinstance(manifest, dict) or manifest.get("config_hash") != config_hash(cfg):
+        return False
+    recorded = manifest.get("stages", {})
+    return all(stage in recorded for stage in pipeline_stages(cfg))
+
+
+def point_command(point: Point, out: Path) -> list[str]:
+    """The subprocess of a point: ``python -m dtrepro.cli run SCENARIO --seed S --set ...``."""
+    cmd = [sys.executable, "-m", "dtrepro.cli", "run", point.scenario, "--seed", str(point.seed)]
+    for item in point.overrides:
+        cmd += ["--set", item]
+    return [*cmd, "--out", str(out)]
+
+
+def point_environment() -> dict[str, str]:
+    """The environment of a point: BLAS and figure drawing pinned to one thread."""
+    env = dict(os.environ)
+    env.update(PINNED_ENV)
+    root = str(Path(__file__).resolve().parent.parent)
+    paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env["PYTHONPATH"] = os.pathsep.join([root, *[p for p in paths if p != root]])
+    return env
+
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[-1][:300] if lines else ""
+
+
+def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Run one point's subprocess and classify it (a plain function: Dask ships it to workers).
+
+    Parameters
+    ----------
+    task : mapping
+        ``cmd`` (argv), ``dir`` (the point directory), ``scenario_dir`` (where the run writes its
+        manifest), ``stages`` (pipeline stages) and ``config_hash``, ``timeout_s``.
+
+    Returns
+    -------
+    dict
+        ``status`` (ok | failed | timeout), ``reason``, ``returncode``, ``wall_s`` (s).
+    """
+    point_dir = Path(task["dir"])
+    scenario_dir = Path(task["scenario_dir"])
+    if scenario_dir.exists():  # never mix a rerun with an earlier run's files
+        shutil.rmtree(scenario_dir)
+    point_dir.mkdir(parents=True, exist_ok=True)
+    (point_dir / POINT_RECORD).unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    with open(point_dir / POINT_STDERR, "wb") as err:
+        proc = subprocess.Popen(
+            task["cmd"],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            env=task.get("env") or point_environment(),
+            start_new_session=True,
+        )
+        (point_dir / "pid").write_text(f"{proc.pid}\n")
+        try:
+            code = proc.wait(timeout=task["timeout_s"])
+        except subprocess.TimeoutExpired:
+            _kill_group(proc)
+            code = None
+    wall = time.perf_counter() - t0
+    (point_dir / "pid").unlink(missing_ok=True)
+    stderr = (point_dir / POINT_STDERR).read_text(errors="replace")
+    if code is None:
+        status, reason = "timeout", f"over the per-point limit of {task['timeout_s']:g} s"
+    elif code in (0, 1) and _recorded_stages(scenario_dir, task):
+        status, reason = "ok", ""
+    else:
+        status = "failed"
+        reason = _last_line(stderr) or f"exit code {code}"
+        if code < 0:
+            reason = f"killed by {signal.Signals(-code).name}" + (f": {reason}" if stderr else "")
+    return {"status": status, "reason": reason, "returncode": code, "wall_s": round(wall, 3)}
+
+
+def _recorded_stages(scenario_dir: Path, task: Mapping[str, Any]) -> bool:
+    try:
+        manifest = json.loads((scenario_dir / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    recorded = manifest.get("stages", {}) if isinstance(manifest, dict) else {}
+    return manifest.get("config_hash") == task["config_hash"] and all(
+        s in recorded for s in task["stages"]
+    )
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        proc.kill()
+    proc.wait()
+
+
+# --------------------------------------------------------------------------- reuse
+def point_record(point: Point, code: Mapping[str, Any]) -> dict[str, Any]:
+    """What a point is computed from (compared before reusing it)."""
+    return {
+        "point": point.id,
+        "scenario": point.scenario,
+        "seed": point.seed,
+        "overrides": list(point.overrides),
+        "config_hash": config_hash(point.cfg),
+        "code": dict(code),
+    }
+
+
+def reusable_result(point: Point, point_dir: Path, code: Mapping[str, Any]) -> dict | None:
+    """The recorded result of a finished ``ok`` point computed from the same inputs, else None."""
+    try:
+        record = json.loads((point_dir / POINT_RECORD).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    expected = point_record(point, code)
+    same = all(record.get(key) == value for key, value in expected.items())
+    if not same or record.get("result", {}).get("status") != "ok":
+        return None
+    if not manifest_complete(point_dir / point.cfg.name, point.cfg):
+        return None
+    return dict(record["result"])
+
+
+# --------------------------------------------------------------------------- executors
+@dataclass(frozen=True)
+class Executor:
+    """Where the points run: ``local`` processes, a ``dask`` LocalCluster, or a ``scheduler``."""
+
+    kind: Literal["local", "dask"] = "local"
+    workers: int | None = None
+    scheduler: str | None = None
+
+    def describe(self) -> dict[str, Any]:
+        kind = "dask-scheduler" if self.scheduler else self.kind
+        return {"kind": kind, "workers": self.n_workers(), "scheduler": self.scheduler}
+
+    def n_workers(self) -> int:
+        return self.workers if self.workers else (os.cpu_count() or 1)
+
+
+def _run_local(tasks: list[dict], workers: int, done: Callable[[int, dict], None]) -> None:
+    """Each task's subprocess from a thread of a pool of ``workers`` (the work is the child's)."""
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_point, task): k for k, task in enumerate(tasks)}
+        for future in as_completed(futures):
+            done(futures[future], future.result())
+
+
+def _dask_client(executor: Executor) -> Any:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise SweepError(
+            "the dask executor needs dask.distributed: pip install 'dask[distributed]'"
+        ) from None
+    if executor.scheduler:
+        if not re.match(r"^(tcp|tls|inproc|ucx)://[^\s/]+$", executor.scheduler):
+            raise SweepError(f"--scheduler {executor.scheduler!r}: expected tcp://HOST:PORT")
+        try:
+            return Client(executor.scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            first = " ".join(str(exc).split())[:200]
+            raise SweepError(
+                f"--scheduler {executor.scheduler}: cannot connect ({first})"
+            ) from None
+    cluster = LocalCluster(
+        n_workers=executor.n_workers(),
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+    )
+    return Client(cluster)
+
+
+def _run_dask(tasks: list[dict], executor: Executor, done: Callable[[int, dict], None]) -> None:
+    """The same subprocesses as dask tasks (one point per task, never retried by dask)."""
+    from distributed import as_completed as dask_completed
+
+    client = _dask_client(executor)
+    try:
+        futures = {
+            client.submit(run_point, task, key=f"point-{task['id']}", pure=False, retries=0): k
+            for k, task in enumerate(tasks)
+        }
+        for future in dask_completed(futures):
+            k = futures[future]
+            try:
+                result = future.result()
+            except Exception as exc:  # a lost worker: only its point fails
+                reason = f"dask task failed: {type(exc).__name__}: {_last_line(str(exc))}"
+                result = {"status": "failed", "reason": reason, "returncode": None, "wall_s": 0.0}
+            done(k, result)
+    finally:
+        cluster = getattr(client, "cluster", None)
+        client.close()
+        if cluster is not None and not executor.scheduler:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- tables
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, float):
+        return "" if math.isnan(value) else repr(value)
+    if isinstance(value, int | str):
+        return str(value)
+    return json.dumps(value, sort_keys=True)
+
+
+def point_row(point: Point, result: Mapping[str, Any], sweep_dir: Path) -> dict[str, str]:
+    """One row of points.csv: identity, status, overrides, metrics and threshold verdicts."""
+    from dtrepro.check import collect_metrics, evaluate
+
+    point_dir = sweep_dir / "points" / point.id
+    row = {
+        "point": point.id,
+        "scenario": point.cfg.name,
+        "seed": str(point.seed),
+        "status": result["status"],
+        "reason": result.get("reason", ""),
+        "wall_s": f"{float(result.get('wall_s', 0.0)):.3f}",
+        "dir": point_dir.relative_to(sweep_dir).as_posix(),
+    }
+    row.update({f"set:{k}": v for k, v in point.assignments().items()})
+    if result["status"] != "ok":
+        return row
+    metrics = collect_metrics(point_dir / point.cfg.name)
+    for stage in sorted(metrics):
+        for key in sorted(metrics[stage]):
+            row[f"m:{stage}:{key}"] = _cell(metrics[stage][key])
+    for check in evaluate(point.cfg.thresholds, metrics):
+        row[f"pass:{check.metric}"] = "" if check.value is None else str(int(check.passed))
+    return row
+
+
+def _columns(rows: Iterable[Mapping[str, str]]) -> list[str]:
+    seen: dict[str, None] = {}
+    for row in rows:
+        seen.update(dict.fromkeys(row))
+    sets = [c for c in seen if c.startswith("set:")]
+    metrics = sorted(c for c in seen if c.startswith("m:"))
+    passes = [c for c in seen if c.startswith("pass:")]
+    return [*FIXED_COLUMNS, *sets, *metrics, *passes]
+
+
+def csv_text(rows: list[Mapping[str, str]], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([row.get(c, "") for c in columns])
+    return buf.getvalue()
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def summary_rows(points: list[Point], rows: list[Mapping[str, str]]) -> list[dict[str, str]]:
+    """Long-format statistics per (scenario, group, column) over the ok points."""
+    import numpy as np
+
+    columns = [c for c in _columns(rows) if c.startswith(("m:", "pass:"))]
+    groups: dict[tuple[str, str], list[Mapping[str, str]]] = {}
+    for point, row in zip(points, rows, strict=True):
+        groups.setdefault((row["scenario"], point.group), []).append(row)
+    present = {
+        scenario: [c for c in columns if any(r.get(c) for r in rows if r["scenario"] == scenario)]
+        for scenario in {r["scenario"] for r in rows}
+    }
+    out = []
+    for (scenario, group), members in groups.items():
+        ok = [r for r in members if r["status"] == "ok"]
+        for column in present[scenario]:
+            values = np.array([_number(r.get(column, "")) for r in ok], dtype=float)
+            values = values[np.isfinite(values)]
+            stats = {k: "" for k in ("mean", "std", "p5", "p50", "p95", "pass_rate")}
+            if values.size and column.startswith("pass:"):
+                stats["pass_rate"] = repr(float(values.mean()))
+            elif values.size:
+                p5, p50, p95 = np.percentile(values, [5, 50, 95])
+                stats.update(
+                    mean=repr(float(values.mean())),
+                    std=repr(float(values.std(ddof=1))) if values.size > 1 else "",
+                    p5=repr(float(p5)),
+                    p50=repr(float(p50)),
+                    p95=repr(float(p95)),
+                )
+            out.append(
+                {
+                    "scenario": scenario,
+                    "group": group,
+                    "n_points": str(len(members)),
+                    "n_ok": str(len(ok)),
+                    "column": column,
+                    **stats,
+                }
+            )
+    return out
+
+
+SUMMARY_COLUMNS = (
+    "scenario", "group", "n_points", "n_ok", "column", "mean", "std", "p5", "p50", "p95",
+    "pass_rate",
+)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- the sweep
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did: the sweep directory, the rows, and how many were reused."""
+
+    directory: Path
+    rows: list[dict[str, str]]
+    reused: int
+    counts: dict[str, int]
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _task(point: Point, sweep_dir: Path, timeout_s: float) -> dict[str, Any]:
+    point_dir = sweep_dir / "points" / point.id
+    return {
+        "id": point.id,
+        "cmd": point_command(point, point_dir),
+        "dir": str(point_dir),
+        "scenario_dir": str(point_dir / point.cfg.name),
+        "stages": list(pipeline_stages(point.cfg)),
+        "config_hash": config_hash(point.cfg),
+        "timeout_s": timeout_s,
+        "env": point_environment(),
+    }
+
+
+def run_sweep(
+    sweep_path: Path | str,
+    out: Path | str,
+    executor: Executor = Executor(),
+    force: bool = False,
+    progress: Callable[[str, int], Any] | None = None,
+) -> SweepResult:
+    """Expand, validate and run a sweep; write points.csv, summary.csv, sweep.json and figures.
+
+    Parameters
+    ----------
+    sweep_path : path
+        The sweep file (see the module docstring).
+    out : path
+        Output root; the sweep goes to ``out/sweeps/<name>/``.
+    executor : Executor
+        Local processes (default, all cores) or Dask.
+    force : bool
+        Rerun every point, even finished ones.
+    progress : callable, optional
+        ``(description, total) -> handle`` with ``advance()`` and ``close()`` (the CLI's bar).
+
+    Raises
+    ------
+    SweepError
+        Bad sweep file, key path or value, or an unreachable scheduler (before any point runs).
+    """
+    from dtrepro.runner import atomic_write_bytes, json_dumps
+
+    sweep = load_sweep(sweep_path)
+    points = expand(sweep, Path(sweep_path))
+    sweep_dir = Path(out) / "sweeps" / sweep.name
+    started = _now()
+    code = code_version()
+    results: dict[int, dict[str, Any]] = {}
+    pending: list[int] = []
+    for k, point in enumerate(points):
+        found = None if force else reusable_result(point, sweep_dir / "points" / point.id, code)
+        if found is None:
+            pending.append(k)
+        else:
+            results[k] = found
+    handle = progress(f"sweep {sweep.name}", len(points)) if progress else None
+    if handle is not None and results:
+        handle.advance(len(results))
+
+    def done(index: int, result: dict[str, Any]) -> None:
+        k = pending[index]
+        results[k] = result
+        record = {**point_record(points[k], code), "result": result}
+        atomic_write_bytes(sweep_dir / "points" / points[k].id / POINT_RECORD,
+                           json_dumps(record).encode())  # fmt: skip
+        if handle is not None:
+            handle.advance(1)
+
+    tasks = [_task(points[k], sweep_dir, sweep.timeout_s) for k in pending]
+    try:
+        if tasks and (executor.kind == "dask" or executor.scheduler):
+            _run_dask(tasks, executor, done)
+        elif tasks:
+            _run_local(tasks, executor.n_workers(), done)
+    finally:
+        if handle is not None:
+            handle.close()
+    rows = [point_row(p, results[k], sweep_dir) for k, p in enumerate(points)]
+    atomic_write_bytes(sweep_dir / "points.csv", csv_text(rows, _columns(rows)).encode())
+    summary = summary_rows(points, rows)
+    atomic_write_bytes(sweep_dir / "summary.csv", csv_text(summary, SUMMARY_COLUMNS).encode())
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("ok", "failed", "timeout")}
+    info = {
+        "sweep": sweep.model_dump(mode="json"),
+        "source": str(sweep_path),
+        "executor": executor.describe(),
+        "code": code,
+        "n_points": len(points),
+        "reused": len(points) - len(pending),
+        "counts": counts,
+        "started_utc": started,
+        "finished_utc": _now(),
+    }
+    atomic_write_bytes(sweep_dir / "sweep.json", json_dumps(info).encode())
+    from dtrepro.figures.sweep_fig import draw_sweep_figures
+
+    draw_sweep_figures(sweep_dir)
+    return SweepResult(sweep_dir, rows, len(points) - len(pending), counts)
