@@ -251,10 +251,15 @@ _NumberLoader.add_implicit_resolver(
 
 
 def _split_assignment(item: str) -> tuple[str, str]:
+    """``key.path=value`` -> (key path, the value re-written by :func:`yaml_text`)."""
     if not isinstance(item, str) or "=" not in item or not item.split("=", 1)[0].strip():
         raise ValueError(f"{item!r}: expected key.path=value")
-    key, value = item.split("=", 1)
-    return key.strip(), value.strip()
+    key, raw = item.split("=", 1)
+    try:
+        value = yaml.load(raw, Loader=_NumberLoader)  # noqa: S506 - a SafeLoader
+    except yaml.YAMLError:
+        raise ValueError(f"{item!r}: cannot parse the value as YAML") from None
+    return key.strip(), yaml_text(value)
 
 
 def yaml_text(value: Any) -> str:

@@ -1,0 +1,26 @@
+# What each reading of the paper changes: one case per reading switched away from the configs'
+# choice, each on 10 seeds of every scenario; case [] is the configs' own reading (the baseline).
+# summary.csv has one group per case (e.g. "comm.sync_s=2.0"), the report's readings table.
+#
+# The switches that exist today (docs/paper-mapping.md says why each config takes its value):
+#   energy.T_b          Table 1 "10^3 bps" read as a factor 1000 (config) vs the rate as 1e-3
+#   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
+#   comm.own_position   eq (9) own position: measured (config) vs the twin's (eq 9 literally)
+#   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
+#
+# To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
+# kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
+#   - [control.some_switch=other_value]
+# (a case may hold several overrides that only make sense together). Key paths are checked
+# against the scenario schema before anything runs.
+name: readings
+scenarios: [pool, lake, sea]
+seeds: {first: 1, count: 10}
+cases:
+  - []
+  - [energy.T_b=1.0e-3]
+  - [comm.sync_s=0.5]
+  - [comm.sync_s=2.0]
+  - [comm.own_position=twin]
+  - [flow.survey.source=swarm]
+timeout_s: 1800
