@@ -150,6 +150,11 @@ class Choice(_Strict):
 
 
 Distribution = Uniform | LogUniform | Choice
+DISTRIBUTIONS: dict[str, type[_Strict]] = {
+    "uniform": Uniform,
+    "loguniform": LogUniform,
+    "choice": Choice,
+}
 
 
 class RandomDraws(_Strict):
@@ -166,6 +171,27 @@ class RandomDraws(_Strict):
             return data
         keys = {k: v for k, v in data.items() if k in ("count", "seed")}
         return {**keys, "draws": {k: v for k, v in data.items() if k not in keys}}
+
+    @field_validator("draws", mode="before")
+    @classmethod
+    def _distributions(cls, v: Any) -> Any:
+        if not isinstance(v, dict) or not v:
+            raise ValueError("no key path to draw (give key.path: {uniform: [lo, hi]})")
+        out = {}
+        for key, dist in v.items():
+            kind = next(iter(dist)) if isinstance(dist, dict) and len(dist) == 1 else None
+            if kind not in DISTRIBUTIONS:
+                raise ValueError(
+                    f"{key}: expected {{uniform: [lo, hi]}}, {{loguniform: [lo, hi]}} or "
+                    "{choice: [values]}"
+                )
+            try:
+                out[key] = DISTRIBUTIONS[kind].model_validate(dist)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                msg = first["msg"].removeprefix("Value error, ")
+                raise ValueError(f"{key}.{kind}: {msg} (got {dist[kind]!r})") from None
+        return out
 
 
 class SweepFile(_Strict):
@@ -269,10 +295,15 @@ def yaml_text(value: Any) -> str:
 
 
 def _format_validation(err: ValidationError) -> str:
+    """The first error as ``dotted.key: message`` (a validator's ``key: ...`` joins the path)."""
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"] if not str(p).startswith("function-"))
+    parts = [str(p) for p in first["loc"] if str(p) != "draws"]
     msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-    return f"{loc or '<root>'}: {msg}"
+    msg = msg.removeprefix("Value error, ")
+    head, sep, tail = msg.partition(": ")
+    if first["type"] == "value_error" and sep and " " not in head and not head.startswith("'"):
+        parts, msg = [*parts, head], tail
+    return f"{'.'.join(parts) or '<root>'}: {msg}"
 
 
 def load_sweep(path: Path | str) -> SweepFile:
@@ -609,7 +640,7 @@ def _dask_client(executor: Executor) -> Any:
         if not re.match(r"^(tcp|tls|inproc|ucx)://[^\s/]+$", executor.scheduler):
             raise SweepError(f"--scheduler {executor.scheduler!r}: expected tcp://HOST:PORT")
         try:
-            return Client(executor.scheduler, timeout="10s")
+            return Client(executor.scheduler, timeout="5s")
         except (OSError, TimeoutError, ValueError) as exc:
             first = " ".join(str(exc).split())[:200]
             raise SweepError(
@@ -619,7 +650,7 @@ def _dask_client(executor: Executor) -> Any:
         n_workers=executor.n_workers(),
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",  # any free port, never a fixed one
     )
     return Client(cluster)
 

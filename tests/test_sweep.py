@@ -1,0 +1,304 @@
+"""`dtrepro sweep`: expansion, validation, the point runner, reuse, executors, a killed point.
+
+The CI profile runs one real 3-point sweep (short pool points, 2 workers; one point is SIGKILLed
+mid-run) and tests tables and reuse on it; resuming it, ``--force`` and the Dask LocalCluster
+comparison rerun points and are marked slow.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dtrepro.check import collect_metrics, evaluate
+from dtrepro.cli import app
+from dtrepro.sweep import (
+    Executor,
+    code_version,
+    expand,
+    load_sweep,
+    reusable_result,
+    run_sweep,
+)
+
+SHORT = ["sim.horizon_s=10", "change.time_s=5", "flow.survey.duration_s=10"]
+
+
+def write_sweep(directory: Path, text: str, name: str = "sweep.yaml") -> Path:
+    path = directory / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def short_sweep(directory: Path, name: str, seeds: list[int], extra: str = "") -> Path:
+    sets = ", ".join(SHORT)
+    return write_sweep(
+        directory,
+        f"name: {name}\nscenarios: [pool]\nseeds: {seeds}\nset: [{sets}]\n{extra}",
+        f"{name}.yaml",
+    )
+
+
+@pytest.fixture
+def one_line_errors(monkeypatch):
+    """Error lines unwrapped by the console, as issue 12's ``fail`` prints them (no-op then)."""
+    from dtrepro import cli
+
+    monkeypatch.setattr(cli.console, "soft_wrap", True)
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# --------------------------------------------------------------------------- expansion
+RANDOM_SWEEP = """\
+    name: expand
+    scenarios: [pool, lake]
+    seeds: {first: 3, count: 2}
+    set: [sim.horizon_s=20]
+    grid:
+      comm.sync_s: [0.5, 1.0]
+    random:
+      count: 3
+      seed: 7
+      sensors.position_sigma_m: {uniform: [0.01, 0.03]}
+      energy.T_b: {loguniform: [1.0e-3, 1.0e3]}
+      comm.own_position: {choice: [measured, twin]}
+"""
+
+
+def test_expansion_of_seeds_grid_and_random_draws(tmp_path):
+    path = write_sweep(tmp_path, RANDOM_SWEEP)
+    points = expand(load_sweep(path), path)
+    assert len(points) == 2 * 2 * 3 * 2  # scenarios x grid x draws x seeds
+    assert {p.seed for p in points} == {3, 4}
+    assert len({p.id for p in points}) == len(points)
+    for p in points:
+        values = p.assignments()
+        assert values["sim.horizon_s"] == "20"
+        assert values["comm.sync_s"] in ("0.5", "1.0")
+        assert 0.01 <= float(values["sensors.position_sigma_m"]) <= 0.03
+        assert 1e-3 <= float(values["energy.T_b"]) <= 1e3
+        assert values["comm.own_position"] in ("measured", "twin")
+        assert p.cfg.seed == p.seed and p.cfg.comm.sync_s == float(values["comm.sync_s"])
+    # the two seeds of one assignment share their group; groups name only swept keys
+    groups = {p.group for p in points}
+    assert len(groups) == 2 * 3 and all("sim.horizon_s" not in g for g in groups)
+    again = expand(load_sweep(path), path)
+    assert [(p.id, p.overrides) for p in again] == [(p.id, p.overrides) for p in points]
+    other = write_sweep(tmp_path, RANDOM_SWEEP.replace("seed: 7", "seed: 8"), "other.yaml")
+    moved = expand(load_sweep(other), other)
+    assert {p.group for p in moved}.isdisjoint(groups)
+
+
+def test_cases_and_config_seed(tmp_path):
+    path = write_sweep(
+        tmp_path,
+        """\
+        name: cases
+        scenarios: [pool]
+        cases: [[], [energy.T_b=1e-3], [comm.sync_s=2, comm.own_position=twin]]
+        """,
+    )
+    points = expand(load_sweep(path), path)
+    assert [p.group for p in points] == [
+        "",
+        "energy.T_b=0.001",
+        "comm.sync_s=2;comm.own_position=twin",
+    ]
+    assert {p.seed for p in points} == {20251}  # the config seed
+    assert points[1].cfg.energy.T_b == 1e-3
+
+
+@pytest.mark.parametrize(
+    ("body", "named"),
+    [
+        ("grid: {sensors.bogus_sigma_m: [1.0]}", "grid.sensors.bogus_sigma_m"),
+        ("grid: {comm.sync_s: []}", "grid"),
+        ("grid: {}", "grid"),
+        ("random: {count: 2, sensors.position_sigma_m: {uniform: [a, 1]}}", "uniform"),
+        ("random: {count: 2, energy.T_b: {loguniform: [0, 1]}}", "loguniform"),
+        ("set: [comm.sync_s=-1]", "comm.sync_s"),
+        ("seeds: []", "seeds"),
+        ("colour: blue", "colour"),
+    ],
+)
+def test_bad_sweep_files_exit_2_with_one_line(tmp_path, body, named, one_line_errors):
+    path = write_sweep(tmp_path, f"name: bad\nscenarios: [pool]\n{body}\n")
+    result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and named in lines[0], lines
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out" / "sweeps").exists()  # refused before any point ran
+
+
+def test_unreachable_scheduler_exits_2(tmp_path, one_line_errors):
+    path = write_sweep(tmp_path, "name: sched\nscenarios: [pool]\n")
+    result = CliRunner().invoke(
+        app, ["sweep", str(path), "--out", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]
+    )
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--scheduler tcp://127.0.0.1:9: cannot connect" in lines[0]
+
+
+def test_timeout_is_recorded_and_the_sweep_goes_on(tmp_path):
+    path = short_sweep(tmp_path, "slowpoints", [1, 2], "timeout_s: 0.5\n")
+    result = run_sweep(path, tmp_path, Executor(workers=2))
+    assert result.counts == {"ok": 0, "failed": 0, "timeout": 2}
+    rows = read_rows(result.directory / "points.csv")
+    assert [r["status"] for r in rows] == ["timeout", "timeout"]
+    assert all("0.5 s" in r["reason"] for r in rows)
+    assert (result.directory / "summary.csv").is_file()
+    again = run_sweep(path, tmp_path, Executor(workers=2))
+    assert again.reused == 0  # timed-out points are retried
+
+
+# --------------------------------------------------------------------------- a real sweep
+def kill_when_started(point_dir: Path, deadline_s: float = 240.0) -> threading.Thread:
+    """SIGKILL the point's process once its run has started writing (mid-point)."""
+
+    def watch() -> None:
+        end = time.monotonic() + deadline_s
+        while time.monotonic() < end:
+            pid_file = point_dir / "pid"
+            if pid_file.is_file() and (point_dir / "pool").is_dir():
+                try:
+                    os.kill(int(pid_file.read_text()), signal.SIGKILL)
+                except (ValueError, ProcessLookupError):
+                    pass
+                return
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
+@pytest.fixture(scope="module")
+def killed_sweep(tmp_path_factory):
+    """Seeds 1-3 of short pool points on 2 workers; seed 2's process is SIGKILLed mid-run."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    path = short_sweep(tmp, "ci", [1, 2, 3])
+    points = expand(load_sweep(path), path)
+    sweep_dir = tmp / "out" / "sweeps" / "ci"
+    victim = points[1]
+    watcher = kill_when_started(sweep_dir / "points" / victim.id)
+    result = run_sweep(path, tmp / "out", Executor(workers=2))
+    watcher.join(timeout=1)
+    return path, points, result
+
+
+def test_killed_point_loses_only_itself(killed_sweep):
+    _, points, result = killed_sweep
+    rows = read_rows(result.directory / "points.csv")
+    assert [r["point"] for r in rows] == [p.id for p in points]
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
+    assert rows[1]["reason"].startswith("killed by SIGKILL")
+    assert not any(k.startswith("m:") and v for k, v in rows[1].items())
+
+
+def test_points_csv_holds_every_metric_and_verdict(killed_sweep):
+    _, points, result = killed_sweep
+    rows = read_rows(result.directory / "points.csv")
+    columns = list(rows[0])
+    assert columns[:7] == ["point", "scenario", "seed", "status", "reason", "wall_s", "dir"]
+    kinds = [c.split(":", 1)[0] for c in columns[7:]]
+    assert kinds == sorted(kinds, key=["set", "m", "pass"].index)  # set:, then m:, then pass:
+    for point, row in zip(points, rows, strict=True):
+        if row["status"] != "ok":
+            continue
+        assert row["set:sim.horizon_s"] == "10" and row["seed"] == str(point.seed)
+        metrics = collect_metrics(result.directory / row["dir"] / "pool")
+        for stage, values in metrics.items():
+            for key, value in values.items():
+                cell = row[f"m:{stage}:{key}"]
+                if isinstance(value, int | float):  # bools too
+                    assert float(cell) == float(value), (stage, key)
+                else:
+                    assert cell == str(value), (stage, key)
+        for check in evaluate(point.cfg.thresholds, metrics):
+            assert row[f"pass:{check.metric}"] == ("" if check.value is None else
+                                                   str(int(check.passed)))  # fmt: skip
+        assert float(row["wall_s"]) > 0
+
+
+def test_summary_statistics_over_the_ok_points(killed_sweep):
+    _, _, result = killed_sweep
+    rows = read_rows(result.directory / "points.csv")
+    summary = read_rows(result.directory / "summary.csv")
+    ok = [r for r in rows if r["status"] == "ok"]
+    column = "m:sim/dt:swarm.final_error_max_m"
+    (stats,) = [s for s in summary if s["column"] == column]
+    values = sorted(float(r[column]) for r in ok)
+    assert (stats["group"], stats["n_points"], stats["n_ok"]) == ("", "3", "2")
+    assert math.isclose(float(stats["mean"]), sum(values) / 2, rel_tol=1e-12)
+    assert math.isclose(float(stats["p50"]), sum(values) / 2, rel_tol=1e-12)
+    assert values[0] <= float(stats["p5"]) <= float(stats["p95"]) <= values[1]
+    passes = [s for s in summary if s["column"].startswith("pass:")]
+    assert passes and all(s["mean"] == "" and s["pass_rate"] != "" for s in passes)
+    info = json.loads((result.directory / "sweep.json").read_text())
+    assert info["executor"]["kind"] == "local" and info["counts"]["failed"] == 1
+    assert info["sweep"]["seeds"] == [1, 2, 3]
+
+
+def test_finished_points_are_reusable_the_killed_one_is_not(killed_sweep):
+    _, points, result = killed_sweep
+    code = code_version()
+    reusable = [
+        reusable_result(p, result.directory / "points" / p.id, code) is not None for p in points
+    ]
+    assert reusable == [True, False, True]
+    # another code version or config is not reused
+    assert reusable_result(points[0], result.directory / "points" / points[0].id,
+                           {**code, "dtrepro": "other"}) is None  # fmt: skip
+
+
+@pytest.mark.slow
+def test_rerun_resumes_only_the_killed_point_then_force_reruns_all(killed_sweep):
+    path, points, result = killed_sweep
+    manifest = result.directory / "points" / points[0].id / "pool" / "manifest.json"
+    before = manifest.read_bytes()
+    resumed = run_sweep(path, result.directory.parent.parent, Executor(workers=2))
+    assert resumed.reused == 2 and resumed.counts == {"ok": 3, "failed": 0, "timeout": 0}
+    assert manifest.read_bytes() == before
+    forced = run_sweep(path, result.directory.parent.parent, Executor(workers=2), force=True)
+    assert forced.reused == 0 and forced.counts["ok"] == 3
+
+
+def artifact_hashes(sweep_dir: Path, row: dict[str, str]) -> dict[str, dict[str, str]]:
+    manifest = json.loads((sweep_dir / row["dir"] / row["scenario"] / "manifest.json").read_text())
+    return {  # every artifact but the wall times (timing.json)
+        stage: {a: h for a, h in entry["artifacts"].items() if not a.endswith("timing.json")}
+        for stage, entry in manifest["stages"].items()
+    }
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_the_same_points(killed_sweep, tmp_path):
+    _, _, local = killed_sweep
+    path = short_sweep(tmp_path, "ci", [1, 3])  # the two points the local sweep finished
+    dask = run_sweep(path, tmp_path / "out", Executor("dask", workers=2))
+    assert dask.counts["ok"] == 2
+    info = json.loads((dask.directory / "sweep.json").read_text())
+    assert info["executor"] == {"kind": "dask", "workers": 2, "scheduler": None}
+    local_rows = {r["point"]: r for r in read_rows(local.directory / "points.csv")}
+    for row in read_rows(dask.directory / "points.csv"):
+        other = local_rows[row["point"]]
+        assert {k: v for k, v in row.items() if k != "wall_s"} == {
+            k: v for k, v in other.items() if k != "wall_s"
+        }
+        assert artifact_hashes(dask.directory, row) == artifact_hashes(local.directory, other)
