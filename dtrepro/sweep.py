@@ -484,12 +484,12 @@ def manifest_complete(scenario_dir: Path, cfg: Scenario) -> bool:
     return all(stage in recorded for stage in pipeline_stages(cfg))
 
 
-def point_command(point: Point, out: Path) -> list[str]:
-    """The subprocess of a point: ``python -m dtrepro.cli run SCENARIO --seed S --set ...``."""
-    cmd = [sys.executable, "-m", "dtrepro.cli", "run", point.scenario, "--seed", str(point.seed)]
+def point_arguments(point: Point, out: Path) -> list[str]:
+    """The arguments of a point's ``python -m dtrepro.cli run SCENARIO --seed S --set ...``."""
+    args = ["-m", "dtrepro.cli", "run", point.scenario, "--seed", str(point.seed)]
     for item in point.overrides:
-        cmd += ["--set", item]
-    return [*cmd, "--out", str(out)]
+        args += ["--set", item]
+    return [*args, "--out", str(out)]
 
 
 def point_environment() -> dict[str, str]:
@@ -513,8 +513,10 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     Parameters
     ----------
     task : mapping
-        ``cmd`` (argv), ``dir`` (the point directory), ``scenario_dir`` (where the run writes its
-        manifest), ``stages`` (pipeline stages) and ``config_hash``, ``timeout_s``.
+        ``args`` (of the worker's own Python, in the worker's environment with the threads
+        pinned: :func:`point_environment`), ``dir`` (the point directory), ``scenario_dir``
+        (where the run writes its manifest), ``stages`` (pipeline stages), ``config_hash``,
+        ``timeout_s``. On a cluster the paths must be on a file system shared with the client.
 
     Returns
     -------
@@ -530,10 +532,10 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     with open(point_dir / POINT_STDERR, "wb") as err:
         proc = subprocess.Popen(
-            task["cmd"],
+            [sys.executable, *task["args"]],
             stdout=subprocess.DEVNULL,
             stderr=err,
-            env=task.get("env") or point_environment(),
+            env=point_environment(),
             start_new_session=True,
         )
         (point_dir / "pid").write_text(f"{proc.pid}\n")
@@ -813,13 +815,12 @@ def _task(point: Point, sweep_dir: Path, timeout_s: float) -> dict[str, Any]:
     point_dir = sweep_dir / "points" / point.id
     return {
         "id": point.id,
-        "cmd": point_command(point, point_dir),
+        "args": point_arguments(point, point_dir),
         "dir": str(point_dir),
         "scenario_dir": str(point_dir / point.cfg.name),
         "stages": list(pipeline_stages(point.cfg)),
         "config_hash": config_hash(point.cfg),
         "timeout_s": timeout_s,
-        "env": point_environment(),
     }
 
 
@@ -897,6 +898,7 @@ def run_sweep(
         "source": str(sweep_path),
         "executor": executor.describe(),
         "code": code,
+        "seeds_resolved": sorted({p.seed for p in points}),
         "n_points": len(points),
         "reused": len(points) - len(pending),
         "counts": counts,

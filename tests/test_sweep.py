@@ -302,3 +302,51 @@ def test_dask_local_cluster_gives_the_same_points(killed_sweep, tmp_path):
             k: v for k, v in other.items() if k != "wall_s"
         }
         assert artifact_hashes(dask.directory, row) == artifact_hashes(local.directory, other)
+
+
+# --------------------------------------------------------------------------- figures
+def fake_sweep_dir(directory: Path, grid: dict[str, list[float]]) -> Path:
+    """A sweep directory of 2 seeds per grid cell with made-up metrics (no runs)."""
+    import itertools
+
+    from dtrepro.sweep import SUMMARY_COLUMNS, csv_text
+
+    keys = list(grid)
+    metric = "m:sim/dt:swarm.final_error_max_m"
+    verdict = "pass:sim/dt:swarm.final_error_max_m"
+    rows, summary = [], []
+    for combo in itertools.product(*grid.values()):
+        group = ";".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True))
+        values = [0.02 * sum(combo) + 0.001 * seed for seed in (1, 2)]
+        for seed, value in zip((1, 2), values, strict=True):
+            row = {"point": f"{group}-{seed}", "scenario": "pool", "seed": str(seed)}
+            row.update(status="ok", reason="", wall_s="1.0", dir=f"points/{seed}")
+            row.update({f"set:{k}": str(v) for k, v in zip(keys, combo, strict=True)})
+            rows.append({**row, metric: repr(value), verdict: str(int(value <= 0.05))})
+        stats = {"mean": repr(sum(values) / 2), "p5": repr(values[0]), "p50": repr(sum(values) / 2)}
+        summary.append({"scenario": "pool", "group": group, "column": metric, **stats,
+                        "p95": repr(values[1])})  # fmt: skip
+    columns = [*rows[0]]
+    (directory / "points.csv").write_text(csv_text(rows, columns))
+    (directory / "summary.csv").write_text(csv_text(summary, SUMMARY_COLUMNS))
+    spec = {"name": "fake", "grid": grid, "random": None, "cases": [[]]}
+    (directory / "sweep.json").write_text(json.dumps({"sweep": spec}))
+    return directory
+
+
+def test_one_d_grid_figure_and_two_d_pass_rate_map(tmp_path):
+    from dtrepro.figures.sweep_fig import _all_pass_rate, draw_sweep_figures
+
+    (tmp_path / "one").mkdir()
+    one = fake_sweep_dir(tmp_path / "one", {"comm.sync_s": [0.5, 1.0, 2.0]})
+    written = draw_sweep_figures(one)
+    assert sorted(p.name for p in written) == ["fig_sweep_pool.pdf", "fig_sweep_pool.png"]
+    assert all(p.stat().st_size > 1000 for p in written)
+    (tmp_path / "two").mkdir()
+    two = fake_sweep_dir(tmp_path / "two", {"comm.sync_s": [0.5, 2.0], "energy.T_b": [1.0, 2.0]})
+    written = draw_sweep_figures(two)
+    assert sorted(p.name for p in written) == ["fig_pass_rate_pool.pdf", "fig_pass_rate_pool.png"]
+    rows = read_rows(two / "points.csv")
+    cell = [r for r in rows if r["set:comm.sync_s"] == "2.0" and r["set:energy.T_b"] == "2.0"]
+    assert _all_pass_rate(cell) == 0.0  # 0.02 * 4 + 0.001 > 0.05
+    assert _all_pass_rate(rows[:2]) == 1.0

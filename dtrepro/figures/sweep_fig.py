@@ -5,8 +5,10 @@
   (read from a point's manifest) as a dashed line: ``fig_sweep_<scenario>.png|pdf``.
 - 2-D grid (two ``grid`` keys, no ``cases`` or ``random``): per scenario, a heat map of the share
   of points on which every threshold passes: ``fig_pass_rate_<scenario>.png|pdf``.
+- ``cases`` only (no grid, no random; e.g. the readings): the 1-D figure with one tick per case
+  (``config`` = the unchanged scenario): ``fig_sweep_<scenario>.png|pdf``.
 
-Other sweeps (seeds only, cases, random draws) have their tables and no figure.
+Other sweeps (seeds only, random draws, grid with cases) have their tables and no figure.
 """
 
 from __future__ import annotations
@@ -69,7 +71,14 @@ def _bounds(sweep_dir: Path, rows: list[dict[str, str]]) -> dict[str, tuple[str,
     return {}
 
 
-def _one_d(sweep_dir: Path, key: str, values: list[str], scenario: str, writer: Any) -> None:
+def _one_d(
+    sweep_dir: Path,
+    groups: list[str],
+    axis: tuple[list[float], list[str]],
+    xlabel: str,
+    scenario: str,
+    writer: Any,
+) -> None:
     from dtrepro.figures.style import close, new_figure
 
     rows = [r for r in _read_csv(sweep_dir / "points.csv") if r["scenario"] == scenario]
@@ -81,14 +90,14 @@ def _one_d(sweep_dir: Path, key: str, values: list[str], scenario: str, writer: 
     if not pairs:
         return
     bounds = _bounds(sweep_dir, rows)
-    x, labels = _axis(values)
+    x, labels = axis
     ncols = min(3, len(pairs))
     nrows = math.ceil(len(pairs) / ncols)
     fig = new_figure(4.2 * ncols, 2.6 * nrows)
     for k, (metric, column) in enumerate(pairs):
         ax = fig.add_subplot(nrows, ncols, k + 1)
         stats = {r["group"]: r for r in summary if r["column"] == column}
-        got = [stats.get(f"{key}={v}", {}) for v in values]
+        got = [stats.get(group, {}) for group in groups]
         p5, p50, p95 = ([_float(s.get(q, "")) for s in got] for q in ("p5", "p50", "p95"))
         ax.fill_between(x, p5, p95, alpha=0.25, color="#1f77b4", label="5-95 %")
         ax.plot(x, p50, "o-", color="#1f77b4", label="median")
@@ -96,11 +105,12 @@ def _one_d(sweep_dir: Path, key: str, values: list[str], scenario: str, writer: 
             op, bound = bounds[metric]
             ax.axhline(bound, color="#d62728", ls="--", lw=1, label=f"{op} {bound:g}")
         ax.set_title(metric, fontsize=8)
-        ax.set_xticks(x, labels, fontsize=7)
+        ax.set_xticks(x, labels, fontsize=7, **({} if xlabel else {"rotation": 30, "ha": "right"}))
         ax.tick_params(axis="y", labelsize=7)
         if k == 0:
             ax.legend(fontsize=7)
-    fig.supxlabel(key)
+    if xlabel:
+        fig.supxlabel(xlabel)
     fig.tight_layout()
     writer.figure(f"fig_sweep_{scenario}", fig)
     close(fig)
@@ -156,15 +166,22 @@ def draw_sweep_figures(sweep_dir: Path) -> list[Path]:
     info = json.loads((sweep_dir / "sweep.json").read_text())
     spec = info["sweep"]
     grid = {key: [yaml_text(v) for v in values] for key, values in spec.get("grid", {}).items()}
-    plain = spec.get("random") is None and spec.get("cases", [[]]) == [[]]
-    if not grid or not plain or len(grid) > 2:
-        return []
+    cases = spec.get("cases", [[]])
+    random = spec.get("random") is not None
     writer = ArtifactWriter(sweep_dir, base=sweep_dir)
     scenarios = list(dict.fromkeys(r["scenario"] for r in _read_csv(sweep_dir / "points.csv")))
+    if random or (grid and cases != [[]]) or len(grid) > 2:
+        return []
     for scenario in scenarios:
         if len(grid) == 1:
-            (key,) = grid
-            _one_d(sweep_dir, key, grid[key], scenario, writer)
-        else:
+            ((key, values),) = grid.items()
+            groups = [f"{key}={v}" for v in values]
+            _one_d(sweep_dir, groups, _axis(values), key, scenario, writer)
+        elif len(grid) == 2:
             _two_d(sweep_dir, list(grid), grid, scenario, writer)
+        elif len(cases) > 1:
+            groups = list(dict.fromkeys(r["group"] for r in _read_csv(sweep_dir / "summary.csv")))
+            labels = [g.replace(";", "\n") or "config" for g in groups]
+            positions = [float(k) for k in range(len(groups))]
+            _one_d(sweep_dir, groups, (positions, labels), "", scenario, writer)
     return [sweep_dir / name for name in writer.written]
