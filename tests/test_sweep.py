@@ -350,3 +350,23 @@ def test_one_d_grid_figure_and_two_d_pass_rate_map(tmp_path):
     cell = [r for r in rows if r["set:comm.sync_s"] == "2.0" and r["set:energy.T_b"] == "2.0"]
     assert _all_pass_rate(cell) == 0.0  # 0.02 * 4 + 0.001 > 0.05
     assert _all_pass_rate(rows[:2]) == 1.0
+
+
+@pytest.mark.slow
+def test_two_points_building_one_cold_compile_cache_at_once(killed_sweep, tmp_path, monkeypatch):
+    """Both points compile the CasADi functions into the same empty cache at the same time
+    (atomic renames): both finish, with the numbers of the warm-cache points, no temp left."""
+    _, _, warm = killed_sweep
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("DTREPRO_CACHE_DIR", str(cache))
+    path = short_sweep(tmp_path, "ci", [1, 3])
+    cold = run_sweep(path, tmp_path / "out", Executor(workers=2))
+    assert cold.counts["ok"] == 2
+    libraries = list((cache / "casadi").rglob("*.so"))
+    assert libraries and not [p for p in (cache / "casadi").rglob("*") if p.is_dir()]
+    warm_rows = {r["point"]: r for r in read_rows(warm.directory / "points.csv")}
+    for row in read_rows(cold.directory / "points.csv"):
+        other = warm_rows[row["point"]]
+        assert {k: v for k, v in row.items() if k != "wall_s"} == {
+            k: v for k, v in other.items() if k != "wall_s"
+        }
