@@ -78,6 +78,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -472,16 +473,16 @@ def pipeline_stages(cfg: Scenario) -> tuple[str, ...]:
     return tuple(order(cfg)) if callable(order) else tuple(stages.PIPELINE)
 
 
-def manifest_complete(scenario_dir: Path, cfg: Scenario) -> bool:
-    """True if ``scenario_dir/manifest.json`` is of ``cfg`` and lists every pipeline stage."""
+def manifest_complete(scenario_dir: Path, hash_: str, stages: Iterable[str]) -> bool:
+    """True if ``scenario_dir/manifest.json`` is of config hash ``hash_`` and lists ``stages``."""
     try:
         manifest = json.loads((Path(scenario_dir) / "manifest.json").read_text())
     except (OSError, json.JSONDecodeError):
         return False
-    if not isinstance(manifest, dict) or manifest.get("config_hash") != config_hash(cfg):
+    if not isinstance(manifest, dict) or manifest.get("config_hash") != hash_:
         return False
     recorded = manifest.get("stages", {})
-    return all(stage in recorded for stage in pipeline_stages(cfg))
+    return isinstance(recorded, dict) and all(stage in recorded for stage in stages)
 
 
 def point_arguments(point: Point, out: Path) -> list[str]:
@@ -531,25 +532,24 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     (point_dir / POINT_RECORD).unlink(missing_ok=True)
     t0 = time.perf_counter()
     with open(point_dir / POINT_STDERR, "wb") as err:
-        proc = subprocess.Popen(
-            [sys.executable, *task["args"]],
-            stdout=subprocess.DEVNULL,
-            stderr=err,
-            env=point_environment(),
-            start_new_session=True,
-        )
+        proc = _start_point(task["args"], err)
+        if isinstance(proc, str):
+            return {"status": "failed", "reason": proc, "returncode": None, "wall_s": 0.0}
         (point_dir / "pid").write_text(f"{proc.pid}\n")
         try:
             code = proc.wait(timeout=task["timeout_s"])
         except subprocess.TimeoutExpired:
             _kill_group(proc)
             code = None
+        finally:
+            with _LIVE_LOCK:
+                _LIVE.discard(proc)
     wall = time.perf_counter() - t0
     (point_dir / "pid").unlink(missing_ok=True)
     stderr = (point_dir / POINT_STDERR).read_text(errors="replace")
     if code is None:
         status, reason = "timeout", f"over the per-point limit of {task['timeout_s']:g} s"
-    elif code in (0, 1) and _recorded_stages(scenario_dir, task):
+    elif code in (0, 1) and manifest_complete(scenario_dir, task["config_hash"], task["stages"]):
         status, reason = "ok", ""
     else:
         status = "failed"
@@ -559,15 +559,37 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     return {"status": status, "reason": reason, "returncode": code, "wall_s": round(wall, 3)}
 
 
-def _recorded_stages(scenario_dir: Path, task: Mapping[str, Any]) -> bool:
-    try:
-        manifest = json.loads((scenario_dir / "manifest.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return False
-    recorded = manifest.get("stages", {}) if isinstance(manifest, dict) else {}
-    return manifest.get("config_hash") == task["config_hash"] and all(
-        s in recorded for s in task["stages"]
-    )
+_LIVE: set[subprocess.Popen] = set()  # the points running in this process (killed on Ctrl-C)
+_LIVE_LOCK = threading.Lock()
+_STOP = threading.Event()  # set: no new point starts in this process
+
+
+def _start_point(args: Sequence[str], err: Any) -> subprocess.Popen | str:
+    """Start ``python ARGS`` as a live point (its own process group), or say why not."""
+    with _LIVE_LOCK:
+        if _STOP.is_set():
+            return "the sweep was interrupted"
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, *args],
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                env=point_environment(),
+                start_new_session=True,  # its own process group: a timeout kills all of it
+            )
+        except OSError as exc:
+            return f"cannot start {sys.executable}: {exc.strerror or exc}"
+        _LIVE.add(proc)
+        return proc
+
+
+def kill_running_points() -> None:
+    """Start no further point, and SIGKILL the process group of every running one."""
+    with _LIVE_LOCK:
+        _STOP.set()
+        running = list(_LIVE)
+    for proc in running:
+        _kill_group(proc)
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
@@ -601,7 +623,8 @@ def reusable_result(point: Point, point_dir: Path, code: Mapping[str, Any]) -> d
     same = all(record.get(key) == value for key, value in expected.items())
     if not same or record.get("result", {}).get("status") != "ok":
         return None
-    if not manifest_complete(point_dir / point.cfg.name, point.cfg):
+    cfg = point.cfg
+    if not manifest_complete(point_dir / cfg.name, config_hash(cfg), pipeline_stages(cfg)):
         return None
     return dict(record["result"])
 
@@ -625,10 +648,17 @@ class Executor:
 
 def _run_local(tasks: list[dict], workers: int, done: Callable[[int, dict], None]) -> None:
     """Each task's subprocess from a thread of a pool of ``workers`` (the work is the child's)."""
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_point, task): k for k, task in enumerate(tasks)}
+    _STOP.clear()
+    pool = ThreadPoolExecutor(max_workers=workers)
+    futures = {pool.submit(run_point, task): k for k, task in enumerate(tasks)}
+    try:
         for future in as_completed(futures):
             done(futures[future], future.result())
+    except BaseException:  # Ctrl-C or a bug: leave no point running (they have own sessions)
+        pool.shutdown(wait=False, cancel_futures=True)
+        kill_running_points()
+        raise
+    pool.shutdown()
 
 
 def _dask_client(executor: Executor) -> Any:
