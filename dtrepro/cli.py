@@ -316,7 +316,7 @@ def check(
 @app.command("sweep")
 def sweep_cmd(
     sweep_file: Annotated[
-        Path, typer.Argument(help="the sweep YAML file (keys below)", show_default=False)
+        Path, typer.Argument(help="the sweep YAML file (its keys: above)", show_default=False)
     ],
     out: OutOpt = Path("results"),
     workers: Annotated[
@@ -343,7 +343,8 @@ def sweep_cmd(
     point is recorded with its reason and the sweep goes on. Writes `points.csv` (one row per
     point: status, overrides `set:`, every metric `m:<stage>:<key>`, every threshold `pass:`),
     `summary.csv` (per scenario and swept value: mean, std, 5/50/95 % percentiles, pass rate),
-    `sweep.json` and, for 1-D and 2-D grids, figures. Exits 1 if a point failed or timed out.
+    `sweep.json` and, for 1-D grids, case lists and 2-D grids, figures. Exits 1 if a point failed
+    or timed out.
 
     Sweep file keys: **name** (slug); **scenarios** (names or YAML paths); **seeds** (a list, or
     `{first, count}`; omitted: the config seed); **set** (list of `key.path=value` for every
