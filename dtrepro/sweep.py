@@ -22,7 +22,7 @@ The sweep file (YAML; unknown keys are errors)
 ``grid``
     Mapping key path -> non-empty list of values; the points take the Cartesian product.
 ``random``
-    ``count`` draws (``seed``: their generator's seed, so the draws are reproducible) of the key
+    ``count`` draws (``seed``, required: their generator's seed, so the draws repeat) of the key
     paths given beside them, each with a distribution ``{uniform: [lo, hi]}``,
     ``{loguniform: [lo, hi]}`` (0 < lo) or ``{choice: [v1, v2, ...]}``. Combined with ``grid``
     by the Cartesian product.
@@ -162,7 +162,7 @@ class RandomDraws(_Strict):
     """``count`` seeded draws of the key paths in ``draws`` (written beside count and seed)."""
 
     count: int = Field(ge=1)
-    seed: int = Field(0, ge=0)
+    seed: Annotated[int, Field(ge=0, description="seed of the draws' generator (required)")]
     draws: dict[str, Distribution] = Field(min_length=1)
 
     @model_validator(mode="before")
@@ -413,7 +413,7 @@ def expand(sweep: SweepFile, sweep_file: Path | None = None) -> list[Point]:
         for swept in _swept_assignments(sweep):
             overrides = tuple(f"{k}={v}" for k, v, _ in fixed + swept)
             origins = tuple(dict.fromkeys(o for *_, o in fixed + swept))
-            base = _load_point_config(source, overrides, None, origins, scenario)
+            base = _load_point_config(source, overrides, origins, scenario)
             for seed in sweep.seed_list():
                 cfg = base if seed is None else base.model_copy(update={"seed": seed})
                 swept_pairs = tuple((k, v) for k, v, _ in swept)
@@ -429,10 +429,11 @@ def expand(sweep: SweepFile, sweep_file: Path | None = None) -> list[Point]:
 
 
 def _load_point_config(
-    source: str, overrides: Sequence[str], seed: int | None, origins: Sequence[str], label: str
+    source: str, overrides: Sequence[str], origins: Sequence[str], label: str
 ) -> Scenario:
+    """The scenario with the overrides (config seed); a ConfigError names the sweep keys."""
     try:
-        return load_scenario(source, list(overrides), seed)
+        return load_scenario(source, list(overrides))
     except ConfigError as exc:
         where = ", ".join(origins) or "scenarios"
         message = " ".join(str(exc).split())
