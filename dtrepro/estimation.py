@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from functools import lru_cache
 from typing import Any
 
@@ -80,6 +80,7 @@ import numpy as np
 
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import compiled_build
+from dtrepro.config import EstimatorConfig
 from dtrepro.flow import alpha_from_vector, rbf_velocity_casadi
 from dtrepro.survey import SurveyLog
 
@@ -90,10 +91,16 @@ from dtrepro.survey import SurveyLog
 class EstimatorSettings:
     """Settings of the eq (7) estimator.
 
+    Every setting the configuration also defines (``flow.estimator``,
+    :class:`dtrepro.config.EstimatorConfig`) has no default here: build the settings with
+    :meth:`from_config` (the one place they are copied) and vary them with
+    :func:`dataclasses.replace`. Only the last three (``max_backtracks``, ``pairs``,
+    ``min_width_m``) are the library's own, with defaults.
+
     Parameters
     ----------
     windows : int
-        Number of cumulative windows M (Table 1: 6).
+        Number of cumulative windows M (Table 1: 6; config ``windows_M``).
     samples_per_window : int
         Relative-error instants S per window (eq 5).
     absolute_samples_per_window : int
@@ -122,18 +129,11 @@ class EstimatorSettings:
         Maximum number of iterations (linearisations of eq 7).
     lm_initial_damping : float
         Initial Levenberg–Marquardt damping μ (relative to diag(LᵀL)).
-    max_backtracks : int
-        LM safeguard: a step that does not decrease the cost is halved up to this many times
-        (residual evaluations only) before the damping μ is raised.
-    pairs : tuple of (int, int) or None
-        Neighbour pairs (0-based) for the relative errors; None = ring (0,1), (1,2), …, (N−1,0).
     free : {"all", "weights"}
         Estimate the full 5P vector (ω, centres, widths) or the weights ω only (layout fixed at
         the initial α).
     method : {"lm", "gn"}
-        Safeguarded Levenberg–Marquardt (default) or the literal Gauss–Newton of eq (7).
-    min_width_m : float
-        Smallest admissible RBF width σ_p (m); LM rejects steps below it, GN reports them.
+        Safeguarded Levenberg–Marquardt or the literal Gauss–Newton of eq (7).
     estimate_start : bool
         Treat each vehicle's start position as unknown (3N nuisance parameters, the measured
         start becoming one more absolute error at t^0) instead of exact (paper: exact). The
@@ -142,6 +142,11 @@ class EstimatorSettings:
         Weights of the x, y, z components of every position error (paper: unweighted). With
         1/σ weights (e.g. (1, 1, 2) for 2 cm horizontal and 1 cm depth noise) the fit is the
         maximum-likelihood one for white sensor noise.
+    backend : {"vm", "jit"}
+        CasADi virtual machine (pure) or generated C for the whole trajectory and sensitivity
+        function, compiled by the system C compiler once per machine and problem shape and
+        cached on disk (:mod:`dtrepro.compiled`; ~1-2 s the first time, then loaded in ~0.1 s;
+        ~2x faster iterations than the VM).
     current_at : {"measured", "model"}
         Where eq (4)'s 𝒫(p_i(t), α) takes the current: at the measured track ("measured", the
         paper's p_i(t); the lookup re-anchored to the measured position every step, see
@@ -154,34 +159,61 @@ class EstimatorSettings:
     start_weight_prior_m3ps : float
         Zero-mean prior scale on the weights ω (m³/s) in the static RBF fit of the
         local-currents start only (0: none); eq (7) itself stays unregularised.
-    backend : {"vm", "jit"}
-        CasADi virtual machine (pure, default) or generated C for the whole trajectory and
-        sensitivity function, compiled by the system C compiler once per machine and problem
-        shape and cached on disk (:mod:`dtrepro.compiled`; ~1-2 s the first time, then loaded
-        in ~0.1 s; ~2x faster iterations than the VM).
+    max_backtracks : int
+        LM safeguard: a step that does not decrease the cost is halved up to this many times
+        (residual evaluations only) before the damping μ is raised.
+    pairs : tuple of (int, int) or None
+        Neighbour pairs (0-based) for the relative errors; None = ring (0,1), (1,2), …, (N−1,0).
+    min_width_m : float
+        Smallest admissible RBF width σ_p (m); LM rejects steps below it, GN reports them.
     """
 
-    windows: int = 6
-    samples_per_window: int = 10
-    absolute_samples_per_window: int = 1
-    step_lambda: float = 1.0
-    delta_alpha: float = 0.3
-    rel_tol: float = 1e-8
-    stat_tol: float = 0.0
-    field_tol_mps: float = 0.0
-    max_iterations: int = 50
-    lm_initial_damping: float = 1e-3
+    windows: int
+    samples_per_window: int
+    absolute_samples_per_window: int
+    step_lambda: float
+    delta_alpha: float
+    rel_tol: float
+    stat_tol: float
+    field_tol_mps: float
+    max_iterations: int
+    lm_initial_damping: float
+    free: str
+    method: str
+    estimate_start: bool
+    axis_weights: tuple[float, float, float]
+    backend: str
+    current_at: str
+    backtrack_damping_factor: float
+    start_weight_prior_m3ps: float
+    # the library's own settings (not in the configuration)
     max_backtracks: int = 3
     pairs: tuple[tuple[int, int], ...] | None = None
-    free: str = "all"
-    method: str = "lm"
     min_width_m: float = 0.05
-    estimate_start: bool = True
-    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    backend: str = "vm"
-    current_at: str = "measured"
-    backtrack_damping_factor: float = 1.0
-    start_weight_prior_m3ps: float = 0.0
+
+    @classmethod
+    def from_config(cls, section: EstimatorConfig) -> EstimatorSettings:
+        """The settings of ``flow.estimator``: every field without a default, copied from the
+        config field of the same name (``windows`` from ``windows_M``).
+
+        The config's start options (``start_strategy``, ``initial_*``, ``init_segment_s``,
+        ``weight_phase_iterations``) are arguments of the start functions, not settings.
+        """
+        return cls(**{
+            f.name: getattr(section, _CONFIG_FIELD.get(f.name, f.name))
+            for f in fields(cls) if f.default is MISSING
+        })
+
+    def fit_sampling_to_log(self, n_steps: int) -> EstimatorSettings:
+        """Cap the instants per window at the logged steps per window (a shorter survey than the
+        configured sampling assumes, e.g. ``--set flow.survey.duration_s=20``); the values used
+        are reported in the stage's metrics."""
+        per_window = max(n_steps // self.windows, 1)
+        return replace(
+            self,
+            samples_per_window=min(self.samples_per_window, per_window),
+            absolute_samples_per_window=min(self.absolute_samples_per_window, per_window),
+        )
 
     def __post_init__(self) -> None:
         if min(self.windows, self.samples_per_window, self.absolute_samples_per_window) < 1:
@@ -211,6 +243,10 @@ class EstimatorSettings:
             raise ValueError(f"current_at must be 'model' or 'measured', got {self.current_at!r}")
         if self.pairs is not None:
             object.__setattr__(self, "pairs", tuple((int(i), int(j)) for i, j in self.pairs))
+
+
+# settings named differently in the config section
+_CONFIG_FIELD = {"windows": "windows_M"}
 
 
 @dataclass(frozen=True)
@@ -262,7 +298,7 @@ class FlowEstimate:
     history: list[dict]
     seconds: float
     n_residuals: int
-    free: str = "all"
+    free: str
     residual_norm: float = float("nan")
     initial_residual_norm: float = float("nan")
     singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -493,7 +529,7 @@ def _trajectory_graph(
     n_steps: int,
     dt: float,
     steps: tuple[int, ...],
-    current_at: str = "model",
+    current_at: str,
 ) -> ca.Function:
     """CasADi Function ``(params, x0 (8,N), tau (4,KN), psi (1,KN), theta (nθ,KN))`` ->
     positions (3, N·n_s) at the sampled steps [and sensitivities (3, N·n_s·n_S)].
@@ -551,7 +587,7 @@ class _TwinModel:
 
     def __init__(self, log: SurveyLog, twin_theta: np.ndarray, schedule: SampleSchedule,
                  flow_kind: str, n_params: int, sens_index: tuple[int, ...],
-                 start_sensitivity: bool, backend: str, current_at: str = "measured") -> None:
+                 start_sensitivity: bool, backend: str, current_at: str) -> None:
         n, k = log.n_vehicles, log.n_steps
         theta = np.asarray(twin_theta, dtype=float)
         theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
@@ -728,9 +764,8 @@ class _Problem:
 
 
 def motion_integral_errors(log: SurveyLog, twin_theta: np.ndarray,
-                           settings: EstimatorSettings | None = None) -> MotionIntegralErrors:
+                           settings: EstimatorSettings) -> MotionIntegralErrors:
     """The measured errors δ^E of eq (4)-(6) from a survey log and the twin's parameters."""
-    settings = EstimatorSettings() if settings is None else settings
     return _Problem(log, twin_theta, settings, "constant", np.zeros(3),
                     np.ones(3, dtype=bool)).errors()
 
@@ -753,6 +788,7 @@ class _SolveResult:
 _DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as diverged
 _MU_FLOOR = 1e-12
 _BACKTRACK_DAMPING_FLOOR = 1e-6  # μ raised after halved steps starts from at least this
+_DAMPING_EXHAUSTED = 1e16  # LM: μ above this without a decrease ends the solve ("stalled")
 
 
 def _predicted_gn_decrease(normal: np.ndarray, grad: np.ndarray) -> float:
@@ -768,6 +804,222 @@ def _predicted_gn_decrease(normal: np.ndarray, grad: np.ndarray) -> float:
     return max(-0.5 * float(grad @ delta), 0.0)
 
 
+@dataclass
+class _Iterate:
+    """The current iterate z of eq (7): residual r, Jacobian L, cost ½‖r‖², and LᵀL, Lᵀr once
+    formed (kept from the statistical stop test, and across rejected steps)."""
+
+    z: np.ndarray
+    r: np.ndarray
+    jac: np.ndarray
+    normal: np.ndarray | None = None
+    grad: np.ndarray | None = None
+
+    @property
+    def cost(self) -> float:
+        return 0.5 * float(self.r @ self.r)
+
+    def normal_equations(self) -> tuple[np.ndarray, np.ndarray]:
+        """LᵀL and Lᵀr, formed on first use."""
+        if self.normal is None:
+            self.normal, self.grad = self.jac.T @ self.jac, self.jac.T @ self.r
+        return self.normal, self.grad
+
+
+@dataclass
+class _Trial:
+    """The step tried in one iteration (after any halvings) and the verdict on it."""
+
+    step: np.ndarray
+    step_norm: float  # ‖Δα‖ of the flow part (the paper's rule)
+    small_step: bool  # ‖Δz‖ ≤ rel_tol (‖z‖ + rel_tol)
+    z: np.ndarray
+    valid: bool
+    r: np.ndarray | None
+    jac: np.ndarray | None  # linearised at once on the first trial of an iteration
+    finite: bool
+    cost: float
+    gain_ratio: float
+    accepted: bool
+    backtracks: int
+
+    def record(self) -> dict:
+        return {"step_norm": self.step_norm, "trial_residual_norm": float(np.sqrt(2 * self.cost)),
+                "accepted": bool(self.accepted), "gain_ratio": float(self.gain_ratio),
+                "backtracks": self.backtracks}
+
+
+class _LevenbergMarquardt:
+    """The safeguarded step (``method="lm"``): Marquardt-scaled damping μ with Nielsen's update,
+    a backtracking line search, μ raised after halved steps (``backtrack_damping_factor``)."""
+
+    def __init__(self, settings: EstimatorSettings, n_unknowns: int) -> None:
+        self.settings = settings
+        self.max_backtracks = settings.max_backtracks
+        self.mu = settings.lm_initial_damping
+        self.nu = 2.0
+        self.scale = np.zeros(n_unknowns)
+
+    @property
+    def damping(self) -> float:
+        return float(self.mu)
+
+    def direction(self, it: _Iterate) -> tuple[np.ndarray | None, str | None]:
+        """The damped step (LᵀL + μ D) δ = −Lᵀr, D = diag(LᵀL) at its largest so far."""
+        normal, grad = it.normal_equations()
+        # Marquardt scaling by the largest diag(LᵀL) seen so far (columns that start at zero,
+        # e.g. centres while ω = 0, get a tiny floor)
+        self.scale = np.maximum(self.scale, np.diag(normal))
+        floor = 1e-12 * max(float(self.scale.max()), 1e-300)
+        damped = normal + self.mu * np.diag(np.maximum(self.scale, floor))
+        try:
+            return -np.linalg.solve(damped, grad), None
+        except np.linalg.LinAlgError:
+            return -np.linalg.lstsq(damped, grad, rcond=None)[0], None
+
+    def judge(self, it: _Iterate, step: np.ndarray, finite: bool,
+              cost_trial: float) -> tuple[bool, float]:
+        """Accept a step that decreases the cost and agrees in sign with the quadratic model
+        (gain ratio ρ > 0)."""
+        normal, grad = it.normal_equations()
+        predicted = -(grad @ step + 0.5 * step @ (normal @ step))
+        rho = (it.cost - cost_trial) / predicted if predicted > 0 else -1.0
+        return finite and cost_trial < it.cost and rho > 0, rho
+
+    def trial_failure(self, trial: _Trial, iteration: int) -> str | None:
+        return None
+
+    def accepted(self, trial: _Trial) -> None:
+        self.mu *= max(1.0 / 3.0, 1.0 - (2.0 * trial.gain_ratio - 1.0) ** 3)
+        if trial.backtracks > 0 and self.settings.backtrack_damping_factor > 1.0:
+            # the quadratic model held only over 2^-k of the step: start the next one with more
+            # damping instead of the near-GN step that had to be halved
+            self.mu = (max(self.mu, _BACKTRACK_DAMPING_FLOOR)
+                       * self.settings.backtrack_damping_factor ** trial.backtracks)
+        self.nu = 2.0
+
+    def rejected(self) -> None:
+        self.mu = max(self.mu, _MU_FLOOR) * self.nu
+        self.nu *= 2.0
+
+    def iterate_failure(self, it: _Iterate, initial_norm: float, iteration: int) -> str | None:
+        return None
+
+    def stalled(self) -> bool:
+        return self.mu > _DAMPING_EXHAUSTED
+
+    def final_status(self, status: str, converged: bool, best_cost: float, cost: float) -> str:
+        return status
+
+
+class _GaussNewton:
+    """The literal eq (7) step (``method="gn"``): (LᵀL) δ = −Lᵀr, every step taken; rank
+    deficiency and divergence end the solve with a status."""
+
+    max_backtracks = 0
+    damping = 0.0
+
+    def __init__(self, settings: EstimatorSettings, n_unknowns: int) -> None:
+        self.settings = settings
+
+    def direction(self, it: _Iterate) -> tuple[np.ndarray | None, str | None]:
+        sv = np.linalg.svd(it.jac, compute_uv=False)
+        if not np.all(np.isfinite(sv)) or sv[-1] <= 1e-12 * sv[0]:
+            ratio = sv[-1] / sv[0] if sv[0] > 0 else 0.0
+            return None, f"rank_deficient: LᵀL is singular (σ_min/σ_max of L = {ratio:.3g})"
+        normal, grad = it.normal_equations()
+        return -np.linalg.solve(normal, grad), None
+
+    def judge(self, it: _Iterate, step: np.ndarray, finite: bool,
+              cost_trial: float) -> tuple[bool, float]:
+        return True, 1.0
+
+    def trial_failure(self, trial: _Trial, iteration: int) -> str | None:
+        if trial.finite:
+            return None
+        reason = ("the predicted trajectory became non-finite" if trial.valid
+                  else f"a width σ_p fell below {self.settings.min_width_m} m")
+        return f"diverged: {reason} at iteration {iteration}"
+
+    def accepted(self, trial: _Trial) -> None:
+        pass
+
+    def rejected(self) -> None:
+        pass
+
+    def iterate_failure(self, it: _Iterate, initial_norm: float, iteration: int) -> str | None:
+        norm = np.sqrt(2 * it.cost)
+        if norm > _DIVERGENCE_FACTOR * max(initial_norm, 1e-300):
+            return (f"diverged: ‖V^E − δ^E‖ grew from {initial_norm:.3g} to {norm:.3g} at "
+                    f"iteration {iteration}")
+        return None
+
+    def stalled(self) -> bool:
+        return False
+
+    def final_status(self, status: str, converged: bool, best_cost: float, cost: float) -> str:
+        if not converged and status == "max_iterations" and best_cost < cost:
+            return "max_iterations: not converging (the last iterate is worse than the best)"
+        return status
+
+
+_STEP_STRATEGIES = {"lm": _LevenbergMarquardt, "gn": _GaussNewton}
+
+
+def _line_search(
+    it: _Iterate,
+    step: np.ndarray,
+    n_alpha: int,
+    strategy: _LevenbergMarquardt | _GaussNewton,
+    residual: Callable[[np.ndarray], np.ndarray],
+    residual_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    valid: Callable[[np.ndarray], bool],
+    rel_tol: float,
+) -> _Trial:
+    """Try ``it.z + step``; a step the strategy rejects is halved (a backtracking line search,
+    at the cost of residual evaluations only) up to ``strategy.max_backtracks`` times."""
+    backtracks = 0
+    while True:
+        step_norm = float(np.linalg.norm(step[:n_alpha]))
+        small_step = bool(np.linalg.norm(step) <= rel_tol * (np.linalg.norm(it.z) + rel_tol))
+        z_trial = it.z + step
+        trial_ok = valid(z_trial)
+        jac_trial = None
+        if not trial_ok:
+            r_trial = None
+        elif backtracks == 0:
+            # the first trial of an iteration is usually accepted: linearise there at once
+            r_trial, jac_trial = residual_and_jacobian(z_trial)
+        else:
+            r_trial = residual(z_trial)
+        finite = r_trial is not None and bool(np.all(np.isfinite(r_trial)))
+        cost_trial = 0.5 * float(r_trial @ r_trial) if finite else float("inf")
+        accepted, rho = strategy.judge(it, step, finite, cost_trial)
+        if accepted or backtracks >= strategy.max_backtracks or small_step:
+            return _Trial(step, step_norm, small_step, z_trial, trial_ok, r_trial, jac_trial,
+                          finite, cost_trial, rho, accepted, backtracks)
+        backtracks += 1
+        step = 0.5 * step
+
+
+def _stop_rule_met(it: _Iterate, trial: _Trial, cost_old: float, record: dict,
+                   settings: EstimatorSettings, use_field: bool) -> bool:
+    """The stop rule after an accepted step: the paper's ‖Δα‖ ≤ δ_α and one of the relative
+    (or statistical) tolerance and, with ``field_tol_mps``, the field-space small step."""
+    paper_rule = trial.step_norm <= settings.delta_alpha
+    if settings.stat_tol > 0.0:
+        normal, grad = it.normal_equations()  # kept for the next iteration's step
+        relative_rule = trial.small_step or (
+            _predicted_gn_decrease(normal, grad)
+            <= settings.stat_tol * 2.0 * it.cost / max(it.r.size - it.z.size, 1))
+    else:
+        relative_rule = (settings.rel_tol == 0.0 or trial.small_step
+                         or (cost_old - it.cost) <= settings.rel_tol * cost_old)
+    if use_field:
+        relative_rule = relative_rule or record["field_change_mps"] <= settings.field_tol_mps
+    return bool(paper_rule and relative_rule)
+
+
 def _gauss_newton(
     residual: Callable[[np.ndarray], np.ndarray],
     residual_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
@@ -777,7 +1029,8 @@ def _gauss_newton(
     settings: EstimatorSettings,
     field_change: Callable[[np.ndarray, np.ndarray], float] | None = None,
 ) -> _SolveResult:
-    """Eq (7) with step λ; ``settings.method == "lm"`` adds Levenberg–Marquardt damping.
+    """Eq (7) with step λ; the step strategy of ``settings.method`` (:class:`_GaussNewton`, or
+    :class:`_LevenbergMarquardt` damping) is chosen once.
 
     ``z`` = [free flow parameters (n_alpha); nuisance start offsets]; the paper's rule
     ‖Δα‖ ≤ δ_α is applied to the flow part, the relative tolerance to the whole step.
@@ -785,143 +1038,66 @@ def _gauss_newton(
     accepted step in field space for the field-space stop (no linearisation of its own).
     """
     use_field = settings.field_tol_mps > 0.0 and field_change is not None
-    lam = settings.step_lambda
-    lm = settings.method == "lm"
+    strategy = _STEP_STRATEGIES[settings.method](settings, np.size(z0))
     z = np.array(z0, dtype=float)
-    r, jac = residual_and_jacobian(z)
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+    it = _Iterate(z, *residual_and_jacobian(z))
+    if not (np.all(np.isfinite(it.r)) and np.all(np.isfinite(it.jac))):
         raise ValueError("the model is not finite at the initial parameters")
-    cost = 0.5 * float(r @ r)
-    initial_norm = float(np.linalg.norm(r))
-    best_cost, best_z = cost, z.copy()
-    mu = settings.lm_initial_damping
-    nu = 2.0
-    scale = np.zeros(z.size)
-    normal = grad = None
+    initial_norm = float(np.linalg.norm(it.r))
+    best_cost, best_z = it.cost, it.z.copy()
     history: list[dict] = []
     status, converged = "max_iterations", False
     iterations = 0
     while iterations < settings.max_iterations:
         iterations += 1
-        if normal is None:  # LᵀL and Lᵀr of the current iterate (kept from the stop test)
-            normal, grad = jac.T @ jac, jac.T @ r
-        if lm:
-            # Marquardt scaling by the largest diag(LᵀL) seen so far (columns that start at zero,
-            # e.g. centres while ω = 0, get a tiny floor)
-            scale = np.maximum(scale, np.diag(normal))
-            floor = 1e-12 * max(float(scale.max()), 1e-300)
-            damped = normal + mu * np.diag(np.maximum(scale, floor))
-            try:
-                delta = -np.linalg.solve(damped, grad)
-            except np.linalg.LinAlgError:
-                delta = -np.linalg.lstsq(damped, grad, rcond=None)[0]
-        else:
-            sv = np.linalg.svd(jac, compute_uv=False)
-            if not np.all(np.isfinite(sv)) or sv[-1] <= 1e-12 * sv[0]:
-                ratio = sv[-1] / sv[0] if sv[0] > 0 else 0.0
-                status = f"rank_deficient: LᵀL is singular (σ_min/σ_max of L = {ratio:.3g})"
-                history.append({"step_norm": 0.0, "residual_norm": float(np.sqrt(2 * cost)),
-                                "trial_residual_norm": float(np.sqrt(2 * cost)),
-                                "damping": 0.0, "accepted": False})
-                break
-            delta = -np.linalg.solve(normal, grad)
-        step = lam * delta
-        # LM only: a rejected step is first halved (a backtracking line search, at the cost of
-        # residual evaluations only) before the damping is raised
-        backtracks = 0
-        while True:
-            step_norm = float(np.linalg.norm(step[:n_alpha]))
-            small_step = (np.linalg.norm(step)
-                          <= settings.rel_tol * (np.linalg.norm(z) + settings.rel_tol))
-            trial = z + step
-            trial_ok = valid(trial)
-            jac_trial = None
-            if not trial_ok:
-                r_trial = None
-            elif backtracks == 0:
-                # the first trial of an iteration is usually accepted: linearise there at once
-                r_trial, jac_trial = residual_and_jacobian(trial)
-            else:
-                r_trial = residual(trial)
-            finite = r_trial is not None and bool(np.all(np.isfinite(r_trial)))
-            cost_trial = 0.5 * float(r_trial @ r_trial) if finite else float("inf")
-            rho = 1.0
-            if not lm:
-                accepted = True
-                break
-            predicted = -(grad @ step + 0.5 * step @ (normal @ step))
-            rho = (cost - cost_trial) / predicted if predicted > 0 else -1.0
-            accepted = finite and cost_trial < cost and rho > 0
-            if accepted or backtracks >= settings.max_backtracks or small_step:
-                break
-            backtracks += 1
-            step = 0.5 * step
-        record = {"step_norm": step_norm, "trial_residual_norm": float(np.sqrt(2 * cost_trial)),
-                  "accepted": bool(accepted), "gain_ratio": float(rho),
-                  "backtracks": backtracks}
-        if not lm and not finite:
-            reason = ("the predicted trajectory became non-finite" if trial_ok
-                      else f"a width σ_p fell below {settings.min_width_m} m")
-            status = f"diverged: {reason} at iteration {iterations}"
-            history.append({**record, "residual_norm": float(np.sqrt(2 * cost)), "damping": 0.0})
+        delta, failure = strategy.direction(it)
+        if failure is not None:
+            status = failure
+            norm = float(np.sqrt(2 * it.cost))
+            history.append({"step_norm": 0.0, "residual_norm": norm, "trial_residual_norm": norm,
+                            "damping": 0.0, "accepted": False})
             break
-        if accepted:
-            cost_old = cost
-            z_old = z
-            z = trial
-            if jac_trial is None:
-                r, jac = residual_and_jacobian(z)
-            else:
-                r, jac = r_trial, jac_trial
-            normal = grad = None
-            cost = 0.5 * float(r @ r)
-            if cost < best_cost:
-                best_cost, best_z = cost, z.copy()
-            if lm:
-                mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                if backtracks > 0 and settings.backtrack_damping_factor > 1.0:
-                    # the quadratic model held only over 2^-k of the step: start the next one
-                    # with more damping instead of the near-GN step that had to be halved
-                    mu = (max(mu, _BACKTRACK_DAMPING_FLOOR)
-                          * settings.backtrack_damping_factor ** backtracks)
-                nu = 2.0
+        trial = _line_search(it, settings.step_lambda * delta, n_alpha, strategy, residual,
+                             residual_and_jacobian, valid, settings.rel_tol)
+        record = trial.record()
+        failure = strategy.trial_failure(trial, iterations)
+        if failure is not None:
+            status = failure
+            history.append({**record, "residual_norm": float(np.sqrt(2 * it.cost)),
+                            "damping": 0.0})
+            break
+        previous = it
+        if trial.accepted:
+            r, jac = (residual_and_jacobian(trial.z) if trial.jac is None
+                      else (trial.r, trial.jac))
+            it = _Iterate(trial.z, r, jac)
+            if it.cost < best_cost:
+                best_cost, best_z = it.cost, it.z.copy()
+            strategy.accepted(trial)
         else:
-            mu = max(mu, _MU_FLOOR) * nu
-            nu *= 2.0
+            strategy.rejected()
         if use_field:
-            record["field_change_mps"] = (float(field_change(z_old, z)) if accepted
+            record["field_change_mps"] = (float(field_change(previous.z, it.z)) if trial.accepted
                                           else float("nan"))
-        history.append({**record, "residual_norm": float(np.sqrt(2 * cost)),
-                        "damping": float(mu) if lm else 0.0})
-        if accepted:
-            paper_rule = step_norm <= settings.delta_alpha
-            if settings.stat_tol > 0.0:
-                normal, grad = jac.T @ jac, jac.T @ r
-                relative_rule = small_step or (
-                    _predicted_gn_decrease(normal, grad)
-                    <= settings.stat_tol * 2.0 * cost / max(r.size - z.size, 1))
-            else:
-                relative_rule = (settings.rel_tol == 0.0 or small_step
-                                 or (cost_old - cost) <= settings.rel_tol * cost_old)
-            if use_field:
-                relative_rule = (relative_rule
-                                 or record["field_change_mps"] <= settings.field_tol_mps)
-            if paper_rule and relative_rule:
+        history.append({**record, "residual_norm": float(np.sqrt(2 * it.cost)),
+                        "damping": strategy.damping})
+        if trial.accepted:
+            if _stop_rule_met(it, trial, previous.cost, record, settings, use_field):
                 status, converged = "converged", True
                 break
-            if not lm and np.sqrt(2 * cost) > _DIVERGENCE_FACTOR * max(initial_norm, 1e-300):
-                status = (f"diverged: ‖V^E − δ^E‖ grew from {initial_norm:.3g} to "
-                          f"{np.sqrt(2 * cost):.3g} at iteration {iterations}")
+            failure = strategy.iterate_failure(it, initial_norm, iterations)
+            if failure is not None:
+                status = failure
                 break
-        elif small_step:
+        elif trial.small_step:
             status, converged = "converged", True  # no decrease along a negligible step
             break
-        elif mu > 1e16:
+        elif strategy.stalled():
             status = "stalled: LM damping exhausted without a decrease"
             break
-    if not converged and not lm and status == "max_iterations" and best_cost < cost:
-        status = "max_iterations: not converging (the last iterate is worse than the best)"
-    if best_cost < cost:
+    status = strategy.final_status(status, converged, best_cost, it.cost)
+    z, r, jac = it.z, it.r, it.jac
+    if best_cost < it.cost:
         z = best_z
         r, jac = residual_and_jacobian(z)
     sv = (np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
@@ -985,9 +1161,9 @@ def _segment_graph(n_steps: int, dt: float) -> ca.Function:
 def local_currents(
     log: SurveyLog,
     twin_theta: np.ndarray,
-    segment_s: float = 3.0,
-    axis_weights: tuple[float, float, float] = (1.0, 1.0, 1.0),
-    max_iterations: int = 10,
+    segment_s: float,
+    axis_weights: tuple[float, float, float],
+    max_segment_iterations: int = 10,
 ) -> LocalCurrents:
     """Piecewise-constant currents along each vehicle's path from the log alone.
 
@@ -1005,10 +1181,11 @@ def local_currents(
     twin_theta : ndarray, shape (N, N_THETA) or (N_THETA,)
         The twin's parameters.
     segment_s : float
-        Segment length (s).
+        Segment length (s; config ``flow.estimator.init_segment_s``).
     axis_weights : (float, float, float)
-        Weights of the x, y, z position errors (1/σ up to a common factor).
-    max_iterations : int
+        Weights of the x, y, z position errors (1/σ up to a common factor;
+        :attr:`EstimatorSettings.axis_weights`).
+    max_segment_iterations : int
         Maximum batched Gauss–Newton iterations.
 
     Returns
@@ -1047,7 +1224,7 @@ def local_currents(
     iterations = 0
     r, jac = evaluate(z)
     normal = np.einsum("sri,srj->sij", jac, jac)
-    while iterations < max_iterations:
+    while iterations < max_segment_iterations:
         iterations += 1
         grad = np.einsum("sri,sr->si", jac, r)
         # a relative ridge of 1e-10 guards against a (near) singular segment (e.g. at rest)
@@ -1114,8 +1291,8 @@ def _field_change_function(problem: _Problem, points: np.ndarray
 def fit_rbf_to_currents(
     samples: LocalCurrents,
     initial_alpha: np.ndarray,
-    settings: EstimatorSettings | None = None,
-    max_iterations: int = 200,
+    settings: EstimatorSettings,
+    max_fit_iterations: int = 200,
     layout_prior_m: float = 0.5,
 ) -> tuple[np.ndarray, int]:
     """The RBF α of eq (3) that best fits current samples (a cheap static nonlinear fit).
@@ -1131,9 +1308,10 @@ def fit_rbf_to_currents(
         Current samples (from :func:`local_currents`).
     initial_alpha : ndarray, shape (P, 5)
         Start (its layout is kept in the weights phase).
-    settings : EstimatorSettings, optional
-        LM settings (``min_width_m``, damping, backtracks, ``rel_tol``).
-    max_iterations : int
+    settings : EstimatorSettings
+        LM settings (``min_width_m``, damping, backtracks, ``rel_tol``); its
+        ``max_iterations`` (eq 7's) is not used.
+    max_fit_iterations : int
         Maximum LM iterations of the full phase.
     layout_prior_m : float
         Weak prior on the layout: rows (c_p − c_p^(0)) / s and (σ_p − σ_p^(0)) / s with this s
@@ -1150,7 +1328,6 @@ def fit_rbf_to_currents(
     iterations : int
         LM iterations of both phases.
     """
-    settings = EstimatorSettings() if settings is None else settings
     alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
     params0 = alpha0.reshape(-1)
     n_pts = samples.positions.shape[0]
@@ -1197,7 +1374,7 @@ def fit_rbf_to_currents(
         res_jac, res, valid = make(free)
         out = _gauss_newton(res, res_jac, params_base[free], int(free.sum()), valid,
                             replace(static, max_iterations=1 if free.sum() < free.size
-                                    else max_iterations))
+                                    else max_fit_iterations))
         params_base = params_base.copy()
         params_base[free] = out.z
         iterations += out.iterations
@@ -1211,7 +1388,7 @@ def estimate_flow(
     log: SurveyLog,
     twin_theta: np.ndarray,
     initial_alpha: np.ndarray,
-    settings: EstimatorSettings | None = None,
+    settings: EstimatorSettings,
     initial_start_offsets: np.ndarray | None = None,
 ) -> FlowEstimate:
     """Estimate the RBF flow parameters α from a survey log (eq 4-7).
@@ -1225,7 +1402,8 @@ def estimate_flow(
     initial_alpha : ndarray, shape (P, 5)
         Start α^(0) (rows [ω_p, c_p^x, c_p^y, c_p^z, σ_p]); with ``free="weights"`` its layout
         (centres, widths) is kept.
-    settings : EstimatorSettings, optional
+    settings : EstimatorSettings
+        Solver settings (:meth:`EstimatorSettings.from_config`).
     initial_start_offsets : ndarray, shape (N, 3), optional
         Start values of the nuisance start offsets δ_i (default zeros; used only with
         ``estimate_start``), e.g. those of a previous phase.
@@ -1235,7 +1413,6 @@ def estimate_flow(
     FlowEstimate
         Never NaN: failures are in ``status`` and ``history``.
     """
-    settings = EstimatorSettings() if settings is None else settings
     start = time.perf_counter()
     alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
     if np.any(alpha0[:, 4] <= 0) or not np.all(np.isfinite(alpha0)):
@@ -1286,8 +1463,8 @@ def estimate_flow_weights_first(
     log: SurveyLog,
     twin_theta: np.ndarray,
     initial_alpha: np.ndarray,
-    settings: EstimatorSettings | None = None,
-    weight_iterations: int = 3,
+    settings: EstimatorSettings,
+    weight_iterations: int,
 ) -> FlowEstimate:
     """Two-phase start of eq (7): the weights ω first (layout fixed), then the full 5P vector.
 
@@ -1303,7 +1480,8 @@ def estimate_flow_weights_first(
     log, twin_theta, initial_alpha, settings
         As for :func:`estimate_flow` (``settings.free`` must be "all").
     weight_iterations : int
-        Maximum iterations of the weights-only phase (it stops earlier on the stop rule).
+        Maximum iterations of the weights-only phase (it stops earlier on the stop rule; config
+        ``flow.estimator.weight_phase_iterations``).
 
     Returns
     -------
@@ -1312,7 +1490,6 @@ def estimate_flow_weights_first(
         ``seconds`` and ``history`` summed / concatenated over both phases (history rows carry
         ``phase`` = "weights" or "all"), ``initial_residual_norm`` at α^(0).
     """
-    settings = EstimatorSettings() if settings is None else settings
     if settings.free != "all":
         raise ValueError("the two-phase start estimates all parameters in its second phase")
     if weight_iterations < 1:
@@ -1337,8 +1514,8 @@ def estimate_flow_local_currents(
     log: SurveyLog,
     twin_theta: np.ndarray,
     initial_alpha: np.ndarray,
-    settings: EstimatorSettings | None = None,
-    segment_s: float = 3.0,
+    settings: EstimatorSettings,
+    segment_s: float,
 ) -> FlowEstimate:
     """Eq (7) from a data-driven start: local currents along the path, an RBF fitted to them.
 
@@ -1359,7 +1536,6 @@ def estimate_flow_local_currents(
         segment GN iterations + static LM iterations (steps 1-2); ``init_seconds`` their wall
         time; ``seconds`` the total; ``initial_alpha`` the given α^(0).
     """
-    settings = EstimatorSettings() if settings is None else settings
     if settings.free != "all":
         raise ValueError("the local-currents start estimates all parameters")
     start = time.perf_counter()
@@ -1380,7 +1556,7 @@ def estimate_flow_local_currents(
 def fit_constant_current(
     log: SurveyLog,
     twin_theta: np.ndarray,
-    settings: EstimatorSettings | None = None,
+    settings: EstimatorSettings,
 ) -> np.ndarray:
     """The baseline: the constant current v0 (m/s) that best fits the same residuals.
 
@@ -1392,7 +1568,6 @@ def fit_constant_current(
     ndarray, shape (3,)
         v0 (m/s).
     """
-    settings = EstimatorSettings() if settings is None else settings
     # three parameters; compiled like the estimate (cached on disk)
     base = replace(settings, step_lambda=1.0, free="all", method="lm")
     problem = _Problem(log, twin_theta, base, "constant", np.zeros(3), np.ones(3, dtype=bool))

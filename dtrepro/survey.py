@@ -13,7 +13,6 @@ consumes nothing but the log.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -23,12 +22,16 @@ import numpy as np
 
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import BufferedFunction, compiled_build
+from dtrepro.config import SensorConfig
 from dtrepro.flow import FlowField, rbf_velocity_casadi
 
 
 @dataclass(frozen=True)
 class SensorNoise:
     """White Gaussian measurement noise of the paper's sensor class (standard deviations).
+
+    No defaults: the configuration's ``sensors`` section (:class:`dtrepro.config.SensorConfig`)
+    is the one source, through :meth:`from_config`.
 
     Parameters
     ----------
@@ -44,11 +47,22 @@ class SensorNoise:
         Yaw rate (rad/s); closed loop only.
     """
 
-    position_sigma_m: float = 0.02
-    depth_sigma_m: float = 0.01
-    yaw_sigma_rad: float = math.radians(0.5)
-    velocity_sigma_mps: float = 0.005
-    yaw_rate_sigma_rad_s: float = math.radians(0.2)
+    position_sigma_m: float
+    depth_sigma_m: float
+    yaw_sigma_rad: float
+    velocity_sigma_mps: float
+    yaw_rate_sigma_rad_s: float
+
+    @classmethod
+    def from_config(cls, sensors: SensorConfig) -> SensorNoise:
+        """The noise of the ``sensors`` section (its angles in degrees, here in radians)."""
+        return cls(
+            position_sigma_m=sensors.position_sigma_m,
+            depth_sigma_m=sensors.depth_sigma_m,
+            yaw_sigma_rad=float(np.deg2rad(sensors.yaw_sigma_deg)),
+            velocity_sigma_mps=sensors.velocity_sigma_mps,
+            yaw_rate_sigma_rad_s=float(np.deg2rad(sensors.yaw_rate_sigma_deg_s)),
+        )
 
     def __post_init__(self) -> None:
         for name in ("position_sigma_m", "depth_sigma_m", "yaw_sigma_rad", "velocity_sigma_mps",

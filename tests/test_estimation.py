@@ -12,9 +12,21 @@ import pytest
 from dtrepro import dynamics as dyn
 from dtrepro import estimation as est
 from dtrepro import flow, survey
+from dtrepro.config import EstimatorConfig, SensorConfig
 
 # the heavy (pool-size) tests use CasADi's JIT when a C compiler is there; results are identical
 BACKEND = "jit" if shutil.which("gcc") or shutil.which("cc") else "vm"
+
+# the configured estimator (flow.estimator defaults: the one source of the settings) and sensors
+CONFIG = EstimatorConfig()
+SENSOR_NOISE = survey.SensorNoise.from_config(SensorConfig())
+
+
+def configured(**changes) -> est.EstimatorSettings:
+    """The configured settings with ``changes`` (backend: :data:`BACKEND` unless given)."""
+    return dataclasses.replace(est.EstimatorSettings.from_config(CONFIG),
+                               **{"backend": BACKEND, **changes})
+
 
 # pool-like setup (configs/pool.yaml): 4 neurons, ADCP reading of the paper, BlueROV2 Heavy
 CENTRES = np.array([[-1.5, 1.5, -1.2], [1.5, 2.5, 0.2], [-1.0, 5.0, 0.4], [2.0, 5.5, -1.4]])
@@ -60,7 +72,7 @@ def clean_log(truth, theta):
 
 @pytest.fixture(scope="module")
 def noisy_log(truth, theta):
-    return pool_log(truth, theta, survey.SensorNoise())
+    return pool_log(truth, theta, SENSOR_NOISE)
 
 
 def flow_error(grid, alpha) -> np.ndarray:
@@ -89,15 +101,15 @@ def test_survey_log_shapes_and_sensor_noise(truth, theta, clean_log):
     assert np.all(log.position_meas[-1, :, 1] - STARTS[:, 1] > 3.5)
     assert np.all(np.abs(log.tau_applied) <= np.array(LIMITS) + 1e-12)
     # same seed, noise on: the measurement errors have the configured spread
-    noisy = pool_log(truth, theta, survey.SensorNoise(0.02, 0.01, np.radians(0.5)), seed=11)
-    rerun = pool_log(truth, theta, survey.SensorNoise(0.02, 0.01, np.radians(0.5)), seed=11)
+    noisy = pool_log(truth, theta, SENSOR_NOISE, seed=11)
+    rerun = pool_log(truth, theta, SENSOR_NOISE, seed=11)
     np.testing.assert_array_equal(noisy.position_meas, rerun.position_meas)
     with pytest.raises(ValueError):
         dataclasses.replace(log, dt=0.1)  # times no longer spaced by dt
 
 
 def test_schedule_and_residual_count():
-    settings = est.EstimatorSettings(estimate_start=False)
+    settings = configured(estimate_start=False)
     sched = est.sample_schedule(1200, 4, settings)
     np.testing.assert_array_equal(sched.window_end_steps, [200, 400, 600, 800, 1000, 1200])
     np.testing.assert_array_equal(sched.relative_steps[0], np.arange(20, 201, 20))
@@ -113,7 +125,7 @@ def test_schedule_and_residual_count():
 def test_no_current_gives_zero_motion_integral_errors():
     """Eq (4) with twin θ = plant θ and no current: dead reckoning is exact, δ^E = 0."""
     log, theta = small_log(flow.UniformField([0.0, 0.0, 0.0]))
-    errors = est.motion_integral_errors(log, theta, est.EstimatorSettings(windows=4))
+    errors = est.motion_integral_errors(log, theta, configured(windows=4))
     assert errors.absolute.shape == (2, 4, 1, 3) and errors.relative.shape == (1, 4, 10, 3)
     np.testing.assert_allclose(errors.vector, 0.0, atol=1e-12)
 
@@ -122,7 +134,7 @@ def test_uniform_current_errors_grow_with_the_drift():
     """A uniform current v0: e^A(t^m) ≈ v0 (t^m − t^0) minus the start-up lag (τ ≈ 1.5 s)."""
     v0 = np.array([0.03, -0.02, 0.01])
     log, theta = small_log(flow.UniformField(v0), duration=40.0)
-    errors = est.motion_integral_errors(log, theta, est.EstimatorSettings(windows=4))
+    errors = est.motion_integral_errors(log, theta, configured(windows=4))
     t_end = log.t[errors.schedule.window_end_steps]
     expected = v0[None, None, :] * t_end[None, :, None]
     lag = np.linalg.norm(v0) * 2.0 * 1.45
@@ -133,7 +145,7 @@ def test_uniform_current_errors_grow_with_the_drift():
 def test_constant_current_fit_recovers_a_uniform_current():
     v0 = np.array([0.03, -0.02, 0.01])
     log, theta = small_log(flow.UniformField(v0), duration=40.0)
-    fit = est.fit_constant_current(log, theta, est.EstimatorSettings(windows=4))
+    fit = est.fit_constant_current(log, theta, configured(windows=4))
     np.testing.assert_allclose(fit, v0, atol=1e-9)
 
 
@@ -143,7 +155,7 @@ def test_noise_free_recovery_from_a_perturbed_start(truth, theta, clean_log, gri
     widths 15 % off, using only the log."""
     start = perturbed_start()
     assert np.max(np.abs(start - truth.alpha)) > 0.25
-    e = est.estimate_flow(clean_log, theta, start, est.EstimatorSettings(backend=BACKEND))
+    e = est.estimate_flow(clean_log, theta, start, configured())
     assert e.converged and e.status == "converged", e.status
     np.testing.assert_allclose(e.alpha, truth.alpha, rtol=0, atol=1e-8)
     np.testing.assert_allclose(e.start_offsets, 0.0, atol=1e-8)
@@ -161,8 +173,7 @@ def test_noise_free_weights_only_with_the_true_layout(truth, theta, clean_log):
     start = truth.alpha.copy()
     start[:, 0] = 0.0
     e = est.estimate_flow(clean_log, theta, start,
-                          est.EstimatorSettings(free="weights", estimate_start=False,
-                                                backend=BACKEND))
+                          configured(free="weights", estimate_start=False))
     assert e.converged
     np.testing.assert_allclose(e.alpha, truth.alpha, rtol=0, atol=1e-8)
     assert e.singular_values.size == 4
@@ -173,7 +184,7 @@ def test_start_offsets_carry_over_between_phases(theta, noisy_log):
     """A second estimate given the first one's α̂ and start offsets starts at its residual (known
     answer: the same point), and the weights-first start hands its phase-1 offsets to phase 2
     (no jump of the residual at the phase change)."""
-    settings = est.EstimatorSettings(free="weights", max_iterations=3, backend=BACKEND)
+    settings = configured(free="weights", max_iterations=3)
     first = est.estimate_flow(noisy_log, theta, perturbed_start(), settings)
     assert np.max(np.abs(first.start_offsets)) > 1e-3  # the offsets moved
     again = est.estimate_flow(noisy_log, theta, first.alpha, settings, first.start_offsets)
@@ -182,7 +193,7 @@ def test_start_offsets_carry_over_between_phases(theta, noisy_log):
     assert fresh.initial_residual_norm > 1.05 * first.residual_norm
     two = est.estimate_flow_weights_first(
         noisy_log, theta, perturbed_start(),
-        est.EstimatorSettings(max_iterations=1, backend=BACKEND), weight_iterations=3)
+        configured(max_iterations=1), weight_iterations=3)
     phase1 = [h for h in two.history if h["phase"] == "weights"]
     phase2 = [h for h in two.history if h["phase"] == "all"]
     assert phase2[0]["residual_norm"] <= phase1[-1]["residual_norm"]
@@ -194,7 +205,7 @@ def test_default_noise_degrades_gracefully_and_beats_the_baseline(truth, theta, 
                                                                  grid):
     """2 cm / 1 cm / 0.5° noise, 4 AUVs, 60 s: e_c mean over the work space ~1e-3 m/s; the
     constant current fitted to the same data is ≥ 10x worse."""
-    settings = est.EstimatorSettings(backend=BACKEND)
+    settings = configured()
     e = est.estimate_flow(noisy_log, theta, perturbed_start(), settings)
     assert e.converged, e.status
     e_c = flow_error(grid, e.alpha)
@@ -211,19 +222,20 @@ def test_default_noise_degrades_gracefully_and_beats_the_baseline(truth, theta, 
 
 
 def test_plain_gauss_newton_from_a_poor_start_reports_divergence(theta, noisy_log):
-    """Eq (7) literally (λ = 1, no safeguard) from a poor start: a status, never NaN."""
+    """Eq (7) literally (λ = 1, no safeguard, unweighted residual) from a poor start: a status,
+    never NaN. (With the configured 1/σ axis weights the same start ends rank deficient at the
+    third linearisation instead of leaving the admissible widths at the second.)"""
     poor = flow.make_alpha(np.full(4, 0.3), CENTRES + SHIFT, WIDTHS * WIDTH_SCALE)
-    gn = est.estimate_flow(noisy_log, theta, poor,
-                           est.EstimatorSettings(method="gn", backend=BACKEND))
+    literal = configured(method="gn", axis_weights=(1.0, 1.0, 1.0))
+    gn = est.estimate_flow(noisy_log, theta, poor, literal)
     assert not gn.converged and gn.status.startswith("diverged"), gn.status
     assert np.all(np.isfinite(gn.alpha)) and np.isfinite(gn.residual_norm)
     assert gn.residual_norm <= gn.initial_residual_norm  # the best iterate is returned
     # from ω = 0 the centre and width columns of L vanish: LᵀL is singular
-    rank = est.estimate_flow(noisy_log, theta, perturbed_start(),
-                             est.EstimatorSettings(method="gn", backend=BACKEND))
+    rank = est.estimate_flow(noisy_log, theta, perturbed_start(), literal)
     assert rank.status.startswith("rank_deficient") and np.all(np.isfinite(rank.alpha))
     # the safeguarded default converges from the same poor start
-    lm = est.estimate_flow(noisy_log, theta, poor, est.EstimatorSettings(backend=BACKEND))
+    lm = est.estimate_flow(noisy_log, theta, poor, dataclasses.replace(literal, method="lm"))
     assert lm.converged and lm.residual_norm < 0.05 * gn.residual_norm
 
 
@@ -243,20 +255,17 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     for cls in (flow.RBFField, flow.UniformField, flow.VortexField):
         monkeypatch.setattr(cls, "velocity", forbidden)
         monkeypatch.setattr(cls, "velocity_and_jacobian", forbidden)
-    e = est.estimate_flow(clean_log, theta, perturbed_start(),
-                          est.EstimatorSettings(max_iterations=2, backend=BACKEND))
+    e = est.estimate_flow(clean_log, theta, perturbed_start(), configured(max_iterations=2))
     assert e.iterations == 2 and e.status == "max_iterations"
     # the data-driven start as well: its inputs are the same, and it evaluates no numeric field
     assert list(inspect.signature(est.estimate_flow_local_currents).parameters) == [
         "log", "twin_theta", "initial_alpha", "settings", "segment_s"]
     local = est.estimate_flow_local_currents(
-        clean_log, theta, perturbed_start(),
-        est.EstimatorSettings(max_iterations=1, backend=BACKEND))
+        clean_log, theta, perturbed_start(), configured(max_iterations=1), CONFIG.init_segment_s)
     assert local.iterations == 1 and local.init_iterations > 0
     # the field-space stop evaluates the estimate's own eq (3) field with CasADi only
     fts = est.estimate_flow(clean_log, theta, perturbed_start(),
-                            est.EstimatorSettings(max_iterations=2, field_tol_mps=1e-4,
-                                                  backend=BACKEND))
+                            configured(max_iterations=2, field_tol_mps=1e-4))
     assert fts.iterations == 2 and "field_change_mps" in fts.history[0]
 
 
@@ -266,14 +275,14 @@ def test_local_currents_recover_a_uniform_current_without_noise():
     the measured starts."""
     v = np.array([0.08, -0.05, 0.02])
     log, theta = small_log(flow.UniformField(v), duration=12.0)
-    lc = est.local_currents(log, theta, segment_s=2.0)
+    lc = est.local_currents(log, theta, segment_s=2.0, axis_weights=CONFIG.axis_weights)
     assert lc.currents.shape == (2 * 6, 3) and lc.positions.shape == (12, 3)
     np.testing.assert_allclose(lc.currents, np.tile(v, (12, 1)), rtol=0, atol=2e-4)
     np.testing.assert_allclose(lc.start_offsets, 0.0, atol=1e-4)
     assert 1 <= lc.iterations <= 10
     assert np.all(np.linalg.eigvalsh(lc.information) > 0)
     with pytest.raises(ValueError):
-        est.local_currents(log, theta, segment_s=0.2)  # 2 steps per segment
+        est.local_currents(log, theta, 0.2, CONFIG.axis_weights)  # 2 steps per segment
 
 
 def test_static_rbf_fit_recovers_the_field_from_its_samples(truth):
@@ -283,25 +292,26 @@ def test_static_rbf_fit_recovers_the_field_from_its_samples(truth):
     points = rng.uniform(*WORKSPACE, size=(120, 3))
     information = np.tile(np.eye(3) * 1e4, (120, 1, 1))
     samples = est.LocalCurrents(points, truth.velocity(points), information, np.zeros((4, 3)), 0)
-    alpha, iterations = est.fit_rbf_to_currents(samples, perturbed_start(),
+    alpha, iterations = est.fit_rbf_to_currents(samples, perturbed_start(), configured(),
                                                 layout_prior_m=float("inf"))
     np.testing.assert_allclose(alpha, truth.alpha, rtol=0, atol=1e-6)
     assert iterations >= 2
     # the default weak prior (0.5 m) pulls the layout towards the start, but stays close
-    pulled, _ = est.fit_rbf_to_currents(samples, perturbed_start())
+    pulled, _ = est.fit_rbf_to_currents(samples, perturbed_start(), configured())
     assert 1e-4 < np.max(np.abs(pulled - truth.alpha)) < 0.3
     with pytest.raises(ValueError):
-        est.fit_rbf_to_currents(samples, perturbed_start(), layout_prior_m=0.0)
+        est.fit_rbf_to_currents(samples, perturbed_start(), configured(), layout_prior_m=0.0)
 
 
 def test_local_currents_start_and_statistical_stop(truth, theta, noisy_log, grid):
     """The data-driven start reaches the eq (7) minimum in fewer eq (7) iterations than the
     documented start, reports its own iterations and seconds, and the statistical stop ends
     earlier than the relative tolerance at the same e_c (within 5 %)."""
-    base = est.EstimatorSettings(backend=BACKEND)
+    base = configured()
     direct = est.estimate_flow(noisy_log, theta, perturbed_start(), base)
     local = est.estimate_flow_local_currents(
-        noisy_log, theta, perturbed_start(), dataclasses.replace(base, lm_initial_damping=1e-3))
+        noisy_log, theta, perturbed_start(), dataclasses.replace(base, lm_initial_damping=1e-3),
+        CONFIG.init_segment_s)
     assert local.converged, local.status
     assert local.iterations < direct.iterations
     assert local.init_iterations > 0 and 0 < local.init_seconds < local.seconds
@@ -327,7 +337,10 @@ def test_field_space_stop_recovers_the_truth_and_measures_the_field_change():
     start = alpha.copy()
     start[:, 0] *= 0.5
     start[:, 1:4] += 0.1
-    base = est.EstimatorSettings(windows=3, backend=BACKEND)
+    # unweighted, no extra damping after halved steps: the settings this known answer was
+    # calibrated with (with the configured 1/σ weights and backtrack factor the tight stop ends
+    # 1.0e-5 from α*, after 46 iterations instead of 30)
+    base = configured(windows=3, axis_weights=(1.0, 1.0, 1.0), backtrack_damping_factor=1.0)
     ref = est.estimate_flow(log, theta, start, base)
     assert ref.converged
     tight = est.estimate_flow(log, theta, start, dataclasses.replace(base, field_tol_mps=1e-7))
@@ -364,7 +377,7 @@ def test_vm_and_jit_backends_agree():
     start = alpha.copy()
     start[:, 0] *= 0.5
     start[:, 1:4] += 0.1
-    out = [est.estimate_flow(log, theta, start, est.EstimatorSettings(windows=3, backend=b))
+    out = [est.estimate_flow(log, theta, start, configured(windows=3, backend=b))
            for b in ("vm", "jit")]
     assert out[0].iterations == out[1].iterations
     np.testing.assert_allclose(out[0].alpha, out[1].alpha, rtol=0, atol=1e-10)
@@ -372,24 +385,58 @@ def test_vm_and_jit_backends_agree():
 
 def test_settings_validation():
     with pytest.raises(ValueError):
-        est.EstimatorSettings(field_tol_mps=-1e-4)
+        configured(field_tol_mps=-1e-4)
     with pytest.raises(ValueError):
-        est.EstimatorSettings(free="centres")
+        configured(free="centres")
     with pytest.raises(ValueError):
-        est.EstimatorSettings(method="newton")
+        configured(method="newton")
     with pytest.raises(ValueError):
-        est.EstimatorSettings(axis_weights=(1.0, 0.0, 1.0))
+        configured(axis_weights=(1.0, 0.0, 1.0))
     with pytest.raises(ValueError):
-        est.EstimatorSettings(stat_tol=-1.0)
-    s = est.EstimatorSettings(pairs=[[0, 2], [1, 3]])
+        configured(stat_tol=-1.0)
+    s = configured(pairs=[[0, 2], [1, 3]])
     assert s.pairs == ((0, 2), (1, 3))
     with pytest.raises(ValueError):
         est.sample_schedule(1200, 2, s)  # the pairs name vehicles 2 and 3 of a two-vehicle log
 
 
+def test_settings_have_one_source_the_config():
+    """Every estimator setting the config defines is copied from it (no library default of its
+    own), and so is the sensor noise: changing the config changes the settings."""
+    config_fields = set(EstimatorConfig.model_fields)
+    for f in dataclasses.fields(est.EstimatorSettings):
+        name = "windows_M" if f.name == "windows" else f.name
+        has_default = f.default is not dataclasses.MISSING
+        assert has_default != (name in config_fields), f.name  # config field xor own default
+    changed = CONFIG.model_copy(update={"windows_M": 4, "axis_weights": [1.0, 2.0, 3.0],
+                                        "backtrack_damping_factor": 2.0, "backend": "vm",
+                                        "current_at": "model", "method": "gn"})
+    s = est.EstimatorSettings.from_config(changed)
+    assert (s.windows, s.axis_weights, s.backtrack_damping_factor) == (4, (1.0, 2.0, 3.0), 2.0)
+    assert (s.backend, s.current_at, s.method) == ("vm", "model", "gn")
+    for name in config_fields & {f.name for f in dataclasses.fields(s)}:
+        assert getattr(s, name) == getattr(changed, name) or name == "axis_weights", name
+    # the library's functions take no keyword default named like a config field either
+    for module in (est, survey):
+        for _, function in inspect.getmembers(module, inspect.isfunction):
+            for p in inspect.signature(function).parameters.values():
+                assert p.default is p.empty or p.name not in config_fields, (function, p.name)
+    assert not any(f.default is not dataclasses.MISSING
+                   for f in dataclasses.fields(survey.SensorNoise))
+    noise = survey.SensorNoise.from_config(SensorConfig(yaw_sigma_deg=2.0,
+                                                        yaw_rate_sigma_deg_s=1.0))
+    assert noise.yaw_sigma_rad == pytest.approx(np.radians(2.0), rel=1e-15)
+    assert noise.yaw_rate_sigma_rad_s == pytest.approx(np.radians(1.0), rel=1e-15)
+    assert (noise.position_sigma_m, noise.depth_sigma_m, noise.velocity_sigma_mps) == (
+        0.02, 0.01, 0.005)
+    # the sampling cap to a short log
+    short = configured().fit_sampling_to_log(30)
+    assert (short.samples_per_window, short.absolute_samples_per_window) == (5, 1)
+
+
 def test_compiled_survey_equals_the_numpy_survey(truth, theta):
     """The survey's compiled RK4 step is the numpy eq (1) step (same noise draws)."""
-    args = (theta, truth, STARTS, GOALS, 10.0, 0.05, survey.SensorNoise())
+    args = (theta, truth, STARTS, GOALS, 10.0, 0.05, SENSOR_NOISE)
     fast = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2)
     slow = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2,
                              compiled=False)
@@ -401,11 +448,10 @@ def test_compiled_backend_equals_the_vm(truth, theta):
     """backend="jit" (generated C, disk-cached) evaluates the same eq (4)-(7) model as the VM."""
     if BACKEND != "jit":
         pytest.skip("no C compiler: only the VM is available")
-    log = pool_log(truth, theta, survey.SensorNoise(), seed=5, duration=12.0)
+    log = pool_log(truth, theta, SENSOR_NOISE, seed=5, duration=12.0)
     results = [
         est.estimate_flow(log, theta, perturbed_start(),
-                          est.EstimatorSettings(max_iterations=2, samples_per_window=5,
-                                                backend=backend))
+                          configured(max_iterations=2, samples_per_window=5, backend=backend))
         for backend in ("vm", "jit")
     ]
     np.testing.assert_allclose(results[1].alpha, results[0].alpha, rtol=0, atol=1e-9)
@@ -418,8 +464,8 @@ def test_measured_track_sensitivities_match_finite_differences():
     sensitivities: ∂positions/∂(α, start) equal central differences of the positions."""
     alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
                             [1.5, 1.6, 1.3])
-    log, theta = small_log(flow.RBFField(alpha), noise=survey.SensorNoise(), duration=8.0)
-    settings = est.EstimatorSettings(windows=2, samples_per_window=4, current_at="measured")
+    log, theta = small_log(flow.RBFField(alpha), noise=SENSOR_NOISE, duration=8.0)
+    settings = configured(windows=2, samples_per_window=4, current_at="measured")
     schedule = est.sample_schedule(log.n_steps, log.n_vehicles, settings)
     sens_index = tuple(range(alpha.size))
     model = est._TwinModel(log, theta, schedule, "rbf", alpha.size, sens_index, True, "vm",
@@ -449,7 +495,7 @@ def test_measured_track_takes_the_current_at_the_measured_positions():
     alpha = flow.make_alpha([0.4, -0.3, 0.2], [[0, 1, -1], [1, 2, 0], [-1, 1.5, -0.5]],
                             [1.5, 1.6, 1.3])
     clean, theta = small_log(flow.RBFField(alpha), duration=8.0)
-    settings = est.EstimatorSettings(windows=2, samples_per_window=4)
+    settings = configured(windows=2, samples_per_window=4)
     schedule = est.sample_schedule(clean.n_steps, clean.n_vehicles, settings)
     replay = {}
     for mode in ("measured", "model"):
@@ -477,7 +523,7 @@ def test_backtracked_steps_raise_the_damping():
 
     out = {}
     for factor in (1.0, 4.0):
-        settings = est.EstimatorSettings(backtrack_damping_factor=factor, delta_alpha=1e-10,
+        settings = configured(backtrack_damping_factor=factor, delta_alpha=1e-10,
                                          rel_tol=1e-12, max_iterations=200,
                                          lm_initial_damping=1e-8)
         out[factor] = est._gauss_newton(lambda z: res_jac(z)[0], res_jac,
@@ -488,7 +534,7 @@ def test_backtracked_steps_raise_the_damping():
     for h in raised:
         assert h["damping"] >= 1e-6 * 4.0 ** h["backtracks"]
     with pytest.raises(ValueError):
-        est.EstimatorSettings(backtrack_damping_factor=0.5)
+        configured(backtrack_damping_factor=0.5)
 
 
 def test_start_weight_prior_keeps_an_unseen_neuron_small(truth):
@@ -501,9 +547,9 @@ def test_start_weight_prior_keeps_an_unseen_neuron_small(truth):
                                 + rng.normal(0.0, 0.01, (80, 3)), information, np.zeros((4, 3)), 0)
     start = perturbed_start()
     start[3, 1:4] = [9.0, 9.0, -0.8]   # a neuron ~8 m from every sample
-    free, _ = est.fit_rbf_to_currents(samples, start, est.EstimatorSettings())
+    free, _ = est.fit_rbf_to_currents(samples, start, configured())
     held, _ = est.fit_rbf_to_currents(
-        samples, start, est.EstimatorSettings(start_weight_prior_m3ps=20.0))
+        samples, start, configured(start_weight_prior_m3ps=20.0))
     assert abs(held[3, 0]) < 5.0 < abs(free[3, 0])
     # the samples' field is still fitted as well (to the noise)
     for alpha in (free, held):

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from dtrepro.config import SensorConfig
 from dtrepro.dynamics import THETA_INDEX, bluerov2_heavy, rk4_step, stack_theta
 from dtrepro.flow import RBFField
 from dtrepro.simulate import SensorNoise, _measure
@@ -62,7 +63,7 @@ def test_noisy_mass_drop_recovered_within_ten_percent():
     field = RBFField(ALPHA)
     prior, truth, x0, taus = _case(0.7, 1.0)
     rng = np.random.default_rng(3)
-    noise = SensorNoise()
+    noise = SensorNoise.from_config(SensorConfig())
     estimates = []
     for _ in range(5):
         xs = _record(truth, x0, taus, field)

@@ -27,42 +27,6 @@ from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
 
 
-def estimator_settings(cfg: Scenario) -> EstimatorSettings:
-    e = cfg.flow.estimator
-    return EstimatorSettings(
-        windows=e.windows_M,
-        samples_per_window=e.samples_per_window,
-        absolute_samples_per_window=e.absolute_samples_per_window,
-        step_lambda=e.step_lambda,
-        delta_alpha=e.delta_alpha,
-        rel_tol=e.rel_tol,
-        stat_tol=e.stat_tol,
-        field_tol_mps=e.field_tol_mps,
-        max_iterations=e.max_iterations,
-        lm_initial_damping=e.lm_initial_damping,
-        free=e.free,
-        method=e.method,
-        estimate_start=e.estimate_start,
-        axis_weights=tuple(e.axis_weights),
-        backend=e.backend,
-        current_at=e.current_at,
-        backtrack_damping_factor=e.backtrack_damping_factor,
-        start_weight_prior_m3ps=e.start_weight_prior_m3ps,
-    )
-
-
-def fit_sampling_to_log(settings: EstimatorSettings, n_steps: int) -> EstimatorSettings:
-    """Cap the instants per window at the logged steps per window (a shorter survey than the
-    configured sampling assumes, e.g. ``--set flow.survey.duration_s=20``); the values used are
-    reported in the metrics."""
-    per_window = max(n_steps // settings.windows, 1)
-    return replace(
-        settings,
-        samples_per_window=min(settings.samples_per_window, per_window),
-        absolute_samples_per_window=min(settings.absolute_samples_per_window, per_window),
-    )
-
-
 def initial_alpha(cfg: Scenario) -> np.ndarray:
     """α^(0): the configured layout shifted and widened, with ω = scale·0 (documented start)."""
     e = cfg.flow.estimator
@@ -89,7 +53,6 @@ def operating_region(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
     """Survey data from the stand-in guidance towards the formation at the target."""
-    s = cfg.sensors
     goals = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
     goals[:, 2] = np.minimum(goals[:, 2], cfg.flow.survey.max_goal_depth_m)
     return run_survey(
@@ -99,7 +62,7 @@ def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
         goals,
         cfg.flow.survey.duration_s,
         cfg.flow.survey.dt_s,
-        SensorNoise(s.position_sigma_m, s.depth_sigma_m, np.deg2rad(s.yaw_sigma_deg)),
+        SensorNoise.from_config(cfg.sensors),
         ctx.sub_rng("survey"),
         cfg.vehicle.thrust_limits,
         start_yaw=cfg.swarm.start_yaw_rad,
@@ -155,7 +118,7 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
         swarm_log(cfg, ctx) if cfg.flow.survey.source == "swarm" else guidance_log(cfg, ctx, truth)
     )
     twin = common.twin_theta(cfg)
-    settings = fit_sampling_to_log(estimator_settings(cfg), log.n_steps)
+    settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
     alpha0 = initial_alpha(cfg)
     if cfg.flow.estimator.start_strategy == "weights_first":
         est = estimate_flow_weights_first(

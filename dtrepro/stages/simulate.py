@@ -86,7 +86,7 @@ def build_setup(
     adjacency = np.zeros((n, n), dtype=bool)
     adjacency[links[:, 0], links[:, 1]] = True
     adjacency[links[:, 1], links[:, 0]] = True
-    s, m = cfg.sensors, cfg.matching
+    m = cfg.matching
     return SimSetup(
         dt_s=cfg.sim.dt_s,
         horizon_s=cfg.sim.horizon_s,
@@ -101,13 +101,7 @@ def build_setup(
         barrier=common.barrier_settings(cfg),
         obstacles=obstacles(cfg),
         sensing_radius_m=cfg.safety.sensing_radius_m,
-        noise=SensorNoise(
-            s.position_sigma_m,
-            s.depth_sigma_m,
-            np.deg2rad(s.yaw_sigma_deg),
-            s.velocity_sigma_mps,
-            np.deg2rad(s.yaw_rate_sigma_deg_s),
-        ),
+        noise=SensorNoise.from_config(cfg.sensors),
         thrust_limits=np.asarray(cfg.vehicle.thrust_limits, dtype=float),
         window_s=cfg.comm.window_T_w_s,
         sync_s=cfg.comm.sync_s,
