@@ -904,10 +904,10 @@ def solve_off_policy_irl(
     initial_policy_weights: np.ndarray,
     interval_steps: int,
     *,
-    delta_V: float = 0.3,  # noqa: N803 - the paper's symbol
-    delta_tau: float = 0.4,
-    rel_tol: float | None = 1e-6,
-    max_iterations: int = 50,
+    delta_V: float,  # noqa: N803 - the paper's symbol
+    delta_tau: float,
+    rel_tol: float | None,
+    max_iterations: int,
     stride: int | None = None,
     max_condition: float = 1e8,
     rank_deficiency: Literal["raise", "min_norm"] = "raise",
@@ -937,12 +937,13 @@ def solve_off_policy_irl(
         ``W_tau^0``.
     interval_steps : int
         Sample steps per interval ``T`` (ignored if ``data`` is already integrated).
-    delta_V, delta_tau : float, optional
-        The paper's absolute stop thresholds (Table 1: 0.3 and 0.4).
-    rel_tol : float or None, optional
+    delta_V, delta_tau : float
+        The paper's absolute stop thresholds (Table 1: 0.3 and 0.4), in the units of the
+        value and policy weights (required: they depend on the scaling of the user's problem).
+    rel_tol : float or None
         Relative stop tolerance applied on top of the paper's rule; ``None`` to stop on the
         paper's rule alone.
-    max_iterations : int, optional
+    max_iterations : int
         Maximum number of policy-iteration steps.
     stride : int, optional
         Steps between interval starts (default ``interval_steps``).
@@ -970,6 +971,57 @@ def solve_off_policy_irl(
         integrals = data
     else:
         integrals = compute_interval_integrals(problem, data, interval_steps, stride=stride)
+    policy_weights = _checked_start(problem, integrals, initial_policy_weights, max_iterations,
+                                    max_condition, rank_deficiency)
+    n_value = integrals.value_basis_increment.shape[1]
+    input_weight = problem.input_weight_matrix
+    history: list[IterationRecord] = []
+    previous_value: np.ndarray | None = None
+    table1_iteration: int | None = None
+    converged = False
+    for iteration in range(max_iterations):
+        matrix, target = _regression(integrals, policy_weights, input_weight)
+        solution, rank, condition, deficient = _solve_least_squares(
+            matrix, target, iteration, max_condition, rank_deficiency
+        )
+        record = _iteration_record(
+            iteration, matrix, target, solution, n_value, policy_weights, previous_value,
+            (rank, condition, deficient), delta_V, delta_tau, rel_tol,
+        )
+        history.append(record)
+        if record.table1_met and table1_iteration is None:
+            table1_iteration = iteration
+        previous_value = record.value_weights
+        policy_weights = record.policy_weights
+        if record.table1_met and record.relative_met:
+            converged = not deficient
+            break
+
+    for record in history:
+        record.value_weights.setflags(write=False)
+        record.policy_weights.setflags(write=False)
+    return IRLResult(
+        problem=problem,
+        value_weights=history[-1].value_weights,
+        policy_weights=history[-1].policy_weights,
+        iterations=len(history),
+        converged=converged,
+        table1_iteration=table1_iteration,
+        rank_deficient=any(record.rank_deficient for record in history),
+        history=tuple(history),
+    )
+
+
+def _checked_start(
+    problem: IRLProblem,
+    integrals: IntervalIntegrals,
+    initial_policy_weights: np.ndarray,
+    max_iterations: int,
+    max_condition: float,
+    rank_deficiency: str,
+) -> np.ndarray:
+    """``W_tau^0`` as a float array, after checking the solver's arguments against the data:
+    shape (m, n_p), finite, at least one iteration, and enough intervals for the unknowns."""
     if max_iterations < 1:
         raise ValueError("max_iterations must be >= 1")
     if rank_deficiency not in ("raise", "min_norm"):
@@ -995,72 +1047,57 @@ def solve_off_policy_irl(
             max_condition,
             integrals.n_intervals,
         )
+    return policy_weights
 
-    input_weight = problem.input_weight_matrix
-    history: list[IterationRecord] = []
-    previous_value: np.ndarray | None = None
-    table1_iteration: int | None = None
-    converged = False
-    value_weights = np.zeros(n_value)
-    for iteration in range(max_iterations):
-        matrix, target = _regression(integrals, policy_weights, input_weight)
-        solution, rank, condition, deficient = _solve_least_squares(
-            matrix, target, iteration, max_condition, rank_deficiency
-        )
-        value_weights = solution[:n_value]
-        next_policy = solution[n_value:].reshape(m, n_policy)
-        residual = float(np.linalg.norm(matrix @ solution - target))
-        target_norm = float(np.linalg.norm(target))
-        value_change = None
-        if previous_value is not None:
-            value_change = float(np.linalg.norm(value_weights - previous_value))
-        policy_change = float(np.linalg.norm(next_policy - policy_weights))
-        table1_met = (
-            value_change is not None and value_change <= delta_V and policy_change <= delta_tau
-        )
-        if rel_tol is None:
-            relative_met = True
-        else:
-            tiny = np.finfo(float).tiny
-            relative_met = (
-                value_change is not None
-                and value_change <= rel_tol * max(float(np.linalg.norm(value_weights)), tiny)
-                and policy_change <= rel_tol * max(float(np.linalg.norm(next_policy)), tiny)
-            )
-        history.append(
-            IterationRecord(
-                iteration=iteration,
-                value_weights=value_weights.copy(),
-                policy_weights=next_policy.copy(),
-                value_weight_change=value_change,
-                policy_weight_change=policy_change,
-                residual_norm=residual,
-                relative_residual=residual / target_norm if target_norm > 0.0 else 0.0,
-                rank=rank,
-                condition_number=condition,
-                rank_deficient=deficient,
-                table1_met=table1_met,
-                relative_met=relative_met,
-            )
-        )
-        if table1_met and table1_iteration is None:
-            table1_iteration = iteration
-        previous_value = value_weights
-        policy_weights = next_policy
-        if table1_met and relative_met:
-            converged = not deficient
-            break
 
-    for record in history:
-        record.value_weights.setflags(write=False)
-        record.policy_weights.setflags(write=False)
-    return IRLResult(
-        problem=problem,
-        value_weights=history[-1].value_weights,
-        policy_weights=history[-1].policy_weights,
-        iterations=len(history),
-        converged=converged,
-        table1_iteration=table1_iteration,
-        rank_deficient=any(record.rank_deficient for record in history),
-        history=tuple(history),
+def _iteration_record(
+    iteration: int,
+    matrix: np.ndarray,
+    target: np.ndarray,
+    solution: np.ndarray,
+    n_value: int,
+    policy_weights: np.ndarray,
+    previous_value: np.ndarray | None,
+    regression: tuple[int, float, bool],
+    delta_V: float,  # noqa: N803 - the paper's symbol
+    delta_tau: float,
+    rel_tol: float | None,
+) -> IterationRecord:
+    """Step ``n``'s weights ``W_v^n``, ``W_tau^{n+1}`` from the eq (17) solution, their changes,
+    the fit residual and the stop rules (paper's absolute and the relative one) on them;
+    ``regression`` = (rank, condition number, rank deficient) of the solve."""
+    rank, condition, deficient = regression
+    value_weights = solution[:n_value]
+    next_policy = solution[n_value:].reshape(policy_weights.shape)
+    residual = float(np.linalg.norm(matrix @ solution - target))
+    target_norm = float(np.linalg.norm(target))
+    value_change = None
+    if previous_value is not None:
+        value_change = float(np.linalg.norm(value_weights - previous_value))
+    policy_change = float(np.linalg.norm(next_policy - policy_weights))
+    table1_met = (
+        value_change is not None and value_change <= delta_V and policy_change <= delta_tau
+    )
+    if rel_tol is None:
+        relative_met = True
+    else:
+        tiny = np.finfo(float).tiny
+        relative_met = (
+            value_change is not None
+            and value_change <= rel_tol * max(float(np.linalg.norm(value_weights)), tiny)
+            and policy_change <= rel_tol * max(float(np.linalg.norm(next_policy)), tiny)
+        )
+    return IterationRecord(
+        iteration=iteration,
+        value_weights=value_weights.copy(),
+        policy_weights=next_policy.copy(),
+        value_weight_change=value_change,
+        policy_weight_change=policy_change,
+        residual_norm=residual,
+        relative_residual=residual / target_norm if target_norm > 0.0 else 0.0,
+        rank=rank,
+        condition_number=condition,
+        rank_deficient=deficient,
+        table1_met=table1_met,
+        relative_met=relative_met,
     )

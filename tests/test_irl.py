@@ -25,6 +25,16 @@ from dtrepro.irl import (
     solve_off_policy_irl,
 )
 
+# the solver's stop rule (no defaults in the generic solver): Table 1's δ_V = 0.3, δ_τ = 0.4,
+# and the relative tolerance and iteration cap these known answers use
+STOP_RULE = {"delta_V": 0.3, "delta_tau": 0.4, "rel_tol": 1e-6, "max_iterations": 50}
+
+
+def solve(*args, **options):
+    """:func:`solve_off_policy_irl` with :data:`STOP_RULE` unless ``options`` change it."""
+    return solve_off_policy_irl(*args, **{**STOP_RULE, **options})
+
+
 # --------------------------------------------------------------------------------------------
 # helpers: systems the learner never sees except through simulate_step
 # --------------------------------------------------------------------------------------------
@@ -235,7 +245,7 @@ def test_exploration_signals_statistics():
 def test_unstable_two_state_system_matches_riccati(seed):
     q, r = np.eye(2), np.array([1.0])
     data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, seed)
-    result = solve_off_policy_irl(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
+    result = solve(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
     p_true, k_true = riccati(UNSTABLE_A, UNSTABLE_B, q, r)
     p_learned = quadratic_weights_to_matrix(result.value_weights, 2)
     assert result.converged and not result.rank_deficient
@@ -263,7 +273,7 @@ def test_unstable_two_state_system_matches_riccati(seed):
 def test_double_integrator_pair_matches_riccati(input_weight, q_diagonal):
     q = np.diag(q_diagonal)
     data = lq_data(DOUBLE_INTEGRATOR_A, DOUBLE_INTEGRATOR_B, DOUBLE_INTEGRATOR_K0, seed=4)
-    result = solve_off_policy_irl(
+    result = solve(
         lq_problem(q, input_weight), data, -DOUBLE_INTEGRATOR_K0, interval_steps=10
     )
     p_true, k_true = riccati(DOUBLE_INTEGRATOR_A, DOUBLE_INTEGRATOR_B, q, input_weight)
@@ -305,7 +315,7 @@ def test_continuous_input_sampled_at_knots_matches_riccati():
     states, inputs = np.array(states), np.array(inputs)
     data = [TrajectoryData(t=t, x=states[:, b], u=inputs[:, b]) for b in range(8)]
     assert data[0].input_hold == "knots"
-    result = solve_off_policy_irl(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
+    result = solve(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
     p_true, k_true = riccati(UNSTABLE_A, UNSTABLE_B, q, r)
     assert result.converged
     assert relative_error(quadratic_weights_to_matrix(result.value_weights, 2), p_true) < 1e-2
@@ -333,7 +343,7 @@ def test_realised_inputs_are_what_counts():
             step, lambda x: -x @ UNSTABLE_K0.T, x0s, 0.01, 300, SumOfSinusoids(1.0), rng
         )
         saturated = np.mean([np.mean(np.abs(d.u) >= 1.0) for d in data])
-        result = solve_off_policy_irl(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
+        result = solve(lq_problem(q, r), data, -UNSTABLE_K0, interval_steps=10)
         errors[name] = relative_error(-result.policy_weights, k_true)
         residuals[name] = result.history[-1].relative_residual
         if name == "realised":
@@ -364,7 +374,7 @@ def test_vrabie_lewis_nonlinear_example(seed):
         rng,
         input_dim=1,
     )
-    result = solve_off_policy_irl(vrabie_lewis_problem(), data, np.zeros((1, 2)), interval_steps=10)
+    result = solve(vrabie_lewis_problem(), data, np.zeros((1, 2)), interval_steps=10)
     assert result.converged
     np.testing.assert_allclose(result.value_weights, [0.5, 0.0, 1.0], atol=2e-2)
     np.testing.assert_allclose(result.policy_weights, [[0.0, -1.0]], atol=2e-2)
@@ -392,13 +402,13 @@ def test_rank_deficient_data_detected(behaviour_gain):
         rng,
     )
     with pytest.raises(IRLDataError) as caught:
-        solve_off_policy_irl(problem, data, -UNSTABLE_K0, interval_steps=10)
+        solve(problem, data, -UNSTABLE_K0, interval_steps=10)
     error = caught.value
     assert error.n_unknowns == 5
     assert error.rank < 5 or error.condition_number > 1e8
     assert error.singular_values.shape == (5,)
     assert "rank" in str(error) and "condition number" in str(error)
-    fallback = solve_off_policy_irl(
+    fallback = solve(
         problem, data, -UNSTABLE_K0, interval_steps=10, rank_deficiency="min_norm"
     )
     assert fallback.rank_deficient and not fallback.converged
@@ -444,26 +454,26 @@ def test_unbatched_simulator_and_realised_input_tuple():
 def test_too_few_intervals_detected():
     data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, seed=0, n_steps=20, n_rollouts=2)
     with pytest.raises(IRLDataError, match="4 intervals x 5 unknowns"):
-        solve_off_policy_irl(
+        solve(
             lq_problem(np.eye(2), np.array([1.0])), data, -UNSTABLE_K0, interval_steps=10
         )
 
 
 def test_same_seed_same_answer_and_precomputed_integrals():
     problem = lq_problem(np.eye(2), np.array([1.0]))
-    first = solve_off_policy_irl(
+    first = solve(
         problem, lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 11), -UNSTABLE_K0, 10
     )
     data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 11)
-    second = solve_off_policy_irl(problem, data, -UNSTABLE_K0, 10)
+    second = solve(problem, data, -UNSTABLE_K0, 10)
     integrals = compute_interval_integrals(problem, data, 10)
     assert isinstance(integrals, IntervalIntegrals)
-    third = solve_off_policy_irl(problem, integrals, -UNSTABLE_K0, 10)
+    third = solve(problem, integrals, -UNSTABLE_K0, 10)
     for other in (second, third):
         np.testing.assert_array_equal(first.value_weights, other.value_weights)
         np.testing.assert_array_equal(first.policy_weights, other.policy_weights)
         assert first.iterations == other.iterations
-    different = solve_off_policy_irl(
+    different = solve(
         problem, lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 12), -UNSTABLE_K0, 10
     )
     assert not np.array_equal(first.value_weights, different.value_weights)
@@ -491,8 +501,8 @@ def test_stop_rules_table1_only_and_history():
     """rel_tol=None stops at the paper's absolute rule; the relative rule runs further."""
     problem = lq_problem(np.eye(2), np.array([1.0]))
     data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 0)
-    paper_only = solve_off_policy_irl(problem, data, -UNSTABLE_K0, 10, rel_tol=None)
-    tight = solve_off_policy_irl(problem, data, -UNSTABLE_K0, 10, rel_tol=1e-9)
+    paper_only = solve(problem, data, -UNSTABLE_K0, 10, rel_tol=None)
+    tight = solve(problem, data, -UNSTABLE_K0, 10, rel_tol=1e-9)
     assert paper_only.converged and tight.converged
     assert paper_only.iterations == paper_only.table1_iteration + 1
     assert tight.table1_iteration == paper_only.table1_iteration
@@ -501,5 +511,17 @@ def test_stop_rules_table1_only_and_history():
     last = tight.history[-1]
     assert last.policy_weight_change <= 1e-9 * np.linalg.norm(last.policy_weights)
     assert all(rec.rank == 5 and np.isfinite(rec.condition_number) for rec in tight.history)
-    capped = solve_off_policy_irl(problem, data, -UNSTABLE_K0, 10, rel_tol=0.0, max_iterations=3)
+    capped = solve(problem, data, -UNSTABLE_K0, 10, rel_tol=0.0, max_iterations=3)
     assert capped.iterations == 3 and not capped.converged
+
+
+def test_stop_rule_is_the_callers():
+    """The generic solver has no stop thresholds of its own: the caller (the swarm's config, a
+    user's problem) passes δ_V, δ_τ, the relative tolerance and the iteration cap."""
+    parameters = inspect.signature(solve_off_policy_irl).parameters
+    for name in STOP_RULE:
+        assert parameters[name].default is inspect.Parameter.empty, name
+        assert parameters[name].kind is inspect.Parameter.KEYWORD_ONLY, name
+    data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 0)
+    with pytest.raises(TypeError, match="delta_V"):
+        solve_off_policy_irl(lq_problem(np.eye(2), np.array([1.0])), data, -UNSTABLE_K0, 10)
