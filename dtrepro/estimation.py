@@ -511,10 +511,22 @@ def _anchored_rk4_step(flow_kind: str, n_params: int, dt: float,
 
 
 @lru_cache(maxsize=16)
-def _trajectory_function(*args: Any) -> ca.Function:
-    """:func:`_trajectory_graph` of ``args[:-1]``, in CasADi's VM (``args[-1] == "vm"``) or
+def _trajectory_function(
+    flow_kind: str,
+    n_params: int,
+    sens_index: tuple[int, ...] | None,
+    start_sensitivity: bool,
+    n_vehicles: int,
+    n_steps: int,
+    dt: float,
+    steps: tuple[int, ...],
+    current_at: str,
+    backend: str,
+) -> ca.Function:
+    """:func:`_trajectory_graph` of the other arguments, in CasADi's VM (``backend="vm"``) or
     as cached C ("jit")."""
-    *graph_args, backend = args
+    graph_args = (flow_kind, n_params, sens_index, start_sensitivity, n_vehicles, n_steps, dt,
+                  steps, current_at)
     if backend == "jit":
         return compiled_build(_trajectory_graph, *graph_args)
     return _trajectory_graph(*graph_args)
@@ -612,11 +624,14 @@ class _TwinModel:
         self.steps = schedule.steps
         self.step_slot = np.full(k + 1, -1, dtype=int)
         self.step_slot[self.steps] = np.arange(self.steps.size)
-        key = (flow_kind, n_params)
-        shape = (n, k, float(log.dt), tuple(int(s) for s in self.steps), current_at, backend)
+        problem = {"flow_kind": flow_kind, "n_params": n_params, "n_vehicles": n, "n_steps": k,
+                   "dt": float(log.dt), "steps": tuple(int(s) for s in self.steps),
+                   "current_at": current_at, "backend": backend}
         # positions only (p̄, backtracking trials)
-        self._f = _trajectory_function(*key, None, False, *shape)
-        self._fs_key = (*key, sens_index, start_sensitivity, *shape)  # built on first use
+        self._f = _trajectory_function(sens_index=None, start_sensitivity=False, **problem)
+        # positions and sensitivities, built on first use
+        self._fs_args = {"sens_index": sens_index, "start_sensitivity": start_sensitivity,
+                         **problem}
         self.n_vehicles = n
         self.n_sens = len(sens_index) + (3 if start_sensitivity else 0)
 
@@ -637,7 +652,7 @@ class _TwinModel:
                                     start_offset: np.ndarray | None = None
                                     ) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, n_s, 3) and their sensitivities (N, n_s, 3, n_S)."""
-        fs = _trajectory_function(*self._fs_key)
+        fs = _trajectory_function(**self._fs_args)
         pos, sens = fs(params, self._start(start_offset), *self._data)
         pos = np.asarray(pos).T.reshape(self.n_vehicles, self.steps.size, 3)
         sens = np.asarray(sens).reshape(3, self.n_vehicles, self.steps.size, self.n_sens)
@@ -1145,8 +1160,8 @@ def _segment_graph(n_steps: int, dt: float) -> ca.Function:
     """``(z (9, n), tau (4, n L), psi (1, n L), theta (nθ, n L))`` -> positions (3 (L+1), n) and
     their Jacobian (3 (L+1), 9 n) for n segments of L steps of the twin model (eq 1) under a
     constant current; z = [v^c (3); p(t_0) (3); body velocity u, v, w at t_0 (3)]."""
-    f = _augmented_rhs("constant", 3, None, False)
-    step = _heading_rk4_step(f, dt, 3, None)
+    f = _augmented_rhs("constant", 3, sens_index=None, start_sensitivity=False)
+    step = _heading_rk4_step(f, dt, 3, n_sens=None)
     fold = step.mapaccum("fold", n_steps, 1, {"base": max(10, int(np.ceil(np.sqrt(n_steps))))})
     z = ca.MX.sym("z", 9)
     taus = ca.MX.sym("tau", dyn.N_INPUT, n_steps)

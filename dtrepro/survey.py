@@ -22,7 +22,7 @@ import numpy as np
 
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import BufferedFunction, compiled_build
-from dtrepro.config import SensorConfig
+from dtrepro.config import SensorConfig, SurveyConfig
 from dtrepro.flow import FlowField, rbf_velocity_casadi
 
 
@@ -149,6 +149,10 @@ class GuidanceGains:
     F = k_p (p_goal − p_meas) − k_d v̂ while the command is not saturated; v̂ is a low-pass
     filtered finite difference of the measured positions.
 
+    The first three are the configuration's (``flow.survey.guidance_*``,
+    :class:`dtrepro.config.SurveyConfig`) and have no defaults here (:meth:`from_config`); the
+    yaw hold and the filter are the library's own.
+
     Parameters
     ----------
     kp_n_per_m, kd_n_s_per_m : float
@@ -162,12 +166,43 @@ class GuidanceGains:
         the D term its velocity (s).
     """
 
-    kp_n_per_m: float = 30.0
-    kd_n_s_per_m: float = 40.0
-    max_speed_mps: float = 0.15
+    kp_n_per_m: float
+    kd_n_s_per_m: float
+    max_speed_mps: float
     kp_yaw_nm_per_rad: float = 4.0
     kd_yaw_nm_s_per_rad: float = 1.0
     velocity_filter_s: float = 0.5
+
+    @classmethod
+    def from_config(cls, survey: SurveyConfig) -> GuidanceGains:
+        """The gains of the ``flow.survey`` section."""
+        return cls(
+            kp_n_per_m=survey.guidance_kp_n_per_m,
+            kd_n_s_per_m=survey.guidance_kd_n_s_per_m,
+            max_speed_mps=survey.guidance_max_speed_mps,
+        )
+
+    def thrust(self, goal: np.ndarray, p_meas: np.ndarray, yaw_meas: np.ndarray,
+               yaw_ref: np.ndarray, velocity: np.ndarray, yaw_rate: np.ndarray) -> np.ndarray:
+        """Body thrust τ (N, 4) of the saturated inertial PD and the yaw hold (unsaturated).
+
+        ``goal``, ``p_meas`` and ``velocity`` (the filtered inertial velocity estimate) are
+        (N, 3); ``yaw_meas``, ``yaw_ref`` and ``yaw_rate`` (N,). The inertial force is rotated
+        into the body frame with the measured yaw: τ_uv = R_z(ψ_meas)ᵀ F_xy.
+        """
+        v_cmd = (self.kp_n_per_m / self.kd_n_s_per_m) * (goal - p_meas)
+        speed = np.linalg.norm(v_cmd[:, 0:2], axis=1, keepdims=True)
+        v_cmd[:, 0:2] *= np.minimum(1.0, self.max_speed_mps / np.maximum(speed, 1e-12))
+        v_cmd[:, 2] = np.clip(v_cmd[:, 2], -self.max_speed_mps, self.max_speed_mps)
+        force = self.kd_n_s_per_m * (v_cmd - velocity)
+        c, s = np.cos(yaw_meas), np.sin(yaw_meas)
+        tau = np.empty((p_meas.shape[0], 4))
+        tau[:, 0] = c * force[:, 0] + s * force[:, 1]  # R_z(ψ_meas)ᵀ F
+        tau[:, 1] = -s * force[:, 0] + c * force[:, 1]
+        tau[:, 2] = force[:, 2]
+        tau[:, 3] = (-self.kp_yaw_nm_per_rad * _wrap(yaw_meas - yaw_ref)
+                     - self.kd_yaw_nm_s_per_rad * yaw_rate)
+        return tau
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -197,7 +232,8 @@ def run_survey(
     rng: np.random.Generator,
     thrust_limits: Sequence[float] | np.ndarray,
     start_yaw: float | np.ndarray = 0.0,
-    gains: GuidanceGains | None = None,
+    *,
+    gains: GuidanceGains,
     compiled: bool = True,
 ) -> SurveyLog:
     """Simulate the plant AUVs under the true current and record what the sensors give.
@@ -222,8 +258,8 @@ def run_survey(
         Saturation of (τ_u, τ_v, τ_w, τ_r) (N, N, N, N·m).
     start_yaw : float or ndarray (N,)
         Initial yaw (rad), held by the guidance.
-    gains : GuidanceGains, optional
-        Guidance gains (defaults: :class:`GuidanceGains`).
+    gains : GuidanceGains
+        Guidance gains (:meth:`GuidanceGains.from_config`).
     compiled : bool
         For an RBF truth, integrate with the compiled CasADi step (the same eq (1) expression;
         equal to the numpy path to rounding); otherwise, or if False, with :func:`rk4_step`.
@@ -233,7 +269,6 @@ def run_survey(
     SurveyLog
         Measurements at the K+1 sample times, the applied thrust and the zero initial velocity.
     """
-    gains = GuidanceGains() if gains is None else gains
     start = np.asarray(start_positions, dtype=float)
     goal = np.asarray(goal_positions, dtype=float)
     n = start.shape[0]
@@ -278,19 +313,8 @@ def run_survey(
         if k > 0:
             vel_est += blend * ((p_m - positions[k - 1]) / dt - vel_est)
             rate_est += blend * (_wrap(yaw_m - yaws[k - 1]) / dt - rate_est)
-        v_cmd = (gains.kp_n_per_m / gains.kd_n_s_per_m) * (goal - p_m)
-        speed = np.linalg.norm(v_cmd[:, 0:2], axis=1, keepdims=True)
-        v_cmd[:, 0:2] *= np.minimum(1.0, gains.max_speed_mps / np.maximum(speed, 1e-12))
-        v_cmd[:, 2] = np.clip(v_cmd[:, 2], -gains.max_speed_mps, gains.max_speed_mps)
-        force = gains.kd_n_s_per_m * (v_cmd - vel_est)
-        c, s = np.cos(yaw_m), np.sin(yaw_m)
-        tau = np.empty((n, 4))
-        tau[:, 0] = c * force[:, 0] + s * force[:, 1]  # R_z(ψ_meas)ᵀ F
-        tau[:, 1] = -s * force[:, 0] + c * force[:, 1]
-        tau[:, 2] = force[:, 2]
-        tau[:, 3] = (-gains.kp_yaw_nm_per_rad * _wrap(yaw_m - yaw_ref)
-                     - gains.kd_yaw_nm_s_per_rad * rate_est)
-        tau = dyn.saturate_thrust(tau, limits)
+        tau = dyn.saturate_thrust(
+            gains.thrust(goal, p_m, yaw_m, yaw_ref, vel_est, rate_est), limits)
         taus[k] = tau
         if stepper is None:
             x = dyn.rk4_step(x, tau, dt, theta, flow_fn, t=k * dt, surface=True)

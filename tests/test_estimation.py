@@ -12,7 +12,7 @@ import pytest
 from dtrepro import dynamics as dyn
 from dtrepro import estimation as est
 from dtrepro import flow, survey
-from dtrepro.config import EstimatorConfig, SensorConfig
+from dtrepro.config import EstimatorConfig, SensorConfig, SurveyConfig
 
 # the heavy (pool-size) tests use CasADi's JIT when a C compiler is there; results are identical
 BACKEND = "jit" if shutil.which("gcc") or shutil.which("cc") else "vm"
@@ -20,6 +20,7 @@ BACKEND = "jit" if shutil.which("gcc") or shutil.which("cc") else "vm"
 # the configured estimator (flow.estimator defaults: the one source of the settings) and sensors
 CONFIG = EstimatorConfig()
 SENSOR_NOISE = survey.SensorNoise.from_config(SensorConfig())
+GUIDANCE = survey.GuidanceGains.from_config(SurveyConfig())
 
 
 def configured(**changes) -> est.EstimatorSettings:
@@ -62,7 +63,8 @@ def grid(truth):
 
 def pool_log(truth, theta, noise, seed=0, duration=60.0):
     return survey.run_survey(theta, truth, STARTS, GOALS, duration, 0.05, noise,
-                             np.random.default_rng(seed), LIMITS, start_yaw=np.pi / 2)
+                             np.random.default_rng(seed), LIMITS, start_yaw=np.pi / 2,
+                             gains=GUIDANCE)
 
 
 @pytest.fixture(scope="module")
@@ -80,12 +82,12 @@ def flow_error(grid, alpha) -> np.ndarray:
     return np.linalg.norm(v_true - flow.rbf_velocity(points, alpha), axis=1)
 
 
-def small_log(field, noise=survey.NO_NOISE, duration=20.0, dt=0.1, seed=3):
+def small_log(field, noise=survey.NO_NOISE, duration=20.0, dt=0.1, seed=3, gains=GUIDANCE):
     theta = dyn.bluerov2_heavy().with_neutral_buoyancy().to_vector()
     starts = np.array([[0.0, 0.0, -0.8], [1.0, 0.0, -0.6]])
     goals = starts + np.array([0.5, 2.0, -0.2])
     log = survey.run_survey(np.tile(theta, (2, 1)), field, starts, goals, duration, dt, noise,
-                            np.random.default_rng(seed), LIMITS)
+                            np.random.default_rng(seed), LIMITS, gains=gains)
     return log, theta
 
 
@@ -274,7 +276,10 @@ def test_local_currents_recover_a_uniform_current_without_noise():
     twin = plant: every segment's current is the true one and the first segments' starts are
     the measured starts."""
     v = np.array([0.08, -0.05, 0.02])
-    log, theta = small_log(flow.UniformField(v), duration=12.0)
+    # the gentle guidance this known answer was calibrated with (with the configured 100 N/m,
+    # 200 N·s/m two of the twelve segments come out 2.8e-4 m/s off)
+    gentle = survey.GuidanceGains(kp_n_per_m=30.0, kd_n_s_per_m=40.0, max_speed_mps=0.15)
+    log, theta = small_log(flow.UniformField(v), duration=12.0, gains=gentle)
     lc = est.local_currents(log, theta, segment_s=2.0, axis_weights=CONFIG.axis_weights)
     assert lc.currents.shape == (2 * 6, 3) and lc.positions.shape == (12, 3)
     np.testing.assert_allclose(lc.currents, np.tile(v, (12, 1)), rtol=0, atol=2e-4)
@@ -429,6 +434,12 @@ def test_settings_have_one_source_the_config():
     assert noise.yaw_rate_sigma_rad_s == pytest.approx(np.radians(1.0), rel=1e-15)
     assert (noise.position_sigma_m, noise.depth_sigma_m, noise.velocity_sigma_mps) == (
         0.02, 0.01, 0.005)
+    gains = survey.GuidanceGains.from_config(SurveyConfig(guidance_kp_n_per_m=7.0,
+                                                          guidance_kd_n_s_per_m=9.0,
+                                                          guidance_max_speed_mps=0.3))
+    assert (gains.kp_n_per_m, gains.kd_n_s_per_m, gains.max_speed_mps) == (7.0, 9.0, 0.3)
+    assert [f.name for f in dataclasses.fields(survey.GuidanceGains)
+            if f.default is dataclasses.MISSING] == ["kp_n_per_m", "kd_n_s_per_m", "max_speed_mps"]
     # the sampling cap to a short log
     short = configured().fit_sampling_to_log(30)
     assert (short.samples_per_window, short.absolute_samples_per_window) == (5, 1)
@@ -437,9 +448,10 @@ def test_settings_have_one_source_the_config():
 def test_compiled_survey_equals_the_numpy_survey(truth, theta):
     """The survey's compiled RK4 step is the numpy eq (1) step (same noise draws)."""
     args = (theta, truth, STARTS, GOALS, 10.0, 0.05, SENSOR_NOISE)
-    fast = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2)
+    fast = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2,
+                             gains=GUIDANCE)
     slow = survey.run_survey(*args, np.random.default_rng(4), LIMITS, start_yaw=np.pi / 2,
-                             compiled=False)
+                             gains=GUIDANCE, compiled=False)
     np.testing.assert_allclose(fast.position_meas, slow.position_meas, rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast.tau_applied, slow.tau_applied, rtol=0, atol=1e-7)
 

@@ -66,11 +66,7 @@ def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
         ctx.sub_rng("survey"),
         cfg.vehicle.thrust_limits,
         start_yaw=cfg.swarm.start_yaw_rad,
-        gains=GuidanceGains(
-            kp_n_per_m=cfg.flow.survey.guidance_kp_n_per_m,
-            kd_n_s_per_m=cfg.flow.survey.guidance_kd_n_s_per_m,
-            max_speed_mps=cfg.flow.survey.guidance_max_speed_mps,
-        ),
+        gains=GuidanceGains.from_config(cfg.flow.survey),
     )
 
 
