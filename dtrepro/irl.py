@@ -640,23 +640,8 @@ def collect_rollouts(
         if input_dim is not None and input_dim != policy_dim:
             raise ValueError(f"behaviour policy returns {policy_dim} inputs, not {input_dim}")
         input_dim = policy_dim
-    if isinstance(exploration, np.ndarray):
-        signal = np.asarray(exploration, dtype=float)
-        if input_dim is None:
-            input_dim = signal.shape[-1]
-    elif exploration is not None:
-        if input_dim is None:
-            raise ValueError("give input_dim, a behaviour policy or an exploration array")
-        signal = exploration.sample(rng, n_rollouts, input_dim, dt, n_steps)
-    else:
-        if input_dim is None:
-            raise ValueError("give input_dim, a behaviour policy or an exploration signal")
-        signal = np.zeros((n_steps, n_rollouts, input_dim))
-    if signal.shape != (n_steps, n_rollouts, input_dim):
-        raise ValueError(
-            f"exploration has shape {signal.shape}, expected {(n_steps, n_rollouts, input_dim)}"
-        )
-
+    signal = _exploration_signal(exploration, rng, n_rollouts, input_dim, dt, n_steps)
+    input_dim = signal.shape[-1]
     states = np.empty((n_steps + 1, n_rollouts, x.shape[1]))
     inputs = np.empty((n_steps, n_rollouts, input_dim))
     states[0] = x
@@ -683,6 +668,35 @@ def collect_rollouts(
         inputs[k] = realised
     times = t0 + dt * np.arange(n_steps + 1)
     return [TrajectoryData(t=times, x=states[:, b], u=inputs[:, b]) for b in range(n_rollouts)]
+
+
+def _exploration_signal(
+    exploration: ExplorationSignal | np.ndarray | None,
+    rng: np.random.Generator,
+    n_rollouts: int,
+    input_dim: int | None,
+    dt: float,
+    n_steps: int,
+) -> np.ndarray:
+    """The additive exploration e_k, shape ``(n_steps, n_rollouts, m)``: the given array, a
+    signal sampled from ``rng`` or zeros; ``m`` = ``input_dim`` or the array's last axis."""
+    if isinstance(exploration, np.ndarray):
+        signal = np.asarray(exploration, dtype=float)
+        if input_dim is None:
+            input_dim = signal.shape[-1]
+    elif exploration is not None:
+        if input_dim is None:
+            raise ValueError("give input_dim, a behaviour policy or an exploration array")
+        signal = exploration.sample(rng, n_rollouts, input_dim, dt, n_steps)
+    else:
+        if input_dim is None:
+            raise ValueError("give input_dim, a behaviour policy or an exploration signal")
+        signal = np.zeros((n_steps, n_rollouts, input_dim))
+    if signal.shape != (n_steps, n_rollouts, input_dim):
+        raise ValueError(
+            f"exploration has shape {signal.shape}, expected {(n_steps, n_rollouts, input_dim)}"
+        )
+    return signal
 
 
 # --------------------------------------------------------------------------------------------
