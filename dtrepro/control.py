@@ -35,13 +35,10 @@ import casadi as ca
 import numpy as np
 
 from dtrepro import irl
+from dtrepro.backend import CASADI, NUMPY
 from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
-
-N_LEARNED_STATE = 8
-N_LEARNED_INPUT = 4
-
 
 # --------------------------------------------------------------------------- model-based layer
 def inertia_diagonal(theta: np.ndarray) -> np.ndarray:
@@ -61,7 +58,7 @@ def _ground_velocity_terms(ops, x: list) -> list:
 
 def ground_velocity(x: np.ndarray) -> np.ndarray:
     """Inertial velocity [ẋ, ẏ, ż, ψ̇] = J(ψ) ν for states (N, 8) → (N, 4)."""
-    return np.stack(_ground_velocity_terms(np, list(x.T)), axis=1)
+    return np.stack(_ground_velocity_terms(NUMPY, list(x.T)), axis=1)
 
 
 def _desired_body_rates(ops, x: list, accel: list) -> list:
@@ -99,7 +96,7 @@ def inverse_dynamics(
     theta : (N, nθ) parameters the controller believes (the twin set Ξ^DT).
     current, current_jacobian : the *estimated* flow at the vehicles (m/s, 1/s), or None.
     """
-    nu_dot = np.stack(_desired_body_rates(np, list(x.T), list(accel.T)), axis=1)
+    nu_dot = np.stack(_desired_body_rates(NUMPY, list(x.T), list(accel.T)), axis=1)
     free = rhs(x, np.zeros((x.shape[0], 4)), current, current_jacobian, theta, surface=False)[:, 4:]
     return inertia_diagonal(theta) * (nu_dot - free)
 
@@ -114,7 +111,7 @@ def casadi_inverse_dynamics(n_neurons: int, n_vehicles: int) -> ca.Function:
     alpha = ca.SX.sym("alpha", 5 * n_neurons)
     v, g = rbf_velocity_casadi_function(n_neurons)(x[0:3], alpha)
     free = casadi_rhs(surface=False)(x, ca.SX.zeros(4), v, g, th)[4:8]
-    desired = _desired_body_rates(ca, [x[k] for k in range(8)], [a[k] for k in range(4)])
+    desired = _desired_body_rates(CASADI, [x[k] for k in range(8)], [a[k] for k in range(4)])
     inertia = _inertia_columns([th[k] for k in range(N_THETA)])
     tau = ca.vertcat(*[inertia[k] * (desired[k] - free[k]) for k in range(4)])
     fn = ca.Function("inverse_dynamics", [x, a, th, alpha], [tau])
@@ -170,34 +167,6 @@ def reference_positions(geometry: SwarmGeometry, neighbour_view_m: np.ndarray) -
     return num / geometry.q[:, None]
 
 
-class _NumpyOps:
-    """Elementwise operations of the controller kernels on numpy arrays (any broadcast shape)."""
-
-    where = staticmethod(np.where)
-    minimum = staticmethod(np.minimum)
-    maximum = staticmethod(np.maximum)
-    sqrt = staticmethod(np.sqrt)
-    sign = staticmethod(np.sign)
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    atan2 = staticmethod(np.arctan2)
-    logical_and = staticmethod(np.logical_and)
-
-
-class _CasadiOps:
-    """The same operations on CasADi SX rows (one vehicle's pairs / obstacles as columns)."""
-
-    where = staticmethod(ca.if_else)
-    minimum = staticmethod(ca.fmin)
-    maximum = staticmethod(ca.fmax)
-    sqrt = staticmethod(ca.sqrt)
-    sign = staticmethod(ca.sign)
-    sin = staticmethod(ca.sin)
-    cos = staticmethod(ca.cos)
-    atan2 = staticmethod(ca.atan2)
-    logical_and = staticmethod(ca.logic_and)
-
-
 def _wrap_angle(ops, a):
     """Angle wrapped to (−π, π] (the same as ``np.angle(np.exp(1j a))``)."""
     return ops.atan2(ops.sin(a), ops.cos(a))
@@ -206,7 +175,7 @@ def _wrap_angle(ops, a):
 def _saturated_error(ops, ex, ey, ez, max_error_m: float):
     """Position error scaled down to norm ``max_error_m`` if it is longer."""
     norm = ops.sqrt(ex * ex + ey * ey + ez * ez)
-    scale = ops.minimum(1.0, max_error_m / ops.maximum(norm, 1e-12))
+    scale = ops.fmin(1.0, max_error_m / ops.fmax(norm, 1e-12))
     return ex * scale, ey * scale, ez * scale
 
 
@@ -214,8 +183,8 @@ def learned_state(
     x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
 ) -> np.ndarray:
     """X_i = [p − p_ref (saturated to ``max_error_m``), wrap(ψ − ψ_des), ṗ, r] (N, 8)."""
-    err = _saturated_error(_NumpyOps, *(x[:, :3] - reference_m).T, max_error_m)
-    dpsi = _wrap_angle(_NumpyOps, x[:, 3] - desired_yaw_rad)
+    err = _saturated_error(NUMPY, *(x[:, :3] - reference_m).T, max_error_m)
+    dpsi = _wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
     return np.concatenate([np.stack(err, axis=1), dpsi[:, None], ground_velocity(x)], axis=1)
 
 
@@ -242,17 +211,10 @@ class BarrierSettings:
 
 
 def _barrier_gradient_magnitude(ops, g, k: float, g_on: float, cap: float):
-    safe_g = ops.maximum(g, 1e-6)
-    mag = ops.minimum(2.0 * k / safe_g**3, cap)
+    safe_g = ops.fmax(g, 1e-6)
+    mag = ops.fmin(2.0 * k / safe_g**3, cap)
     mag = ops.where(g <= 0.0, cap, mag)
     return ops.where(g < g_on, mag, 0.0)
-
-
-def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
-    """Bounded barrier value b(g) (for reporting; the policy uses its gradient)."""
-    safe_g = np.maximum(g, 1e-6)
-    val = k * (1.0 / safe_g**2 - 1.0 / g_on**2)
-    return np.where(g < g_on, np.minimum(val, cap), 0.0)
 
 
 def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
@@ -265,7 +227,7 @@ def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
         settings.auv_range_m,
         settings.gradient_cap,
     )
-    inv = mag / ops.maximum(dist, 1e-9)
+    inv = mag / ops.fmax(dist, 1e-9)
     return mag, dx * inv, dy * inv, dz * inv
 
 
@@ -285,7 +247,7 @@ def auv_barrier_accel(
     own = np.einsum("iik->ik", positions_seen_m)
     diff = own[:, None, :] - positions_seen_m  # p_i - p_j
     n = own.shape[0]
-    mag, *push = _auv_repulsion(_NumpyOps, diff[..., 0], diff[..., 1], diff[..., 2], settings)
+    mag, *push = _auv_repulsion(NUMPY, diff[..., 0], diff[..., 1], diff[..., 2], settings)
     mag[np.arange(n), np.arange(n)] = 0.0
     accel = np.stack([np.where(np.eye(n, dtype=bool), 0.0, c).sum(axis=1) for c in push], axis=1)
     return settings.gain * accel, (mag > 0).any(axis=1)
@@ -294,15 +256,15 @@ def auv_barrier_accel(
 def _cylinder_surface_offset(ops, rx, ry, rz, height_m, radius_m):
     """Vector from the nearest surface point of a vertical cylinder to a point and its signed
     distance (negative inside), for the point relative to the base centre (rx, ry, rz)."""
-    zc = ops.minimum(ops.maximum(rz, 0.0), height_m)
+    zc = ops.fmin(ops.fmax(rz, 0.0), height_m)
     rho = ops.sqrt(rx * rx + ry * ry)
-    safe = ops.maximum(rho, 1e-9)
+    safe = ops.fmax(rho, 1e-9)
     off_axis = rho > 1e-9
     ux = ops.where(off_axis, rx / safe, 1.0)
     uy = ops.where(off_axis, ry / safe, 0.0)
     inside_h = ops.logical_and(rz >= 0.0, rz <= height_m)
     # nearest surface point: side wall (clipped height) or cap disc
-    ring = ops.where(inside_h, radius_m, ops.minimum(rho, radius_m))
+    ring = ops.where(inside_h, radius_m, ops.fmin(rho, radius_m))
     vx, vy, vz = rx - ring * ux, ry - ring * uy, rz - zc
     dist = ops.sqrt(vx * vx + vy * vy + vz * vz)
     inside = ops.logical_and(inside_h, rho < radius_m)
@@ -333,7 +295,7 @@ def cylinder_offsets(
     h = np.asarray(height_m, dtype=float)
     r = np.asarray(radius_m, dtype=float)
     vx, vy, vz, dist = _cylinder_surface_offset(
-        _NumpyOps, rel[..., 0], rel[..., 1], rel[..., 2], h, r
+        NUMPY, rel[..., 0], rel[..., 1], rel[..., 2], h, r
     )
     return np.stack([vx, vy, vz], axis=-1), dist
 
@@ -345,7 +307,7 @@ def _obstacle_repulsion(ops, vx, vy, vz, dist, gx, gy, sensing_radius_m, setting
         ops, g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
     )
     mag = ops.where(dist <= sensing_radius_m, mag, 0.0)
-    inv = 1.0 / ops.maximum(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
+    inv = 1.0 / ops.fmax(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
     ux, uy, uz = vx * inv, vy * inv, vz * inv
     # tie-break: horizontal tangent (−u_y, u_x, 0), on the side the goal lies
     side = ops.sign(-uy * gx + ux * gy)
@@ -377,7 +339,7 @@ def obstacle_barrier_accel(
         positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m
     )
     mag, *push = _obstacle_repulsion(
-        _NumpyOps,
+        NUMPY,
         vec[..., 0],
         vec[..., 1],
         vec[..., 2],
@@ -426,7 +388,7 @@ def casadi_vehicle_accel(n_auv: int, n_obstacles: int) -> ca.Function:
     j ≠ i; ``obstacle_base`` (3×K), ``obstacle_height``, ``obstacle_radius`` (1×K); ``params``
     (:data:`CONTROLLER_PARAMETERS`). Outputs: ``accel`` (4) and ``active`` (1 if a barrier acted).
     """
-    ops = _CasadiOps
+    ops = CASADI
     own = ca.SX.sym("own", 8)
     view = ca.SX.sym("view", 3, n_auv)
     adjacency = ca.SX.sym("adjacency", 1, n_auv)

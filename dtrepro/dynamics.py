@@ -58,11 +58,12 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from dtrepro.backend import CASADI, NUMPY
 
 STATE_NAMES: tuple[str, ...] = ("x", "y", "z", "psi", "u", "v", "w", "r")
 STATE_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "m/s", "m/s", "m/s", "rad/s")
@@ -222,9 +223,6 @@ def stack_theta(params: Sequence[VehicleParams]) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the one builder
-_NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin, fabs=np.abs, fmin=np.minimum,
-                             fmax=np.maximum)
-_CASADI_OPS = SimpleNamespace(cos=ca.cos, sin=ca.sin, fabs=ca.fabs, fmin=ca.fmin, fmax=ca.fmax)
 
 
 def submerged_fraction(ops: Any, z: Any, hull_height: Any) -> Any:
@@ -351,7 +349,7 @@ def rhs(
     else:
         g = list(np.asarray(current_jacobian, dtype=float).reshape(-1, 9).T)
         g_cols = [g[0:3], g[3:6], g[6:9]]
-    cols = _rhs_columns(_NUMPY_OPS, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
+    cols = _rhs_columns(NUMPY, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
                         surface)
     n = max(x2.shape[0], tau2.shape[0], th.shape[0] if th.ndim == 2 else 1)
     out = np.empty((n, N_STATE))
@@ -426,7 +424,7 @@ def _rhs_sx(x: ca.SX, tau: ca.SX, vc: ca.SX, G: ca.SX | None, theta: ca.SX,
             surface: bool) -> ca.SX:
     g_cols = None if G is None else [[G[a, b] for b in range(3)] for a in range(3)]
     cols = _rhs_columns(
-        _CASADI_OPS,
+        CASADI,
         [x[k] for k in range(N_STATE)],
         [tau[k] for k in range(N_INPUT)],
         [vc[k] for k in range(3)],
@@ -491,7 +489,7 @@ def casadi_rhs_with_flow(
     cols_tau = [tau[k] for k in range(N_INPUT)]
     cols_th = [theta[k] for k in range(N_THETA)]
     if flow is None:
-        cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
+        cols = _rhs_columns(CASADI, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
                             surface)
         return ca.vertcat(*cols)
     p = ca.SX.sym("p", 3)
@@ -509,7 +507,7 @@ def casadi_rhs_with_flow(
         _, rate = field(lookup, ca.vertcat(*p_dot), flow_params)
         return [rate[k] for k in range(3)]
 
-    cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
+    cols = _rhs_columns(CASADI, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
                         cols_th, surface, current_rate=current_rate)
     return ca.vertcat(*cols)
 

@@ -40,11 +40,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from types import SimpleNamespace
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
+
+from dtrepro.backend import CASADI, NUMPY
 
 __all__ = [
     "FlowField",
@@ -73,8 +74,6 @@ READING_RANK_RTOL = 1e-9
 # The single expression source (eq 2-3 and the spatial Jacobian)
 # --------------------------------------------------------------------------------------------
 
-_NUMPY_OPS = SimpleNamespace(exp=np.exp, sum_neurons=lambda a: np.sum(a, axis=-1))
-_CASADI_OPS = SimpleNamespace(exp=ca.exp, sum_neurons=ca.sum2)
 
 
 def _rbf_neuron_velocity_terms(dx: Any, dy: Any, dz: Any, omega: Any, sigma: Any, ops: Any):
@@ -200,7 +199,7 @@ def _numpy_terms(points: np.ndarray, alpha: np.ndarray):
     dx = points[:, 0:1] - alpha[:, 1]
     dy = points[:, 1:2] - alpha[:, 2]
     dz = points[:, 2:3] - alpha[:, 3]
-    return dx, dy, dz, _rbf_neuron_velocity_terms(dx, dy, dz, alpha[:, 0], alpha[:, 4], _NUMPY_OPS)
+    return dx, dy, dz, _rbf_neuron_velocity_terms(dx, dy, dz, alpha[:, 0], alpha[:, 4], NUMPY)
 
 
 def rbf_velocity(points: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -221,7 +220,7 @@ def rbf_velocity(points: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """
     pts, single = _as_points(points)
     _, _, _, (vx_p, vy_p, vz_p, _, _) = _numpy_terms(pts, _as_alpha(alpha))
-    sum_n = _NUMPY_OPS.sum_neurons
+    sum_n = NUMPY.sum_last
     v = np.stack([sum_n(vx_p), sum_n(vy_p), sum_n(vz_p)], axis=-1)
     return v[0] if single else v
 
@@ -285,7 +284,7 @@ def _casadi_terms(p: Any, alpha: Any):
     dx = p[0] - table[1, :]
     dy = p[1] - table[2, :]
     dz = p[2] - table[3, :]
-    terms = _rbf_neuron_velocity_terms(dx, dy, dz, table[0, :], table[4, :], _CASADI_OPS)
+    terms = _rbf_neuron_velocity_terms(dx, dy, dz, table[0, :], table[4, :], CASADI)
     return dx, dy, dz, terms
 
 
@@ -305,14 +304,14 @@ def rbf_velocity_casadi(p: Any, alpha: Any) -> Any:
         Velocity (m/s).
     """
     _, _, _, (vx_p, vy_p, vz_p, _, _) = _casadi_terms(p, alpha)
-    sum_n = _CASADI_OPS.sum_neurons
+    sum_n = CASADI.sum_last
     return ca.vertcat(sum_n(vx_p), sum_n(vy_p), sum_n(vz_p))
 
 
 def rbf_jacobian_casadi(p: Any, alpha: Any) -> Any:
     """Analytic spatial Jacobian ``dv/dp`` (3 x 3, 1/s) as a CasADi expression (same builder)."""
     dx, dy, dz, (_, _, _, g, inv_s2) = _casadi_terms(p, alpha)
-    sum_n = _CASADI_OPS.sum_neurons
+    sum_n = CASADI.sum_last
     rows = _rbf_neuron_jacobian_terms(dx, dy, dz, g, inv_s2)
     return ca.vertcat(*(ca.horzcat(*(sum_n(t) for t in row)) for row in rows))
 

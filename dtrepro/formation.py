@@ -22,11 +22,6 @@ def desired_positions(target_m: np.ndarray | list, ring_offsets_m: np.ndarray | 
     return np.asarray(target_m, dtype=float)[None, :] + formation_offsets(ring_offsets_m)
 
 
-def pair_offset(offsets: np.ndarray, i: int, j: int) -> np.ndarray:
-    """γ_ij = p_j − p_i for any pair (0-based), from the per-AUV offsets."""
-    return offsets[j] - offsets[i]
-
-
 def ring_edges(n: int) -> list[tuple[int, int]]:
     """The paper's ring 1-2-…-N-1 as 0-based undirected edges (i < j)."""
     return sorted({tuple(sorted((k, (k + 1) % n))) for k in range(n)})

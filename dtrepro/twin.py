@@ -38,7 +38,6 @@ from dtrepro.dynamics import N_INPUT, N_STATE, N_THETA, THETA_INDEX, casadi_rk4_
 from dtrepro.flow import rbf_velocity_casadi
 
 MASS = THETA_INDEX["mass_kg"]
-NFREE = 4  # initial position (3) + mass
 
 
 @dataclass(frozen=True)

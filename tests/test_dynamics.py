@@ -10,6 +10,7 @@ import pytest
 
 from dtrepro import dynamics as dyn
 from dtrepro import flow
+from dtrepro.backend import NUMPY
 
 RNG_SEED = 20240611
 
@@ -248,7 +249,7 @@ def test_surface_floats_a_buoyant_vehicle_and_drops_a_flying_one():
 
 def test_surface_fraction_shape():
     z = np.array([-1.0, -0.125, 0.0, 0.0625, 0.125, 1.0])
-    s = dyn.submerged_fraction(dyn._NUMPY_OPS, z, 0.25)
+    s = dyn.submerged_fraction(NUMPY, z, 0.25)
     np.testing.assert_allclose(s, [1.0, 1.0, 0.5, 0.25, 0.0, 0.0])
 
 
