@@ -40,6 +40,7 @@ from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
+
 # --------------------------------------------------------------------------- model-based layer
 def inertia_diagonal(theta: np.ndarray) -> np.ndarray:
     """Diagonal of M = M_RB + M_A for parameter vectors θ (N, nθ) → (N, 4)."""
