@@ -20,10 +20,10 @@ import numpy as np
 
 from dtrepro import runner
 from dtrepro.config import load_scenario
-from dtrepro.control import SwarmGeometry, learn_policies
+from dtrepro.control import IRLSettings, SwarmGeometry, learn_policies
 from dtrepro.dynamics import bluerov2_heavy, stack_theta
 from dtrepro.flow import RBFField
-from dtrepro.simulate import VARIANTS, SimSetup, simulate
+from dtrepro.simulate import VARIANTS, Obstacles, SimSetup, simulate
 from dtrepro.stages import STAGES, common
 from dtrepro.stages import simulate as sim_stage
 
@@ -73,12 +73,11 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
     pol = learn_policies(
         geo.q,
         theta,
-        None,
-        common.irl_settings(cfg),
+        np.asarray(estimated.alpha),
+        IRLSettings.from_config(cfg.control, cfg.sim.dt_s),
         np.random.default_rng(0),
         target + offsets,
         np.pi / 2,
-        flow_alpha=np.asarray(estimated.alpha),
     )
     starts = np.zeros((n, 8))
     starts[:, :3] = target + offsets + np.array([0.0, -1.0, 0.0])
@@ -94,9 +93,7 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
         links=links,
         horizon_s=horizon_s,
         change=None,
-        obstacles=sim_stage.Obstacles(
-            np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool)
-        ),
+        obstacles=Obstacles(np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), None),
     )
     return SimSetup(**fields), n
 

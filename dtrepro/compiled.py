@@ -135,10 +135,18 @@ _IMPORT = re.compile(
 )
 
 
+# an ``if TYPE_CHECKING:`` block (annotations only: no expression graph can depend on it)
+_TYPE_ONLY_BLOCK = re.compile(
+    r"^if[ \t]+(?:typing\.)?TYPE_CHECKING[ \t]*:[ \t]*\n(?:(?:[ \t]+\S.*)?\n)+", re.M
+)
+
+
 def _imported_modules(path: Path) -> set[str]:
-    """The ``dtrepro`` top-level modules a source file imports (any indentation)."""
+    """The ``dtrepro`` top-level modules a source file imports at run time (any indentation;
+    imports inside a top-level ``if TYPE_CHECKING:`` block are for annotations and not counted)."""
     found = set()
-    for sub, grouped, names, plain in _IMPORT.findall(path.read_text()):
+    source = _TYPE_ONLY_BLOCK.sub("", path.read_text())
+    for sub, grouped, names, plain in _IMPORT.findall(source):
         if sub or plain:
             found.add(sub or plain)
         else:
@@ -211,7 +219,8 @@ class BufferedFunction:
     Converting numpy arguments to CasADi matrices costs ~10 µs per argument and call, more than
     evaluating a compiled step for 8 vehicles (~5 µs). This wrapper binds preallocated
     column-major buffers once (:meth:`casadi.Function.buffer`) and copies the arguments into them
-    on each call.
+    on each call. Inputs are bound by name (:meth:`bind`, ``f(name=value)``), so a caller never
+    depends on the input order of the function it calls.
 
     Parameters
     ----------
@@ -223,6 +232,7 @@ class BufferedFunction:
         self.fn = fn
         self.shapes_in = [tuple(fn.size_in(i)) for i in range(fn.n_in())]
         self.shapes_out = [tuple(fn.size_out(i)) for i in range(fn.n_out())]
+        self._names = {fn.name_in(i): i for i in range(fn.n_in())}
         for i in range(fn.n_in()):
             if not fn.sparsity_in(i).is_dense():
                 raise ValueError(f"input {fn.name_in(i)!r} of {fn.name()!r} is not dense")
@@ -249,19 +259,38 @@ class BufferedFunction:
             value = np.reshape(value, (-1, 1))  # a 1-D array is a column, as in CasADi
         view[...] = value
 
-    def bind(self, index: int, value: np.ndarray | float) -> None:
-        """Set input ``index`` once; later calls pass ``None`` there to keep it."""
-        self._assign(self._in_views[index], value)
+    def _index(self, input_: int | str) -> int:
+        if isinstance(input_, str):
+            try:
+                return self._names[input_]
+            except KeyError:
+                raise KeyError(f"{self.fn.name()} has no input {input_!r}") from None
+        return input_
 
-    def __call__(self, *args: np.ndarray | float | None) -> tuple[np.ndarray, ...]:
-        """Evaluate; arguments broadcast to the input shapes (1-D arrays as columns); ``None``
-        keeps the value of the previous call (inputs that never change need not be copied
-        again, see :meth:`bind`). Returns copies of the outputs."""
-        if len(args) != len(self._in):
-            raise TypeError(f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}")
-        for view, value in zip(self._in_views, args, strict=True):
-            if value is not None:
-                self._assign(view, value)
+    def bind(self, input_: int | str, value: np.ndarray | float) -> None:
+        """Set input ``input_`` (its name, or its index) once; later calls that do not name it
+        keep it."""
+        self._assign(self._in_views[self._index(input_)], value)
+
+    def __call__(
+        self, *args: np.ndarray | float | None, **inputs: np.ndarray | float
+    ) -> tuple[np.ndarray, ...]:
+        """Evaluate, with the inputs given by name (``f(x=..., dt=...)``: inputs not named keep
+        their value from :meth:`bind` or the previous call) or all of them by position (``None``
+        keeps a value). Arguments broadcast to the input shapes (1-D arrays as columns). Returns
+        copies of the outputs."""
+        if args and inputs:
+            raise TypeError(f"{self.fn.name()}: give the inputs by name or all by position")
+        if args:
+            if len(args) != len(self._in):
+                raise TypeError(
+                    f"{self.fn.name()} takes {len(self._in)} arguments, got {len(args)}"
+                )
+            for view, value in zip(self._in_views, args, strict=True):
+                if value is not None:
+                    self._assign(view, value)
+        for name, value in inputs.items():
+            self._assign(self._in_views[self._index(name)], value)
         if self._eval is None:  # CasADi without FunctionBuffer: the ordinary call
             res = self.fn(*self._in_views)
             res = res if isinstance(res, (list, tuple)) else [res]

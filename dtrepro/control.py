@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -37,8 +38,11 @@ import numpy as np
 from dtrepro import irl
 from dtrepro.backend import CASADI, NUMPY
 from dtrepro.compiled import BufferedFunction, compiled_build
-from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
+from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
+
+if TYPE_CHECKING:
+    from dtrepro.config import ControlConfig, SafetyConfig
 
 
 # --------------------------------------------------------------------------- model-based layer
@@ -209,6 +213,21 @@ class BarrierSettings:
     gain: float
     gradient_cap: float
     tie_break: float
+
+    @classmethod
+    def from_config(cls, control: ControlConfig, safety: SafetyConfig) -> BarrierSettings:
+        """The barrier terms of the ``control`` section with R# and ρ of the ``safety`` one."""
+        return cls(
+            k_ij=control.k_ij,
+            k_o=control.k_o,
+            min_separation_m=safety.min_separation_R_m,
+            safe_distance_m=safety.safe_distance_rho_m,
+            auv_range_m=control.barrier_auv_range_m,
+            obstacle_range_m=control.barrier_obstacle_range_m,
+            gain=control.barrier_gain,
+            gradient_cap=control.barrier_gradient_cap,
+            tie_break=control.barrier_tie_break,
+        )
 
 
 def _barrier_gradient_magnitude(ops, g, k: float, g_on: float, cap: float):
@@ -509,7 +528,24 @@ class IRLSettings:
     rollout_s: float
     exploration_mps2: float
     dt_s: float
-    initial_gain: tuple[float, float] = (0.02, 0.3)
+    initial_gain: tuple[float, float] = (0.02, 0.3)  # (k_p, k_d) of the initial policy
+
+    @classmethod
+    def from_config(cls, control: ControlConfig, dt_s: float) -> IRLSettings:
+        """The IRL settings of the ``control`` section; ``dt_s`` (s) the rollouts' step."""
+        return cls(
+            input_weight=np.asarray(control.input_weight_R, dtype=float),
+            yaw_weight=control.yaw_weight,
+            delta_V=control.delta_V,
+            delta_tau=control.delta_tau,
+            rel_tol=control.irl_rel_tol,
+            max_iterations=control.irl_max_iterations,
+            interval_s=control.irl_interval_s,
+            rollouts=control.irl_rollouts,
+            rollout_s=control.irl_rollout_s,
+            exploration_mps2=control.irl_exploration_mps2,
+            dt_s=dt_s,
+        )
 
 
 def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
@@ -527,12 +563,13 @@ def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
     """:func:`_rollout_step` compiled once per machine and mapped over ``n_vehicles``
     (α and dt shared)."""
     fn = compiled_build(_rollout_step, n_neurons)
-    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, [3, 4], []))
+    shared = [fn.index_in("alpha"), fn.index_in("dt")]
+    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, shared, []))
 
 
 def _rollout_step(n_neurons: int) -> ca.Function:
     """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts:
-    ``(x, a, theta, alpha, dt) -> x⁺``."""
+    ``(x, a, theta, alpha, dt) -> x_next``."""
     x = ca.SX.sym("x", 8)
     a = ca.SX.sym("a", 4)
     th = ca.SX.sym("theta", N_THETA)
@@ -542,50 +579,57 @@ def _rollout_step(n_neurons: int) -> ca.Function:
     x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
         x, tau, dt, th, alpha
     )
-    return ca.Function("irl_rollout_step", [x, a, th, alpha, dt], [x_next])
+    return ca.Function(
+        "irl_rollout_step",
+        [x, a, th, alpha, dt],
+        [x_next],
+        ["x", "a", "theta", "alpha", "dt"],
+        ["x_next"],
+    )
 
 
-def learn_policies(
-    q: np.ndarray,
-    twin_theta: np.ndarray,
-    flow_fn,
-    settings: IRLSettings,
-    rng: np.random.Generator,
-    anchor_m: np.ndarray,
-    desired_yaw_rad: float,
-    flow_alpha: np.ndarray | None = None,
-) -> LearnedPolicy:
-    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
-
-    Each vehicle's twin (its parameters θ̂, the estimated flow ``flow_fn``) is rolled out in the
-    virtual replica from random states around ``anchor_m`` (its place in the formation), under the
-    initial policy plus a small sum-of-sinusoids exploration; the realised accelerations are
-    recorded. The learner sees only (X, a) samples and the cost Q(X) = q_i‖δp‖² + q_ψ δψ², R.
-    With ``flow_alpha`` (an RBF estimate) the rollouts run on compiled CasADi functions of the
-    same model; otherwise on the numpy path with ``flow_fn``.
-    """
-    n = q.shape[0]
-    b = settings.rollouts
-    dt = settings.dt_s
-    n_steps = int(round(settings.rollout_s / dt))
-    interval_steps = max(1, int(round(settings.interval_s / dt)))
-    theta_rep = np.repeat(twin_theta, b, axis=0)
-    anchor_rep = np.repeat(anchor_m, b, axis=0)
-    k0p, k0d = settings.initial_gain
+def initial_policy_weights(initial_gain: tuple[float, float]) -> np.ndarray:
+    """W_τ⁰ (4, 8) of the initial (stabilising) policy: a = −k_p δp − k_d ṗ on x, y, z and
+    −4 k_p δψ − 2 k_d r on yaw."""
+    k0p, k0d = initial_gain
     w0 = np.zeros((4, 8))
     for axis in range(4):
         w0[axis, axis] = -k0p if axis < 3 else -4 * k0p
         w0[axis, axis + 4] = -k0d if axis < 3 else -2 * k0d
+    return w0
 
-    def to_vehicle(xl: np.ndarray) -> np.ndarray:
-        psi = xl[:, 3] + desired_yaw_rad
+
+class _TwinRollouts:
+    """The twins of a group in the virtual replica, in learned coordinates X = [p − anchor,
+    ψ − ψ_des, ṗ, r]: each step turns the command a into thrust with the model layer (Ξ^DT, the
+    estimated RBF flow α) and integrates eq (1) (no surface), on one compiled call for all
+    ``rollouts`` copies of every vehicle."""
+
+    def __init__(
+        self,
+        twin_theta: np.ndarray,
+        flow_alpha: np.ndarray,
+        anchor_m: np.ndarray,
+        desired_yaw_rad: float,
+        rollouts: int,
+    ) -> None:
+        n = twin_theta.shape[0]
+        self.anchor = np.repeat(anchor_m, rollouts, axis=0)
+        self.desired_yaw_rad = desired_yaw_rad
+        self.step_fn = _compiled_rollout_step(flow_alpha.shape[0], n * rollouts)
+        self.step_fn.bind("theta", np.repeat(twin_theta, rollouts, axis=0).T)
+        self.step_fn.bind("alpha", np.asarray(flow_alpha, dtype=float).reshape(-1))
+
+    def to_vehicle(self, xl: np.ndarray) -> np.ndarray:
+        psi = xl[:, 3] + self.desired_yaw_rad
         c, s = np.cos(psi), np.sin(psi)
         vx, vy = xl[:, 4], xl[:, 5]
+        anchor = self.anchor
         return np.stack(
             [
-                xl[:, 0] + anchor_rep[:, 0],
-                xl[:, 1] + anchor_rep[:, 1],
-                xl[:, 2] + anchor_rep[:, 2],
+                xl[:, 0] + anchor[:, 0],
+                xl[:, 1] + anchor[:, 1],
+                xl[:, 2] + anchor[:, 2],
                 psi,
                 c * vx + s * vy,
                 -s * vx + c * vy,
@@ -595,77 +639,100 @@ def learn_policies(
             axis=1,
         )
 
-    def to_learned(xv: np.ndarray) -> np.ndarray:
-        dpsi = np.angle(np.exp(1j * (xv[:, 3] - desired_yaw_rad)))
-        return np.concatenate([xv[:, :3] - anchor_rep, dpsi[:, None], ground_velocity(xv)], axis=1)
+    def to_learned(self, xv: np.ndarray) -> np.ndarray:
+        dpsi = np.angle(np.exp(1j * (xv[:, 3] - self.desired_yaw_rad)))
+        return np.concatenate([xv[:, :3] - self.anchor, dpsi[:, None], ground_velocity(xv)], axis=1)
 
-    if flow_alpha is not None:
-        rollout = _compiled_rollout_step(flow_alpha.shape[0], n * b)
-        rollout.bind(2, theta_rep.T)
-        rollout.bind(3, np.asarray(flow_alpha, dtype=float).reshape(-1))
-
-    def simulate_step(xl: np.ndarray, a: np.ndarray, step: float):
-        xv = to_vehicle(xl)
-        if flow_alpha is not None:
-            xv_next = rollout(xv.T, a.T, None, None, step)[0].T
-        else:
-            vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
-            tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
-            xv_next = rk4_step(xv, tau, step, theta_rep, flow_fn, surface=False)
-        xl_next = to_learned(xv_next)
+    def __call__(self, xl: np.ndarray, a: np.ndarray, step: float):
+        """One step of length ``step`` (s): next X and the realised acceleration."""
+        xv_next = self.step_fn(x=self.to_vehicle(xl).T, a=a.T, dt=step)[0].T
+        xl_next = self.to_learned(xv_next)
         realised = (xl_next[:, 4:] - xl[:, 4:]) / step
         return xl_next, realised
 
-    x0 = np.concatenate(
+
+def _random_learned_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Rollout starts X (count, 8) around the anchor: ±0.6 m, ±0.3 rad, ±0.05 m/s, ±0.05 rad/s."""
+    return np.concatenate(
         [
-            rng.uniform(-0.6, 0.6, (n * b, 3)),
-            rng.uniform(-0.3, 0.3, (n * b, 1)),
-            rng.uniform(-0.05, 0.05, (n * b, 3)),
-            rng.uniform(-0.05, 0.05, (n * b, 1)),
+            rng.uniform(-0.6, 0.6, (count, 3)),
+            rng.uniform(-0.3, 0.3, (count, 1)),
+            rng.uniform(-0.05, 0.05, (count, 3)),
+            rng.uniform(-0.05, 0.05, (count, 1)),
         ],
         axis=1,
     )
+
+
+def _solve_vehicle(
+    q_i: float, settings: IRLSettings, data, w0: np.ndarray, interval_steps: int
+) -> irl.IRLResult:
+    """Eq (12)-(17) for one vehicle from its rollouts, cost Q(X) = q_i‖δp‖² + q_ψ δψ², R."""
+    qpsi = float(settings.yaw_weight)
+
+    def state_cost(x: np.ndarray) -> np.ndarray:
+        return q_i * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
+
+    problem = irl.IRLProblem(
+        state_dim=8,
+        input_dim=4,
+        state_cost=state_cost,
+        input_weight=np.asarray(settings.input_weight, dtype=float),
+        value_basis=irl.quadratic_basis(8),
+        policy_basis=irl.linear_basis(8),
+    )
+    return irl.solve_off_policy_irl(
+        problem,
+        data,
+        w0,
+        interval_steps,
+        delta_V=settings.delta_V,
+        delta_tau=settings.delta_tau,
+        rel_tol=settings.rel_tol,
+        max_iterations=settings.max_iterations,
+    )
+
+
+def learn_policies(
+    q: np.ndarray,
+    twin_theta: np.ndarray,
+    flow_alpha: np.ndarray,
+    settings: IRLSettings,
+    rng: np.random.Generator,
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+) -> LearnedPolicy:
+    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
+
+    Each vehicle's twin (its parameters θ̂ = ``twin_theta``, the estimated RBF flow ``flow_alpha``
+    (P, 5)) is rolled out in the virtual replica from random states around ``anchor_m`` (its
+    place in the formation), under the initial policy plus a small sum-of-sinusoids exploration;
+    the realised accelerations are recorded. The learner sees only (X, a) samples and the cost
+    Q(X) = q_i‖δp‖² + q_ψ δψ², R.
+    """
+    n = q.shape[0]
+    b = settings.rollouts
+    dt = settings.dt_s
+    n_steps = int(round(settings.rollout_s / dt))
+    interval_steps = max(1, int(round(settings.interval_s / dt)))
+    w0 = initial_policy_weights(settings.initial_gain)
+    rollouts = _TwinRollouts(twin_theta, flow_alpha, anchor_m, desired_yaw_rad, b)
+    x0 = _random_learned_states(rng, n * b)
     explore = irl.SumOfSinusoids(amplitude=settings.exploration_mps2, n_components=6)
     data = irl.collect_rollouts(
-        simulate_step, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
+        rollouts, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
     )
-    policies, values, iters, conv, t1, hist = [], [], [], [], [], []
-    r_diag = np.asarray(settings.input_weight, dtype=float)
-    for i in range(n):
-        qi, qpsi = float(q[i]), float(settings.yaw_weight)
-
-        def state_cost(x: np.ndarray, qi: float = qi, qpsi: float = qpsi) -> np.ndarray:
-            return qi * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
-
-        problem = irl.IRLProblem(
-            state_dim=8,
-            input_dim=4,
-            state_cost=state_cost,
-            input_weight=r_diag,
-            value_basis=irl.quadratic_basis(8),
-            policy_basis=irl.linear_basis(8),
-        )
-        result = irl.solve_off_policy_irl(
-            problem,
-            data[i * b : (i + 1) * b],
-            w0,
-            interval_steps,
-            delta_V=settings.delta_V,
-            delta_tau=settings.delta_tau,
-            rel_tol=settings.rel_tol,
-            max_iterations=settings.max_iterations,
-        )
-        policies.append(result.policy_weights)
-        values.append(result.value_weights)
-        iters.append(result.iterations)
-        conv.append(result.converged)
-        t1.append(-1 if result.table1_iteration is None else result.table1_iteration)
-        hist.append(result.history)
+    results = [
+        _solve_vehicle(float(q[i]), settings, data[i * b : (i + 1) * b], w0, interval_steps)
+        for i in range(n)
+    ]
     return LearnedPolicy(
-        policy_weights=np.stack(policies),
-        value_weights=np.stack(values),
-        iterations=np.asarray(iters),
-        converged=np.asarray(conv),
-        table1_iteration=np.asarray(t1),
-        history=tuple(hist),
+        policy_weights=np.stack([r.policy_weights for r in results]),
+        value_weights=np.stack([r.value_weights for r in results]),
+        iterations=np.asarray([r.iterations for r in results]),
+        converged=np.asarray([r.converged for r in results]),
+        table1_iteration=np.asarray(
+            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
+        ),
+        history=tuple(r.history for r in results),
     )

@@ -58,12 +58,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
 from dtrepro.backend import CASADI, NUMPY
+
+if TYPE_CHECKING:
+    from dtrepro.config import TwinErrorConfig, VehicleParamsConfig
 
 STATE_NAMES: tuple[str, ...] = ("x", "y", "z", "psi", "u", "v", "w", "r")
 STATE_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "m/s", "m/s", "m/s", "rad/s")
@@ -118,9 +121,9 @@ class VehicleParams:
     linear_damping: tuple[float, float, float, float]
     quadratic_damping: tuple[float, float, float, float]
     volume_m3: float
-    water_density_kg_m3: float = 1000.0
-    gravity_m_s2: float = 9.82
-    hull_height_m: float = 0.25
+    water_density_kg_m3: float
+    gravity_m_s2: float
+    hull_height_m: float
 
     def __post_init__(self) -> None:
         for name in ("added_mass", "linear_damping", "quadratic_damping"):
@@ -177,6 +180,38 @@ class VehicleParams:
              *self.quadratic_damping, self.volume_m3, self.water_density_kg_m3,
              self.gravity_m_s2, self.hull_height_m],
             dtype=float,
+        )
+
+    @classmethod
+    def from_config(cls, cfg: VehicleParamsConfig) -> VehicleParams:
+        """Eq (1) parameters from the ``vehicle.plant`` section; ``volume_m3: null`` trims the
+        vehicle neutral (∇ = m / ρ, so W = B)."""
+        volume = cfg.volume_m3
+        if volume is None:
+            volume = cfg.mass_kg / cfg.water_density_kg_m3
+        return cls(
+            mass_kg=cfg.mass_kg,
+            inertia_z_kg_m2=cfg.inertia_z_kg_m2,
+            added_mass=tuple(cfg.added_mass),
+            linear_damping=tuple(cfg.linear_damping),
+            quadratic_damping=tuple(cfg.quadratic_damping),
+            volume_m3=volume,
+            water_density_kg_m3=cfg.water_density_kg_m3,
+            gravity_m_s2=cfg.gravity_m_s2,
+            hull_height_m=cfg.hull_height_m,
+        )
+
+    def with_twin_errors(self, errors: TwinErrorConfig) -> VehicleParams:
+        """The twin's prior set Ξ^DT: these parameters with the configured relative errors
+        (mass, added mass, linear and quadratic damping; hull volume and environment exact)."""
+        return dataclasses.replace(
+            self,
+            mass_kg=self.mass_kg * errors.mass_factor,
+            added_mass=tuple(a * errors.added_mass_factor for a in self.added_mass),
+            linear_damping=tuple(d * errors.linear_damping_factor for d in self.linear_damping),
+            quadratic_damping=tuple(
+                d * errors.quadratic_damping_factor for d in self.quadratic_damping
+            ),
         )
 
     @classmethod
@@ -400,7 +435,7 @@ def rk4_step(
 
     def f(state: np.ndarray, time: float) -> np.ndarray:
         if flow_fn is None:
-            return rhs(state, tau, None, None, theta, surface)
+            return rhs(state, tau, None, current_jacobian=None, theta=theta, surface=surface)
         v, jac = flow_fn(np.atleast_2d(state)[..., :3], time)
         return rhs(state, tau, v, jac, theta, surface)
 
@@ -489,8 +524,8 @@ def casadi_rhs_with_flow(
     cols_tau = [tau[k] for k in range(N_INPUT)]
     cols_th = [theta[k] for k in range(N_THETA)]
     if flow is None:
-        cols = _rhs_columns(CASADI, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
-                            surface)
+        cols = _rhs_columns(CASADI, cols_x, cols_tau, [0.0, 0.0, 0.0], G=None, th=cols_th,
+                            surface=surface)
         return ca.vertcat(*cols)
     p = ca.SX.sym("p", 3)
     v_p = flow(p, flow_params)
@@ -507,8 +542,8 @@ def casadi_rhs_with_flow(
         _, rate = field(lookup, ca.vertcat(*p_dot), flow_params)
         return [rate[k] for k in range(3)]
 
-    cols = _rhs_columns(CASADI, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
-                        cols_th, surface, current_rate=current_rate)
+    cols = _rhs_columns(CASADI, cols_x, cols_tau, [velocity[k] for k in range(3)], G=None,
+                        th=cols_th, surface=surface, current_rate=current_rate)
     return ca.vertcat(*cols)
 
 

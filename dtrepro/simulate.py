@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TYPE_CHECKING, Protocol
 
 import casadi as ca
 import numpy as np
@@ -43,8 +44,12 @@ from dtrepro.control import (
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField, rbf_velocity_casadi
+from dtrepro.formation import formation_offsets
 from dtrepro.survey import SensorNoise
-from dtrepro.twin import MatchingSettings, apply_phi, match_parameters
+from dtrepro.twin import DigitalTwin, MatchingSettings, SyncReport
+
+if TYPE_CHECKING:
+    from dtrepro.config import ChangeConfig, ObstacleConfig, SwarmConfig
 
 MASS = THETA_INDEX["mass_kg"]
 
@@ -80,7 +85,18 @@ class Obstacles:
     height_m: np.ndarray
     radius_m: np.ndarray
     drifting: np.ndarray
-    tether_time_s: np.ndarray | None = None  # (K,) s, inf = free drift
+    tether_time_s: np.ndarray | None  # (K,) s, inf = free drift; None: no tethers at all
+
+    @classmethod
+    def from_config(cls, obstacles: list[ObstacleConfig]) -> Obstacles:
+        """The scenario's ``obstacles`` list (``tether_time_s: null`` = free drift, T = ∞)."""
+        return cls(
+            base_m=np.array([o.base_centre_m for o in obstacles], dtype=float).reshape(-1, 3),
+            height_m=np.array([o.height_m for o in obstacles], dtype=float),
+            radius_m=np.array([o.radius_m for o in obstacles], dtype=float),
+            drifting=np.array([o.drifting for o in obstacles], dtype=bool),
+            tether_time_s=np.array([o.tether_time_s or np.inf for o in obstacles], dtype=float),
+        )
 
     @property
     def count(self) -> int:
@@ -96,6 +112,14 @@ class MassChange:
     auvs: np.ndarray
     fraction: float
     new_offsets_m: np.ndarray
+
+    @classmethod
+    def from_config(cls, change: ChangeConfig, swarm: SwarmConfig) -> MassChange:
+        """The ``change`` section: AUVs (1-based in the config) move to ``new_depth_m``."""
+        new = formation_offsets(swarm.ring_offsets_m)
+        auvs = np.asarray(change.auvs, dtype=int) - 1
+        new[auvs, 2] = change.new_depth_m - swarm.target_m[2]
+        return cls(change.time_s, auvs, change.mass_drop_fraction, new)
 
 
 @dataclass(frozen=True)
@@ -127,7 +151,7 @@ class SimSetup:
     change: MassChange | None
     policy_auv: LearnedPolicy
     policy_twin: LearnedPolicy
-    own_position: str = "measured"
+    own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
 
@@ -172,12 +196,7 @@ class SimResult:
     info: dict = field(default_factory=dict)
 
 
-def _flow_fn(field: FlowField | None):
-    if field is None:
-        return None
-    return lambda points, t: field.velocity_and_jacobian(points, t)
-
-
+# --------------------------------------------------------------------------- sensing
 def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.ndarray:
     """Measured state (N, 8): noisy position, depth, yaw; body velocity from noisy ground speed."""
     n = x.shape[0]
@@ -194,6 +213,204 @@ def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.
     meas[:, 6] = vel[:, 2]
     meas[:, 7] = vel[:, 3]
     return meas
+
+
+# --------------------------------------------------------------------------- schedule (T_w)
+@dataclass(frozen=True)
+class _Schedule:
+    """Time grid and the sync parts of the windows T_w: t (K+1,) s; sync (K,) whether step k is
+    in a sync part (every step without the windowed exchange); sync_end (K,) whether a sync part
+    ends after step k (only with the windowed exchange)."""
+
+    t: np.ndarray
+    sync: np.ndarray
+    sync_end: np.ndarray
+
+    @classmethod
+    def build(cls, setup: SimSetup, windowed: bool) -> _Schedule:
+        k_steps = int(round(setup.horizon_s / setup.dt_s))
+        t = setup.dt_s * np.arange(k_steps + 1)
+        phase = np.mod(t[:-1] + 1e-9, setup.window_s)
+        sync = (phase < setup.sync_s - 1e-9) if windowed else np.ones(k_steps, dtype=bool)
+        sync_end = np.zeros(k_steps, dtype=bool)
+        if windowed:
+            sync_end[np.flatnonzero(sync[:-1] & ~sync[1:])] = True
+        return cls(t, sync, sync_end)
+
+    @property
+    def steps(self) -> int:
+        return self.sync.size
+
+
+# --------------------------------------------------------------------------- communication
+class _Exchange:
+    """Eq (9): what every controller sees of the swarm at a step, and the message ledger.
+
+    In the sync part the AUVs exchange measured positions over the planned links (each directed
+    message is a ledger row); otherwise AUV i sees its neighbours' twins. The twins see the
+    measured positions in the sync part and each other otherwise; AUVs sense each other (measured
+    positions, within the sensing radius), twins sense the twins.
+    """
+
+    def __init__(self, setup: SimSetup, n_sync_steps: int) -> None:
+        links = np.asarray(setup.links, dtype=int).reshape(-1, 2)
+        self.links = links
+        self.directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
+        self.own_position = setup.own_position
+        self.sensing_radius_m = setup.sensing_radius_m
+        n_msg = n_sync_steps * self.directed.shape[0]
+        self._t = np.empty(n_msg)
+        self._src = np.empty(n_msg, dtype=int)
+        self._dst = np.empty(n_msg, dtype=int)
+        self._distance = np.empty(n_msg)
+        self.count = 0
+
+    def send(self, t: float, x: np.ndarray) -> None:
+        """Ledger rows of one sync step: every planned link, both directions, true distance."""
+        if not self.directed.size:
+            return
+        rows = slice(self.count, self.count + self.directed.shape[0])
+        self._t[rows] = t
+        self._src[rows] = self.directed[:, 0]
+        self._dst[rows] = self.directed[:, 1]
+        src, dst = self.directed[:, 0], self.directed[:, 1]
+        self._distance[rows] = np.linalg.norm(x[src, :3] - x[dst, :3], axis=1)
+        self.count += self.directed.shape[0]
+
+    def views(
+        self, meas: np.ndarray, twin_state: np.ndarray | None, in_sync: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Controllers' own states (M, 8), views (M, N, 3) and sensed AUVs (M, N, 3), M = N AUVs
+        then (with twins) N twins."""
+        n = meas.shape[0]
+        own = meas
+        if in_sync or twin_state is None:
+            view_pos = meas[:, :3]
+        else:
+            view_pos = twin_state[:, :3]
+            if self.own_position == "twin":
+                own = meas.copy()
+                own[:, :3] = twin_state[:, :3]
+        view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
+        sensed = _sensed_positions(meas[:, :3], self.sensing_radius_m)
+        if twin_state is None:
+            return own, view, sensed
+        twin_view_pos = meas[:, :3] if in_sync else twin_state[:, :3]
+        twin_view = np.repeat(twin_view_pos[None, :, :], n, axis=0)
+        idx = np.arange(n)
+        twin_view[idx, idx] = twin_state[:, :3]
+        twin_sensed = np.repeat(twin_state[None, :, :3], n, axis=0)
+        return (
+            np.concatenate([own, twin_state]),
+            np.concatenate([view, twin_view]),
+            np.concatenate([sensed, twin_sensed]),
+        )
+
+    def ledger(self, message_bits: float, energy: EnergyModel) -> dict[str, np.ndarray]:
+        """The :class:`SimResult` ledger fields."""
+        m = self.count
+        return {
+            "ledger_t": self._t[:m],
+            "ledger_src": self._src[:m],
+            "ledger_dst": self._dst[:m],
+            "ledger_bits": np.full(m, float(message_bits)),
+            "ledger_distance_m": self._distance[:m],
+            "ledger_energy_J": message_energy_J(message_bits, self._distance[:m], energy),
+        }
+
+
+def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
+    """(N, N, 3): AUV j as sensed by AUV i (its measured position); out of range → far away."""
+    n = positions.shape[0]
+    seen = np.repeat(positions[None, :, :], n, axis=0)  # np.broadcast_to costs ~8 µs a call
+    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
+    far = d > sensing_radius_m
+    seen[far] = 1e6
+    idx = np.arange(n)
+    seen[idx, idx] = positions
+    return seen
+
+
+# --------------------------------------------------------------------------- the world
+class _Plant:
+    """The real AUVs: states, true parameters Ξ, and the mission geometry in force (the mass
+    change of the changing-environment experiment alters both)."""
+
+    def __init__(self, setup: SimSetup, change: MassChange | None) -> None:
+        self.state = np.array(setup.start_states, dtype=float)
+        self.theta = np.array(setup.plant_theta, dtype=float)
+        self.geometry = setup.geometry
+        self._change = change
+
+    def apply_change(self, t: float) -> None:
+        """At the change time: the changed AUVs lose mass and get their new desired offsets."""
+        change = self._change
+        if change is None or t < change.time_s - 1e-9:
+            return
+        self.theta[change.auvs, MASS] *= 1.0 - change.fraction
+        g = self.geometry
+        self.geometry = SwarmGeometry(
+            change.new_offsets_m, g.adjacency, g.target_m, g.beta, g.alpha_bar, g.desired_yaw_rad
+        )
+        self._change = None
+
+
+class _DriftingObstacles:
+    """Obstacle bases over time: a drifting cylinder moves with the true current at its mid-height
+    centre and, moored, relaxes to its anchor: ṗ_o = v^c(p_o) − (p_o − anchor)/T (Euler, dt)."""
+
+    def __init__(self, obstacles: Obstacles, true_flow: FlowField, dt_s: float) -> None:
+        self.obstacles, self.true_flow, self.dt_s = obstacles, true_flow, dt_s
+        self.base = np.array(obstacles.base_m, dtype=float)
+        self.anchor = self.base.copy()
+
+    def drift(self, t: float) -> None:
+        obs = self.obstacles
+        drift = obs.drifting
+        if not obs.count or not drift.any():
+            return
+        base = self.base
+        mid = base[drift] + np.array([0.0, 0.0, 1.0]) * (0.5 * obs.height_m[drift])[:, None]
+        vel = self.true_flow.velocity(mid, t)
+        if obs.tether_time_s is not None:
+            vel = vel - (base[drift] - self.anchor[drift]) / obs.tether_time_s[drift, None]
+        base[drift] += self.dt_s * vel
+
+
+# --------------------------------------------------------------------------- the swarm model layer
+class SwarmModels(Protocol):
+    """Controllers, model layer and integrator of a stack of vehicles (N plants, then N twins).
+
+    :meth:`step`: every controller's acceleration command (learned policy + barrier gradients,
+    eq 10) from its view, the thrust realising it under the model (Ξ^DT of ``ctrl_theta``, the
+    estimated flow), saturation, and one RK4 step of eq (1) of every stacked vehicle in its own
+    world (plants: true parameters and flow, with the surface; twins: Ξ^DT, the estimated flow).
+    Returns thrust (M, 4), next states (M, 8) and whether a barrier acted (M,).
+    """
+
+    def step(
+        self,
+        ctrl_x: np.ndarray,
+        views_m: np.ndarray,
+        sensed_m: np.ndarray,
+        geometry: SwarmGeometry,
+        obstacle_base_m: np.ndarray,
+        ctrl_theta: np.ndarray,
+        true_x: np.ndarray,
+        true_theta: np.ndarray,
+        t: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+def swarm_models(setup: SimSetup, n_plants: int, n_twins: int) -> SwarmModels:
+    """The one place the evaluation path is chosen: compiled CasADi (one call per step, built
+    from the same eq (1) / eq (2) / eq (10) expressions) when both flows are RBF fields and
+    ``setup.compiled_models``; the numpy functions otherwise. Both give the same numbers to
+    rounding (tests/test_simulate.py)."""
+    rbf = getattr(setup.true_flow, "alpha", None) is not None
+    if setup.compiled_models and rbf and setup.estimated_alpha is not None:
+        return CompiledSwarmModels(setup, n_plants, n_twins)
+    return NumpySwarmModels(setup, n_plants, n_twins)
 
 
 def _accel(
@@ -224,144 +441,122 @@ def _accel(
     return accel, act_auv | act_obs
 
 
-class _Models:
-    """Model layer and integrator for a stack of vehicles: plants (true flow) then twins.
+def _flow_fn(field: FlowField | None):
+    if field is None:
+        return None
+    return lambda points, t: field.velocity_and_jacobian(points, t)
 
-    With RBF fields for both the truth and the estimate, the inverse dynamics of the controllers
-    and one RK4 step of all vehicles are single calls of CasADi functions mapped over the stack
-    (built from the same eq (1) / eq (2) expressions as the numpy path); otherwise the numpy
-    functions are used.
-    """
+
+class NumpySwarmModels:
+    """:class:`SwarmModels` on the numpy functions (any flow field)."""
 
     def __init__(self, setup: SimSetup, n_plants: int, n_twins: int) -> None:
-        self.n_plants, self.n_twins = n_plants, n_twins
-        self.true_flow, self.est_flow = setup.true_flow, setup.estimated_flow
-        self.dt = setup.dt_s
-        total = n_plants + n_twins
-        true_alpha = getattr(setup.true_flow, "alpha", None)
-        est_alpha = setup.estimated_alpha
-        self.compiled = setup.compiled_models and true_alpha is not None and est_alpha is not None
-        if self.compiled:
-            p = max(true_alpha.shape[0], est_alpha.shape[0])
-            pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
-            t_col = pad(np.asarray(true_alpha)).reshape(-1, 1)
-            e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
-            n = n_plants
-            obs = setup.obstacles
-            n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
-            self.step_fn = BufferedFunction(_compiled_step(p, total, n, n_obstacles))
-            geometry = setup.geometry
-            self.groups = total // n
-            policies = [setup.policy_auv, setup.policy_twin][: self.groups]
-            weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
-            if obs.count:
-                heights = np.asarray(obs.height_m, dtype=float)[None]
-                radii = np.asarray(obs.radius_m, dtype=float)[None]
-            else:
-                heights, radii = np.ones((1, 1)), np.full((1, 1), 0.1)
-            # inputs that never change are copied into the step's buffers once
-            constants = {
-                "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
-                "beta": np.tile(geometry.beta, self.groups)[None],
-                "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
-                "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
-                "obstacle_height": heights,
-                "obstacle_radius": radii,
-                "params": controller_parameters(
-                    geometry.alpha_bar,
-                    setup.max_error_m,
-                    geometry.desired_yaw_rad,
-                    setup.sensing_radius_m,
-                    setup.barrier,
-                ),
-                "alpha_ctrl": e_col,
-                "alpha_true": np.hstack(
-                    [np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]
-                ),
-                "limits": np.asarray(setup.thrust_limits, dtype=float),
-                "dt": self.dt,
-            }
-            names = [self.step_fn.fn.name_in(i) for i in range(self.step_fn.fn.n_in())]
-            for name, value in constants.items():
-                self.step_fn.bind(names.index(name), value)
-            self._geometry = None
+        self.setup, self.n_plants, self.n_twins = setup, n_plants, n_twins
+        self.policies = [setup.policy_auv, setup.policy_twin][: 1 + (n_twins > 0)]
 
-    def _thrust(self, x: np.ndarray, accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """numpy path: controller thrust for the stacked states (estimated flow on every row)."""
-        if self.est_flow is None:
-            vc, jac = None, None
-        else:
-            vc, jac = self.est_flow.velocity_and_jacobian(x[:, :3], 0.0)
-        return inverse_dynamics(x, accel, theta, vc, jac)
-
-    def controlled_step(
-        self,
-        x_ctrl: np.ndarray,
-        views_m: np.ndarray,
-        sensed_m: np.ndarray,
-        geometry: SwarmGeometry,
-        obstacle_base_m: np.ndarray,
-        theta_ctrl: np.ndarray,
-        x_true: np.ndarray,
-        theta_true: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Compiled models only: controller (learned policy + barriers), model-layer thrust,
-        saturation and the RK4 step of every stacked vehicle in one call.
-
-        ``x_ctrl`` (M, 8) the controllers' states, ``views_m`` / ``sensed_m`` (M, N, 3) what each
-        controller sees of the AUVs (M = N plants, then N twins). Returns thrust (M, 4), next
-        true states (M, 8) and whether a barrier acted (M,).
-        """
-        base = obstacle_base_m if obstacle_base_m.shape[0] else np.array([[1e6, 1e6, -1e6]])
-        fresh = geometry is not self._geometry  # the desired offsets change with the geometry
-        self._geometry = geometry
-        tau, nxt, active = self.step_fn(
-            x_ctrl.T,
-            views_m.reshape(-1, 3).T,
-            None,  # adjacency, bound
-            geometry.offsets_m.T if fresh else None,
-            np.tile(geometry.offsets_m, (self.groups, 1)).T if fresh else None,
-            None,  # beta
-            geometry.target_m if fresh else None,
-            None,  # policy weights
-            sensed_m.reshape(-1, 3).T,
-            None,  # others
-            base.T,
-            None,  # obstacle heights
-            None,  # obstacle radii
-            None,  # controller parameters
-            theta_ctrl.T,
-            None,  # estimated α
-            x_true.T,
-            theta_true.T,
-            None,  # α of each stacked vehicle's world
-            None,  # thrust limits
-            None,  # dt
-        )
-        return tau.T, nxt.T, active[0] > 0.5
-
-    def advance(
-        self,
-        x_ctrl: np.ndarray,
-        accel: np.ndarray,
-        theta_ctrl: np.ndarray,
-        x_true: np.ndarray,
-        theta_true: np.ndarray,
-        limits: np.ndarray,
-        t: float,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """numpy path: saturated controller thrust and the next true state of every vehicle."""
-        tau = saturate_thrust(self._thrust(x_ctrl, accel, theta_ctrl), limits)
-        return tau, self._step(x_true, tau, theta_true, t)
-
-    def _step(self, x: np.ndarray, tau: np.ndarray, theta: np.ndarray, t: float) -> np.ndarray:
-        """numpy path: one RK4 step, plants in the true flow, twins in the estimated one."""
-        n = self.n_plants
-        out = np.empty_like(x)
-        out[:n] = rk4_step(x[:n], tau[:n], self.dt, theta[:n], _flow_fn(self.true_flow), t=t)
+    def step(
+        self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
+        true_theta, t,
+    ):
+        """See :class:`SwarmModels`."""
+        setup, n = self.setup, self.n_plants
+        commands = []
+        for g, policy in enumerate(self.policies):
+            rows = slice(g * n, (g + 1) * n)
+            commands.append(
+                _accel(
+                    setup,
+                    geometry,
+                    policy,
+                    ctrl_x[rows],
+                    views_m[rows],
+                    sensed_m[rows],
+                    obstacle_base_m,
+                )
+            )
+        accel = np.concatenate([a for a, _ in commands])
+        active = np.concatenate([act for _, act in commands])
+        est = setup.estimated_flow
+        vc, jac = (None, None) if est is None else est.velocity_and_jacobian(ctrl_x[:, :3], 0.0)
+        thrust = inverse_dynamics(ctrl_x, accel, ctrl_theta, vc, jac)
+        tau = saturate_thrust(thrust, setup.thrust_limits)
+        x_next = np.empty_like(true_x)
+        dt = setup.dt_s
+        true_flow = _flow_fn(setup.true_flow)
+        x_next[:n] = rk4_step(true_x[:n], tau[:n], dt, true_theta[:n], true_flow, t=t)
         if self.n_twins:
-            out[n:] = rk4_step(x[n:], tau[n:], self.dt, theta[n:], _flow_fn(self.est_flow), t=t)
-        return out
+            x_next[n:] = rk4_step(true_x[n:], tau[n:], dt, true_theta[n:], _flow_fn(est), t=t)
+        return tau, x_next, active
+
+
+class CompiledSwarmModels:
+    """:class:`SwarmModels` as one compiled CasADi call per step (:func:`_vehicle_step` mapped
+    over the stack), its inputs bound by name; inputs that never change are bound once."""
+
+    def __init__(self, setup: SimSetup, n_plants: int, n_twins: int) -> None:
+        n, total = n_plants, n_plants + n_twins
+        true_alpha, est_alpha = setup.true_flow.alpha, setup.estimated_alpha
+        p = max(true_alpha.shape[0], est_alpha.shape[0])
+        pad = lambda a: np.vstack([a, np.tile([0.0, 0.0, 0.0, 0.0, 1.0], (p - a.shape[0], 1))])  # noqa: E731
+        t_col = pad(np.asarray(true_alpha)).reshape(-1, 1)
+        e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
+        obs = setup.obstacles
+        n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
+        self.step_fn = BufferedFunction(_compiled_step(p, total, n, n_obstacles))
+        geometry = setup.geometry
+        self.groups = total // n
+        policies = [setup.policy_auv, setup.policy_twin][: self.groups]
+        weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
+        if obs.count:
+            heights = np.asarray(obs.height_m, dtype=float)[None]
+            radii = np.asarray(obs.radius_m, dtype=float)[None]
+        else:
+            heights, radii = np.ones((1, 1)), np.full((1, 1), 0.1)
+        constants = {
+            "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
+            "beta": np.tile(geometry.beta, self.groups)[None],
+            "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
+            "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
+            "obstacle_height": heights,
+            "obstacle_radius": radii,
+            "params": controller_parameters(
+                geometry.alpha_bar,
+                setup.max_error_m,
+                geometry.desired_yaw_rad,
+                setup.sensing_radius_m,
+                setup.barrier,
+            ),
+            "alpha_ctrl": e_col,
+            "alpha_true": np.hstack([np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]),
+            "limits": np.asarray(setup.thrust_limits, dtype=float),
+            "dt": setup.dt_s,
+        }
+        for name, value in constants.items():
+            self.step_fn.bind(name, value)
+        self._geometry = None
+
+    def step(
+        self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
+        true_theta, t,
+    ):
+        """See :class:`SwarmModels`."""
+        base = obstacle_base_m if obstacle_base_m.shape[0] else np.array([[1e6, 1e6, -1e6]])
+        inputs = {
+            "own": ctrl_x.T,
+            "view": views_m.reshape(-1, 3).T,
+            "sensed": sensed_m.reshape(-1, 3).T,
+            "obstacle_base": base.T,
+            "theta_ctrl": ctrl_theta.T,
+            "x_true": true_x.T,
+            "theta_true": true_theta.T,
+        }
+        if geometry is not self._geometry:  # the desired offsets change with the geometry
+            self._geometry = geometry
+            inputs["offsets"] = geometry.offsets_m.T
+            inputs["own_offset"] = np.tile(geometry.offsets_m, (self.groups, 1)).T
+            inputs["target"] = geometry.target_m
+        tau, nxt, active = self.step_fn(**inputs)
+        return tau.T, nxt.T, active[0] > 0.5
 
 
 _SHARED_STEP_INPUTS = (
@@ -418,288 +613,149 @@ def _vehicle_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
     )
 
 
+# --------------------------------------------------------------------------- records
+class _Record:
+    """The preallocated arrays a run fills in, turned into a :class:`SimResult` at the end."""
+
+    def __init__(self, schedule: _Schedule, n: int, n_obstacles: int, twins: bool) -> None:
+        k1 = schedule.steps + 1
+        self.x = np.empty((k1, n, 8))
+        self.x_twin = np.empty((k1, n, 8)) if twins else None
+        self.tau = np.empty((k1 - 1, n, 4))
+        self.tau_twin = np.empty((k1 - 1, n, 4)) if twins else None
+        self.obstacles_base_m = np.empty((k1, n_obstacles, 3))
+        self.offsets_m = np.empty((k1, n, 3))
+        self.barrier_active = np.zeros((k1 - 1, n), dtype=bool)
+        self.position_meas = np.empty((k1, n, 3))
+        self.yaw_meas = np.empty((k1, n))
+        w = int(schedule.sync_end.sum())
+        self.matching_t = np.empty(w)
+        self.matching_mass_kg = np.empty((w, n))
+        self.matching_drag_factor = np.empty((w, n))
+        self.matching_true_mass_kg = np.empty((w, n))
+        self.matching_iterations = np.zeros((w, n), dtype=int)
+        self.matching_converged = np.zeros((w, n), dtype=bool)
+        self.matching_change_detected = np.zeros((w, n), dtype=bool)
+        self.windows = 0
+
+    def measurement(self, k: int, meas: np.ndarray) -> None:
+        self.position_meas[k], self.yaw_meas[k] = meas[:, :3], meas[:, 3]
+
+    def state(self, k: int, plant: _Plant, twin: DigitalTwin | None, base_m: np.ndarray) -> None:
+        self.x[k] = plant.state
+        if twin is not None:
+            self.x_twin[k] = twin.state
+        self.obstacles_base_m[k] = base_m
+        self.offsets_m[k] = plant.geometry.offsets_m
+
+    def control(self, k: int, tau: np.ndarray, active: np.ndarray) -> None:
+        n = self.tau.shape[1]
+        self.tau[k] = tau[:n]
+        if self.tau_twin is not None:
+            self.tau_twin[k] = tau[n:]
+        self.barrier_active[k] = active[:n]
+
+    def matching(self, t: float, report: SyncReport, true_mass_kg: np.ndarray) -> None:
+        w = self.windows
+        self.matching_t[w] = t
+        self.matching_mass_kg[w] = report.mass_kg
+        self.matching_drag_factor[w] = report.drag_factor
+        self.matching_true_mass_kg[w] = true_mass_kg
+        self.matching_iterations[w] = report.iterations
+        self.matching_converged[w] = report.converged
+        self.matching_change_detected[w] = report.change_detected
+        self.windows += 1
+
+    def result(self, **fields) -> SimResult:
+        arrays = dict(vars(self))
+        w = arrays.pop("windows")
+        for name in [k for k in arrays if k.startswith("matching_")]:
+            arrays[name] = arrays[name][:w]
+        return SimResult(**arrays, **fields)
+
+
+def _twins(setup: SimSetup) -> DigitalTwin:
+    noise = setup.noise
+    return DigitalTwin(
+        setup.twin_theta,
+        setup.start_states,
+        setup.estimated_alpha,
+        setup.matching,
+        setup.dt_s,
+        setup.twin_sync_gain,
+        measurement_sigma_m=max(noise.position_sigma_m, noise.depth_sigma_m, 1e-4),
+    )
+
+
+def _stacked(plants: np.ndarray, twins: np.ndarray | None) -> np.ndarray:
+    return plants if twins is None else np.concatenate([plants, twins])
+
+
+# --------------------------------------------------------------------------- the loop
 def simulate(
     setup: SimSetup, variant: Variant, rng: np.random.Generator, progress=None
 ) -> SimResult:
-    """Run one variant of the closed loop and return its trajectory."""
-    dt = setup.dt_s
-    k_steps = int(round(setup.horizon_s / dt))
+    """Run one variant of the closed loop and return its trajectory (the steps of the module
+    docstring; ``progress.advance`` is called about 100 times)."""
+    schedule = _Schedule.build(setup, variant.windowed)
     n = setup.start_states.shape[0]
-    links = np.asarray(setup.links, dtype=int).reshape(-1, 2)
-    directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
-    obs = setup.obstacles
-    twins = variant.twins
-    matching_on = variant.matching and twins
-    change = setup.change if variant.change else None
-
-    # ---- preallocated records
-    t = dt * np.arange(k_steps + 1)
-    xs = np.empty((k_steps + 1, n, 8))
-    xs_twin = np.empty((k_steps + 1, n, 8)) if twins else None
-    taus = np.empty((k_steps, n, 4))
-    taus_twin = np.empty((k_steps, n, 4)) if twins else None
-    obstacle_track = np.empty((k_steps + 1, obs.count, 3))
-    offsets_track = np.empty((k_steps + 1, n, 3))
-    barrier_active = np.zeros((k_steps, n), dtype=bool)
-    phase = np.mod(t[:-1] + 1e-9, setup.window_s)
-    sync = (phase < setup.sync_s - 1e-9) if variant.windowed else np.ones(k_steps, dtype=bool)
-    n_sync = int(sync.sum())
-    n_msg = n_sync * directed.shape[0]
-    led_t = np.empty(n_msg)
-    led_src = np.empty(n_msg, dtype=int)
-    led_dst = np.empty(n_msg, dtype=int)
-    led_d = np.empty(n_msg)
-    sync_ends = np.flatnonzero(sync[:-1] & ~sync[1:]) + 1 if variant.windowed else np.array([], int)
-    n_windows = sync_ends.size
-    m_t = np.empty(n_windows)
-    m_mass = np.empty((n_windows, n))
-    m_drag = np.empty((n_windows, n))
-    m_true = np.empty((n_windows, n))
-    m_iter = np.zeros((n_windows, n), dtype=int)
-    m_conv = np.zeros((n_windows, n), dtype=bool)
-    m_flag = np.zeros((n_windows, n), dtype=bool)
-
-    # ---- state
-    x = np.array(setup.start_states, dtype=float)
-    x_twin = x.copy() if twins else None
-    plant_theta = np.array(setup.plant_theta, dtype=float)
-    twin_theta = np.array(setup.twin_theta, dtype=float)
-    geometry = setup.geometry
-    base = np.array(obs.base_m, dtype=float)
-    anchor = base.copy()
-    models = _Models(setup, n, n if twins else 0)
-    sync_meas: list[np.ndarray] = []
-    sync_twin: list[np.ndarray] = []
-    sync_tau: list[np.ndarray] = []
-    sync_start_meas: np.ndarray | None = None
-    changed = False
-    prior_theta = np.array(setup.twin_theta, dtype=float)
-    phi = np.stack([prior_theta[:, MASS], np.ones(n)], axis=1)
-    q_acc = np.tile(np.diag(setup.matching.prior_weight_Q)[None], (n, 1, 1))
-    msg = 0
-    window = 0
     (meas_rng,) = rng.spawn(1)
-
-    xs[0] = x
-    pos_meas = np.empty((k_steps + 1, n, 3))
-    yaw_meas = np.empty((k_steps + 1, n))
-    if twins:
-        xs_twin[0] = x_twin
-    obstacle_track[0] = base
-    offsets_track[0] = geometry.offsets_m
-    tick = max(1, k_steps // 100)
-    for k in range(k_steps):
-        tk = t[k]
-        if change is not None and not changed and tk >= change.time_s - 1e-9:
-            plant_theta[change.auvs, MASS] *= 1.0 - change.fraction
-            geometry = SwarmGeometry(
-                change.new_offsets_m,
-                geometry.adjacency,
-                geometry.target_m,
-                geometry.beta,
-                geometry.alpha_bar,
-                geometry.desired_yaw_rad,
-            )
-            changed = True
-        meas = _measure(x, setup.noise, meas_rng)
-        pos_meas[k] = meas[:, :3]
-        yaw_meas[k] = meas[:, 3]
-        in_sync = bool(sync[k])
-        # --- AUV controllers: view of neighbours per eq (9)
-        if in_sync or not twins:
-            view_pos = meas[:, :3]
-            own = meas
-        else:
-            view_pos = x_twin[:, :3]
-            own = meas
-            if setup.own_position == "twin":
-                own = meas.copy()
-                own[:, :3] = x_twin[:, :3]
-        view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
-        sensed = _sensed_positions(meas[:, :3], setup.sensing_radius_m)
-        if not models.compiled:
-            accel, act = _accel(setup, geometry, setup.policy_auv, own, view, sensed, base)
-            barrier_active[k] = act
-        if in_sync and directed.size:
-            sl = slice(msg, msg + directed.shape[0])
-            led_t[sl] = tk
-            led_src[sl] = directed[:, 0]
-            led_dst[sl] = directed[:, 1]
-            led_d[sl] = np.linalg.norm(x[directed[:, 0], :3] - x[directed[:, 1], :3], axis=1)
-            msg += directed.shape[0]
-        # --- twins: the virtual swarm on its own states (measured neighbours in the sync part)
-        if twins:
-            twin_view_pos = meas[:, :3] if in_sync else x_twin[:, :3]
-            twin_view = np.repeat(twin_view_pos[None, :, :], n, axis=0)
-            idx = np.arange(n)
-            twin_view[idx, idx] = x_twin[:, :3]
-            twin_sensed = np.repeat(x_twin[None, :, :3], n, axis=0)
-            stack_x = np.concatenate([own, x_twin])
-            stack_theta = np.concatenate([twin_theta, twin_theta])
-        else:
-            stack_x, stack_theta = own, twin_theta
-        true_x = np.concatenate([x, x_twin]) if twins else x
-        true_theta = np.concatenate([plant_theta, twin_theta]) if twins else plant_theta
-        # controllers (learned policy + barriers), model-layer thrust (Ξ^DT, estimated flow),
-        # saturation, and one RK4 step of plants (true parameters and flow, surface) and twins
-        # (Ξ^DT, estimated flow)
-        if models.compiled:
-            views = np.concatenate([view, twin_view]) if twins else view
-            seen = np.concatenate([sensed, twin_sensed]) if twins else sensed
-            stack_tau, nxt, act_all = models.controlled_step(
-                stack_x, views, seen, geometry, base, stack_theta, true_x, true_theta
-            )
-            barrier_active[k] = act_all[:n]
-        else:
-            stack_a = accel
-            if twins:
-                accel_twin, _ = _accel(
-                    setup, geometry, setup.policy_twin, x_twin, twin_view, twin_sensed, base
-                )
-                stack_a = np.concatenate([accel, accel_twin])
-            stack_tau, nxt = models.advance(
-                stack_x, stack_a, stack_theta, true_x, true_theta, setup.thrust_limits, tk
-            )
-        tau = stack_tau[:n]
-        taus[k] = tau
-        if twins:
-            tau_twin = stack_tau[n:]
-            taus_twin[k] = tau_twin
-            if in_sync:
-                sync_meas.append(meas)
-                sync_twin.append(x_twin.copy())
-                sync_tau.append(tau)
-                if sync_start_meas is None:
-                    sync_start_meas = meas
-            x_next, x_twin = nxt[:n], nxt[n:]
-        else:
-            x_next = nxt
-        if obs.count:
-            drift = obs.drifting
-            if drift.any():
-                mid = base[drift] + np.array([0.0, 0.0, 1.0]) * (0.5 * obs.height_m[drift])[:, None]
-                vel = setup.true_flow.velocity(mid, tk)
-                if obs.tether_time_s is not None:
-                    vel = vel - (base[drift] - anchor[drift]) / obs.tether_time_s[drift, None]
-                base[drift] += dt * vel
-        x = x_next
-        # --- end of a sync part: filtered twin correction and matching
-        if twins and window < n_windows and k + 1 == sync_ends[window]:
-            meas_arr = np.stack(sync_meas)
-            twin_arr = np.stack(sync_twin)
-            if matching_on and len(sync_tau) > 1:
-                step, q_acc, flagged = _matching_window(
-                    setup,
-                    sync_start_meas,
-                    np.stack(sync_tau)[:-1],
-                    meas_arr[1:, :, :3],
-                    prior_theta,
-                    phi,
-                    q_acc,
-                )
-                phi = step.phi
-                twin_theta = apply_phi(prior_theta, phi)
-                m_iter[window] = step.iterations
-                m_conv[window] = step.converged
-                m_flag[window] = flagged
-            m_t[window] = t[k + 1]
-            m_mass[window] = twin_theta[:, MASS]
-            m_drag[window] = phi[:, 1]
-            m_true[window] = plant_theta[:, MASS]
-            gain = setup.twin_sync_gain
-            correction = (meas_arr - twin_arr).mean(axis=0)
-            correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
-            x_twin = x_twin + gain * correction
-            sync_meas, sync_twin, sync_tau, sync_start_meas = [], [], [], None
-            window += 1
-        xs[k + 1] = x
-        if twins:
-            xs_twin[k + 1] = x_twin
-        obstacle_track[k + 1] = base
-        offsets_track[k + 1] = geometry.offsets_m
-        if not np.all(np.isfinite(x)):
-            raise FloatingPointError(f"plant state became non-finite at t = {t[k + 1]:.2f} s")
+    plant = _Plant(setup, setup.change if variant.change else None)
+    twin = _twins(setup) if variant.twins else None
+    prior_theta = np.array(setup.twin_theta, dtype=float)  # what controllers believe without twins
+    exchange = _Exchange(setup, int(schedule.sync.sum()))
+    obstacles = _DriftingObstacles(setup.obstacles, setup.true_flow, setup.dt_s)
+    models = swarm_models(setup, n, n if twin is not None else 0)
+    record = _Record(schedule, n, setup.obstacles.count, twins=twin is not None)
+    record.state(0, plant, twin, obstacles.base)
+    tick = max(1, schedule.steps // 100)
+    for k in range(schedule.steps):
+        tk = schedule.t[k]
+        plant.apply_change(tk)
+        meas = _measure(plant.state, setup.noise, meas_rng)  # 1. sensors
+        record.measurement(k, meas)
+        in_sync = bool(schedule.sync[k])
+        if in_sync:  # 2. eq (9): real exchange over the planned links
+            exchange.send(tk, plant.state)
+        twin_state = None if twin is None else twin.state
+        ctrl_x, views, sensed = exchange.views(meas, twin_state, in_sync)
+        believed = prior_theta if twin is None else twin.theta  # Ξ^DT
+        # 3.-5. controllers, model-layer thrust, saturation, RK4 of plants and twins
+        tau, nxt, active = models.step(
+            ctrl_x,
+            views,
+            sensed,
+            plant.geometry,
+            obstacles.base,
+            _stacked(believed, None if twin is None else believed),
+            _stacked(plant.state, twin_state),
+            _stacked(plant.theta, None if twin is None else twin.theta),
+            tk,
+        )
+        record.control(k, tau, active)
+        if twin is not None:
+            twin.step(nxt[n:], meas if in_sync else None, tau[:n])
+        obstacles.drift(tk)
+        plant.state = nxt[:n]
+        if twin is not None and schedule.sync_end[k]:  # 6. end of a sync part
+            report = twin.end_sync_part(matching=variant.matching)
+            record.matching(schedule.t[k + 1], report, plant.theta[:, MASS])
+        record.state(k + 1, plant, twin, obstacles.base)
+        if not np.all(np.isfinite(plant.state)):
+            t_next = schedule.t[k + 1]
+            raise FloatingPointError(f"plant state became non-finite at t = {t_next:.2f} s")
         if progress is not None and (k + 1) % tick == 0:
             progress.advance(tick)
-
-    last = _measure(x, setup.noise, meas_rng)
-    pos_meas[k_steps], yaw_meas[k_steps] = last[:, :3], last[:, 3]
-    energy = message_energy_J(setup.message_bits, led_d[:msg], setup.energy)
-    return SimResult(
+    record.measurement(schedule.steps, _measure(plant.state, setup.noise, meas_rng))
+    obs = setup.obstacles
+    return record.result(
         variant=variant.name,
-        t=t,
-        x=xs,
-        x_twin=xs_twin,
-        tau=taus,
-        tau_twin=taus_twin,
-        obstacles_base_m=obstacle_track,
+        t=schedule.t,
         obstacles_height_m=np.asarray(obs.height_m, dtype=float),
         obstacles_radius_m=np.asarray(obs.radius_m, dtype=float),
-        links=links,
-        offsets_m=offsets_track,
+        links=exchange.links,
         target_m=np.asarray(setup.geometry.target_m, dtype=float),
-        ledger_t=led_t[:msg],
-        ledger_src=led_src[:msg],
-        ledger_dst=led_dst[:msg],
-        ledger_bits=np.full(msg, float(setup.message_bits)),
-        ledger_distance_m=led_d[:msg],
-        ledger_energy_J=energy,
-        matching_t=m_t[:window],
-        matching_mass_kg=m_mass[:window],
-        matching_drag_factor=m_drag[:window],
-        matching_true_mass_kg=m_true[:window],
-        matching_iterations=m_iter[:window],
-        matching_converged=m_conv[:window],
-        matching_change_detected=m_flag[:window],
-        barrier_active=barrier_active,
-        position_meas=pos_meas,
-        yaw_meas=yaw_meas,
-        sync=sync,
+        **exchange.ledger(setup.message_bits, setup.energy),
+        sync=schedule.sync,
         info={"barrier_mode": "gradient", "own_position": setup.own_position},
     )
-
-
-def _matching_window(setup, x0_meas, tau, positions_meas, prior_theta, phi, q_acc):
-    """One window of eq (18)-(20) with recursive information and a change test.
-
-    Pass 1 fits the window with the small base prior Q0 only to test for a change: a parameter
-    whose pass-1 estimate is inconsistent with the accumulated one (|Δφ_k| > ``change_sigma``
-    standard deviations) has changed, and its accumulated information is dropped. Pass 2 solves
-    with the (possibly reset) accumulated information as Q (recursive least squares); then
-    Q ← forgetting · (Q + this window's information).
-    """
-    ms = setup.matching
-    n = phi.shape[0]
-    q0 = np.tile(np.diag(ms.prior_weight_Q)[None], (n, 1, 1))
-    args = (x0_meas, tau, positions_meas, setup.dt_s, prior_theta, phi, setup.estimated_alpha, ms)
-    first = match_parameters(*args, prior_weight=q0)
-    info = first.information + 1e-12 * np.eye(2)[None]
-    # the cost weighs each sample by w = μ·Δt (not 1/σ²), so an estimate's variance is
-    # σ_n² · w · (information)⁻¹
-    noise = max(setup.noise.position_sigma_m, setup.noise.depth_sigma_m, 1e-4)
-    w = ms.mu * setup.dt_s
-    var = w * (
-        np.einsum("nii->ni", np.linalg.inv(info)) + np.einsum("nii->ni", np.linalg.inv(q_acc))
-    )
-    changed = np.abs(first.phi - phi) > ms.change_sigma * noise * np.sqrt(var)  # (N, 2)
-    keep = ~changed
-    q_use = (
-        q_acc * (keep[:, :, None] & keep[:, None, :]) + q0 * changed[:, :, None] * np.eye(2)[None]
-    )
-    step = match_parameters(*args, prior_weight=q_use)
-    new_q = ms.forgetting * (q_use + step.information)
-    eye = np.eye(2)[None]
-    new_q = np.maximum(new_q, q0) * eye + new_q * (1 - eye)
-    return step, new_q, changed.any(axis=1)
-
-
-def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
-    """(N, N, 3): AUV j as sensed by AUV i (its measured position); out of range → far away."""
-    n = positions.shape[0]
-    seen = np.repeat(positions[None, :, :], n, axis=0)  # np.broadcast_to costs ~8 µs a call
-    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
-    far = d > sensing_radius_m
-    seen[far] = 1e6
-    idx = np.arange(n)
-    seen[idx, idx] = positions
-    return seen

@@ -22,13 +22,17 @@ noisy initial fix).
 Levenberg-Marquardt with CasADi sensitivities; stop when |V_ei^n − V_ei^{n−1}| ≤ δ_Ve and
 ‖φ^{n+1} − φ^n‖ ≤ δ_φ (Table 1), plus a relative tolerance; φ stays within physical bounds.
 Q (recursive least squares with forgetting) is reset when a window's estimate is inconsistent with
-it (a changed vehicle): see ``dtrepro.simulate._matching_window``.
+it (a changed vehicle): :meth:`DigitalTwin.match`.
+
+:class:`DigitalTwin` is the swarm's twins as one object: Ξ^DT, φ, Q, their states and the
+sync-part record they are matched on.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -37,22 +41,67 @@ from dtrepro.compiled import compiled_build
 from dtrepro.dynamics import N_INPUT, N_STATE, N_THETA, THETA_INDEX, casadi_rk4_step
 from dtrepro.flow import rbf_velocity_casadi
 
+if TYPE_CHECKING:
+    from dtrepro.config import MatchingConfig
+
 MASS = THETA_INDEX["mass_kg"]
+
+
+#: Matching settings the config does not expose (the values every result was produced with):
+#: relative stop tolerance on φ, mass bounds relative to the prior mass, drag-factor bounds.
+MATCHING_REL_TOL = 1e-4
+MASS_BOUNDS_FACTOR = (0.3, 3.0)
+DRAG_BOUNDS = (0.5, 2.0)
 
 
 @dataclass(frozen=True)
 class MatchingSettings:
-    mu: float = 1.0
-    prior_weight_Q: tuple[float, float] = (1e-5, 1e-4)
-    delta_Ve: float = 0.5
-    delta_phi: float = 0.6
-    rel_tol: float = 1e-4
-    max_iterations: int = 20
-    terminal_time_s: float = 0.0
-    forgetting: float = 0.95
-    change_sigma: float = 4.0
-    mass_bounds_factor: tuple[float, float] = (0.3, 3.0)
-    drag_bounds: tuple[float, float] = (0.5, 2.0)
+    """Settings of eq (18)-(20); built from the config's ``matching`` section by
+    :meth:`from_config` (no defaults of their own).
+
+    Parameters
+    ----------
+    mu : μ, weight of the squared position error (per s).
+    prior_weight_Q : base Q on the change of (mass (kg⁻²), drag factor).
+    delta_Ve, delta_phi, rel_tol : stop tests |ΔV_ei| ≤ δ_Ve, ‖Δφ‖ ≤ δ_φ, max |Δφ_k/φ_k| ≤ rel_tol.
+    max_iterations : Levenberg-Marquardt iterations per window.
+    terminal_time_s : extra weight (s) on the interval's end error.
+    forgetting : Q of the next window = forgetting · (Q + this window's information).
+    change_sigma : |Δφ| in standard deviations that signals a changed vehicle.
+    mass_bounds_factor : (lower, upper) mass relative to the prior mass.
+    drag_bounds : (lower, upper) drag factor.
+    """
+
+    mu: float
+    prior_weight_Q: tuple[float, float]
+    delta_Ve: float
+    delta_phi: float
+    rel_tol: float
+    max_iterations: int
+    terminal_time_s: float
+    forgetting: float
+    change_sigma: float
+    mass_bounds_factor: tuple[float, float]
+    drag_bounds: tuple[float, float]
+
+    @classmethod
+    def from_config(cls, matching: MatchingConfig) -> MatchingSettings:
+        """The settings of the ``matching`` section (Q = (Q_mass, Q_drag)); the stop tolerance
+        and the bounds the config does not expose are :data:`MATCHING_REL_TOL`,
+        :data:`MASS_BOUNDS_FACTOR` and :data:`DRAG_BOUNDS`."""
+        return cls(
+            mu=matching.mu,
+            prior_weight_Q=(matching.prior_weight_Q_mass, matching.prior_weight_Q_drag),
+            delta_Ve=matching.delta_Ve,
+            delta_phi=matching.delta_phi,
+            rel_tol=MATCHING_REL_TOL,
+            max_iterations=matching.max_iterations,
+            terminal_time_s=matching.terminal_time_s,
+            forgetting=matching.forgetting,
+            change_sigma=matching.change_sigma,
+            mass_bounds_factor=MASS_BOUNDS_FACTOR,
+            drag_bounds=DRAG_BOUNDS,
+        )
 
 
 PHI_NAMES = ("mass_kg", "drag_factor")
@@ -96,7 +145,7 @@ def replay_functions(n_steps: int, n_neurons: int) -> tuple[ca.Function, ca.Func
     if n_neurons > 0:
         step = casadi_rk4_step(rbf_velocity_casadi, n_flow, surface=True)
     else:
-        step = casadi_rk4_step(None, 0, surface=True)
+        step = casadi_rk4_step(flow=None, n_flow_params=0, surface=True)
     # one held-thrust step with its forward sensitivity S = d x / d [p0, φ] (the derivative of the
     # discrete RK4 map, so the replayed Jacobian is exact); folded over the steps by mapaccum
     x = ca.SX.sym("x", N_STATE)
@@ -261,3 +310,173 @@ def match_parameters(
         iterations=iters,
         converged=done,
     )
+
+
+@dataclass(frozen=True)
+class SyncReport:
+    """What the twins did at the end of one sync part (arrays over AUVs).
+
+    mass_kg, drag_factor : φ after the window (the twins' Ξ^DT from now on);
+    iterations, converged, change_detected : of the matching step (0 / False when it did not run).
+    """
+
+    mass_kg: np.ndarray
+    drag_factor: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    change_detected: np.ndarray
+
+
+class DigitalTwin:
+    """The N AUVs' digital twins (one object, arrays over the vehicles so the loop stays batched).
+
+    A twin is the model of eq (1) with its own parameter set Ξ^DT (the prior set with φ of
+    eq (18)-(20) applied: :func:`apply_phi`), the *estimated* flow and its own state. It sees its
+    AUV only through what the AUV measured and the thrust it applied in the sync part of each
+    window T_w (:meth:`step` records them); at the end of the sync part :meth:`end_sync_part` runs
+    the matching (:meth:`match`) and the filtered correction (:meth:`sync`). It owns the recursive
+    matching information Q (recursive least squares with forgetting), φ and the prior set.
+
+    Parameters
+    ----------
+    prior_theta : (N, nθ) the prior parameter set Ξ^DT (damping at its prior values).
+    start_states : (N, 8) the twins' initial states (the AUVs' configured start).
+    estimated_alpha : (P, 5) the estimated flow the twins live in.
+    settings : matching settings (eq 18-20).
+    dt_s : the loop's time step (s).
+    sync_gain : share of the mean (measured − twin) state error taken at each sync.
+    measurement_sigma_m : position noise (m) the change test scales its σ by.
+    """
+
+    def __init__(
+        self,
+        prior_theta: np.ndarray,
+        start_states: np.ndarray,
+        estimated_alpha: np.ndarray | None,
+        settings: MatchingSettings,
+        dt_s: float,
+        sync_gain: float,
+        measurement_sigma_m: float,
+    ) -> None:
+        self.prior_theta = np.array(prior_theta, dtype=float)
+        self.theta = np.array(prior_theta, dtype=float)
+        self.state = np.array(start_states, dtype=float)
+        self.estimated_alpha = estimated_alpha
+        self.settings = settings
+        self.dt_s = dt_s
+        self.sync_gain = sync_gain
+        self.measurement_sigma_m = measurement_sigma_m
+        n = self.prior_theta.shape[0]
+        self.phi = np.stack([self.prior_theta[:, MASS], np.ones(n)], axis=1)
+        self._base_q = np.tile(np.diag(settings.prior_weight_Q)[None], (n, 1, 1))
+        self.information = self._base_q  # Q of the next window, (N, 2, 2)
+        self._clear_window()
+
+    def _clear_window(self) -> None:
+        self._measured: list[np.ndarray] = []
+        self._own: list[np.ndarray] = []
+        self._applied: list[np.ndarray] = []
+
+    def step(
+        self,
+        next_state: np.ndarray,
+        measured: np.ndarray | None = None,
+        applied_thrust: np.ndarray | None = None,
+    ) -> None:
+        """Advance to ``next_state`` (N, 8): the RK4 step of eq (1) with Ξ^DT and the estimated
+        flow, integrated by the swarm model layer in the same batched call as the plants.
+
+        In a sync part, ``measured`` (N, 8) is what the AUVs measured at the start of the step and
+        ``applied_thrust`` (N, 4) what they applied over it; both are kept with the twins' own
+        state for :meth:`end_sync_part`.
+        """
+        if measured is not None:
+            self._measured.append(measured)
+            self._own.append(self.state.copy())
+            self._applied.append(applied_thrust)
+        self.state = next_state
+
+    def end_sync_part(self, matching: bool) -> SyncReport:
+        """End of a sync part: matching (when on and the part has two samples or more), then the
+        filtered correction; returns what was done."""
+        measured = np.stack(self._measured)
+        own = np.stack(self._own)
+        n = self.state.shape[0]
+        iterations, converged = np.zeros(n, dtype=int), np.zeros(n, dtype=bool)
+        flagged = np.zeros(n, dtype=bool)
+        if matching and len(self._applied) > 1:
+            step, flagged = self.match(
+                self._measured[0], np.stack(self._applied)[:-1], measured[1:, :, :3]
+            )
+            iterations, converged = step.iterations, step.converged
+        report = SyncReport(
+            mass_kg=self.theta[:, MASS].copy(),
+            drag_factor=self.phi[:, 1].copy(),
+            iterations=iterations,
+            converged=converged,
+            change_detected=flagged,
+        )
+        self.sync(measured, own)
+        self._clear_window()
+        return report
+
+    def sync(self, measured: np.ndarray, own: np.ndarray) -> None:
+        """The filtered correction x̂ ← x̂ + gain · mean_k (x_meas(t_k) − x̂(t_k)) over the sync
+        part (yaw error wrapped to (−π, π]); ``measured``, ``own`` (S, N, 8)."""
+        correction = (measured - own).mean(axis=0)
+        correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
+        self.state = self.state + self.sync_gain * correction
+
+    def match(
+        self, start_measured: np.ndarray, thrust: np.ndarray, positions_measured: np.ndarray
+    ) -> tuple[MatchingStep, np.ndarray]:
+        """One window of eq (18)-(20) with recursive information and a change test.
+
+        Pass 1 fits the window with the small base prior Q0 only to test for a change: a parameter
+        whose pass-1 estimate is inconsistent with the accumulated one (|Δφ_k| > ``change_sigma``
+        standard deviations) has changed, and its accumulated information is dropped. Pass 2
+        solves with the (possibly reset) accumulated information as Q (recursive least squares);
+        then Q ← forgetting · (Q + this window's information). Updates φ, Ξ^DT and Q; returns the
+        pass-2 step and which AUVs were flagged as changed (N,).
+
+        Parameters
+        ----------
+        start_measured : (N, 8) measured state at the start of the sync part.
+        thrust : (S, N, 4) thrust the AUVs applied; positions_measured : (S, N, 3) after each step.
+        """
+        ms = self.settings
+        q0 = self._base_q
+        args = (
+            start_measured,
+            thrust,
+            positions_measured,
+            self.dt_s,
+            self.prior_theta,
+            self.phi,
+            self.estimated_alpha,
+            ms,
+        )
+        first = match_parameters(*args, prior_weight=q0)
+        info = first.information + 1e-12 * np.eye(2)[None]
+        # the cost weighs each sample by w = μ·Δt (not 1/σ²), so an estimate's variance is
+        # σ_n² · w · (information)⁻¹
+        w = ms.mu * self.dt_s
+        q_acc = self.information
+        var = w * (
+            np.einsum("nii->ni", np.linalg.inv(info)) + np.einsum("nii->ni", np.linalg.inv(q_acc))
+        )
+        changed = np.abs(first.phi - self.phi) > ms.change_sigma * self.measurement_sigma_m * (
+            np.sqrt(var)
+        )  # (N, 2)
+        keep = ~changed
+        q_use = (
+            q_acc * (keep[:, :, None] & keep[:, None, :])
+            + q0 * changed[:, :, None] * np.eye(2)[None]
+        )
+        step = match_parameters(*args, prior_weight=q_use)
+        new_q = ms.forgetting * (q_use + step.information)
+        eye = np.eye(2)[None]
+        self.information = np.maximum(new_q, q0) * eye + new_q * (1 - eye)
+        self.phi = step.phi
+        self.theta = apply_phi(self.prior_theta, self.phi)
+        return step, changed.any(axis=1)

@@ -13,7 +13,7 @@ def _example_function() -> ca.Function:
     x = ca.SX.sym("x", 3)
     p = ca.SX.sym("p", 2)
     y = ca.vertcat(ca.sin(x[0]) * p[0], ca.exp(-(x[1] ** 2)) + p[1], ca.fmin(x[2], p[0]))
-    return ca.Function("example_fn", [x, p], [y, ca.dot(x, x)]).map(4)
+    return ca.Function("example_fn", [x, p], [y, ca.dot(x, x)], ["x", "p"], ["y", "n2"]).map(4)
 
 
 def test_compiled_matches_vm_and_is_cached(tmp_path, monkeypatch):
@@ -71,6 +71,26 @@ def test_bound_inputs_are_kept_between_calls():
         np.testing.assert_array_equal(y, np.asarray(fn(x, p)[0]))
 
 
+def test_inputs_are_bound_and_given_by_name():
+    fn = _example_function()
+    buffered = compiled.BufferedFunction(fn)
+    rng = np.random.default_rng(4)
+    p = rng.normal(size=(2, 4))
+    buffered.bind("p", p)
+    for _ in range(2):
+        x = rng.normal(size=(3, 4))
+        y, n2 = buffered(x=x)  # p keeps its bound value
+        np.testing.assert_array_equal(y, np.asarray(fn(x, p)[0]))
+        np.testing.assert_array_equal(n2, np.asarray(fn(x, p)[1]))
+    p2 = rng.normal(size=(2, 4))
+    y, _ = buffered(p=p2)  # x keeps the previous call's value
+    np.testing.assert_array_equal(y, np.asarray(fn(x, p2)[0]))
+    with pytest.raises(KeyError, match="no input 'q'"):
+        buffered(q=p)
+    with pytest.raises(TypeError):
+        buffered(x, p=p)
+
+
 _BUILDS = []
 
 
@@ -110,6 +130,9 @@ def test_compiled_build_falls_back_to_the_vm(monkeypatch):
 def test_source_digest_follows_the_imports(tmp_path):
     source = "from dtrepro import dynamics as dyn, flow\nfrom dtrepro.twin import x\n"
     source += "    import dtrepro.survey\nfrom dtrepro import (\n    control,\n    irl,\n)\n"
+    # annotation-only imports do not make the config part of a model's key
+    source += "if TYPE_CHECKING:\n    from dtrepro.config import A\n\n"
+    source += "    import dtrepro.cli\nx = 1\n"
     (tmp_path / "mod.py").write_text(source)
     assert compiled._imported_modules(tmp_path / "mod.py") == {
         "dynamics", "flow", "twin", "survey", "control", "irl"

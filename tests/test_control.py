@@ -206,9 +206,7 @@ def test_learned_gains_match_riccati():
         exploration_mps2=0.02,
         dt_s=0.05,
     )
-    pol = learn_policies(
-        q, theta, None, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0, flow_alpha=ALPHA
-    )
+    pol = learn_policies(q, theta, ALPHA, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0)
     assert pol.converged.all()
     assert (pol.table1_iteration >= 0).all()
     for i in range(2):

@@ -1,16 +1,24 @@
 """Matching (eq 18-20) on a single vehicle: a known parameter perturbation is recovered."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from dtrepro.config import MatchingConfig
 from dtrepro.dynamics import THETA_INDEX, bluerov2_heavy, rk4_step, stack_theta
 from dtrepro.flow import RBFField
 from dtrepro.simulate import SensorNoise, _measure
-from dtrepro.twin import DAMPING, MatchingSettings, apply_phi, match_parameters
+from dtrepro.twin import DAMPING, DigitalTwin, MatchingSettings, apply_phi, match_parameters
 
 ALPHA = np.array(
     [[0.6, -1.0, 1.0, -1.5, 2.0], [-0.4, 2.0, 3.0, 0.0, 2.5], [0.3, 0.0, 5.0, -1.0, 2.2]]
 )
+
+
+def _settings(**changes) -> MatchingSettings:
+    """The config's matching settings with ``changes``."""
+    return replace(MatchingSettings.from_config(MatchingConfig()), **changes)
 
 
 def _record(theta_true, x0, taus, field):
@@ -50,7 +58,7 @@ def test_noise_free_recovers_mass_and_drag(mass_factor, drag_factor):
         prior,
         phi0,
         ALPHA,
-        MatchingSettings(prior_weight_Q=(1e-9, 1e-9), rel_tol=1e-10, max_iterations=40),
+        _settings(prior_weight_Q=(1e-9, 1e-9), rel_tol=1e-10, max_iterations=40),
     )
     assert step.converged.all()
     np.testing.assert_allclose(step.phi[0], [truth[0, 0], drag_factor], rtol=1e-5)
@@ -76,7 +84,7 @@ def test_noisy_mass_drop_recovered_within_ten_percent():
             prior,
             phi0,
             ALPHA,
-            MatchingSettings(prior_weight_Q=(1e-5, 1e-2)),
+            _settings(),
         )
         estimates.append(step.phi[0, 0])
     err = abs(np.mean(estimates) - truth[0, 0]) / truth[0, 0]
@@ -106,6 +114,63 @@ def test_surfaced_vehicle_mass_from_its_floating_depth():
         prior,
         np.array([[13.5, 1.0]]),
         ALPHA,
-        MatchingSettings(prior_weight_Q=(1e-9, 1e2)),
+        _settings(prior_weight_Q=(1e-9, 1e2)),
     )
     assert step.phi[0, 0] == pytest.approx(truth[0, 0], rel=0.02)
+
+
+def test_settings_come_from_the_config():
+    cfg = MatchingConfig(prior_weight_Q_drag=0.5, forgetting=0.9)
+    settings = MatchingSettings.from_config(cfg)
+    assert settings.prior_weight_Q == (cfg.prior_weight_Q_mass, 0.5)
+    assert settings.forgetting == 0.9
+    assert settings.max_iterations == cfg.max_iterations
+
+
+def _twin(prior, x0, gain=0.3):
+    return DigitalTwin(prior, x0, ALPHA, _settings(), 0.05, gain, measurement_sigma_m=0.02)
+
+
+def _sync_part(twin, xs, taus):
+    """One sync part of noise-free data: the AUV's measured states and applied thrust."""
+    for k in range(taus.shape[0] + 1):
+        twin.step(twin.state, measured=xs[k], applied_thrust=taus[min(k, taus.shape[0] - 1)])
+    return twin.end_sync_part(matching=True)
+
+
+def test_digital_twin_detects_and_matches_a_mass_change():
+    """Sync parts of the prior vehicle, then of one 30 % lighter: the twin keeps its mass and
+    gathers information, flags the change in the first changed window and follows it."""
+    field = RBFField(ALPHA)
+    prior, truth, x0, taus = _case(0.7, 1.0)
+    twin = _twin(prior, x0)
+    q_start = twin.information.copy()
+    same = _record(prior, x0, taus, field)
+    before = [_sync_part(twin, same, taus) for _ in range(3)]
+    assert not any(r.change_detected.any() for r in before)
+    assert before[-1].mass_kg[0] == pytest.approx(prior[0, 0], rel=1e-3)
+    assert twin.information[0, 0, 0] > 100 * q_start[0, 0, 0]
+    lighter = _record(truth, x0, taus, field)
+    after = [_sync_part(twin, lighter, taus) for _ in range(3)]
+    assert after[0].change_detected.all()
+    assert (after[0].iterations > 0).all()
+    assert twin.theta[0, THETA_INDEX["mass_kg"]] == pytest.approx(truth[0, 0], rel=2e-2)
+    assert after[-1].mass_kg[0] == twin.theta[0, THETA_INDEX["mass_kg"]]
+
+
+def test_digital_twin_sync_is_the_filtered_correction():
+    prior = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
+    x0 = np.zeros((2, 8))
+    twin = _twin(prior, x0, gain=0.25)
+    measured = np.zeros((2, 8))
+    measured[:, 0] = [0.4, -0.8]
+    measured[:, 3] = [np.pi - 0.1, 0.0]  # the yaw error is wrapped
+    own = np.zeros((2, 8))
+    own[:, 3] = [-np.pi + 0.1, 0.0]
+    twin.step(twin.state, measured=measured, applied_thrust=np.zeros((2, 4)))
+    twin.sync(measured[None], own[None])
+    np.testing.assert_allclose(twin.state[:, 0], [0.1, -0.2])
+    np.testing.assert_allclose(twin.state[:, 3], [-0.05, 0.0], atol=1e-12)
+    report = twin.end_sync_part(matching=False)  # one sample: no matching, Ξ^DT unchanged
+    assert (report.iterations == 0).all()
+    np.testing.assert_array_equal(twin.theta, prior)

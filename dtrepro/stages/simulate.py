@@ -16,10 +16,16 @@ from dataclasses import replace
 import numpy as np
 
 from dtrepro.config import Scenario
-from dtrepro.control import LearnedPolicy, learn_policies, riccati_double_integrator
+from dtrepro.control import (
+    BarrierSettings,
+    IRLSettings,
+    LearnedPolicy,
+    learn_policies,
+    riccati_double_integrator,
+)
 from dtrepro.dynamics import STATE_NAMES
 from dtrepro.flow import RBFField
-from dtrepro.formation import desired_positions, formation_offsets
+from dtrepro.formation import desired_positions
 from dtrepro.metrics import simulation_metrics
 from dtrepro.runner import StageContext
 from dtrepro.simulate import (
@@ -55,26 +61,6 @@ def read_links(ctx: StageContext) -> np.ndarray:
     return np.array([[int(r["i"]), int(r["j"])] for r in rows], dtype=int).reshape(-1, 2)
 
 
-def obstacles(cfg: Scenario) -> Obstacles:
-    obs = cfg.obstacles
-    return Obstacles(
-        base_m=np.array([o.base_centre_m for o in obs], dtype=float).reshape(-1, 3),
-        height_m=np.array([o.height_m for o in obs], dtype=float),
-        radius_m=np.array([o.radius_m for o in obs], dtype=float),
-        drifting=np.array([o.drifting for o in obs], dtype=bool),
-        tether_time_s=np.array([o.tether_time_s or np.inf for o in obs], dtype=float),
-    )
-
-
-def mass_change(cfg: Scenario) -> MassChange:
-    c = cfg.change
-    offsets = formation_offsets(cfg.swarm.ring_offsets_m)
-    new = offsets.copy()
-    auvs = np.asarray(c.auvs, dtype=int) - 1
-    new[auvs, 2] = c.new_depth_m - cfg.swarm.target_m[2]
-    return MassChange(c.time_s, auvs, c.mass_drop_fraction, new)
-
-
 def build_setup(
     cfg: Scenario,
     links: np.ndarray,
@@ -86,7 +72,7 @@ def build_setup(
     adjacency = np.zeros((n, n), dtype=bool)
     adjacency[links[:, 0], links[:, 1]] = True
     adjacency[links[:, 1], links[:, 0]] = True
-    s, m = cfg.sensors, cfg.matching
+    s = cfg.sensors
     return SimSetup(
         dt_s=cfg.sim.dt_s,
         horizon_s=cfg.sim.horizon_s,
@@ -98,8 +84,8 @@ def build_setup(
         estimated_alpha=np.asarray(estimated.alpha),
         geometry=common.geometry(cfg, adjacency),
         links=links,
-        barrier=common.barrier_settings(cfg),
-        obstacles=obstacles(cfg),
+        barrier=BarrierSettings.from_config(cfg.control, cfg.safety),
+        obstacles=Obstacles.from_config(cfg.obstacles),
         sensing_radius_m=cfg.safety.sensing_radius_m,
         noise=SensorNoise(
             s.position_sigma_m,
@@ -114,18 +100,9 @@ def build_setup(
         message_bits=cfg.comm.message_bits,
         energy=energy_model(cfg),
         max_error_m=cfg.control.max_error_m,
-        twin_sync_gain=m.twin_sync_gain,
-        matching=MatchingSettings(
-            mu=m.mu,
-            prior_weight_Q=(m.prior_weight_Q_mass, m.prior_weight_Q_drag),
-            delta_Ve=m.delta_Ve,
-            delta_phi=m.delta_phi,
-            max_iterations=m.max_iterations,
-            terminal_time_s=m.terminal_time_s,
-            forgetting=m.forgetting,
-            change_sigma=m.change_sigma,
-        ),
-        change=mass_change(cfg),
+        twin_sync_gain=cfg.matching.twin_sync_gain,
+        matching=MatchingSettings.from_config(cfg.matching),
+        change=MassChange.from_config(cfg.change, cfg.swarm),
         policy_auv=policy_auv,
         policy_twin=policy_twin,
         own_position=cfg.comm.own_position,
@@ -140,23 +117,18 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     adjacency[links[:, 1], links[:, 0]] = True
     geo = common.geometry(cfg, adjacency)
     anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
-    settings = common.irl_settings(cfg)
+    settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
     twin = common.twin_theta(cfg)
-
-    def flow_fn(points, t):
-        return estimated.velocity_and_jacobian(points, t)
-
     policies = {}
     for group in ("auv", "twin"):
         policies[group] = learn_policies(
             geo.q,
             twin,
-            flow_fn,
+            np.asarray(estimated.alpha),
             settings,
             ctx.sub_rng(f"irl/{group}"),
             anchor,
             geo.desired_yaw_rad,
-            flow_alpha=np.asarray(estimated.alpha),
         )
     return geo, policies
 
