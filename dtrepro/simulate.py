@@ -15,6 +15,12 @@ Per step (dt):
 5. plant (true parameters, true flow, surface) and twins (Ξ^DT, estimated flow) are integrated;
 6. at the end of each sync part the twins take a filtered correction towards the measurements and,
    when matching is on, their mass is matched (eq 18-20).
+
+Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), :class:`_Exchange`
+(eq 9: views and the message ledger), :class:`_Plant` (true states and parameters, the mass
+change), :class:`dtrepro.twin.DigitalTwin` (the twins), :class:`_DriftingObstacles`,
+:class:`SwarmModels` (controllers, model layer and integrator; numpy or compiled, chosen once by
+:func:`swarm_models`) and :class:`_Record` (the preallocated trajectory).
 """
 
 from __future__ import annotations
@@ -258,24 +264,17 @@ class _Exchange:
         self.directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
         self.own_position = setup.own_position
         self.sensing_radius_m = setup.sensing_radius_m
-        n_msg = n_sync_steps * self.directed.shape[0]
-        self._t = np.empty(n_msg)
-        self._src = np.empty(n_msg, dtype=int)
-        self._dst = np.empty(n_msg, dtype=int)
-        self._distance = np.empty(n_msg)
-        self.count = 0
+        self._src, self._dst = self.directed[:, 0].copy(), self.directed[:, 1].copy()
+        self._sync_times: list[float] = []
+        self._distance = np.empty((n_sync_steps, self.directed.shape[0]))
 
     def send(self, t: float, x: np.ndarray) -> None:
-        """Ledger rows of one sync step: every planned link, both directions, true distance."""
+        """One sync step's messages: every planned link, both directions (true distance)."""
         if not self.directed.size:
             return
-        rows = slice(self.count, self.count + self.directed.shape[0])
-        self._t[rows] = t
-        self._src[rows] = self.directed[:, 0]
-        self._dst[rows] = self.directed[:, 1]
-        src, dst = self.directed[:, 0], self.directed[:, 1]
-        self._distance[rows] = np.linalg.norm(x[src, :3] - x[dst, :3], axis=1)
-        self.count += self.directed.shape[0]
+        diff = x[self._src, :3] - x[self._dst, :3]
+        self._distance[len(self._sync_times)] = np.linalg.norm(diff, axis=1)
+        self._sync_times.append(t)
 
     def views(
         self, meas: np.ndarray, twin_state: np.ndarray | None, in_sync: bool
@@ -307,15 +306,17 @@ class _Exchange:
         )
 
     def ledger(self, message_bits: float, energy: EnergyModel) -> dict[str, np.ndarray]:
-        """The :class:`SimResult` ledger fields."""
-        m = self.count
+        """The :class:`SimResult` ledger fields: one row per directed message, in send order."""
+        steps, per_step = len(self._sync_times), self.directed.shape[0]
+        distance = self._distance[:steps].reshape(-1) if per_step else np.empty(0)
+        m = distance.size
         return {
-            "ledger_t": self._t[:m],
-            "ledger_src": self._src[:m],
-            "ledger_dst": self._dst[:m],
+            "ledger_t": np.repeat(np.asarray(self._sync_times, dtype=float), per_step),
+            "ledger_src": np.tile(self.directed[:, 0], steps),
+            "ledger_dst": np.tile(self.directed[:, 1], steps),
             "ledger_bits": np.full(m, float(message_bits)),
-            "ledger_distance_m": self._distance[:m],
-            "ledger_energy_J": message_energy_J(message_bits, self._distance[:m], energy),
+            "ledger_distance_m": distance,
+            "ledger_energy_J": message_energy_J(message_bits, distance, energy),
         }
 
 
