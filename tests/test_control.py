@@ -243,3 +243,19 @@ def test_inverse_dynamics_is_batched(n):
         ]
     )
     np.testing.assert_allclose(full, one, atol=1e-12)
+
+
+def test_barrier_and_irl_settings_come_from_the_config():
+    from dtrepro.config import ControlConfig, SafetyConfig
+
+    control, safety = ControlConfig(k_ij=0.7), SafetyConfig(min_separation_R_m=0.3)
+    barrier = BarrierSettings.from_config(control, safety)
+    assert (barrier.k_ij, barrier.k_o) == (0.7, control.k_o)
+    assert barrier.min_separation_m == 0.3
+    assert barrier.safe_distance_m == safety.safe_distance_rho_m
+    assert barrier.gradient_cap == control.barrier_gradient_cap
+    irl_settings = IRLSettings.from_config(control, 0.05)
+    assert irl_settings.rel_tol == control.irl_rel_tol
+    assert irl_settings.max_iterations == control.irl_max_iterations
+    np.testing.assert_array_equal(irl_settings.input_weight, control.input_weight_R)
+    assert irl_settings.dt_s == 0.05

@@ -365,3 +365,23 @@ def test_saturate_thrust():
     np.testing.assert_array_equal(out, [[80, -80, 5, -10], [0, 0, 0, 0]])
     with pytest.raises(ValueError):
         dyn.saturate_thrust(tau, [-1, 1, 1, 1])
+
+
+def test_vehicle_params_come_from_the_config():
+    """One source of the defaults: the config section (hull 0.15 m there, no library default)."""
+    from dtrepro.config import TwinErrorConfig, VehicleParamsConfig
+
+    cfg = VehicleParamsConfig()
+    p = dyn.VehicleParams.from_config(cfg)
+    assert p.hull_height_m == cfg.hull_height_m
+    assert p.gravity_m_s2 == cfg.gravity_m_s2
+    assert p.weight_n == pytest.approx(p.buoyancy_n)  # volume_m3: null trims neutral
+    assert all(f.default is dataclasses.MISSING for f in dataclasses.fields(dyn.VehicleParams))
+    errors = TwinErrorConfig(mass_factor=0.9, added_mass_factor=1.1)
+    twin = p.with_twin_errors(errors)
+    assert twin.mass_kg == pytest.approx(0.9 * p.mass_kg)
+    assert twin.added_mass == pytest.approx(tuple(1.1 * a for a in p.added_mass))
+    assert twin.linear_damping == pytest.approx(
+        tuple(errors.linear_damping_factor * d for d in p.linear_damping)
+    )
+    assert twin.volume_m3 == p.volume_m3

@@ -116,3 +116,18 @@ def test_mass_change_is_applied_to_the_plant_only(pool_setup):
     assert np.all(res.matching_mass_kg == res.matching_mass_kg[0])  # the twins are not told
     # the desired depth of AUVs 3 and 4 rises to -0.2 m
     assert res.target_m[2] + res.offsets_m[-1, 2, 2] == pytest.approx(-0.2)
+
+
+def test_obstacles_and_change_come_from_the_config():
+    from dtrepro.simulate import MassChange, Obstacles
+
+    cfg = load_scenario("lake")
+    obs = Obstacles.from_config(cfg.obstacles)
+    assert obs.count == len(cfg.obstacles)
+    expected = [o.tether_time_s or np.inf for o in cfg.obstacles]
+    np.testing.assert_array_equal(obs.tether_time_s, expected)
+    change = MassChange.from_config(cfg.change, cfg.swarm)
+    np.testing.assert_array_equal(change.auvs, np.asarray(cfg.change.auvs) - 1)
+    np.testing.assert_allclose(
+        change.new_offsets_m[change.auvs, 2], cfg.change.new_depth_m - cfg.swarm.target_m[2]
+    )
