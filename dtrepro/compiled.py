@@ -244,6 +244,7 @@ class BufferedFunction:
         self._out_views = [
             b.reshape(s, order="F") for b, s in zip(self._out, self.shapes_out, strict=True)
         ]
+        self._views_by_name = {name: self._in_views[i] for name, i in self._names.items()}
         self._eval = None
         if hasattr(fn, "buffer"):
             buffer, evaluate = fn.buffer()
@@ -289,8 +290,12 @@ class BufferedFunction:
             for view, value in zip(self._in_views, args, strict=True):
                 if value is not None:
                     self._assign(view, value)
+        by_name = self._views_by_name
         for name, value in inputs.items():
-            self._assign(self._in_views[self._index(name)], value)
+            view = by_name.get(name)
+            if view is None:
+                raise KeyError(f"{self.fn.name()} has no input {name!r}")
+            self._assign(view, value)
         if self._eval is None:  # CasADi without FunctionBuffer: the ordinary call
             res = self.fn(*self._in_views)
             res = res if isinstance(res, (list, tuple)) else [res]
