@@ -30,17 +30,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from dtrepro import irl
+from dtrepro.backend import CASADI, NUMPY
 from dtrepro.compiled import BufferedFunction, compiled_build
-from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs, rk4_step
+from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
-N_LEARNED_STATE = 8
-N_LEARNED_INPUT = 4
+if TYPE_CHECKING:
+    from dtrepro.config import ControlConfig, SafetyConfig
 
 
 # --------------------------------------------------------------------------- model-based layer
@@ -61,7 +63,7 @@ def _ground_velocity_terms(ops, x: list) -> list:
 
 def ground_velocity(x: np.ndarray) -> np.ndarray:
     """Inertial velocity [ẋ, ẏ, ż, ψ̇] = J(ψ) ν for states (N, 8) → (N, 4)."""
-    return np.stack(_ground_velocity_terms(np, list(x.T)), axis=1)
+    return np.stack(_ground_velocity_terms(NUMPY, list(x.T)), axis=1)
 
 
 def _desired_body_rates(ops, x: list, accel: list) -> list:
@@ -99,7 +101,7 @@ def inverse_dynamics(
     theta : (N, nθ) parameters the controller believes (the twin set Ξ^DT).
     current, current_jacobian : the *estimated* flow at the vehicles (m/s, 1/s), or None.
     """
-    nu_dot = np.stack(_desired_body_rates(np, list(x.T), list(accel.T)), axis=1)
+    nu_dot = np.stack(_desired_body_rates(NUMPY, list(x.T), list(accel.T)), axis=1)
     free = rhs(x, np.zeros((x.shape[0], 4)), current, current_jacobian, theta, surface=False)[:, 4:]
     return inertia_diagonal(theta) * (nu_dot - free)
 
@@ -114,7 +116,7 @@ def casadi_inverse_dynamics(n_neurons: int, n_vehicles: int) -> ca.Function:
     alpha = ca.SX.sym("alpha", 5 * n_neurons)
     v, g = rbf_velocity_casadi_function(n_neurons)(x[0:3], alpha)
     free = casadi_rhs(surface=False)(x, ca.SX.zeros(4), v, g, th)[4:8]
-    desired = _desired_body_rates(ca, [x[k] for k in range(8)], [a[k] for k in range(4)])
+    desired = _desired_body_rates(CASADI, [x[k] for k in range(8)], [a[k] for k in range(4)])
     inertia = _inertia_columns([th[k] for k in range(N_THETA)])
     tau = ca.vertcat(*[inertia[k] * (desired[k] - free[k]) for k in range(4)])
     fn = ca.Function("inverse_dynamics", [x, a, th, alpha], [tau])
@@ -170,34 +172,6 @@ def reference_positions(geometry: SwarmGeometry, neighbour_view_m: np.ndarray) -
     return num / geometry.q[:, None]
 
 
-class _NumpyOps:
-    """Elementwise operations of the controller kernels on numpy arrays (any broadcast shape)."""
-
-    where = staticmethod(np.where)
-    minimum = staticmethod(np.minimum)
-    maximum = staticmethod(np.maximum)
-    sqrt = staticmethod(np.sqrt)
-    sign = staticmethod(np.sign)
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    atan2 = staticmethod(np.arctan2)
-    logical_and = staticmethod(np.logical_and)
-
-
-class _CasadiOps:
-    """The same operations on CasADi SX rows (one vehicle's pairs / obstacles as columns)."""
-
-    where = staticmethod(ca.if_else)
-    minimum = staticmethod(ca.fmin)
-    maximum = staticmethod(ca.fmax)
-    sqrt = staticmethod(ca.sqrt)
-    sign = staticmethod(ca.sign)
-    sin = staticmethod(ca.sin)
-    cos = staticmethod(ca.cos)
-    atan2 = staticmethod(ca.atan2)
-    logical_and = staticmethod(ca.logic_and)
-
-
 def _wrap_angle(ops, a):
     """Angle wrapped to (−π, π] (the same as ``np.angle(np.exp(1j a))``)."""
     return ops.atan2(ops.sin(a), ops.cos(a))
@@ -206,7 +180,7 @@ def _wrap_angle(ops, a):
 def _saturated_error(ops, ex, ey, ez, max_error_m: float):
     """Position error scaled down to norm ``max_error_m`` if it is longer."""
     norm = ops.sqrt(ex * ex + ey * ey + ez * ez)
-    scale = ops.minimum(1.0, max_error_m / ops.maximum(norm, 1e-12))
+    scale = ops.fmin(1.0, max_error_m / ops.fmax(norm, 1e-12))
     return ex * scale, ey * scale, ez * scale
 
 
@@ -214,8 +188,8 @@ def learned_state(
     x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
 ) -> np.ndarray:
     """X_i = [p − p_ref (saturated to ``max_error_m``), wrap(ψ − ψ_des), ṗ, r] (N, 8)."""
-    err = _saturated_error(_NumpyOps, *(x[:, :3] - reference_m).T, max_error_m)
-    dpsi = _wrap_angle(_NumpyOps, x[:, 3] - desired_yaw_rad)
+    err = _saturated_error(NUMPY, *(x[:, :3] - reference_m).T, max_error_m)
+    dpsi = _wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
     return np.concatenate([np.stack(err, axis=1), dpsi[:, None], ground_velocity(x)], axis=1)
 
 
@@ -240,19 +214,27 @@ class BarrierSettings:
     gradient_cap: float
     tie_break: float
 
+    @classmethod
+    def from_config(cls, control: ControlConfig, safety: SafetyConfig) -> BarrierSettings:
+        """The barrier terms of the ``control`` section with R# and ρ of the ``safety`` one."""
+        return cls(
+            k_ij=control.k_ij,
+            k_o=control.k_o,
+            min_separation_m=safety.min_separation_R_m,
+            safe_distance_m=safety.safe_distance_rho_m,
+            auv_range_m=control.barrier_auv_range_m,
+            obstacle_range_m=control.barrier_obstacle_range_m,
+            gain=control.barrier_gain,
+            gradient_cap=control.barrier_gradient_cap,
+            tie_break=control.barrier_tie_break,
+        )
+
 
 def _barrier_gradient_magnitude(ops, g, k: float, g_on: float, cap: float):
-    safe_g = ops.maximum(g, 1e-6)
-    mag = ops.minimum(2.0 * k / safe_g**3, cap)
+    safe_g = ops.fmax(g, 1e-6)
+    mag = ops.fmin(2.0 * k / safe_g**3, cap)
     mag = ops.where(g <= 0.0, cap, mag)
     return ops.where(g < g_on, mag, 0.0)
-
-
-def barrier_cost(g: np.ndarray, k: float, g_on: float, cap: float) -> np.ndarray:
-    """Bounded barrier value b(g) (for reporting; the policy uses its gradient)."""
-    safe_g = np.maximum(g, 1e-6)
-    val = k * (1.0 / safe_g**2 - 1.0 / g_on**2)
-    return np.where(g < g_on, np.minimum(val, cap), 0.0)
 
 
 def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
@@ -265,7 +247,7 @@ def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
         settings.auv_range_m,
         settings.gradient_cap,
     )
-    inv = mag / ops.maximum(dist, 1e-9)
+    inv = mag / ops.fmax(dist, 1e-9)
     return mag, dx * inv, dy * inv, dz * inv
 
 
@@ -285,7 +267,7 @@ def auv_barrier_accel(
     own = np.einsum("iik->ik", positions_seen_m)
     diff = own[:, None, :] - positions_seen_m  # p_i - p_j
     n = own.shape[0]
-    mag, *push = _auv_repulsion(_NumpyOps, diff[..., 0], diff[..., 1], diff[..., 2], settings)
+    mag, *push = _auv_repulsion(NUMPY, diff[..., 0], diff[..., 1], diff[..., 2], settings)
     mag[np.arange(n), np.arange(n)] = 0.0
     accel = np.stack([np.where(np.eye(n, dtype=bool), 0.0, c).sum(axis=1) for c in push], axis=1)
     return settings.gain * accel, (mag > 0).any(axis=1)
@@ -294,15 +276,15 @@ def auv_barrier_accel(
 def _cylinder_surface_offset(ops, rx, ry, rz, height_m, radius_m):
     """Vector from the nearest surface point of a vertical cylinder to a point and its signed
     distance (negative inside), for the point relative to the base centre (rx, ry, rz)."""
-    zc = ops.minimum(ops.maximum(rz, 0.0), height_m)
+    zc = ops.fmin(ops.fmax(rz, 0.0), height_m)
     rho = ops.sqrt(rx * rx + ry * ry)
-    safe = ops.maximum(rho, 1e-9)
+    safe = ops.fmax(rho, 1e-9)
     off_axis = rho > 1e-9
     ux = ops.where(off_axis, rx / safe, 1.0)
     uy = ops.where(off_axis, ry / safe, 0.0)
     inside_h = ops.logical_and(rz >= 0.0, rz <= height_m)
     # nearest surface point: side wall (clipped height) or cap disc
-    ring = ops.where(inside_h, radius_m, ops.minimum(rho, radius_m))
+    ring = ops.where(inside_h, radius_m, ops.fmin(rho, radius_m))
     vx, vy, vz = rx - ring * ux, ry - ring * uy, rz - zc
     dist = ops.sqrt(vx * vx + vy * vy + vz * vz)
     inside = ops.logical_and(inside_h, rho < radius_m)
@@ -333,7 +315,7 @@ def cylinder_offsets(
     h = np.asarray(height_m, dtype=float)
     r = np.asarray(radius_m, dtype=float)
     vx, vy, vz, dist = _cylinder_surface_offset(
-        _NumpyOps, rel[..., 0], rel[..., 1], rel[..., 2], h, r
+        NUMPY, rel[..., 0], rel[..., 1], rel[..., 2], h, r
     )
     return np.stack([vx, vy, vz], axis=-1), dist
 
@@ -345,7 +327,7 @@ def _obstacle_repulsion(ops, vx, vy, vz, dist, gx, gy, sensing_radius_m, setting
         ops, g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
     )
     mag = ops.where(dist <= sensing_radius_m, mag, 0.0)
-    inv = 1.0 / ops.maximum(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
+    inv = 1.0 / ops.fmax(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
     ux, uy, uz = vx * inv, vy * inv, vz * inv
     # tie-break: horizontal tangent (−u_y, u_x, 0), on the side the goal lies
     side = ops.sign(-uy * gx + ux * gy)
@@ -377,7 +359,7 @@ def obstacle_barrier_accel(
         positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m
     )
     mag, *push = _obstacle_repulsion(
-        _NumpyOps,
+        NUMPY,
         vec[..., 0],
         vec[..., 1],
         vec[..., 2],
@@ -426,7 +408,7 @@ def casadi_vehicle_accel(n_auv: int, n_obstacles: int) -> ca.Function:
     j ≠ i; ``obstacle_base`` (3×K), ``obstacle_height``, ``obstacle_radius`` (1×K); ``params``
     (:data:`CONTROLLER_PARAMETERS`). Outputs: ``accel`` (4) and ``active`` (1 if a barrier acted).
     """
-    ops = _CasadiOps
+    ops = CASADI
     own = ca.SX.sym("own", 8)
     view = ca.SX.sym("view", 3, n_auv)
     adjacency = ca.SX.sym("adjacency", 1, n_auv)
@@ -546,7 +528,24 @@ class IRLSettings:
     rollout_s: float
     exploration_mps2: float
     dt_s: float
-    initial_gain: tuple[float, float] = (0.02, 0.3)
+    initial_gain: tuple[float, float] = (0.02, 0.3)  # (k_p, k_d) of the initial policy
+
+    @classmethod
+    def from_config(cls, control: ControlConfig, dt_s: float) -> IRLSettings:
+        """The IRL settings of the ``control`` section; ``dt_s`` (s) the rollouts' step."""
+        return cls(
+            input_weight=np.asarray(control.input_weight_R, dtype=float),
+            yaw_weight=control.yaw_weight,
+            delta_V=control.delta_V,
+            delta_tau=control.delta_tau,
+            rel_tol=control.irl_rel_tol,
+            max_iterations=control.irl_max_iterations,
+            interval_s=control.irl_interval_s,
+            rollouts=control.irl_rollouts,
+            rollout_s=control.irl_rollout_s,
+            exploration_mps2=control.irl_exploration_mps2,
+            dt_s=dt_s,
+        )
 
 
 def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
@@ -564,12 +563,13 @@ def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
     """:func:`_rollout_step` compiled once per machine and mapped over ``n_vehicles``
     (α and dt shared)."""
     fn = compiled_build(_rollout_step, n_neurons)
-    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, [3, 4], []))
+    shared = [fn.index_in("alpha"), fn.index_in("dt")]
+    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, shared, []))
 
 
 def _rollout_step(n_neurons: int) -> ca.Function:
     """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts:
-    ``(x, a, theta, alpha, dt) -> x⁺``."""
+    ``(x, a, theta, alpha, dt) -> x_next``."""
     x = ca.SX.sym("x", 8)
     a = ca.SX.sym("a", 4)
     th = ca.SX.sym("theta", N_THETA)
@@ -579,50 +579,57 @@ def _rollout_step(n_neurons: int) -> ca.Function:
     x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
         x, tau, dt, th, alpha
     )
-    return ca.Function("irl_rollout_step", [x, a, th, alpha, dt], [x_next])
+    return ca.Function(
+        "irl_rollout_step",
+        [x, a, th, alpha, dt],
+        [x_next],
+        ["x", "a", "theta", "alpha", "dt"],
+        ["x_next"],
+    )
 
 
-def learn_policies(
-    q: np.ndarray,
-    twin_theta: np.ndarray,
-    flow_fn,
-    settings: IRLSettings,
-    rng: np.random.Generator,
-    anchor_m: np.ndarray,
-    desired_yaw_rad: float,
-    flow_alpha: np.ndarray | None = None,
-) -> LearnedPolicy:
-    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
-
-    Each vehicle's twin (its parameters θ̂, the estimated flow ``flow_fn``) is rolled out in the
-    virtual replica from random states around ``anchor_m`` (its place in the formation), under the
-    initial policy plus a small sum-of-sinusoids exploration; the realised accelerations are
-    recorded. The learner sees only (X, a) samples and the cost Q(X) = q_i‖δp‖² + q_ψ δψ², R.
-    With ``flow_alpha`` (an RBF estimate) the rollouts run on compiled CasADi functions of the
-    same model; otherwise on the numpy path with ``flow_fn``.
-    """
-    n = q.shape[0]
-    b = settings.rollouts
-    dt = settings.dt_s
-    n_steps = int(round(settings.rollout_s / dt))
-    interval_steps = max(1, int(round(settings.interval_s / dt)))
-    theta_rep = np.repeat(twin_theta, b, axis=0)
-    anchor_rep = np.repeat(anchor_m, b, axis=0)
-    k0p, k0d = settings.initial_gain
+def initial_policy_weights(initial_gain: tuple[float, float]) -> np.ndarray:
+    """W_τ⁰ (4, 8) of the initial (stabilising) policy: a = −k_p δp − k_d ṗ on x, y, z and
+    −4 k_p δψ − 2 k_d r on yaw."""
+    k0p, k0d = initial_gain
     w0 = np.zeros((4, 8))
     for axis in range(4):
         w0[axis, axis] = -k0p if axis < 3 else -4 * k0p
         w0[axis, axis + 4] = -k0d if axis < 3 else -2 * k0d
+    return w0
 
-    def to_vehicle(xl: np.ndarray) -> np.ndarray:
-        psi = xl[:, 3] + desired_yaw_rad
+
+class _TwinRollouts:
+    """The twins of a group in the virtual replica, in learned coordinates X = [p − anchor,
+    ψ − ψ_des, ṗ, r]: each step turns the command a into thrust with the model layer (Ξ^DT, the
+    estimated RBF flow α) and integrates eq (1) (no surface), on one compiled call for all
+    ``rollouts`` copies of every vehicle."""
+
+    def __init__(
+        self,
+        twin_theta: np.ndarray,
+        flow_alpha: np.ndarray,
+        anchor_m: np.ndarray,
+        desired_yaw_rad: float,
+        rollouts: int,
+    ) -> None:
+        n = twin_theta.shape[0]
+        self.anchor = np.repeat(anchor_m, rollouts, axis=0)
+        self.desired_yaw_rad = desired_yaw_rad
+        self.step_fn = _compiled_rollout_step(flow_alpha.shape[0], n * rollouts)
+        self.step_fn.bind("theta", np.repeat(twin_theta, rollouts, axis=0).T)
+        self.step_fn.bind("alpha", np.asarray(flow_alpha, dtype=float).reshape(-1))
+
+    def to_vehicle(self, xl: np.ndarray) -> np.ndarray:
+        psi = xl[:, 3] + self.desired_yaw_rad
         c, s = np.cos(psi), np.sin(psi)
         vx, vy = xl[:, 4], xl[:, 5]
+        anchor = self.anchor
         return np.stack(
             [
-                xl[:, 0] + anchor_rep[:, 0],
-                xl[:, 1] + anchor_rep[:, 1],
-                xl[:, 2] + anchor_rep[:, 2],
+                xl[:, 0] + anchor[:, 0],
+                xl[:, 1] + anchor[:, 1],
+                xl[:, 2] + anchor[:, 2],
                 psi,
                 c * vx + s * vy,
                 -s * vx + c * vy,
@@ -632,77 +639,100 @@ def learn_policies(
             axis=1,
         )
 
-    def to_learned(xv: np.ndarray) -> np.ndarray:
-        dpsi = np.angle(np.exp(1j * (xv[:, 3] - desired_yaw_rad)))
-        return np.concatenate([xv[:, :3] - anchor_rep, dpsi[:, None], ground_velocity(xv)], axis=1)
+    def to_learned(self, xv: np.ndarray) -> np.ndarray:
+        dpsi = np.angle(np.exp(1j * (xv[:, 3] - self.desired_yaw_rad)))
+        return np.concatenate([xv[:, :3] - self.anchor, dpsi[:, None], ground_velocity(xv)], axis=1)
 
-    if flow_alpha is not None:
-        rollout = _compiled_rollout_step(flow_alpha.shape[0], n * b)
-        rollout.bind(2, theta_rep.T)
-        rollout.bind(3, np.asarray(flow_alpha, dtype=float).reshape(-1))
-
-    def simulate_step(xl: np.ndarray, a: np.ndarray, step: float):
-        xv = to_vehicle(xl)
-        if flow_alpha is not None:
-            xv_next = rollout(xv.T, a.T, None, None, step)[0].T
-        else:
-            vc, jac = flow_fn(xv[:, :3], 0.0) if flow_fn is not None else (None, None)
-            tau = inverse_dynamics(xv, a, theta_rep, vc, jac)
-            xv_next = rk4_step(xv, tau, step, theta_rep, flow_fn, surface=False)
-        xl_next = to_learned(xv_next)
+    def __call__(self, xl: np.ndarray, a: np.ndarray, step: float):
+        """One step of length ``step`` (s): next X and the realised acceleration."""
+        xv_next = self.step_fn(x=self.to_vehicle(xl).T, a=a.T, dt=step)[0].T
+        xl_next = self.to_learned(xv_next)
         realised = (xl_next[:, 4:] - xl[:, 4:]) / step
         return xl_next, realised
 
-    x0 = np.concatenate(
+
+def _random_learned_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Rollout starts X (count, 8) around the anchor: ±0.6 m, ±0.3 rad, ±0.05 m/s, ±0.05 rad/s."""
+    return np.concatenate(
         [
-            rng.uniform(-0.6, 0.6, (n * b, 3)),
-            rng.uniform(-0.3, 0.3, (n * b, 1)),
-            rng.uniform(-0.05, 0.05, (n * b, 3)),
-            rng.uniform(-0.05, 0.05, (n * b, 1)),
+            rng.uniform(-0.6, 0.6, (count, 3)),
+            rng.uniform(-0.3, 0.3, (count, 1)),
+            rng.uniform(-0.05, 0.05, (count, 3)),
+            rng.uniform(-0.05, 0.05, (count, 1)),
         ],
         axis=1,
     )
+
+
+def _solve_vehicle(
+    q_i: float, settings: IRLSettings, data, w0: np.ndarray, interval_steps: int
+) -> irl.IRLResult:
+    """Eq (12)-(17) for one vehicle from its rollouts, cost Q(X) = q_i‖δp‖² + q_ψ δψ², R."""
+    qpsi = float(settings.yaw_weight)
+
+    def state_cost(x: np.ndarray) -> np.ndarray:
+        return q_i * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
+
+    problem = irl.IRLProblem(
+        state_dim=8,
+        input_dim=4,
+        state_cost=state_cost,
+        input_weight=np.asarray(settings.input_weight, dtype=float),
+        value_basis=irl.quadratic_basis(8),
+        policy_basis=irl.linear_basis(8),
+    )
+    return irl.solve_off_policy_irl(
+        problem,
+        data,
+        w0,
+        interval_steps,
+        delta_V=settings.delta_V,
+        delta_tau=settings.delta_tau,
+        rel_tol=settings.rel_tol,
+        max_iterations=settings.max_iterations,
+    )
+
+
+def learn_policies(
+    q: np.ndarray,
+    twin_theta: np.ndarray,
+    flow_alpha: np.ndarray,
+    settings: IRLSettings,
+    rng: np.random.Generator,
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+) -> LearnedPolicy:
+    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
+
+    Each vehicle's twin (its parameters θ̂ = ``twin_theta``, the estimated RBF flow ``flow_alpha``
+    (P, 5)) is rolled out in the virtual replica from random states around ``anchor_m`` (its
+    place in the formation), under the initial policy plus a small sum-of-sinusoids exploration;
+    the realised accelerations are recorded. The learner sees only (X, a) samples and the cost
+    Q(X) = q_i‖δp‖² + q_ψ δψ², R.
+    """
+    n = q.shape[0]
+    b = settings.rollouts
+    dt = settings.dt_s
+    n_steps = int(round(settings.rollout_s / dt))
+    interval_steps = max(1, int(round(settings.interval_s / dt)))
+    w0 = initial_policy_weights(settings.initial_gain)
+    rollouts = _TwinRollouts(twin_theta, flow_alpha, anchor_m, desired_yaw_rad, b)
+    x0 = _random_learned_states(rng, n * b)
     explore = irl.SumOfSinusoids(amplitude=settings.exploration_mps2, n_components=6)
     data = irl.collect_rollouts(
-        simulate_step, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
+        rollouts, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
     )
-    policies, values, iters, conv, t1, hist = [], [], [], [], [], []
-    r_diag = np.asarray(settings.input_weight, dtype=float)
-    for i in range(n):
-        qi, qpsi = float(q[i]), float(settings.yaw_weight)
-
-        def state_cost(x: np.ndarray, qi: float = qi, qpsi: float = qpsi) -> np.ndarray:
-            return qi * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
-
-        problem = irl.IRLProblem(
-            state_dim=8,
-            input_dim=4,
-            state_cost=state_cost,
-            input_weight=r_diag,
-            value_basis=irl.quadratic_basis(8),
-            policy_basis=irl.linear_basis(8),
-        )
-        result = irl.solve_off_policy_irl(
-            problem,
-            data[i * b : (i + 1) * b],
-            w0,
-            interval_steps,
-            delta_V=settings.delta_V,
-            delta_tau=settings.delta_tau,
-            rel_tol=settings.rel_tol,
-            max_iterations=settings.max_iterations,
-        )
-        policies.append(result.policy_weights)
-        values.append(result.value_weights)
-        iters.append(result.iterations)
-        conv.append(result.converged)
-        t1.append(-1 if result.table1_iteration is None else result.table1_iteration)
-        hist.append(result.history)
+    results = [
+        _solve_vehicle(float(q[i]), settings, data[i * b : (i + 1) * b], w0, interval_steps)
+        for i in range(n)
+    ]
     return LearnedPolicy(
-        policy_weights=np.stack(policies),
-        value_weights=np.stack(values),
-        iterations=np.asarray(iters),
-        converged=np.asarray(conv),
-        table1_iteration=np.asarray(t1),
-        history=tuple(hist),
+        policy_weights=np.stack([r.policy_weights for r in results]),
+        value_weights=np.stack([r.value_weights for r in results]),
+        iterations=np.asarray([r.iterations for r in results]),
+        converged=np.asarray([r.converged for r in results]),
+        table1_iteration=np.asarray(
+            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
+        ),
+        history=tuple(r.history for r in results),
     )

@@ -58,11 +58,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+
+from dtrepro.backend import CASADI, NUMPY
+
+if TYPE_CHECKING:
+    from dtrepro.config import TwinErrorConfig, VehicleParamsConfig
 
 STATE_NAMES: tuple[str, ...] = ("x", "y", "z", "psi", "u", "v", "w", "r")
 STATE_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "m/s", "m/s", "m/s", "rad/s")
@@ -117,9 +121,9 @@ class VehicleParams:
     linear_damping: tuple[float, float, float, float]
     quadratic_damping: tuple[float, float, float, float]
     volume_m3: float
-    water_density_kg_m3: float = 1000.0
-    gravity_m_s2: float = 9.82
-    hull_height_m: float = 0.25
+    water_density_kg_m3: float
+    gravity_m_s2: float
+    hull_height_m: float
 
     def __post_init__(self) -> None:
         for name in ("added_mass", "linear_damping", "quadratic_damping"):
@@ -179,6 +183,38 @@ class VehicleParams:
         )
 
     @classmethod
+    def from_config(cls, cfg: VehicleParamsConfig) -> VehicleParams:
+        """Eq (1) parameters from the ``vehicle.plant`` section; ``volume_m3: null`` trims the
+        vehicle neutral (∇ = m / ρ, so W = B)."""
+        volume = cfg.volume_m3
+        if volume is None:
+            volume = cfg.mass_kg / cfg.water_density_kg_m3
+        return cls(
+            mass_kg=cfg.mass_kg,
+            inertia_z_kg_m2=cfg.inertia_z_kg_m2,
+            added_mass=tuple(cfg.added_mass),
+            linear_damping=tuple(cfg.linear_damping),
+            quadratic_damping=tuple(cfg.quadratic_damping),
+            volume_m3=volume,
+            water_density_kg_m3=cfg.water_density_kg_m3,
+            gravity_m_s2=cfg.gravity_m_s2,
+            hull_height_m=cfg.hull_height_m,
+        )
+
+    def with_twin_errors(self, errors: TwinErrorConfig) -> VehicleParams:
+        """The twin's prior set Ξ^DT: these parameters with the configured relative errors
+        (mass, added mass, linear and quadratic damping; hull volume and environment exact)."""
+        return dataclasses.replace(
+            self,
+            mass_kg=self.mass_kg * errors.mass_factor,
+            added_mass=tuple(a * errors.added_mass_factor for a in self.added_mass),
+            linear_damping=tuple(d * errors.linear_damping_factor for d in self.linear_damping),
+            quadratic_damping=tuple(
+                d * errors.quadratic_damping_factor for d in self.quadratic_damping
+            ),
+        )
+
+    @classmethod
     def from_vector(cls, theta: Sequence[float] | np.ndarray) -> VehicleParams:
         """Inverse of :meth:`to_vector`."""
         th = np.asarray(theta, dtype=float).ravel()
@@ -222,9 +258,6 @@ def stack_theta(params: Sequence[VehicleParams]) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the one builder
-_NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin, fabs=np.abs, fmin=np.minimum,
-                             fmax=np.maximum)
-_CASADI_OPS = SimpleNamespace(cos=ca.cos, sin=ca.sin, fabs=ca.fabs, fmin=ca.fmin, fmax=ca.fmax)
 
 
 def submerged_fraction(ops: Any, z: Any, hull_height: Any) -> Any:
@@ -351,7 +384,7 @@ def rhs(
     else:
         g = list(np.asarray(current_jacobian, dtype=float).reshape(-1, 9).T)
         g_cols = [g[0:3], g[3:6], g[6:9]]
-    cols = _rhs_columns(_NUMPY_OPS, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
+    cols = _rhs_columns(NUMPY, list(x2.T), list(tau2.T), vc_cols, g_cols, th_cols,
                         surface)
     n = max(x2.shape[0], tau2.shape[0], th.shape[0] if th.ndim == 2 else 1)
     out = np.empty((n, N_STATE))
@@ -402,7 +435,7 @@ def rk4_step(
 
     def f(state: np.ndarray, time: float) -> np.ndarray:
         if flow_fn is None:
-            return rhs(state, tau, None, None, theta, surface)
+            return rhs(state, tau, None, current_jacobian=None, theta=theta, surface=surface)
         v, jac = flow_fn(np.atleast_2d(state)[..., :3], time)
         return rhs(state, tau, v, jac, theta, surface)
 
@@ -426,7 +459,7 @@ def _rhs_sx(x: ca.SX, tau: ca.SX, vc: ca.SX, G: ca.SX | None, theta: ca.SX,
             surface: bool) -> ca.SX:
     g_cols = None if G is None else [[G[a, b] for b in range(3)] for a in range(3)]
     cols = _rhs_columns(
-        _CASADI_OPS,
+        CASADI,
         [x[k] for k in range(N_STATE)],
         [tau[k] for k in range(N_INPUT)],
         [vc[k] for k in range(3)],
@@ -491,8 +524,8 @@ def casadi_rhs_with_flow(
     cols_tau = [tau[k] for k in range(N_INPUT)]
     cols_th = [theta[k] for k in range(N_THETA)]
     if flow is None:
-        cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [0.0, 0.0, 0.0], None, cols_th,
-                            surface)
+        cols = _rhs_columns(CASADI, cols_x, cols_tau, [0.0, 0.0, 0.0], G=None, th=cols_th,
+                            surface=surface)
         return ca.vertcat(*cols)
     p = ca.SX.sym("p", 3)
     v_p = flow(p, flow_params)
@@ -509,8 +542,8 @@ def casadi_rhs_with_flow(
         _, rate = field(lookup, ca.vertcat(*p_dot), flow_params)
         return [rate[k] for k in range(3)]
 
-    cols = _rhs_columns(_CASADI_OPS, cols_x, cols_tau, [velocity[k] for k in range(3)], None,
-                        cols_th, surface, current_rate=current_rate)
+    cols = _rhs_columns(CASADI, cols_x, cols_tau, [velocity[k] for k in range(3)], G=None,
+                        th=cols_th, surface=surface, current_rate=current_rate)
     return ca.vertcat(*cols)
 
 
