@@ -19,14 +19,23 @@ import copy
 import hashlib
 import json
 import math
+import re
+import types
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs"
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 BUILTIN_SCENARIOS = ("pool", "lake", "sea")
+SAME_POINT_M = 1e-6
+"""Two positions closer than this (m) are the same point."""
+MAX_OBSTACLE_RADIUS_M = 5.0
+"""Largest obstacle radius (m) the schema accepts."""
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+"""A scenario ``name`` is a directory under ``--out``: no separators, not ``..``, not empty."""
 
 
 class ConfigError(ValueError):
@@ -37,15 +46,29 @@ PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
-Vec4 = Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]
 PositiveVec4 = Annotated[list[PositiveFloat], Field(min_length=4, max_length=4)]
 NonNegVec4 = Annotated[list[NonNegFloat], Field(min_length=4, max_length=4)]
 
 
 class Strict(BaseModel):
-    """Base model: unknown keys are errors, values are validated on assignment."""
+    """Base model: unknown keys are errors, the section is frozen, types are strict, floats finite.
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    Frozen: a section is the settings the library receives, so nothing may assign to it (build a
+    changed copy with ``model_copy(update=...)``). Strict: ``true`` is not the number 1.0 and
+    ``6.0`` is not the integer 6 (an integer is still accepted for a float). Finite: ``.inf`` and
+    ``.nan`` are refused everywhere.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+class FieldRuleError(ValueError):
+    """A cross-field rule broken at ``field`` (dotted, relative to the model that checks it)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
 
 
 # --------------------------------------------------------------------------- flow (eq 2-7)
@@ -66,11 +89,10 @@ class VortexTruth(Strict):
     def _same_length(self) -> VortexTruth:
         n = len(self.axes_points_m)
         if self.axial_lengths_m is not None and len(self.axial_lengths_m) != n:
-            raise ValueError("axial_lengths_m must have one entry per vortex")
-        if not (
-            len(self.axes_directions) == len(self.core_radii_m) == len(self.circulations_m2_s) == n
-        ):
-            raise ValueError("vortex lists must all have the same length")
+            raise FieldRuleError("axial_lengths_m", f"needs one entry per vortex ({n})")
+        for name in ("axes_directions", "core_radii_m", "circulations_m2_s"):
+            if len(getattr(self, name)) != n:
+                raise FieldRuleError(name, f"needs one entry per vortex axis point ({n})")
         return self
 
 
@@ -171,6 +193,19 @@ class SurveyConfig(Strict):
         "breaches and the (submerged) twin model no longer explains the motion",
     )
 
+    @model_validator(mode="after")
+    def _one_step(self) -> SurveyConfig:
+        if self.dt_s > self.duration_s:
+            raise FieldRuleError(
+                "dt_s", f"{self.dt_s} s exceeds duration_s = {self.duration_s} s"
+            )
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        """Logged steps of the survey, ``round(duration_s / dt_s)`` as ``survey.run_survey``."""
+        return int(round(self.duration_s / self.dt_s))
+
 
 class FlowConfig(Strict):
     truth: Literal["rbf", "vortex"] = "rbf"
@@ -195,9 +230,13 @@ class FlowConfig(Strict):
     @model_validator(mode="after")
     def _consistent(self) -> FlowConfig:
         if len(self.neuron_centres_m) != len(self.neuron_widths_m):
-            raise ValueError("neuron_centres_m and neuron_widths_m must have the same length")
+            raise FieldRuleError(
+                "neuron_widths_m",
+                f"{len(self.neuron_widths_m)} widths for {len(self.neuron_centres_m)} "
+                "neuron_centres_m (one per neuron)",
+            )
         if self.truth == "vortex" and self.vortex is None:
-            raise ValueError("truth 'vortex' needs a 'vortex' section")
+            raise FieldRuleError("vortex", "truth 'vortex' needs a 'vortex' section")
         return self
 
 
@@ -220,17 +259,54 @@ class SwarmConfig(Strict):
         return v
 
     @model_validator(mode="after")
-    def _sizes(self) -> SwarmConfig:
+    def _geometry(self) -> SwarmConfig:
+        """Sizes agree, starts distinct, formation non-degenerate and below the surface (z < 0)."""
         if len(self.start_positions_m) != len(self.ring_offsets_m):
-            raise ValueError(
+            raise FieldRuleError(
+                "start_positions_m",
                 f"{len(self.start_positions_m)} start positions for "
-                f"{len(self.ring_offsets_m)} AUVs (one ring offset per AUV)"
+                f"{len(self.ring_offsets_m)} AUVs (one ring offset per AUV)",
             )
+        _distinct_points("start_positions_m", self.start_positions_m, "starts at the same point")
+        if all(abs(c) < SAME_POINT_M for g in self.ring_offsets_m for c in g):
+            raise FieldRuleError("ring_offsets_m", "all offsets are zero: no formation to keep")
+        desired = self.desired_positions_m()
+        _distinct_points("ring_offsets_m", desired, "gives the same desired point")
+        if self.target_m[2] >= 0:
+            raise FieldRuleError("target_m", f"z = {self.target_m[2]} m is not below the surface")
+        for i, p in enumerate(desired):
+            if p[2] >= 0:
+                raise FieldRuleError(
+                    f"ring_offsets_m.{i - 1}",
+                    f"puts AUV {i + 1}'s desired point at z = {p[2]:.6g} m, above the surface",
+                )
         return self
 
     @property
     def n_auv(self) -> int:
         return len(self.ring_offsets_m)
+
+    def desired_positions_m(self) -> list[tuple[float, float, float]]:
+        """Desired final positions when the leader sits at ``target_m`` (m), one per AUV.
+
+        AUV 1 at p_t, AUV k+1 at p_t + γ_12 + … + γ_k,k+1 (γ_ij = p_j − p_i, READING-NOTES); the
+        same sums as ``formation.desired_positions``, without numpy.
+        """
+        point = tuple(self.target_m)
+        out = [point]
+        for gamma in self.ring_offsets_m[:-1]:
+            point = tuple(point[k] + gamma[k] for k in range(3))
+            out.append(point)
+        return out
+
+
+def _distinct_points(field: str, points: list, what: str) -> None:
+    """Raise :class:`FieldRuleError` on ``field.j`` if points i < j lie within SAME_POINT_M."""
+    for j, q in enumerate(points):
+        for i in range(j):
+            if math.dist(points[i], q) < SAME_POINT_M:
+                index = j - 1 if field == "ring_offsets_m" else j
+                raise FieldRuleError(f"{field}.{index}", f"{what} as AUV {i + 1} ({list(q)})")
 
 
 # --------------------------------------------------------------------------- vehicle (eq 1)
@@ -283,7 +359,11 @@ class SensorConfig(Strict):
 class ObstacleConfig(Strict):
     base_centre_m: Vec3
     height_m: PositiveFloat
-    radius_m: PositiveFloat = Field(description="not given by the paper: documented default")
+    radius_m: Annotated[PositiveFloat, Field(le=MAX_OBSTACLE_RADIUS_M)] = Field(
+        description="not given by the paper: documented default; at most "
+        f"{MAX_OBSTACLE_RADIUS_M:g} m (a wider 'tube' is a wall, not an obstacle eq 10 steers "
+        "round)"
+    )
     drifting: bool = Field(False, description="moves with the true current (lake, sea)")
     tether_time_s: PositiveFloat | None = Field(
         10.0,
@@ -321,7 +401,9 @@ class CommConfig(Strict):
     @model_validator(mode="after")
     def _sync_in_window(self) -> CommConfig:
         if self.sync_s > self.window_T_w_s:
-            raise ValueError("sync_s must not exceed window_T_w_s")
+            raise FieldRuleError(
+                "sync_s", f"{self.sync_s} s exceeds window_T_w_s = {self.window_T_w_s} s"
+            )
         return self
 
 
@@ -401,14 +483,32 @@ class ChangeConfig(Strict):
     """The changing-environment experiment (issue: matching)."""
 
     time_s: PositiveFloat = Field(42.0, description="mid-window, so one sync straddles it")
-    auvs: list[Annotated[int, Field(ge=1)]] = [3, 4]
+    auvs: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = Field(
+        [3, 4], description="the changed AUVs, 1-based, each once"
+    )
     mass_drop_fraction: Annotated[float, Field(gt=0, le=0.5)] = 0.3
-    new_depth_m: FiniteFloat = -0.2
+    new_depth_m: Annotated[float, Field(lt=0)] = Field(
+        -0.2, description="the changed AUVs' new desired depth (m, below the surface)"
+    )
+
+    @field_validator("auvs")
+    @classmethod
+    def _each_once(cls, v: list[int]) -> list[int]:
+        repeated = sorted({a for a in v if v.count(a) > 1})
+        if repeated:
+            raise ValueError(f"AUV {repeated[0]} is named more than once")
+        return v
 
 
 class SimConfig(Strict):
     dt_s: PositiveFloat = 0.05
     horizon_s: PositiveFloat = 150.0
+
+    @model_validator(mode="after")
+    def _one_step(self) -> SimConfig:
+        if self.dt_s > self.horizon_s:
+            raise FieldRuleError("dt_s", f"{self.dt_s} s exceeds horizon_s = {self.horizon_s} s")
+        return self
 
 
 class Threshold(Strict):
@@ -419,9 +519,12 @@ class Threshold(Strict):
 
 
 class Scenario(Strict):
-    name: str
+    name: str = Field(
+        description="the results directory OUT/<name>/: letters, digits, '.', '_', '-', starting "
+        "with a letter or digit"
+    )
     description: str = ""
-    seed: int = 0
+    seed: int = Field(0, ge=0, description="root seed (numpy SeedSequence: non-negative)")
     flow: FlowConfig
     swarm: SwarmConfig
     vehicle: VehicleConfig = VehicleConfig()
@@ -437,91 +540,239 @@ class Scenario(Strict):
     sim: SimConfig = SimConfig()
     thresholds: list[Threshold] = []
 
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not SAFE_NAME.fullmatch(v):
+            raise ValueError(
+                f"{v!r} is not a safe directory name (1-100 of letters, digits, '.', '_', '-', "
+                "starting with a letter or digit)"
+            )
+        return v
+
     @model_validator(mode="after")
-    def _geometry(self) -> Scenario:
-        n = self.swarm.n_auv
-        for a in self.change.auvs:
-            if a > n:
-                raise ValueError(f"change.auvs names AUV {a}, but the swarm has {n}")
-        for k, obst in enumerate(self.obstacles):
-            cx, cy, cz = obst.base_centre_m
-            for i, p in enumerate(self.swarm.start_positions_m):
-                inside_h = cz <= p[2] <= cz + obst.height_m
-                if inside_h and math.hypot(p[0] - cx, p[1] - cy) <= obst.radius_m:
-                    raise ValueError(f"obstacles[{k}] encloses swarm.start_positions_m[{i}] = {p}")
+    def _cross_section_rules(self) -> Scenario:
+        """Rules that join sections: change, obstacles, sampling, eq (8) cap."""
+        _check_change(self)
+        _check_obstacles_clear(self)
+        _check_sampling(self)
+        _check_degree_cap(self)
         return self
+
+
+def _check_change(cfg: Scenario) -> None:
+    """The changed AUVs exist (1..N) and the change happens inside the horizon."""
+    n = cfg.swarm.n_auv
+    for k, a in enumerate(cfg.change.auvs):
+        if a > n:
+            raise FieldRuleError(f"change.auvs.{k}", f"names AUV {a}, but the swarm has {n}")
+    if cfg.change.time_s >= cfg.sim.horizon_s:
+        raise FieldRuleError(
+            "change.time_s",
+            f"{cfg.change.time_s} s is not inside sim.horizon_s = {cfg.sim.horizon_s} s "
+            "(the change would never happen)",
+        )
+
+
+def _check_obstacles_clear(cfg: Scenario) -> None:
+    """Every start and desired position keeps ρ from every obstacle (cylinder, base + height)."""
+    rho = cfg.safety.safe_distance_rho_m
+    starts = cfg.swarm.start_positions_m
+    points = [(f"swarm.start_positions_m.{i}", p) for i, p in enumerate(starts)]
+    desired = cfg.swarm.desired_positions_m()
+    points += [(f"the desired position of AUV {i + 1}", p) for i, p in enumerate(desired)]
+    for k, obst in enumerate(cfg.obstacles):
+        cx, cy, cz = obst.base_centre_m
+        for what, p in points:
+            in_band = cz - rho <= p[2] <= cz + obst.height_m + rho
+            gap = math.hypot(p[0] - cx, p[1] - cy) - obst.radius_m
+            if in_band and gap <= rho:
+                raise FieldRuleError(
+                    f"obstacles.{k}",
+                    f"lies within safety.safe_distance_rho_m = {rho} m of {what} "
+                    f"({[round(c, 6) for c in p]})",
+                )
+
+
+def _check_sampling(cfg: Scenario) -> None:
+    """The survey holds the estimator's M windows; an IRL rollout holds one interval."""
+    steps = cfg.flow.survey.n_steps
+    if cfg.flow.estimator.windows_M > steps:
+        raise FieldRuleError(
+            "flow.estimator.windows_M",
+            f"{cfg.flow.estimator.windows_M} windows do not fit the survey's {steps} steps "
+            "(flow.survey.duration_s / dt_s): at most one window per step",
+        )
+    dt = cfg.sim.dt_s
+    c = cfg.control
+    rollout_steps = int(round(c.irl_rollout_s / dt))
+    interval_steps = max(1, int(round(c.irl_interval_s / dt)))
+    if rollout_steps < interval_steps:
+        raise FieldRuleError(
+            "control.irl_rollout_s",
+            f"{c.irl_rollout_s} s is shorter than one IRL interval "
+            f"(control.irl_interval_s = {c.irl_interval_s} s at sim.dt_s = {dt} s)",
+        )
+
+
+def _check_degree_cap(cfg: Scenario) -> None:
+    """Eq (8): a connected graph on N > 2 vehicles needs a degree cap of at least 2."""
+    n = cfg.swarm.n_auv
+    if n > 2 and cfg.topology.cap < 2:
+        raise FieldRuleError(
+            "topology.cap",
+            f"cap {cfg.topology.cap} admits no connected graph on N = {n} AUVs (eq 8 needs >= 2)",
+        )
 
 
 # --------------------------------------------------------------------------- loading
 def _format_error(err: ValidationError) -> str:
+    """One line ``dotted.field: message`` for the first error (never ``<root>``)."""
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    loc = [str(p) for p in first["loc"]]
     msg = first["msg"]
-    if first["type"] == "extra_forbidden":
+    rule = first.get("ctx", {}).get("error")
+    if isinstance(rule, FieldRuleError):
+        loc.append(rule.field)
+        msg = rule.message
+    elif first["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+    elif first["type"] == "extra_forbidden":
         msg = "unknown key"
     elif first["type"] == "missing":
         msg = "missing required key"
     more = len(err.errors()) - 1
     tail = f" (and {more} more)" if more else ""
-    return f"{loc}: {msg}{tail}"
+    return f"{'.'.join(loc) or 'config'}: {msg}{tail}"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (YAML says: an error)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                line = key_node.start_mark.line + 1
+                raise ConfigError(f"{key}: key given twice in one mapping (line {line})")
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _yaml_load(text: str) -> Any:
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:
     if "=" not in item:
         raise ConfigError(f"--set {item!r}: expected key.path=value")
     key, raw = item.split("=", 1)
-    path = [p for p in key.strip().split(".") if p]
-    if not path:
-        raise ConfigError(f"--set {item!r}: empty key")
+    path = key.strip().split(".")
+    if not key.strip() or any(not p for p in path):
+        raise ConfigError(f"--set {item!r}: empty key or empty part in {key!r}")
     try:
-        value = yaml.safe_load(raw)
+        value = _yaml_load(raw)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: cannot parse value {raw!r}") from exc
+        raise ConfigError(f"{key}: cannot parse value {raw!r} (--set)") from exc
     return path, value
+
+
+def _schema_type(annotation: Any) -> Any:
+    """The type under ``Annotated[...]`` and ``X | None`` (the non-None member)."""
+    while True:
+        origin = typing.get_origin(annotation)
+        if origin is Annotated:
+            annotation = typing.get_args(annotation)[0]
+        elif origin in (typing.Union, types.UnionType):
+            members = [a for a in typing.get_args(annotation) if a is not type(None)]
+            annotation = members[0]
+        else:
+            return annotation
+
+
+def _is_model(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def _child_type(tp: Any, part: str, dotted: str, where: str) -> Any:
+    """The schema type of ``part`` under ``tp`` (a model or a list); one-line error otherwise."""
+    if _is_model(tp):
+        if part not in tp.model_fields:
+            raise ConfigError(f"{dotted}: unknown key ({where})")
+        return _schema_type(tp.model_fields[part].annotation)
+    if typing.get_origin(tp) is list:
+        return _schema_type(typing.get_args(tp)[0])
+    parent = dotted.rsplit(".", 1)[0]
+    raise ConfigError(f"{dotted}: {parent} is a single value, not a section or list ({where})")
+
+
+def _list_index(node: list, part: str, dotted: str, where: str) -> int:
+    if re.fullmatch(r"-\d+", part):
+        raise ConfigError(f"{dotted}: negative index ({where}); indices count from 0")
+    if not part.isdigit():
+        raise ConfigError(f"{dotted}: a list needs an index 0..{len(node) - 1} ({where})")
+    index = int(part)
+    if index >= len(node):
+        raise ConfigError(
+            f"{dotted}: index {index} out of range: the list has {len(node)} entries ({where})"
+        )
+    return index
+
+
+def _apply_one(out: dict[str, Any], path: list[str], value: Any, where: str) -> None:
+    """Set ``path`` to ``value`` in ``out``, walking the schema alongside the data."""
+    node: Any = out
+    tp: Any = Scenario
+    for depth, part in enumerate(path):
+        dotted = ".".join(path[: depth + 1])
+        child_tp = _child_type(tp, part, dotted, where)
+        last = depth == len(path) - 1
+        if isinstance(node, list):
+            index = _list_index(node, part, dotted, where)
+            if last:
+                node[index] = value
+                return
+            node = node[index]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+                return
+            if node.get(part) is None and _is_model(child_tp):
+                node[part] = {}
+            node = node.get(part, [])
+        else:
+            raise ConfigError(f"{dotted}: {'.'.join(path[:depth])} is not a section ({where})")
+        tp = child_tp
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]) -> dict[str, Any]:
     """Return a copy of ``data`` with ``key.path=value`` overrides applied (values parsed as YAML).
 
-    List elements are addressed by index, e.g. ``swarm.target_m.2=-0.3``.
+    List elements are addressed by a non-negative index, e.g. ``swarm.target_m.2=-0.3``. Every
+    path is checked against the :class:`Scenario` schema as it is walked: an unknown key, an index
+    out of range, a negative index or indexing into a single value raise :class:`ConfigError`
+    naming the dotted path.
     """
     out = copy.deepcopy(data)
     for item in overrides:
         path, value = _parse_override(item)
-        node: Any = out
-        for depth, part in enumerate(path[:-1]):
-            if isinstance(node, list):
-                node = node[_index(part, path, depth)]
-            else:
-                node = node.setdefault(part, {})
-        last = path[-1]
-        if isinstance(node, list):
-            node[_index(last, path, len(path) - 1)] = value
-        elif isinstance(node, dict):
-            node[last] = value
-        else:
-            raise ConfigError(f"--set {'.'.join(path)}: {'.'.join(path[:-1])} is not a section")
+        _apply_one(out, path, value, f"--set {item}")
     return out
 
 
-def _index(part: str, path: list[str], depth: int) -> int:
-    try:
-        return int(part)
-    except ValueError as exc:
-        raise ConfigError(
-            f"--set {'.'.join(path)}: {'.'.join(path[: depth + 1])} needs an index"
-        ) from exc
-
-
 def scenario_path(name_or_path: str) -> Path:
-    """Resolve ``pool|lake|sea`` or a YAML path; unknown names raise :class:`ConfigError`."""
+    """Resolve ``pool|lake|sea`` (shipped in ``dtrepro/scenarios/``) or a YAML path.
+
+    Unknown names and missing files raise :class:`ConfigError`.
+    """
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
         if not p.is_file():
             raise ConfigError(f"scenario file not found: {p}")
         return p
     candidate = SCENARIO_DIR / f"{name_or_path}.yaml"
-    if candidate.is_file():
+    if SAFE_NAME.fullmatch(name_or_path) and candidate.is_file():
         return candidate
     raise ConfigError(
         f"unknown scenario {name_or_path!r}: "
@@ -529,17 +780,37 @@ def scenario_path(name_or_path: str) -> Path:
     )
 
 
+def read_scenario_file(path: Path) -> dict[str, Any]:
+    """The mapping in a scenario YAML file: UTF-8, valid YAML, no key given twice."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(
+            f"{path}: not UTF-8 (byte 0x{raw[exc.start]:02x} on line {line}); save it as UTF-8"
+        ) from None
+    try:
+        data = _yaml_load(text)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} in {path}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__}{at})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    return data
+
+
 def load_scenario(
     name_or_path: str, overrides: list[str] | tuple[str, ...] = (), seed: int | None = None
 ) -> Scenario:
     """Load, override and validate a scenario; :class:`ConfigError` (one line) on failure."""
-    path = scenario_path(name_or_path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__})") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: top level must be a mapping")
+    data = read_scenario_file(scenario_path(name_or_path))
     data = apply_overrides(data, list(overrides))
     if seed is not None:
         data["seed"] = seed
@@ -547,6 +818,7 @@ def load_scenario(
 
 
 def validate_scenario(data: dict[str, Any]) -> Scenario:
+    """Validate a scenario mapping; :class:`ConfigError` naming the dotted field on failure."""
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:

@@ -87,7 +87,8 @@ def test_obstacle_enclosing_start():
     d = pool_dict()
     d["swarm"]["start_positions_m"][0] = [1.5, 4.0, -0.5]
     msg = _error(d)
-    assert "obstacles[0] encloses swarm.start_positions_m[0]" in msg
+    assert msg.startswith("obstacles.0: lies within safety.safe_distance_rho_m")
+    assert "swarm.start_positions_m.0" in msg
 
 
 def test_unknown_scenario():
@@ -105,7 +106,11 @@ def test_overrides_and_hash():
         load_scenario("pool", ["sim.horizon_s"])
     with pytest.raises(ConfigError, match="sim.horizon_s"):
         load_scenario("pool", ["sim.horizon_s=-5"])
-    assert apply_overrides({"a": {"b": 1}}, ["a.c=[1, 2]"]) == {"a": {"b": 1, "c": [1, 2]}}
+    d = pool_dict()
+    moves = ["obstacles.1.base_centre_m=[1, 2, -1]", "vehicle.plant.volume_m3=0.02"]
+    moved = apply_overrides(d, moves)
+    assert moved["obstacles"][1]["base_centre_m"] == [1, 2, -1] and d == pool_dict()
+    assert moved["vehicle"]["plant"] == {"volume_m3": 0.02}
 
 
 def test_seed_override():

@@ -19,7 +19,7 @@ K4 = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
 
 @pytest.fixture(scope="module")
 def pool_setup():
-    cfg = load_scenario("pool", ["sim.horizon_s=20"])
+    cfg = load_scenario("pool", ["sim.horizon_s=20", "change.time_s=12"])
     ctx = StageContext(cfg, Path("."), "sim", ArtifactWriter(Path(".")), stage_rng(cfg.seed, "sim"))
     # the estimate the controllers get: the configured layout with no current knowledge
     estimated = RBFField(common.layout_alpha(cfg))
