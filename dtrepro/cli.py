@@ -8,7 +8,10 @@ one-line message; a failed ``check`` exits with 1.
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -16,6 +19,7 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from dtrepro.config import ConfigError, Scenario, load_scenario
 
@@ -42,19 +46,88 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="override a config value, e.g. --set sim.horizon_s=60 (repeatable)"),
 ]
+ForceOpt = Annotated[
+    bool,
+    typer.Option(
+        "--force",
+        help="start even when the run's estimated size (memory, grid points, steps) is over a "
+        "limit (dtrepro.sizing)",
+    ),
+]
 
 
 def fail(message: str, code: int = 2) -> None:
-    console.print(f"[bold red]error:[/] {message}", highlight=False)
+    """Print ``error: message`` as exactly one line on stderr (never wrapped) and exit ``code``."""
+    line = " ".join(str(message).split())
+    console.print(Text.assemble(("error:", "bold red"), " ", line), soft_wrap=True, highlight=False)
     raise typer.Exit(code)
 
 
-def load(scenario: str, seed: int | None, overrides: list[str] | None) -> Scenario:
+def load(
+    scenario: str,
+    seed: int | None,
+    overrides: list[str] | None,
+    out: Path | None = None,
+    force: bool = False,
+) -> Scenario:
+    """Load and validate the scenario, size the run, and check ``--out`` before any computing.
+
+    Every refusal is one line and exit 2: a bad config or override (:class:`ConfigError`), a run
+    over the size limits of :mod:`dtrepro.sizing` (unless ``force``), or an ``out`` (when given)
+    in which ``OUT/<name>/`` cannot be created or written.
+    """
+    from dtrepro.sizing import check_run_size
+
     try:
-        return load_scenario(scenario, overrides or (), seed)
+        cfg = load_scenario(scenario, overrides or (), seed)
+        check_run_size(cfg, force)
+        if out is not None:
+            prepare_out(Path(out), cfg.name)
     except ConfigError as exc:
         fail(str(exc))
         raise  # unreachable
+    return cfg
+
+
+def prepare_out(out: Path, name: str) -> Path:
+    """Create ``out/name`` and prove it writable; :class:`ConfigError` naming ``--out`` if not."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a directory")
+    target = out / name
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=target, prefix=".write-probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write {target} ({exc.strerror or exc})") from None
+    return target
+
+
+def _user_input_errors() -> tuple[type[BaseException], ...]:
+    """Exception classes that mean bad user input (exit 2), among the modules loaded so far."""
+    classes: list[type[BaseException]] = [ConfigError]
+    for module, name in (
+        ("dtrepro.topology", "InfeasibleTopologyError"),
+        ("dtrepro.irl", "IRLDataError"),
+    ):
+        if module in sys.modules:
+            classes.append(getattr(sys.modules[module], name))
+    return tuple(classes)
+
+
+def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a command: user-input errors become one line and exit 2; a bug keeps its traceback."""
+
+    @functools.wraps(command)
+    def guarded(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except _user_input_errors() as exc:
+            lines = str(exc).strip().splitlines() or [type(exc).__name__]
+            fail(lines[0])
+
+    return guarded
 
 
 def progress_factory() -> Callable[[str, int], Any]:
@@ -113,10 +186,14 @@ def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
 
 @app.command("estimate-flow")
 def estimate_flow(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures."""
-    _run("flow", load(scenario, seed, set_), out)
+    _run("flow", load(scenario, seed, set_, out, force), out)
 
 
 @app.command("plan-topology")
@@ -141,6 +218,7 @@ def plan_topology_cmd(
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Plan the degree-capped communication topology of eq (8) by branch-and-bound.
 
@@ -152,7 +230,7 @@ def plan_topology_cmd(
     if (scenario is None) == (weights is None):
         fail("give either SCENARIO or --weights W.csv (not both)")
     if scenario is not None:
-        _run("topology", load(scenario, seed, set_), out)
+        _run("topology", load(scenario, seed, set_, out, force), out)
         return
     from dtrepro.topology_io import plan_from_csv
 
@@ -195,6 +273,7 @@ def simulate_cmd(
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run the closed loop (eq 9-20); write `OUT/<scenario>/sim/<variant>/` and the figures.
 
@@ -211,7 +290,7 @@ def simulate_cmd(
     bad = [v for v in variants if v not in choices]
     if bad:
         fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(choices)} or all")
-    cfg = load(scenario, seed, set_)
+    cfg = load(scenario, seed, set_, out, force)
     try:
         info = runner.run_stage(
             "sim",
@@ -248,11 +327,12 @@ def figures_cmd(
             "changing-scenario runs",
         ),
     ] = False,
+    force: ForceOpt = False,
 ) -> None:
     """Re-draw every figure of a scenario from its artifacts (no simulation is run)."""
     from dtrepro.figures import render_all
 
-    cfg = load(scenario, seed, set_)
+    cfg = load(scenario, seed, set_, force=force)
     try:
         paths = render_all(cfg, Path(out) / cfg.name, "all" if all_figures else "paper")
     except FileNotFoundError as exc:
@@ -263,15 +343,23 @@ def figures_cmd(
 
 @app.command("energy")
 def energy(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Communication energy E_total of the twin vs no-twin exchange; write energy/ artifacts."""
-    _run("energy", load(scenario, seed, set_), out)
+    _run("energy", load(scenario, seed, set_, out, force), out)
 
 
 @app.command("run")
 def run(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
 
@@ -279,7 +367,7 @@ def run(
     """
     from dtrepro.stages import PIPELINE
 
-    cfg = load(scenario, seed, set_)
+    cfg = load(scenario, seed, set_, out, force)
     for stage in PIPELINE:
         _run(stage, cfg, out)
     if not _print_check(cfg, out):
@@ -303,14 +391,22 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
 
 @app.command("check")
 def check(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails."""
-    cfg = load(scenario, seed, set_)
+    cfg = load(scenario, seed, set_, force=force)
     if not (Path(out) / cfg.name).is_dir():
         fail(f"no results for {cfg.name} under {out}: run `dtrepro run {scenario}` first")
     if not _print_check(cfg, out):
         raise typer.Exit(1)
+
+
+for _command in app.registered_commands:
+    _command.callback = user_input_boundary(_command.callback)
 
 
 def main() -> None:  # pragma: no cover - console entry
