@@ -646,21 +646,30 @@ def _format_error(err: ValidationError) -> str:
     return f"{'.'.join(loc) or 'config'}: {msg}{tail}"
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (YAML says: an error)."""
+class _ScenarioLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` reading ``1e-6`` as a number (below); duplicate keys are checked on
+    the composed node tree by :func:`_refuse_duplicate_keys`."""
 
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
+
+def _refuse_duplicate_keys(node: yaml.Node | None, path: str = "") -> None:
+    """Raise :class:`ConfigError` naming the dotted key that a mapping gives twice (YAML: an
+    error; PyYAML silently keeps the last)."""
+    if isinstance(node, yaml.MappingNode):
+        seen: set[str] = set()
+        for key_node, value_node in node.value:
+            key = str(key_node.value)
+            dotted = f"{path}.{key}" if path else key
             if key in seen:
                 line = key_node.start_mark.line + 1
-                raise ConfigError(f"{key}: key given twice in one mapping (line {line})")
+                raise ConfigError(f"{dotted}: key given twice (line {line})")
             seen.add(key)
-        return super().construct_mapping(node, deep=deep)
+            _refuse_duplicate_keys(value_node, dotted)
+    elif isinstance(node, yaml.SequenceNode):
+        for index, item in enumerate(node.value):
+            _refuse_duplicate_keys(item, f"{path}.{index}" if path else str(index))
 
 
-_UniqueKeyLoader.add_implicit_resolver(
+_ScenarioLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"),
@@ -668,8 +677,11 @@ _UniqueKeyLoader.add_implicit_resolver(
 """YAML 1.2 reads ``1e-6`` as a number (YAML 1.1, PyYAML's default, as the string "1e-6")."""
 
 
-def _yaml_load(text: str) -> Any:
-    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+def _yaml_load(text: str, where: str = "") -> Any:
+    """Parse YAML ``text``; a key given twice raises :class:`ConfigError` (dotted under
+    ``where``)."""
+    _refuse_duplicate_keys(yaml.compose(text, Loader=_ScenarioLoader), where)
+    return yaml.load(text, Loader=_ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:
@@ -680,7 +692,7 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
     if not key.strip() or any(not p for p in path):
         raise ConfigError(f"--set {item!r}: empty key or empty part in {key!r}")
     try:
-        value = _yaml_load(raw)
+        value = _yaml_load(raw, key.strip())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{key}: cannot parse value {raw!r} (--set)") from exc
     return path, value
