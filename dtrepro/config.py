@@ -595,13 +595,22 @@ def _check_obstacles_clear(cfg: Scenario) -> None:
 
 
 def _check_sampling(cfg: Scenario) -> None:
-    """The survey holds the estimator's M windows; an IRL rollout holds one interval."""
+    """The survey holds the estimator's M windows and its local-currents segments (5 steps at
+    least, as ``estimation.local_currents``); an IRL rollout holds one interval."""
     steps = cfg.flow.survey.n_steps
     if cfg.flow.estimator.windows_M > steps:
         raise FieldRuleError(
             "flow.estimator.windows_M",
             f"{cfg.flow.estimator.windows_M} windows do not fit the survey's {steps} steps "
             "(flow.survey.duration_s / dt_s): at most one window per step",
+        )
+    e = cfg.flow.estimator
+    segment_steps = int(round(e.init_segment_s / cfg.flow.survey.dt_s))
+    if e.start_strategy == "local_currents" and not 5 <= segment_steps <= steps:
+        raise FieldRuleError(
+            "flow.estimator.init_segment_s",
+            f"{e.init_segment_s} s gives {segment_steps} survey steps; the local_currents start "
+            f"needs 5..{steps} (flow.survey.duration_s / dt_s)",
         )
     dt = cfg.sim.dt_s
     c = cfg.control

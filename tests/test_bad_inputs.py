@@ -136,6 +136,11 @@ SAMPLING_AND_CAP = [
     ("interval-longer-than-rollout", ["pool", *_s("control.irl_interval_s=30")],
      "control.irl_rollout_s"),
     ("cap-one-for-four", ["pool", *_s("topology.cap=1")], "topology.cap: cap 1"),
+    ("segment-longer-than-survey", ["lake", *_s("flow.survey.duration_s=2",
+                                                "flow.estimator.init_segment_s=100")],
+     "flow.estimator.init_segment_s: 100.0 s gives 2000 survey steps"),
+    ("segment-under-five-steps", ["sea", *_s("flow.estimator.init_segment_s=0.1")],
+     "flow.estimator.init_segment_s"),
 ]
 
 SIZING = [
