@@ -115,3 +115,48 @@ def test_overrides_and_hash():
 
 def test_seed_override():
     assert load_scenario("pool", seed=7).seed == 7
+
+
+def test_sections_are_frozen():
+    from pydantic import ValidationError
+
+    cfg = load_scenario("pool")
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.sim.horizon_s = 60.0
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.seed = 1
+    changed = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"horizon_s": 60.0})})
+    assert changed.sim.horizon_s == 60.0 and cfg.sim.horizon_s == 150.0
+
+
+@pytest.mark.parametrize("name", ["pool", "lake", "sea"])
+def test_desired_positions_match_the_formation_module(name):
+    import numpy as np
+
+    from dtrepro.formation import desired_positions
+
+    swarm = load_scenario(name).swarm
+    expected = desired_positions(swarm.target_m, swarm.ring_offsets_m)
+    assert np.allclose(swarm.desired_positions_m(), expected, rtol=0, atol=1e-12)
+
+
+def test_yaml_1_2_exponents_are_numbers_and_keys_are_unique():
+    cfg = load_scenario("pool", ["sim.dt_s=5e-2", "flow.estimator.rel_tol=1e-9"])
+    assert cfg.sim.dt_s == 0.05 and cfg.flow.estimator.rel_tol == 1e-9
+    with pytest.raises(ConfigError, match=r"^matching\.mu: key given twice"):
+        load_scenario("pool", ["matching={mu: 1.0, mu: 2.0}"])
+
+
+def test_run_size_of_the_pool():
+    from dtrepro.sizing import MAX_ARRAY_BYTES, check_run_size
+
+    size = check_run_size(load_scenario("pool"))
+    steps = {p.name: p.steps for p in size.parts}
+    assert steps["closed loop"] == 4 * 3000  # four variants of 150 s / 0.05 s
+    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 2 * 400
+    assert size.grid_points == 17 * 19 * 5
+    assert size.largest.name == "closed loop" and size.largest.array_bytes < MAX_ARRAY_BYTES / 500
+    big = load_scenario("pool", ["sim.dt_s=1e-6"])
+    with pytest.raises(ConfigError, match=r"^sim\.horizon_s / sim\.dt_s: the closed loop needs"):
+        check_run_size(big)
+    assert check_run_size(big, force=True).largest.array_bytes > 100 * 2**30
