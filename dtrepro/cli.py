@@ -3,7 +3,11 @@
 Every scenario command takes ``SCENARIO`` (``pool``, ``lake``, ``sea`` or a YAML path), ``--out``
 (default ``results/``), ``--seed`` and repeated ``--set key.path=value`` overrides. Results go to
 ``OUT/<scenario>/<stage>/`` and ``OUT/<scenario>/manifest.json``. Bad input exits with code 2 and a
-one-line message; a failed ``check`` exits with 1.
+one-line message (never wrapped, the dotted field named) before anything is computed or written:
+an invalid config or override, a run over the size limits of :mod:`dtrepro.sizing` (``--force``
+starts it anyway), an unusable ``--out``; the same holds for the user's errors raised inside a
+stage (an infeasible eq 8 cap, too little IRL data). Any other exception is a bug and keeps its
+traceback (exit 1). A failed ``check`` exits with 1.
 """
 
 from __future__ import annotations
