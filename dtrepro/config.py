@@ -655,9 +655,10 @@ def _format_error(err: ValidationError) -> str:
     return f"{'.'.join(loc) or 'config'}: {msg}{tail}"
 
 
-class _ScenarioLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` reading ``1e-6`` as a number (below); duplicate keys are checked on
-    the composed node tree by :func:`_refuse_duplicate_keys`."""
+class _ScenarioLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """The safe loader (libyaml's parser where PyYAML has it, ~10x faster) reading ``1e-6`` as a
+    number (below); duplicate keys are checked on the composed node tree by
+    :func:`_refuse_duplicate_keys`."""
 
 
 def _refuse_duplicate_keys(node: yaml.Node | None, path: str = "") -> None:
@@ -689,8 +690,13 @@ _ScenarioLoader.add_implicit_resolver(
 def _yaml_load(text: str, where: str = "") -> Any:
     """Parse YAML ``text``; a key given twice raises :class:`ConfigError` (dotted under
     ``where``)."""
-    _refuse_duplicate_keys(yaml.compose(text, Loader=_ScenarioLoader), where)
-    return yaml.load(text, Loader=_ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
+    loader = _ScenarioLoader(text)
+    try:
+        node = loader.get_single_node()
+        _refuse_duplicate_keys(node, where)
+        return None if node is None else loader.construct_document(node)
+    finally:
+        loader.dispose()
 
 
 def _parse_override(item: str) -> tuple[list[str], Any]:
