@@ -87,7 +87,8 @@ def test_obstacle_enclosing_start():
     d = pool_dict()
     d["swarm"]["start_positions_m"][0] = [1.5, 4.0, -0.5]
     msg = _error(d)
-    assert "obstacles[0] encloses swarm.start_positions_m[0]" in msg
+    assert msg.startswith("obstacles.0: lies within safety.safe_distance_rho_m")
+    assert "swarm.start_positions_m.0" in msg
 
 
 def test_unknown_scenario():
@@ -105,8 +106,57 @@ def test_overrides_and_hash():
         load_scenario("pool", ["sim.horizon_s"])
     with pytest.raises(ConfigError, match="sim.horizon_s"):
         load_scenario("pool", ["sim.horizon_s=-5"])
-    assert apply_overrides({"a": {"b": 1}}, ["a.c=[1, 2]"]) == {"a": {"b": 1, "c": [1, 2]}}
+    d = pool_dict()
+    moves = ["obstacles.1.base_centre_m=[1, 2, -1]", "vehicle.plant.volume_m3=0.02"]
+    moved = apply_overrides(d, moves)
+    assert moved["obstacles"][1]["base_centre_m"] == [1, 2, -1] and d == pool_dict()
+    assert moved["vehicle"]["plant"] == {"volume_m3": 0.02}
 
 
 def test_seed_override():
     assert load_scenario("pool", seed=7).seed == 7
+
+
+def test_sections_are_frozen():
+    from pydantic import ValidationError
+
+    cfg = load_scenario("pool")
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.sim.horizon_s = 60.0
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.seed = 1
+    changed = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"horizon_s": 60.0})})
+    assert changed.sim.horizon_s == 60.0 and cfg.sim.horizon_s == 150.0
+
+
+@pytest.mark.parametrize("name", ["pool", "lake", "sea"])
+def test_desired_positions_match_the_formation_module(name):
+    import numpy as np
+
+    from dtrepro.formation import desired_positions
+
+    swarm = load_scenario(name).swarm
+    expected = desired_positions(swarm.target_m, swarm.ring_offsets_m)
+    assert np.allclose(swarm.desired_positions_m(), expected, rtol=0, atol=1e-12)
+
+
+def test_yaml_1_2_exponents_are_numbers_and_keys_are_unique():
+    cfg = load_scenario("pool", ["sim.dt_s=5e-2", "flow.estimator.rel_tol=1e-9"])
+    assert cfg.sim.dt_s == 0.05 and cfg.flow.estimator.rel_tol == 1e-9
+    with pytest.raises(ConfigError, match=r"^matching\.mu: key given twice"):
+        load_scenario("pool", ["matching={mu: 1.0, mu: 2.0}"])
+
+
+def test_run_size_of_the_pool():
+    from dtrepro.sizing import MAX_ARRAY_BYTES, check_run_size
+
+    size = check_run_size(load_scenario("pool"))
+    steps = {p.name: p.steps for p in size.parts}
+    assert steps["closed loop"] == 4 * 3000  # four variants of 150 s / 0.05 s
+    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 2 * 400
+    assert size.grid_points == 17 * 19 * 5
+    assert size.largest.name == "closed loop" and size.largest.array_bytes < MAX_ARRAY_BYTES / 500
+    big = load_scenario("pool", ["sim.dt_s=1e-6"])
+    with pytest.raises(ConfigError, match=r"^sim\.horizon_s / sim\.dt_s: the closed loop needs"):
+        check_run_size(big)
+    assert check_run_size(big, force=True).largest.array_bytes > 100 * 2**30
