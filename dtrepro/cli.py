@@ -313,6 +313,40 @@ def check(
         raise typer.Exit(1)
 
 
+@app.command("report")
+def report_cmd(
+    scenario: Annotated[
+        str,
+        typer.Argument(help="pool | lake | sea, a YAML path, or all", show_default=False),
+    ],
+    sweep: Annotated[
+        Path | None,
+        typer.Option("--sweep", help="seeds sweep directory (DIR/sweeps/<name>, has points.csv)"),
+    ] = None,
+    readings: Annotated[
+        Path | None, typer.Option("--readings", help="readings sweep directory (points.csv)")
+    ] = None,
+    embed: Annotated[
+        bool, typer.Option("--embed", help="embed the figures (one movable HTML file)")
+    ] = False,
+    out: OutOpt = Path("results"),
+) -> None:
+    """Write `OUT/report/index.html` and `report.md`: the paper's claims against ours (config
+    seed, pass rate and 5-95 % band over `--sweep`), the readings table (`--readings`), the
+    manifest summary, every figure and the paper-mapping text of each equation.
+    """
+    from dtrepro.config import BUILTIN_SCENARIOS
+    from dtrepro.report import ReportError, write_report
+
+    names = BUILTIN_SCENARIOS if scenario == "all" else (scenario,)
+    try:
+        html_path, md_path = write_report(names, out, sweep, readings, embed)
+    except (ConfigError, ReportError, OSError) as exc:
+        fail(str(exc))
+        raise
+    console.print(f"[green]report[/]: {html_path} and {md_path.name}", highlight=False)
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 
