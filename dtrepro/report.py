@@ -294,7 +294,10 @@ def load_sweep(directory: Path) -> SweepTables:
 def _float(text: str | None) -> float | None:
     if text is None or text.strip() == "":
         return None
-    return float(text)
+    try:
+        return float(text)
+    except ValueError:
+        raise ReportError(f"sweep table: {text!r} is not a number") from None
 
 
 def column_statistics(values: Sequence[float]) -> dict[str, float | None]:
@@ -506,7 +509,7 @@ def claim_table_rows(report: ScenarioReport) -> list[tuple[ClaimGroup, ClaimRow,
         for k, row in enumerate(group.rows):
             ours = format_number(row.check.value) if row.check else "—"
             cells = [group.claim.key if k == 0 else "", row.metric, f"{row.op} {row.bound:g}",
-                     row.paper, ours, _verdict(row.check), *_band_cells(row.band)]
+                     row.paper, ours, _verdict(row.check), *_band_cells(row.band), ""]
             out.append((group, row, cells))
     return out
 

@@ -1,0 +1,390 @@
+"""dtrepro report: claims and readings tables read from the artifacts and the sweep tables, the
+paper-mapping sections, and index.html rendered in headless Chromium.
+
+The fixtures are small fake artifacts in the formats of ``dtrepro run`` (metrics.json per stage,
+manifest.json, PNGs) and of ``dtrepro sweep`` (points.csv, summary.csv), built once per module.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dtrepro import report
+from dtrepro.check import OPS
+from dtrepro.cli import app
+from dtrepro.config import BUILTIN_SCENARIOS, config_hash, load_scenario
+
+SEEDS = list(range(1, 21))
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+# --------------------------------------------------------------------------- fake artifacts
+def _stage_and_key(metric: str) -> tuple[str, str]:
+    """The metrics.json folder and key of a threshold metric (bare keys: the key's section)."""
+    if ":" in metric:
+        stage, key = metric.split(":", 1)
+        return stage, key
+    return metric.split(".", 1)[0], metric
+
+
+def _passing_value(op: str, bound: float, rng: np.random.Generator) -> float:
+    """A value on the passing side of a bar (a strict bar is never met with equality)."""
+    step = float(rng.uniform(0.05, 0.5)) * max(abs(bound), 1e-3)
+    return bound - step if op in ("<=", "<") else bound + step
+
+
+def _write_png(path: Path, colour: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(3, 2), dpi=60)
+    ax.plot([0, 1, 2], [0, 1, 0], color=colour)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _fake_run(out: Path, name: str, rng: np.random.Generator) -> dict[str, dict[str, float]]:
+    """metrics.json files, a manifest and two figures of one config-seed run."""
+    cfg = load_scenario(name)
+    metrics: dict[str, dict[str, float]] = {}
+    for th in cfg.thresholds:
+        stage, key = _stage_and_key(th.metric)
+        metrics.setdefault(stage, {})[key] = _passing_value(th.op, th.bound, rng)
+    sdir = out / name
+    for stage, values in metrics.items():
+        (sdir / stage).mkdir(parents=True, exist_ok=True)
+        (sdir / stage / "metrics.json").write_text(json.dumps(values))
+    manifest = {
+        "scenario": name, "config_hash": config_hash(cfg), "seed": cfg.seed,
+        "config": json.loads(cfg.model_dump_json()), "versions": {"numpy": np.__version__},
+        "git": {"commit": "0123456789abcdef", "dirty": False},
+        "stages": {s.split("/")[0]: {"seconds": 1.25, "config_hash": config_hash(cfg)}
+                   for s in metrics},
+    }
+    (sdir / "manifest.json").write_text(json.dumps(manifest))
+    _write_png(sdir / "flow" / "fig_flow.png", "tab:blue")
+    _write_png(sdir / "sim" / "dt" / "fig_effectiveness.png", "tab:red")
+    return metrics
+
+
+def _point_row(cfg, seed: int, assignment: dict[str, str], rng, status: str = "ok") -> dict:
+    row = {"point": f"p{seed:03d}{len(assignment)}", "scenario": cfg.name, "seed": seed,
+           "status": status, "reason": "" if status == "ok" else "boom", "wall_s": 1.0,
+           "dir": f"points/p{seed}"}
+    row.update({f"set:{k}": v for k, v in assignment.items()})
+    for th in cfg.thresholds:
+        stage, key = _stage_and_key(th.metric)
+        value = _passing_value(th.op, th.bound, rng)
+        if rng.uniform() < 0.15:  # some seeds miss a bar
+            value = 2 * th.bound - value
+        ok = status == "ok"
+        row[f"m:{stage}:{key}"] = repr(value) if ok else ""
+        row[f"pass:{th.metric}"] = str(int(OPS[th.op](value, th.bound))) if ok else ""
+    return row
+
+
+def _summary(points: list[dict], columns: list[str]) -> list[dict]:
+    """summary.csv in the sweep's long format, written independently of dtrepro.report."""
+    out = []
+    keys = sorted({(r["scenario"], report.point_group(r, columns)) for r in points})
+    for scenario, group in keys:
+        rows = [r for r in points
+                if r["scenario"] == scenario and report.point_group(r, columns) == group]
+        n_ok = sum(r["status"] == "ok" for r in rows)
+        for column in columns:
+            base = {"scenario": scenario, "group": group, "n_points": len(rows), "n_ok": n_ok,
+                    "column": column, "mean": "", "std": "", "p5": "", "p50": "", "p95": "",
+                    "pass_rate": ""}
+            if column.startswith("m:"):
+                values = np.array([float(r[column]) for r in rows if r[column] != ""])
+                p5, p50, p95 = np.percentile(values, [5, 50, 95])
+                base.update(mean=repr(float(values.mean())), std=repr(float(values.std())),
+                            p5=repr(float(p5)), p50=repr(float(p50)), p95=repr(float(p95)))
+            elif column.startswith("pass:"):
+                flags = [r[column] for r in rows if r[column] != ""]
+                base["pass_rate"] = repr(sum(f == "1" for f in flags) / len(flags))
+            else:
+                continue
+            out.append(base)
+    return out
+
+
+def _write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _fake_sweep(directory: Path, name: str, grid: dict[str, list[str]], seeds, rng) -> None:
+    cfg = load_scenario(name)
+    assignments = [{}]
+    for key, values in grid.items():
+        assignments = [{**a, key: v} for a in assignments for v in values]
+    points = []
+    for assignment in assignments:
+        for seed in seeds:
+            status = "failed" if (seed == seeds[-1] and not assignment) else "ok"
+            points.append(_point_row(cfg, seed, assignment, rng, status))
+    fixed = ["point", "scenario", "seed", "status", "reason", "wall_s", "dir"]
+    sets = [f"set:{k}" for k in grid]
+    metric_cols = [c for c in points[0] if c.startswith("m:")]
+    pass_cols = [c for c in points[0] if c.startswith("pass:")]
+    columns = fixed + sets + metric_cols + pass_cols
+    _write_csv(directory / "points.csv", points, columns)
+    summary_cols = ["scenario", "group", "n_points", "n_ok", "column", "mean", "std", "p5", "p50",
+                    "p95", "pass_rate"]
+    _write_csv(directory / "summary.csv", _summary(points, columns), summary_cols)
+    (directory / "sweep.json").write_text(json.dumps({"name": directory.name}))
+    _write_png(directory / "metric_vs_seed.png", "tab:green")
+
+
+@pytest.fixture(scope="module")
+def fake(tmp_path_factory):
+    """A results directory with a pool run, a 20-seed sweep and a 2 x 2 readings sweep."""
+    rng = np.random.default_rng(15)
+    out = tmp_path_factory.mktemp("report")
+    metrics = _fake_run(out, "pool", rng)
+    sweep = out / "sweeps" / "seeds"
+    _fake_sweep(sweep, "pool", {}, SEEDS, rng)
+    readings = out / "sweeps" / "readings"
+    grid = {"comm.sync_s": ["0.5", "1.0"], "comm.own_position": ["measured", "twin"]}
+    _fake_sweep(readings, "pool", grid, [1, 2, 3], rng)
+    html_path, md_path = report.write_report(["pool"], out, sweep, readings)
+    return {"out": out, "metrics": metrics, "sweep": sweep, "readings": readings,
+            "html": html_path, "md": md_path.read_text()}
+
+
+# --------------------------------------------------------------------------- parsing report.md
+def md_table(md: str, scenario: str, heading: str) -> list[dict[str, str]]:
+    """The table under ``### heading`` of ``## scenario`` in report.md, as dict rows."""
+    section = md.split(f"\n## {scenario}\n", 1)[1].split("\n## ", 1)[0]
+    block = section.split(f"### {heading}\n", 1)[1]
+    lines: list[str] = []
+    for line in block.splitlines():
+        if line.startswith("|"):
+            lines.append(line)
+        elif lines:
+            break
+    cells = [re.split(r"(?<!\\)\|", ln.strip())[1:-1] for ln in lines]
+    header = [c.strip() for c in cells[0]]
+    return [dict(zip(header, (c.strip() for c in row), strict=True)) for row in cells[2:]]
+
+
+def _read_points(directory: Path) -> list[dict[str, str]]:
+    with (directory / "points.csv").open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+# --------------------------------------------------------------------------- unit tests
+def test_every_threshold_of_the_shipped_configs_belongs_to_a_named_claim():
+    for name in BUILTIN_SCENARIOS:
+        claims = {th.metric: report.claim_of(th.metric) for th in load_scenario(name).thresholds}
+        assert "other" not in claims.values(), name
+        assert claims["flow.e_c_mean_mps"] == "flow"
+        assert claims["sim/dt:swarm.final_error_max_m"] == "convergence"
+        assert claims["sim/no-dt:swarm.min_inter_auv_distance_m"] == "safety"
+        assert claims["sim/dt:twin.final_matching_error_max_m"] == "twin"
+        assert claims["energy.ratio_nodt_over_dt"] == "energy"
+        assert claims["sim:matching.error_ratio_nomatch_over_match"] == "matching"
+
+
+def test_reading_switches_come_from_the_schema():
+    paths = report.switch_paths(load_scenario("pool").__class__)
+    for path in ("comm.own_position", "flow.estimator.current_at", "flow.survey.source",
+                 "energy.model", "topology.maximal"):
+        assert path in paths
+    assert "flow.estimator.backend" not in paths  # an implementation switch
+    readings = dict(report.claim_readings(load_scenario("pool"), report.CLAIM_BY_KEY["energy"]))
+    assert readings["energy.T_b"] == 1000.0 and readings["energy.model"] == "paper"
+
+
+def test_paper_mapping_sections_by_equation(tmp_path):
+    sections = report.parse_paper_mapping()
+    assert sections is not None
+    eq5 = report.sections_for(sections, ["eq 5"])
+    assert [report.heading_title(s.heading) for s in eq5] == ["Eq (4)–(7)"]
+    assert "current_at" in eq5[0].body
+    assert report.sections_for(sections, ["energy"])[0].anchor == "map-energy"
+    assert report.parse_paper_mapping(tmp_path / "absent.md") is None
+
+
+# --------------------------------------------------------------------------- numbers
+def test_claims_table_numbers_equal_points_csv_and_metrics(fake):
+    rows = md_table(fake["md"], "pool", "Claims")
+    cfg = load_scenario("pool")
+    assert [r["metric"] for r in rows] != [] and len(rows) == len(cfg.thresholds)
+    assert {r["metric"] for r in rows} == {th.metric for th in cfg.thresholds}
+    points = _read_points(fake["sweep"])
+    ok = [p for p in points if p["status"] == "ok"]
+    assert len(ok) == len(SEEDS) - 1  # the failed point counts in no band
+    for row in rows:
+        stage, key = _stage_and_key(row["metric"])
+        assert row["ours (config seed)"] == f"{fake['metrics'][stage][key]:.4g}"
+        values = [float(p[f"m:{stage}:{key}"]) for p in ok]
+        p5, p50, p95 = np.percentile(values, [5, 50, 95])
+        assert (row["p5"], row["p50"], row["p95"]) == (f"{p5:.4g}", f"{p50:.4g}", f"{p95:.4g}")
+        flags = [p[f"pass:{row['metric']}"] for p in ok]
+        n_pass = sum(f == "1" for f in flags)
+        assert row["seeds passed"] == f"{n_pass}/{len(ok)}"
+        assert row["pass rate"] == f"{100 * n_pass / len(ok):.0f} %"
+
+
+def test_without_summary_csv_the_same_numbers_come_from_points_csv(fake, tmp_path):
+    sweep = tmp_path / "seeds"
+    sweep.mkdir()
+    shutil.copy(fake["sweep"] / "points.csv", sweep / "points.csv")
+    _, md_path = report.write_report(["pool"], tmp_path, sweep)
+    assert md_table(md_path.read_text(), "pool", "Claims") == [
+        {**row, "ours (config seed)": "—", "config seed": "—"}
+        for row in md_table(fake["md"], "pool", "Claims")
+    ]
+
+
+def test_readings_table_numbers_equal_points_csv(fake):
+    rows = md_table(fake["md"], "pool", "Readings")
+    points = _read_points(fake["readings"])
+    cfg = load_scenario("pool")
+    claims = [c for c in report.CLAIMS if any(report.claim_of(t.metric) == c.key
+                                              for t in cfg.thresholds)]
+    assert len(rows) == 4
+    assert [r["reading"] for r in rows if r["reading"].endswith("(config)")] == [
+        "comm.sync_s=1.0;comm.own_position=measured (config)"]
+    for row in rows:
+        group = row["reading"].removesuffix(" (config)")
+        members = [p for p in points
+                   if f"comm.sync_s={p['set:comm.sync_s']};"
+                   f"comm.own_position={p['set:comm.own_position']}" == group]
+        assert len(members) == 3
+        for claim in claims:
+            metrics = [t.metric for t in cfg.thresholds if report.claim_of(t.metric) == claim.key]
+            passed = sum(all(p[f"pass:{m}"] == "1" for m in metrics) for p in members)
+            stage, key = _stage_and_key(metrics[0])
+            median = np.percentile([float(p[f"m:{stage}:{key}"]) for p in members], 50)
+            assert row[claim.key] == f"{passed}/3 · {median:.4g}"
+
+
+def test_report_shows_manifest_figures_and_mapping(fake):
+    md = fake["md"]
+    cfg = load_scenario("pool")
+    assert f"config hash: {config_hash(cfg)}" in md and f"seed: {cfg.seed}" in md
+    assert md_table(md, "pool", "Run")[0]["seconds"] == "1.25"
+    assert "](../pool/flow/fig_flow.png)" in md and "](../pool/sim/dt/fig_effectiveness.png)" in md
+    assert "](../sweeps/seeds/metric_vs_seed.png)" in md
+    assert '<a id="map-eq-4-7"></a>' in md and "(#map-eq-4-7)" in md
+    assert "`comm.own_position` = measured ([Eq (9)](#map-eq-9))" in md
+
+
+def test_missing_mapping_and_missing_run_are_stated(tmp_path):
+    _, md_path = report.write_report(["lake"], tmp_path, mapping_path=tmp_path / "none.md")
+    md = md_path.read_text()
+    assert "is not present (an installed package ships no docs/)" in md
+    assert "no run of lake under" in md
+    rows = md_table(md, "lake", "Claims")
+    assert len(rows) == len(load_scenario("lake").thresholds)
+    assert {r["ours (config seed)"] for r in rows} == {"—"}
+
+
+def test_cli_report_writes_both_files_and_bad_sweep_exits_2(fake, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    shutil.copytree(fake["out"] / "pool", out / "pool")
+    ok = runner.invoke(app, ["report", "pool", "--sweep", str(fake["sweep"]), "--out", str(out)])
+    assert ok.exit_code == 0, ok.output
+    assert (out / "report" / "index.html").is_file() and (out / "report" / "report.md").is_file()
+    bad = runner.invoke(app, ["report", "pool", "--sweep", str(tmp_path), "--out", str(out)])
+    assert bad.exit_code == 2
+    assert "no points.csv (run `dtrepro sweep` first)" in " ".join(bad.output.split())
+    unknown = runner.invoke(app, ["report", "atlantis", "--out", str(out)])
+    assert unknown.exit_code == 2 and "unknown scenario" in unknown.output
+
+
+# --------------------------------------------------------------------------- Chromium
+class _DomCheck(HTMLParser):
+    """Counts tables and their body rows, images and their sources, and the image marker."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tables: list[int] = []
+        self.in_tbody = False
+        self.img_sources: list[str] = []
+        self.marker: dict[str, str] | None = None
+
+    def handle_starttag(self, tag, attrs):
+        attributes = dict(attrs)
+        if tag == "table":
+            self.tables.append(0)
+        elif tag == "tbody":
+            self.in_tbody = True
+        elif tag == "tr" and self.in_tbody:
+            self.tables[-1] += 1
+        elif tag == "img":
+            self.img_sources.append(attributes.get("src") or "")
+        elif attributes.get("id") == "image-check":
+            self.marker = {k: v or "" for k, v in attributes.items()}
+
+    def handle_endtag(self, tag):
+        if tag == "tbody":
+            self.in_tbody = False
+
+
+def _chromium(*args: str, profile: Path) -> str:
+    """Run headless Chromium; its stdout (the DOM with ``--dump-dom``).
+
+    Output goes to a file, not a pipe: Chromium's helper processes keep an inherited pipe open
+    long after the browser has exited.
+    """
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing on CI (.ci/run installs it)")
+        pytest.skip("chromium not installed (apt-get install chromium)")
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+           "--no-first-run", "--disable-background-networking", "--disable-component-update",
+           "--disable-sync", f"--user-data-dir={profile}", *args]
+    stdout = profile.with_suffix(".out")
+    with stdout.open("w") as out:
+        subprocess.run(cmd, stdout=out, stderr=subprocess.DEVNULL, timeout=120, check=True)
+    return stdout.read_text()
+
+
+@pytest.mark.parametrize("embed", [False, True], ids=["linked", "embedded"])
+def test_index_html_renders_in_chromium(fake, tmp_path, embed):
+    html_path = fake["html"]
+    if embed:
+        out = tmp_path / "embedded"
+        shutil.copytree(fake["out"] / "pool", out / "pool")
+        html_path, _ = report.write_report(["pool"], out, fake["sweep"], fake["readings"], True)
+        assert "../pool/" not in html_path.read_text()
+    url = html_path.resolve().as_uri()
+    shot = tmp_path / "shot.png"
+    dom = _chromium(f"--screenshot={shot}", "--window-size=1400,3000", "--dump-dom", url,
+                    profile=tmp_path / "profile")
+    from matplotlib.image import imread
+
+    rgb = np.round(imread(shot)[..., :3] * 255).astype(np.uint32)
+    assert rgb.shape[:2] == (3000, 1400)
+    colours = np.unique((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
+    assert rgb.std() > 10 and len(colours) > 50, "the screenshot is blank"
+    check = _DomCheck()
+    check.feed(dom)
+    assert check.marker is not None, "the image check script did not run"
+    n_images = len(check.img_sources)
+    assert n_images == 4 and all(check.img_sources)  # 2 scenario figures, 2 sweep figures
+    assert check.marker["data-images"] == check.marker["data-loaded"] == str(n_images)
+    assert check.marker["data-failed"] == ""
+    assert len(check.tables) >= 3 and all(n > 0 for n in check.tables), check.tables
