@@ -388,3 +388,16 @@ def test_index_html_renders_in_chromium(fake, tmp_path, embed):
     assert check.marker["data-images"] == check.marker["data-loaded"] == str(n_images)
     assert check.marker["data-failed"] == ""
     assert len(check.tables) >= 3 and all(n > 0 for n in check.tables), check.tables
+
+
+def test_chromium_check_sees_a_missing_figure(fake, tmp_path):
+    out = tmp_path / "broken"
+    shutil.copytree(fake["out"] / "pool", out / "pool")
+    html_path, _ = report.write_report(["pool"], out)
+    (out / "pool" / "flow" / "fig_flow.png").unlink()
+    dom = _chromium("--dump-dom", html_path.resolve().as_uri(), profile=tmp_path / "profile")
+    check = _DomCheck()
+    check.feed(dom)
+    assert check.marker is not None
+    assert (check.marker["data-images"], check.marker["data-loaded"]) == ("2", "1")
+    assert check.marker["data-failed"] == "../pool/flow/fig_flow.png"
