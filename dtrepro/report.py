@@ -19,8 +19,8 @@ The report reads files only; it computes no science. Its inputs:
   no ``docs/``: the report then says so.
 
 When ``summary.csv`` is absent its statistics are formed from ``points.csv`` by
-:func:`column_statistics` (numpy's linear percentiles; ``std`` with ``ddof = 0``; pass rate = passes
-over points with a flag).
+:func:`column_statistics` as ``dtrepro sweep`` forms them (numpy's linear percentiles over the ok
+points; pass rate = passes over the points with a flag).
 
 The reading a claim rests on is every switch of the config sections the claim depends on (a field
 typed ``Literal`` or ``bool`` in :mod:`dtrepro.config`, so a switch added later appears by itself)
@@ -234,25 +234,55 @@ def section_for_reading(
 
 
 # --------------------------------------------------------------------------- sweep tables
+def point_group(row: dict[str, str], columns: Sequence[str], fixed: Iterable[str] = ()) -> str:
+    """A point's swept assignment ``k1=v1;k2=v2`` from its ``set:`` columns, without the keys
+    every point of the sweep sets (``fixed``: the sweep file's ``set``)."""
+    skip = set(fixed)
+    return ";".join(
+        f"{c[4:]}={row[c]}"
+        for c in columns
+        if c.startswith("set:") and row.get(c) and c[4:] not in skip
+    )
+
+
+def _group_items(label: str) -> frozenset[str]:
+    return frozenset(label.split(";")) if label else frozenset()
+
+
 @dataclass
 class SweepTables:
-    """points.csv (and summary.csv when present) of one sweep directory."""
+    """points.csv (and summary.csv when present) of one sweep directory.
+
+    Each point's group is its swept assignment; where summary.csv names the same assignment (its
+    ``k=v`` in any order) the summary's spelling is used, so the two tables join.
+    """
 
     directory: Path
     points: list[dict[str, str]]
     columns: list[str]
     summary: dict[tuple[str, str, str], dict[str, str]] | None
+    fixed_keys: frozenset[str] = frozenset()
+    labels: list[str] = field(init=False)
+
+    def __post_init__(self) -> None:
+        spelled = {(sc, _group_items(g)): g for sc, g, _ in (self.summary or {})}
+        self.labels = []
+        for row in self.points:
+            label = point_group(row, self.columns, self.fixed_keys)
+            self.labels.append(spelled.get((row["scenario"], _group_items(label)), label))
 
     def rows(self, scenario: str, group: str | None = None) -> list[dict[str, str]]:
         """Points of ``scenario`` (and of one swept assignment ``group``)."""
         return [
-            r for r in self.points
-            if r["scenario"] == scenario
-            and (group is None or point_group(r, self.columns) == group)
+            r for r, label in zip(self.points, self.labels, strict=True)
+            if r["scenario"] == scenario and (group is None or label == group)
         ]
 
     def groups(self, scenario: str) -> list[str]:
-        return sorted({point_group(r, self.columns) for r in self.rows(scenario)})
+        """The swept assignments of a scenario, in the order the points first show them."""
+        seen = (lab for r, lab in zip(self.points, self.labels, strict=True)
+                if r["scenario"] == scenario)
+        return list(dict.fromkeys(seen))
 
     def metric_column(self, metric: str) -> str | None:
         """The ``m:`` column of a threshold metric (bare keys must name one column)."""
@@ -263,15 +293,24 @@ class SweepTables:
         return hits[0] if len(hits) == 1 else None
 
 
-def point_group(row: dict[str, str], columns: Sequence[str]) -> str:
-    """A point's swept assignment ``k1=v1;k2=v2`` from its ``set:`` columns."""
-    return ";".join(f"{c[4:]}={row[c]}" for c in columns if c.startswith("set:") and row.get(c))
-
-
 def _read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     with path.open(newline="", encoding="utf-8") as handle:
         reader = csv.DictReader(handle)
         return list(reader.fieldnames or []), list(reader)
+
+
+def _fixed_keys(directory: Path) -> frozenset[str]:
+    """Key paths of the sweep file's ``set`` (every point sets them; sweep.json)."""
+    import json
+
+    path = directory / "sweep.json"
+    if not path.is_file():
+        return frozenset()
+    try:
+        items = (json.loads(path.read_text(encoding="utf-8")).get("sweep") or {}).get("set") or []
+    except (json.JSONDecodeError, AttributeError):
+        raise ReportError(f"{path}: not a sweep.json of dtrepro sweep") from None
+    return frozenset(str(item).split("=", 1)[0].strip() for item in items)
 
 
 def load_sweep(directory: Path) -> SweepTables:
@@ -288,7 +327,7 @@ def load_sweep(directory: Path) -> SweepTables:
     if (directory / "summary.csv").is_file():
         _, rows = _read_csv(directory / "summary.csv")
         summary = {(r["scenario"], r["group"], r["column"]): r for r in rows}
-    return SweepTables(directory, points, columns, summary)
+    return SweepTables(directory, points, columns, summary, _fixed_keys(directory))
 
 
 def _float(text: str | None) -> float | None:
@@ -301,14 +340,15 @@ def _float(text: str | None) -> float | None:
 
 
 def column_statistics(values: Sequence[float]) -> dict[str, float | None]:
-    """mean, std (ddof 0), p5, p50, p95 (numpy linear percentiles) of one ``m:`` column."""
+    """mean, std (ddof 1, as the sweep), p5, p50, p95 (numpy linear percentiles) of a column."""
     import numpy as np
 
     if not values:
         return dict.fromkeys(("mean", "std", "p5", "p50", "p95"))
     arr = np.asarray(values, dtype=float)
     p5, p50, p95 = np.percentile(arr, [5.0, 50.0, 95.0])
-    return {"mean": float(arr.mean()), "std": float(arr.std()), "p5": float(p5),
+    std = float(arr.std(ddof=1)) if arr.size > 1 else None
+    return {"mean": float(arr.mean()), "std": std, "p5": float(p5),
             "p50": float(p50), "p95": float(p95)}
 
 
@@ -413,12 +453,18 @@ def _manifest(scenario_dir: Path) -> dict[str, Any] | None:
 
 
 def _group_is_config(cfg: Scenario, group: str) -> bool:
-    """Whether every ``k=v`` of a swept assignment equals the scenario config's value."""
-    for item in group.split(";"):
+    """Whether every ``k=v`` of a swept assignment equals the scenario config's value (the
+    empty assignment, nothing switched, is the config's reading)."""
+    for item in _group_items(group):
         key, _, text = item.partition("=")
         if not key or config_value(cfg, key) != yaml.safe_load(text):
             return False
-    return bool(group)
+    return True
+
+
+def reading_label(row: ReadingRow) -> str:
+    """The readings table's row label: the assignment, ``(config)`` on the config's reading."""
+    return (row.group or "nothing switched") + (" (config)" if row.is_config else "")
 
 
 def _reading_rows(cfg: Scenario, sweep: SweepTables, groups: list[ClaimGroup]) -> list[ReadingRow]:
@@ -578,7 +624,7 @@ def _md_scenario(report: ScenarioReport, report_dir: Path) -> list[str]:
                   "of the claim's first metric (marked rows: the config's own reading).", ""]
         header = ["reading", *(g.claim.key for g in report.groups)]
         lines += _md_table(header, [
-            [r.group + (" (config)" if r.is_config else ""),
+            [reading_label(r),
              *(_reading_cell(r.cells[g.claim.key]) for g in report.groups)]
             for r in report.readings])
     lines += ["### Run", ""]
@@ -750,7 +796,7 @@ def _html_reading_table(report: ScenarioReport) -> str:
     header = ["reading", *(g.claim.key for g in report.groups)]
     rows = []
     for r in report.readings:
-        label = r.group + (" (config)" if r.is_config else "")
+        label = reading_label(r)
         cells = "".join(f"<td>{_e(_reading_cell(r.cells[g.claim.key]))}</td>"
                         for g in report.groups)
         rows.append(f'<tr class="{"config" if r.is_config else ""}"><td>{_e(label)}</td>'

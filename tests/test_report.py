@@ -81,11 +81,11 @@ def _fake_run(out: Path, name: str, rng: np.random.Generator) -> dict[str, dict[
     return metrics
 
 
-def _point_row(cfg, seed: int, assignment: dict[str, str], rng, status: str = "ok") -> dict:
-    row = {"point": f"p{seed:03d}{len(assignment)}", "scenario": cfg.name, "seed": seed,
+def _point_row(cfg, seed: int, overrides: list[tuple[str, str]], rng, status="ok") -> dict:
+    row = {"point": f"p{seed:03d}{len(overrides)}", "scenario": cfg.name, "seed": seed,
            "status": status, "reason": "" if status == "ok" else "boom", "wall_s": 1.0,
            "dir": f"points/p{seed}"}
-    row.update({f"set:{k}": v for k, v in assignment.items()})
+    row.update({f"set:{k}": v for k, v in overrides})
     for th in cfg.thresholds:
         stage, key = _stage_and_key(th.metric)
         value = _passing_value(th.op, th.bound, rng)
@@ -97,28 +97,25 @@ def _point_row(cfg, seed: int, assignment: dict[str, str], rng, status: str = "o
     return row
 
 
-def _summary(points: list[dict], columns: list[str]) -> list[dict]:
-    """summary.csv in the sweep's long format, written independently of dtrepro.report."""
+def _summary(points: list[dict], groups: list[str], columns: list[str]) -> list[dict]:
+    """summary.csv in the sweep's long format (``groups[k]``: point k's case as the sweep spells
+    it), written independently of dtrepro.report: statistics over the ok points."""
     out = []
-    keys = sorted({(r["scenario"], report.point_group(r, columns)) for r in points})
-    for scenario, group in keys:
-        rows = [r for r in points
-                if r["scenario"] == scenario and report.point_group(r, columns) == group]
-        n_ok = sum(r["status"] == "ok" for r in rows)
-        for column in columns:
-            base = {"scenario": scenario, "group": group, "n_points": len(rows), "n_ok": n_ok,
+    keys = [(p["scenario"], g) for p, g in zip(points, groups, strict=True)]
+    for scenario, group in dict.fromkeys(keys):
+        rows = [p for p, key in zip(points, keys, strict=True) if key == (scenario, group)]
+        ok = [r for r in rows if r["status"] == "ok"]
+        for column in (c for c in columns if c.startswith(("m:", "pass:"))):
+            base = {"scenario": scenario, "group": group, "n_points": len(rows), "n_ok": len(ok),
                     "column": column, "mean": "", "std": "", "p5": "", "p50": "", "p95": "",
                     "pass_rate": ""}
+            values = np.array([float(r[column]) for r in ok])
             if column.startswith("m:"):
-                values = np.array([float(r[column]) for r in rows if r[column] != ""])
                 p5, p50, p95 = np.percentile(values, [5, 50, 95])
-                base.update(mean=repr(float(values.mean())), std=repr(float(values.std())),
+                base.update(mean=repr(float(values.mean())), std=repr(float(values.std(ddof=1))),
                             p5=repr(float(p5)), p50=repr(float(p50)), p95=repr(float(p95)))
-            elif column.startswith("pass:"):
-                flags = [r[column] for r in rows if r[column] != ""]
-                base["pass_rate"] = repr(sum(f == "1" for f in flags) / len(flags))
             else:
-                continue
+                base["pass_rate"] = repr(float(values.mean()))
             out.append(base)
     return out
 
@@ -131,40 +128,51 @@ def _write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
         writer.writerows(rows)
 
 
-def _fake_sweep(directory: Path, name: str, grid: dict[str, list[str]], seeds, rng) -> None:
+def _fake_sweep(directory: Path, name: str, cases: list[list[tuple[str, str]]], seeds, rng,
+                fixed: list[tuple[str, str]] = ()) -> None:
+    """points.csv, summary.csv, sweep.json and a figure of a sweep over ``cases`` x ``seeds``,
+    every point also setting ``fixed`` (the sweep file's ``set``); the last seed of the first
+    case fails."""
     cfg = load_scenario(name)
-    assignments = [{}]
-    for key, values in grid.items():
-        assignments = [{**a, key: v} for a in assignments for v in values]
-    points = []
-    for assignment in assignments:
+    points, groups = [], []
+    for c, case in enumerate(cases):
         for seed in seeds:
-            status = "failed" if (seed == seeds[-1] and not assignment) else "ok"
-            points.append(_point_row(cfg, seed, assignment, rng, status))
-    fixed = ["point", "scenario", "seed", "status", "reason", "wall_s", "dir"]
-    sets = [f"set:{k}" for k in grid]
-    metric_cols = [c for c in points[0] if c.startswith("m:")]
+            status = "failed" if (seed == seeds[-1] and c == 0) else "ok"
+            points.append(_point_row(cfg, seed, [*fixed, *case], rng, status))
+            groups.append(";".join(f"{k}={v}" for k, v in case))
+    fixed_cols = ["point", "scenario", "seed", "status", "reason", "wall_s", "dir"]
+    sets = list(dict.fromkeys(c for p in points for c in p if c.startswith("set:")))
+    metric_cols = sorted(c for c in points[0] if c.startswith("m:"))
     pass_cols = [c for c in points[0] if c.startswith("pass:")]
-    columns = fixed + sets + metric_cols + pass_cols
+    columns = fixed_cols + sets + metric_cols + pass_cols
     _write_csv(directory / "points.csv", points, columns)
     summary_cols = ["scenario", "group", "n_points", "n_ok", "column", "mean", "std", "p5", "p50",
                     "p95", "pass_rate"]
-    _write_csv(directory / "summary.csv", _summary(points, columns), summary_cols)
-    (directory / "sweep.json").write_text(json.dumps({"name": directory.name}))
+    _write_csv(directory / "summary.csv", _summary(points, groups, columns), summary_cols)
+    sweep_file = {"name": directory.name, "set": [f"{k}={v}" for k, v in fixed]}
+    (directory / "sweep.json").write_text(json.dumps({"sweep": sweep_file}))
     _write_png(directory / "metric_vs_seed.png", "tab:green")
+
+
+READING_CASES = [
+    [],
+    [("comm.sync_s", "2.0")],
+    [("comm.own_position", "twin")],
+    [("comm.own_position", "twin"), ("comm.sync_s", "0.5")],
+]
 
 
 @pytest.fixture(scope="module")
 def fake(tmp_path_factory):
-    """A results directory with a pool run, a 20-seed sweep and a 2 x 2 readings sweep."""
+    """A results directory with a pool run, a 20-seed sweep and a readings sweep (4 cases x 3
+    seeds, every point also setting sim.dt_s)."""
     rng = np.random.default_rng(15)
     out = tmp_path_factory.mktemp("report")
     metrics = _fake_run(out, "pool", rng)
     sweep = out / "sweeps" / "seeds"
-    _fake_sweep(sweep, "pool", {}, SEEDS, rng)
+    _fake_sweep(sweep, "pool", [[]], SEEDS, rng)
     readings = out / "sweeps" / "readings"
-    grid = {"comm.sync_s": ["0.5", "1.0"], "comm.own_position": ["measured", "twin"]}
-    _fake_sweep(readings, "pool", grid, [1, 2, 3], rng)
+    _fake_sweep(readings, "pool", READING_CASES, [1, 2, 3], rng, fixed=[("sim.dt_s", "0.05")])
     html_path, md_path = report.write_report(["pool"], out, sweep, readings)
     return {"out": out, "metrics": metrics, "sweep": sweep, "readings": readings,
             "html": html_path, "md": md_path.read_text()}
@@ -262,21 +270,20 @@ def test_readings_table_numbers_equal_points_csv(fake):
     cfg = load_scenario("pool")
     claims = [c for c in report.CLAIMS if any(report.claim_of(t.metric) == c.key
                                               for t in cfg.thresholds)]
-    assert len(rows) == 4
-    assert [r["reading"] for r in rows if r["reading"].endswith("(config)")] == [
-        "comm.sync_s=1.0;comm.own_position=measured (config)"]
-    for row in rows:
-        group = row["reading"].removesuffix(" (config)")
+    assert [r["reading"] for r in rows] == [
+        "nothing switched (config)", "comm.sync_s=2.0", "comm.own_position=twin",
+        "comm.own_position=twin;comm.sync_s=0.5"]
+    for row, case in zip(rows, READING_CASES, strict=True):
         members = [p for p in points
-                   if f"comm.sync_s={p['set:comm.sync_s']};"
-                   f"comm.own_position={p['set:comm.own_position']}" == group]
-        assert len(members) == 3
+                   if {k: p[f"set:{k}"] for k in ("comm.sync_s", "comm.own_position")
+                       if p[f"set:{k}"]} == dict(case)]
+        assert len(members) == 3 and all(p["set:sim.dt_s"] == "0.05" for p in members)
         for claim in claims:
             metrics = [t.metric for t in cfg.thresholds if report.claim_of(t.metric) == claim.key]
             passed = sum(all(p[f"pass:{m}"] == "1" for m in metrics) for p in members)
             stage, key = _stage_and_key(metrics[0])
-            median = np.percentile([float(p[f"m:{stage}:{key}"]) for p in members], 50)
-            assert row[claim.key] == f"{passed}/3 · {median:.4g}"
+            ok = [float(p[f"m:{stage}:{key}"]) for p in members if p["status"] == "ok"]
+            assert row[claim.key] == f"{passed}/3 · {np.percentile(ok, 50):.4g}"
 
 
 def test_report_shows_manifest_figures_and_mapping(fake):
@@ -286,6 +293,7 @@ def test_report_shows_manifest_figures_and_mapping(fake):
     assert md_table(md, "pool", "Run")[0]["seconds"] == "1.25"
     assert "](../pool/flow/fig_flow.png)" in md and "](../pool/sim/dt/fig_effectiveness.png)" in md
     assert "](../sweeps/seeds/metric_vs_seed.png)" in md
+    assert "](../sweeps/readings/metric_vs_seed.png)" in md
     assert '<a id="map-eq-4-7"></a>' in md and "(#map-eq-4-7)" in md
     assert "`comm.own_position` = measured ([Eq (9)](#map-eq-9))" in md
 
