@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 OUT    ?= results
 SCENARIOS := pool lake sea
 
-.PHONY: help run test test-all check figures bench lint clean
+.PHONY: help run test test-all check figures report bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/' | column -t -s "$$(printf '\t')"
@@ -34,6 +34,12 @@ check: $(STAMP)  ## full runs of pool, lake and sea, the threshold check of each
 
 figures: check  ## regenerate every figure (they are written by the stages of `make check`)
 	@ls $(OUT)/*/*/*.png $(OUT)/*/*/*/*.png 2>/dev/null | sed 's/^/  /'
+
+report: $(STAMP)  ## 20-seed sweep of pool, lake, sea, then OUT/report/index.html + report.md
+	@status=0; \
+	$(BIN)/dtrepro sweep sweeps/seeds.yaml --out $(OUT) || status=1; \
+	$(BIN)/dtrepro report all --sweep $(OUT)/sweeps/seeds --out $(OUT) || status=1; \
+	exit $$status
 
 bench: $(STAMP)  ## performance figures recorded in docs/benchmarks.md
 	$(BIN)/python bench/bench_topology.py
