@@ -560,6 +560,29 @@ def claim_table_rows(report: ScenarioReport) -> list[tuple[ClaimGroup, ClaimRow,
     return out
 
 
+#: a bar met on the config seed but on fewer than this share of the sweep's seeds is named
+FRAGILE_SHARE = 0.95
+
+
+def fragile_metrics(report: ScenarioReport) -> list[str]:
+    """Thresholds passed on the config seed but by fewer than 95 % of the flagged sweep points
+    (19 of 20 seeds), in config order."""
+    return [
+        row.metric
+        for group in report.groups
+        for row in group.rows
+        if row.check is not None and row.check.passed and row.band is not None
+        and row.band.n_flagged and row.band.n_pass < FRAGILE_SHARE * row.band.n_flagged
+    ]
+
+
+def _fragile_text(report: ScenarioReport) -> str:
+    names = fragile_metrics(report)
+    head = (f"Passed on the config seed, but on fewer than {FRAGILE_SHARE:.0%} of the sweep's "
+            "seeds: ")
+    return head + (", ".join(names) if names else "none") + "."
+
+
 def _reading_cell(cell: tuple[int, int, float | None]) -> str:
     passed, total, median = cell
     return f"{passed}/{total} · {format_number(median)}"
@@ -615,6 +638,8 @@ def _md_scenario(report: ScenarioReport, report_dir: Path) -> list[str]:
             cells[-1] = _md_readings_cell(group)
         rows.append(cells)
     lines += _md_table(CLAIM_COLUMNS, rows)
+    if any(row.band is not None and row.check is not None for g in report.groups for row in g.rows):
+        lines += [_fragile_text(report), ""]
     lines += ["Equations each claim rests on: " + "; ".join(
         f"{g.claim.key}: " + (", ".join(_md_section_link(s) for s in g.sections) or "—")
         for g in report.groups), ""]
@@ -718,7 +743,9 @@ tr.config td:first-child { font-weight: 600; }
 .note { background: #fff6d6; border-left: 4px solid #e0b000; padding: 0.4em 0.8em; }
 figure { display: inline-block; margin: 0.5em; max-width: 46%; vertical-align: top; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
-code { background: #f3f3f3; padding: 0 0.2em; }
+code { background: #f3f3f3; padding: 0 0.2em; overflow-wrap: anywhere; }
+td.reading { min-width: 14em; max-width: 24em; font-size: 0.95em; }
+td.fragile { color: #a05a00; font-weight: 600; }
 section.mapping { border-top: 1px solid #ddd; }
 """
 
@@ -774,6 +801,7 @@ def _html_readings(group: ClaimGroup) -> str:
 
 
 def _html_claims(report: ScenarioReport) -> str:
+    fragile = set(fragile_metrics(report))
     rows = []
     for group, row, cells in claim_table_rows(report):
         if row is group.rows[0]:
@@ -783,9 +811,12 @@ def _html_claims(report: ScenarioReport) -> str:
         verdict_css = "" if row.check is None else ("pass" if row.check.passed else "fail")
         tds = [f"<td>{_e(c)}</td>" for c in cells[:5]]
         tds.append(f'<td class="{verdict_css}">{_e(cells[5])}</td>')
-        tds += [f"<td>{_e(c)}</td>" for c in cells[6:-1]]
+        seeds_css = ' class="fragile"' if row.metric in fragile else ""
+        tds.append(f"<td{seeds_css}>{_e(cells[6])}</td>")
+        tds += [f"<td>{_e(c)}</td>" for c in cells[7:-1]]
         if row is group.rows[0]:
-            tds.append(f'<td rowspan="{len(group.rows)}">{_html_readings(group)}</td>')
+            tds.append(f'<td class="reading" rowspan="{len(group.rows)}">'
+                       f"{_html_readings(group)}</td>")
         rows.append("<tr>" + "".join(tds) + "</tr>")
     return _html_table(CLAIM_COLUMNS, rows, "claims")
 
@@ -827,8 +858,11 @@ def _html_figures(pngs: Sequence[Path], base: Path, context: ReportContext) -> s
 def _html_scenario(report: ScenarioReport, context: ReportContext) -> str:
     notes = "".join(f'<p class="note">{_e(n)}</p>' for n in report.notes)
     figures = _html_figures(report.figures, report.scenario_dir, context)
+    judged = any(r.band is not None and r.check is not None for g in report.groups for r in g.rows)
+    fragile = f'<p class="note">{_e(_fragile_text(report))}</p>' if judged else ""
     return (f'<section id="scenario-{_e(report.name)}"><h2>{_e(report.name)}</h2>'
             f"<p>{_e(report.cfg.description)}</p>{notes}<h3>Claims</h3>{_html_claims(report)}"
+            f"{fragile}"
             f"{_html_reading_table(report)}{_html_run(report)}"
             f"<h3>Figures</h3>{figures or '<p>No figures.</p>'}</section>")
 

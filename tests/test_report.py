@@ -233,24 +233,53 @@ def test_paper_mapping_sections_by_equation(tmp_path):
 
 
 # --------------------------------------------------------------------------- numbers
+def assert_claims_equal_points(md: str, scenario: str, points: list[dict[str, str]]) -> None:
+    """Every claims-table row of report.md against its own computation from points.csv: the
+    5/50/95 % percentiles over the ok points and the count of passes over the flagged points."""
+    rows = md_table(md, scenario, "Claims")
+    assert {r["metric"] for r in rows} == {th.metric for th in load_scenario(scenario).thresholds}
+    ok = [p for p in points if p["scenario"] == scenario and p["status"] == "ok"]
+    for row in rows:
+        stage, key = _stage_and_key(row["metric"])
+        values = np.array([float(p[f"m:{stage}:{key}"]) for p in ok if p[f"m:{stage}:{key}"]])
+        p5, p50, p95 = np.percentile(values[np.isfinite(values)], [5, 50, 95])
+        assert (row["p5"], row["p50"], row["p95"]) == (f"{p5:.4g}", f"{p50:.4g}", f"{p95:.4g}")
+        flags = [p[f"pass:{row['metric']}"] for p in ok if p[f"pass:{row['metric']}"]]
+        n_pass = sum(f == "1" for f in flags)
+        assert row["seeds passed"] == f"{n_pass}/{len(flags)}"
+        assert row["pass rate"] == f"{100 * n_pass / len(flags):.0f} %"
+
+
 def test_claims_table_numbers_equal_points_csv_and_metrics(fake):
     rows = md_table(fake["md"], "pool", "Claims")
-    cfg = load_scenario("pool")
-    assert [r["metric"] for r in rows] != [] and len(rows) == len(cfg.thresholds)
-    assert {r["metric"] for r in rows} == {th.metric for th in cfg.thresholds}
+    assert len(rows) == len(load_scenario("pool").thresholds)
     points = _read_points(fake["sweep"])
-    ok = [p for p in points if p["status"] == "ok"]
-    assert len(ok) == len(SEEDS) - 1  # the failed point counts in no band
+    assert sum(p["status"] == "ok" for p in points) == len(SEEDS) - 1  # one failed point
+    assert_claims_equal_points(fake["md"], "pool", points)
     for row in rows:
         stage, key = _stage_and_key(row["metric"])
         assert row["ours (config seed)"] == f"{fake['metrics'][stage][key]:.4g}"
-        values = [float(p[f"m:{stage}:{key}"]) for p in ok]
-        p5, p50, p95 = np.percentile(values, [5, 50, 95])
-        assert (row["p5"], row["p50"], row["p95"]) == (f"{p5:.4g}", f"{p50:.4g}", f"{p95:.4g}")
-        flags = [p[f"pass:{row['metric']}"] for p in ok]
-        n_pass = sum(f == "1" for f in flags)
-        assert row["seeds passed"] == f"{n_pass}/{len(ok)}"
-        assert row["pass rate"] == f"{100 * n_pass / len(ok):.0f} %"
+
+
+@pytest.mark.slow
+def test_report_of_a_real_sweep_equals_its_points_csv(tmp_path):
+    """`dtrepro sweep` (2 short pool points) then `dtrepro report`: the numbers agree."""
+    pytest.importorskip("dtrepro.sweep")
+    sweep_file = tmp_path / "tiny.yaml"
+    sweep_file.write_text(
+        "name: tiny\nscenarios: [pool]\nseeds: [1, 2]\n"
+        "set: [sim.horizon_s=10, change.time_s=5, flow.survey.duration_s=10]\n"
+    )
+    out = tmp_path / "out"
+    runner = CliRunner()
+    swept = runner.invoke(app, ["sweep", str(sweep_file), "--out", str(out), "--workers", "2"])
+    assert swept.exit_code == 0, swept.output
+    sweep_dir = out / "sweeps" / "tiny"
+    made = runner.invoke(app, ["report", "pool", "--sweep", str(sweep_dir), "--out", str(out)])
+    assert made.exit_code == 0, made.output
+    points = _read_points(sweep_dir)
+    assert [p["status"] for p in points] == ["ok", "ok"]
+    assert_claims_equal_points((out / "report" / "report.md").read_text(), "pool", points)
 
 
 def test_without_summary_csv_the_same_numbers_come_from_points_csv(fake, tmp_path):
