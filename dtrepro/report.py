@@ -566,7 +566,7 @@ FRAGILE_SHARE = 0.95
 
 def fragile_metrics(report: ScenarioReport) -> list[str]:
     """Thresholds passed on the config seed but by fewer than 95 % of the flagged sweep points
-    (19 of 20 seeds), in config order."""
+    (19 of 20 seeds), in the claims table's order."""
     return [
         row.metric
         for group in report.groups

@@ -438,3 +438,17 @@ def test_chromium_check_sees_a_missing_figure(fake, tmp_path):
     assert check.marker is not None
     assert (check.marker["data-images"], check.marker["data-loaded"]) == ("2", "1")
     assert check.marker["data-failed"] == "../pool/flow/fig_flow.png"
+
+
+def test_thresholds_fragile_over_the_seeds_are_named(fake):
+    points = [p for p in _read_points(fake["sweep"]) if p["status"] == "ok"]
+    cfg = load_scenario("pool")
+    table_order = [row["metric"] for row in md_table(fake["md"], "pool", "Claims")]
+    assert sorted(table_order) == sorted(th.metric for th in cfg.thresholds)
+    fragile = [metric for metric in table_order
+               if sum(p[f"pass:{metric}"] == "1" for p in points) < 0.95 * len(points)]
+    assert fragile  # the fake sweep misses some bars
+    line = next(ln for ln in fake["md"].splitlines() if ln.startswith("Passed on the config seed"))
+    named = line.split(": ", 1)[1].removesuffix(".").split(", ")
+    # the fake config-seed run passes every bar: every fragile bar is named, in the table's order
+    assert named == fragile
