@@ -440,15 +440,21 @@ def test_chromium_check_sees_a_missing_figure(fake, tmp_path):
     assert check.marker["data-failed"] == "../pool/flow/fig_flow.png"
 
 
-def test_thresholds_fragile_over_the_seeds_are_named(fake):
+def test_thresholds_fragile_over_the_seeds_are_named(fake, tmp_path, monkeypatch):
+    """Bars met on the config seed (here: every bar, the fake run's provenance taken as sound)
+    but on < 95 % of the sweep's flagged seeds are named under the claims table."""
+    from dtrepro.check import collect_metrics, evaluate
+
+    monkeypatch.setattr(report, "check_scenario",
+                        lambda cfg, sdir: evaluate(cfg.thresholds, collect_metrics(sdir)))
+    shutil.copytree(fake["out"] / "pool", tmp_path / "pool")
+    _, md_path = report.write_report(["pool"], tmp_path, fake["sweep"])
+    md = md_path.read_text()
     points = [p for p in _read_points(fake["sweep"]) if p["status"] == "ok"]
-    cfg = load_scenario("pool")
-    table_order = [row["metric"] for row in md_table(fake["md"], "pool", "Claims")]
-    assert sorted(table_order) == sorted(th.metric for th in cfg.thresholds)
+    table_order = [row["metric"] for row in md_table(md, "pool", "Claims")]
+    assert sorted(table_order) == sorted(th.metric for th in load_scenario("pool").thresholds)
     fragile = [metric for metric in table_order
                if sum(p[f"pass:{metric}"] == "1" for p in points) < 0.95 * len(points)]
-    assert fragile  # the fake sweep misses some bars
-    line = next(ln for ln in fake["md"].splitlines() if ln.startswith("Passed on the config seed"))
-    named = line.split(": ", 1)[1].removesuffix(".").split(", ")
-    # the fake config-seed run passes every bar: every fragile bar is named, in the table's order
-    assert named == fragile
+    assert fragile and len(fragile) < len(table_order)  # the fake sweep misses some bars
+    line = next(ln for ln in md.splitlines() if ln.startswith("Passed on the config seed"))
+    assert line.split(": ", 1)[1].removesuffix(".").split(", ") == fragile
