@@ -410,6 +410,9 @@ class ClaimRow:
 
 @dataclass
 class ClaimGroup:
+    """The thresholds of one claim, the readings it rests on (path, config value, the mapping
+    section naming it) and the mapping sections of its equations."""
+
     claim: Claim
     rows: list[ClaimRow]
     readings: list[tuple[str, Any, MappingSection | None]]
@@ -427,6 +430,8 @@ class ReadingRow:
 
 @dataclass
 class ScenarioReport:
+    """Everything the report shows for one scenario; ``notes`` are missing inputs, said aloud."""
+
     cfg: Scenario
     scenario_dir: Path
     manifest: dict[str, Any] | None
