@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SHRD_DIR_DEFAULT = REPO.parent / "shared" / "benchmarks" / "dcmst"
+SHRD_DIR_DEFAULT = REPO / "tests" / "data" / "dcmst"
 SHRD_OPT = {
     "shrd150": (895, 582, 430),
     "shrd159": (904, 597, 430),
@@ -180,8 +180,9 @@ def shrd_table(shrd_dir: Path, reps: int) -> None:
     t_import = time.perf_counter() - t
     tiny = euclid(np.random.default_rng(0), 6)
     t = time.perf_counter()
-    plan_topology(tiny, 2, False)  # loads (or compiles) the DCMST kernels
-    plan_topology(tiny, 3, True)  # ... and the maximal-variant kernels
+    # loads (or compiles) the DCMST kernels, then the maximal-variant kernels
+    plan_topology(tiny, cap=2, maximal=False, time_limit_s=60.0)
+    plan_topology(tiny, cap=3, maximal=True, time_limit_s=60.0)
     t_first = time.perf_counter() - t
     t = time.perf_counter()
     highs_dcmst(tiny, 2)
@@ -212,7 +213,8 @@ def shrd_table(shrd_dir: Path, reps: int) -> None:
         for rep in range(reps):
             pt = ht = 0.0
             for nm in names:
-                res, dt = timed(plan_topology, ws[nm], cap, False)
+                res, dt = timed(plan_topology, ws[nm], cap=cap, maximal=False,
+                                time_limit_s=60.0)
                 pt += dt
                 (hc, hopt), dh = timed(highs_dcmst, ws[nm], cap)
                 ht += dh
@@ -252,7 +254,7 @@ def euclid_dcmst_table(sizes: list[int], seeds: int, highs_limit: float) -> None
             pts, hts, nds, agree, h_unsolved = [], [], [], True, 0
             for _ in range(seeds):
                 w = euclid(rng, n)
-                res, dt = timed(plan_topology, w, cap, False, time_limit_s=600.0)
+                res, dt = timed(plan_topology, w, cap=cap, maximal=False, time_limit_s=600.0)
                 (hc, hopt), dh = timed(highs_dcmst, w, cap, 1e-9, highs_limit)
                 pts.append(dt)
                 hts.append(dh)
@@ -285,7 +287,7 @@ def maximal_table(sizes: list[int], seeds: int, milp_max_n: int, time_limit: flo
             pts, hts, nds, gaps, allopt, agree = [], [], [], [], True, True
             for _ in range(seeds):
                 w = euclid(rng, n)
-                res, dt = timed(plan_topology, w, cap, True, time_limit_s=time_limit)
+                res, dt = timed(plan_topology, w, cap=cap, maximal=True, time_limit_s=time_limit)
                 pts.append(dt)
                 nds.append(res.nodes)
                 gaps.append(res.gap)
@@ -314,7 +316,7 @@ def large_table(cases: list[tuple[int, int, bool]], time_limit: float) -> None:
     print("|---|---|---|---|---|---|---|")
     for n, cap, maximal in cases:
         w = euclid(np.random.default_rng(90_000 + n + cap), n)
-        res = plan_topology(w, cap, maximal, time_limit_s=time_limit)
+        res = plan_topology(w, cap=cap, maximal=maximal, time_limit_s=time_limit)
         print(f"| {n} | {cap} | {'on' if maximal else 'off'} | {fmt_s(res.seconds)} | "
               f"{res.nodes} | {'yes' if res.optimal else 'no'} | {res.gap:.2%} |")
     print()

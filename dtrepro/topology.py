@@ -84,7 +84,7 @@ class TopologyResult:
         ``optimal``).
     optimal : bool
         True when the search finished, i.e. ``cost`` is optimal (exactly for
-        integer weights, to relative tolerance ``rel_tol`` otherwise).
+        integer weights, to relative tolerance ``gap_rel_tol`` otherwise).
     nodes : int
         Branch-and-bound nodes explored (0 for closed-form cases).
     seconds : float
@@ -334,33 +334,37 @@ def _is_integral(w: np.ndarray) -> bool:
 
 def plan_topology(
     weights: np.ndarray,
-    cap: int = 3,
-    maximal: bool = True,
     *,
-    time_limit_s: float = 60.0,
+    cap: int,
+    maximal: bool,
+    time_limit_s: float,
     node_limit: int = 10_000_000,
-    rel_tol: float = 1e-9,
+    gap_rel_tol: float = 1e-9,
 ) -> TopologyResult:
     """Minimum-energy communication topology of eq (8) by branch-and-bound.
+
+    ``cap``, ``maximal`` and ``time_limit_s`` have no default here: the
+    scenario's ``topology`` section (:class:`dtrepro.config.TopologyConfig`)
+    is their one source (the stage passes them; so do the CLI and the tests).
 
     Parameters
     ----------
     weights : (N, N) array
         Symmetric, finite, non-negative link weights ``w_ij = mission_ij *
         dis_ij`` (bit*m); the diagonal is ignored.
-    cap : int, default 3
+    cap : int
         Degree cap d of eq (8) (``d_i <= d``).
-    maximal : bool, default True
+    maximal : bool
         Impose eq (8)'s third constraint (every non-edge has an endpoint at
         degree d).  False gives the degree-constrained MST.
-    time_limit_s : float, default 60
+    time_limit_s : float
         Wall-clock budget of the search, s.  On expiry the incumbent is
         returned with ``optimal=False`` and its gap.
     node_limit : int, default 10_000_000
         Maximum number of branch-and-bound nodes.
-    rel_tol : float, default 1e-9
-        Relative optimality tolerance for non-integer weights (integer weights
-        are solved exactly).
+    gap_rel_tol : float, default 1e-9
+        Relative optimality gap at which a subtree is pruned, for non-integer
+        weights (integer weights are solved exactly).
 
     Returns
     -------
@@ -382,8 +386,8 @@ def plan_topology(
         raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
     if isinstance(node_limit, bool) or not isinstance(node_limit, Integral) or node_limit < 1:
         raise ValueError(f"node_limit must be a positive integer, got {node_limit!r}")
-    if not 0 <= rel_tol < 1:
-        raise ValueError(f"rel_tol must be in [0, 1), got {rel_tol}")
+    if not 0 <= gap_rel_tol < 1:
+        raise ValueError(f"gap_rel_tol must be in [0, 1), got {gap_rel_tol}")
     n = w.shape[0]
     maximal = bool(maximal)
     if d == 1 and n > 2:
@@ -414,14 +418,14 @@ def plan_topology(
         adj = np.zeros((n, n), dtype=np.bool_)
         c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.maximal_search(
-            w, d, integral, float(rel_tol), deadline, int(node_limit), adj, c0,
+            w, d, integral, float(gap_rel_tol), deadline, int(node_limit), adj, c0,
             allowed, minsum, maxsum, _ROOT_ITERS, _NODE_ITERS)
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
         c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
         cost, lb, nodes, status = _k.dcmst_search(
-            w, d, integral, float(rel_tol), deadline, int(node_limit), parent, c0,
+            w, d, integral, float(gap_rel_tol), deadline, int(node_limit), parent, c0,
             _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)

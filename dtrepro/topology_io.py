@@ -23,8 +23,29 @@ def read_weight_csv(path: Path) -> np.ndarray:
 
 
 def plan_from_csv(path: Path, cap: int, maximal: bool, time_limit_s: float, out_dir: Path) -> dict:
+    """Plan eq (8) for the weight matrix in ``path``; write ``edges.csv`` and ``summary.json``.
+
+    Parameters
+    ----------
+    path : Path
+        CSV of an N×N symmetric weight matrix without header (see :func:`read_weight_csv`).
+    cap : int
+        Degree cap d of eq (8).
+    maximal : bool
+        Impose eq (8)'s maximality constraint.
+    time_limit_s : float
+        Search budget, s (the incumbent and its gap are returned on expiry).
+    out_dir : Path
+        Directory that receives ``edges.csv`` (i, j, weight; 0-based) and ``summary.json``.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json`` (cost, bound, gap, optimal, nodes, seconds,
+        cap, maximal).
+    """
     w = read_weight_csv(path)
-    result = plan_topology(w, cap, maximal, time_limit_s=time_limit_s)
+    result = plan_topology(w, cap=cap, maximal=maximal, time_limit_s=time_limit_s)
     edges = np.asarray(result.edges, dtype=int).reshape(-1, 2)
     writer = ArtifactWriter(Path(out_dir))
     writer.csv(

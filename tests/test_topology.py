@@ -5,13 +5,12 @@ Oracles, all independent of the planner's code:
 * every spanning tree via Pruefer sequences (N <= 8, maximal off);
 * a single-commodity-flow MILP on HiGHS (``scipy.optimize.milp``), with binary
   "at cap" indicators for the maximal variant;
-* the published SHRD optima (benchmarks/dcmst/README.md).
+* the published SHRD optima (tests/data/dcmst/README.md).
 """
 
 from __future__ import annotations
 
 import itertools
-import os
 from pathlib import Path
 
 import networkx as nx
@@ -20,6 +19,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, milp
 
+from dtrepro.config import TopologyConfig
 from dtrepro.topology import (
     InfeasibleTopologyError,
     TopologyResult,
@@ -31,13 +31,8 @@ from dtrepro.topology import (
     weights_from_formation,
 )
 
-SHRD_DIR = Path(
-    os.environ.get(
-        "DTREPRO_SHRD_DIR",
-        Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "dcmst",
-    )
-)
-# instance -> optimum for d = 2, 3, 4 (README.md of the benchmark set)
+SHRD_DIR = Path(__file__).resolve().parent / "data" / "dcmst"
+# instance -> optimum for d = 2, 3, 4 (tests/data/dcmst/README.md)
 SHRD_OPT = {
     "shrd150": (895, 582, 430),
     "shrd159": (904, 597, 430),
@@ -48,6 +43,16 @@ SHRD_OPT = {
     "shrd300": (3992, 2592, 1905),
     "shrd309": (3990, 2585, 1898),
 }
+
+
+# the planner has no default budget: the scenario's topology section is its one source
+TIME_LIMIT_S = 60.0
+
+
+def plan(w: np.ndarray, cap: int, maximal: bool, **limits) -> TopologyResult:
+    """:func:`plan_topology` with the tests' time budget unless ``limits`` give one."""
+    limits.setdefault("time_limit_s", TIME_LIMIT_S)
+    return plan_topology(w, cap=cap, maximal=maximal, **limits)
 
 
 def read_shrd(path: Path) -> np.ndarray:
@@ -206,7 +211,7 @@ def test_brute_force_all_edge_subsets(n: int, maximal: bool) -> None:
     for cap in (2, 3, 4):
         for kind in ("int", "float", "euclid"):
             w = random_weights(rng, n, kind)
-            res = plan_topology(w, cap, maximal)
+            res = plan(w, cap, maximal)
             assert res.optimal
             assert_valid(res, w, cap, maximal)
             assert res.cost == pytest.approx(brute_force(w, cap, maximal), rel=1e-9)
@@ -218,7 +223,7 @@ def test_pruefer_all_spanning_trees(n: int) -> None:
     for cap in (2, 3, 4):
         for kind in ("int", "float"):
             w = random_weights(rng, n, kind)
-            res = plan_topology(w, cap, maximal=False)
+            res = plan(w, cap, False)
             assert res.optimal
             assert_valid(res, w, cap, False)
             assert res.cost == pytest.approx(prufer_dcmst(w, cap), rel=1e-9)
@@ -232,7 +237,7 @@ def test_pruefer_all_spanning_trees(n: int) -> None:
 def test_matches_milp(n: int, cap: int, maximal: bool) -> None:
     rng = np.random.default_rng(300 + 7 * n + cap + 100 * maximal)
     w = random_weights(rng, n, "euclid")
-    res = plan_topology(w, cap, maximal)
+    res = plan(w, cap, maximal)
     assert res.optimal
     assert_valid(res, w, cap, maximal)
     assert res.cost == pytest.approx(milp_oracle(w, cap, maximal), rel=1e-7)
@@ -246,12 +251,9 @@ def test_matches_milp(n: int, cap: int, maximal: bool) -> None:
 @pytest.mark.parametrize("cap", [2, 3, 4])
 @pytest.mark.parametrize("name", sorted(SHRD_OPT))
 def test_shrd_published_optima(name: str, cap: int) -> None:
-    path = SHRD_DIR / f"{name}.txt"
-    if not path.exists():
-        pytest.skip(f"SHRD instance not found at {path} (set DTREPRO_SHRD_DIR)")
-    w = read_shrd(path)
+    w = read_shrd(SHRD_DIR / f"{name}.txt")
     assert w.shape[0] == int(name[4:6])
-    res = plan_topology(w, cap, maximal=False)
+    res = plan(w, cap, False)
     assert res.optimal
     assert_valid(res, w, cap, False)
     assert res.cost == SHRD_OPT[name][cap - 2]
@@ -275,7 +277,7 @@ def test_parse_shrd_layout() -> None:
 
 def test_n4_cap3_maximal_is_k4() -> None:
     w = random_weights(np.random.default_rng(1), 4, "float")
-    res = plan_topology(w, 3, True)
+    res = plan(w, 3, True)
     assert res.edges == ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
     assert res.optimal
 
@@ -288,7 +290,7 @@ def test_n4_cap2_maximal_is_cheapest_hamiltonian_cycle() -> None:
         costs = [sum(w[cyc[k], cyc[(k + 1) % 4]] for k in range(4)) for cyc in cycles]
         best = cycles[int(np.argmin(costs))]
         expect = tuple(sorted(tuple(sorted((best[k], best[(k + 1) % 4]))) for k in range(4)))
-        res = plan_topology(w, 2, True)
+        res = plan(w, 2, True)
         assert res.edges == expect
         assert res.cost == pytest.approx(min(costs), rel=1e-12)
 
@@ -309,15 +311,16 @@ def pool_offsets() -> np.ndarray:
 
 def test_pool_formation_cycle_beats_paper_ring() -> None:
     w = weights_from_formation(pool_offsets(), 1.0)
-    res = plan_topology(w, 2, True)
+    res = plan(w, 2, True)
     assert res.optimal
     assert res.edges == ((0, 1), (0, 2), (1, 3), (2, 3))  # cycle 1-2-4-3-1
     assert round(res.cost, 3) == 6.898
     ring = ((0, 1), (1, 2), (2, 3), (0, 3))  # the paper's 1-2-3-4-1
     assert is_feasible(4, ring, 2, True)
     assert round(topology_cost(w, ring), 3) == 9.899
-    # default cap 3: only K4 is maximal on four vehicles
-    assert len(plan_topology(w).edges) == 6
+    # the config's default cap 3: only K4 is maximal on four vehicles
+    defaults = TopologyConfig()
+    assert len(plan(w, defaults.cap, defaults.maximal).edges) == 6
 
 
 def test_weights_from_formation() -> None:
@@ -363,14 +366,14 @@ def test_trivial_sizes() -> None:
     w2 = np.array([[0.0, 5.0], [5.0, 0.0]])
     for cap in (1, 2, 3):
         for maximal in (False, True):
-            res = plan_topology(w2, cap, maximal)
+            res = plan(w2, cap, maximal)
             assert res.edges == ((0, 1),) and res.cost == 5.0 and res.optimal
     w3 = random_weights(np.random.default_rng(3), 3, "float")
-    assert len(plan_topology(w3, 2, True).edges) == 3  # triangle
-    assert len(plan_topology(w3, 2, False).edges) == 2
+    assert len(plan(w3, 2, True).edges) == 3  # triangle
+    assert len(plan(w3, 2, False).edges) == 2
     w5 = random_weights(np.random.default_rng(4), 5, "float")
     mst = nx.minimum_spanning_tree(nx.from_numpy_array(w5))
-    assert plan_topology(w5, 4, False).cost == pytest.approx(mst.size(weight="weight"))
+    assert plan(w5, 4, False).cost == pytest.approx(mst.size(weight="weight"))
 
 
 # ---------------------------------------------------------------------------
@@ -381,9 +384,9 @@ def test_trivial_sizes() -> None:
 def test_invalid_inputs_raise() -> None:
     w = random_weights(np.random.default_rng(5), 5, "float")
     with pytest.raises(InfeasibleTopologyError):
-        plan_topology(w, 1, False)
+        plan(w, 1, False)
     with pytest.raises(InfeasibleTopologyError):
-        plan_topology(w, 1, True)
+        plan(w, 1, True)
     bad_nan = w.copy()
     bad_nan[0, 1] = bad_nan[1, 0] = np.nan
     bad_neg = w.copy()
@@ -392,14 +395,21 @@ def test_invalid_inputs_raise() -> None:
     bad_asym[0, 1] += 0.5
     for bad in (bad_nan, bad_neg, bad_asym, w[:, :4], np.zeros((1, 1)), np.zeros(3)):
         with pytest.raises(ValueError):
-            plan_topology(bad, 3, True)
+            plan(bad, 3, True)
     for cap in (0, -1, 2.5, True):
         with pytest.raises(ValueError):
-            plan_topology(w, cap, False)
+            plan(w, cap, False)
     with pytest.raises(ValueError):
-        plan_topology(w, 3, False, time_limit_s=0.0)
+        plan(w, 3, False, time_limit_s=0.0)
     with pytest.raises(ValueError):
-        plan_topology(w, 3, False, node_limit=0)
+        plan(w, 3, False, node_limit=0)
+    with pytest.raises(ValueError, match="gap_rel_tol"):
+        plan(w, 3, False, gap_rel_tol=1.0)
+    # cap, maximal and the budget come from the config's topology section: no library default
+    with pytest.raises(TypeError):
+        plan_topology(w)
+    with pytest.raises(TypeError):
+        plan_topology(w, 3, False, time_limit_s=1.0)
     assert issubclass(InfeasibleTopologyError, ValueError)
 
 
@@ -411,9 +421,9 @@ def test_invalid_inputs_raise() -> None:
 def test_node_limit_returns_incumbent_with_gap() -> None:
     rng = np.random.default_rng(7)
     w = random_weights(rng, 20, "euclid")
-    full = plan_topology(w, 4, True)
+    full = plan(w, 4, True)
     assert full.optimal and full.nodes > 5
-    limited = plan_topology(w, 4, True, node_limit=2)
+    limited = plan(w, 4, True, node_limit=2)
     assert not limited.optimal
     assert limited.nodes <= 2
     assert_valid(limited, w, 4, True)
@@ -425,7 +435,7 @@ def test_time_limit_large_instances_stay_feasible() -> None:
     rng = np.random.default_rng(8)
     for n, cap, maximal in ((60, 3, True), (60, 4, True), (120, 2, False)):
         w = random_weights(rng, n, "euclid")
-        res = plan_topology(w, cap, maximal, time_limit_s=0.5)
+        res = plan(w, cap, maximal, time_limit_s=0.5)
         assert_valid(res, w, cap, maximal)
         assert res.seconds < 10.0
         assert np.isfinite(res.bound) and res.bound > 0.0
@@ -437,7 +447,7 @@ def test_dcmst_nodes_explored_when_gap_at_root() -> None:
     # Euclidean Hamiltonian-path instance that needs branching; exact vs MILP
     rng = np.random.default_rng(11)
     w = random_weights(rng, 30, "euclid")
-    res = plan_topology(w, 2, False)
+    res = plan(w, 2, False)
     assert res.optimal
     assert_valid(res, w, 2, False)
     assert res.cost == pytest.approx(milp_oracle(w, 2, False), rel=1e-7)

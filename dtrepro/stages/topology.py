@@ -34,7 +34,10 @@ def plan_for(cfg: Scenario) -> tuple[TopologyResult, np.ndarray]:
     offsets = formation_offsets(cfg.swarm.ring_offsets_m)
     weights = weights_from_formation(offsets, cfg.topology.mission_bits)
     result = plan_topology(
-        weights, cfg.topology.cap, cfg.topology.maximal, time_limit_s=cfg.topology.time_limit_s
+        weights,
+        cap=cfg.topology.cap,
+        maximal=cfg.topology.maximal,
+        time_limit_s=cfg.topology.time_limit_s,
     )
     return result, weights
 
