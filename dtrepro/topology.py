@@ -46,7 +46,9 @@ from numbers import Integral
 import networkx as nx
 import numpy as np
 
+from dtrepro import _topology_dcmst as _dcmst
 from dtrepro import _topology_kernels as _k
+from dtrepro._topology_frames import STATUS_OPTIMAL
 
 __all__ = [
     "InfeasibleTopologyError",
@@ -60,8 +62,12 @@ __all__ = [
 ]
 
 _TINY = 1e-300
+# search tuning (not scenario settings): subgradient iterations at the root / below it, the
+# Polyak scale and patience below the root, IN reduced-cost fixing below the root up to this N
 _ROOT_ITERS = 3000
 _NODE_ITERS = 40
+_NODE_THETA = 2.0
+_NODE_PATIENCE = 5
 _FIX_IN_MAX_N = 40
 
 
@@ -423,13 +429,13 @@ def plan_topology(
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
-        c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
-        cost, lb, nodes, status = _k.dcmst_search(
+        c0 = _dcmst.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
+        cost, lb, nodes, status = _dcmst.dcmst_search(
             w, d, integral, float(gap_rel_tol), deadline, int(node_limit), parent, c0,
-            _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N)
+            _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N, _NODE_THETA, _NODE_PATIENCE)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)
-    optimal = status == _k.STATUS_OPTIMAL
+    optimal = status == STATUS_OPTIMAL
     if integral and not optimal:
         lb = math.ceil(lb - 1e-6)
     return finish(edges, cost, lb, optimal, nodes)
