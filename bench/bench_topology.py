@@ -174,7 +174,7 @@ def fmt_s(x: float) -> str:
 
 def shrd_table(shrd_dir: Path, reps: int) -> None:
     cache_present = bool(glob.glob(str(REPO / "dtrepro" / "__pycache__" /
-                                       "_topology_kernels*.nbi")))
+                                       "_topology_*.nbi")))
     t = time.perf_counter()
     from dtrepro.topology import parse_shrd, plan_topology
     t_import = time.perf_counter() - t

@@ -823,28 +823,29 @@ def _descend(trail, tr_len, frames, top, lam, d, nodes, node_limit, deadline, in
 
 
 @njit(cache=True)
-def dcmst_search(W, d, integral, rel_tol, deadline, node_limit, inc_parent, inc_cost,
-                 root_iters, node_iters, fix_in_max_n, node_theta, node_patience):
+def dcmst_search(W, d, inc_parent, inc_cost, limits, tuning):
     """Exact depth-first branch-and-bound for the degree-constrained MST.
 
     Parameters
     ----------
     W : (n, n) float64, symmetric weights.
     d : degree cap.
-    integral : all weights are integers (enables the ``ub - 1`` pruning rule).
-    rel_tol : relative optimality tolerance for non-integral weights.
-    deadline : absolute ``time.perf_counter()`` value at which to stop, s.
-    node_limit : maximum number of branch-and-bound nodes.
     inc_parent : (n,) int64, a feasible tree (parent pointers), updated in place.
     inc_cost : its cost.
-    root_iters, node_iters : subgradient iterations at the root / at every other node.
-    fix_in_max_n : IN reduced-cost fixing below the root only for n <= this.
-    node_theta, node_patience : Polyak scale and patience below the root (root: 2, 20).
+    limits : (integral, rel_tol, deadline, node_limit): all weights are integers (enables
+        the ``ub - 1`` pruning rule), relative optimality tolerance otherwise, absolute
+        ``time.perf_counter()`` value at which to stop (s), maximum number of nodes.
+    tuning : (root_iters, node_iters, node_theta, node_patience, fix_in_max_n):
+        subgradient iterations at the root / at every other node, Polyak scale and patience
+        below the root (root: 2, 20), IN reduced-cost fixing below the root only for
+        n <= fix_in_max_n.
 
     Returns
     -------
     (incumbent cost, lower bound, nodes, status)
     """
+    integral, rel_tol, deadline, node_limit = limits
+    root_iters, node_iters, node_theta, node_patience, fix_in_max_n = tuning
     n = W.shape[0]
     trail = new_trail(n, n * n + 1)
     tr_len = 0

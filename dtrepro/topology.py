@@ -30,9 +30,11 @@ Two problems are solved exactly by depth-first branch-and-bound:
   for the <= d vertices that may stay below the cap; branching on degree
   excess, degree shortfall, or a non-adjacent pair of below-cap vertices.
 
-The numerical kernels live in :mod:`dtrepro._topology_kernels` (numba,
-``cache=True``).  With a time or node limit the search returns the incumbent,
-``optimal=False`` and the proven lower bound, so ``gap`` is meaningful.
+The numerical kernels (numba, ``cache=True``) live in :mod:`dtrepro._topology_dcmst` and
+:mod:`dtrepro._topology_maximal`, on the trail / frame stack / child selection they share in
+:mod:`dtrepro._topology_frames` and the graph primitives of :mod:`dtrepro._topology_graphs`.
+With a time or node limit the search returns the incumbent, ``optimal=False`` and the proven
+lower bound, so ``gap`` is meaningful.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ import networkx as nx
 import numpy as np
 
 from dtrepro import _topology_dcmst as _dcmst
-from dtrepro import _topology_kernels as _k
+from dtrepro import _topology_maximal as _maximal
 from dtrepro._topology_frames import STATUS_OPTIMAL
 
 __all__ = [
@@ -69,6 +71,14 @@ _NODE_ITERS = 40
 _NODE_THETA = 2.0
 _NODE_PATIENCE = 5
 _FIX_IN_MAX_N = 40
+# maximal variant: repair period of infeasible structures at the root, local search of repaired
+# graphs within this ratio of the incumbent, branch on vertex status before degree excess
+_ROOT_REPAIR_EVERY = 1
+_LS_RATIO = 1.05
+_STATUS_FIRST = True
+_DCMST_TUNING = (_ROOT_ITERS, _NODE_ITERS, _NODE_THETA, _NODE_PATIENCE, _FIX_IN_MAX_N)
+_MAXIMAL_TUNING = (_ROOT_ITERS, _NODE_ITERS, _NODE_THETA, _NODE_PATIENCE, _ROOT_REPAIR_EVERY,
+                   _LS_RATIO, _STATUS_FIRST)
 
 
 class InfeasibleTopologyError(ValueError):
@@ -419,20 +429,18 @@ def plan_topology(
 
     integral = _is_integral(w)
     deadline = t_start + float(time_limit_s)
+    limits = (integral, float(gap_rel_tol), deadline, int(node_limit))
     if maximal:
-        allowed, minsum, maxsum = maximal_degree_pattern(n, d)
         adj = np.zeros((n, n), dtype=np.bool_)
-        c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf, deadline)
-        cost, lb, nodes, status = _k.maximal_search(
-            w, d, integral, float(gap_rel_tol), deadline, int(node_limit), adj, c0,
-            allowed, minsum, maxsum, _ROOT_ITERS, _NODE_ITERS)
+        c0 = _maximal.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf,
+                                        deadline)
+        cost, lb, nodes, status = _maximal.maximal_search(
+            w, d, adj, c0, maximal_degree_pattern(n, d), limits, _MAXIMAL_TUNING)
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
         c0 = _dcmst.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
-        cost, lb, nodes, status = _dcmst.dcmst_search(
-            w, d, integral, float(gap_rel_tol), deadline, int(node_limit), parent, c0,
-            _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N, _NODE_THETA, _NODE_PATIENCE)
+        cost, lb, nodes, status = _dcmst.dcmst_search(w, d, parent, c0, limits, _DCMST_TUNING)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)
     optimal = status == STATUS_OPTIMAL
