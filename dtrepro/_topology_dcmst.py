@@ -19,7 +19,6 @@ from numba import njit
 
 from dtrepro._topology_frames import (
     FR_KIND,
-    FR_TRAIL,
     FREE,
     IN,
     INF,
@@ -36,15 +35,14 @@ from dtrepro._topology_frames import (
     next_child,
     now,
     open_frame,
-    open_lower_bound,
     polyak_step,
     prune_level,
     push,
     reserve_frame,
+    search_lower_bound,
     set_frame,
     sort_by_reduced_weight,
     track_dual,
-    undo,
 )
 from dtrepro._topology_graphs import (
     capped_prim,
@@ -469,6 +467,16 @@ def dcmst_heuristic(W, d, lam, parent_out, n_starts, accept_ratio, ub, deadline)
 
 
 @njit(cache=True)
+def _keep_if_better(parent, cost, inc_parent, inc_cost):
+    """Copy tree ``parent`` of ``cost`` into the incumbent if it is cheaper; the incumbent
+    cost."""
+    if cost < inc_cost:
+        inc_parent[:] = parent
+        return cost
+    return inc_cost
+
+
+@njit(cache=True)
 def _dc_subgradient(W, d, st, lam, work, iters, theta0, patience, integral, rel_tol,
                     inc_parent, inc_cost, heur_every, n_in, deadline):
     """Subgradient ascent on the Lagrangian dual of the degree caps.
@@ -501,15 +509,10 @@ def _dc_subgradient(W, d, st, lam, work, iters, theta0, patience, integral, rel_
                 feasible = False
                 break
         if feasible:
-            c = tree_cost(W, parent)
-            if c < inc_cost:
-                inc_cost = c
-                inc_parent[:] = parent
+            inc_cost = _keep_if_better(parent, tree_cost(W, parent), inc_parent, inc_cost)
         elif heur_every > 0 and it % heur_every == 0 and (it < 200 or it % (5 * heur_every) == 0):
             c = dcmst_heuristic(W, d, lam, hpar, 1, 1.05, inc_cost, deadline)
-            if c < inc_cost:
-                inc_cost = c
-                inc_parent[:] = hpar
+            inc_cost = _keep_if_better(hpar, c, inc_parent, inc_cost)
         lvl = prune_level(inc_cost, integral, rel_tol)
         if best_L > lvl:
             return best_L, 1, inc_cost
@@ -748,10 +751,7 @@ def _bound_node(W, d, trail, tr_len, lam, work, ascent, integral, rel_tol, inc_p
         if deg[i] > d:
             feasible = False
     if feasible:
-        c = tree_cost(W, parent)
-        if c < inc_cost:
-            inc_cost = c
-            inc_parent[:] = parent
+        inc_cost = _keep_if_better(parent, tree_cost(W, parent), inc_parent, inc_cost)
         if bound > prune_level(inc_cost, integral, rel_tol):
             outcome = 1
     return bound, outcome, inc_cost, tr_len
@@ -807,12 +807,11 @@ def _descend(trail, tr_len, frames, top, lam, d, nodes, node_limit, deadline, in
              integral, rel_tol):
     """Move to the next open child (depth first).  Returns (found, top, trail, status)."""
     while True:
-        top, j, status = next_child(frames, top, nodes, node_limit, deadline, inc_cost,
-                                    integral, rel_tol)
+        top, j, tr_len, status = next_child(trail, tr_len, frames, top, nodes, node_limit,
+                                            deadline, inc_cost, integral, rel_tol)
         if j < 0:
             return False, top, tr_len, status
         f = top - 1
-        tr_len = undo(trail, tr_len, frames[0][f, FR_TRAIL])
         if frames[0][f, FR_KIND] == KIND_UPPER:
             tr_len, ok = apply_upper_child(trail, tr_len, frames, f, j, d, True)
         else:
@@ -872,9 +871,7 @@ def dcmst_search(W, d, inc_parent, inc_cost, limits, tuning):
             if outcome == 0:
                 hpar = np.empty(n, dtype=np.int64)
                 c = dcmst_heuristic(W, d, best_lam, hpar, n, 1.05, inc_cost, deadline)
-                if c < inc_cost:
-                    inc_cost = c
-                    inc_parent[:] = hpar
+                inc_cost = _keep_if_better(hpar, c, inc_parent, inc_cost)
                 if bound > prune_level(inc_cost, integral, rel_tol):
                     outcome = 1
         if outcome == 0:
@@ -886,7 +883,4 @@ def dcmst_search(W, d, inc_parent, inc_cost, limits, tuning):
                                               node_limit, deadline, inc_cost, integral, rel_tol)
         if not found:
             break
-    lb = inc_cost
-    if status != STATUS_OPTIMAL:
-        lb = open_lower_bound(frames, top, inc_cost)
-    return inc_cost, lb, nodes, status
+    return inc_cost, search_lower_bound(frames, top, inc_cost, status), nodes, status

@@ -275,19 +275,21 @@ def child_count(fr_int, f):
 
 
 @njit(cache=True)
-def next_child(frames, top, nodes, node_limit, deadline, inc_cost, integral, rel_tol):
-    """Advance to the next child worth exploring, depth first.
+def next_child(trail, tr_len, frames, top, nodes, node_limit, deadline, inc_cost, integral,
+               rel_tol):
+    """Advance to the next child worth exploring, depth first, and undo to its frame's node.
 
     Pops exhausted frames and frames whose bound no longer beats the incumbent.  Returns
-    (top, j, status): the child j of frame ``top - 1`` to explore, or ``top = 0`` when the
-    search is complete, or a limit status (``top`` then holds the open frames).
+    (top, j, trail length, status): the child j (>= 0) of frame ``top - 1`` to fix next, or
+    j = -1 with ``top = 0`` when the search is complete, or with a limit status (``top``
+    then holds the open frames).
     """
     fr_int, fr_bound, _fr_edges, _fr_lam = frames
     while top > 0:
         if node_limit > 0 and nodes >= node_limit:
-            return top, -1, STATUS_NODE_LIMIT
+            return top, -1, tr_len, STATUS_NODE_LIMIT
         if now() > deadline:
-            return top, -1, STATUS_TIME_LIMIT
+            return top, -1, tr_len, STATUS_TIME_LIMIT
         f = top - 1
         j = fr_int[f, FR_NEXT]
         if j >= child_count(fr_int, f):
@@ -297,15 +299,18 @@ def next_child(frames, top, nodes, node_limit, deadline, inc_cost, integral, rel
         if fr_bound[f] > prune_level(inc_cost, integral, rel_tol):
             top -= 1
             continue
-        return top, j, STATUS_OPTIMAL
-    return top, -1, STATUS_OPTIMAL
+        return top, j, undo(trail, tr_len, fr_int[f, FR_TRAIL]), STATUS_OPTIMAL
+    return top, -1, tr_len, STATUS_OPTIMAL
 
 
 @njit(cache=True)
-def open_lower_bound(frames, top, inc_cost):
-    """Proven lower bound after a stop: the least bound of a frame with children left."""
+def search_lower_bound(frames, top, inc_cost, status):
+    """Proven lower bound: the incumbent cost when the search completed, else the least
+    bound of a frame with children left (and at most the incumbent cost)."""
     fr_int, fr_bound, _fr_edges, _fr_lam = frames
     lb = inc_cost
+    if status == STATUS_OPTIMAL:
+        return lb
     for f in range(top):
         if fr_int[f, FR_NEXT] < child_count(fr_int, f) and fr_bound[f] < lb:
             lb = fr_bound[f]

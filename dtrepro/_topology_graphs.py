@@ -93,6 +93,32 @@ def uf_find(uf, x):
 
 
 @njit(cache=True)
+def uf_union(uf, u, v):
+    """Merge the union-find sets of u and v; True if they were different."""
+    ru = uf_find(uf, u)
+    rv = uf_find(uf, v)
+    if ru == rv:
+        return False
+    uf[ru] = rv
+    return True
+
+
+@njit(cache=True)
+def edge_list(n):
+    """Endpoints (eu, ev) of the n(n-1)/2 pairs i < j, in row order."""
+    ne = n * (n - 1) // 2
+    eu = np.empty(ne, dtype=np.int64)
+    ev = np.empty(ne, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            eu[k] = i
+            ev[k] = j
+            k += 1
+    return eu, ev
+
+
+@njit(cache=True)
 def components(A, comp):
     """Label connected components of adjacency ``A`` into ``comp``; returns the count."""
     n = A.shape[0]

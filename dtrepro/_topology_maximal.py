@@ -28,7 +28,6 @@ from dtrepro._topology_frames import (
     DEF,
     FR_KIND,
     FR_R,
-    FR_TRAIL,
     FR_V,
     FREE,
     IN,
@@ -49,25 +48,25 @@ from dtrepro._topology_frames import (
     next_child,
     now,
     open_frame,
-    open_lower_bound,
     polyak_step,
     prune_level,
     push,
     reserve_frame,
+    search_lower_bound,
     set_frame,
     set_vertex,
     sort_by_reduced_weight,
     track_dual,
-    undo,
 )
 from dtrepro._topology_graphs import (
     adjacency_degrees,
     capped_prim,
     components,
     connected,
+    edge_list,
     graph_cost,
     reduced_weights,
-    uf_find,
+    uf_union,
 )
 
 # ---------------------------------------------------------------------------
@@ -199,10 +198,7 @@ def _structure(W, lam, st, work, m_lo, m_hi):
             m += 1
             deg[u] += 1
             deg[v] += 1
-            ru = uf_find(uf, u)
-            rv = uf_find(uf, v)
-            if ru != rv:
-                uf[ru] = rv
+            if uf_union(uf, u, v):
                 comps -= 1
         elif s == OUT:
             wbuf[e] = INF
@@ -218,10 +214,7 @@ def _structure(W, lam, st, work, m_lo, m_hi):
             continue
         u = eu[e]
         v = ev[e]
-        ru = uf_find(uf, u)
-        rv = uf_find(uf, v)
-        if ru != rv:
-            uf[ru] = rv
+        if uf_union(uf, u, v):
             comps -= 1
             xsel[e] = True
             total += wbuf[e]
@@ -397,10 +390,7 @@ def _edges_connected(eu, ev, m, n, uf):
         uf[i] = i
     comps = n
     for k in range(m):
-        ru = uf_find(uf, eu[k])
-        rv = uf_find(uf, ev[k])
-        if ru != rv:
-            uf[ru] = rv
+        if uf_union(uf, eu[k], ev[k]):
             comps -= 1
     return comps == 1
 
@@ -604,17 +594,11 @@ def maximal_construct(Wm, d, start, A):
         p = par[v]
         if p >= 0:
             _set_edge(A, deg, v, p, True)
-    ne = n * (n - 1) // 2
+    eu, ev = edge_list(n)
+    ne = eu.shape[0]
     wv = np.empty(ne)
-    eu = np.empty(ne, dtype=np.int64)
-    ev = np.empty(ne, dtype=np.int64)
-    k = 0
-    for i in range(n):
-        for j in range(i + 1, n):
-            eu[k] = i
-            ev[k] = j
-            wv[k] = Wm[i, j]
-            k += 1
+    for k in range(ne):
+        wv[k] = Wm[eu[k], ev[k]]
     order = np.argsort(wv)
     for t in range(ne):
         e = order[t]
@@ -689,6 +673,25 @@ def _reconnect(W, d, A, deg):
 
 
 @njit(cache=True)
+def _cheapest_open_pair(W, d, A, deg):
+    """Cheapest non-adjacent pair (i < j) of vertices below the cap, (-1, -1) if none:
+    each such pair violates maximality (eq 8, iii)."""
+    n = W.shape[0]
+    bi = -1
+    bj = -1
+    bw = INF
+    for i in range(n):
+        if deg[i] >= d:
+            continue
+        for j in range(i + 1, n):
+            if deg[j] < d and not A[i, j] and W[i, j] < bw:
+                bw = W[i, j]
+                bi = i
+                bj = j
+    return bi, bj
+
+
+@njit(cache=True)
 def maximal_repair(W, d, A):
     """Turn a connected graph with degree violations into a feasible maximal one.
 
@@ -705,17 +708,7 @@ def maximal_repair(W, d, A):
     if not _reconnect(W, d, A, deg):
         return INF
     while True:  # (3) complete to maximal
-        bi = -1
-        bj = -1
-        bw = INF
-        for i in range(n):
-            if deg[i] >= d:
-                continue
-            for j in range(i + 1, n):
-                if deg[j] < d and not A[i, j] and W[i, j] < bw:
-                    bw = W[i, j]
-                    bi = i
-                    bj = j
+        bi, bj = _cheapest_open_pair(W, d, A, deg)
         if bi < 0:
             break
         _set_edge(A, deg, bi, bj, True)
@@ -747,6 +740,15 @@ def maximal_heuristic(W, d, lam, A_out, n_starts, accept_ratio, ub, deadline):
 
 
 @njit(cache=True)
+def _keep_if_better(A, cost, inc_A, inc_cost):
+    """Copy graph ``A`` of ``cost`` into the incumbent if it is cheaper; the incumbent cost."""
+    if cost < inc_cost:
+        inc_A[:, :] = A
+        return cost
+    return inc_cost
+
+
+@njit(cache=True)
 def _repaired_incumbent(W, d, A, inc_A, inc_cost, ls_ratio, deadline, last_repair):
     """Repair an infeasible structure ``A`` (a copy), search it unless seen, keep if better.
 
@@ -759,10 +761,7 @@ def _repaired_incumbent(W, d, A, inc_A, inc_cost, ls_ratio, deadline, last_repai
     if ch < inc_cost * ls_ratio and ch != last_repair:
         searched = ch
         ch = maximal_local_search(W, d, HA, 50, deadline)
-    if ch < inc_cost:
-        inc_cost = ch
-        inc_A[:, :] = HA
-    return inc_cost, searched
+    return _keep_if_better(HA, ch, inc_A, inc_cost), searched
 
 
 # ---------------------------------------------------------------------------
@@ -800,9 +799,7 @@ def _subgradient(W, d, trail, pattern, lam, best_lam, work, ascent, integral, re
         c = INF
         if feas:
             c = graph_cost(W, A)
-            if c < inc_cost:
-                inc_cost = c
-                inc_A[:, :] = A
+            inc_cost = _keep_if_better(A, c, inc_A, inc_cost)
         elif repair_every > 0 and it % repair_every == 0 and (
                 it < 200 or it % (5 * repair_every) == 0):
             # repeated structures repair to the same graph: search it only once
@@ -811,9 +808,7 @@ def _subgradient(W, d, trail, pattern, lam, best_lam, work, ascent, integral, re
         if heur_every > 0 and it % heur_every == 0 and not feas and (
                 it < 200 or it % (5 * heur_every) == 0):
             ch = maximal_heuristic(W, d, lam, HA, 1, 1.05, inc_cost, deadline)
-            if ch < inc_cost:
-                inc_cost = ch
-                inc_A[:, :] = HA
+            inc_cost = _keep_if_better(HA, ch, inc_A, inc_cost)
         lvl = prune_level(inc_cost, integral, rel_tol)
         if best_L > lvl:
             return best_L, 1, inc_cost
@@ -865,10 +860,7 @@ def _bound_node(W, d, trail, pattern, lam, best_lam, work, ascent, integral, rel
     if L2 > bound:
         bound = L2
     if _structure_feasible(work, d):
-        c = graph_cost(W, A)
-        if c < inc_cost:
-            inc_cost = c
-            inc_A[:, :] = A
+        inc_cost = _keep_if_better(A, graph_cost(W, A), inc_A, inc_cost)
     else:
         inc_cost, _searched = _repaired_incumbent(W, d, A, inc_A, inc_cost, ls_ratio, deadline,
                                                   -INF)
@@ -956,18 +948,7 @@ def _branch_on_shortfall(W, d, trail, frames, top, best_lam, deg, A):
 def _branch_on_pair(W, d, trail, frames, top, deg, A):
     """Rule 3: two vertices below the cap that are not adjacent (cheapest pair)."""
     st, _incnt, vst, _tu, _tv, _ts = trail
-    n = W.shape[0]
-    bu = -1
-    bw2 = -1
-    bwv = INF
-    for u in range(n):
-        if deg[u] >= d:
-            continue
-        for v in range(u + 1, n):
-            if deg[v] < d and not A[u, v] and W[u, v] < bwv:
-                bwv = W[u, v]
-                bu = u
-                bw2 = v
+    bu, bw2 = _cheapest_open_pair(W, d, A, deg)
     if bu < 0:
         return False
     if vst[bu] != UNK:  # make u the vertex that is still UNK
@@ -1064,12 +1045,11 @@ def _descend(trail, tr_len, frames, top, lam, d, kmax, nodes, node_limit, deadli
     """Move to the next open child (depth first).  Returns (found, top, trail, status)."""
     vst = trail[2]
     while True:
-        top, j, status = next_child(frames, top, nodes, node_limit, deadline, inc_cost,
-                                    integral, rel_tol)
+        top, j, tr_len, status = next_child(trail, tr_len, frames, top, nodes, node_limit,
+                                            deadline, inc_cost, integral, rel_tol)
         if j < 0:
             return False, top, tr_len, status
         f = top - 1
-        tr_len = undo(trail, tr_len, frames[0][f, FR_TRAIL])
         tr_len, ok = _apply_child(trail, tr_len, frames, f, j, d)
         if ok:
             tr_len, ok = _propagate(trail, tr_len, d, kmax)
@@ -1090,15 +1070,8 @@ def _descend(trail, tr_len, frames, top, lam, d, kmax, nodes, node_limit, deadli
 def _new_work(n):
     """Workspace (eu, ev, xsel, deg, uf, wbuf, corr_sel, tvec, g, A): the edge list
     (i < j, row order) and the buffers of the Lagrangian structure."""
-    ne = n * (n - 1) // 2
-    eu = np.empty(ne, dtype=np.int64)
-    ev = np.empty(ne, dtype=np.int64)
-    k = 0
-    for i in range(n):
-        for j in range(i + 1, n):
-            eu[k] = i
-            ev[k] = j
-            k += 1
+    eu, ev = edge_list(n)
+    ne = eu.shape[0]
     return (eu, ev, np.zeros(ne, dtype=np.bool_), np.zeros(n, dtype=np.int64),
             np.empty(n, dtype=np.int64), np.empty(ne), np.zeros(n), np.zeros(n), np.zeros(n),
             np.zeros((n, n), dtype=np.bool_))
@@ -1162,9 +1135,7 @@ def maximal_search(W, d, inc_A, inc_cost, pattern, limits, tuning):
             if outcome == 0:
                 HA = np.zeros((n, n), dtype=np.bool_)
                 c = maximal_heuristic(W, d, best_lam, HA, n, 1.05, inc_cost, deadline)
-                if c < inc_cost:
-                    inc_cost = c
-                    inc_A[:, :] = HA
+                inc_cost = _keep_if_better(HA, c, inc_A, inc_cost)
                 if bound > prune_level(inc_cost, integral, rel_tol):
                     outcome = 1
                 # the structure arrays must describe best_lam again
@@ -1180,7 +1151,4 @@ def maximal_search(W, d, inc_A, inc_cost, pattern, limits, tuning):
                                               node_limit, deadline, inc_cost, integral, rel_tol)
         if not found:
             break
-    lb = inc_cost
-    if status != STATUS_OPTIMAL:
-        lb = open_lower_bound(frames, top, inc_cost)
-    return inc_cost, lb, nodes, status
+    return inc_cost, search_lower_bound(frames, top, inc_cost, status), nodes, status

@@ -451,3 +451,17 @@ def test_dcmst_nodes_explored_when_gap_at_root() -> None:
     assert res.optimal
     assert_valid(res, w, 2, False)
     assert res.cost == pytest.approx(milp_oracle(w, 2, False), rel=1e-7)
+
+
+def test_kernel_modules_share_one_numba_cache_stamp() -> None:
+    """numba stamps a cached function with its own file only; the searches inline the shared
+    skeleton, so every kernel file must carry the stamp of all of them (edit one, recompile
+    all) — otherwise an edit of _topology_frames.py would leave stale machine code."""
+    from dtrepro import _topology_cache, _topology_dcmst, _topology_frames, _topology_maximal
+
+    kernels = (_topology_dcmst.dcmst_search, _topology_maximal.maximal_search,
+               _topology_frames.next_child, _topology_dcmst.dcmst_heuristic)
+    for kernel in kernels:
+        locator = kernel._cache._impl.locator
+        assert locator.get_source_stamp() == _topology_cache.kernel_set_stamp()
+    assert len(set(_topology_cache.KERNEL_FILES)) == 5
