@@ -30,9 +30,11 @@ Two problems are solved exactly by depth-first branch-and-bound:
   for the <= d vertices that may stay below the cap; branching on degree
   excess, degree shortfall, or a non-adjacent pair of below-cap vertices.
 
-The numerical kernels live in :mod:`dtrepro._topology_kernels` (numba,
-``cache=True``).  With a time or node limit the search returns the incumbent,
-``optimal=False`` and the proven lower bound, so ``gap`` is meaningful.
+The numerical kernels (numba, ``cache=True``) live in :mod:`dtrepro._topology_dcmst` and
+:mod:`dtrepro._topology_maximal`, on the trail / frame stack / child selection they share in
+:mod:`dtrepro._topology_frames` and the graph primitives of :mod:`dtrepro._topology_graphs`.
+With a time or node limit the search returns the incumbent, ``optimal=False`` and the proven
+lower bound, so ``gap`` is meaningful.
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ from numbers import Integral
 import networkx as nx
 import numpy as np
 
-from dtrepro import _topology_kernels as _k
+from dtrepro import _topology_dcmst as _dcmst
+from dtrepro import _topology_maximal as _maximal
+from dtrepro._topology_frames import STATUS_OPTIMAL
 
 __all__ = [
     "InfeasibleTopologyError",
@@ -60,9 +64,21 @@ __all__ = [
 ]
 
 _TINY = 1e-300
+# search tuning (not scenario settings): subgradient iterations at the root / below it, the
+# Polyak scale and patience below the root, IN reduced-cost fixing below the root up to this N
 _ROOT_ITERS = 3000
 _NODE_ITERS = 40
+_NODE_THETA = 2.0
+_NODE_PATIENCE = 5
 _FIX_IN_MAX_N = 40
+# maximal variant: repair period of infeasible structures at the root, local search of repaired
+# graphs within this ratio of the incumbent, branch on vertex status before degree excess
+_ROOT_REPAIR_EVERY = 1
+_LS_RATIO = 1.05
+_STATUS_FIRST = True
+_DCMST_TUNING = (_ROOT_ITERS, _NODE_ITERS, _NODE_THETA, _NODE_PATIENCE, _FIX_IN_MAX_N)
+_MAXIMAL_TUNING = (_ROOT_ITERS, _NODE_ITERS, _NODE_THETA, _NODE_PATIENCE, _ROOT_REPAIR_EVERY,
+                   _LS_RATIO, _STATUS_FIRST)
 
 
 class InfeasibleTopologyError(ValueError):
@@ -84,7 +100,7 @@ class TopologyResult:
         ``optimal``).
     optimal : bool
         True when the search finished, i.e. ``cost`` is optimal (exactly for
-        integer weights, to relative tolerance ``rel_tol`` otherwise).
+        integer weights, to relative tolerance ``gap_rel_tol`` otherwise).
     nodes : int
         Branch-and-bound nodes explored (0 for closed-form cases).
     seconds : float
@@ -334,33 +350,37 @@ def _is_integral(w: np.ndarray) -> bool:
 
 def plan_topology(
     weights: np.ndarray,
-    cap: int = 3,
-    maximal: bool = True,
     *,
-    time_limit_s: float = 60.0,
+    cap: int,
+    maximal: bool,
+    time_limit_s: float,
     node_limit: int = 10_000_000,
-    rel_tol: float = 1e-9,
+    gap_rel_tol: float = 1e-9,
 ) -> TopologyResult:
     """Minimum-energy communication topology of eq (8) by branch-and-bound.
+
+    ``cap``, ``maximal`` and ``time_limit_s`` have no default here: the
+    scenario's ``topology`` section (:class:`dtrepro.config.TopologyConfig`)
+    is their one source (the stage passes them; so do the CLI and the tests).
 
     Parameters
     ----------
     weights : (N, N) array
         Symmetric, finite, non-negative link weights ``w_ij = mission_ij *
         dis_ij`` (bit*m); the diagonal is ignored.
-    cap : int, default 3
+    cap : int
         Degree cap d of eq (8) (``d_i <= d``).
-    maximal : bool, default True
+    maximal : bool
         Impose eq (8)'s third constraint (every non-edge has an endpoint at
         degree d).  False gives the degree-constrained MST.
-    time_limit_s : float, default 60
+    time_limit_s : float
         Wall-clock budget of the search, s.  On expiry the incumbent is
         returned with ``optimal=False`` and its gap.
     node_limit : int, default 10_000_000
         Maximum number of branch-and-bound nodes.
-    rel_tol : float, default 1e-9
-        Relative optimality tolerance for non-integer weights (integer weights
-        are solved exactly).
+    gap_rel_tol : float, default 1e-9
+        Relative optimality gap at which a subtree is pruned, for non-integer
+        weights (integer weights are solved exactly).
 
     Returns
     -------
@@ -382,8 +402,8 @@ def plan_topology(
         raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
     if isinstance(node_limit, bool) or not isinstance(node_limit, Integral) or node_limit < 1:
         raise ValueError(f"node_limit must be a positive integer, got {node_limit!r}")
-    if not 0 <= rel_tol < 1:
-        raise ValueError(f"rel_tol must be in [0, 1), got {rel_tol}")
+    if not 0 <= gap_rel_tol < 1:
+        raise ValueError(f"gap_rel_tol must be in [0, 1), got {gap_rel_tol}")
     n = w.shape[0]
     maximal = bool(maximal)
     if d == 1 and n > 2:
@@ -409,23 +429,21 @@ def plan_topology(
 
     integral = _is_integral(w)
     deadline = t_start + float(time_limit_s)
+    limits = (integral, float(gap_rel_tol), deadline, int(node_limit))
     if maximal:
-        allowed, minsum, maxsum = maximal_degree_pattern(n, d)
         adj = np.zeros((n, n), dtype=np.bool_)
-        c0 = _k.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf, deadline)
-        cost, lb, nodes, status = _k.maximal_search(
-            w, d, integral, float(rel_tol), deadline, int(node_limit), adj, c0,
-            allowed, minsum, maxsum, _ROOT_ITERS, _NODE_ITERS)
+        c0 = _maximal.maximal_heuristic(w, d, np.zeros(n), adj, min(n, 8), 1.05, np.inf,
+                                        deadline)
+        cost, lb, nodes, status = _maximal.maximal_search(
+            w, d, adj, c0, maximal_degree_pattern(n, d), limits, _MAXIMAL_TUNING)
         edges = _edges_from_adjacency(adj)
     else:
         parent = np.empty(n, dtype=np.int64)
-        c0 = _k.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
-        cost, lb, nodes, status = _k.dcmst_search(
-            w, d, integral, float(rel_tol), deadline, int(node_limit), parent, c0,
-            _ROOT_ITERS, _NODE_ITERS, _FIX_IN_MAX_N)
+        c0 = _dcmst.dcmst_heuristic(w, d, np.zeros(n), parent, 1, 1.05, np.inf, deadline)
+        cost, lb, nodes, status = _dcmst.dcmst_search(w, d, parent, c0, limits, _DCMST_TUNING)
         edges = _edges_from_parent(parent)
     cost = topology_cost(w, edges)
-    optimal = status == _k.STATUS_OPTIMAL
+    optimal = status == STATUS_OPTIMAL
     if integral and not optimal:
         lb = math.ceil(lb - 1e-6)
     return finish(edges, cost, lb, optimal, nodes)
