@@ -3,6 +3,11 @@
 Metric names in a threshold are either a bare dotted key (``flow.e_c_mean_mps``), looked up in every
 ``metrics.json`` under the scenario directory (it must be unique), or ``<path>:<key>`` where
 ``<path>`` is the stage directory relative to the scenario (``sim/dt:swarm.final_error_max_m``).
+
+Every judged metric must belong to one consistent run of the config and seed being checked: its
+stage recorded in the manifest, computed from the same config sections and seed, its files and
+inputs unchanged since (:func:`dtrepro.runner.verify_results`). A metric of a stage that does not
+fails, and the row names the stage and why (:func:`mixed_stages`).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ class CheckRow:
     paper: str
     passed: bool
     note: str = ""
+    stage: str = ""
+    provenance: str = ""
 
 
 def collect_metrics(scenario_dir: Path) -> dict[str, dict[str, float]]:
@@ -39,30 +46,62 @@ def collect_metrics(scenario_dir: Path) -> dict[str, dict[str, float]]:
 
 
 def lookup(metrics: dict[str, dict[str, float]], name: str) -> tuple[float | None, str]:
+    value, note, _ = locate(metrics, name)
+    return value, note
+
+
+def locate(metrics: dict[str, dict[str, float]], name: str) -> tuple[float | None, str, str]:
+    """The value of metric ``name``, a note if it is missing or ambiguous, and the folder
+    (``flow``, ``sim/dt``, ...) it was read from."""
     if ":" in name:
         where, key = name.split(":", 1)
         value = metrics.get(where, {}).get(key)
-        return (value, "") if value is not None else (None, f"missing in {where}/metrics.json")
+        if value is None:
+            return None, f"missing in {where}/metrics.json", where
+        return value, "", where
     hits = [(where, vals[name]) for where, vals in metrics.items() if name in vals]
     if not hits:
-        return None, "missing (stage not run?)"
+        return None, "missing (stage not run?)", ""
     if len(hits) > 1:
-        return None, f"ambiguous: in {', '.join(w for w, _ in hits)}; use <path>:{name}"
-    return hits[0][1], ""
+        return None, f"ambiguous: in {', '.join(w for w, _ in hits)}; use <path>:{name}", ""
+    return hits[0][1], "", hits[0][0]
 
 
-def evaluate(thresholds: list[Threshold], metrics: dict[str, dict[str, float]]) -> list[CheckRow]:
+def evaluate(
+    thresholds: list[Threshold],
+    metrics: dict[str, dict[str, float]],
+    provenance: dict[str, str] | None = None,
+) -> list[CheckRow]:
+    """One row per threshold; with ``provenance`` (stage -> why its results belong to another
+    run) a metric of such a stage fails whatever its value."""
     rows = []
     for th in thresholds:
-        value, note = lookup(metrics, th.metric)
+        value, note, where = locate(metrics, th.metric)
+        stage = where.split("/", 1)[0]
+        mixed = (provenance or {}).get(stage, "")
         ok = (
             value is not None
+            and not mixed
             and not (isinstance(value, float) and math.isnan(value))
             and OPS[th.op](value, th.bound)
         )
-        rows.append(CheckRow(th.metric, value, th.op, th.bound, th.paper, bool(ok), note))
+        if mixed:
+            note = f"stage {stage} is from another run: {mixed}"
+        rows.append(
+            CheckRow(th.metric, value, th.op, th.bound, th.paper, bool(ok), note, stage, mixed)
+        )
     return rows
 
 
+def mixed_stages(rows: list[CheckRow]) -> dict[str, str]:
+    """The stages whose judged metrics belong to another run, with the reason."""
+    return {row.stage: row.provenance for row in rows if row.provenance}
+
+
 def check_scenario(cfg: Scenario, scenario_dir: Path) -> list[CheckRow]:
-    return evaluate(cfg.thresholds, collect_metrics(scenario_dir))
+    """The thresholds of ``cfg`` judged on the results in ``scenario_dir``, each metric also
+    required to belong to one consistent run of ``cfg`` (manifest and hashes)."""
+    from dtrepro.runner import verify_results
+
+    provenance = verify_results(cfg, Path(scenario_dir))
+    return evaluate(cfg.thresholds, collect_metrics(scenario_dir), provenance)

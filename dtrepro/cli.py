@@ -8,6 +8,7 @@ one-line message; a failed ``check`` exits with 1.
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from dtrepro.config import ConfigError, Scenario, load_scenario
+from dtrepro.config import ConfigError, Scenario, canonical_json, load_scenario
 
 app = typer.Typer(
     add_completion=False,
@@ -90,33 +91,52 @@ class _ProgressHandle:
         self.prog.stop()
 
 
-def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
+def _run(stages: tuple[str, ...], cfg: Scenario, out: Path, **options: Any) -> dict[str, Any]:
+    """Run ``stages`` through the runner (figures scheduled alongside), one line per stage."""
     from dtrepro import runner
     from dtrepro.irl import IRLDataError
-    from dtrepro.stages import STAGES
+
+    def report(stage: str, info: dict[str, Any]) -> None:
+        console.print(
+            f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
+            f"{info['seconds']:.2f} s → {Path(out) / cfg.name / stage}",
+            highlight=False,
+        )
 
     try:
-        info = runner.run_stage(stage, STAGES[stage], cfg, out, progress_factory())
-    except FileNotFoundError as exc:
+        return runner.run_stages(
+            cfg, out, stages, progress=progress_factory(), on_stage=report, **options
+        )
+    except (FileNotFoundError, runner.ProvenanceError) as exc:
         fail(str(exc))
         raise
     except IRLDataError as exc:
         fail(f"control: {str(exc).splitlines()[0]} (more control.irl_rollouts or irl_rollout_s?)")
         raise
-    console.print(
-        f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
-        f"{info['seconds']:.2f} s → {Path(out) / cfg.name / stage}",
-        highlight=False,
-    )
-    return info
+
+
+def _stale_upstream(cfg: Scenario, out: Path, stages: tuple[str, ...]) -> tuple[str, ...]:
+    """Of ``stages``, those whose results in ``out`` are missing or do not belong to ``cfg``."""
+    from dtrepro import runner
+
+    sdir = runner.scenario_dir(out, cfg)
+    manifest = runner.read_manifest(sdir)
+    current = json.loads(canonical_json(cfg))
+    return tuple(s for s in stages if runner.stage_problem(manifest, s, current, sdir))
 
 
 @app.command("estimate-flow")
 def estimate_flow(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures."""
-    _run("flow", load(scenario, seed, set_), out)
+    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures.
+
+    With `flow.survey.source: swarm` the planned topology and the swarm's own survey windows
+    (stages topology and survey) are computed first unless up to date in OUT.
+    """
+    cfg = load(scenario, seed, set_)
+    upstream = ("topology", "survey") if cfg.flow.survey.source == "swarm" else ()
+    _run((*_stale_upstream(cfg, out, upstream), "flow"), cfg, out)
 
 
 @app.command("plan-topology")
@@ -152,7 +172,7 @@ def plan_topology_cmd(
     if (scenario is None) == (weights is None):
         fail("give either SCENARIO or --weights W.csv (not both)")
     if scenario is not None:
-        _run("topology", load(scenario, seed, set_), out)
+        _run(("topology",), load(scenario, seed, set_), out)
         return
     from dtrepro.topology_io import plan_from_csv
 
@@ -203,34 +223,22 @@ def simulate_cmd(
     """
     from functools import partial
 
-    from dtrepro import runner
+    from dtrepro.stages import SIM_VARIANTS
+
+    variants = SIM_VARIANTS if variant == "all" else tuple(v.strip() for v in variant.split(","))
+    bad = [v for v in variants if v not in SIM_VARIANTS]
+    if bad:
+        fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(SIM_VARIANTS)} or all")
+    cfg = load(scenario, seed, set_)
     from dtrepro.stages import simulate as sim_stage
 
-    choices = sim_stage.ALL_VARIANTS
-    variants = choices if variant == "all" else tuple(v.strip() for v in variant.split(","))
-    bad = [v for v in variants if v not in choices]
-    if bad:
-        fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(choices)} or all")
-    cfg = load(scenario, seed, set_)
-    try:
-        info = runner.run_stage(
-            "sim",
-            partial(
-                sim_stage.run,
-                variants=variants,
-                figures=("all" if all_figures else "paper") if figures else "none",
-            ),
-            cfg,
-            out,
-            progress_factory(),
-        )
-    except FileNotFoundError as exc:
-        fail(str(exc))
-        raise
-    console.print(
-        f"[green]{cfg.name}/sim[/] ({', '.join(variants)}): {len(info['artifacts'])} artifacts in "
-        f"{info['seconds']:.2f} s",
-        highlight=False,
+    _run(
+        ("sim",),
+        cfg,
+        out,
+        functions={"sim": partial(sim_stage.run, variants=variants)},
+        variants=variants,
+        figure_set=("all" if all_figures else "paper") if figures else "none",
     )
 
 
@@ -249,12 +257,16 @@ def figures_cmd(
         ),
     ] = False,
 ) -> None:
-    """Re-draw every figure of a scenario from its artifacts (no simulation is run)."""
-    from dtrepro.figures import render_all
+    """Re-draw every figure of a scenario from its artifacts (no simulation is run).
+
+    Each figure is drawn with the config its artifacts were computed from (the manifest's):
+    `--set` and `--seed` only name the scenario folder, they never restyle a figure.
+    """
+    from dtrepro.runner import redraw_figures
 
     cfg = load(scenario, seed, set_)
     try:
-        paths = render_all(cfg, Path(out) / cfg.name, "all" if all_figures else "paper")
+        paths = redraw_figures(Path(out) / cfg.name, "all" if all_figures else "paper")
     except FileNotFoundError as exc:
         fail(str(exc))
         raise
@@ -266,7 +278,7 @@ def energy(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
     """Communication energy E_total of the twin vs no-twin exchange; write energy/ artifacts."""
-    _run("energy", load(scenario, seed, set_), out)
+    _run(("energy",), load(scenario, seed, set_), out)
 
 
 @app.command("run")
@@ -275,19 +287,22 @@ def run(
 ) -> None:
     """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
 
-    Exits 1 if a threshold of the config fails (the table says which).
+    With `flow.survey.source: swarm` the order is topology, survey, flow, sim, energy. Figures
+    are drawn in worker processes as soon as the artifacts they read are written. Exits 1 if a
+    threshold of the config fails (the table says which).
     """
-    from dtrepro.stages import PIPELINE
+    from dtrepro.stages import pipeline
 
     cfg = load(scenario, seed, set_)
-    for stage in PIPELINE:
-        _run(stage, cfg, out)
+    _run(pipeline(cfg), cfg, out)
     if not _print_check(cfg, out):
         raise typer.Exit(1)
 
 
 def _print_check(cfg: Scenario, out: Path) -> bool:
-    from dtrepro.check import check_scenario
+    """Print the thresholds table (and the stages whose results belong to another run); True if
+    every metric passes and all of them belong to one consistent run of ``cfg``."""
+    from dtrepro.check import check_scenario, mixed_stages
 
     rows = check_scenario(cfg, Path(out) / cfg.name)
     table = Table(title=f"{cfg.name}: metrics vs thresholds")
@@ -298,6 +313,13 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
         verdict = "[green]pass[/]" if r.passed else f"[red]FAIL[/] {r.note}"
         table.add_row(r.metric, value, f"{r.op} {r.bound:g}", r.paper, verdict)
     out_console.print(table)
+    mixed = mixed_stages(rows)
+    if mixed:
+        console.print(
+            f"[bold red]mixed results:[/] {'; '.join(f'{k}: {v}' for k, v in mixed.items())}",
+            highlight=False,
+            soft_wrap=True,
+        )
     return all(r.passed for r in rows)
 
 
@@ -305,7 +327,12 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
 def check(
     scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
 ) -> None:
-    """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails."""
+    """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails.
+
+    Every metric must belong to one consistent run of this config and seed (the manifest's
+    record of each stage and the artifacts' SHA-256); metrics of stages that do not fail, and the
+    stages are named.
+    """
     cfg = load(scenario, seed, set_)
     if not (Path(out) / cfg.name).is_dir():
         fail(f"no results for {cfg.name} under {out}: run `dtrepro run {scenario}` first")

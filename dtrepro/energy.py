@@ -21,12 +21,15 @@ import numpy as np
 if TYPE_CHECKING:  # pandas is imported where a table is built (~0.2 s to import)
     import pandas as pd
 
+    from dtrepro.config import EnergyConfig
+
 LEDGER_COLUMNS = ("t", "src", "dst", "bits", "distance_m", "energy_J")
 
 
 @dataclass(frozen=True)
 class EnergyModel:
-    """Constants of E_total (SI units; see EnergyConfig for the printed forms).
+    """Constants of E_total (SI units; see EnergyConfig for the printed forms and the values:
+    :meth:`from_config` builds the model from the config, the only place they are set).
 
     Parameters
     ----------
@@ -39,14 +42,28 @@ class EnergyModel:
     f_bar_kHz, spreading_k : carrier frequency (kHz) and spreading factor of the Thorp variant.
     """
 
-    E_elec_J_per_bit: float = 50e-9
-    T_b: float = 1e3
-    C: float = 4.2 * 10 ** (-9.5)
-    H_m: float = 0.15
-    P_f_per_m: float = 0.035
-    kind: str = "paper"
-    f_bar_kHz: float = 10.0
-    spreading_k: float = 1.5
+    E_elec_J_per_bit: float
+    T_b: float
+    C: float
+    H_m: float
+    P_f_per_m: float
+    kind: str
+    f_bar_kHz: float
+    spreading_k: float
+
+    @classmethod
+    def from_config(cls, section: EnergyConfig) -> EnergyModel:
+        """The model of an ``energy`` config section (the one source of its values)."""
+        return cls(
+            E_elec_J_per_bit=section.E_elec_J_per_bit,
+            T_b=section.T_b,
+            C=section.C,
+            H_m=section.H_m,
+            P_f_per_m=section.P_f_per_m,
+            kind=section.model,
+            f_bar_kHz=section.f_bar_kHz,
+            spreading_k=section.spreading_k,
+        )
 
     def __post_init__(self) -> None:
         if self.kind not in ("paper", "thorp"):

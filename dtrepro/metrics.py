@@ -1,56 +1,79 @@
-"""Metric definitions: pure functions of a :class:`~dtrepro.simulate.SimResult`.
+"""Metric definitions: pure functions of results (flow estimate, topology, closed loop, energy).
 
 Names are stable dotted keys (they are what ``thresholds`` in the configs refer to). "Final" means
-the mean over the last 10 % of the horizon of the instantaneous maximum over pairs or AUVs.
+the mean over the last 10 % of the horizon of the instantaneous maximum over pairs or AUVs. The
+array-level definitions (:func:`pair_errors`, :func:`position_errors`, :func:`pair_distances`,
+:func:`final_mean`) are also what the closed-loop figures draw, so a figure and a metric never
+disagree on what an error is. The stages compute their metrics here; :mod:`dtrepro.check` judges
+them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from dtrepro.control import cylinder_offsets
-from dtrepro.simulate import SimResult
+
+if TYPE_CHECKING:  # the figures import this module: no CasADi import for them
+    from dtrepro.simulate import SimResult
 
 FINAL_FRACTION = 0.1
 
 
-def _final(series: np.ndarray) -> float:
+def final_mean(series: np.ndarray) -> np.ndarray:
+    """Mean over the last ``FINAL_FRACTION`` of the samples (axis 0)."""
     k = series.shape[0]
     start = int(np.floor((1.0 - FINAL_FRACTION) * (k - 1)))
-    return float(np.mean(series[start:]))
+    return np.mean(series[start:], axis=0)
+
+
+def _final(series: np.ndarray) -> float:
+    return float(final_mean(series))
+
+
+def pair_errors(p: np.ndarray, offsets: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """‖e_ij‖ (K, E) over ``links`` (E, 2), e_ij = (p_j − p_i) − (o_j − o_i) with o the desired
+    offsets from the leader in force at each t (γ_ij = o_j − o_i, READING-NOTES sign), m."""
+    i, j = links[:, 0], links[:, 1]
+    e = (p[:, j] - p[:, i]) - (offsets[:, j] - offsets[:, i])
+    return np.linalg.norm(e, axis=-1)
+
+
+def position_errors(p_twin: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """‖p̂_i − p_i‖ (K, N), eq (18)'s matching error e_i, m."""
+    return np.linalg.norm(p_twin - p, axis=-1)
+
+
+def pair_distances(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """‖p_i − p_j‖ (K, P) of every AUV pair and the pairs (P, 2), 0-based, m."""
+    iu = np.triu_indices(p.shape[1], 1)
+    return np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1), np.stack(iu, axis=1)
 
 
 def swarm_error_norms(res: SimResult) -> np.ndarray:
     """‖e_ij‖ (K+1, E) over the planned links, e_ij = (p_j − p_i) − γ_ij (γ in force at each t)."""
-    p = res.x[:, :, :3]
-    i, j = res.links[:, 0], res.links[:, 1]
-    e = (p[:, j] - p[:, i]) - (res.offsets_m[:, j] - res.offsets_m[:, i])
-    return np.linalg.norm(e, axis=-1)
+    return pair_errors(res.x[:, :, :3], res.offsets_m, res.links)
 
 
 def twin_swarm_error_norms(res: SimResult) -> np.ndarray | None:
     if res.x_twin is None:
         return None
-    p = res.x_twin[:, :, :3]
-    i, j = res.links[:, 0], res.links[:, 1]
-    e = (p[:, j] - p[:, i]) - (res.offsets_m[:, j] - res.offsets_m[:, i])
-    return np.linalg.norm(e, axis=-1)
+    return pair_errors(res.x_twin[:, :, :3], res.offsets_m, res.links)
 
 
 def matching_error_norms(res: SimResult) -> np.ndarray | None:
     """‖e_i‖ = ‖p̂_i − p_i‖ (K+1, N), or None without twins."""
     if res.x_twin is None:
         return None
-    return np.linalg.norm(res.x_twin[:, :, :3] - res.x[:, :, :3], axis=-1)
+    return position_errors(res.x_twin[:, :, :3], res.x[:, :, :3])
 
 
 def inter_auv_distances(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     """Distances (K+1, P) of every AUV pair and the pairs (P, 2), 0-based."""
-    n = res.x.shape[1]
-    iu = np.triu_indices(n, 1)
-    p = res.x[:, :, :3]
-    d = np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1)
-    return d, np.stack(iu, axis=1)
+    return pair_distances(res.x[:, :, :3])
 
 
 def obstacle_clearances(res: SimResult, safe_distance_m: float) -> np.ndarray:
@@ -104,3 +127,64 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
             np.abs(res.matching_drag_factor[-1] - 1).max()
         )
     return out
+
+
+# --------------------------------------------------------------------------- flow (eq 2-7)
+
+
+def field_error(v_true: np.ndarray, v_pred: np.ndarray) -> np.ndarray:
+    """e_c = ‖v(p) − v̂(p)‖ at each grid point (G,), m/s."""
+    return np.linalg.norm(v_true - v_pred, axis=1)
+
+
+def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, estimate: Any) -> dict:
+    """The flow estimate's metrics on the grid: e_c (mean, max), RMSE, the constant-current
+    baseline's e_c and its ratio to ours, the true mean speed (m/s), and the estimator's
+    iterations, convergence and residual count (``estimate``: a
+    :class:`~dtrepro.estimation.FlowEstimate`)."""
+    e_c = field_error(v_true, v_pred)
+    e_base = field_error(v_true, v_base)
+    rmse = float(np.sqrt(np.mean(np.sum((v_true - v_pred) ** 2, axis=1))))
+    return {
+        "flow.e_c_mean_mps": float(e_c.mean()),
+        "flow.e_c_max_mps": float(e_c.max()),
+        "flow.rmse_mps": rmse,
+        "flow.baseline_e_c_mean_mps": float(e_base.mean()),
+        "flow.baseline_over_estimate": float(e_base.mean() / max(e_c.mean(), 1e-15)),
+        "flow.true_speed_mean_mps": float(np.linalg.norm(v_true, axis=1).mean()),
+        "flow.iterations": int(estimate.iterations),
+        "flow.converged": int(bool(estimate.converged)),
+        "flow.n_residuals": int(estimate.n_residuals),
+        "flow.init_iterations": int(estimate.init_iterations),
+    }
+
+
+# --------------------------------------------------------------------------- topology (eq 8)
+
+
+def topology_metrics(result: Any, ring_cost: float) -> dict:
+    """Eq (8)'s cost of the planned topology (a :class:`~dtrepro.topology.TopologyResult`),
+    whether it is proven optimal, the paper's ring's cost and the number of links."""
+    return {
+        "topology.cost": result.cost,
+        "topology.optimal": int(bool(result.optimal)),
+        "topology.ring_cost": ring_cost,
+        "topology.edges": int(len(result.edges)),
+    }
+
+
+# --------------------------------------------------------------------------- energy (E_total)
+
+
+def energy_metrics(ledgers: Mapping[str, Any]) -> dict:
+    """Total communication energy (J) and message counts of the twin (``"dt"``) and no-twin
+    (``"nodt"``) ledgers (tables with an ``energy_J`` column), and their ratio."""
+    e_dt = float(ledgers["dt"]["energy_J"].sum())
+    e_no = float(ledgers["nodt"]["energy_J"].sum())
+    return {
+        "energy.dt_J": e_dt,
+        "energy.nodt_J": e_no,
+        "energy.ratio_nodt_over_dt": e_no / e_dt if e_dt > 0 else float("inf"),
+        "energy.messages_dt": int(len(ledgers["dt"])),
+        "energy.messages_nodt": int(len(ledgers["nodt"])),
+    }

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from dtrepro.config import EnergyConfig
 from dtrepro.energy import (
     EnergyModel,
     continuous_times,
@@ -12,6 +13,12 @@ from dtrepro.energy import (
     windowed_times,
 )
 
+PAPER = EnergyConfig()  # Table 1's readings, the config's defaults
+
+
+def paper_model(**changes) -> EnergyModel:
+    return EnergyModel.from_config(PAPER.model_copy(update=changes))
+
 
 def test_thorp_known_value():
     assert thorp_absorption_db_per_km(10.0) == pytest.approx(1.18703, abs=5e-6)
@@ -20,7 +27,7 @@ def test_thorp_known_value():
 
 
 def test_paper_energy_hand_computed():
-    model = EnergyModel()
+    model = paper_model()
     m, l = 256.0, 2.0
     expected = 2 * m * 50e-9 + m * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * np.exp(0.035 * l)
     assert message_energy_J(m, l, model) == pytest.approx(expected, rel=1e-12)
@@ -28,14 +35,14 @@ def test_paper_energy_hand_computed():
 
 
 def test_energy_grows_with_distance_and_bits():
-    model = EnergyModel()
+    model = paper_model()
     e = message_energy_J(np.array([100, 200, 200]), np.array([1.0, 1.0, 5.0]), model)
     assert e[1] == pytest.approx(2 * e[0])
     assert e[2] > e[1]
 
 
 def test_thorp_variant():
-    model = EnergyModel(kind="thorp", f_bar_kHz=10.0, spreading_k=1.5)
+    model = paper_model(model="thorp", f_bar_kHz=10.0, spreading_k=1.5)
     a_lin = 10 ** (1.18703 / 10)
     assert thorp_attenuation(1000.0, 10.0, 1.5) == pytest.approx(1000.0**1.5 * a_lin, rel=1e-5)
     e = message_energy_J(8.0, 2.0, model)
@@ -43,11 +50,11 @@ def test_thorp_variant():
         16 * 50e-9 + 8 * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * 2**1.5 * a_lin**0.002, rel=1e-5
     )
     with pytest.raises(ValueError):
-        EnergyModel(kind="nope")
+        EnergyModel(**{**EnergyModel.from_config(PAPER).__dict__, "kind": "nope"})
 
 
 def test_ledger_counts_and_ratio():
-    model = EnergyModel()
+    model = paper_model()
     links = [(0, 1), (1, 2)]
     t_dt = windowed_times(20.0, 0.05, 5.0, 1.0)
     t_nodt = continuous_times(20.0, 0.05)

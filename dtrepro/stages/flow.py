@@ -2,8 +2,10 @@
 
 Outputs in ``<out>/<scenario>/flow/``: ``alpha.json`` (true, initial, estimated α per neuron and
 the iterations), ``field.csv`` (grid points with true and predicted velocity, e_c and the
-constant-current baseline's error), ``history.csv`` (per iteration), ``metrics.json`` and the
-Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e) analogues. The estimator is given the survey log only.
+constant-current baseline's error), ``history.csv`` (per iteration), ``metrics.json``
+(:func:`dtrepro.metrics.flow_metrics`); the runner draws the Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e)
+analogues from them. The estimator is given the survey log only: the guidance survey run here,
+or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dtrepro.estimation import (
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
+from dtrepro.metrics import field_error, flow_metrics
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
@@ -111,49 +114,25 @@ def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
     )
 
 
-def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
-    """Survey data from the swarm's own first windows (``flow.survey.source: swarm``).
-
-    The learned swarm (eq 10-17, planned topology, exchange at every step) runs for
-    ``flow.survey.duration_s`` with no knowledge of the current (the controllers' flow is the
-    configured layout with ω = 0); the log is what its sensors measured and the thrust applied.
-    """
-    from dtrepro.simulate import VARIANTS, simulate
-    from dtrepro.stages import simulate as sim_stage
-    from dtrepro.stages.topology import plan_for
-
-    result, _ = plan_for(cfg)
-    links = np.asarray(result.edges, dtype=int).reshape(-1, 2)
-    no_current = RBFField(common.layout_alpha(cfg))
-    _, policies = sim_stage.learn(cfg, ctx, no_current, links)
-    setup = sim_stage.build_setup(cfg, links, no_current, policies["auv"], policies["twin"])
-    setup = replace(setup, horizon_s=cfg.flow.survey.duration_s, dt_s=cfg.flow.survey.dt_s)
-    res = simulate(setup, VARIANTS["no-dt"], ctx.sub_rng("survey"))
-    return SurveyLog(
-        t=res.t,
-        position_meas=res.position_meas,
-        yaw_meas=res.yaw_meas,
-        tau_applied=res.tau,
-        initial_velocity=np.zeros((cfg.swarm.n_auv, 4)),
-        dt=cfg.flow.survey.dt_s,
-    )
-
-
 def run(cfg: Scenario, ctx: StageContext) -> None:
-    """Survey, estimate (eq 2-7), baseline, artifacts; Fig 2(c)-(e) is drawn by a worker that
-    loads the plotting stack while the estimator runs."""
-    from dtrepro.figures import BackgroundFigure
+    """Survey (or the ``survey`` stage's log), estimate (eq 2-7), baseline, artifacts; the runner
+    draws Fig 2(c)-(e) from them."""
+    _estimate(cfg, ctx)
 
-    with BackgroundFigure(module="flow_fields") as figure:
-        _estimate(cfg, ctx)
-        figure.render("flow_fields", ctx.writer, cfg.name)
+
+def survey_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
+    """The data the estimator is given: the stand-in guidance survey, or with
+    ``flow.survey.source: swarm`` the swarm's own windows written by the ``survey`` stage."""
+    if cfg.flow.survey.source == "swarm":
+        from dtrepro.stages.survey import log_from_document
+
+        return log_from_document(ctx.read_json("survey", "log.json"))
+    return guidance_log(cfg, ctx, truth)
 
 
 def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     truth = common.true_field(cfg)
-    log = (
-        swarm_log(cfg, ctx) if cfg.flow.survey.source == "swarm" else guidance_log(cfg, ctx, truth)
-    )
+    log = survey_log(cfg, ctx, truth)
     twin = common.twin_theta(cfg)
     settings = fit_sampling_to_log(estimator_settings(cfg), log.n_steps)
     alpha0 = initial_alpha(cfg)
@@ -174,8 +153,8 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     points, v_true = field_on_grid(truth, lower, upper, shape)
     _, v_pred = field_on_grid(RBFField(est.alpha), lower, upper, shape)
     _, v_base = field_on_grid(UniformField(v0), lower, upper, shape)
-    e_c = np.linalg.norm(v_true - v_pred, axis=1)
-    e_base = np.linalg.norm(v_true - v_base, axis=1)
+    e_c = field_error(v_true, v_pred)
+    e_base = field_error(v_true, v_base)
     field = {
         "x": points[:, 0],
         "y": points[:, 1],
@@ -206,21 +185,9 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
         },
     )
     ctx.writer.csv("history.csv", list(est.history))
-    rmse = float(np.sqrt(np.mean(np.sum((v_true - v_pred) ** 2, axis=1))))
-    metrics = {
-        "flow.e_c_mean_mps": float(e_c.mean()),
-        "flow.e_c_max_mps": float(e_c.max()),
-        "flow.rmse_mps": rmse,
-        "flow.baseline_e_c_mean_mps": float(e_base.mean()),
-        "flow.baseline_over_estimate": float(e_base.mean() / max(e_c.mean(), 1e-15)),
-        "flow.true_speed_mean_mps": float(np.linalg.norm(v_true, axis=1).mean()),
-        "flow.iterations": int(est.iterations),
-        "flow.converged": int(bool(est.converged)),
-        "flow.n_residuals": int(est.n_residuals),
-        "flow.init_iterations": int(est.init_iterations),
-        "flow.samples_per_window": int(settings.samples_per_window),
-        "flow.absolute_samples_per_window": int(settings.absolute_samples_per_window),
-    }
+    metrics = flow_metrics(v_true, v_pred, v_base, est)
+    metrics["flow.samples_per_window"] = int(settings.samples_per_window)
+    metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
     ctx.writer.json("metrics.json", metrics)
     # wall times only here (and in the manifest): metrics.json is byte-identical across reruns
     ctx.writer.json(

@@ -297,85 +297,61 @@ def comparison_metrics(sim_dir) -> dict:
     return out
 
 
-def run(
-    cfg: Scenario,
-    ctx: StageContext,
-    variants: tuple[str, ...] = ALL_VARIANTS,
-    figures: str = "paper",
-) -> dict:
-    """Simulate ``variants`` and write their artifacts; ``figures`` is a figure set of
-    :mod:`dtrepro.figures` ("paper", "all") or "none".
+def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
+    """Simulate ``variants`` and write their artifacts, reporting each variant as it is written
+    (:meth:`~dtrepro.runner.StageContext.artifacts_done`: the runner then draws its figures).
 
-    With worker processes (:class:`dtrepro.figures.SimulationFigures`) the last variant
-    of :data:`SIMULATION_ORDER` is simulated in a worker while this process runs the others, and
-    each variant's figures are drawn as soon as the variants they read are written. Every variant
-    draws from its own random stream, so the numbers do not depend on where or when it ran.
+    With worker processes (``ctx.parallel``) the last variant of :data:`SIMULATION_ORDER` is
+    simulated in a worker while this process runs the others. Every variant draws from its own
+    random stream, so the numbers do not depend on where or when it ran.
     """
-    from dtrepro.figures import SimulationFigures
-
     root = ctx.writer.directory
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
-    with SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures) as workers:
-        estimated = read_estimated_flow(ctx)
-        links = read_links(ctx)
-        geo, policies = learn(cfg, ctx, estimated, links)
-        summary = policy_summary(cfg, geo, policies)
-        setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
-        offloaded = None
-        if workers.parallel and len(order) > 1:
-            name = order.pop()
-            rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
-            job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
-            offloaded = (name, workers.submit(_variant_in_worker, *job, figures != "none"))
-        for name in order:
-            writer = replace(ctx.writer, directory=root / name, written={})
-            results[name] = _run_variant(
-                cfg,
-                setup,
-                policies,
-                summary,
-                name,
-                writer,
-                ctx.sub_rng(f"plant/{name}"),
-                ctx.progress,
-            )
-            ctx.writer.written.update(writer.written)
-            workers.variant_done(name)
-            if offloaded is not None and offloaded[1].done():
-                _collect(offloaded, results, ctx.writer, workers)
-                offloaded = None
-        if offloaded is not None:
-            _collect(offloaded, results, ctx.writer, workers)
-        comparison = comparison_metrics(root)
-        if comparison:
-            ctx.writer.json("metrics.json", comparison)
-        workers.finish()
+    estimated = read_estimated_flow(ctx)
+    links = read_links(ctx)
+    geo, policies = learn(cfg, ctx, estimated, links)
+    summary = policy_summary(cfg, geo, policies)
+    setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
+    offloaded = None
+    if ctx.parallel and len(order) > 1:
+        name = order.pop()
+        rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
+        job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
+        offloaded = (name, ctx.offload(_variant_in_worker, *job))
+    for name in order:
+        writer = replace(ctx.writer, directory=root / name, written={})
+        rng = ctx.sub_rng(f"plant/{name}")
+        results[name] = _run_variant(cfg, setup, policies, summary, name, writer, rng, ctx.progress)
+        ctx.writer.written.update(writer.written)
+        ctx.artifacts_done(name)
+        if offloaded is not None and offloaded[1].done():
+            _collect(offloaded, results, ctx)
+            offloaded = None
+    if offloaded is not None:
+        _collect(offloaded, results, ctx)
+    comparison = comparison_metrics(root)
+    if comparison:
+        ctx.writer.json("metrics.json", comparison)
     return {name: results[name] for name in variants}
 
 
 def _variant_in_worker(
-    cfg, setup, policies, summary, name: str, root, base, rng, warm_up_figures: bool
+    cfg, setup, policies, summary, name: str, root, base, rng
 ) -> tuple[dict, dict[str, str]]:
-    """Simulate one variant in a worker process and write its artifacts there; then (if figures
-    follow) import the plotting stack, which this worker would otherwise do in its first figure
-    job while the other worker and the main process compete for the cores."""
+    """Simulate one variant in a worker process and write its artifacts there."""
     from dtrepro.runner import ArtifactWriter
 
     writer = ArtifactWriter(root / name, base=base)
     metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
-    if warm_up_figures:
-        from dtrepro.figures import _warm_up
-
-        _warm_up()
     return metrics, writer.written
 
 
-def _collect(offloaded, results: dict, writer, workers) -> None:
+def _collect(offloaded, results: dict, ctx: StageContext) -> None:
     name, future = offloaded
     results[name], written = future.result()
-    writer.written.update(written)
-    workers.variant_done(name)
+    ctx.writer.written.update(written)
+    ctx.artifacts_done(name)
 
 
 def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> dict:

@@ -2,8 +2,9 @@
 
 w_ij = mission_ij · dis_ij with dis_ij the distance between AUVs i and j in the desired formation
 (READING-NOTES) and equal mission sizes. Outputs ``topology/edges.csv`` (``i, j, weight,
-distance_m, bits``, 0-based), ``topology/summary.json`` and the formation figure with the planned
-links and the paper's ring.
+distance_m, bits``, 0-based), ``topology/summary.json``, ``topology/metrics.json``
+(:func:`dtrepro.metrics.topology_metrics`) and ``topology/formation.csv``, from which the runner
+draws the formation figure with the planned links and the paper's ring.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import pandas as pd
 
 from dtrepro.config import Scenario
 from dtrepro.formation import distance_matrix, formation_offsets, ring_edges
+from dtrepro.metrics import topology_metrics
 from dtrepro.runner import StageContext
 from dtrepro.topology import TopologyResult, plan_topology, topology_cost, weights_from_formation
 
@@ -61,15 +63,7 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     doc["paper_ring_edges"] = [list(e) for e in ring]
     ctx.writer.json("summary.json", doc)
     ctx.writer.json("timing.json", {"search_s": float(result.seconds)})
-    ctx.writer.json(
-        "metrics.json",
-        {
-            "topology.cost": result.cost,
-            "topology.optimal": int(bool(result.optimal)),
-            "topology.ring_cost": doc["paper_ring_cost"],
-            "topology.edges": int(len(edges)),
-        },
-    )
+    ctx.writer.json("metrics.json", topology_metrics(result, doc["paper_ring_cost"]))
     ctx.writer.csv(
         "formation.csv",
         pd.DataFrame(
@@ -81,6 +75,3 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
             }
         ),
     )
-    from dtrepro.figures import topology_fig
-
-    topology_fig.render(ctx.writer.directory, ctx.writer, cfg.name)
