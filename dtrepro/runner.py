@@ -443,24 +443,28 @@ class _ManifestLock:
             os.close(self.fd)  # releases the lock
 
 
-def _edit_manifest(sdir: Path, cfg: Scenario, edit: Callable[[dict[str, Any]], None]) -> Path:
+def _edit_manifest(
+    sdir: Path, cfg: Scenario | None, edit: Callable[[dict[str, Any]], None]
+) -> Path:
     """Apply ``edit`` to the stage entries and write the manifest atomically: top level the
-    latest config (resolved, hash, seed), package versions, git state, environment knobs; per
-    stage what it was computed from; ``configs`` the resolved configs the entries refer to."""
+    latest config a stage ran with (resolved, hash, seed; ``cfg``, or unchanged if None), package
+    versions, git state, environment knobs; per stage what it was computed from; ``configs`` the
+    resolved configs the entries refer to."""
     path = Path(sdir) / "manifest.json"
     with _ManifestLock(sdir):
         old = read_manifest(sdir)
         stages = dict(old.get("stages", {}))
         configs = dict(old.get("configs", {}))
-        h = config_hash(cfg)
-        configs[h] = _current_config(cfg)
+        if cfg is not None:
+            top = {"scenario": cfg.name, "config_hash": config_hash(cfg), "seed": cfg.seed}
+            configs[top["config_hash"]] = _current_config(cfg)
+        else:
+            top = {key: old.get(key) for key in ("scenario", "config_hash", "seed")}
         edit(stages)
-        used = {entry.get("config_hash") for entry in stages.values()} | {h}
+        used = {entry.get("config_hash") for entry in stages.values()} | {top["config_hash"]}
         manifest = {
-            "scenario": cfg.name,
-            "config_hash": h,
-            "seed": cfg.seed,
-            "config": configs[h],
+            **top,
+            "config": configs.get(top["config_hash"]),
             "configs": {k: v for k, v in sorted(configs.items()) if k in used},
             "versions": package_versions(),
             "git": git_state(),
@@ -482,7 +486,7 @@ def forget_stage(sdir: Path, cfg: Scenario, stage: str) -> Path:
     return _edit_manifest(sdir, cfg, lambda stages: stages.pop(stage, None))
 
 
-def record_figures(sdir: Path, cfg: Scenario, drawn: Mapping[str, Mapping[str, str]]) -> None:
+def record_figures(sdir: Path, drawn: Mapping[str, Mapping[str, str]]) -> None:
     """Add the figure files drawn for each stage (with their SHA-256) to its manifest entry."""
     if not drawn:
         return
@@ -492,15 +496,7 @@ def record_figures(sdir: Path, cfg: Scenario, drawn: Mapping[str, Mapping[str, s
             if stage in stages:
                 stages[stage] = {**stages[stage], "figures": dict(sorted(files.items()))}
 
-    _edit_manifest(sdir, cfg, edit)
-
-
-def recorded_config(sdir: Path, stage: str) -> Scenario | None:
-    """The resolved config ``stage``'s artifacts were computed from, as the manifest holds it."""
-    manifest = read_manifest(sdir)
-    entry = manifest.get("stages", {}).get(stage)
-    data = manifest.get("configs", {}).get(entry.get("config_hash")) if entry else None
-    return Scenario.model_validate(data) if data is not None else None
+    _edit_manifest(sdir, None, edit)
 
 
 # --------------------------------------------------------------------------- figures
@@ -687,7 +683,7 @@ def run_stage(
         info = _run_recorded(stage, spec, fn, cfg, sdir, inputs, progress, scheduler)
         scheduler.done(stage)
         if own:
-            record_figures(sdir, cfg, scheduler.finish([stage]))
+            record_figures(sdir, scheduler.finish([stage]))
     finally:
         if own:
             scheduler.close()
@@ -755,25 +751,29 @@ def run_stages(
             results[stage] = run_stage(stage, functions[stage], cfg, out, progress, scheduler)
             if on_stage is not None:
                 on_stage(stage, results[stage])
-        record_figures(sdir, cfg, scheduler.finish(stages))
+        record_figures(sdir, scheduler.finish(stages))
     return results
 
 
 def redraw_figures(sdir: Path, figure_set: str = "paper", workers: int | None = None) -> list[str]:
     """Re-draw every figure of a scenario from the artifacts on disk, each with the config its
-    stage was computed from (the manifest's); returns the files written."""
+    stage was computed from (the manifest's, never a live ``--set``); returns the files written.
+    Stages not recorded in the manifest are skipped."""
     from dtrepro.figures import select_jobs
 
     sdir = Path(sdir)
     if not sdir.is_dir():
         raise FileNotFoundError(f"{sdir} does not exist: run `dtrepro run {sdir.name}` first")
+    manifest = read_manifest(sdir)
+    by_config: dict[str, list[str]] = {}
+    for stage, entry in manifest.get("stages", {}).items():
+        if (sdir / stage).is_dir() and entry.get("config_hash") in manifest.get("configs", {}):
+            by_config.setdefault(entry["config_hash"], []).append(stage)
     written: list[str] = []
-    for stage in ("flow", "topology", "energy", "sim"):
-        cfg = recorded_config(sdir, stage)
-        if cfg is None or not (sdir / stage).is_dir():
-            continue
-        with FigureScheduler(cfg, sdir, select_jobs([stage], figure_set), (), workers) as figures:
-            drawn = figures.finish([stage])
-        record_figures(sdir, cfg, drawn)
+    for digest, stages in sorted(by_config.items()):
+        cfg = Scenario.model_validate(manifest["configs"][digest])
+        with FigureScheduler(cfg, sdir, select_jobs(stages, figure_set), (), workers) as figures:
+            drawn = figures.finish(stages)
+        record_figures(sdir, drawn)
         written += [path for files in drawn.values() for path in files]
     return written

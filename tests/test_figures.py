@@ -273,19 +273,24 @@ def test_final_value_is_mean_of_last_tenth():
     assert fig_effectiveness.final_value(series) == pytest.approx(1.0)
 
 
+def draw_sim_figures(cfg, root: Path, figure_set: str = "all", workers: int = 1,
+                     planned=()) -> dict[str, str]:
+    """The runner's figure schedule for the closed-loop figures of ``root/sim``."""
+    from dtrepro.figures import select_jobs
+    from dtrepro.runner import FigureScheduler
+
+    with FigureScheduler(cfg, root, select_jobs(["sim"], figure_set), planned, workers) as jobs:
+        return jobs.finish(["sim"]).get("sim", {})
+
+
 def test_parallel_figure_jobs_write_the_same_files(tmp_path, cfg):
     """Figures drawn by worker processes are byte-identical to the in-process ones, and the
-    parent writer records every file with its hash."""
-    from dtrepro.figures import render_simulation_figures
-
+    scheduler reports every file with its hash."""
     written = []
     for workers in (1, 2):
         root = tmp_path / f"w{workers}"
-        sim = build_artifacts(root, cfg, variants=("no-dt", "matching"))
-        writer = ArtifactWriter(directory=sim, base=root)
-        render_simulation_figures(cfg, sim, writer, workers=workers)
-        assert writer.directory == sim
-        written.append(dict(writer.written))
+        build_artifacts(root, cfg, variants=("no-dt", "matching"))
+        written.append(draw_sim_figures(cfg, root, "all", workers))
     assert written[0] == written[1]
     assert "sim/matching/fig_effectiveness.png" in written[1]
     assert "sim/fig_comparison.pdf" in written[1]
@@ -301,19 +306,20 @@ PAPER_SET = {
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_paper_set_streams_jobs_as_variants_finish(tmp_path, cfg, workers):
-    """The stage's default set: the paper analogues only; a job runs once the variants it reads
-    are done, and jobs reading none of the planned variants wait for finish()."""
-    from dtrepro.figures import SimulationFigures
+    """The default set: the paper analogues only; a job runs once the units it reads are done,
+    and jobs reading none of the planned units wait for finish()."""
+    from dtrepro.figures import select_jobs
+    from dtrepro.runner import FigureScheduler
 
     sim = build_artifacts(tmp_path, cfg)
-    writer = ArtifactWriter(directory=sim, base=tmp_path)
-    with SimulationFigures(cfg, sim, writer, ("dt",), "paper", workers) as figures:
-        figures.variant_done("dt")
+    jobs = select_jobs(["sim"], "paper")
+    with FigureScheduler(cfg, tmp_path, jobs, ("sim/dt",), workers) as figures:
+        figures.done("sim/dt")
         if workers == 1:  # drawn at once, in this process
             assert_figure(sim / "dt" / "fig_effectiveness")
             assert not (sim / "fig_comparison.png").exists()
-        figures.finish()
-    stems = {name.rsplit(".", 1)[0] for name in writer.written}
+        drawn = figures.finish(["sim"])
+    stems = {name.rsplit(".", 1)[0] for name in drawn["sim"]}
     assert stems == PAPER_SET
     for stem in PAPER_SET:
         assert_figure(tmp_path / stem)
@@ -321,11 +327,24 @@ def test_paper_set_streams_jobs_as_variants_finish(tmp_path, cfg, workers):
     assert not (sim / "matching" / "fig_effectiveness.png").exists()
 
 
-def test_unknown_figure_set_is_refused(tmp_path, cfg):
-    from dtrepro.figures import SimulationFigures
+def test_unknown_figure_set_is_refused():
+    from dtrepro.figures import select_jobs
 
     with pytest.raises(ValueError, match="figure_set"):
-        SimulationFigures(cfg, tmp_path, ArtifactWriter(directory=tmp_path), (), "some", 1)
+        select_jobs(["sim"], "some")
+
+
+def test_every_figure_declares_what_it_reads():
+    """Each job names the artifact units it reads; a closed-loop job reads variant folders."""
+    from dtrepro.figures import FIGURE_JOBS
+    from dtrepro.stages import SIM_VARIANTS, SPECS
+
+    for job in FIGURE_JOBS:
+        assert job.stage in SPECS and job.units
+        if job.stage == "sim":
+            assert set(job.reads) <= set(SIM_VARIANTS) and job.reads
+        else:
+            assert job.units == (job.stage,)
 
 
 def test_writer_draws_a_tight_layout_figure_once_per_file(tmp_path, monkeypatch):
@@ -356,16 +375,13 @@ def test_writer_draws_a_tight_layout_figure_once_per_file(tmp_path, monkeypatch)
 def test_figures_of_another_set_are_removed(tmp_path, cfg):
     """After a paper-set run no single-panel file of an earlier --all run is left (it would show
     older artifacts); after a run without figures none is left."""
-    from dtrepro.figures import render_simulation_figures
-
     sim = build_artifacts(tmp_path, cfg)
-    render_simulation_figures(cfg, sim, ArtifactWriter(directory=sim, base=tmp_path), 1, "all")
+    draw_sim_figures(cfg, tmp_path, "all")
     assert (sim / "dt" / "fig_2f_trajectories.png").is_file()
-    writer = ArtifactWriter(directory=sim, base=tmp_path)
-    render_simulation_figures(cfg, sim, writer, 1, "paper")
+    written = draw_sim_figures(cfg, tmp_path, "paper")
     on_disk = {p.relative_to(tmp_path).as_posix() for p in sim.rglob("fig_*")}
-    assert on_disk == set(writer.written)
+    assert on_disk == set(written)
     assert {name.rsplit(".", 1)[0] for name in on_disk} == PAPER_SET
-    render_simulation_figures(cfg, sim, ArtifactWriter(directory=sim, base=tmp_path), 1, "none")
+    draw_sim_figures(cfg, tmp_path, "none")
     assert not list(sim.rglob("fig_*"))
     assert (sim / "dt" / "trajectories.csv").is_file()  # only figures are removed

@@ -208,6 +208,7 @@ def test_variants_in_worker_processes_give_the_same_numbers(pool_run, tmp_path):
         dest = tmp_path / f"w{workers}"
         for stage in ("flow", "topology"):
             shutil.copytree(out / "pool" / stage, dest / "pool" / stage)
+        shutil.copy(out / "pool" / "manifest.json", dest / "pool" / "manifest.json")
         env = {**os.environ, "DTREPRO_FIGURE_WORKERS": workers}
         cmd = [sys.executable, "-m", "dtrepro.cli", "simulate", "pool", "--out", str(dest), *CI]
         done = subprocess.run(cmd + ["--no-figures"], env=env, capture_output=True, text=True)
