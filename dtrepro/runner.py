@@ -496,7 +496,7 @@ def record_figures(sdir: Path, drawn: Mapping[str, Mapping[str, str]]) -> None:
             if stage in stages:
                 stages[stage] = {**stages[stage], "figures": dict(sorted(files.items()))}
 
-    _edit_manifest(sdir, None, edit)
+    _edit_manifest(sdir, cfg=None, edit=edit)
 
 
 # --------------------------------------------------------------------------- figures

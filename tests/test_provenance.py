@@ -214,3 +214,47 @@ def test_figures_use_the_config_the_artifacts_were_computed_from(full_run, tmp_p
     assert [k for k in before if before[k] != after[k]] == []
     manifest = json.loads((out / "pool" / "manifest.json").read_text())
     assert all(entry["figures"] for entry in manifest["stages"].values())
+
+
+class ReadRecorder:
+    """A config stand-in that records which top-level sections are read."""
+
+    def __init__(self, cfg) -> None:
+        object.__setattr__(self, "_cfg", cfg)
+        object.__setattr__(self, "sections_read", set())
+
+    def __getattr__(self, name: str):
+        self.sections_read.add(name)
+        return getattr(self._cfg, name)
+
+
+@pytest.mark.parametrize(
+    ("stage", "overrides"),
+    [
+        ("flow", ()),
+        ("topology", ()),
+        ("survey", ("flow.survey.source=swarm", "flow.survey.duration_s=2")),
+        ("sim", ()),
+        ("energy", ()),
+    ],
+)
+def test_each_stage_reads_exactly_the_sections_it_declares(full_run, tmp_path, stage, overrides):
+    """The declared sections are the provenance of a stage's outputs: a section it read but did
+    not declare would let results of another config pass as this one's."""
+    from functools import partial
+
+    from dtrepro.runner import ArtifactWriter, StageContext, stage_rng
+    from dtrepro.stages import SPECS, STAGES
+
+    out = copy_of(full_run, tmp_path)
+    cfg = load_scenario("pool", (*CI[1::2], *overrides))
+    spec = SPECS[stage]
+    sdir = out / "pool"
+    fn = partial(STAGES["sim"], variants=("dt",)) if stage == "sim" else STAGES[stage]
+    namespace = spec.rng_namespace or stage
+    ctx = StageContext(cfg, sdir, stage, ArtifactWriter(sdir / stage, base=sdir),
+                       stage_rng(cfg.seed, namespace), rng_namespace=namespace)
+    recorder = ReadRecorder(cfg)
+    fn(recorder, ctx)
+    read = recorder.sections_read - {"name", "seed"}
+    assert read == set(spec.sections)

@@ -82,7 +82,7 @@ class StageSpec:
 
 
 _PLANT = ("flow", "swarm", "vehicle", "sensors")
-_LOOP = (*_PLANT, "obstacles", "safety", "topology", "comm", "energy", "control", "matching",
+_LOOP = (*_PLANT, "obstacles", "safety", "comm", "energy", "control", "matching",
          "change", "sim")
 
 SPECS: dict[str, StageSpec] = {

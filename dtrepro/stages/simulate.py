@@ -3,8 +3,9 @@
 Inputs: ``flow/alpha.json`` (the estimated field, the twins' and controllers' flow) and
 ``topology/edges.csv`` (the neighbour sets N_i). Outputs per variant in ``sim/<variant>/``:
 ``trajectories.csv``, ``obstacles.csv``, ``ledger.csv``, ``irl_history.csv``, ``weights.json``,
-``matching_history.csv`` (twins only), ``metrics.json`` and the figures of Fig 2(f)-(k), 4(a),
-4(c)-(f) (and the lake / sea analogues).
+``matching_history.csv`` (twins only), ``metrics.json``; ``sim/metrics.json`` the cross-variant
+ratios. Each variant is reported to the runner as it is written, which then draws the figures of
+Fig 2(f)-(k), 4(a), 4(c)-(f) (and the lake / sea analogues) from it.
 """
 
 from __future__ import annotations
@@ -31,11 +32,11 @@ from dtrepro.simulate import (
     SimSetup,
     simulate,
 )
-from dtrepro.stages import common
+from dtrepro.stages import SIM_VARIANTS, common
 from dtrepro.stages.energy import energy_model
 from dtrepro.twin import MatchingSettings
 
-ALL_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
+ALL_VARIANTS = SIM_VARIANTS
 # the order the variants are simulated in (results do not depend on it: every variant has its own
 # random stream); with worker processes the last one runs in a worker from the start, and the
 # matching run before no-matching lets its φ figure be drawn while no-matching runs
