@@ -579,9 +579,8 @@ class FigureScheduler:
             self._pool, forked = _start_pool(workers)
             # forked: one worker imports the plotting stack at once, the other when it draws its
             # first figure (it may first run a stage's work); spawned workers both start empty
-            warm = (self._modules, self._three_d) if jobs else ((), False)
-            for _ in range(1 if forked else workers):
-                self._pool.submit(warm_up, *warm)
+            for _ in range((1 if forked else workers) if jobs else 0):
+                self._pool.submit(warm_up, self._modules, self._three_d)
 
     @property
     def parallel(self) -> bool:

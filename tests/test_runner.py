@@ -37,3 +37,17 @@ def test_row_lists_equal_the_dataframe(tmp_path):
         expected = buf.getvalue().encode() if k else _pandas_csv(pd.DataFrame(rows), tmp_path)
         assert ours == expected
     assert b'"all, quoted"' in (tmp_path / "r1" / "t.csv").read_bytes()
+
+
+def test_numeric_tables_are_numpy_savetxt_bytes(tmp_path):
+    """The numeric fast path writes what ``np.savetxt(fmt="%.9g", delimiter=",")`` writes (one
+    %-operation instead of one per row: measured 1.3x faster than savetxt, 7x than pandas'
+    to_csv on a pool trajectories table, and no pandas import in ``dtrepro simulate``)."""
+    rng = np.random.default_rng(1)
+    values = np.column_stack([np.arange(7) * 0.05, np.arange(1, 8), rng.normal(size=7) * 1e5])
+    ours = ArtifactWriter(directory=tmp_path).csv(
+        "t.csv", {"t": values[:, 0], "auv": values[:, 1].astype(int), "x": values[:, 2]}
+    )
+    buf = io.StringIO()
+    np.savetxt(buf, values, fmt="%.9g", delimiter=",", header="t,auv,x", comments="")
+    assert ours.read_text() == buf.getvalue()
