@@ -2,10 +2,11 @@
 
 Run: ``.venv/bin/python bench/cli_wall.py [N]`` (default N = 7; prints a markdown table).
 
-* ``dtrepro estimate-flow pool`` (goal ≤ 2 s) and ``dtrepro simulate pool --variant all``
-  (goal ≤ 5 s, with the default figures; also ``--no-figures`` and ``--all-figures``), each a
-  fresh process into one scratch output directory prepared by a first untimed run (which also
-  fills the compiled-function cache).
+* ``dtrepro run pool`` (every stage, the figures scheduled by the runner, then the check; goal:
+  no worse than the 8.7 s warm median of issue 11), ``dtrepro estimate-flow pool`` (goal ≤ 2 s)
+  and ``dtrepro simulate pool --variant all`` (goal ≤ 5 s, with the default figures; also
+  ``--no-figures`` and ``--all-figures``), each a fresh process into one scratch output directory
+  prepared by a first untimed run (which also fills the compiled-function cache).
 * A pure-Python CPU loop timed between the runs shows how much the machine itself varied.
 """
 
@@ -22,8 +23,11 @@ BIN = Path(sys.executable).parent / "dtrepro"
 
 
 def wall(args: list[str]) -> float:
+    """Seconds of one CLI call (exit 1 allowed: ``run`` exits 1 when a threshold fails)."""
     t0 = time.perf_counter()
-    subprocess.run([str(BIN), *args], check=True, capture_output=True)
+    done = subprocess.run([str(BIN), *args], capture_output=True)
+    if done.returncode not in (0, 1):
+        raise RuntimeError(f"dtrepro {' '.join(args)}: {done.stderr.decode()[-500:]}")
     return time.perf_counter() - t0
 
 
@@ -39,6 +43,7 @@ def main(n: int) -> None:
     with tempfile.TemporaryDirectory() as out:
         wall(["run", "pool", "--out", out])  # artifacts of every stage, warm cache
         cases = {
+            "run pool (goal ≤ 8.7 s)": ["run", "pool", "--out", out],
             "estimate-flow pool (goal ≤ 2 s)": ["estimate-flow", "pool", "--out", out],
             "simulate pool --variant all (goal ≤ 5 s)": ["simulate", "pool", "--out", out],
             "simulate pool --no-figures": ["simulate", "pool", "--no-figures", "--out", out],
