@@ -82,10 +82,20 @@ def obstacle_clearances(res: SimResult, safe_distance_m: float) -> np.ndarray:
     m = res.obstacles_base_m.shape[1]
     if m == 0:
         return np.empty((k1, n, 0))
-    _, dist = cylinder_offsets(
+    dist = cylinder_surface_distances(
         res.x[:, :, :3], res.obstacles_base_m, res.obstacles_height_m, res.obstacles_radius_m
     )
     return dist - safe_distance_m
+
+
+def cylinder_surface_distances(
+    p: np.ndarray, base_m: np.ndarray, height_m: np.ndarray, radius_m: np.ndarray
+) -> np.ndarray:
+    """Signed distance (K, N, M) of each position p (K, N, 3) to the surface of each vertical
+    cylinder (base centres (K, M, 3) at the same instants, heights and radii (M,)), m; negative
+    inside."""
+    _, dist = cylinder_offsets(p, base_m, height_m, radius_m)
+    return dist
 
 
 def leader_target_error(res: SimResult) -> np.ndarray:

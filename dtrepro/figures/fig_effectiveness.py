@@ -28,8 +28,14 @@ import pandas as pd
 from matplotlib.collections import PolyCollection
 from matplotlib.ticker import MaxNLocator
 
-from dtrepro.control import cylinder_offsets
 from dtrepro.figures.style import auv_colour, close, fixed_layout, new_figure
+from dtrepro.metrics import (
+    cylinder_surface_distances,
+    final_mean,
+    pair_distances,
+    pair_errors,
+    position_errors,
+)
 
 EFFECTIVENESS_FIG = {"pool": "2", "lake": "5", "sea": "7"}
 VARIANT_ORDER = ("dt", "no-dt", "no-matching", "matching")
@@ -51,7 +57,6 @@ PAIR_COLOURS = (
     "#666666",
 )
 OBSTACLE_STYLES = ("-", "--", ":", "-.")
-FINAL_FRACTION = 0.1  # "final" = mean over the last 10 % of the samples, as in dtrepro.metrics
 MAX_3D_POINTS = 600  # per line; the 3-D lines are thinned to this many samples
 MOVED_TOL_M = 0.01  # an obstacle whose base moved more than this is drawn at start and end
 
@@ -179,47 +184,28 @@ def load_edges(sim_dir: Path, n_auv: int) -> tuple[np.ndarray, str]:
 # --------------------------------------------------------------------------- derived series
 
 
-def swarm_error_norms(p: np.ndarray, offsets: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """E_ij = ‖(p_j − p_i) − (o_j − o_i)‖ (K, E), m; γ_ij = o_j − o_i (READING-NOTES sign)."""
-    i, j = edges[:, 0], edges[:, 1]
-    e = (p[:, j] - p[:, i]) - (offsets[:, j] - offsets[:, i])
-    return np.linalg.norm(e, axis=-1)
+# the definitions are dtrepro.metrics' (the figure draws what the metrics measure)
+swarm_error_norms = pair_errors
+inter_auv_distances = pair_distances
+final_value = final_mean
 
 
 def matching_error_norms(run: RunData) -> np.ndarray | None:
     """E_i = ‖p̂_i − p_i‖ (K, N), m (eq 18's e_i), or None without twins."""
     if run.p_twin is None:
         return None
-    return np.linalg.norm(run.p_twin - run.p, axis=-1)
-
-
-def inter_auv_distances(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """‖p_i − p_j‖ (K, P) of every pair and the pairs (P, 2), 0-based."""
-    iu = np.triu_indices(p.shape[1], 1)
-    return np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1), np.stack(iu, axis=1)
+    return position_errors(run.p_twin, run.p)
 
 
 def obstacle_surface_distances(run: RunData) -> np.ndarray:
-    """Distance of each AUV to each cylinder's surface (K, N, M), m (negative inside)."""
+    """Distance of each AUV to each cylinder's surface (K, N, M), m (negative inside), with the
+    cylinders where they were at each sample of the trajectory."""
     obs = run.obstacles
     k, n = run.p.shape[:2]
     if obs is None:
         return np.empty((k, n, 0))
-    if not obs.moved().any():
-        _, dist = cylinder_offsets(run.p.reshape(-1, 3), obs.base_m[0], obs.height_m, obs.radius_m)
-        return dist.reshape(k, n, obs.count)
-    base = obs.at(run.t)
-    out = np.empty((k, n, obs.count))
-    for step in range(k):
-        _, out[step] = cylinder_offsets(run.p[step], base[step], obs.height_m, obs.radius_m)
-    return out
-
-
-def final_value(series: np.ndarray) -> np.ndarray:
-    """Mean over the last ``FINAL_FRACTION`` of the samples (axis 0), as dtrepro.metrics does."""
-    k = series.shape[0]
-    start = int(np.floor((1.0 - FINAL_FRACTION) * (k - 1)))
-    return series[start:].mean(axis=0)
+    base = obs.at(run.t) if obs.moved().any() else np.broadcast_to(obs.base_m[0], (k, obs.count, 3))
+    return cylinder_surface_distances(run.p, base, obs.height_m, obs.radius_m)
 
 
 def pair_label(i: int, j: int) -> str:

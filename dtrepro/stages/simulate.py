@@ -44,7 +44,7 @@ SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt")
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
-    data = json.loads(ctx.input_path("flow", "alpha.json").read_text())
+    data = ctx.read_json("flow", "alpha.json")
     return RBFField(np.asarray(data["estimated"], dtype=float))
 
 
