@@ -10,8 +10,6 @@ or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from dtrepro.config import Scenario
