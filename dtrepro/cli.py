@@ -26,7 +26,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from dtrepro.config import ConfigError, Scenario, canonical_json, load_scenario
+from dtrepro.config import ConfigError, Scenario, TopologyConfig, canonical_json, load_scenario
 
 app = typer.Typer(
     add_completion=False,
@@ -220,6 +220,10 @@ def estimate_flow(
     _run((*_stale_upstream(cfg, out, upstream), "flow"), cfg, out)
 
 
+# the --weights path's defaults are the config's topology section's (one source of every default)
+_TOPOLOGY_DEFAULTS = {name: f.default for name, f in TopologyConfig.model_fields.items()}
+
+
 @app.command("plan-topology")
 def plan_topology_cmd(
     scenario: Annotated[
@@ -232,13 +236,15 @@ def plan_topology_cmd(
         Path | None,
         typer.Option("--weights", help="CSV of an N×N symmetric weight matrix (no header)"),
     ] = None,
-    cap: Annotated[int, typer.Option("--cap", help="degree cap d (with --weights)")] = 3,
+    cap: Annotated[
+        int, typer.Option("--cap", help="degree cap d (with --weights)")
+    ] = _TOPOLOGY_DEFAULTS["cap"],
     maximal: Annotated[
         bool, typer.Option("--maximal/--no-maximal", help="eq (8)'s maximality constraint")
-    ] = True,
+    ] = _TOPOLOGY_DEFAULTS["maximal"],
     time_limit: Annotated[
         float, typer.Option("--time-limit", help="seconds before the incumbent is returned")
-    ] = 60.0,
+    ] = _TOPOLOGY_DEFAULTS["time_limit_s"],
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
