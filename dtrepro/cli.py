@@ -3,12 +3,20 @@
 Every scenario command takes ``SCENARIO`` (``pool``, ``lake``, ``sea`` or a YAML path), ``--out``
 (default ``results/``), ``--seed`` and repeated ``--set key.path=value`` overrides. Results go to
 ``OUT/<scenario>/<stage>/`` and ``OUT/<scenario>/manifest.json``. Bad input exits with code 2 and a
-one-line message; a failed ``check`` exits with 1.
+one-line message (never wrapped, the dotted field named) before anything is computed or written:
+an invalid config or override, a run over the size limits of :mod:`dtrepro.sizing` (``--force``
+starts it anyway), an unusable ``--out``; the same holds for the user's errors raised inside a
+stage (an infeasible eq 8 cap, too little IRL data). Any other exception is a bug and keeps its
+traceback (exit 1). A failed ``check`` exits with 1.
 """
 
 from __future__ import annotations
 
+import functools
+import json
+import os
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -16,8 +24,9 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
-from dtrepro.config import ConfigError, Scenario, load_scenario
+from dtrepro.config import ConfigError, Scenario, TopologyConfig, canonical_json, load_scenario
 
 app = typer.Typer(
     add_completion=False,
@@ -42,19 +51,88 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="override a config value, e.g. --set sim.horizon_s=60 (repeatable)"),
 ]
+ForceOpt = Annotated[
+    bool,
+    typer.Option(
+        "--force",
+        help="start even when the run's estimated size (memory, grid points, steps) is over a "
+        "limit (dtrepro.sizing)",
+    ),
+]
 
 
 def fail(message: str, code: int = 2) -> None:
-    console.print(f"[bold red]error:[/] {message}", highlight=False)
+    """Print ``error: message`` as exactly one line on stderr (never wrapped) and exit ``code``."""
+    line = " ".join(str(message).split())
+    console.print(Text.assemble(("error:", "bold red"), " ", line), soft_wrap=True, highlight=False)
     raise typer.Exit(code)
 
 
-def load(scenario: str, seed: int | None, overrides: list[str] | None) -> Scenario:
+def load(
+    scenario: str,
+    seed: int | None,
+    overrides: list[str] | None,
+    out: Path | None = None,
+    force: bool = False,
+) -> Scenario:
+    """Load and validate the scenario, size the run, and check ``--out`` before any computing.
+
+    Every refusal is one line and exit 2: a bad config or override (:class:`ConfigError`), a run
+    over the size limits of :mod:`dtrepro.sizing` (unless ``force``), or an ``out`` (when given)
+    in which ``OUT/<name>/`` cannot be created or written.
+    """
+    from dtrepro.sizing import check_run_size
+
     try:
-        return load_scenario(scenario, overrides or (), seed)
+        cfg = load_scenario(scenario, overrides or (), seed)
+        check_run_size(cfg, force)
+        if out is not None:
+            prepare_out(Path(out), cfg.name)
     except ConfigError as exc:
         fail(str(exc))
         raise  # unreachable
+    return cfg
+
+
+def prepare_out(out: Path, name: str) -> Path:
+    """Create ``out/name`` and prove it writable; :class:`ConfigError` naming ``--out`` if not."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a directory")
+    target = out / name
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=target, prefix=".write-probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write {target} ({exc.strerror or exc})") from None
+    return target
+
+
+def _user_input_errors() -> tuple[type[BaseException], ...]:
+    """Exception classes that mean bad user input (exit 2), among the modules loaded so far."""
+    classes: list[type[BaseException]] = [ConfigError]
+    for module, name in (
+        ("dtrepro.topology", "InfeasibleTopologyError"),
+        ("dtrepro.irl", "IRLDataError"),
+    ):
+        if module in sys.modules:
+            classes.append(getattr(sys.modules[module], name))
+    return tuple(classes)
+
+
+def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a command: user-input errors become one line and exit 2; a bug keeps its traceback."""
+
+    @functools.wraps(command)
+    def guarded(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except _user_input_errors() as exc:
+            lines = str(exc).strip().splitlines() or [type(exc).__name__]
+            fail(lines[0])
+
+    return guarded
 
 
 def progress_factory() -> Callable[[str, int], Any]:
@@ -90,33 +168,60 @@ class _ProgressHandle:
         self.prog.stop()
 
 
-def _run(stage: str, cfg: Scenario, out: Path) -> dict[str, Any]:
+def _run(stages: tuple[str, ...], cfg: Scenario, out: Path, **options: Any) -> dict[str, Any]:
+    """Run ``stages`` through the runner (figures scheduled alongside), one line per stage."""
     from dtrepro import runner
     from dtrepro.irl import IRLDataError
-    from dtrepro.stages import STAGES
+
+    def report(stage: str, info: dict[str, Any]) -> None:
+        console.print(
+            f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
+            f"{info['seconds']:.2f} s → {Path(out) / cfg.name / stage}",
+            highlight=False,
+        )
 
     try:
-        info = runner.run_stage(stage, STAGES[stage], cfg, out, progress_factory())
-    except FileNotFoundError as exc:
+        return runner.run_stages(
+            cfg, out, stages, progress=progress_factory(), on_stage=report, **options
+        )
+    except (FileNotFoundError, runner.ProvenanceError) as exc:
         fail(str(exc))
         raise
     except IRLDataError as exc:
         fail(f"control: {str(exc).splitlines()[0]} (more control.irl_rollouts or irl_rollout_s?)")
         raise
-    console.print(
-        f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
-        f"{info['seconds']:.2f} s → {Path(out) / cfg.name / stage}",
-        highlight=False,
-    )
-    return info
+
+
+def _stale_upstream(cfg: Scenario, out: Path, stages: tuple[str, ...]) -> tuple[str, ...]:
+    """Of ``stages``, those whose results in ``out`` are missing or do not belong to ``cfg``."""
+    from dtrepro import runner
+
+    sdir = runner.scenario_dir(out, cfg)
+    manifest = runner.read_manifest(sdir)
+    current = json.loads(canonical_json(cfg))
+    return tuple(s for s in stages if runner.stage_problem(manifest, s, current, sdir))
 
 
 @app.command("estimate-flow")
 def estimate_flow(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
-    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures."""
-    _run("flow", load(scenario, seed, set_), out)
+    """Estimate the 3-D flow field (eq 2-7) from the AUVs' motion; write flow/ and figures.
+
+    With `flow.survey.source: swarm` the planned topology and the swarm's own survey windows
+    (stages topology and survey) are computed first unless up to date in OUT.
+    """
+    cfg = load(scenario, seed, set_, out, force)
+    upstream = ("topology", "survey") if cfg.flow.survey.source == "swarm" else ()
+    _run((*_stale_upstream(cfg, out, upstream), "flow"), cfg, out)
+
+
+# the --weights path's defaults are the config's topology section's (one source of every default)
+_TOPOLOGY_DEFAULTS = {name: f.default for name, f in TopologyConfig.model_fields.items()}
 
 
 @app.command("plan-topology")
@@ -131,16 +236,19 @@ def plan_topology_cmd(
         Path | None,
         typer.Option("--weights", help="CSV of an N×N symmetric weight matrix (no header)"),
     ] = None,
-    cap: Annotated[int, typer.Option("--cap", help="degree cap d (with --weights)")] = 3,
+    cap: Annotated[
+        int, typer.Option("--cap", help="degree cap d (with --weights)")
+    ] = _TOPOLOGY_DEFAULTS["cap"],
     maximal: Annotated[
         bool, typer.Option("--maximal/--no-maximal", help="eq (8)'s maximality constraint")
-    ] = True,
+    ] = _TOPOLOGY_DEFAULTS["maximal"],
     time_limit: Annotated[
         float, typer.Option("--time-limit", help="seconds before the incumbent is returned")
-    ] = 60.0,
+    ] = _TOPOLOGY_DEFAULTS["time_limit_s"],
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Plan the degree-capped communication topology of eq (8) by branch-and-bound.
 
@@ -152,7 +260,7 @@ def plan_topology_cmd(
     if (scenario is None) == (weights is None):
         fail("give either SCENARIO or --weights W.csv (not both)")
     if scenario is not None:
-        _run("topology", load(scenario, seed, set_), out)
+        _run(("topology",), load(scenario, seed, set_, out, force), out)
         return
     from dtrepro.topology_io import plan_from_csv
 
@@ -195,6 +303,7 @@ def simulate_cmd(
     out: OutOpt = Path("results"),
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run the closed loop (eq 9-20); write `OUT/<scenario>/sim/<variant>/` and the figures.
 
@@ -203,34 +312,22 @@ def simulate_cmd(
     """
     from functools import partial
 
-    from dtrepro import runner
+    from dtrepro.stages import SIM_VARIANTS
+
+    variants = SIM_VARIANTS if variant == "all" else tuple(v.strip() for v in variant.split(","))
+    bad = [v for v in variants if v not in SIM_VARIANTS]
+    if bad:
+        fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(SIM_VARIANTS)} or all")
+    cfg = load(scenario, seed, set_, out, force)
     from dtrepro.stages import simulate as sim_stage
 
-    choices = sim_stage.ALL_VARIANTS
-    variants = choices if variant == "all" else tuple(v.strip() for v in variant.split(","))
-    bad = [v for v in variants if v not in choices]
-    if bad:
-        fail(f"--variant: unknown {', '.join(bad)}; use {', '.join(choices)} or all")
-    cfg = load(scenario, seed, set_)
-    try:
-        info = runner.run_stage(
-            "sim",
-            partial(
-                sim_stage.run,
-                variants=variants,
-                figures=("all" if all_figures else "paper") if figures else "none",
-            ),
-            cfg,
-            out,
-            progress_factory(),
-        )
-    except FileNotFoundError as exc:
-        fail(str(exc))
-        raise
-    console.print(
-        f"[green]{cfg.name}/sim[/] ({', '.join(variants)}): {len(info['artifacts'])} artifacts in "
-        f"{info['seconds']:.2f} s",
-        highlight=False,
+    _run(
+        ("sim",),
+        cfg,
+        out,
+        functions={"sim": partial(sim_stage.run, variants=variants)},
+        variants=variants,
+        figure_set=("all" if all_figures else "paper") if figures else "none",
     )
 
 
@@ -248,13 +345,18 @@ def figures_cmd(
             "changing-scenario runs",
         ),
     ] = False,
+    force: ForceOpt = False,
 ) -> None:
-    """Re-draw every figure of a scenario from its artifacts (no simulation is run)."""
-    from dtrepro.figures import render_all
+    """Re-draw every figure of a scenario from its artifacts (no simulation is run).
 
-    cfg = load(scenario, seed, set_)
+    Each figure is drawn with the config its artifacts were computed from (the manifest's):
+    `--set` and `--seed` only name the scenario folder, they never restyle a figure.
+    """
+    from dtrepro.runner import redraw_figures
+
+    cfg = load(scenario, seed, set_, force=force)
     try:
-        paths = render_all(cfg, Path(out) / cfg.name, "all" if all_figures else "paper")
+        paths = redraw_figures(Path(out) / cfg.name, "all" if all_figures else "paper")
     except FileNotFoundError as exc:
         fail(str(exc))
         raise
@@ -263,31 +365,42 @@ def figures_cmd(
 
 @app.command("energy")
 def energy(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Communication energy E_total of the twin vs no-twin exchange; write energy/ artifacts."""
-    _run("energy", load(scenario, seed, set_), out)
+    _run(("energy",), load(scenario, seed, set_, out, force), out)
 
 
 @app.command("run")
 def run(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
     """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
 
-    Exits 1 if a threshold of the config fails (the table says which).
+    With `flow.survey.source: swarm` the order is topology, survey, flow, sim, energy. Figures
+    are drawn in worker processes as soon as the artifacts they read are written. Exits 1 if a
+    threshold of the config fails (the table says which).
     """
-    from dtrepro.stages import PIPELINE
+    from dtrepro.stages import pipeline
 
-    cfg = load(scenario, seed, set_)
-    for stage in PIPELINE:
-        _run(stage, cfg, out)
+    cfg = load(scenario, seed, set_, out, force)
+    _run(pipeline(cfg), cfg, out)
     if not _print_check(cfg, out):
         raise typer.Exit(1)
 
 
 def _print_check(cfg: Scenario, out: Path) -> bool:
-    from dtrepro.check import check_scenario
+    """Print the thresholds table (and the stages whose results belong to another run); True if
+    every metric passes and all of them belong to one consistent run of ``cfg``."""
+    from dtrepro.check import check_scenario, mixed_stages
 
     rows = check_scenario(cfg, Path(out) / cfg.name)
     table = Table(title=f"{cfg.name}: metrics vs thresholds")
@@ -298,15 +411,31 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
         verdict = "[green]pass[/]" if r.passed else f"[red]FAIL[/] {r.note}"
         table.add_row(r.metric, value, f"{r.op} {r.bound:g}", r.paper, verdict)
     out_console.print(table)
+    mixed = mixed_stages(rows)
+    if mixed:
+        console.print(
+            f"[bold red]mixed results:[/] {'; '.join(f'{k}: {v}' for k, v in mixed.items())}",
+            highlight=False,
+            soft_wrap=True,
+        )
     return all(r.passed for r in rows)
 
 
 @app.command("check")
 def check(
-    scenario: ScenarioArg, out: OutOpt = Path("results"), seed: SeedOpt = None, set_: SetOpt = None
+    scenario: ScenarioArg,
+    out: OutOpt = Path("results"),
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    force: ForceOpt = False,
 ) -> None:
-    """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails."""
-    cfg = load(scenario, seed, set_)
+    """Compare `OUT/<scenario>/**/metrics.json` with the thresholds; exit 1 if any fails.
+
+    Every metric must belong to one consistent run of this config and seed (the manifest's
+    record of each stage and the artifacts' SHA-256); metrics of stages that do not fail, and the
+    stages are named.
+    """
+    cfg = load(scenario, seed, set_, force=force)
     if not (Path(out) / cfg.name).is_dir():
         fail(f"no results for {cfg.name} under {out}: run `dtrepro run {scenario}` first")
     if not _print_check(cfg, out):
@@ -371,6 +500,44 @@ def sweep_cmd(
     )
     if result.counts["failed"] or result.counts["timeout"]:
         raise typer.Exit(1)
+
+
+@app.command("report")
+def report_cmd(
+    scenario: Annotated[
+        str,
+        typer.Argument(help="pool | lake | sea, a YAML path, or all", show_default=False),
+    ],
+    sweep: Annotated[
+        Path | None,
+        typer.Option("--sweep", help="seeds sweep directory (DIR/sweeps/<name>, has points.csv)"),
+    ] = None,
+    readings: Annotated[
+        Path | None, typer.Option("--readings", help="readings sweep directory (points.csv)")
+    ] = None,
+    embed: Annotated[
+        bool, typer.Option("--embed", help="embed the figures (one movable HTML file)")
+    ] = False,
+    out: OutOpt = Path("results"),
+) -> None:
+    """Write `OUT/report/index.html` and `report.md`: the paper's claims against ours (config
+    seed, pass rate and 5-95 % band over `--sweep`), the readings table (`--readings`), the
+    manifest summary, every figure and the paper-mapping text of each equation.
+    """
+    from dtrepro.config import BUILTIN_SCENARIOS
+    from dtrepro.report import ReportError, write_report
+
+    names = BUILTIN_SCENARIOS if scenario == "all" else (scenario,)
+    try:
+        html_path, md_path = write_report(names, out, sweep, readings, embed)
+    except (ConfigError, ReportError, OSError) as exc:
+        fail(str(exc))
+        raise
+    console.print(f"[green]report[/]: {html_path} and {md_path.name}", highlight=False)
+
+
+for _command in app.registered_commands:
+    _command.callback = user_input_boundary(_command.callback)
 
 
 def main() -> None:  # pragma: no cover - console entry

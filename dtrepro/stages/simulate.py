@@ -3,8 +3,9 @@
 Inputs: ``flow/alpha.json`` (the estimated field, the twins' and controllers' flow) and
 ``topology/edges.csv`` (the neighbour sets N_i). Outputs per variant in ``sim/<variant>/``:
 ``trajectories.csv``, ``obstacles.csv``, ``ledger.csv``, ``irl_history.csv``, ``weights.json``,
-``matching_history.csv`` (twins only), ``metrics.json`` and the figures of Fig 2(f)-(k), 4(a),
-4(c)-(f) (and the lake / sea analogues).
+``matching_history.csv`` (twins only), ``metrics.json``; ``sim/metrics.json`` the cross-variant
+ratios. Each variant is reported to the runner as it is written, which then draws the figures of
+Fig 2(f)-(k), 4(a), 4(c)-(f) (and the lake / sea analogues) from it.
 """
 
 from __future__ import annotations
@@ -16,10 +17,16 @@ from dataclasses import replace
 import numpy as np
 
 from dtrepro.config import Scenario
-from dtrepro.control import LearnedPolicy, learn_policies, riccati_double_integrator
+from dtrepro.control import (
+    BarrierSettings,
+    IRLSettings,
+    LearnedPolicy,
+    learn_policies,
+    riccati_double_integrator,
+)
 from dtrepro.dynamics import STATE_NAMES
 from dtrepro.flow import RBFField
-from dtrepro.formation import desired_positions, formation_offsets
+from dtrepro.formation import desired_positions
 from dtrepro.metrics import simulation_metrics
 from dtrepro.runner import StageContext
 from dtrepro.simulate import (
@@ -31,11 +38,11 @@ from dtrepro.simulate import (
     SimSetup,
     simulate,
 )
-from dtrepro.stages import common
+from dtrepro.stages import SIM_VARIANTS, common
 from dtrepro.stages.energy import energy_model
 from dtrepro.twin import MatchingSettings
 
-ALL_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
+ALL_VARIANTS = SIM_VARIANTS
 # the order the variants are simulated in (results do not depend on it: every variant has its own
 # random stream); with worker processes the last one runs in a worker from the start, and the
 # matching run before no-matching lets its φ figure be drawn while no-matching runs
@@ -43,7 +50,7 @@ SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt")
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
-    data = json.loads(ctx.input_path("flow", "alpha.json").read_text())
+    data = ctx.read_json("flow", "alpha.json")
     return RBFField(np.asarray(data["estimated"], dtype=float))
 
 
@@ -53,26 +60,6 @@ def read_links(ctx: StageContext) -> np.ndarray:
     with ctx.input_path("topology", "edges.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     return np.array([[int(r["i"]), int(r["j"])] for r in rows], dtype=int).reshape(-1, 2)
-
-
-def obstacles(cfg: Scenario) -> Obstacles:
-    obs = cfg.obstacles
-    return Obstacles(
-        base_m=np.array([o.base_centre_m for o in obs], dtype=float).reshape(-1, 3),
-        height_m=np.array([o.height_m for o in obs], dtype=float),
-        radius_m=np.array([o.radius_m for o in obs], dtype=float),
-        drifting=np.array([o.drifting for o in obs], dtype=bool),
-        tether_time_s=np.array([o.tether_time_s or np.inf for o in obs], dtype=float),
-    )
-
-
-def mass_change(cfg: Scenario) -> MassChange:
-    c = cfg.change
-    offsets = formation_offsets(cfg.swarm.ring_offsets_m)
-    new = offsets.copy()
-    auvs = np.asarray(c.auvs, dtype=int) - 1
-    new[auvs, 2] = c.new_depth_m - cfg.swarm.target_m[2]
-    return MassChange(c.time_s, auvs, c.mass_drop_fraction, new)
 
 
 def build_setup(
@@ -86,7 +73,6 @@ def build_setup(
     adjacency = np.zeros((n, n), dtype=bool)
     adjacency[links[:, 0], links[:, 1]] = True
     adjacency[links[:, 1], links[:, 0]] = True
-    s, m = cfg.sensors, cfg.matching
     return SimSetup(
         dt_s=cfg.sim.dt_s,
         horizon_s=cfg.sim.horizon_s,
@@ -98,34 +84,19 @@ def build_setup(
         estimated_alpha=np.asarray(estimated.alpha),
         geometry=common.geometry(cfg, adjacency),
         links=links,
-        barrier=common.barrier_settings(cfg),
-        obstacles=obstacles(cfg),
+        barrier=BarrierSettings.from_config(cfg.control, cfg.safety),
+        obstacles=Obstacles.from_config(cfg.obstacles),
         sensing_radius_m=cfg.safety.sensing_radius_m,
-        noise=SensorNoise(
-            s.position_sigma_m,
-            s.depth_sigma_m,
-            np.deg2rad(s.yaw_sigma_deg),
-            s.velocity_sigma_mps,
-            np.deg2rad(s.yaw_rate_sigma_deg_s),
-        ),
+        noise=SensorNoise.from_config(cfg.sensors),
         thrust_limits=np.asarray(cfg.vehicle.thrust_limits, dtype=float),
         window_s=cfg.comm.window_T_w_s,
         sync_s=cfg.comm.sync_s,
         message_bits=cfg.comm.message_bits,
         energy=energy_model(cfg),
         max_error_m=cfg.control.max_error_m,
-        twin_sync_gain=m.twin_sync_gain,
-        matching=MatchingSettings(
-            mu=m.mu,
-            prior_weight_Q=(m.prior_weight_Q_mass, m.prior_weight_Q_drag),
-            delta_Ve=m.delta_Ve,
-            delta_phi=m.delta_phi,
-            max_iterations=m.max_iterations,
-            terminal_time_s=m.terminal_time_s,
-            forgetting=m.forgetting,
-            change_sigma=m.change_sigma,
-        ),
-        change=mass_change(cfg),
+        twin_sync_gain=cfg.matching.twin_sync_gain,
+        matching=MatchingSettings.from_config(cfg.matching),
+        change=MassChange.from_config(cfg.change, cfg.swarm),
         policy_auv=policy_auv,
         policy_twin=policy_twin,
         own_position=cfg.comm.own_position,
@@ -140,23 +111,18 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     adjacency[links[:, 1], links[:, 0]] = True
     geo = common.geometry(cfg, adjacency)
     anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
-    settings = common.irl_settings(cfg)
+    settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
     twin = common.twin_theta(cfg)
-
-    def flow_fn(points, t):
-        return estimated.velocity_and_jacobian(points, t)
-
     policies = {}
     for group in ("auv", "twin"):
         policies[group] = learn_policies(
             geo.q,
             twin,
-            flow_fn,
+            np.asarray(estimated.alpha),
             settings,
             ctx.sub_rng(f"irl/{group}"),
             anchor,
             geo.desired_yaw_rad,
-            flow_alpha=np.asarray(estimated.alpha),
         )
     return geo, policies
 
@@ -297,85 +263,61 @@ def comparison_metrics(sim_dir) -> dict:
     return out
 
 
-def run(
-    cfg: Scenario,
-    ctx: StageContext,
-    variants: tuple[str, ...] = ALL_VARIANTS,
-    figures: str = "paper",
-) -> dict:
-    """Simulate ``variants`` and write their artifacts; ``figures`` is a figure set of
-    :mod:`dtrepro.figures` ("paper", "all") or "none".
+def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
+    """Simulate ``variants`` and write their artifacts, reporting each variant as it is written
+    (:meth:`~dtrepro.runner.StageContext.artifacts_done`: the runner then draws its figures).
 
-    With worker processes (:class:`dtrepro.figures.SimulationFigures`) the last variant
-    of :data:`SIMULATION_ORDER` is simulated in a worker while this process runs the others, and
-    each variant's figures are drawn as soon as the variants they read are written. Every variant
-    draws from its own random stream, so the numbers do not depend on where or when it ran.
+    With worker processes (``ctx.parallel``) the last variant of :data:`SIMULATION_ORDER` is
+    simulated in a worker while this process runs the others. Every variant draws from its own
+    random stream, so the numbers do not depend on where or when it ran.
     """
-    from dtrepro.figures import SimulationFigures
-
     root = ctx.writer.directory
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
-    with SimulationFigures(cfg, root, ctx.writer, tuple(variants), figures) as workers:
-        estimated = read_estimated_flow(ctx)
-        links = read_links(ctx)
-        geo, policies = learn(cfg, ctx, estimated, links)
-        summary = policy_summary(cfg, geo, policies)
-        setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
-        offloaded = None
-        if workers.parallel and len(order) > 1:
-            name = order.pop()
-            rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
-            job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
-            offloaded = (name, workers.submit(_variant_in_worker, *job, figures != "none"))
-        for name in order:
-            writer = replace(ctx.writer, directory=root / name, written={})
-            results[name] = _run_variant(
-                cfg,
-                setup,
-                policies,
-                summary,
-                name,
-                writer,
-                ctx.sub_rng(f"plant/{name}"),
-                ctx.progress,
-            )
-            ctx.writer.written.update(writer.written)
-            workers.variant_done(name)
-            if offloaded is not None and offloaded[1].done():
-                _collect(offloaded, results, ctx.writer, workers)
-                offloaded = None
-        if offloaded is not None:
-            _collect(offloaded, results, ctx.writer, workers)
-        comparison = comparison_metrics(root)
-        if comparison:
-            ctx.writer.json("metrics.json", comparison)
-        workers.finish()
+    estimated = read_estimated_flow(ctx)
+    links = read_links(ctx)
+    geo, policies = learn(cfg, ctx, estimated, links)
+    summary = policy_summary(cfg, geo, policies)
+    setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
+    offloaded = None
+    if ctx.parallel and len(order) > 1:
+        name = order.pop()
+        rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
+        job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
+        offloaded = (name, ctx.offload(_variant_in_worker, *job))
+    for name in order:
+        writer = replace(ctx.writer, directory=root / name, written={})
+        rng = ctx.sub_rng(f"plant/{name}")
+        results[name] = _run_variant(cfg, setup, policies, summary, name, writer, rng, ctx.progress)
+        ctx.writer.written.update(writer.written)
+        ctx.artifacts_done(name)
+        if offloaded is not None and offloaded[1].done():
+            _collect(offloaded, results, ctx)
+            offloaded = None
+    if offloaded is not None:
+        _collect(offloaded, results, ctx)
+    comparison = comparison_metrics(root)
+    if comparison:
+        ctx.writer.json("metrics.json", comparison)
     return {name: results[name] for name in variants}
 
 
 def _variant_in_worker(
-    cfg, setup, policies, summary, name: str, root, base, rng, warm_up_figures: bool
+    cfg, setup, policies, summary, name: str, root, base, rng
 ) -> tuple[dict, dict[str, str]]:
-    """Simulate one variant in a worker process and write its artifacts there; then (if figures
-    follow) import the plotting stack, which this worker would otherwise do in its first figure
-    job while the other worker and the main process compete for the cores."""
+    """Simulate one variant in a worker process and write its artifacts there."""
     from dtrepro.runner import ArtifactWriter
 
     writer = ArtifactWriter(root / name, base=base)
     metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
-    if warm_up_figures:
-        from dtrepro.figures import _warm_up
-
-        _warm_up()
     return metrics, writer.written
 
 
-def _collect(offloaded, results: dict, writer, workers) -> None:
+def _collect(offloaded, results: dict, ctx: StageContext) -> None:
     name, future = offloaded
     results[name], written = future.result()
-    writer.written.update(written)
-    workers.variant_done(name)
+    ctx.writer.written.update(written)
+    ctx.artifacts_done(name)
 
 
 def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> dict:
