@@ -49,14 +49,6 @@ def short_sweep(directory: Path, name: str, seeds: list[int], extra: str = "") -
     )
 
 
-@pytest.fixture
-def one_line_errors(monkeypatch):
-    """Error lines unwrapped by the console, as issue 12's ``fail`` prints them (no-op then)."""
-    from dtrepro import cli
-
-    monkeypatch.setattr(cli.console, "soft_wrap", True)
-
-
 def read_rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
@@ -67,7 +59,7 @@ RANDOM_SWEEP = """\
     name: expand
     scenarios: [pool, lake]
     seeds: {first: 3, count: 2}
-    set: [sim.horizon_s=20]
+    set: [sim.horizon_s=20, change.time_s=10]
     grid:
       comm.sync_s: [0.5, 1.0]
     random:
@@ -135,7 +127,7 @@ def test_cases_and_config_seed(tmp_path):
         ("colour: blue", "colour"),
     ],
 )
-def test_bad_sweep_files_exit_2_with_one_line(tmp_path, body, named, one_line_errors):
+def test_bad_sweep_files_exit_2_with_one_line(tmp_path, body, named):
     path = write_sweep(tmp_path, f"name: bad\nscenarios: [pool]\n{body}\n")
     result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
@@ -145,7 +137,7 @@ def test_bad_sweep_files_exit_2_with_one_line(tmp_path, body, named, one_line_er
     assert not (tmp_path / "out" / "sweeps").exists()  # refused before any point ran
 
 
-def test_unreachable_scheduler_exits_2(tmp_path, one_line_errors):
+def test_unreachable_scheduler_exits_2(tmp_path):
     path = write_sweep(tmp_path, "name: sched\nscenarios: [pool]\n")
     result = CliRunner().invoke(
         app, ["sweep", str(path), "--out", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]
