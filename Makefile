@@ -35,8 +35,10 @@ check: $(STAMP)  ## full runs of pool, lake and sea, the threshold check of each
 figures: check  ## regenerate every figure (they are written by the stages of `make check`)
 	@ls $(OUT)/*/*/*.png $(OUT)/*/*/*/*.png 2>/dev/null | sed 's/^/  /'
 
-report: $(STAMP)  ## 20-seed sweep of pool, lake, sea, then OUT/report/index.html + report.md
-	@status=0; \
+report: $(STAMP)  ## config-seed runs + 20-seed sweep of pool, lake, sea, then OUT/report/index.html
+	@status=0; for s in $(SCENARIOS); do \
+	  $(BIN)/dtrepro run $$s --out $(OUT) > /dev/null || status=1; \
+	done; \
 	$(BIN)/dtrepro sweep sweeps/seeds.yaml --out $(OUT) || status=1; \
 	$(BIN)/dtrepro report all --sweep $(OUT)/sweeps/seeds --out $(OUT) || status=1; \
 	exit $$status
