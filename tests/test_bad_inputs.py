@@ -290,18 +290,18 @@ def test_force_lets_a_large_run_past_the_size_check(tmp_path, monkeypatch):
 
     started = []
 
-    def fake_stage(name, fn, cfg, out, progress):
-        started.append((name, cfg.flow.grid_shape))
-        return {"artifacts": {}, "seconds": 0.0}
+    def fake_stages(cfg, out, stages, **options):
+        started.append((stages, cfg.flow.grid_shape))
+        return {}
 
-    monkeypatch.setattr(stage_runner, "run_stage", fake_stage)
+    monkeypatch.setattr(stage_runner, "run_stages", fake_stages)
     args = ["estimate-flow", "pool", "--out", str(tmp_path), *_s("flow.grid_shape=[1000,1000,2]")]
     refused = runner.invoke(app, args)
     _assert_refused(refused, "flow.grid_shape: 2e+06 grid points")
     assert started == []
     forced = runner.invoke(app, [*args, "--force"])
     assert forced.exit_code == 0, forced.output
-    assert started == [("flow", [1000, 1000, 2])]
+    assert started == [(("flow",), [1000, 1000, 2])]
 
 
 def test_user_input_error_inside_a_stage_is_exit_2_but_a_bug_is_exit_1(tmp_path, monkeypatch):
