@@ -13,6 +13,8 @@ from dtrepro.topology import plan_topology
 
 def read_weight_csv(path: Path) -> np.ndarray:
     """An N×N matrix of numbers without header; raises ValueError with a readable message."""
+    if Path(path).is_file() and not Path(path).read_text(errors="replace").strip():
+        raise ValueError(f"{path}: empty file (expected an N×N CSV of numbers)")
     try:
         w = np.loadtxt(Path(path), delimiter=",", ndmin=2)
     except ValueError as exc:

@@ -142,6 +142,21 @@ def test_plan_topology_from_weights(tmp_path):
     assert bad.exit_code == 2 and "square" in bad.output
 
 
+def test_an_empty_weights_file_is_one_line_without_a_warning(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "empty.csv").write_text("")
+    proc = subprocess.run(
+        [sys.executable, "-m", "dtrepro.cli", "plan-topology", "--weights",
+         str(tmp_path / "empty.csv"), "--out", str(tmp_path / "out")],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"error: {tmp_path / 'empty.csv'}: empty file "
+                                                "(expected an N×N CSV of numbers)"]
+
+
 def test_help_lists_stages():
     res = runner.invoke(app, ["--help"])
     assert res.exit_code == 0
