@@ -1,0 +1,98 @@
+"""The reading switches: every place where the project reads the paper one way and offers another.
+
+Each :class:`ReadingSwitch` names a config key path, the value that is the paper's own reading, and
+what the key means. The registry is the one list the runner records in every stage's
+``metrics.json`` (under ``"readings"``, only the keys of the sections that stage reads), the report
+tables, and ``sweeps/readings.yaml`` sweeps. A scenario that sets a key away from the paper's value
+runs under an *easier* (or simply different) reading, and :func:`departures` says so.
+
+To add a switch: a ``Literal`` config field whose default is the paper's reading, one entry here,
+a row in ``docs/paper-mapping.md`` and a case in ``sweeps/readings.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ReadingSwitch:
+    """One reading switch.
+
+    Attributes
+    ----------
+    path : str
+        Dotted config key path (``"comm.own_position"``).
+    paper : Any
+        The value that is the paper's reading.
+    meaning : str
+        One line: what the switch chooses between.
+    """
+
+    path: str
+    paper: Any
+    meaning: str
+
+    @property
+    def section(self) -> str:
+        """The top-level config section the key lives in."""
+        return self.path.split(".", 1)[0]
+
+
+READINGS: tuple[ReadingSwitch, ...] = (
+    ReadingSwitch(
+        "flow.survey.source",
+        "swarm",
+        "eq (4)'s data: the swarm's own windows (paper) or a separate guidance survey",
+    ),
+    ReadingSwitch(
+        "flow.estimator.current_at",
+        "measured",
+        "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",
+    ),
+    ReadingSwitch(
+        "comm.own_position",
+        "twin",
+        "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
+    ),
+    ReadingSwitch(
+        "energy.model",
+        "paper",
+        "E_total as printed (paper) or with Thorp absorption",
+    ),
+)
+
+
+def _get(cfg_dump: dict, path: str) -> Any:
+    node: Any = cfg_dump
+    for part in path.split("."):
+        node = node[part]
+    return node
+
+
+def reading_values(cfg_dump: dict, sections: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """The value of every reading switch in a resolved config (``Scenario.model_dump()``).
+
+    Parameters
+    ----------
+    cfg_dump : dict
+        The resolved config as a plain dict.
+    sections : tuple of str, optional
+        Only switches of these top-level sections (a stage's declared sections); all if None.
+    """
+    return {
+        r.path: _get(cfg_dump, r.path)
+        for r in READINGS
+        if sections is None or r.section in sections
+    }
+
+
+def departures(cfg_dump: dict) -> dict[str, tuple[Any, Any]]:
+    """The switches set away from the paper's reading: ``{path: (value, paper value)}``."""
+    out = {}
+    for r in READINGS:
+        value = _get(cfg_dump, r.path)
+        if value != r.paper:
+            out[r.path] = (value, r.paper)
+    return out
