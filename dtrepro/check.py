@@ -34,6 +34,20 @@ class CheckRow:
     note: str = ""
     stage: str = ""
     provenance: str = ""
+    expected: str = "pass"
+    reason: str = ""
+
+    @property
+    def gates(self) -> bool:
+        """Whether this row decides ``check``'s exit code (not a claim marked expected: fail)."""
+        return self.expected == "pass"
+
+    @property
+    def status(self) -> str:
+        """``pass``, ``FAIL``, ``expected fail`` (marked and failing), ``unexpected pass``."""
+        if self.gates:
+            return "pass" if self.passed else "FAIL"
+        return "unexpected pass" if self.passed else "expected fail"
 
 
 def collect_metrics(scenario_dir: Path) -> dict[str, dict[str, float]]:
@@ -88,9 +102,16 @@ def evaluate(
         if mixed:
             note = f"stage {stage} is from another run: {mixed}"
         rows.append(
-            CheckRow(th.metric, value, th.op, th.bound, th.paper, bool(ok), note, stage, mixed)
+            CheckRow(th.metric, value, th.op, th.bound, th.paper, bool(ok), note, stage, mixed,
+                     th.expected, th.reason)
         )
     return rows
+
+
+def gate_passed(rows: list[CheckRow]) -> bool:
+    """``check``'s verdict: every gating row passed (rows marked expected: fail are shown apart
+    and do not gate; a mixed-run row gates whatever its mark)."""
+    return all(row.passed for row in rows if row.gates or row.provenance)
 
 
 def mixed_stages(rows: list[CheckRow]) -> dict[str, str]:

@@ -400,17 +400,29 @@ def run(
 def _print_check(cfg: Scenario, out: Path) -> bool:
     """Print the thresholds table (and the stages whose results belong to another run); True if
     every metric passes and all of them belong to one consistent run of ``cfg``."""
-    from dtrepro.check import check_scenario, mixed_stages
+    from dtrepro.check import check_scenario, gate_passed, mixed_stages
 
     rows = check_scenario(cfg, Path(out) / cfg.name)
     table = Table(title=f"{cfg.name}: metrics vs thresholds")
     for col in ("metric", "ours", "bound", "paper", "result"):
         table.add_column(col)
-    for r in rows:
+    styles = {"pass": "[green]pass[/]", "FAIL": "[red]FAIL[/]",
+              "expected fail": "[yellow]expected fail[/]",
+              "unexpected pass": "[magenta]unexpected pass[/]"}
+    for r in sorted(rows, key=lambda row: not row.gates):
         value = "—" if r.value is None else f"{r.value:.4g}"
-        verdict = "[green]pass[/]" if r.passed else f"[red]FAIL[/] {r.note}"
-        table.add_row(r.metric, value, f"{r.op} {r.bound:g}", r.paper, verdict)
+        detail = r.note if r.gates else (r.note or r.reason)
+        table.add_row(r.metric, value, f"{r.op} {r.bound:g}", r.paper,
+                      f"{styles[r.status]} {detail}".rstrip())
     out_console.print(table)
+    marked = [r for r in rows if not r.gates]
+    if marked:
+        surprises = sum(r.passed for r in marked)
+        out_console.print(
+            f"{len(marked)} threshold(s) marked expected: fail (not gating); "
+            f"{surprises} of them passed unexpectedly",
+            highlight=False,
+        )
     mixed = mixed_stages(rows)
     if mixed:
         console.print(
@@ -418,7 +430,7 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
             highlight=False,
             soft_wrap=True,
         )
-    return all(r.passed for r in rows)
+    return gate_passed(rows)
 
 
 @app.command("check")

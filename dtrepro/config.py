@@ -512,10 +512,28 @@ class SimConfig(Strict):
 
 
 class Threshold(Strict):
+    """One acceptance bar: ``metric op bound``.
+
+    ``expected: fail`` marks a claim that did not reproduce after real attempts: it is still
+    judged and shown, apart, but does not gate ``check`` (and passing it is reported as an
+    unexpected pass). ``reason`` is then required: one line, with a pointer to the measurement in
+    ``docs/benchmarks.md``.
+    """
+
     metric: str
     op: Literal["<=", "<", ">=", ">"]
     bound: FiniteFloat
     paper: str = ""
+    expected: Literal["pass", "fail"] = "pass"
+    reason: str = ""
+
+    @model_validator(mode="after")
+    def _reason_for_expected_fail(self) -> Threshold:
+        if self.expected == "fail" and not self.reason.strip():
+            raise FieldRuleError(
+                "reason", "a threshold marked expected: fail needs a one-line reason"
+            )
+        return self
 
 
 class Scenario(Strict):

@@ -535,9 +535,48 @@ def _yaml_text(value: Any) -> str:
 
 
 def _verdict(check: CheckRow | None) -> str:
+    """The config seed's verdict: pass / FAIL, or for a claim marked ``expected: fail`` the
+    status ``expected fail`` / ``unexpected pass`` with its reason."""
     if check is None:
         return "—"
-    return "pass" if check.passed else f"FAIL{': ' + check.note if check.note else ''}"
+    detail = check.note if check.gates else (check.note or check.reason)
+    return check.status + (f": {detail}" if detail else "")
+
+
+def paper_departures(group: ClaimGroup) -> list[tuple[str, Any, Any]]:
+    """``(path, config value, the paper's value)`` of the claim's readings set away from the
+    paper's reading (:data:`dtrepro.readings.READINGS`)."""
+    from dtrepro.readings import READINGS
+
+    paper = {r.path: r.paper for r in READINGS}
+    return [(path, value, paper[path]) for path, value, _ in group.readings
+            if path in paper and value != paper[path]]
+
+
+def claim_verdict(group: ClaimGroup) -> str:
+    """One line per claim: whether its bars hold on the config seed, and under which reading.
+
+    ``holds`` (every gating bar passes, every reading the paper's), ``holds only under reading
+    X`` (they pass, with readings set away from the paper's), ``does not hold`` (a gating bar
+    fails), and the count of bars marked expected: fail.
+    """
+    checks = [row.check for row in group.rows if row.check is not None]
+    if not checks:
+        return "not run"
+    gating = [c for c in checks if c.gates]
+    marked = [c for c in checks if not c.gates]
+    departures = paper_departures(group)
+    if not all(c.passed for c in gating):
+        text = "does not hold"
+    elif departures:
+        text = "holds only under reading " + ", ".join(
+            f"{path}={_yaml_text(value)} (paper: {_yaml_text(paper)})"
+            for path, value, paper in departures)
+    else:
+        text = "holds under the paper's reading"
+    if marked:
+        text += f"; {len(marked)} bar(s) expected to fail ({sum(c.passed for c in marked)} passed)"
+    return text
 
 
 def _band_cells(band: Band | None) -> list[str]:
@@ -643,6 +682,8 @@ def _md_scenario(report: ScenarioReport, report_dir: Path) -> list[str]:
             cells[-1] = _md_readings_cell(group)
         rows.append(cells)
     lines += _md_table(CLAIM_COLUMNS, rows)
+    lines += ["Verdicts on the config seed (readings against the paper's, `dtrepro/readings.py`):",
+              ""] + [f"- {g.claim.key}: {claim_verdict(g)}" for g in report.groups] + [""]
     if any(row.band is not None and row.check is not None for g in report.groups for row in g.rows):
         lines += [_fragile_text(report), ""]
     lines += ["Equations each claim rests on: " + "; ".join(
@@ -744,6 +785,8 @@ th, td { border: 1px solid #bbb; padding: 0.25em 0.5em; vertical-align: top; tex
 thead th { background: #e8eef5; }
 tr.claim th { background: #f4f4f4; font-weight: 600; }
 td.pass { color: #176617; } td.fail { color: #a01010; font-weight: 600; }
+td.expected { color: #8a6d00; } td.unexpected { color: #7a1fa2; font-weight: 600; }
+span.verdict { font-weight: normal; font-style: italic; }
 tr.config td:first-child { font-weight: 600; }
 .note { background: #fff6d6; border-left: 4px solid #e0b000; padding: 0.4em 0.8em; }
 figure { display: inline-block; margin: 0.5em; max-width: 46%; vertical-align: top; }
@@ -812,8 +855,11 @@ def _html_claims(report: ScenarioReport) -> str:
         if row is group.rows[0]:
             links = ", ".join(_html_link(s) for s in group.sections)
             rows.append(f'<tr class="claim"><th colspan="{len(CLAIM_COLUMNS)}">'
-                        f"{_e(group.claim.title)}{' — ' + links if links else ''}</th></tr>")
-        verdict_css = "" if row.check is None else ("pass" if row.check.passed else "fail")
+                        f"{_e(group.claim.title)}{' — ' + links if links else ''}"
+                        f'<br><span class="verdict">{_e(claim_verdict(group))}</span></th></tr>')
+        verdict_css = "" if row.check is None else {
+            "pass": "pass", "FAIL": "fail", "expected fail": "expected",
+            "unexpected pass": "unexpected"}[row.check.status]
         tds = [f"<td>{_e(c)}</td>" for c in cells[:5]]
         tds.append(f'<td class="{verdict_css}">{_e(cells[5])}</td>')
         seeds_css = ' class="fragile"' if row.metric in fragile else ""

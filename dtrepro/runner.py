@@ -110,6 +110,9 @@ class ArtifactWriter:
     directory: Path
     base: Path | None = None
     written: dict[str, str] = field(default_factory=dict)
+    readings: Mapping[str, Any] = field(default_factory=dict)
+    """The reading switches of the stage's sections, added to every ``metrics.json`` it writes
+    as ``"reading.<path>": value`` (:func:`dtrepro.readings.reading_values`)."""
 
     def _record(self, path: Path) -> Path:
         base = self.base if self.base is not None else self.directory.parent
@@ -125,6 +128,8 @@ class ArtifactWriter:
         return self.bytes(name, text.encode())
 
     def json(self, name: str, obj: Any) -> Path:
+        if Path(name).name == "metrics.json" and self.readings:
+            obj = {**obj, **{f"reading.{k}": v for k, v in self.readings.items()}}
         return self.text(name, json_dumps(obj))
 
     def csv(self, name: str, table: Any) -> Path:
@@ -696,7 +701,10 @@ def _sim_variants() -> tuple[str, ...]:
 
 
 def _run_recorded(stage, spec, fn, cfg, sdir, inputs, progress, scheduler) -> dict[str, Any]:
-    writer = ArtifactWriter(sdir / stage, base=sdir)
+    from dtrepro.readings import reading_values
+
+    readings = reading_values(cfg.model_dump(), tuple(spec.sections))
+    writer = ArtifactWriter(sdir / stage, base=sdir, readings=readings)
     namespace = spec.rng_namespace or stage
     ctx = StageContext(cfg, sdir, stage, writer, stage_rng(cfg.seed, namespace), progress,
                        scheduler, namespace)

@@ -283,7 +283,8 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
     if ctx.parallel and len(order) > 1:
         name = order.pop()
         rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
-        job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
+        writer = replace(ctx.writer, directory=root / name, written={})
+        job = (cfg, setup, policies, summary, name, writer, rng)
         offloaded = (name, ctx.offload(_variant_in_worker, *job))
     for name in order:
         writer = replace(ctx.writer, directory=root / name, written={})
@@ -303,12 +304,10 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
 
 
 def _variant_in_worker(
-    cfg, setup, policies, summary, name: str, root, base, rng
+    cfg, setup, policies, summary, name: str, writer, rng
 ) -> tuple[dict, dict[str, str]]:
-    """Simulate one variant in a worker process and write its artifacts there."""
-    from dtrepro.runner import ArtifactWriter
-
-    writer = ArtifactWriter(root / name, base=base)
+    """Simulate one variant in a worker process and write its artifacts there (``writer``: a
+    fresh copy of the stage's writer for ``sim/<name>/``)."""
     metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
     return metrics, writer.written
 
