@@ -393,9 +393,16 @@ class CommConfig(Strict):
     )
     message_bits: PositiveFloat = Field(256.0, description="bits of one position message")
     own_position: Literal["measured", "twin"] = Field(
-        "measured",
-        description="what AUV i uses for its own position outside the sync part: its own "
-        "measurement (default) or its twin's (eq 9 literally writes p̂_i − p̂_j)",
+        "twin",
+        description="what AUV i uses for its own position outside the sync part: its twin's "
+        "(default: eq 9 literally writes p̂_i − p̂_j − γ_ij) or its own measurement",
+    )
+    own_twin_input: Literal["applied_thrust", "measured_velocity", "twin_policy"] = Field(
+        "applied_thrust",
+        description="with own_position: twin, what AUV i's on-board copy of its own twin "
+        "integrates between syncs: eq (1) with Ξ^DT, the estimated flow and the thrust the AUV "
+        "applied (default); the AUV's measured yaw and body velocity (kinematics only); or "
+        "nothing of its own: the virtual twin driven by the twins' policy τ̂*",
     )
 
     @model_validator(mode="after")
@@ -412,7 +419,14 @@ class EnergyConfig(Strict):
 
     model: Literal["paper", "thorp"] = "paper"
     E_elec_J_per_bit: PositiveFloat = Field(50e-9, description="printed '50^-9 kJ/bit' → 50 nJ/bit")
-    T_b: PositiveFloat = Field(1e3, description="printed '10^3 bps', used as a factor")
+    bit_rate_bps: PositiveFloat = Field(
+        1e3, description="Table 1 printed 'T_b 10^3 bps': the bit rate the bit duration T_b is of"
+    )
+    T_b_reading: Literal["bit_duration", "factor"] = Field(
+        "bit_duration",
+        description="T_b in E_total: the bit duration 1/bit_rate_bps (default: the paper calls "
+        "T_b the bit duration, 1e-3 s at 10^3 bps) or the printed number used as a factor (1e3)",
+    )
     C: PositiveFloat = Field(4.2 * 10 ** (-9.5), description="printed '4.2 * 10^-9.5'")
     H_m: PositiveFloat = Field(0.15, description="Table 1: H = 0.15 m")
     P_f_per_m: PositiveFloat = Field(0.035, description="P(f̄) = 0.035, read per metre")

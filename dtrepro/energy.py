@@ -34,7 +34,9 @@ class EnergyModel:
     Parameters
     ----------
     E_elec_J_per_bit : energy to process one bit (J/bit).
-    T_b : bit-duration factor (printed "10^3 bps").
+    T_b : T_b of E_total: the bit duration 1/bit rate (s; ``energy.T_b_reading: bit_duration``,
+        1e-3 s at Table 1's 10^3 bps) or the printed number itself as a factor
+        (``T_b_reading: factor``, 1e3) — :func:`bit_term_T_b`.
     C : coefficient (printed "4.2 * 10^-9.5").
     H_m : depth H (m).
     P_f_per_m : absorption coefficient P(f̄) (1/m).
@@ -56,7 +58,7 @@ class EnergyModel:
         """The model of an ``energy`` config section (the one source of its values)."""
         return cls(
             E_elec_J_per_bit=section.E_elec_J_per_bit,
-            T_b=section.T_b,
+            T_b=bit_term_T_b(section.bit_rate_bps, section.T_b_reading),
             C=section.C,
             H_m=section.H_m,
             P_f_per_m=section.P_f_per_m,
@@ -68,6 +70,22 @@ class EnergyModel:
     def __post_init__(self) -> None:
         if self.kind not in ("paper", "thorp"):
             raise ValueError(f"energy model kind must be 'paper' or 'thorp', not {self.kind!r}")
+
+
+def bit_term_T_b(bit_rate_bps: float, reading: str) -> float:
+    """T_b of E_total from Table 1's one number "T_b 10^3 bps".
+
+    ``"bit_duration"`` (the paper's text: T_b is the bit duration): T_b = 1 / bit rate, 1e-3 s at
+    10^3 bps; ``"factor"``: the printed number used as it stands, 1e3. The path term
+    m T_b C H e^{P l} moves by bit_rate² (10⁶ at 10^3 bps) between the readings; with the bit
+    duration the electronics term 2 m E_elec dominates every message. The ratio of two ledgers of
+    similar link lengths stays about their ratio of message counts under either reading.
+    """
+    if reading == "bit_duration":
+        return 1.0 / bit_rate_bps
+    if reading == "factor":
+        return float(bit_rate_bps)
+    raise ValueError(f"T_b reading must be 'bit_duration' or 'factor', not {reading!r}")
 
 
 def thorp_absorption_db_per_km(f_kHz: float | np.ndarray) -> float | np.ndarray:

@@ -98,6 +98,65 @@ def cylinder_surface_distances(
     return dist
 
 
+def window_ends(sync: np.ndarray) -> np.ndarray:
+    """Sample indices (into the K+1 states) where a non-sync part ends: the state at the first
+    step of every sync part after the first window (the twin's prediction has run open-loop over
+    the whole non-sync part and no measurement has corrected it yet)."""
+    sync = np.asarray(sync, dtype=bool)
+    return np.flatnonzero(~sync[:-1] & sync[1:]) + 1
+
+
+def prediction_drift(res: SimResult) -> tuple[np.ndarray, np.ndarray] | None:
+    """The twins' prediction drift per window (W, N), m: ‖p̂_i − p_i^meas‖ (twin against the AUV's
+    own measurement, what the AUV can see) and ‖p̂_i − p_i‖ (against the truth) at the end of every
+    non-sync part (:func:`window_ends`); None without twins or windows."""
+    if res.x_twin is None:
+        return None
+    ends = window_ends(res.sync)
+    if ends.size == 0:
+        return None
+    twin = res.x_twin[ends, :, :3]
+    return (
+        np.linalg.norm(twin - res.position_meas[ends], axis=-1),
+        np.linalg.norm(twin - res.x[ends, :, :3], axis=-1),
+    )
+
+
+def own_estimate_errors(res: SimResult) -> np.ndarray:
+    """‖p_i^used − p_i‖ (K, N), m: the estimate error of the own position AUV i's controller used
+    (its measurement in the sync part; its twin's, or its measurement, outside: eq 9)."""
+    return np.linalg.norm(res.own_position_m - res.x[:-1, :, :3], axis=-1)
+
+
+def believed_swarm_error_norms(res: SimResult) -> np.ndarray:
+    """‖e_ij‖ (K, E) on the own positions the controllers used: the control error, what the
+    controllers achieved on what they believed (the true error is at most this plus the two
+    estimate errors)."""
+    return pair_errors(res.own_position_m, res.offsets_m[:-1], res.links)
+
+
+def error_decomposition(res: SimResult) -> dict[str, float]:
+    """Prediction drift per window, estimate error and control error (m), see
+    :func:`prediction_drift`, :func:`own_estimate_errors`, :func:`believed_swarm_error_norms`.
+    "final" is the mean over the last :data:`FINAL_FRACTION` of the windows / samples of the
+    maximum over AUVs or links."""
+    out = {
+        "control.estimate_error_final_max_m": _final(own_estimate_errors(res).max(axis=1)),
+        "control.estimate_error_max_m": float(own_estimate_errors(res).max()),
+        "control.believed_swarm_error_final_max_m": _final(
+            believed_swarm_error_norms(res).max(axis=1)
+        ),
+    }
+    drift = prediction_drift(res)
+    if drift is not None:
+        meas, true = drift
+        out["twin.prediction_drift_max_m"] = float(meas.max())
+        out["twin.prediction_drift_final_max_m"] = _final(meas.max(axis=1))
+        out["twin.prediction_drift_true_max_m"] = float(true.max())
+        out["twin.prediction_drift_true_final_max_m"] = _final(true.max(axis=1))
+    return out
+
+
 def leader_target_error(res: SimResult) -> np.ndarray:
     return np.linalg.norm(res.x[:, 0, :3] - res.target_m[None, :], axis=-1)
 
@@ -119,6 +178,7 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
         "irl.barrier_mode": res.info.get("barrier_mode", "gradient"),
     }
     out.update(policy_info)
+    out.update(error_decomposition(res))
     match = matching_error_norms(res)
     if match is not None:
         out["twin.final_matching_error_max_m"] = _final(match.max(axis=1))

@@ -57,6 +57,11 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
     ),
     ReadingSwitch(
+        "energy.T_b_reading",
+        "bit_duration",
+        "Table 1's 'T_b 10^3 bps': T_b = the bit duration 1/bit_rate (paper) or the number 1e3",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

@@ -24,8 +24,8 @@ points; pass rate = passes over the points with a flag).
 
 The reading a claim rests on is every switch of the config sections the claim depends on (a field
 typed ``Literal`` or ``bool`` in :mod:`dtrepro.config`, so a switch added later appears by itself)
-plus the claim's named numeric readings (``energy.T_b``, ``comm.sync_s``, ...), with the value of
-the scenario's config.
+plus the claim's named numeric readings (``energy.bit_rate_bps``, ``comm.sync_s``, ...), with the
+value of the scenario's config.
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("twin", "Twin tracking / matching error (eq 9, 18-20, Fig 2(k))",
           ("eq 9", "eq 18"), ("comm", "matching"), ("comm.sync_s", "matching.twin_sync_gain")),
     Claim("energy", "Communication energy, no twin over twin (E_total, Fig 4(b))",
-          ("energy", "eq 9"), ("energy",), ("energy.T_b", "comm.sync_s")),
+          ("energy", "eq 9"), ("energy",), ("energy.bit_rate_bps", "comm.sync_s")),
     Claim("matching", "Changing environment with / without matching (eq 18-20, Fig 4(c)-(f))",
           ("eq 18",), ("matching", "change"), ("change.mass_drop_fraction",)),
     Claim("other", "Other thresholds", (), ()),

@@ -52,7 +52,7 @@ from dtrepro.energy import EnergyModel, message_energy_J
 from dtrepro.flow import FlowField, rbf_velocity_casadi
 from dtrepro.formation import formation_offsets
 from dtrepro.survey import SensorNoise
-from dtrepro.twin import DigitalTwin, MatchingSettings, SyncReport
+from dtrepro.twin import DigitalTwin, MatchingSettings, OnboardTwins, SyncReport
 
 if TYPE_CHECKING:
     from dtrepro.config import ChangeConfig, ObstacleConfig, SwarmConfig
@@ -158,6 +158,7 @@ class SimSetup:
     policy_auv: LearnedPolicy
     policy_twin: LearnedPolicy
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
+    own_twin_input: str  # what AUV i's on-board copy of its twin integrates (OnboardTwins)
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
 
@@ -197,6 +198,7 @@ class SimResult:
     matching_change_detected: np.ndarray  # (W, N)
     barrier_active: np.ndarray
     position_meas: np.ndarray  # (K+1, N, 3) what the AUVs' own sensors gave
+    own_position_m: np.ndarray  # (K, N, 3) the own position AUV i's controller used (eq 9)
     yaw_meas: np.ndarray  # (K+1, N)
     sync: np.ndarray
     info: dict = field(default_factory=dict)
@@ -277,10 +279,15 @@ class _Exchange:
         self._sync_times.append(t)
 
     def views(
-        self, meas: np.ndarray, twin_state: np.ndarray | None, in_sync: bool
+        self,
+        meas: np.ndarray,
+        twin_state: np.ndarray | None,
+        in_sync: bool,
+        own_twin_m: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Controllers' own states (M, 8), views (M, N, 3) and sensed AUVs (M, N, 3), M = N AUVs
-        then (with twins) N twins."""
+        then (with twins) N twins. ``own_twin_m`` (N, 3): p̂_i, AUV i's own twin position
+        (:class:`~dtrepro.twin.OnboardTwins`; the virtual twin's when None)."""
         n = meas.shape[0]
         own = meas
         if in_sync or twin_state is None:
@@ -289,7 +296,7 @@ class _Exchange:
             view_pos = twin_state[:, :3]
             if self.own_position == "twin":
                 own = meas.copy()
-                own[:, :3] = twin_state[:, :3]
+                own[:, :3] = twin_state[:, :3] if own_twin_m is None else own_twin_m
         view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
         sensed = _sensed_positions(meas[:, :3], self.sensing_radius_m)
         if twin_state is None:
@@ -628,6 +635,7 @@ class _Record:
         self.offsets_m = np.empty((k1, n, 3))
         self.barrier_active = np.zeros((k1 - 1, n), dtype=bool)
         self.position_meas = np.empty((k1, n, 3))
+        self.own_position_m = np.empty((k1 - 1, n, 3))
         self.yaw_meas = np.empty((k1, n))
         w = int(schedule.sync_end.sum())
         self.matching_t = np.empty(w)
@@ -649,8 +657,9 @@ class _Record:
         self.obstacles_base_m[k] = base_m
         self.offsets_m[k] = plant.geometry.offsets_m
 
-    def control(self, k: int, tau: np.ndarray, active: np.ndarray) -> None:
+    def control(self, k: int, own: np.ndarray, tau: np.ndarray, active: np.ndarray) -> None:
         n = self.tau.shape[1]
+        self.own_position_m[k] = own[:n, :3]
         self.tau[k] = tau[:n]
         if self.tau_twin is not None:
             self.tau_twin[k] = tau[n:]
@@ -688,6 +697,16 @@ def _twins(setup: SimSetup) -> DigitalTwin:
     )
 
 
+def _onboard_twins(setup: SimSetup) -> OnboardTwins:
+    return OnboardTwins(
+        setup.own_twin_input,
+        setup.start_states,
+        setup.estimated_alpha,
+        setup.dt_s,
+        setup.twin_sync_gain,
+    )
+
+
 def _stacked(plants: np.ndarray, twins: np.ndarray | None) -> np.ndarray:
     return plants if twins is None else np.concatenate([plants, twins])
 
@@ -703,6 +722,7 @@ def simulate(
     (meas_rng,) = rng.spawn(1)
     plant = _Plant(setup, setup.change if variant.change else None)
     twin = _twins(setup) if variant.twins else None
+    onboard = _onboard_twins(setup) if variant.twins else None
     prior_theta = np.array(setup.twin_theta, dtype=float)  # what controllers believe without twins
     exchange = _Exchange(setup, int(schedule.sync.sum()))
     obstacles = _DriftingObstacles(setup.obstacles, setup.true_flow, setup.dt_s)
@@ -719,7 +739,8 @@ def simulate(
         if in_sync:  # 2. eq (9): real exchange over the planned links
             exchange.send(tk, plant.state)
         twin_state = None if twin is None else twin.state
-        ctrl_x, views, sensed = exchange.views(meas, twin_state, in_sync)
+        own_twin = None if twin is None else onboard.position(twin_state)
+        ctrl_x, views, sensed = exchange.views(meas, twin_state, in_sync, own_twin)
         believed = prior_theta if twin is None else twin.theta  # Ξ^DT
         # 3.-5. controllers, model-layer thrust, saturation, RK4 of plants and twins
         tau, nxt, active = models.step(
@@ -733,13 +754,15 @@ def simulate(
             _stacked(plant.theta, None if twin is None else twin.theta),
             tk,
         )
-        record.control(k, tau, active)
+        record.control(k, ctrl_x, tau, active)
         if twin is not None:
+            onboard.step(twin.theta, meas, tau[:n], in_sync)
             twin.step(nxt[n:], meas if in_sync else None, tau[:n])
         obstacles.drift(tk)
         plant.state = nxt[:n]
         if twin is not None and schedule.sync_end[k]:  # 6. end of a sync part
             report = twin.end_sync_part(matching=variant.matching)
+            onboard.end_sync_part()
             record.matching(schedule.t[k + 1], report, plant.theta[:, MASS])
         record.state(k + 1, plant, twin, obstacles.base)
         if not np.all(np.isfinite(plant.state)):
@@ -758,5 +781,9 @@ def simulate(
         target_m=np.asarray(setup.geometry.target_m, dtype=float),
         **exchange.ledger(setup.message_bits, setup.energy),
         sync=schedule.sync,
-        info={"barrier_mode": "gradient", "own_position": setup.own_position},
+        info={
+            "barrier_mode": "gradient",
+            "own_position": setup.own_position,
+            "own_twin_input": setup.own_twin_input,
+        },
     )

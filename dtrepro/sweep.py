@@ -27,7 +27,7 @@ The sweep file (YAML; unknown keys are errors)
     ``{loguniform: [lo, hi]}`` (0 < lo) or ``{choice: [v1, v2, ...]}``. Combined with ``grid``
     by the Cartesian product.
 ``cases``
-    List of override lists, e.g. ``[[], ["energy.T_b=1.0e-3"], ["comm.sync_s=2.0"]]``: one
+    List of override lists, e.g. ``[[], ["energy.T_b_reading=factor"], ["comm.sync_s=2.0"]]``: one
     group of points per case (one-at-a-time switches such as the paper's readings; ``[]`` is the
     unchanged scenario). Combined with ``grid`` and ``random`` by the Cartesian product.
 ``timeout_s``

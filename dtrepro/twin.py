@@ -480,3 +480,125 @@ class DigitalTwin:
         self.phi = step.phi
         self.theta = apply_phi(self.prior_theta, self.phi)
         return step, changed.any(axis=1)
+
+
+#: What AUV i's on-board copy of its own twin integrates between syncs (``comm.own_twin_input``).
+OWN_TWIN_INPUTS = ("twin_policy", "applied_thrust", "measured_velocity")
+
+
+@lru_cache(maxsize=8)
+def _compiled_twin_step(n_neurons: int, n_vehicles: int) -> ca.Function:
+    """The RK4 step of eq (1) with the surface (the twin is the plant model) compiled once per
+    machine and mapped over ``n_vehicles``."""
+    return compiled_build(_twin_step, n_neurons).map(n_vehicles)
+
+
+def _twin_step(n_neurons: int) -> ca.Function:
+    if n_neurons > 0:
+        return casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
+    return casadi_rk4_step(flow=None, n_flow_params=0, surface=True)
+
+
+class OnboardTwins:
+    """AUV i's own on-board copy of its twin: the p̂_i of eq (9) outside the sync part.
+
+    Eq (9) writes p̂_i − p̂_j − γ_ij outside the sync part. The neighbours' twins p̂_j are the
+    virtual swarm (:class:`DigitalTwin`, driven by the twins' policy τ̂*, which any AUV can
+    evaluate from what was exchanged at the last sync). AUV i's own twin can also use what only
+    AUV i knows on board, ``mode`` (``comm.own_twin_input``):
+
+    - ``"twin_policy"``: p̂_i is the virtual twin itself (nothing on board is used);
+    - ``"applied_thrust"``: the twin's model (eq 1 with Ξ^DT after matching, the *estimated*
+      flow, the surface) integrated with the thrust AUV i actually applied;
+    - ``"measured_velocity"``: the kinematics of eq (1), ṗ = J(ψ) ν, integrated with AUV i's
+      measured yaw and body velocity (DVL / IMU; no model and no flow estimate).
+
+    Over each sync part the copy is propagated as well and its error to the measurements recorded;
+    at the end of the sync part it takes the same filtered correction as the virtual twin
+    (:meth:`DigitalTwin.sync`, gain ``sync_gain``).
+
+    Parameters
+    ----------
+    mode : one of :data:`OWN_TWIN_INPUTS`.
+    start_states : (N, 8) the AUVs' configured start.
+    estimated_alpha : (P, 5) the estimated flow (``applied_thrust``), or None.
+    dt_s : the loop's time step (s).
+    sync_gain : share of the mean (measured − copy) state error taken at each sync.
+    """
+
+    def __init__(
+        self,
+        mode: str,
+        start_states: np.ndarray,
+        estimated_alpha: np.ndarray | None,
+        dt_s: float,
+        sync_gain: float,
+    ) -> None:
+        if mode not in OWN_TWIN_INPUTS:
+            raise ValueError(f"own twin input must be one of {OWN_TWIN_INPUTS}, not {mode!r}")
+        self.mode = mode
+        self.state = np.array(start_states, dtype=float)
+        self.dt_s = dt_s
+        self.sync_gain = sync_gain
+        n = self.state.shape[0]
+        self._step_fn = None
+        if mode == "applied_thrust":
+            from dtrepro.compiled import BufferedFunction
+
+            alpha = np.zeros((0, 5)) if estimated_alpha is None else np.asarray(estimated_alpha)
+            self._step_fn = BufferedFunction(_compiled_twin_step(alpha.shape[0], n))
+            self._step_fn.bind("flow_params", np.tile(alpha.reshape(-1, 1), (1, n)))
+            self._step_fn.bind("dt", dt_s)
+        self._measured: list[np.ndarray] = []
+        self._own: list[np.ndarray] = []
+
+    def position(self, virtual_twin_state: np.ndarray) -> np.ndarray:
+        """p̂_i (N, 3) as AUV i's controller uses it outside the sync part."""
+        if self.mode == "twin_policy":
+            return virtual_twin_state[:, :3]
+        return self.state[:, :3]
+
+    def step(
+        self,
+        theta: np.ndarray,
+        measured: np.ndarray,
+        applied_thrust: np.ndarray,
+        in_sync: bool,
+    ) -> None:
+        """Advance the copies over one step.
+
+        Parameters
+        ----------
+        theta : (N, nθ) the twins' Ξ^DT in force over the step.
+        measured : (N, 8) what the AUVs measured at the start of the step.
+        applied_thrust : (N, 4) the thrust they applied over it.
+        in_sync : whether the step is in a sync part (then the error is recorded).
+        """
+        if self.mode == "twin_policy":
+            return
+        if in_sync:
+            self._measured.append(measured)
+            self._own.append(self.state.copy())
+        if self.mode == "applied_thrust":
+            (nxt,) = self._step_fn(x=self.state.T, tau=applied_thrust.T, theta=theta.T)
+            self.state = nxt.T
+            return
+        psi, u, v, w = measured[:, 3], measured[:, 4], measured[:, 5], measured[:, 6]
+        c, s = np.cos(psi), np.sin(psi)  # ṗ = J(ψ) ν (eq 1's kinematics)
+        state = self.state.copy()
+        state[:, 0] += self.dt_s * (c * u - s * v)
+        state[:, 1] += self.dt_s * (s * u + c * v)
+        state[:, 2] += self.dt_s * w
+        state[:, 3:] = measured[:, 3:]
+        self.state = state
+
+    def end_sync_part(self) -> None:
+        """The filtered correction towards the sync part's measurements (as
+        :meth:`DigitalTwin.sync`)."""
+        if self.mode == "twin_policy" or not self._measured:
+            self._measured, self._own = [], []
+            return
+        correction = (np.stack(self._measured) - np.stack(self._own)).mean(axis=0)
+        correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
+        self.state = self.state + self.sync_gain * correction
+        self._measured, self._own = [], []

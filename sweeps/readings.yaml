@@ -3,9 +3,9 @@
 # summary.csv has one group per case (e.g. "comm.sync_s=2.0"), the report's readings table.
 #
 # The switches that exist today (docs/paper-mapping.md says why each config takes its value):
-#   energy.T_b          Table 1 "10^3 bps" read as a factor 1000 (config) vs the rate as 1e-3
+#   energy.T_b_reading  Table 1 "T_b 10^3 bps": the bit duration 1e-3 s (config) vs the factor 1e3
 #   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
-#   comm.own_position   eq (9) own position: measured (config) vs the twin's (eq 9 literally)
+#   comm.own_position   eq (9) own position: the twin's (config, eq 9 literally) vs measured
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
@@ -18,9 +18,9 @@ scenarios: [pool, lake, sea]
 seeds: {first: 1, count: 10}
 cases:
   - []
-  - [energy.T_b=1.0e-3]
+  - [energy.T_b_reading=factor]
   - [comm.sync_s=0.5]
   - [comm.sync_s=2.0]
-  - [comm.own_position=twin]
+  - [comm.own_position=measured]
   - [flow.survey.source=swarm]
 timeout_s: 1800

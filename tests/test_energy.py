@@ -4,6 +4,7 @@ import pytest
 from dtrepro.config import EnergyConfig
 from dtrepro.energy import (
     EnergyModel,
+    bit_term_T_b,
     continuous_times,
     cumulative_energy,
     ledger_from_schedule,
@@ -27,11 +28,27 @@ def test_thorp_known_value():
 
 
 def test_paper_energy_hand_computed():
-    model = paper_model()
     m, l = 256.0, 2.0
+    # T_b read as the bit duration at Table 1's 10^3 bps (the default): 1e-3 s
+    model = paper_model()
+    assert model.T_b == 1e-3
+    expected = 2 * m * 50e-9 + m * 1e-3 * 4.2 * 10 ** (-9.5) * 0.15 * np.exp(0.035 * l)
+    assert message_energy_J(m, l, model) == pytest.approx(expected, rel=1e-12)
+    assert expected == pytest.approx(2.56e-5 + 5.4686e-11, rel=1e-6)
+    # the printed number as a factor: the path term 10^6 times larger
+    model = paper_model(T_b_reading="factor")
+    assert model.T_b == 1e3
     expected = 2 * m * 50e-9 + m * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * np.exp(0.035 * l)
     assert message_energy_J(m, l, model) == pytest.approx(expected, rel=1e-12)
     assert expected == pytest.approx(2.56e-5 + 5.4686e-5, rel=1e-3)
+
+
+def test_bit_term_readings_and_one_source():
+    assert bit_term_T_b(1000.0, "bit_duration") == 1e-3
+    assert bit_term_T_b(1000.0, "factor") == 1000.0
+    assert paper_model(bit_rate_bps=2000.0).T_b == 5e-4  # the rate is the one number
+    with pytest.raises(ValueError):
+        bit_term_T_b(1000.0, "rate")
 
 
 def test_energy_grows_with_distance_and_bits():
@@ -47,7 +64,7 @@ def test_thorp_variant():
     assert thorp_attenuation(1000.0, 10.0, 1.5) == pytest.approx(1000.0**1.5 * a_lin, rel=1e-5)
     e = message_energy_J(8.0, 2.0, model)
     assert e == pytest.approx(
-        16 * 50e-9 + 8 * 1e3 * 4.2 * 10 ** (-9.5) * 0.15 * 2**1.5 * a_lin**0.002, rel=1e-5
+        16 * 50e-9 + 8 * 1e-3 * 4.2 * 10 ** (-9.5) * 0.15 * 2**1.5 * a_lin**0.002, rel=1e-5
     )
     with pytest.raises(ValueError):
         EnergyModel(**{**EnergyModel.from_config(PAPER).__dict__, "kind": "nope"})

@@ -219,7 +219,7 @@ def test_reading_switches_come_from_the_schema():
         assert path in paths
     assert "flow.estimator.backend" not in paths  # an implementation switch
     readings = dict(report.claim_readings(load_scenario("pool"), report.CLAIM_BY_KEY["energy"]))
-    assert readings["energy.T_b"] == 1000.0 and readings["energy.model"] == "paper"
+    assert readings["energy.bit_rate_bps"] == 1000.0 and readings["energy.model"] == "paper"
 
 
 def test_paper_mapping_sections_by_equation(tmp_path):

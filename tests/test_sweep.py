@@ -66,7 +66,7 @@ RANDOM_SWEEP = """\
       count: 3
       seed: 7
       sensors.position_sigma_m: {uniform: [0.01, 0.03]}
-      energy.T_b: {loguniform: [1.0e-3, 1.0e3]}
+      energy.bit_rate_bps: {loguniform: [1.0e-3, 1.0e3]}
       comm.own_position: {choice: [measured, twin]}
 """
 
@@ -82,7 +82,7 @@ def test_expansion_of_seeds_grid_and_random_draws(tmp_path):
         assert values["sim.horizon_s"] == "20"
         assert values["comm.sync_s"] in ("0.5", "1.0")
         assert 0.01 <= float(values["sensors.position_sigma_m"]) <= 0.03
-        assert 1e-3 <= float(values["energy.T_b"]) <= 1e3
+        assert 1e-3 <= float(values["energy.bit_rate_bps"]) <= 1e3
         assert values["comm.own_position"] in ("measured", "twin")
         assert p.cfg.seed == p.seed and p.cfg.comm.sync_s == float(values["comm.sync_s"])
     # the two seeds of one assignment share their group; groups name only swept keys
@@ -101,17 +101,17 @@ def test_cases_and_config_seed(tmp_path):
         """\
         name: cases
         scenarios: [pool]
-        cases: [[], [energy.T_b=1e-3], [comm.sync_s=2, comm.own_position=twin]]
+        cases: [[], [energy.T_b_reading=factor], [comm.sync_s=2, comm.own_position=twin]]
         """,
     )
     points = expand(load_sweep(path), path)
     assert [p.group for p in points] == [
         "",
-        "energy.T_b=0.001",
+        "energy.T_b_reading=factor",
         "comm.sync_s=2;comm.own_position=twin",
     ]
     assert {p.seed for p in points} == {20251}  # the config seed
-    assert points[1].cfg.energy.T_b == 1e-3
+    assert points[1].cfg.energy.T_b_reading == "factor"
 
 
 @pytest.mark.parametrize(
@@ -121,7 +121,7 @@ def test_cases_and_config_seed(tmp_path):
         ("grid: {comm.sync_s: []}", "grid"),
         ("grid: {}", "grid"),
         ("random: {count: 2, seed: 1, sensors.position_sigma_m: {uniform: [a, 1]}}", "uniform"),
-        ("random: {count: 2, seed: 1, energy.T_b: {loguniform: [0, 1]}}", "loguniform"),
+        ("random: {count: 2, seed: 1, energy.bit_rate_bps: {loguniform: [0, 1]}}", "loguniform"),
         ("set: [comm.sync_s=-1]", "comm.sync_s"),
         ("seeds: []", "seeds"),
         ("colour: blue", "colour"),
@@ -335,11 +335,16 @@ def test_one_d_grid_figure_and_two_d_pass_rate_map(tmp_path):
     assert sorted(p.name for p in written) == ["fig_sweep_pool.pdf", "fig_sweep_pool.png"]
     assert all(p.stat().st_size > 1000 for p in written)
     (tmp_path / "two").mkdir()
-    two = fake_sweep_dir(tmp_path / "two", {"comm.sync_s": [0.5, 2.0], "energy.T_b": [1.0, 2.0]})
+    two = fake_sweep_dir(
+        tmp_path / "two", {"comm.sync_s": [0.5, 2.0], "energy.bit_rate_bps": [1.0, 2.0]}
+    )
     written = draw_sweep_figures(two)
     assert sorted(p.name for p in written) == ["fig_pass_rate_pool.pdf", "fig_pass_rate_pool.png"]
     rows = read_rows(two / "points.csv")
-    cell = [r for r in rows if r["set:comm.sync_s"] == "2.0" and r["set:energy.T_b"] == "2.0"]
+    cell = [
+        r for r in rows
+        if r["set:comm.sync_s"] == "2.0" and r["set:energy.bit_rate_bps"] == "2.0"
+    ]
     assert _all_pass_rate(cell) == 0.0  # 0.02 * 4 + 0.001 > 0.05
     assert _all_pass_rate(rows[:2]) == 1.0
 

@@ -107,7 +107,8 @@ comm:
 energy:
   model: paper
   E_elec_J_per_bit: 5.0e-08      # paper Table 1 printed "50^-9 kJ/bit", read 50 nJ/bit
-  T_b: 1000.0                    # paper Table 1 printed "10^3 bps", used as a factor
+  bit_rate_bps: 1000.0           # paper Table 1 printed "T_b 10^3 bps"
+  T_b_reading: bit_duration      # T_b = 1/bit_rate_bps = 1e-3 s (factor: the printed 1e3)
   C: 1.3281566172707193e-09      # paper Table 1 printed "4.2 * 10^-9.5"
   H_m: 0.15                      # paper Table 1
   P_f_per_m: 0.035               # paper Table 1 P(f_bar), read per metre

@@ -100,6 +100,7 @@ def build_setup(
         policy_auv=policy_auv,
         policy_twin=policy_twin,
         own_position=cfg.comm.own_position,
+        own_twin_input=cfg.comm.own_twin_input,
     )
 
 
