@@ -397,12 +397,13 @@ class CommConfig(Strict):
         description="what AUV i uses for its own position outside the sync part: its twin's "
         "(default: eq 9 literally writes p̂_i − p̂_j − γ_ij) or its own measurement",
     )
-    own_twin_input: Literal["applied_thrust", "measured_velocity", "twin_policy"] = Field(
-        "applied_thrust",
+    own_twin_input: Literal["measured_velocity", "applied_thrust", "twin_policy"] = Field(
+        "measured_velocity",
         description="with own_position: twin, what AUV i's on-board copy of its own twin "
-        "integrates between syncs: eq (1) with Ξ^DT, the estimated flow and the thrust the AUV "
-        "applied (default); the AUV's measured yaw and body velocity (kinematics only); or "
-        "nothing of its own: the virtual twin driven by the twins' policy τ̂*",
+        "integrates between syncs: the kinematics of eq (1) with the AUV's measured yaw and body "
+        "velocity (default); eq (1) with Ξ^DT, the estimated flow and the thrust the AUV "
+        "applied; or nothing of its own: the virtual twin driven by the twins' policy τ̂* (the "
+        "paper's twins)",
     )
 
     @model_validator(mode="after")

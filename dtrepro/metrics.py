@@ -248,13 +248,19 @@ def topology_metrics(result: Any, ring_cost: float) -> dict:
 
 def energy_metrics(ledgers: Mapping[str, Any]) -> dict:
     """Total communication energy (J) and message counts of the twin (``"dt"``) and no-twin
-    (``"nodt"``) ledgers (tables with an ``energy_J`` column), and their ratio."""
+    ledgers (tables with an ``energy_J`` column): ``"nodt"`` the paper's baseline without DT
+    models, and, when given, ``"nodt_model"`` (the method's model, real-time exchange); the ratio
+    of each no-twin ledger to the twin's."""
     e_dt = float(ledgers["dt"]["energy_J"].sum())
-    e_no = float(ledgers["nodt"]["energy_J"].sum())
-    return {
+    out: dict[str, float | int] = {
         "energy.dt_J": e_dt,
-        "energy.nodt_J": e_no,
-        "energy.ratio_nodt_over_dt": e_no / e_dt if e_dt > 0 else float("inf"),
         "energy.messages_dt": int(len(ledgers["dt"])),
-        "energy.messages_nodt": int(len(ledgers["nodt"])),
     }
+    for name in ("nodt", "nodt_model"):
+        if name not in ledgers:
+            continue
+        e_no = float(ledgers[name]["energy_J"].sum())
+        out[f"energy.{name}_J"] = e_no
+        out[f"energy.ratio_{name}_over_dt"] = e_no / e_dt if e_dt > 0 else float("inf")
+        out[f"energy.messages_{name}"] = int(len(ledgers[name]))
+    return out

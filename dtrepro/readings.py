@@ -57,6 +57,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
     ),
     ReadingSwitch(
+        "comm.own_twin_input",
+        "twin_policy",
+        "p̂_i of eq (9): the virtual twin driven by τ̂* (paper) or an on-board copy integrating "
+        "the AUV's measured velocity / applied thrust",
+    ),
+    ReadingSwitch(
         "energy.T_b_reading",
         "bit_duration",
         "Table 1's 'T_b 10^3 bps': T_b = the bit duration 1/bit_rate (paper) or the number 1e3",

@@ -7,7 +7,9 @@ Per step (dt):
 1. sensors measure the plant (position, depth, heading, ground velocity, yaw rate) with noise;
 2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
    planned links (each directed message goes into the ledger); otherwise AUV i sees its
-   neighbours' twins. In the ``no-dt`` variant there are no twins and every step is a sync step;
+   neighbours' twins and its own twin's position (``comm.own_position: twin``: the on-board copy
+   of :class:`~dtrepro.twin.OnboardTwins`). In the no-twin variants (``no-dt``, ``no-dt-model``)
+   there are no twins and every step is a sync step;
 3. every AUV evaluates its learned policy on its local formation error, adds the barrier gradients
    (all AUVs and obstacles within sensing range), and turns the acceleration into thrust with the
    model layer (twin parameters, estimated flow); thrust saturates;
@@ -62,18 +64,35 @@ MASS = THETA_INDEX["mass_kg"]
 
 @dataclass(frozen=True)
 class Variant:
-    """Which parts of the method run: twins, windowed exchange (eq 9), matching, the change."""
+    """Which parts of the method run: twins, windowed exchange (eq 9), matching, the change, and
+    the model knowledge of the controllers (``knowledge``):
+
+    - ``"twin"``: the twin's parameter set Ξ^DT (matched when matching runs) and the estimated
+      flow, policies learned on that twin model (the method, and ``no-dt-model``);
+    - ``"nominal"``: the paper's no-DT baseline ("eliminate the DT models", refs 8-15): the
+      vehicle's nominal (datasheet) parameters — the twins' prior Ξ^DT, never matched — no flow
+      estimate (zero current), policies learned on that nominal model without current.
+
+    The stage builds the :class:`SimSetup` of a variant's knowledge; the loop itself only reads
+    ``twins``, ``windowed``, ``matching`` and ``change``.
+    """
 
     name: str
     twins: bool
     windowed: bool
     matching: bool
     change: bool
+    knowledge: str = "twin"
 
 
 VARIANTS = {
     "dt": Variant("dt", twins=True, windowed=True, matching=True, change=False),
-    "no-dt": Variant("no-dt", twins=False, windowed=False, matching=False, change=False),
+    "no-dt": Variant(
+        "no-dt", twins=False, windowed=False, matching=False, change=False, knowledge="nominal"
+    ),
+    "no-dt-model": Variant(
+        "no-dt-model", twins=False, windowed=False, matching=False, change=False
+    ),
     "no-matching": Variant("no-matching", twins=True, windowed=True, matching=False, change=True),
     "matching": Variant("matching", twins=True, windowed=True, matching=True, change=True),
 }

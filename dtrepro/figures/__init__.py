@@ -60,13 +60,13 @@ SIMULATION_JOBS = (
     FigureJob(
         "fig_comparison",
         {"panel_files": False, "parts": ("panels",)},
-        ("no-dt", "no-matching", "matching"),
+        ("no-dt", "no-dt-model", "no-matching", "matching"),
         ("paper",),
     ),
     FigureJob(
         "fig_comparison",
         {"panel_files": True, "parts": ("panels",)},
-        ("no-dt", "no-matching", "matching"),
+        ("no-dt", "no-dt-model", "no-matching", "matching"),
         ("all",),
     ),
     FigureJob("fig_comparison", {"parts": ("errors",)}, ("no-matching", "matching")),

@@ -2,7 +2,10 @@
 
 Reads ``sim/<variant>/trajectories.csv`` (+ obstacles, metrics) and ``topology/edges.csv``:
 
-- (a) AUV trajectories without DT models (``no-dt``: positions exchanged every step),
+- (a) AUV trajectories without DT models (``no-dt``, the paper's baseline: nominal model, no flow
+  estimate, positions exchanged every step),
+- (a2) the other no-twin baseline (``no-dt-model``: the twin's model and flow estimate, real-time
+  exchange), in the grid slot of (b),
 - (b) communication energy — drawn by the energy stage (``energy/fig_energy``), not here,
 - (c)/(d) AUV / twin trajectories without the matching algorithm (``no-matching``),
 - (e)/(f) AUV / twin trajectories with the matching algorithm (``matching``).
@@ -38,6 +41,13 @@ ENERGY_PANEL = "(b) communication energy: see energy/fig_energy (drawn by the en
 PANELS = (
     ("a", "no-dt", False, "trajectories without DT models", "no_dt_trajectories"),
     (
+        "a2",
+        "no-dt-model",
+        False,
+        "no DT, the twin's model, real-time exchange",
+        "no_dt_model_trajectories",
+    ),
+    (
         "c",
         "no-matching",
         False,
@@ -48,7 +58,7 @@ PANELS = (
     ("e", "matching", False, "AUV trajectories with matching", "matching_auv_trajectories"),
     ("f", "matching", True, "DT trajectories with matching", "matching_twin_trajectories"),
 )
-GRID_SLOT = {"a": 1, "c": 3, "d": 4, "e": 5, "f": 6}  # 2 x 3 grid; slot 2 is panel (b), elsewhere
+GRID_SLOT = {"a": 1, "a2": 2, "c": 3, "d": 4, "e": 5, "f": 6}  # 2 x 3; (b) is drawn elsewhere
 CHANGE_STYLE = {
     "no-matching": ("#d62728", "without matching"),
     "matching": ("#1f77b4", "with matching"),
@@ -79,8 +89,8 @@ def _draw(ax, run: RunData, cfg, twins: bool, legend: bool = True) -> None:
 
 
 def render_panels(cfg, runs: dict[str, RunData], writer, panel_files: bool = True) -> None:
-    """``fig_comparison`` (2 x 3 grid, slot (b) left to the energy stage) [and one file per
-    panel]."""
+    """``fig_comparison`` (2 x 3 grid; panel (b) is the energy stage's, its slot shows (a2))
+    [and one file per panel]."""
     paper, prefix = _paper(cfg)
     present = [p for p in PANELS if p[1] in runs and (not p[2] or runs[p[1]].p_twin is not None)]
     if not present:
@@ -89,25 +99,14 @@ def render_panels(cfg, runs: dict[str, RunData], writer, panel_files: bool = Tru
     for letter, variant, twins, title, _ in present:
         run = runs[variant]
         ax = fig.add_subplot(2, 3, GRID_SLOT[letter], projection="3d")
-        _draw(ax, run, cfg, twins, legend=letter in "ad")  # one legend per row is enough
+        _draw(ax, run, cfg, twins, legend=letter in ("a", "d"))  # one legend per row
         summary = _summary(run)
         ax.set_title(f"({letter}) {title}" + (f"\n{summary}" if summary else ""), fontsize=10)
-    note = fig.add_subplot(2, 3, 2)
-    note.axis("off")
-    note.text(
-        0.5,
-        0.5,
-        ENERGY_PANEL.replace(": ", ":\n"),
-        ha="center",
-        va="center",
-        fontsize=11,
-        color="0.35",
-        transform=note.transAxes,
-    )
     change = cfg.change
     missing = [f"({p[0]})" for p in PANELS if p not in present]
     fig.suptitle(
-        f"{cfg.name}: comparison with other swarm set-ups ({paper}(a), (c)-(f) analogue; "
+        f"{cfg.name}: comparison with other swarm set-ups ({paper}(a), (c)-(f) analogue, (a2) "
+        "the no-twin baseline with the twin's model; "
         f"{ENERGY_PANEL})"
         + (f"\nmissing runs, panels skipped: {' '.join(missing)}" if missing else "")
         + f"\nchanging scenario in (c)-(f): at t = {change.time_s:g} s the mass of AUVs "
@@ -217,7 +216,9 @@ def render(
     """
     sim_dir = Path(sim_dir)
     runs = {}
-    wanted = ("no-dt", "no-matching", "matching") if "panels" in parts else CHANGE_STYLE
+    wanted = ("no-dt", "no-dt-model", "no-matching", "matching") if "panels" in parts else (
+        CHANGE_STYLE
+    )
     for variant in wanted:
         run = load_run(sim_dir / variant)
         if run is not None:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Any
 
-SIM_VARIANTS = ("dt", "no-dt", "no-matching", "matching")
+SIM_VARIANTS = ("dt", "no-dt", "no-dt-model", "no-matching", "matching")
 
 
 def _swarm_survey(cfg: Any) -> bool:
@@ -126,9 +126,13 @@ SPECS: dict[str, StageSpec] = {
             "energy",
             sections=("energy", "sim"),
             seeded=False,
-            needs=(Need("sim", "dt/ledger.csv"), Need("sim", "no-dt/ledger.csv")),
-            writes=("ledger_dt.csv", "ledger_nodt.csv", "cumulative.csv", "metrics.json",
-                    "sources.json"),
+            needs=(
+                Need("sim", "dt/ledger.csv"),
+                Need("sim", "no-dt/ledger.csv"),
+                Need("sim", "no-dt-model/ledger.csv"),
+            ),
+            writes=("ledger_dt.csv", "ledger_nodt.csv", "ledger_nodt_model.csv",
+                    "cumulative.csv", "metrics.json", "sources.json"),
         ),
     )
 }

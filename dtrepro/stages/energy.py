@@ -1,11 +1,13 @@
-"""Stage ``energy``: communication energy of the twin (eq 9 windows) vs no-twin exchange.
+"""Stage ``energy``: communication energy of the twin (eq 9 windows) vs the no-twin baselines.
 
-Inputs: ``sim/dt/ledger.csv`` and ``sim/no-dt/ledger.csv``, the simulator's own transmissions
-(declared in :data:`dtrepro.stages.SPECS`: the runner refuses to run this stage when they are
-missing or were simulated from another config or seed; no other method is substituted).
-Outputs: ``energy/ledger_dt.csv``, ``energy/ledger_nodt.csv``, ``energy/metrics.json``
-(:func:`dtrepro.metrics.energy_metrics`), ``energy/cumulative.csv``, ``energy/sources.json``;
-the runner draws the Fig 4(b)/6(b)/8(b) analogue from them.
+Inputs: ``sim/dt/ledger.csv``, ``sim/no-dt/ledger.csv`` (the paper's baseline without DT models)
+and ``sim/no-dt-model/ledger.csv`` (the method's controller and model, real-time exchange): the
+simulator's own transmissions (declared in :data:`dtrepro.stages.SPECS`: the runner refuses to
+run this stage when they are missing or were simulated from another config or seed; no other
+method is substituted). Outputs: ``energy/ledger_dt.csv``, ``energy/ledger_nodt.csv``,
+``energy/ledger_nodt_model.csv``, ``energy/metrics.json`` (:func:`dtrepro.metrics.energy_metrics`),
+``energy/cumulative.csv``, ``energy/sources.json``; the runner draws the Fig 4(b)/6(b)/8(b)
+analogue from them.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dtrepro.energy import EnergyModel, cumulative_energy
 from dtrepro.metrics import energy_metrics
 from dtrepro.runner import StageContext
 
-SIM_LEDGERS = {"dt": "dt", "nodt": "no-dt"}  # this stage's name -> the sim variant
+SIM_LEDGERS = {"dt": "dt", "nodt": "no-dt", "nodt_model": "no-dt-model"}  # name -> sim variant
 
 
 def energy_model(cfg: Scenario) -> EnergyModel:
@@ -41,5 +43,10 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
         {"t": times, **{f"{v}_J": cumulative_energy(f, times) for v, f in ledgers.items()}}
     )
     ctx.writer.csv("cumulative.csv", cum)
-    ctx.writer.json("metrics.json", energy_metrics(ledgers))
+    metrics = {
+        **energy_metrics(ledgers),
+        "reading.energy.T_b_reading": cfg.energy.T_b_reading,
+        "energy.T_b": energy_model(cfg).T_b,
+    }
+    ctx.writer.json("metrics.json", metrics)
     ctx.writer.json("sources.json", {"model": cfg.energy.model, **sources})

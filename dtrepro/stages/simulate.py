@@ -1,4 +1,13 @@
-"""Stage ``sim``: the closed loop (eq 9-20) for the variants dt, no-dt, no-matching, matching.
+"""Stage ``sim``: the closed loop (eq 9-20) for the variants dt, no-dt, no-dt-model, no-matching,
+matching.
+
+The two baselines without the twin exchange measured positions at every control step:
+``no-dt`` is the paper's ("eliminate the DT models", refs 8-15): the vehicle's nominal parameters
+(the twins' prior Ξ^DT, never matched), no flow estimate (zero current) and policies learned by
+the same IRL (:func:`dtrepro.control.learn_policies`) on that nominal model without current
+(:func:`nominal_knowledge`); ``no-dt-model`` keeps the method's controller and model knowledge
+(Ξ^DT prior, the estimated flow, the twin-learned policies) and only replaces the twin by
+real-time exchange.
 
 Inputs: ``flow/alpha.json`` (the estimated field, the twins' and controllers' flow) and
 ``topology/edges.csv`` (the neighbour sets N_i). Outputs per variant in ``sim/<variant>/``:
@@ -46,7 +55,10 @@ ALL_VARIANTS = SIM_VARIANTS
 # the order the variants are simulated in (results do not depend on it: every variant has its own
 # random stream); with worker processes the last one runs in a worker from the start, and the
 # matching run before no-matching lets its φ figure be drawn while no-matching runs
-SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt")
+SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt-model", "no-dt")
+#: a variant's plant / sensor random stream (``plant/<name>``): no-dt-model is the variant that was
+#: called no-dt before the paper's baseline was added, and keeps its stream (its numbers)
+PLANT_STREAM = {"no-dt-model": "no-dt", "no-dt": "no-dt-nominal"}
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
@@ -104,8 +116,16 @@ def build_setup(
     )
 
 
-def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarray):
-    """Learn the AUVs' (τ*) and the twins' (τ̂*) policies by IRL in the twin model (eq 11-17)."""
+def learn(
+    cfg: Scenario,
+    ctx: StageContext,
+    estimated: RBFField,
+    links: np.ndarray,
+    groups: tuple[str, ...] = ("auv", "twin"),
+):
+    """Learn the AUVs' (τ*) and the twins' (τ̂*) policies by IRL in the twin model (eq 11-17),
+    one per name in ``groups`` (each its own random stream ``irl/<group>``), in the flow
+    ``estimated``."""
     n = cfg.swarm.n_auv
     adjacency = np.zeros((n, n), dtype=bool)
     adjacency[links[:, 0], links[:, 1]] = True
@@ -115,7 +135,7 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
     twin = common.twin_theta(cfg)
     policies = {}
-    for group in ("auv", "twin"):
+    for group in groups:
         policies[group] = learn_policies(
             geo.q,
             twin,
@@ -126,6 +146,22 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
             geo.desired_yaw_rad,
         )
     return geo, policies
+
+
+def nominal_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray):
+    """The paper's no-DT baseline's knowledge: the set-up and policies without any twin.
+
+    The vehicles' nominal (datasheet) parameters are the twins' prior Ξ^DT (never matched); there
+    is no flow estimate (the controllers' flow is the configured neuron layout with zero weights:
+    zero current everywhere); the policies are learned by :func:`dtrepro.control.learn_policies`
+    on that nominal model without current (random stream ``irl/nominal``). Returns
+    ``(setup, policies, summary)``.
+    """
+    no_current = RBFField(common.layout_alpha(cfg))
+    geo, policies = learn(cfg, ctx, no_current, links, groups=("nominal",))
+    policy = policies["nominal"]
+    setup = build_setup(cfg, links, no_current, policy, policy)
+    return setup, policies, policy_summary(cfg, geo, policies)
 
 
 def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy]) -> dict:
@@ -275,20 +311,25 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
     root = ctx.writer.directory
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
-    estimated = read_estimated_flow(ctx)
     links = read_links(ctx)
-    geo, policies = learn(cfg, ctx, estimated, links)
-    summary = policy_summary(cfg, geo, policies)
-    setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
+    knowledge = {}  # Variant.knowledge -> (setup, policies, summary)
+    if any(VARIANTS[name].knowledge == "twin" for name in order):
+        estimated = read_estimated_flow(ctx)
+        geo, policies = learn(cfg, ctx, estimated, links)
+        setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
+        knowledge["twin"] = (setup, policies, policy_summary(cfg, geo, policies))
+    if any(VARIANTS[name].knowledge == "nominal" for name in order):
+        knowledge["nominal"] = nominal_knowledge(cfg, ctx, links)
     offloaded = None
     if ctx.parallel and len(order) > 1:
         name = order.pop()
-        rng = ctx.sub_rng(f"plant/{name}")  # pickled with the rest: the same stream
-        job = (cfg, setup, policies, summary, name, root, ctx.writer.base, rng)
+        rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")  # pickled: the same stream
+        job = (cfg, *knowledge[VARIANTS[name].knowledge], name, root, ctx.writer.base, rng)
         offloaded = (name, ctx.offload(_variant_in_worker, *job))
     for name in order:
         writer = replace(ctx.writer, directory=root / name, written={})
-        rng = ctx.sub_rng(f"plant/{name}")
+        rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")
+        setup, policies, summary = knowledge[VARIANTS[name].knowledge]
         results[name] = _run_variant(cfg, setup, policies, summary, name, writer, rng, ctx.progress)
         ctx.writer.written.update(writer.written)
         ctx.artifacts_done(name)
@@ -321,6 +362,13 @@ def _collect(offloaded, results: dict, ctx: StageContext) -> None:
     ctx.artifacts_done(name)
 
 
+#: the paper's words on a variant, reported beside its metrics (no threshold)
+PAPER_CLAIM = {
+    "no-dt": "conventional approaches (no DT models, refs 8-15) accomplish swarm control, but "
+    "they incur higher energy consumption (Fig 4(a)-(b), 6(a)-(b), 8(a)-(b))",
+}
+
+
 def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> dict:
     """Simulate variant ``name`` and write its artifacts into ``writer.directory``."""
     variant = VARIANTS[name]
@@ -338,6 +386,11 @@ def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> 
     seconds = time.perf_counter() - t0
     metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
     metrics["sim.variant_twins"] = int(variant.twins)
+    metrics["sim.variant_knowledge"] = variant.knowledge
+    metrics["reading.comm.own_position"] = cfg.comm.own_position
+    metrics["reading.comm.own_twin_input"] = cfg.comm.own_twin_input
+    if name in PAPER_CLAIM:
+        metrics["paper.claim"] = PAPER_CLAIM[name]
     writer.csv("trajectories.csv", trajectories_frame(res))
     writer.csv("obstacles.csv", obstacles_frame(res))
     writer.csv("ledger.csv", ledger_frame(res))

@@ -37,7 +37,7 @@ def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
     _, policies = sim_stage.learn(cfg, ctx, no_current, links)
     setup = sim_stage.build_setup(cfg, links, no_current, policies["auv"], policies["twin"])
     setup = replace(setup, horizon_s=cfg.flow.survey.duration_s, dt_s=cfg.flow.survey.dt_s)
-    res = simulate(setup, VARIANTS["no-dt"], ctx.sub_rng("survey"))
+    res = simulate(setup, VARIANTS["no-dt-model"], ctx.sub_rng("survey"))
     return SurveyLog(
         t=res.t,
         position_meas=res.position_meas,
