@@ -85,3 +85,18 @@ def test_ledger_counts_and_ratio():
     cum = cumulative_energy(led_dt, np.array([0.0, 10.0, 100.0]))
     assert cum[-1] == pytest.approx(led_dt["energy_J"].sum())
     assert cum[0] == pytest.approx(led_dt[led_dt["t"] <= 0]["energy_J"].sum())
+
+
+def test_energy_metrics_of_both_no_twin_baselines():
+    import pandas as pd
+
+    from dtrepro.metrics import energy_metrics
+
+    dt = pd.DataFrame({"energy_J": [1.0, 1.0]})
+    nodt = pd.DataFrame({"energy_J": [1.0] * 10})
+    model = pd.DataFrame({"energy_J": [1.5] * 10})
+    m = energy_metrics({"dt": dt, "nodt": nodt, "nodt_model": model})
+    assert m["energy.ratio_nodt_over_dt"] == 5.0
+    assert m["energy.ratio_nodt_model_over_dt"] == 7.5
+    assert m["energy.messages_nodt_model"] == 10 and m["energy.messages_dt"] == 2
+    assert "energy.ratio_nodt_model_over_dt" not in energy_metrics({"dt": dt, "nodt": nodt})

@@ -131,3 +131,61 @@ def test_obstacles_and_change_come_from_the_config():
     np.testing.assert_allclose(
         change.new_offsets_m[change.auvs, 2], cfg.change.new_depth_m - cfg.swarm.target_m[2]
     )
+
+
+def test_eq9_own_position_is_the_on_board_twin_outside_the_sync_part(pool_setup):
+    """Eq (9) literally: outside the sync part AUV i's controller uses its own twin's position
+    (the on-board copy), in the sync part its measurement; the decomposition metrics exist."""
+    cfg, setup = pool_setup
+    short = replace(setup, horizon_s=10.0, own_position="twin", own_twin_input="measured_velocity")
+    res = simulate(short, VARIANTS["dt"], np.random.default_rng(4))
+    sync = res.sync
+    np.testing.assert_array_equal(res.own_position_m[sync], res.position_meas[:-1][sync])
+    off = ~sync
+    assert not np.allclose(res.own_position_m[off], res.position_meas[:-1][off])
+    # dead reckoning from the sync state stays within a few cm of the truth over 4 s
+    assert np.abs(res.own_position_m[off] - res.x[:-1][off, :, :3]).max() < 0.1
+    m = simulation_metrics(res, cfg.safety.safe_distance_rho_m, {})
+    for key in (
+        "twin.prediction_drift_max_m",
+        "twin.prediction_drift_true_max_m",
+        "control.estimate_error_final_max_m",
+        "control.believed_swarm_error_final_max_m",
+    ):
+        assert np.isfinite(m[key]) and m[key] >= 0.0, key
+    measured = simulate(replace(short, own_position="measured"), VARIANTS["dt"],
+                        np.random.default_rng(4))
+    np.testing.assert_array_equal(measured.own_position_m, measured.position_meas[:-1])
+
+
+def test_window_ends_and_prediction_drift_by_hand():
+    from types import SimpleNamespace
+
+    from dtrepro.metrics import prediction_drift, window_ends
+
+    sync = np.array([True, False, False, True, False, False])
+    np.testing.assert_array_equal(window_ends(sync), [3])
+    x = np.zeros((7, 1, 8))
+    twin = np.zeros((7, 1, 8))
+    twin[3, 0, :3] = [0.3, 0.4, 0.0]  # 0.5 m from the truth at the first sync after a window
+    meas = np.zeros((7, 1, 3))
+    meas[3, 0] = [0.3, 0.0, 0.0]
+    res = SimpleNamespace(x=x, x_twin=twin, position_meas=meas, sync=sync)
+    to_meas, to_truth = prediction_drift(res)
+    np.testing.assert_allclose(to_meas, [[0.4]])
+    np.testing.assert_allclose(to_truth, [[0.5]])
+
+
+def test_the_papers_no_dt_knows_no_twin_and_no_current(tmp_path):
+    """The paper's no-dt: nominal parameters (the twins' prior, never matched), zero current,
+    policies learned on that model; no-dt-model keeps the estimate."""
+    cfg = load_scenario("pool", ["sim.horizon_s=4", "change.time_s=2"])
+    ctx = StageContext(cfg, tmp_path, "sim", ArtifactWriter(tmp_path), stage_rng(cfg.seed, "sim"))
+    setup, policies, summary = sim_stage.nominal_knowledge(cfg, ctx, K4)
+    assert set(policies) == {"nominal"} and summary["irl.converged"] in (0, 1)
+    grid = np.array([[0.0, 3.0, -0.5], [1.0, 5.0, -1.0]])
+    np.testing.assert_array_equal(setup.estimated_flow.velocity(grid, 0.0), 0.0)
+    np.testing.assert_array_equal(setup.twin_theta, common.twin_theta(cfg))
+    assert VARIANTS["no-dt"].knowledge == "nominal" and VARIANTS["no-dt-model"].knowledge == "twin"
+    res = simulate(setup, VARIANTS["no-dt"], np.random.default_rng(1))
+    assert res.x_twin is None and res.ledger_t.size == 80 * 2 * len(K4)

@@ -174,3 +174,55 @@ def test_digital_twin_sync_is_the_filtered_correction():
     report = twin.end_sync_part(matching=False)  # one sample: no matching, Ξ^DT unchanged
     assert (report.iterations == 0).all()
     np.testing.assert_array_equal(twin.theta, prior)
+
+
+def _onboard(mode, start, sync_gain=1.0):
+    from dtrepro.twin import OnboardTwins
+
+    return OnboardTwins(mode, start, ALPHA, 0.05, sync_gain)
+
+
+def test_onboard_twin_integrates_the_applied_thrust_in_the_twin_model():
+    """``applied_thrust``: eq (1) with Ξ^DT, the estimated flow and the thrust the AUV applied
+    (the numpy RK4 step of the same model gives the same state)."""
+    prior, _, x0, taus = _case(1.0, 1.0)
+    field = RBFField(ALPHA)
+    onboard = _onboard("applied_thrust", x0)
+    for k in range(5):
+        onboard.step(prior, x0, taus[k], in_sync=False)
+    expected = _record(prior, x0[0], taus[:5, 0], field)[-1]
+    np.testing.assert_allclose(onboard.state[0], expected, rtol=0, atol=1e-10)
+    virtual = np.zeros((1, 8))
+    np.testing.assert_array_equal(onboard.position(virtual), onboard.state[:, :3])
+
+
+def test_onboard_twin_dead_reckons_the_measured_velocity():
+    """``measured_velocity``: p̂ advances by J(ψ) ν of the AUV's own measurement (no model)."""
+    x0 = np.array([[1.0, 3.0, -0.8, np.pi / 2, 0.0, 0.0, 0.0, 0.0]])
+    onboard = _onboard("measured_velocity", x0)
+    meas = x0.copy()
+    meas[0, 3:] = [np.pi / 2, 0.2, 0.1, -0.05, 0.0]  # heading +y: surge along y, sway along -x
+    for _ in range(10):
+        onboard.step(None, meas, np.zeros((1, 4)), in_sync=False)
+    np.testing.assert_allclose(onboard.state[0, :3], [1.0 - 0.05, 3.0 + 0.1, -0.8 - 0.025])
+    np.testing.assert_array_equal(onboard.state[0, 3:], meas[0, 3:])
+
+
+def test_onboard_twin_sync_correction_and_the_virtual_twin_reading():
+    """At the end of a sync part the copy takes gain × the mean error recorded over the part;
+    ``twin_policy`` is the virtual twin itself."""
+    x0 = np.zeros((1, 8))
+    onboard = _onboard("measured_velocity", x0, sync_gain=0.5)
+    meas = x0.copy()
+    meas[0, :3] = [0.1, -0.2, 0.04]
+    for _ in range(3):
+        onboard.step(None, meas, np.zeros((1, 4)), in_sync=True)
+    onboard.end_sync_part()
+    np.testing.assert_allclose(onboard.state[0, :3], [0.05, -0.1, 0.02])
+    virtual = np.array([[0.3, 0.2, -0.1, 0, 0, 0, 0, 0]])
+    policy = _onboard("twin_policy", x0)
+    policy.step(None, meas, np.zeros((1, 4)), in_sync=True)
+    policy.end_sync_part()
+    np.testing.assert_array_equal(policy.position(virtual), virtual[:, :3])
+    with pytest.raises(ValueError, match="own twin input"):
+        _onboard("teleport", x0)
