@@ -20,7 +20,10 @@ def test_departures_name_every_switch_set_away_from_the_paper():
 
 def test_reading_values_filter_by_section():
     cfg = load_scenario("pool")
-    assert set(readings.reading_values(cfg.model_dump(), ("comm",))) == {"comm.own_position"}
+    assert set(readings.reading_values(cfg.model_dump(), ("comm",))) == {
+        "comm.own_position",
+        "comm.own_twin_input",
+    }
 
 
 def test_a_misspelt_switch_value_is_refused():
