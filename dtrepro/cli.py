@@ -284,8 +284,10 @@ def simulate_cmd(
         str,
         typer.Option(
             "--variant",
-            help="dt (twins + matching), no-dt (exchange every step), no-matching and matching "
-            "(the changing-environment pair), or all",
+            help="dt (twins + matching), no-dt (the paper's baseline without DT models: nominal "
+            "model, no flow estimate, exchange every step), no-dt-model (the twin's model, "
+            "exchange every step), no-matching and matching (the changing-environment pair), "
+            "comma-separated, or all",
         ),
     ] = "all",
     figures: Annotated[

@@ -8,14 +8,16 @@ stage starts, with one line naming the setting to change, unless the caller forc
 
 - closed loop (eq 9-20, ``simulate.simulate``): ``round(horizon_s / dt_s)`` steps of N vehicles,
   each step storing the plant and twin states (8 + 8), the plant and twin thrusts (4 + 4), the
-  desired offsets (3), the measured position and yaw (3 + 1) as float64, a barrier flag, three
+  desired offsets (3), the measured position and yaw (3 + 1), the own position the controller
+  used (3) as float64, a barrier flag, three
   coordinates per obstacle, and per link and direction one ledger entry (4 values; at most
   N · min(cap, N − 1) messages per step without the twin);
 - survey (``survey.run_survey``): ``round(duration_s / dt_s)`` steps of N vehicles logging the
   measured position, yaw and thrust (3 + 1 + 4 values);
 - IRL rollouts (eq 11-17, ``control.learn_policies``): per vehicle ``irl_rollouts`` rollouts of
   ``round(irl_rollout_s / sim.dt_s)`` steps (state 8, acceleration 4, exploration 4), batched
-  over vehicles and rollouts, once for the AUVs' policies and once for the twins';
+  over vehicles and rollouts, once for the AUVs' policies, once for the twins' and once for the
+  paper's no-dt baseline (the nominal model);
 - flow grid (e_c, eq 2-3): ``prod(grid_shape)`` points with coordinates, true, estimated and
   baseline velocities (4 × 3 values);
 - estimator (eq 4-7): residuals ``3 (pairs · M · S + N · M · A)`` (S, A capped at the survey steps
@@ -42,8 +44,8 @@ MAX_GRID_POINTS = 10**6
 MAX_TOTAL_STEPS = 10**7
 """Most integration steps (all variants, survey, rollouts) accepted without ``--force``: at the
 pool's ~0.4 ms per swarm step, over an hour."""
-CLOSED_LOOP_VARIANTS = 4
-"""dt, no-dt, matching, no-matching: each a closed loop of ``sim.horizon_s``."""
+CLOSED_LOOP_VARIANTS = 5
+"""dt, no-dt, no-dt-model, matching, no-matching: each a closed loop of ``sim.horizon_s``."""
 
 
 class RunTooLargeError(ConfigError):
@@ -83,7 +85,7 @@ def _closed_loop(cfg: Scenario) -> Part:
     n = cfg.swarm.n_auv
     steps = int(round(cfg.sim.horizon_s / cfg.sim.dt_s))
     messages = n * min(cfg.topology.cap, n - 1)
-    values = 31 * n + 3 * len(cfg.obstacles) + 4 * messages
+    values = 34 * n + 3 * len(cfg.obstacles) + 4 * messages
     per_step = values * BYTES_PER_VALUE + n
     return Part(
         "closed loop",
@@ -112,7 +114,7 @@ def _irl(cfg: Scenario) -> Part:
     batch = cfg.swarm.n_auv * c.irl_rollouts
     return Part(
         "IRL rollouts",
-        2 * rollout_steps,
+        3 * rollout_steps,
         (rollout_steps + 1) * batch * 16 * BYTES_PER_VALUE,
         "control.irl_rollouts, control.irl_rollout_s",
         "fewer or shorter rollouts",

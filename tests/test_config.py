@@ -152,8 +152,8 @@ def test_run_size_of_the_pool():
 
     size = check_run_size(load_scenario("pool"))
     steps = {p.name: p.steps for p in size.parts}
-    assert steps["closed loop"] == 4 * 3000  # four variants of 150 s / 0.05 s
-    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 2 * 400
+    assert steps["closed loop"] == 5 * 3000  # five variants of 150 s / 0.05 s
+    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 3 * 400  # auv, twin, nominal
     assert size.grid_points == 17 * 19 * 5
     assert size.largest.name == "closed loop" and size.largest.array_bytes < MAX_ARRAY_BYTES / 500
     big = load_scenario("pool", ["sim.dt_s=1e-6"])
