@@ -157,8 +157,8 @@ def _fake_sweep(directory: Path, name: str, cases: list[list[tuple[str, str]]], 
 READING_CASES = [
     [],
     [("comm.sync_s", "2.0")],
-    [("comm.own_position", "twin")],
-    [("comm.own_position", "twin"), ("comm.sync_s", "0.5")],
+    [("comm.own_position", "measured")],
+    [("comm.own_position", "measured"), ("comm.sync_s", "0.5")],
 ]
 
 
@@ -166,7 +166,7 @@ READING_CASES = [
 def fake(tmp_path_factory):
     """A results directory with a pool run, a 20-seed sweep and a readings sweep (4 cases x 3
     seeds, every point also setting sim.dt_s)."""
-    rng = np.random.default_rng(15)
+    rng = np.random.default_rng(17)  # a draw where some bars, not all, miss over the seeds
     out = tmp_path_factory.mktemp("report")
     metrics = _fake_run(out, "pool", rng)
     sweep = out / "sweeps" / "seeds"
@@ -300,8 +300,8 @@ def test_readings_table_numbers_equal_points_csv(fake):
     claims = [c for c in report.CLAIMS if any(report.claim_of(t.metric) == c.key
                                               for t in cfg.thresholds)]
     assert [r["reading"] for r in rows] == [
-        "nothing switched (config)", "comm.sync_s=2.0", "comm.own_position=twin",
-        "comm.own_position=twin;comm.sync_s=0.5"]
+        "nothing switched (config)", "comm.sync_s=2.0", "comm.own_position=measured",
+        "comm.own_position=measured;comm.sync_s=0.5"]
     for row, case in zip(rows, READING_CASES, strict=True):
         members = [p for p in points
                    if {k: p[f"set:{k}"] for k in ("comm.sync_s", "comm.own_position")
@@ -324,7 +324,7 @@ def test_report_shows_manifest_figures_and_mapping(fake):
     assert "](../sweeps/seeds/metric_vs_seed.png)" in md
     assert "](../sweeps/readings/metric_vs_seed.png)" in md
     assert '<a id="map-eq-4-7"></a>' in md and "(#map-eq-4-7)" in md
-    assert "`comm.own_position` = measured ([Eq (9)](#map-eq-9))" in md
+    assert "`comm.own_position` = twin ([Eq (9)](#map-eq-9))" in md
 
 
 def test_missing_mapping_and_missing_run_are_stated(tmp_path):
