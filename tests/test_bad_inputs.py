@@ -149,7 +149,7 @@ SIZING = [
     ("dt-1e-6", ["pool", *_s("sim.dt_s=1e-6")], "sim.horizon_s / sim.dt_s"),
     ("million-rollouts", ["pool", *_s("control.irl_rollouts=1000000")], "control.irl_rollouts"),
     ("survey-1e-7-steps", ["pool", *_s("flow.survey.dt_s=1e-7")], "flow.survey.duration_s"),
-    ("horizon-many-steps", ["pool", *_s("sim.horizon_s=3e6", "sim.dt_s=1.0")],
+    ("horizon-many-steps", ["pool", *_s("sim.horizon_s=2.4e6", "sim.dt_s=1.0")],
      "integrates 1.2e+07"),
 ]
 
