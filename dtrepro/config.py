@@ -432,17 +432,61 @@ class ControlConfig(Strict):
         [0.5, 0.5, 0.5, 5.0], description="R on the learned input (inertial acceleration)"
     )
     yaw_weight: PositiveFloat = 1.0
+    barriers: bool = Field(
+        True,
+        description="the barrier terms of eq (10) act (on, the paper) or not at all (off: no "
+        "inter-AUV and no obstacle term; a test configuration, never a reading of the paper)",
+    )
+    barrier_form: Literal["eq10", "potential_field"] = Field(
+        "eq10",
+        description="eq10 (paper): a = −gain·∇b with b = k (1/g − 1/g_on)², the term k/g² of "
+        "eq (10) switched off smoothly (C¹) at g_on, gain = T²/(4r) (dtrepro/barriers.py); "
+        "potential_field: the earlier reading b = k (1/g² − 1/g_on²) cut hard at g_on, gradient "
+        "capped, gain 1e-3 (the barrier_gain / _gradient_cap / _auv_range_m / _obstacle_range_m "
+        "keys)",
+    )
+    barrier_eq10_gain_s2: PositiveFloat = Field(
+        0.125,
+        description="eq10 form: acceleration per unit of −∇b (s²); the policy improvement step "
+        "τ = −½R⁻¹∂V/∂v with V's barrier part over one eq (11) interval T at a frozen gradient "
+        "gives T²/(4r): T = 0.5 s (irl_interval_s), r = 0.5 (R on acceleration) → 0.125 s²",
+    )
+    barrier_eq10_auv_range_m: PositiveFloat = Field(
+        0.15,
+        description="eq10 form: g_on of the inter-AUV term, g = ‖p_i − p_j‖ − R# (m; not given, "
+        "the term of eq 10 never vanishes and would bend the formation)",
+    )
+    barrier_eq10_obstacle_range_m: PositiveFloat = Field(
+        0.5,
+        description="eq10 form: g_on of the obstacle term, g = surface distance − ρ (m; not "
+        "given); an obstacle also has to be sensed (safety.sensing_radius_m) to be in Θ_i",
+    )
+    barrier_eq10_floor_m: PositiveFloat = Field(
+        0.01,
+        description="eq10 form: g is floored here (the term is singular at g = 0 and undefined "
+        "past it; the thrust limits bound the realised push) (m)",
+    )
     barrier_auv_range_m: PositiveFloat = Field(
-        0.15, description="inter-AUV barrier active while ‖p_i − p_j‖ − R# < this (m)"
+        0.15,
+        description="potential_field form: inter-AUV barrier active while ‖p_i − p_j‖ − R# < this "
+        "(m)",
     )
     barrier_obstacle_range_m: PositiveFloat = Field(
-        0.5, description="obstacle barrier active while (surface distance − ρ) < this (m)"
+        0.5,
+        description="potential_field form: obstacle barrier active while (surface distance − ρ) "
+        "< this (m)",
     )
     barrier_gain: PositiveFloat = Field(
-        1e-3, description="gain on −∇(barrier cost) (m/s² per unit)"
+        1e-3, description="potential_field form: gain on −∇(barrier cost) (m/s² per unit)"
     )
-    barrier_gradient_cap: PositiveFloat = Field(5000.0, description="bound on |∇ barrier|")
-    barrier_tie_break: NonNegFloat = Field(0.5, description="tangential share round cylinders")
+    barrier_gradient_cap: PositiveFloat = Field(
+        5000.0, description="potential_field form: bound on |∇ barrier|"
+    )
+    barrier_tie_break: NonNegFloat = Field(
+        0.5,
+        description="both forms: tangential share round cylinders, towards the goal's side (not "
+        "in eq 10: a vehicle on a cylinder's axis otherwise stalls behind it; 0 = pure gradient)",
+    )
     max_error_m: PositiveFloat = Field(
         0.35, description="formation error seen by the policy is saturated to this norm (m)"
     )
@@ -454,6 +498,16 @@ class ControlConfig(Strict):
     irl_rollouts: int = Field(6, ge=1)
     irl_rollout_s: PositiveFloat = 20.0
     irl_exploration_mps2: PositiveFloat = 0.02
+
+    @model_validator(mode="after")
+    def _barrier_floor_inside_ranges(self) -> ControlConfig:
+        for name in ("barrier_eq10_auv_range_m", "barrier_eq10_obstacle_range_m"):
+            if self.barrier_eq10_floor_m >= getattr(self, name):
+                raise FieldRuleError(
+                    "barrier_eq10_floor_m",
+                    f"{self.barrier_eq10_floor_m} m must be below {name} = {getattr(self, name)} m",
+                )
+        return self
 
 
 class MatchingConfig(Strict):

@@ -16,11 +16,10 @@ Structure (docs/paper-mapping.md, "Controller"):
   data, as PITFALLS recommends): rollouts of the twin vehicle under the model layer, behaviour
   policy = initial policy + small exploration, regression on the *realised* acceleration. The
   learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets data only).
-* **Barriers of eq (10).** The inter-AUV term k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term
-  k_o/(d_io − ρ)² are bounded and switched on only inside an activation range; the learned value
-  function does not represent them (exploration data never come near an obstacle), so they enter
-  as the gradient of the barrier cost added to the learned policy (``barrier_mode = "gradient"``
-  in the run's metrics). A tangential tie-break steers round a cylinder on the side of the goal.
+* **Barriers of eq (10)** (:mod:`dtrepro.barriers`, re-exported here). The inter-AUV term
+  k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term k_o/(d_io − ρ)² enter as −gain·∇(barrier cost)
+  added to the learned command (``control.barrier_form``: eq10 or potential_field;
+  ``control.barriers`` off removes them).
 
 Everything here is vectorised over vehicles; no function integrates the plant or reads true
 parameters.
@@ -37,12 +36,19 @@ import numpy as np
 
 from dtrepro import irl
 from dtrepro.backend import CASADI, NUMPY
+from dtrepro.barriers import (  # re-exported: the barrier terms of eq (10) live in barriers.py
+    BarrierSettings,
+    casadi_barrier_accel,
+)
+from dtrepro.barriers import auv_barrier_accel as auv_barrier_accel
+from dtrepro.barriers import cylinder_offsets as cylinder_offsets
+from dtrepro.barriers import obstacle_barrier_accel as obstacle_barrier_accel
 from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs
 from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
 
 if TYPE_CHECKING:
-    from dtrepro.config import ControlConfig, SafetyConfig
+    from dtrepro.config import ControlConfig
 
 
 # --------------------------------------------------------------------------- model-based layer
@@ -193,186 +199,6 @@ def learned_state(
     return np.concatenate([np.stack(err, axis=1), dpsi[:, None], ground_velocity(x)], axis=1)
 
 
-# --------------------------------------------------------------------------- barriers (eq 10)
-@dataclass(frozen=True)
-class BarrierSettings:
-    """Bounded, range-limited barrier terms of eq (10).
-
-    Each term k/g² (g = distance − safe distance) is replaced by
-    b(g) = k (1/g² − 1/g_on²) for 0 < g < g_on and 0 beyond g_on; its gradient magnitude 2k/g³ is
-    capped at ``gradient_cap`` (also applied for g ≤ 0), and the policy adds
-    −``gain`` · ∇b to the learned acceleration.
-    """
-
-    k_ij: float
-    k_o: float
-    min_separation_m: float  # R#
-    safe_distance_m: float  # ρ
-    auv_range_m: float  # g_on for AUV pairs
-    obstacle_range_m: float  # g_on for obstacles
-    gain: float
-    gradient_cap: float
-    tie_break: float
-
-    @classmethod
-    def from_config(cls, control: ControlConfig, safety: SafetyConfig) -> BarrierSettings:
-        """The barrier terms of the ``control`` section with R# and ρ of the ``safety`` one."""
-        return cls(
-            k_ij=control.k_ij,
-            k_o=control.k_o,
-            min_separation_m=safety.min_separation_R_m,
-            safe_distance_m=safety.safe_distance_rho_m,
-            auv_range_m=control.barrier_auv_range_m,
-            obstacle_range_m=control.barrier_obstacle_range_m,
-            gain=control.barrier_gain,
-            gradient_cap=control.barrier_gradient_cap,
-            tie_break=control.barrier_tie_break,
-        )
-
-
-def _barrier_gradient_magnitude(ops, g, k: float, g_on: float, cap: float):
-    safe_g = ops.fmax(g, 1e-6)
-    mag = ops.fmin(2.0 * k / safe_g**3, cap)
-    mag = ops.where(g <= 0.0, cap, mag)
-    return ops.where(g < g_on, mag, 0.0)
-
-
-def _auv_repulsion(ops, dx, dy, dz, settings: BarrierSettings):
-    """Gradient magnitude and its push components for pair differences d = p_i − p_j."""
-    dist = ops.sqrt(dx * dx + dy * dy + dz * dz)
-    mag = _barrier_gradient_magnitude(
-        ops,
-        dist - settings.min_separation_m,
-        settings.k_ij,
-        settings.auv_range_m,
-        settings.gradient_cap,
-    )
-    inv = mag / ops.fmax(dist, 1e-9)
-    return mag, dx * inv, dy * inv, dz * inv
-
-
-def auv_barrier_accel(
-    positions_seen_m: np.ndarray, settings: BarrierSettings
-) -> tuple[np.ndarray, np.ndarray]:
-    """Repulsion from every other AUV (all AUVs in range are dynamic obstacles, R#).
-
-    Parameters
-    ----------
-    positions_seen_m : (N, N, 3) position of AUV j as sensed by AUV i (the diagonal is own).
-
-    Returns
-    -------
-    accel (N, 3), active (N,) bool — whether any pair term acted.
-    """
-    own = np.einsum("iik->ik", positions_seen_m)
-    diff = own[:, None, :] - positions_seen_m  # p_i - p_j
-    n = own.shape[0]
-    mag, *push = _auv_repulsion(NUMPY, diff[..., 0], diff[..., 1], diff[..., 2], settings)
-    mag[np.arange(n), np.arange(n)] = 0.0
-    accel = np.stack([np.where(np.eye(n, dtype=bool), 0.0, c).sum(axis=1) for c in push], axis=1)
-    return settings.gain * accel, (mag > 0).any(axis=1)
-
-
-def _cylinder_surface_offset(ops, rx, ry, rz, height_m, radius_m):
-    """Vector from the nearest surface point of a vertical cylinder to a point and its signed
-    distance (negative inside), for the point relative to the base centre (rx, ry, rz)."""
-    zc = ops.fmin(ops.fmax(rz, 0.0), height_m)
-    rho = ops.sqrt(rx * rx + ry * ry)
-    safe = ops.fmax(rho, 1e-9)
-    off_axis = rho > 1e-9
-    ux = ops.where(off_axis, rx / safe, 1.0)
-    uy = ops.where(off_axis, ry / safe, 0.0)
-    inside_h = ops.logical_and(rz >= 0.0, rz <= height_m)
-    # nearest surface point: side wall (clipped height) or cap disc
-    ring = ops.where(inside_h, radius_m, ops.fmin(rho, radius_m))
-    vx, vy, vz = rx - ring * ux, ry - ring * uy, rz - zc
-    dist = ops.sqrt(vx * vx + vy * vy + vz * vz)
-    inside = ops.logical_and(inside_h, rho < radius_m)
-    return (
-        ops.where(inside, ux, vx),
-        ops.where(inside, uy, vy),
-        ops.where(inside, 0.0, vz),
-        ops.where(inside, rho - radius_m, dist),
-    )
-
-
-def cylinder_offsets(
-    points_m: np.ndarray, base_m: np.ndarray, height_m: np.ndarray, radius_m: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vector from the nearest point of each vertical cylinder's surface to each point.
-
-    Parameters
-    ----------
-    points_m : (..., N, 3); base_m : (..., K, 3) base centres (leading axes broadcast, e.g. time);
-    height_m, radius_m : (K,).
-
-    Returns
-    -------
-    vec (..., N, K, 3) from the surface point to the point (outward), dist (..., N, K) signed
-    distance to the surface (negative inside).
-    """
-    rel = points_m[..., :, None, :] - base_m[..., None, :, :]
-    h = np.asarray(height_m, dtype=float)
-    r = np.asarray(radius_m, dtype=float)
-    vx, vy, vz, dist = _cylinder_surface_offset(
-        NUMPY, rel[..., 0], rel[..., 1], rel[..., 2], h, r
-    )
-    return np.stack([vx, vy, vz], axis=-1), dist
-
-
-def _obstacle_repulsion(ops, vx, vy, vz, dist, gx, gy, sensing_radius_m, settings):
-    """Gradient magnitude and push (with the tie-break) for surface offsets v, goal direction g."""
-    g = dist - settings.safe_distance_m
-    mag = _barrier_gradient_magnitude(
-        ops, g, settings.k_o, settings.obstacle_range_m, settings.gradient_cap
-    )
-    mag = ops.where(dist <= sensing_radius_m, mag, 0.0)
-    inv = 1.0 / ops.fmax(ops.sqrt(vx * vx + vy * vy + vz * vz), 1e-9)
-    ux, uy, uz = vx * inv, vy * inv, vz * inv
-    # tie-break: horizontal tangent (−u_y, u_x, 0), on the side the goal lies
-    side = ops.sign(-uy * gx + ux * gy)
-    side = ops.where(side == 0.0, 1.0, side) * settings.tie_break
-    return mag, mag * (ux - side * uy), mag * (uy + side * ux), mag * uz
-
-
-def obstacle_barrier_accel(
-    positions_m: np.ndarray,
-    goal_direction: np.ndarray,
-    obstacles_base_m: np.ndarray,
-    obstacles_height_m: np.ndarray,
-    obstacles_radius_m: np.ndarray,
-    sensing_radius_m: float,
-    settings: BarrierSettings,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Repulsion from the obstacles each AUV knows (Θ_i), with a tangential tie-break.
-
-    Parameters
-    ----------
-    positions_m : (N, 3); goal_direction : (N, 3) direction towards p_i^ref;
-    obstacles_* : (K, …) cylinders; an obstacle is in Θ_i while its surface is within
-    ``sensing_radius_m`` of AUV i.
-    """
-    n = positions_m.shape[0]
-    if obstacles_base_m.shape[0] == 0:
-        return np.zeros((n, 3)), np.zeros(n, dtype=bool)
-    vec, dist = cylinder_offsets(
-        positions_m, obstacles_base_m, obstacles_height_m, obstacles_radius_m
-    )
-    mag, *push = _obstacle_repulsion(
-        NUMPY,
-        vec[..., 0],
-        vec[..., 1],
-        vec[..., 2],
-        dist,
-        goal_direction[:, 0:1],
-        goal_direction[:, 1:2],
-        sensing_radius_m,
-        settings,
-    )
-    accel = np.stack([c.sum(axis=1) for c in push], axis=1)
-    return settings.gain * accel, (mag > 0).any(axis=1)
-
-
 CONTROLLER_PARAMETERS = (
     "alpha_bar",
     "max_error_m",
@@ -442,20 +268,20 @@ def casadi_vehicle_accel(n_auv: int, n_obstacles: int) -> ca.Function:
     state = ca.vertcat(*err, dpsi, *_ground_velocity_terms(ops, [own[k] for k in range(8)]))
     accel = ca.mtimes(weights, state)
 
-    mag, *push = _auv_repulsion(
-        ops, own[0] - sensed[0, :], own[1] - sensed[1, :], own[2] - sensed[2, :], barrier
+    repulsion, active = casadi_barrier_accel(
+        ops,
+        own,
+        (ref[0] - own[0], ref[1] - own[1]),
+        sensed,
+        others,
+        base,
+        height,
+        radius,
+        sensing,
+        barrier,
+        n_obstacles,
     )
-    repulsion = [ca.sum2(c * others) for c in push]
-    active = ca.sum2(mag * others)
-    if n_obstacles:
-        rel = [own[c] - base[c, :] for c in range(3)]
-        vx, vy, vz, dist = _cylinder_surface_offset(ops, *rel, height, radius)
-        mag_o, *push_o = _obstacle_repulsion(
-            ops, vx, vy, vz, dist, ref[0] - own[0], ref[1] - own[1], sensing, barrier
-        )
-        repulsion = [a + ca.sum2(b) for a, b in zip(repulsion, push_o, strict=True)]
-        active = active + ca.sum2(mag_o)
-    accel = accel + ca.vertcat(*(barrier.gain * c for c in repulsion), 0.0)
+    accel = accel + ca.vertcat(*repulsion, 0.0)
     inputs = [
         own,
         view,

@@ -117,6 +117,7 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
         "energy.total_J": float(res.ledger_energy_J.sum()),
         "energy.messages": int(res.ledger_t.size),
         "irl.barrier_mode": res.info.get("barrier_mode", "gradient"),
+        "barrier.form": res.info.get("barrier_form", "eq10"),
     }
     out.update(policy_info)
     match = matching_error_norms(res)

@@ -758,5 +758,9 @@ def simulate(
         target_m=np.asarray(setup.geometry.target_m, dtype=float),
         **exchange.ledger(setup.message_bits, setup.energy),
         sync=schedule.sync,
-        info={"barrier_mode": "gradient", "own_position": setup.own_position},
+        info={
+            "barrier_mode": "gradient" if setup.barrier.enabled else "off",
+            "barrier_form": "eq10" if setup.barrier.eq10 else "potential_field",
+            "own_position": setup.own_position,
+        },
     )

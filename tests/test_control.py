@@ -92,17 +92,13 @@ def test_reference_positions_minimise_the_local_cost():
     np.testing.assert_allclose(ref0, desired, atol=1e-12)
 
 
-SETTINGS = BarrierSettings(
-    k_ij=0.4,
-    k_o=0.6,
-    min_separation_m=0.2,
-    safe_distance_m=0.25,
-    auv_range_m=0.15,
-    obstacle_range_m=0.5,
-    gain=1e-3,
-    gradient_cap=5000.0,
-    tie_break=0.5,
-)
+def _potential_field_settings() -> BarrierSettings:
+    from dtrepro.config import ControlConfig, SafetyConfig
+
+    return BarrierSettings.from_config(ControlConfig(barrier_form="potential_field"), SafetyConfig())
+
+
+SETTINGS = _potential_field_settings()  # the earlier reading; eq10 in tests/test_barriers.py
 
 
 def test_auv_barrier_repels_only_in_range():
