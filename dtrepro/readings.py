@@ -57,6 +57,17 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
     ),
     ReadingSwitch(
+        "control.barrier_form",
+        "eq10",
+        "eq (10)'s barriers: the term k/g² switched off smoothly, gain T²/(4r) (paper) or the "
+        "earlier potential field (hard cut, capped gradient, gain 1e-3)",
+    ),
+    ReadingSwitch(
+        "control.barriers",
+        True,
+        "eq (10)'s barrier terms act (paper) or are left out entirely (a test of what they carry)",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

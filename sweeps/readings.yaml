@@ -7,6 +7,9 @@
 #   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
 #   comm.own_position   eq (9) own position: measured (config) vs the twin's (eq 9 literally)
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
+#   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
+#   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
+#                       show it where it matters)
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -23,4 +26,6 @@ cases:
   - [comm.sync_s=2.0]
   - [comm.own_position=twin]
   - [flow.survey.source=swarm]
+  - [control.barrier_form=potential_field]
+  - [control.barriers=false]
 timeout_s: 1800

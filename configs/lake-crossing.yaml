@@ -1,0 +1,1 @@
+../dtrepro/scenarios/lake-crossing.yaml

@@ -1,0 +1,1 @@
+../dtrepro/scenarios/pool-crossing.yaml

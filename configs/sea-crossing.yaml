@@ -1,0 +1,1 @@
+../dtrepro/scenarios/sea-crossing.yaml

@@ -1,0 +1,121 @@
+# Barrier test on the pool scenario (issue 13): pool.yaml with AUVs 3 and 4 swapped at the start
+# (their direct paths cross) and one more obstacle on the leader's straight path; short horizon.
+# Pool experiment (paper: Results, "Experiment in the pool environment"; Fig 2 and Fig 4).
+# Frame: x sway, y surge, z heave UP (depths negative). Every number the paper gives is marked
+# "paper"; everything else is a documented default (docs/paper-mapping.md).
+name: pool-crossing
+description: Barrier test on the pool geometry — an obstacle on the leader's straight path, AUVs 3 and 4 crossing.
+seed: 20251
+
+flow:
+  truth: rbf
+  adcp_position_m: [1.0, 4.6, -0.2]            # paper: p_c
+  adcp_velocity_mps: [-0.017, 0.052, -0.038]   # paper: v^c = [-1.7, 5.2, -3.8] cm/s (printed in cm/s)
+  # Truth "alpha*": P = 4 Gaussian neurons (layout not given), omega solved so v(p_c) = v^c exactly.
+  neuron_centres_m:
+    - [-1.5, 1.5, -1.2]
+    - [1.5, 2.5, 0.2]
+    - [-1.0, 5.0, 0.4]
+    - [2.0, 5.5, -1.4]
+  neuron_widths_m: [1.6, 1.8, 1.7, 1.5]
+  # Out-of-class truth (select with --set flow.truth=vortex): finite Lamb-Oseen tubes, circulations
+  # solved so the field reproduces the ADCP reading; reported as e_c / RMSE, no threshold of its own.
+  vortex:
+    axes_points_m: [[-1.0, 2.0, -1.0], [1.5, 5.0, -1.0], [0.0, 4.0, -1.0]]
+    axes_directions: [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0]]
+    core_radii_m: [1.5, 1.5, 1.5]
+    circulations_m2_s: [0.2, -0.2, 0.1]
+    axial_lengths_m: [3.0, 3.0, 3.0]
+  estimator:
+    windows_M: 6            # paper Table 1: M
+    # not given: every 2nd logged instant of each window (200 steps) as a relative and an absolute
+    # error (the paper's eq 4 samples once per window): e_c 8.1e-4 -> 6.6e-4, and seeds 1-3 pass
+    # (1.1-1.5e-3 with 10 / 1), at the same estimator time (notes)
+    samples_per_window: 100
+    absolute_samples_per_window: 100
+    step_lambda: 1.0        # paper Table 1: lambda
+    delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a statistical stop is added)
+    stat_tol: 0.01          # stop when the GN step left is < 0.14 standard errors (notes):
+                            # 8 iterations, e_c 6.58e-4 (rel_tol 1e-8 alone: 10 it, 6.58e-4)
+  survey:
+    source: guidance
+    duration_s: 60.0
+    dt_s: 0.05
+
+swarm:
+  target_m: [-0.9, 5.9, -0.1]          # paper: p_t
+  # paper: gamma_12, gamma_23, gamma_34, gamma_41, read as gamma_ij = p_j - p_i (READING-NOTES)
+  ring_offsets_m:
+    - [1.8, 0.0, 0.0]
+    - [-2.4, -0.5, -0.7]
+    - [3.0, 0.0, 0.0]
+    - [-2.4, 0.5, 0.7]
+  # not given: the formation shape, 5.4 m short of the target, at rest
+  # crossing: AUVs 3 and 4 start on each other's side, so their direct paths cross
+  start_positions_m:
+    - [-0.9, 0.5, -0.3]
+    - [0.9, 0.5, -0.3]
+    - [1.5, 0.0, -1.0]
+    - [-1.5, 0.0, -1.0]
+  start_yaw_rad: 1.5707963267948966   # facing +y (surge along the travel direction)
+
+vehicle:
+  plant: {}              # BlueROV2 Heavy (shared/reference/vehicle-parameters.md), trimmed neutral
+  twin:                  # the twin's prior Xi^DT: the plant's parameters with modelling errors
+    mass_factor: 1.0               # not given: prior errors of +-2 % on added mass and damping
+    added_mass_factor: 1.02
+    linear_damping_factor: 0.98
+    quadratic_damping_factor: 1.02
+  thrust_limits: [80.0, 80.0, 80.0, 10.0]
+
+sensors:                 # the paper's sensor class: UWB/USBL position, depth sensor, IMU yaw
+  position_sigma_m: 0.02
+  depth_sigma_m: 0.01
+  yaw_sigma_deg: 0.5
+
+obstacles:               # paper: base centres and heights; radii not given (pool tubes: 0.15 m)
+  - {base_centre_m: [1.5, 4.0, -1.0], height_m: 0.7, radius_m: 0.15, drifting: false}
+  - {base_centre_m: [-1.5, 4.0, -1.0], height_m: 1.4, radius_m: 0.15, drifting: false}
+  - {base_centre_m: [-0.9, 2.0, -1.0], height_m: 1.4, radius_m: 0.15, drifting: false}   # crossing: on the leader's straight path
+
+safety:
+  safe_distance_rho_m: 0.25    # paper Table 1: rho
+  min_separation_R_m: 0.2      # paper Table 1: R#
+  sensing_radius_m: 1.5
+
+topology:
+  cap: 3                 # paper eq (8): d_i <= 3
+  maximal: true          # paper eq (8), third constraint
+  mission_bits: 256.0
+
+comm:
+  window_T_w_s: 5.0      # paper Table 1: T_w
+  sync_s: 1.0            # not given: first part of T_w with real exchange
+  message_bits: 256.0
+
+energy:
+  model: paper
+  E_elec_J_per_bit: 5.0e-08      # paper Table 1 printed "50^-9 kJ/bit", read 50 nJ/bit
+  T_b: 1000.0                    # paper Table 1 printed "10^3 bps", used as a factor
+  C: 1.3281566172707193e-09      # paper Table 1 printed "4.2 * 10^-9.5"
+  H_m: 0.15                      # paper Table 1
+  P_f_per_m: 0.035               # paper Table 1 P(f_bar), read per metre
+  f_bar_kHz: 10.0                # paper Table 1 printed "10Hz"
+
+change:                  # changing-environment experiment (paper: mass of AUVs 3, 4 drops)
+  time_s: 5.0
+  auvs: [3, 4]
+  mass_drop_fraction: 0.3        # not given
+  new_depth_m: -0.2              # paper: operating depth -0.8 -> -0.2 m
+
+sim:
+  dt_s: 0.05
+  horizon_s: 10.0           # crossing: as short as shows the encounters
+
+thresholds:
+  # the barrier test (issue 13): every distance kept with the barriers on; with
+  # control.barriers=off the same run collides (tests/test_barriers.py)
+  - {metric: "sim/dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
+  - {metric: "sim/dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
+  - {metric: "sim/no-dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
+  - {metric: "sim/no-dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
