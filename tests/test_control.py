@@ -95,7 +95,8 @@ def test_reference_positions_minimise_the_local_cost():
 def _potential_field_settings() -> BarrierSettings:
     from dtrepro.config import ControlConfig, SafetyConfig
 
-    return BarrierSettings.from_config(ControlConfig(barrier_form="potential_field"), SafetyConfig())
+    control = ControlConfig(barrier_form="potential_field")
+    return BarrierSettings.from_config(control, SafetyConfig())
 
 
 SETTINGS = _potential_field_settings()  # the earlier reading; eq10 in tests/test_barriers.py
