@@ -68,6 +68,17 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "Table 1's 'T_b 10^3 bps': T_b = the bit duration 1/bit_rate (paper) or the number 1e3",
     ),
     ReadingSwitch(
+        "control.barrier_form",
+        "eq10",
+        "eq (10)'s barriers: the term k/g² switched off smoothly, gain T²/(4r) (paper) or the "
+        "earlier potential field (hard cut, capped gradient, gain 1e-3)",
+    ),
+    ReadingSwitch(
+        "control.barriers",
+        True,
+        "eq (10)'s barrier terms act (paper) or are left out entirely (a test of what they carry)",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

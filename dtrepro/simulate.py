@@ -801,7 +801,8 @@ def simulate(
         **exchange.ledger(setup.message_bits, setup.energy),
         sync=schedule.sync,
         info={
-            "barrier_mode": "gradient",
+            "barrier_mode": "gradient" if setup.barrier.enabled else "off",
+            "barrier_form": "eq10" if setup.barrier.eq10 else "potential_field",
             "own_position": setup.own_position,
             "own_twin_input": setup.own_twin_input,
         },
