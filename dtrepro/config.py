@@ -454,6 +454,40 @@ class ControlConfig(Strict):
     irl_rollouts: int = Field(6, ge=1)
     irl_rollout_s: PositiveFloat = 20.0
     irl_exploration_mps2: PositiveFloat = 0.02
+    policy_input: Literal["thrust", "acceleration"] = Field(
+        "thrust",
+        description="what the learned policy outputs: the thrust τ_i itself, learned on the "
+        "twin's 4-DOF model with a constant hold thrust τ_ff (paper, eq 11/17), or an inertial "
+        "acceleration turned into thrust by the twin's inverse dynamics (easier reading)",
+    )
+    thrust_input_weight_R: PositiveVec4 = Field(
+        [1.25e-3, 1.25e-3, 5e-4, 14.0],
+        description="R on the learned thrust (1/N², 1/N², 1/N², 1/(N·m)²): the acceleration R "
+        "divided by the squared inertia diag(M) of the BlueROV2 Heavy",
+    )
+    thrust_irl_rollouts: int = Field(30, ge=1, description="twin rollouts per vehicle (thrust)")
+    thrust_irl_start_error_m: PositiveFloat = Field(
+        0.5, description="rollout starts within this distance of the formation point (m)"
+    )
+    thrust_irl_exploration_N: PositiveVec4 = Field(
+        [3.0, 3.0, 3.0, 0.3], description="RMS of the sinusoid exploration on τ (N, N, N, N·m)"
+    )
+    thrust_initial_kp: PositiveVec4 = Field(
+        [10.0, 10.0, 10.0, 1.0], description="hand PD behaviour/initial policy (N/m, N·m/rad)"
+    )
+    thrust_initial_kd: PositiveVec4 = Field(
+        [20.0, 20.0, 20.0, 0.5], description="hand PD damping (N·s/m, N·m·s/rad)"
+    )
+    thrust_max_error_m: PositiveFloat = Field(
+        0.5, description="body-frame position error in the thrust features saturated to this (m)"
+    )
+    irl_check_starts: int = Field(
+        8, ge=1, description="closed-loop twin rollouts per vehicle checking a learned policy"
+    )
+    irl_check_rollout_s: PositiveFloat = Field(40.0, description="length of a check rollout (s)")
+    irl_check_start_error_m: PositiveFloat = Field(
+        0.3, description="check rollouts start within ± this of the formation point (m)"
+    )
 
 
 class MatchingConfig(Strict):

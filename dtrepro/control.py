@@ -39,7 +39,7 @@ from dtrepro import irl
 from dtrepro.backend import CASADI, NUMPY
 from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs
-from dtrepro.flow import rbf_velocity_casadi, rbf_velocity_casadi_function
+from dtrepro.flow import RBFField, rbf_velocity_casadi, rbf_velocity_casadi_function
 
 if TYPE_CHECKING:
     from dtrepro.config import ControlConfig, SafetyConfig
@@ -693,16 +693,486 @@ def _solve_vehicle(
     )
 
 
-def learn_policies(
+# --------------------------------------------------------------------------- thrust-level policy
+# ``control.policy_input: thrust`` (the paper's eq 11 / eq 17: the policy outputs τ_i itself).
+# Design (docs/paper-mapping.md, "Controller", and PITFALLS "Thrust-level IRL"):
+#   X = [R_z(ψ)ᵀ(p − p_ref) (saturated), wrap(ψ − ψ_des), u, v, w, r]   (8, body frame)
+#   τ = τ_ff + W_τ ϖ_τ(X),   ϖ_τ = [X, ∂h/∂ν]   (12 features)
+#   V = W_v ϖ_v(X),           ϖ_v = [X_i X_j (i ≤ j), h_u, h_v, h_w, h_r]   (40 features)
+# with h_k(ν_k) the part of |ν_k − c_k|³ beyond second order about the equilibrium (ν = 0, relative
+# velocity −c_k), c = R_z(ψ_des)ᵀ v̂^c(anchor) the body-frame *estimated* current at the formation
+# point (c_r = 0). The only model-based term is the constant hold thrust τ_ff: the thrust that
+# keeps the twin (Ξ^DT, estimated current) at rest at its formation point (inverse_dynamics at
+# that one state with zero acceleration); the state-dependent inversion is not in this path.
+THRUST_VALUE_SIZE = 44
+THRUST_POLICY_SIZE = 16
+
+
+def _drag_excess(nu: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """h(ν) = |ν − c|³ − |c|³ + 3|c|c ν − 3|c|ν², h' = ∂h/∂ν and h'' = ∂²h/∂ν², elementwise.
+
+    h is |ν − c|³ minus its Taylor polynomial of order 2 about ν = 0 (the relative velocity
+    ν_r = −c at rest in the current): the nonlinear part of the quadratic drag's work about the
+    equilibrium (m³/s³; h' in m²/s², h'' in m/s)."""
+    rel = nu - c
+    ac = np.abs(c)
+    value = np.abs(rel) ** 3 - ac**3 + 3.0 * ac * c * nu - 3.0 * ac * nu**2
+    grad = 3.0 * np.abs(rel) * rel + 3.0 * ac * c - 6.0 * ac * nu
+    curvature = 6.0 * np.abs(rel) - 6.0 * ac
+    return value, grad, curvature
+
+
+def _thrust_value_features(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """ϖ_v(X) (K, 44): X_i X_j (i ≤ j), h_k(ν_k), e_k h'_k(ν_k) (e = [e_b, e_ψ], ν = [u, v, w, r])."""
+    h, g, _ = _drag_excess(x[:, 4:8], c)
+    return np.concatenate([irl.quadratic_basis(8)(x), h, x[:, 0:4] * g], axis=1)
+
+
+def _thrust_policy_features(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """ϖ_τ(X) (K, 16) = X, h'_k(ν_k), e_k h''_k(ν_k): the ν-gradients of the value features (the
+    policy of eq 14 is −½R⁻¹gᵀ∇V with g = M⁻¹ acting on ν only)."""
+    _, g, g2 = _drag_excess(x[:, 4:8], c)
+    return np.concatenate([x, g, x[:, 0:4] * g2], axis=1)
+
+
+@dataclass(frozen=True)
+class ThrustBases:
+    """Value and policy bases of the thrust-level IRL for one vehicle (see the section comment).
+
+    body_current_mps : (4,) c = [R_z(ψ_des)ᵀ v̂^c(anchor); 0], the estimated current in the body
+        frame at the formation point (m/s).
+    """
+
+    body_current_mps: np.ndarray
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """ϖ_v(X) (K, 44), :func:`_thrust_value_features`."""
+        return _thrust_value_features(x, self.body_current_mps)
+
+    def policy(self, x: np.ndarray) -> np.ndarray:
+        """ϖ_τ(X) (K, 16), :func:`_thrust_policy_features`."""
+        return _thrust_policy_features(x, self.body_current_mps)
+
+
+def body_error_state(
+    x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
+) -> np.ndarray:
+    """X = [R_z(ψ)ᵀ(p − p_ref) (norm saturated to ``max_error_m``), wrap(ψ − ψ_des), ν] (N, 8)."""
+    c, s = np.cos(x[:, 3]), np.sin(x[:, 3])
+    d = x[:, :3] - reference_m
+    body = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+    err = _saturated_error(NUMPY, *body.T, max_error_m)
+    dpsi = _wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
+    return np.concatenate([np.stack(err, axis=1), dpsi[:, None], x[:, 4:8]], axis=1)
+
+
+def _rest_states(anchor_m: np.ndarray, desired_yaw_rad: float) -> np.ndarray:
+    n = anchor_m.shape[0]
+    return np.concatenate([anchor_m, np.full((n, 1), desired_yaw_rad), np.zeros((n, 4))], axis=1)
+
+
+def hold_thrust(
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+    theta: np.ndarray,
+    current_mps: np.ndarray | None,
+    current_jacobian: np.ndarray | None,
+) -> np.ndarray:
+    """τ_ff (N, 4): the constant thrust that holds the twin (θ = Ξ^DT, the estimated current at
+    the formation point) at rest at ``anchor_m`` with yaw ψ_des — eq (1) with ν = 0, ν̇ = 0 (the
+    one model-based term of the thrust policy; it balances the current's drag and W − B)."""
+    rest = _rest_states(anchor_m, desired_yaw_rad)
+    return inverse_dynamics(rest, np.zeros((rest.shape[0], 4)), theta, current_mps,
+                            current_jacobian)
+
+
+@dataclass(frozen=True)
+class ThrustPolicy:
+    """Learned thrust policies of a group: τ_i = τ_ff,i(Ξ^DT) + Ŵ_τ,i ϖ_τ(X_i) (eq 14, 17).
+
+    policy_weights : (N, 4, 16) Ŵ_τ (N, N·m per feature unit); value_weights : (N, 44) Ŵ_v;
+    body_current_mps : (N, 4) c of :class:`ThrustBases`; anchor_m : (N, 3) formation points;
+    hold_current_mps, hold_current_jacobian : (N, 3), (N, 3, 3) the estimated current (and its
+    Jacobian) at the anchors, from which τ_ff is recomputed with the controller's current Ξ^DT
+    (so a matched mass changes the hold thrust); max_error_m : feature saturation;
+    diagnostics : the learning checks (:func:`learn_thrust_policies`).
+    """
+
+    policy_weights: np.ndarray
+    value_weights: np.ndarray
+    body_current_mps: np.ndarray
+    anchor_m: np.ndarray
+    desired_yaw_rad: float
+    hold_current_mps: np.ndarray
+    hold_current_jacobian: np.ndarray
+    max_error_m: float
+    iterations: np.ndarray
+    converged: np.ndarray
+    table1_iteration: np.ndarray
+    history: tuple
+    diagnostics: dict
+
+    def features(self, learned_x: np.ndarray) -> np.ndarray:
+        """ϖ_τ (N, 16) for X (N, 8), row i with vehicle i's current c_i."""
+        return _thrust_policy_features(learned_x, self.body_current_mps)
+
+    def hold(self, theta: np.ndarray) -> np.ndarray:
+        """τ_ff (N, 4) for the controllers' parameters ``theta`` (N, nθ)."""
+        return hold_thrust(self.anchor_m, self.desired_yaw_rad, theta, self.hold_current_mps,
+                           self.hold_current_jacobian)
+
+    def thrust(self, own_x: np.ndarray, reference_m: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """τ (N, 4) = τ_ff(θ) + Ŵ_τ ϖ_τ(X) before barriers and saturation."""
+        xl = body_error_state(own_x, reference_m, self.desired_yaw_rad, self.max_error_m)
+        learned = np.einsum("nij,nj->ni", self.policy_weights, self.features(xl))
+        return self.hold(theta) + learned
+
+
+def barrier_thrust(own_x: np.ndarray, barrier_accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """The barrier command (inertial acceleration, m/s², (N, 3)) as thrust (N, 4): rotated into
+    the body frame and scaled by the twin's inertia diag(M) (``inertia_diagonal``); no yaw part."""
+    c, s = np.cos(own_x[:, 3]), np.sin(own_x[:, 3])
+    a = barrier_accel
+    body = np.stack([c * a[:, 0] + s * a[:, 1], -s * a[:, 0] + c * a[:, 1], a[:, 2],
+                     np.zeros(a.shape[0])], axis=1)
+    return inertia_diagonal(theta) * body
+
+
+@dataclass(frozen=True)
+class ThrustIRLSettings:
+    """Data, exploration, stopping and checking settings of the thrust-level IRL (SI units)."""
+
+    input_weight: np.ndarray  # R on τ (4,), 1/N² and 1/(N·m)²
+    yaw_weight: float
+    delta_V: float
+    delta_tau: float
+    rel_tol: float
+    max_iterations: int
+    interval_s: float
+    rollouts: int
+    rollout_s: float
+    start_error_m: float
+    exploration_N: np.ndarray  # (4,) RMS of the sinusoid exploration (N, N, N, N·m)
+    initial_kp: np.ndarray  # (4,) hand PD of the behaviour / initial policy (N/m, N·m/rad)
+    initial_kd: np.ndarray  # (4,) (N·s/m, N·m·s/rad)
+    max_error_m: float
+    thrust_limits: np.ndarray
+    check_starts: int
+    check_rollout_s: float
+    check_start_error_m: float
+    dt_s: float
+
+    @classmethod
+    def from_config(
+        cls, control: ControlConfig, dt_s: float, thrust_limits: np.ndarray
+    ) -> ThrustIRLSettings:
+        """The thrust-IRL fields of the ``control`` section; ``dt_s`` (s) the rollouts' step,
+        ``thrust_limits`` the vehicle's (the twin rollouts saturate like the plant)."""
+        return cls(
+            input_weight=np.asarray(control.thrust_input_weight_R, dtype=float),
+            yaw_weight=control.yaw_weight,
+            delta_V=control.delta_V,
+            delta_tau=control.delta_tau,
+            rel_tol=control.irl_rel_tol,
+            max_iterations=control.irl_max_iterations,
+            interval_s=control.irl_interval_s,
+            rollouts=control.thrust_irl_rollouts,
+            rollout_s=control.irl_rollout_s,
+            start_error_m=control.thrust_irl_start_error_m,
+            exploration_N=np.asarray(control.thrust_irl_exploration_N, dtype=float),
+            initial_kp=np.asarray(control.thrust_initial_kp, dtype=float),
+            initial_kd=np.asarray(control.thrust_initial_kd, dtype=float),
+            max_error_m=control.thrust_max_error_m,
+            thrust_limits=np.asarray(thrust_limits, dtype=float),
+            check_starts=control.irl_check_starts,
+            check_rollout_s=control.irl_check_rollout_s,
+            check_start_error_m=control.irl_check_start_error_m,
+            dt_s=dt_s,
+        )
+
+
+class PolicyNotAdmissibleError(RuntimeError):
+    """A learned policy failed the admissibility test on the twin (a closed-loop rollout from one
+    of the check starts did not settle with a finite cost): the policy iteration failed."""
+
+
+def _thrust_rollout_step(n_neurons: int) -> ca.Function:
+    """One RK4 step of the twin (no surface) under a saturated thrust, no model inversion:
+    ``(x, tau, theta, alpha, limits, dt) -> (x_next, tau_applied)``."""
+    x = ca.SX.sym("x", 8)
+    tau = ca.SX.sym("tau", 4)
+    th = ca.SX.sym("theta", N_THETA)
+    alpha = ca.SX.sym("alpha", 5 * n_neurons)
+    limits = ca.SX.sym("limits", 4)
+    dt = ca.SX.sym("dt")
+    applied = ca.fmin(ca.fmax(tau, -limits), limits)
+    x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
+        x, applied, dt, th, alpha
+    )
+    return ca.Function(
+        "irl_thrust_rollout_step",
+        [x, tau, th, alpha, limits, dt],
+        [x_next, applied],
+        ["x", "tau", "theta", "alpha", "limits", "dt"],
+        ["x_next", "tau_applied"],
+    )
+
+
+@lru_cache(maxsize=8)
+def _compiled_thrust_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
+    fn = compiled_build(_thrust_rollout_step, n_neurons)
+    shared = [fn.index_in("alpha"), fn.index_in("limits"), fn.index_in("dt")]
+    return BufferedFunction(fn.map("irl_thrust_rollout_map", "serial", n_vehicles, shared, []))
+
+
+def _flow_alpha_or_still(flow_alpha: np.ndarray | None) -> np.ndarray:
+    """The estimated RBF weights (P, 5), or one zero-weight neuron (no current) when None."""
+    if flow_alpha is None or np.size(flow_alpha) == 0:
+        return np.array([[0.0, 0.0, 0.0, 0.0, 1.0]])
+    return np.asarray(flow_alpha, dtype=float).reshape(-1, 5)
+
+
+class _ThrustTwinRollouts:
+    """``copies`` twins per vehicle in the virtual replica under thrust (vehicle states): the
+    input is the learned part u = τ − τ_ff; the step saturates τ and integrates eq (1) (Ξ^DT, the
+    estimated flow, no surface) and returns the applied u."""
+
+    def __init__(self, twin_theta, flow_alpha, hold, anchor_m, copies, settings) -> None:
+        n = twin_theta.shape[0]
+        self.hold = np.repeat(hold, copies, axis=0)
+        self.anchor = np.repeat(anchor_m, copies, axis=0)
+        self.step_fn = _compiled_thrust_rollout_step(flow_alpha.shape[0], n * copies)
+        self.step_fn.bind("theta", np.repeat(twin_theta, copies, axis=0).T)
+        self.step_fn.bind("alpha", flow_alpha.reshape(-1))
+        self.step_fn.bind("limits", settings.thrust_limits)
+
+    def __call__(self, xv: np.ndarray, u: np.ndarray, step: float):
+        x_next, applied = self.step_fn(x=xv.T, tau=(u + self.hold).T, dt=step)
+        return x_next.T, applied.T - self.hold
+
+
+def _rollout_starts(rng, anchor_m, desired_yaw_rad, copies, error_m, speed_mps, yaw_rad):
+    """Vehicle states (N·copies, 8) around each anchor: position error of random direction and a
+    norm uniform in [0, ``error_m``], yaw ±``yaw_rad``, body velocities ±``speed_mps`` (yaw
+    rate ±2×)."""
+    count = anchor_m.shape[0] * copies
+    rest = _rest_states(np.repeat(anchor_m, copies, axis=0), desired_yaw_rad)
+    direction = rng.standard_normal((count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    rest[:, :3] += direction * rng.uniform(0.0, error_m, (count, 1))
+    rest[:, 3] += rng.uniform(-yaw_rad, yaw_rad, count)
+    rest[:, 4:7] += rng.uniform(-speed_mps, speed_mps, (count, 3))
+    rest[:, 7] += rng.uniform(-2 * speed_mps, 2 * speed_mps, count)
+    return rest
+
+
+def _learned_trajectories(data, anchor_rows, desired_yaw_rad, max_error_m):
+    """Vehicle-state trajectories → learned-state trajectories X (same times and inputs)."""
+    out = []
+    for trajectory, anchor in zip(data, anchor_rows, strict=True):
+        ref = np.broadcast_to(anchor, (trajectory.x.shape[0], 3))
+        xl = body_error_state(trajectory.x, ref, desired_yaw_rad, max_error_m)
+        out.append(irl.TrajectoryData(t=trajectory.t, x=xl, u=trajectory.u))
+    return out
+
+
+def _thrust_problem(q_i: float, settings: ThrustIRLSettings, c: np.ndarray) -> irl.IRLProblem:
+    qpsi = float(settings.yaw_weight)
+
+    def state_cost(x: np.ndarray) -> np.ndarray:
+        return q_i * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
+
+    bases = ThrustBases(np.asarray(c, dtype=float))
+    return irl.IRLProblem(
+        state_dim=8,
+        input_dim=4,
+        state_cost=state_cost,
+        input_weight=settings.input_weight,
+        value_basis=bases.value,
+        policy_basis=bases.policy,
+    )
+
+
+def initial_thrust_weights(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """W_τ⁰ (4, 16): the hand PD u = −k_p X_pos − k_d ν (zero on the drag features)."""
+    w0 = np.zeros((4, THRUST_POLICY_SIZE))
+    for axis in range(4):
+        w0[axis, axis] = -kp[axis]
+        w0[axis, axis + 4] = -kd[axis]
+    return w0
+
+
+def _closed_loop_costs(policy_fn, rollouts, x0, settings, to_learned, problems, copies):
+    """Closed-loop rollouts of ``policy_fn`` on the twin from ``x0``: per start the cost
+    ∫ (Q(X) + uᵀ R u) dt (trapezoid on Q, held u), X at the start and at the end."""
+    dt = settings.dt_s
+    n_steps = int(round(settings.check_rollout_s / dt))
+    data = irl.collect_rollouts(rollouts, policy_fn, x0, dt, n_steps, None, np.random.default_rng(0),
+                                batched=True)
+    learned = to_learned(data)
+    r = np.asarray(settings.input_weight, dtype=float)
+    costs = np.empty(len(learned))
+    for b, traj in enumerate(learned):
+        q = problems[b // copies].evaluate_state_cost(traj.x)
+        running = 0.5 * (q[:-1] + q[1:]) + np.einsum("kj,j,kj->k", traj.u, r, traj.u)
+        costs[b] = float(np.sum(running) * dt)
+    start = np.stack([t.x[0] for t in learned])
+    end = np.stack([t.x[-1] for t in learned])
+    return costs, start, end
+
+
+def _check_admissible(costs, start, end, group_index) -> None:
+    """Raise :class:`PolicyNotAdmissibleError` unless every check rollout has a finite cost and
+    has settled: final position error ≤ 5 % of the largest start error (+1 mm), yaw likewise."""
+    pos0 = np.linalg.norm(start[:, :3], axis=1).max()
+    pos_end = np.linalg.norm(end[:, :3], axis=1)
+    yaw0 = np.abs(start[:, 3]).max()
+    bad = (
+        ~np.isfinite(costs)
+        | (pos_end > 0.05 * pos0 + 1e-3)
+        | (np.abs(end[:, 3]) > 0.05 * yaw0 + 1e-3)
+    )
+    if bad.any():
+        b = int(np.flatnonzero(bad)[0])
+        raise PolicyNotAdmissibleError(
+            f"learned thrust policy of vehicle {int(group_index[b]) + 1} is not admissible on the "
+            f"twin: from start {b} the closed loop ends at position error {pos_end[b]:.3g} m, yaw "
+            f"error {end[b, 3]:.3g} rad, cost {costs[b]:.3g} (policy iteration failed)"
+        )
+
+
+def learn_thrust_policies(
     q: np.ndarray,
     twin_theta: np.ndarray,
-    flow_alpha: np.ndarray,
-    settings: IRLSettings,
+    flow_alpha: np.ndarray | None,
+    settings: ThrustIRLSettings,
     rng: np.random.Generator,
     anchor_m: np.ndarray,
     desired_yaw_rad: float,
-) -> LearnedPolicy:
+) -> ThrustPolicy:
+    """Learn τ_i by off-policy IRL (eq 11-17) on the twins' full 4-DOF model, then check it.
+
+    Data: ``settings.rollouts`` twin rollouts per vehicle (θ̂ = ``twin_theta``, the estimated RBF
+    flow ``flow_alpha`` (P, 5) or no current when None/empty — the no-twin baseline passes its
+    nominal parameters and no estimate), starting within ±``start_error_m`` of the vehicle's
+    formation point, under the hand PD plus sum-of-sinusoids exploration; thrust saturates as on
+    the plant; the model is never inverted along a rollout. The learner sees (X, u = τ − τ_ff)
+    samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R (:func:`dtrepro.irl.solve_off_policy_irl`).
+
+    Checks (``diagnostics``): every learned policy is rolled out on the twin from
+    ``check_starts`` starts; a policy that does not settle raises
+    :class:`PolicyNotAdmissibleError` (never "converged"); the learned V(X₀) is compared with
+    the measured closed-loop cost (relative errors); the largest data-matrix condition number.
+    """
+    n = q.shape[0]
+    alpha = _flow_alpha_or_still(flow_alpha)
+    field = RBFField(alpha)
+    vc, jac = field.velocity_and_jacobian(anchor_m, 0.0)
+    c_yaw, s_yaw = np.cos(desired_yaw_rad), np.sin(desired_yaw_rad)
+    body_c = np.stack([c_yaw * vc[:, 0] + s_yaw * vc[:, 1], -s_yaw * vc[:, 0] + c_yaw * vc[:, 1],
+                       vc[:, 2], np.zeros(n)], axis=1)
+    hold = hold_thrust(anchor_m, desired_yaw_rad, twin_theta, vc, jac)
+    b, dt = settings.rollouts, settings.dt_s
+
+    def to_learned(data, copies):
+        rows = np.repeat(anchor_m, copies, axis=0)
+        return _learned_trajectories(data, rows, desired_yaw_rad, settings.max_error_m)
+
+    w0 = initial_thrust_weights(settings.initial_kp, settings.initial_kd)
+    anchors_b = np.repeat(anchor_m, b, axis=0)
+
+    def behaviour(xv):
+        xl = body_error_state(xv, anchors_b, desired_yaw_rad, settings.max_error_m)
+        return xl[:, :8] @ w0[:, :8].T
+
+    x0 = _rollout_starts(rng, anchor_m, desired_yaw_rad, b, settings.start_error_m, 0.1, 0.5)
+    explore = irl.SumOfSinusoids(amplitude=settings.exploration_N, n_components=6,
+                                 frequency_range=(0.2, 3.0))
+    rollouts = _ThrustTwinRollouts(twin_theta, alpha, hold, anchor_m, b, settings)
+    data = to_learned(irl.collect_rollouts(rollouts, behaviour, x0, dt,
+                                           int(round(settings.rollout_s / dt)), explore, rng), b)
+    interval_steps = max(1, int(round(settings.interval_s / dt)))
+    problems = [_thrust_problem(float(q[i]), settings, body_c[i]) for i in range(n)]
+    results = [
+        irl.solve_off_policy_irl(
+            problems[i], data[i * b : (i + 1) * b], w0, interval_steps,
+            delta_V=settings.delta_V, delta_tau=settings.delta_tau, rel_tol=settings.rel_tol,
+            max_iterations=settings.max_iterations,
+        )
+        for i in range(n)
+    ]
+    weights = np.stack([r.policy_weights for r in results])
+    diagnostics = _thrust_checks(
+        results, problems, weights, twin_theta, alpha, hold, anchor_m, desired_yaw_rad,
+        body_c, settings, rng, to_learned,
+    )
+    return ThrustPolicy(
+        policy_weights=weights,
+        value_weights=np.stack([r.value_weights for r in results]),
+        body_current_mps=body_c,
+        anchor_m=np.asarray(anchor_m, dtype=float),
+        desired_yaw_rad=float(desired_yaw_rad),
+        hold_current_mps=vc,
+        hold_current_jacobian=jac,
+        max_error_m=settings.max_error_m,
+        iterations=np.asarray([r.iterations for r in results]),
+        converged=np.asarray([r.converged for r in results]),
+        table1_iteration=np.asarray(
+            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
+        ),
+        history=tuple(r.history for r in results),
+        diagnostics=diagnostics,
+    )
+
+
+def _thrust_checks(results, problems, weights, twin_theta, alpha, hold, anchor_m,
+                   desired_yaw_rad, body_c, settings, rng, to_learned) -> dict:
+    """Admissibility (raises), V(X₀) against the closed-loop rollout cost, condition numbers."""
+    n, k = anchor_m.shape[0], settings.check_starts
+    anchors_k = np.repeat(anchor_m, k, axis=0)
+    w_rows = np.repeat(weights, k, axis=0)
+    c_rows = np.repeat(body_c, k, axis=0)
+
+    def learned_policy(xv):
+        xl = body_error_state(xv, anchors_k, desired_yaw_rad, settings.max_error_m)
+        return np.einsum("nij,nj->ni", w_rows, _thrust_policy_features(xl, c_rows))
+
+    check = _ThrustTwinRollouts(twin_theta, alpha, hold, anchor_m, k, settings)
+    x0 = _rollout_starts(rng, anchor_m, desired_yaw_rad, k, settings.check_start_error_m, 0.0,
+                         0.3)
+    costs, start, end = _closed_loop_costs(
+        learned_policy, check, x0, settings, lambda d: to_learned(d, k), problems, k
+    )
+    _check_admissible(costs, start, end, np.repeat(np.arange(n), k))
+    values = np.concatenate(
+        [results[i].value(start[i * k : (i + 1) * k]) for i in range(n)]
+    )
+    rel = np.abs(values - costs) / np.maximum(costs, 1e-12)
+    return {
+        "value_vs_rollout_rel": rel.reshape(n, k),
+        "rollout_cost": costs.reshape(n, k),
+        "condition_number_max": np.asarray(
+            [max(rec.condition_number for rec in r.history) for r in results]
+        ),
+        "hold_thrust_N": hold,
+    }
+
+
+def learn_policies(
+    q: np.ndarray,
+    twin_theta: np.ndarray,
+    flow_alpha: np.ndarray | None,
+    settings: IRLSettings | ThrustIRLSettings,
+    rng: np.random.Generator,
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+) -> LearnedPolicy | ThrustPolicy:
     """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
+
+    With :class:`ThrustIRLSettings` (``control.policy_input: thrust``) this is
+    :func:`learn_thrust_policies`; with :class:`IRLSettings` (``acceleration``) the policy below.
+    ``flow_alpha`` None (or empty) means no current estimate (the no-twin baseline with nominal
+    parameters).
 
     Each vehicle's twin (its parameters θ̂ = ``twin_theta``, the estimated RBF flow ``flow_alpha``
     (P, 5)) is rolled out in the virtual replica from random states around ``anchor_m`` (its
@@ -710,13 +1180,18 @@ def learn_policies(
     the realised accelerations are recorded. The learner sees only (X, a) samples and the cost
     Q(X) = q_i‖δp‖² + q_ψ δψ², R.
     """
+    if isinstance(settings, ThrustIRLSettings):
+        return learn_thrust_policies(
+            q, twin_theta, flow_alpha, settings, rng, anchor_m, desired_yaw_rad
+        )
     n = q.shape[0]
     b = settings.rollouts
     dt = settings.dt_s
     n_steps = int(round(settings.rollout_s / dt))
     interval_steps = max(1, int(round(settings.interval_s / dt)))
     w0 = initial_policy_weights(settings.initial_gain)
-    rollouts = _TwinRollouts(twin_theta, flow_alpha, anchor_m, desired_yaw_rad, b)
+    alpha = _flow_alpha_or_still(flow_alpha)
+    rollouts = _TwinRollouts(twin_theta, alpha, anchor_m, desired_yaw_rad, b)
     x0 = _random_learned_states(rng, n * b)
     explore = irl.SumOfSinusoids(amplitude=settings.exploration_mps2, n_components=6)
     data = irl.collect_rollouts(

@@ -102,6 +102,13 @@ def leader_target_error(res: SimResult) -> np.ndarray:
     return np.linalg.norm(res.x[:, 0, :3] - res.target_m[None, :], axis=-1)
 
 
+def thrust_saturation_fraction(res: SimResult, thrust_limits: np.ndarray) -> float:
+    """Share of (step, AUV) pairs at which any thrust channel is at its limit (the plants)."""
+    lim = np.asarray(thrust_limits, dtype=float)
+    at_limit = np.abs(res.tau) >= lim * (1.0 - 1e-9)
+    return float(at_limit.any(axis=-1).mean()) if res.tau.size else 0.0
+
+
 def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict) -> dict:
     """The closed-loop metrics of one run (SI units)."""
     swarm = swarm_error_norms(res)

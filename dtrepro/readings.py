@@ -57,6 +57,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
     ),
     ReadingSwitch(
+        "control.policy_input",
+        "thrust",
+        "eq (11)/(17): the IRL learns the thrust τ_i on the twin's 4-DOF model (paper) or an "
+        "acceleration turned into thrust by the twin's inverse dynamics",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

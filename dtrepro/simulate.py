@@ -37,7 +37,9 @@ from dtrepro.control import (
     BarrierSettings,
     LearnedPolicy,
     SwarmGeometry,
+    ThrustPolicy,
     auv_barrier_accel,
+    barrier_thrust,
     casadi_inverse_dynamics,
     casadi_vehicle_accel,
     controller_parameters,
@@ -155,8 +157,8 @@ class SimSetup:
     twin_sync_gain: float
     matching: MatchingSettings
     change: MassChange | None
-    policy_auv: LearnedPolicy
-    policy_twin: LearnedPolicy
+    policy_auv: LearnedPolicy | ThrustPolicy
+    policy_twin: LearnedPolicy | ThrustPolicy
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
@@ -409,9 +411,32 @@ def swarm_models(setup: SimSetup, n_plants: int, n_twins: int) -> SwarmModels:
     ``setup.compiled_models``; the numpy functions otherwise. Both give the same numbers to
     rounding (tests/test_simulate.py)."""
     rbf = getattr(setup.true_flow, "alpha", None) is not None
-    if setup.compiled_models and rbf and setup.estimated_alpha is not None:
+    learned_accel = isinstance(setup.policy_auv, LearnedPolicy)
+    if setup.compiled_models and rbf and setup.estimated_alpha is not None and learned_accel:
         return CompiledSwarmModels(setup, n_plants, n_twins)
     return NumpySwarmModels(setup, n_plants, n_twins)
+
+
+def _barrier_accel(
+    setup: SimSetup,
+    own_state: np.ndarray,
+    reference_m: np.ndarray,
+    sensed_positions: np.ndarray,
+    obstacle_base: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Barrier gradients of eq (10) as inertial accelerations (N, 3) and whether any acted."""
+    a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
+    obs = setup.obstacles
+    a_obs, act_obs = obstacle_barrier_accel(
+        own_state[:, :3],
+        reference_m - own_state[:, :3],
+        obstacle_base,
+        obs.height_m,
+        obs.radius_m,
+        setup.sensing_radius_m,
+        setup.barrier,
+    )
+    return a_auv + a_obs, act_auv | act_obs
 
 
 def _accel(
@@ -427,19 +452,38 @@ def _accel(
     ref = reference_positions(geometry, neighbour_view)
     xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
     accel = policy.accel(xl)
-    a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
-    obs = setup.obstacles
-    a_obs, act_obs = obstacle_barrier_accel(
-        own_state[:, :3],
-        ref - own_state[:, :3],
-        obstacle_base,
-        obs.height_m,
-        obs.radius_m,
-        setup.sensing_radius_m,
-        setup.barrier,
+    a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
+    accel[:, :3] += a_barrier
+    return accel, active
+
+
+def _group_thrust(
+    setup: SimSetup,
+    geometry: SwarmGeometry,
+    policy: LearnedPolicy | ThrustPolicy,
+    own_state: np.ndarray,
+    neighbour_view: np.ndarray,
+    sensed_positions: np.ndarray,
+    obstacle_base: np.ndarray,
+    theta: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unsaturated thrust (N, 4) of a group and whether a barrier acted.
+
+    Thrust policy: τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) plus the barrier accelerations turned into thrust
+    with the twin's inertia and the body rotation (:func:`dtrepro.control.barrier_thrust`).
+    Acceleration policy: learned acceleration + barriers through the model layer (inverse
+    dynamics with Ξ^DT and the estimated flow)."""
+    if isinstance(policy, ThrustPolicy):
+        ref = reference_positions(geometry, neighbour_view)
+        tau = policy.thrust(own_state, ref, theta)
+        a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
+        return tau + barrier_thrust(own_state, a_barrier, theta), active
+    accel, active = _accel(
+        setup, geometry, policy, own_state, neighbour_view, sensed_positions, obstacle_base
     )
-    accel[:, :3] += a_auv + a_obs
-    return accel, act_auv | act_obs
+    est = setup.estimated_flow
+    vc, jac = (None, None) if est is None else est.velocity_and_jacobian(own_state[:, :3], 0.0)
+    return inverse_dynamics(own_state, accel, theta, vc, jac), active
 
 
 def _flow_fn(field: FlowField | None):
@@ -465,7 +509,7 @@ class NumpySwarmModels:
         for g, policy in enumerate(self.policies):
             rows = slice(g * n, (g + 1) * n)
             commands.append(
-                _accel(
+                _group_thrust(
                     setup,
                     geometry,
                     policy,
@@ -473,13 +517,12 @@ class NumpySwarmModels:
                     views_m[rows],
                     sensed_m[rows],
                     obstacle_base_m,
+                    ctrl_theta[rows],
                 )
             )
-        accel = np.concatenate([a for a, _ in commands])
+        thrust = np.concatenate([tau for tau, _ in commands])
         active = np.concatenate([act for _, act in commands])
         est = setup.estimated_flow
-        vc, jac = (None, None) if est is None else est.velocity_and_jacobian(ctrl_x[:, :3], 0.0)
-        thrust = inverse_dynamics(ctrl_x, accel, ctrl_theta, vc, jac)
         tau = saturate_thrust(thrust, setup.thrust_limits)
         x_next = np.empty_like(true_x)
         dt = setup.dt_s

@@ -7,6 +7,7 @@
 #   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
 #   comm.own_position   eq (9) own position: measured (config) vs the twin's (eq 9 literally)
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
+#   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -23,4 +24,5 @@ cases:
   - [comm.sync_s=2.0]
   - [comm.own_position=twin]
   - [flow.survey.source=swarm]
+  - [control.policy_input=acceleration]
 timeout_s: 1800

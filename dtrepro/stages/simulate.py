@@ -21,13 +21,15 @@ from dtrepro.control import (
     BarrierSettings,
     IRLSettings,
     LearnedPolicy,
+    ThrustIRLSettings,
+    ThrustPolicy,
     learn_policies,
     riccati_double_integrator,
 )
 from dtrepro.dynamics import STATE_NAMES
 from dtrepro.flow import RBFField
 from dtrepro.formation import desired_positions
-from dtrepro.metrics import simulation_metrics
+from dtrepro.metrics import simulation_metrics, thrust_saturation_fraction
 from dtrepro.runner import StageContext
 from dtrepro.simulate import (
     VARIANTS,
@@ -111,7 +113,11 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     adjacency[links[:, 1], links[:, 0]] = True
     geo = common.geometry(cfg, adjacency)
     anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
-    settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
+    if cfg.control.policy_input == "thrust":
+        limits = np.asarray(cfg.vehicle.thrust_limits, dtype=float)
+        settings = ThrustIRLSettings.from_config(cfg.control, cfg.sim.dt_s, limits)
+    else:
+        settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
     twin = common.twin_theta(cfg)
     policies = {}
     for group in ("auv", "twin"):
@@ -127,8 +133,32 @@ def learn(cfg: Scenario, ctx: StageContext, estimated: RBFField, links: np.ndarr
     return geo, policies
 
 
-def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy]) -> dict:
-    """IRL convergence and the learned gains against the closed-form Riccati solution."""
+def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | ThrustPolicy]) -> dict:
+    """IRL convergence (both policy inputs) and its checks: for the acceleration policy the
+    learned gains against the closed-form Riccati solution; for the thrust policy the
+    iterations to the Table 1 rule, the data matrix's condition number and the learned V(X₀)
+    against the closed-loop cost measured by rollout on the twin (:func:`learn_thrust_policies`)."""
+    iters = np.concatenate([p.iterations for p in policies.values()])
+    conv = np.concatenate([p.converged for p in policies.values()])
+    t1 = np.concatenate([p.table1_iteration for p in policies.values()])
+    out = {
+        "reading.control.policy_input": cfg.control.policy_input,
+        "irl.iterations": int(iters.max()),
+        "irl.converged": int(bool(conv.all())),
+        "irl.table1_met": int(bool((t1 >= 0).all())),
+        "irl.table1_iteration_max": int(t1.max()),
+        "irl.iterations_to_table1": int(t1.max()) + 1 if (t1 >= 0).all() else -1,
+    }
+    if cfg.control.policy_input == "thrust":
+        diag = [p.diagnostics for p in policies.values()]
+        rel = np.concatenate([d["value_vs_rollout_rel"].ravel() for d in diag])
+        out["irl.data_condition_number"] = float(
+            max(d["condition_number_max"].max() for d in diag)
+        )
+        out["irl.value_vs_rollout_median_rel"] = float(np.median(rel))
+        out["irl.value_vs_rollout_max_rel"] = float(rel.max())
+        out["irl.value_check_starts"] = int(rel.size)
+        return out
     r = np.asarray(cfg.control.input_weight_R, dtype=float)
     worst = 0.0
     for pol in policies.values():
@@ -137,16 +167,8 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy]) -> di
                 _, k = riccati_double_integrator(float(geo.q[i]), float(r[axis]))
                 learned = -pol.policy_weights[i, axis, [axis, axis + 4]]
                 worst = max(worst, float(np.max(np.abs(learned - k) / k)))
-    iters = np.concatenate([p.iterations for p in policies.values()])
-    conv = np.concatenate([p.converged for p in policies.values()])
-    t1 = np.concatenate([p.table1_iteration for p in policies.values()])
-    return {
-        "irl.iterations": int(iters.max()),
-        "irl.converged": int(bool(conv.all())),
-        "irl.table1_met": int(bool((t1 >= 0).all())),
-        "irl.table1_iteration_max": int(t1.max()),
-        "irl.riccati_gain_rel_error_max": worst,
-    }
+    out["irl.riccati_gain_rel_error_max"] = worst
+    return out
 
 
 def trajectories_frame(res: SimResult) -> dict[str, np.ndarray]:
@@ -226,13 +248,25 @@ def irl_history_frame(policies: dict[str, LearnedPolicy]) -> list[dict]:
     return rows
 
 
-def weights_doc(policies: dict[str, LearnedPolicy]) -> dict:
+_BASIS_DOCS = {
+    "acceleration": {
+        "state": "X = [x - x_ref, y - y_ref, z - z_ref, psi - psi_des, xdot, ydot, zdot, r]",
+        "value": "quadratic monomials X_i X_j (i <= j), 36 terms",
+        "policy": "linear X (8 terms) per input; input = [xddot, yddot, zddot, psiddot]",
+    },
+    "thrust": {
+        "state": "X = [R_z(psi)^T (p - p_ref) (saturated), psi - psi_des, u, v, w, r]",
+        "value": "X_i X_j (i <= j, 36), h_k(nu_k) (4), e_k h'_k(nu_k) (4); h_k = |nu_k - c_k|^3 "
+        "minus its 2nd-order Taylor polynomial about nu = 0, c = body-frame estimated current",
+        "policy": "X (8), h'_k (4), e_k h''_k (4) per input; input = tau - tau_ff (N, N, N, N m)",
+    },
+}
+
+
+def weights_doc(policies: dict[str, LearnedPolicy | ThrustPolicy]) -> dict:
+    kind = "thrust" if isinstance(next(iter(policies.values())), ThrustPolicy) else "acceleration"
     return {
-        "basis": {
-            "state": "X = [x - x_ref, y - y_ref, z - z_ref, psi - psi_des, xdot, ydot, zdot, r]",
-            "value": "quadratic monomials X_i X_j (i <= j), 36 terms",
-            "policy": "linear X (8 terms) per input; input = [xddot, yddot, zddot, psiddot]",
-        },
+        "basis": _BASIS_DOCS[kind],
         **{
             group: {
                 "policy_weights": pol.policy_weights.tolist(),
@@ -337,6 +371,9 @@ def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> 
     seconds = time.perf_counter() - t0
     metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
     metrics["sim.variant_twins"] = int(variant.twins)
+    metrics["control.thrust_saturation_fraction"] = thrust_saturation_fraction(
+        res, setup.thrust_limits
+    )
     writer.csv("trajectories.csv", trajectories_frame(res))
     writer.csv("obstacles.csv", obstacles_frame(res))
     writer.csv("ledger.csv", ledger_frame(res))

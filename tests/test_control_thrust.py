@@ -1,0 +1,157 @@
+"""The thrust-level learned policy (control.policy_input: thrust): bases, hold thrust, barrier
+conversion, the learning checks and a known answer (LQR of the linearised linear-damping twin)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+
+from dtrepro.config import ControlConfig
+from dtrepro.control import (
+    PolicyNotAdmissibleError,
+    ThrustIRLSettings,
+    _check_admissible,
+    _drag_excess,
+    _thrust_policy_features,
+    _thrust_value_features,
+    barrier_thrust,
+    body_error_state,
+    hold_thrust,
+    inertia_diagonal,
+    learn_policies,
+)
+from dtrepro.dynamics import THETA_INDEX, bluerov2_heavy, rhs, stack_theta
+from dtrepro.flow import RBFField
+
+ALPHA = np.array([[0.4, -1.0, 0.5, -0.5, 1.5], [-0.2, 1.0, -0.5, -0.5, 2.0]])
+LIMITS = np.array([80.0, 80.0, 80.0, 10.0])
+
+
+def _settings(**overrides) -> ThrustIRLSettings:
+    return replace(ThrustIRLSettings.from_config(ControlConfig(), 0.05, LIMITS), **overrides)
+
+
+def test_drag_features_are_the_gradients_of_the_value_terms():
+    rng = np.random.default_rng(1)
+    nu = rng.uniform(-0.3, 0.3, (50, 4))
+    c = np.array([0.1, -0.05, 0.02, 0.0])
+    h, g, g2 = _drag_excess(nu, c)
+    eps = 1e-6
+    hp, gp, _ = _drag_excess(nu + eps, c)
+    hm, gm, _ = _drag_excess(nu - eps, c)
+    np.testing.assert_allclose((hp - hm) / (2 * eps), g, atol=1e-8)
+    np.testing.assert_allclose((gp - gm) / (2 * eps), g2, atol=1e-6)
+    # beyond second order about rest: h, h' vanish at ν = 0, and h = O(ν³)
+    h0, g0, _ = _drag_excess(np.zeros((1, 4)), c)
+    np.testing.assert_allclose(h0, 0.0, atol=1e-15)
+    np.testing.assert_allclose(g0, 0.0, atol=1e-15)
+    x = np.concatenate([rng.normal(size=(50, 4)) * 0.2, nu], axis=1)
+    value = _thrust_value_features(x, c)
+    policy = _thrust_policy_features(x, c)
+    assert value.shape == (50, 44) and policy.shape == (50, 16)
+    # the policy features are the ν-gradients of the non-quadratic value features
+    np.testing.assert_allclose(policy[:, 8:12], g)
+    np.testing.assert_allclose(policy[:, 12:16], x[:, :4] * g2)
+
+
+def test_body_error_state_rotates_and_saturates():
+    x = np.zeros((2, 8))
+    x[:, 3] = [np.pi / 2, 0.0]
+    x[:, :3] = [[0.0, 0.2, 0.0], [3.0, 4.0, 0.0]]
+    xl = body_error_state(x, np.zeros((2, 3)), 0.0, 0.5)
+    np.testing.assert_allclose(xl[0, :3], [0.2, 0.0, 0.0], atol=1e-12)  # body surge error
+    np.testing.assert_allclose(xl[1, :3], [0.3, 0.4, 0.0], atol=1e-12)  # norm 5 m → 0.5 m
+    np.testing.assert_allclose(xl[0, 3], np.pi / 2)
+
+
+def test_hold_thrust_keeps_the_twin_at_rest_in_the_current():
+    theta = stack_theta([bluerov2_heavy(), bluerov2_heavy().with_neutral_buoyancy()])
+    anchor = np.array([[0.5, 0.2, -1.0], [0.5, 0.2, -1.0]])
+    field = RBFField(ALPHA)
+    vc, jac = field.velocity_and_jacobian(anchor, 0.0)
+    assert np.linalg.norm(vc, axis=1).min() > 1e-3  # a real current to hold against
+    tau = hold_thrust(anchor, 0.3, theta, vc, jac)
+    rest = np.concatenate([anchor, np.full((2, 1), 0.3), np.zeros((2, 4))], axis=1)
+    np.testing.assert_allclose(rhs(rest, tau, vc, jac, theta)[:, 4:], 0.0, atol=1e-12)
+    # the sinking BlueROV2 needs W − B = 0.982 N more upward hold thrust than the trimmed one
+    assert tau[0, 2] - tau[1, 2] == pytest.approx(0.982, abs=1e-3)
+
+
+def test_barrier_thrust_is_inertia_times_the_body_acceleration():
+    theta = stack_theta([bluerov2_heavy()])
+    x = np.zeros((1, 8))
+    x[0, 3] = np.pi / 2  # facing +y: an inertial +y push is body surge
+    tau = barrier_thrust(x, np.array([[0.0, 0.1, 0.2]]), theta)
+    m = inertia_diagonal(theta)[0]
+    np.testing.assert_allclose(tau[0], [0.1 * m[0], 0.0, 0.2 * m[2], 0.0], atol=1e-12)
+
+
+def test_admissibility_check_raises_on_a_policy_that_does_not_settle():
+    start = np.tile([0.3, 0.0, 0.0, 0.2, 0, 0, 0, 0], (3, 1))
+    settled = start * 0.01
+    _check_admissible(np.ones(3), start, settled, np.zeros(3, int))  # no error
+    drifted = settled.copy()
+    drifted[1, 2] = 0.4
+    with pytest.raises(PolicyNotAdmissibleError, match="vehicle 1"):
+        _check_admissible(np.ones(3), start, drifted, np.zeros(3, int))
+    with pytest.raises(PolicyNotAdmissibleError):
+        _check_admissible(np.array([1.0, np.inf, 1.0]), start, settled, np.zeros(3, int))
+
+
+def test_thrust_policy_learns_and_passes_its_checks_in_a_current():
+    theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
+    anchor = np.array([[0.5, 0.2, -1.0], [-0.4, 0.1, -0.8]])
+    pol = learn_policies(
+        np.array([1.5, 1.0]), theta, ALPHA, _settings(), np.random.default_rng(0), anchor, 0.0
+    )
+    assert pol.converged.all()
+    assert (pol.table1_iteration >= 0).all() and pol.table1_iteration.max() < 15
+    d = pol.diagnostics
+    assert d["condition_number_max"].max() < 200
+    assert np.median(d["value_vs_rollout_rel"]) <= 0.25
+    assert d["value_vs_rollout_rel"].max() <= 0.5
+    assert np.abs(pol.body_current_mps[:, :3]).max() > 1e-3
+
+
+def test_no_flow_estimate_is_no_current():
+    """The no-twin baseline: nominal parameters, no flow estimate (None) — zero current terms."""
+    theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()])
+    pol = learn_policies(
+        np.array([1.0]), theta, None, _settings(), np.random.default_rng(2), np.zeros((1, 3)), 0.0
+    )
+    np.testing.assert_array_equal(pol.body_current_mps, 0.0)
+    np.testing.assert_allclose(pol.hold(theta), 0.0, atol=1e-12)
+    assert pol.converged.all()
+
+
+def _lqr_gain(q: float, r: float, mass: float, damping: float) -> np.ndarray:
+    """K of ė = ν, M ν̇ = τ − d ν with cost q e² + r τ² (scipy CARE)."""
+    a = np.array([[0.0, 1.0], [0.0, -damping / mass]])
+    b = np.array([[0.0], [1.0 / mass]])
+    p = solve_continuous_are(a, b, np.diag([q, 0.0]), np.array([[r]]))
+    return (b.T @ p / r)[0]
+
+
+def test_linear_damping_twin_gives_the_lqr_of_the_linearised_model():
+    """Known answer: without quadratic drag and current the learned position/velocity gains are
+    the LQR gains of the linearised (decoupled) 4-DOF model."""
+    vehicle = bluerov2_heavy().with_neutral_buoyancy()
+    theta = stack_theta([vehicle])
+    theta[0, [THETA_INDEX[f"quadratic_damping_{d}"] for d in "uvwr"]] = 0.0
+    theta[0, [THETA_INDEX[f"linear_damping_{d}"] for d in "uvwr"]] = [13.7, 15.0, 33.0, 0.5]
+    settings = _settings(start_error_m=0.3)
+    q = 1.5
+    pol = learn_policies(
+        np.array([q]), theta, None, settings, np.random.default_rng(4), np.zeros((1, 3)), 0.0
+    )
+    assert pol.converged.all()
+    mass = inertia_diagonal(theta)[0]
+    damping = theta[0, [THETA_INDEX[f"linear_damping_{d}"] for d in "uvwr"]]
+    r = settings.input_weight
+    for axis in range(4):
+        qa = q if axis < 3 else settings.yaw_weight
+        k = _lqr_gain(qa, r[axis], mass[axis], damping[axis])
+        learned = -pol.policy_weights[0, axis, [axis, axis + 4]]
+        np.testing.assert_allclose(learned, k, rtol=0.05)
+    assert np.median(pol.diagnostics["value_vs_rollout_rel"]) < 0.05
