@@ -470,7 +470,7 @@ class ControlConfig(Strict):
         0.5, description="rollout starts within this distance of the formation point (m)"
     )
     thrust_irl_exploration_N: PositiveVec4 = Field(
-        [3.0, 3.0, 3.0, 0.3], description="RMS of the sinusoid exploration on τ (N, N, N, N·m)"
+        [3.0, 3.0, 8.0, 0.3], description="RMS of the sinusoid exploration on τ (N, N, N, N·m)"
     )
     thrust_initial_kp: PositiveVec4 = Field(
         [10.0, 10.0, 10.0, 1.0], description="hand PD behaviour/initial policy (N/m, N·m/rad)"

@@ -1211,3 +1211,73 @@ def learn_policies(
         ),
         history=tuple(r.history for r in results),
     )
+
+
+def _casadi_thrust_features(ops, x: list, reference: list, desired_yaw, max_error, c: list) -> list:
+    """ϖ_τ(X) (16 scalars) of :func:`_thrust_policy_features` on CasADi scalars."""
+    cs, sn = ops.cos(x[3]), ops.sin(x[3])
+    dx, dy, dz = (x[k] - reference[k] for k in range(3))
+    err = _saturated_error(ops, cs * dx + sn * dy, -sn * dx + cs * dy, dz, max_error)
+    state = [*err, _wrap_angle(ops, x[3] - desired_yaw), x[4], x[5], x[6], x[7]]
+    grads, curvatures = [], []
+    for k in range(4):
+        rel = state[4 + k] - c[k]
+        ac = ops.fabs(c[k])
+        grads.append(3.0 * ops.fabs(rel) * rel + 3.0 * ac * c[k] - 6.0 * ac * state[4 + k])
+        curvatures.append(state[k] * (6.0 * ops.fabs(rel) - 6.0 * ac))
+    return state + grads + curvatures
+
+
+@lru_cache(maxsize=16)
+def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
+    """One vehicle's thrust command under the thrust policy, before saturation, as CasADi:
+    τ = τ_ff + Ŵ_τ ϖ_τ(X) + diag(M) J(ψ)ᵀ a_barrier (the numpy :meth:`ThrustPolicy.thrust` and
+    :func:`barrier_thrust`). Inputs: those of :func:`casadi_vehicle_accel` except
+    ``policy_weights`` (the barrier accelerations come from it with zero policy weights), plus
+    ``thrust_weights`` (4×16), ``body_current`` (4) c, ``hold`` (4) τ_ff, ``theta_ctrl`` (nθ)
+    and ``thrust_max_error`` (m). Outputs ``tau`` (4) and ``active``."""
+    accel_fn = casadi_vehicle_accel(n_auv, n_obstacles)
+    syms = {
+        name: ca.SX.sym(name, *accel_fn.size_in(i))
+        for i, name in enumerate(accel_fn.name_in())
+        if name != "policy_weights"
+    }
+    barrier = accel_fn.call({**syms, "policy_weights": ca.SX.zeros(4, 8)})
+    extra = {
+        "thrust_weights": ca.SX.sym("thrust_weights", 4, THRUST_POLICY_SIZE),
+        "body_current": ca.SX.sym("body_current", 4),
+        "hold": ca.SX.sym("hold", 4),
+        "theta_ctrl": ca.SX.sym("theta_ctrl", N_THETA),
+        "thrust_max_error": ca.SX.sym("thrust_max_error"),
+    }
+    own, params = syms["own"], syms["params"]
+    alpha_bar, beta = params[0], syms["beta"]
+    q = alpha_bar * ca.sum2(syms["adjacency"]) + beta
+    view, offsets, own_offset = syms["view"], syms["offsets"], syms["own_offset"]
+    reference = [
+        (
+            alpha_bar * ca.sum2(syms["adjacency"] * (view[c, :] - offsets[c, :] + own_offset[c]))
+            + beta * syms["target"][c]
+        )
+        / q
+        for c in range(3)
+    ]
+    own_cols = [own[k] for k in range(8)]
+    features = _casadi_thrust_features(
+        CASADI, own_cols, reference, params[2], extra["thrust_max_error"],
+        [extra["body_current"][k] for k in range(4)],
+    )
+    learned = ca.mtimes(extra["thrust_weights"], ca.vertcat(*features))
+    a = barrier["accel"]
+    cs, sn = ca.cos(own[3]), ca.sin(own[3])
+    inertia = _inertia_columns([extra["theta_ctrl"][k] for k in range(N_THETA)])
+    push = ca.vertcat(
+        inertia[0] * (cs * a[0] + sn * a[1]), inertia[1] * (-sn * a[0] + cs * a[1]),
+        inertia[2] * a[2], 0.0,
+    )
+    tau = extra["hold"] + learned + push
+    inputs = {**syms, **extra}
+    return ca.Function(
+        "vehicle_thrust", list(inputs.values()), [tau, barrier["active"]], list(inputs),
+        ["tau", "active"],
+    )

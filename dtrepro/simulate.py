@@ -42,6 +42,7 @@ from dtrepro.control import (
     barrier_thrust,
     casadi_inverse_dynamics,
     casadi_vehicle_accel,
+    casadi_vehicle_thrust,
     controller_parameters,
     ground_velocity,
     inverse_dynamics,
@@ -411,8 +412,7 @@ def swarm_models(setup: SimSetup, n_plants: int, n_twins: int) -> SwarmModels:
     ``setup.compiled_models``; the numpy functions otherwise. Both give the same numbers to
     rounding (tests/test_simulate.py)."""
     rbf = getattr(setup.true_flow, "alpha", None) is not None
-    learned_accel = isinstance(setup.policy_auv, LearnedPolicy)
-    if setup.compiled_models and rbf and setup.estimated_alpha is not None and learned_accel:
+    if setup.compiled_models and rbf and setup.estimated_alpha is not None:
         return CompiledSwarmModels(setup, n_plants, n_twins)
     return NumpySwarmModels(setup, n_plants, n_twins)
 
@@ -546,11 +546,13 @@ class CompiledSwarmModels:
         e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
         obs = setup.obstacles
         n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
-        self.step_fn = BufferedFunction(_compiled_step(p, total, n, n_obstacles))
+        self.thrust = isinstance(setup.policy_auv, ThrustPolicy)
+        build = _compiled_thrust_step if self.thrust else _compiled_step
+        self.step_fn = BufferedFunction(build(p, total, n, n_obstacles))
         geometry = setup.geometry
         self.groups = total // n
-        policies = [setup.policy_auv, setup.policy_twin][: self.groups]
-        weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
+        self.policies = [setup.policy_auv, setup.policy_twin][: self.groups]
+        weights = np.concatenate([pol.policy_weights for pol in self.policies])  # (total, 4, ·)
         if obs.count:
             heights = np.asarray(obs.height_m, dtype=float)[None]
             radii = np.asarray(obs.radius_m, dtype=float)[None]
@@ -560,6 +562,7 @@ class CompiledSwarmModels:
             "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
             "beta": np.tile(geometry.beta, self.groups)[None],
             "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
+            "thrust_weights": weights.transpose(1, 0, 2).reshape(4, -1),
             "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
             "obstacle_height": heights,
             "obstacle_radius": radii,
@@ -575,9 +578,19 @@ class CompiledSwarmModels:
             "limits": np.asarray(setup.thrust_limits, dtype=float),
             "dt": setup.dt_s,
         }
+        if self.thrust:
+            constants.pop("policy_weights")
+            constants.pop("alpha_ctrl")
+            constants["body_current"] = np.concatenate(
+                [pol.body_current_mps for pol in self.policies]
+            ).T
+            constants["thrust_max_error"] = self.policies[0].max_error_m
+        else:
+            constants.pop("thrust_weights")
         for name, value in constants.items():
             self.step_fn.bind(name, value)
         self._geometry = None
+        self._hold_theta: np.ndarray | None = None
 
     def step(
         self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
@@ -599,6 +612,14 @@ class CompiledSwarmModels:
             inputs["offsets"] = geometry.offsets_m.T
             inputs["own_offset"] = np.tile(geometry.offsets_m, (self.groups, 1)).T
             inputs["target"] = geometry.target_m
+        if self.thrust and (self._hold_theta is None or not np.array_equal(ctrl_theta,
+                                                                          self._hold_theta)):
+            # τ_ff(Ξ^DT) changes only when the twins' parameters do (matching)
+            self._hold_theta = np.array(ctrl_theta)
+            n = ctrl_theta.shape[0] // self.groups
+            inputs["hold"] = np.concatenate(
+                [pol.hold(ctrl_theta[g * n : (g + 1) * n]) for g, pol in enumerate(self.policies)]
+            ).T
         tau, nxt, active = self.step_fn(**inputs)
         return tau.T, nxt.T, active[0] > 0.5
 
@@ -653,6 +674,49 @@ def _vehicle_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
         syms + list(extra.values()),
         [tau, nxt, active],
         names,
+        ["tau", "x_next", "active"],
+    )
+
+
+_SHARED_THRUST_STEP_INPUTS = tuple(n for n in _SHARED_STEP_INPUTS if n != "alpha_ctrl") + (
+    "thrust_max_error",
+)
+
+
+@lru_cache(maxsize=16)
+def _compiled_thrust_step(
+    n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
+) -> ca.Function:
+    """:func:`_vehicle_thrust_step` compiled and mapped like :func:`_compiled_step`."""
+    fn = compiled_build(_vehicle_thrust_step, n_neurons, n_auv, n_obstacles)
+    shared = [fn.index_in(name) for name in _SHARED_THRUST_STEP_INPUTS]
+    return fn.map("swarm_thrust_step_map", "serial", n_vehicles, shared, [])
+
+
+def _vehicle_thrust_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """A control step of one vehicle under the thrust policy: the thrust command
+    (:func:`dtrepro.control.casadi_vehicle_thrust`, τ_ff given), saturation, RK4 of eq (1) with
+    the surface model (no model inversion anywhere)."""
+    ctrl = casadi_vehicle_thrust(n_auv, n_obstacles)
+    step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
+    names = list(ctrl.name_in())
+    syms = [ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(names)]
+    tau_cmd, active = ctrl(*syms)
+    extra = {
+        "x_true": ca.SX.sym("x_true", 8),
+        "theta_true": ca.SX.sym("theta_true", N_THETA),
+        "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
+        "limits": ca.SX.sym("limits", 4),
+        "dt": ca.SX.sym("dt"),
+    }
+    lim = extra["limits"]
+    tau = ca.fmin(ca.fmax(tau_cmd, -lim), lim)
+    nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
+    return ca.Function(
+        "swarm_thrust_step",
+        syms + list(extra.values()),
+        [tau, nxt, active],
+        names + list(extra),
         ["tau", "x_next", "active"],
     )
 
