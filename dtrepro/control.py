@@ -708,30 +708,49 @@ THRUST_VALUE_SIZE = 44
 THRUST_POLICY_SIZE = 16
 
 
-def _drag_excess(nu: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """h(ν) = |ν − c|³ − |c|³ + 3|c|c ν − 3|c|ν², h' = ∂h/∂ν and h'' = ∂²h/∂ν², elementwise.
+def _body_current(ops, yaw_error, desired_yaw, current: list) -> list:
+    """c(ψ) = [R_z(ψ)ᵀ v̂^c; 0] at ψ = ψ_des + e_ψ for the inertial current ``current`` (3)."""
+    cs, sn = ops.cos(desired_yaw + yaw_error), ops.sin(desired_yaw + yaw_error)
+    return [cs * current[0] + sn * current[1], -sn * current[0] + cs * current[1], current[2],
+            0.0 * yaw_error]
 
-    h is |ν − c|³ minus its Taylor polynomial of order 2 about ν = 0 (the relative velocity
-    ν_r = −c at rest in the current): the nonlinear part of the quadratic drag's work about the
-    equilibrium (m³/s³; h' in m²/s², h'' in m/s)."""
-    rel = nu - c
-    ac = np.abs(c)
-    value = np.abs(rel) ** 3 - ac**3 + 3.0 * ac * c * nu - 3.0 * ac * nu**2
-    grad = 3.0 * np.abs(rel) * rel + 3.0 * ac * c - 6.0 * ac * nu
-    curvature = 6.0 * np.abs(rel) - 6.0 * ac
+
+def _drag_terms(ops, nu, c_now, c_rest):
+    """h, h' = ∂h/∂ν, h'' = ∂²h/∂ν² of one DOF (elementwise; numpy or CasADi).
+
+    With the relative velocity ν_r = ν − c(ψ) and its equilibrium value ν_r0 = −c(ψ_des) (at rest
+    in the estimated current), δ = ν_r − ν_r0 and h = |ν_r|³ − |ν_r0|³ − 3|ν_r0|ν_r0 δ − 3|ν_r0|δ²:
+    |ν_r|³ beyond its second-order Taylor polynomial about the equilibrium, the nonlinear part of
+    the quadratic drag's work (m³/s³; h' m²/s², h'' m/s)."""
+    rel = nu - c_now
+    r0 = -c_rest
+    delta = rel - r0
+    a0 = ops.fabs(r0)
+    value = ops.fabs(rel) ** 3 - a0**3 - 3.0 * a0 * r0 * delta - 3.0 * a0 * delta**2
+    grad = 3.0 * ops.fabs(rel) * rel - 3.0 * a0 * r0 - 6.0 * a0 * delta
+    curvature = 6.0 * ops.fabs(rel) - 6.0 * a0
     return value, grad, curvature
 
 
-def _thrust_value_features(x: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """ϖ_v(X) (K, 44): X_i X_j (i ≤ j), h_k(ν_k), e_k h'_k(ν_k) (e = [e_b, e_ψ], ν = [u, v, w, r])."""
-    h, g, _ = _drag_excess(x[:, 4:8], c)
+def _drag_excess(x: np.ndarray, current: np.ndarray, desired_yaw: float):
+    """h, h', h'' (K, 4) of :func:`_drag_terms` for learned states X (K, 8), the estimated
+    inertial current at the formation point ``current`` (K or 1, 3) and ψ_des."""
+    cur = np.broadcast_to(current, (x.shape[0], 3))
+    c_now = np.stack(_body_current(NUMPY, x[:, 3], desired_yaw, list(cur.T)), axis=1)
+    c_rest = np.stack(_body_current(NUMPY, 0.0 * x[:, 3], desired_yaw, list(cur.T)), axis=1)
+    return _drag_terms(NUMPY, x[:, 4:8], c_now, c_rest)
+
+
+def _thrust_value_features(x: np.ndarray, current: np.ndarray, desired_yaw: float) -> np.ndarray:
+    """ϖ_v(X) (K, 44): X_i X_j (i ≤ j), h_k, e_k h'_k (e = [e_b, e_ψ], ν = [u, v, w, r])."""
+    h, g, _ = _drag_excess(x, current, desired_yaw)
     return np.concatenate([irl.quadratic_basis(8)(x), h, x[:, 0:4] * g], axis=1)
 
 
-def _thrust_policy_features(x: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """ϖ_τ(X) (K, 16) = X, h'_k(ν_k), e_k h''_k(ν_k): the ν-gradients of the value features (the
-    policy of eq 14 is −½R⁻¹gᵀ∇V with g = M⁻¹ acting on ν only)."""
-    _, g, g2 = _drag_excess(x[:, 4:8], c)
+def _thrust_policy_features(x: np.ndarray, current: np.ndarray, desired_yaw: float) -> np.ndarray:
+    """ϖ_τ(X) (K, 16) = X, h'_k, e_k h''_k: the ν-gradients of the value features (the policy
+    of eq 14 is −½R⁻¹gᵀ∇V with g = M⁻¹ acting on ν only)."""
+    _, g, g2 = _drag_excess(x, current, desired_yaw)
     return np.concatenate([x, g, x[:, 0:4] * g2], axis=1)
 
 
@@ -739,19 +758,20 @@ def _thrust_policy_features(x: np.ndarray, c: np.ndarray) -> np.ndarray:
 class ThrustBases:
     """Value and policy bases of the thrust-level IRL for one vehicle (see the section comment).
 
-    body_current_mps : (4,) c = [R_z(ψ_des)ᵀ v̂^c(anchor); 0], the estimated current in the body
-        frame at the formation point (m/s).
+    current_mps : (3,) the estimated inertial current v̂^c at the formation point (m/s);
+    desired_yaw_rad : ψ_des (the body-frame current c(ψ) follows the heading).
     """
 
-    body_current_mps: np.ndarray
+    current_mps: np.ndarray
+    desired_yaw_rad: float
 
     def value(self, x: np.ndarray) -> np.ndarray:
         """ϖ_v(X) (K, 44), :func:`_thrust_value_features`."""
-        return _thrust_value_features(x, self.body_current_mps)
+        return _thrust_value_features(x, self.current_mps, self.desired_yaw_rad)
 
     def policy(self, x: np.ndarray) -> np.ndarray:
         """ϖ_τ(X) (K, 16), :func:`_thrust_policy_features`."""
-        return _thrust_policy_features(x, self.body_current_mps)
+        return _thrust_policy_features(x, self.current_mps, self.desired_yaw_rad)
 
 
 def body_error_state(
@@ -791,7 +811,7 @@ class ThrustPolicy:
     """Learned thrust policies of a group: τ_i = τ_ff,i(Ξ^DT) + Ŵ_τ,i ϖ_τ(X_i) (eq 14, 17).
 
     policy_weights : (N, 4, 16) Ŵ_τ (N, N·m per feature unit); value_weights : (N, 44) Ŵ_v;
-    body_current_mps : (N, 4) c of :class:`ThrustBases`; anchor_m : (N, 3) formation points;
+    body_current_mps : (N, 4) c(ψ_des), the body-frame estimated current at rest (reported);
     hold_current_mps, hold_current_jacobian : (N, 3), (N, 3, 3) the estimated current (and its
     Jacobian) at the anchors, from which τ_ff is recomputed with the controller's current Ξ^DT
     (so a matched mass changes the hold thrust); max_error_m : feature saturation;
@@ -814,7 +834,7 @@ class ThrustPolicy:
 
     def features(self, learned_x: np.ndarray) -> np.ndarray:
         """ϖ_τ (N, 16) for X (N, 8), row i with vehicle i's current c_i."""
-        return _thrust_policy_features(learned_x, self.body_current_mps)
+        return _thrust_policy_features(learned_x, self.hold_current_mps, self.desired_yaw_rad)
 
     def hold(self, theta: np.ndarray) -> np.ndarray:
         """τ_ff (N, 4) for the controllers' parameters ``theta`` (N, nθ)."""
@@ -976,13 +996,15 @@ def _learned_trajectories(data, anchor_rows, desired_yaw_rad, max_error_m):
     return out
 
 
-def _thrust_problem(q_i: float, settings: ThrustIRLSettings, c: np.ndarray) -> irl.IRLProblem:
+def _thrust_problem(
+    q_i: float, settings: ThrustIRLSettings, current: np.ndarray, desired_yaw: float
+) -> irl.IRLProblem:
     qpsi = float(settings.yaw_weight)
 
     def state_cost(x: np.ndarray) -> np.ndarray:
         return q_i * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
 
-    bases = ThrustBases(np.asarray(c, dtype=float))
+    bases = ThrustBases(np.asarray(current, dtype=float), float(desired_yaw))
     return irl.IRLProblem(
         state_dim=8,
         input_dim=4,
@@ -1092,7 +1114,9 @@ def learn_thrust_policies(
     data = to_learned(irl.collect_rollouts(rollouts, behaviour, x0, dt,
                                            int(round(settings.rollout_s / dt)), explore, rng), b)
     interval_steps = max(1, int(round(settings.interval_s / dt)))
-    problems = [_thrust_problem(float(q[i]), settings, body_c[i]) for i in range(n)]
+    problems = [
+        _thrust_problem(float(q[i]), settings, vc[i], desired_yaw_rad) for i in range(n)
+    ]
     results = [
         irl.solve_off_policy_irl(
             problems[i], data[i * b : (i + 1) * b], w0, interval_steps,
@@ -1104,7 +1128,7 @@ def learn_thrust_policies(
     weights = np.stack([r.policy_weights for r in results])
     diagnostics = _thrust_checks(
         results, problems, weights, twin_theta, alpha, hold, anchor_m, desired_yaw_rad,
-        body_c, settings, rng, to_learned,
+        vc, settings, rng, to_learned,
     )
     return ThrustPolicy(
         policy_weights=weights,
@@ -1126,16 +1150,17 @@ def learn_thrust_policies(
 
 
 def _thrust_checks(results, problems, weights, twin_theta, alpha, hold, anchor_m,
-                   desired_yaw_rad, body_c, settings, rng, to_learned) -> dict:
+                   desired_yaw_rad, hold_current, settings, rng, to_learned) -> dict:
     """Admissibility (raises), V(X₀) against the closed-loop rollout cost, condition numbers."""
     n, k = anchor_m.shape[0], settings.check_starts
     anchors_k = np.repeat(anchor_m, k, axis=0)
     w_rows = np.repeat(weights, k, axis=0)
-    c_rows = np.repeat(body_c, k, axis=0)
+    current_rows = np.repeat(hold_current, k, axis=0)
 
     def learned_policy(xv):
         xl = body_error_state(xv, anchors_k, desired_yaw_rad, settings.max_error_m)
-        return np.einsum("nij,nj->ni", w_rows, _thrust_policy_features(xl, c_rows))
+        features = _thrust_policy_features(xl, current_rows, desired_yaw_rad)
+        return np.einsum("nij,nj->ni", w_rows, features)
 
     check = _ThrustTwinRollouts(twin_theta, alpha, hold, anchor_m, k, settings)
     x0 = _rollout_starts(rng, anchor_m, desired_yaw_rad, k, settings.check_start_error_m, 0.0,
@@ -1213,18 +1238,19 @@ def learn_policies(
     )
 
 
-def _casadi_thrust_features(ops, x: list, reference: list, desired_yaw, max_error, c: list) -> list:
+def _casadi_thrust_features(ops, x: list, reference: list, desired_yaw, max_error, current):
     """ϖ_τ(X) (16 scalars) of :func:`_thrust_policy_features` on CasADi scalars."""
     cs, sn = ops.cos(x[3]), ops.sin(x[3])
     dx, dy, dz = (x[k] - reference[k] for k in range(3))
     err = _saturated_error(ops, cs * dx + sn * dy, -sn * dx + cs * dy, dz, max_error)
     state = [*err, _wrap_angle(ops, x[3] - desired_yaw), x[4], x[5], x[6], x[7]]
+    c_now = _body_current(ops, state[3], desired_yaw, current)
+    c_rest = _body_current(ops, 0.0 * state[3], desired_yaw, current)
     grads, curvatures = [], []
     for k in range(4):
-        rel = state[4 + k] - c[k]
-        ac = ops.fabs(c[k])
-        grads.append(3.0 * ops.fabs(rel) * rel + 3.0 * ac * c[k] - 6.0 * ac * state[4 + k])
-        curvatures.append(state[k] * (6.0 * ops.fabs(rel) - 6.0 * ac))
+        _, grad, curvature = _drag_terms(ops, state[4 + k], c_now[k], c_rest[k])
+        grads.append(grad)
+        curvatures.append(state[k] * curvature)
     return state + grads + curvatures
 
 
@@ -1234,7 +1260,7 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     τ = τ_ff + Ŵ_τ ϖ_τ(X) + diag(M) J(ψ)ᵀ a_barrier (the numpy :meth:`ThrustPolicy.thrust` and
     :func:`barrier_thrust`). Inputs: those of :func:`casadi_vehicle_accel` except
     ``policy_weights`` (the barrier accelerations come from it with zero policy weights), plus
-    ``thrust_weights`` (4×16), ``body_current`` (4) c, ``hold`` (4) τ_ff, ``theta_ctrl`` (nθ)
+    ``thrust_weights`` (4×16), ``hold_current`` (3) v̂^c at the anchor, ``hold`` (4) τ_ff, ``theta_ctrl`` (nθ)
     and ``thrust_max_error`` (m). Outputs ``tau`` (4) and ``active``."""
     accel_fn = casadi_vehicle_accel(n_auv, n_obstacles)
     syms = {
@@ -1245,7 +1271,7 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     barrier = accel_fn.call({**syms, "policy_weights": ca.SX.zeros(4, 8)})
     extra = {
         "thrust_weights": ca.SX.sym("thrust_weights", 4, THRUST_POLICY_SIZE),
-        "body_current": ca.SX.sym("body_current", 4),
+        "hold_current": ca.SX.sym("hold_current", 3),
         "hold": ca.SX.sym("hold", 4),
         "theta_ctrl": ca.SX.sym("theta_ctrl", N_THETA),
         "thrust_max_error": ca.SX.sym("thrust_max_error"),
@@ -1265,7 +1291,7 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     own_cols = [own[k] for k in range(8)]
     features = _casadi_thrust_features(
         CASADI, own_cols, reference, params[2], extra["thrust_max_error"],
-        [extra["body_current"][k] for k in range(4)],
+        [extra["hold_current"][k] for k in range(3)],
     )
     learned = ca.mtimes(extra["thrust_weights"], ca.vertcat(*features))
     a = barrier["accel"]

@@ -581,8 +581,8 @@ class CompiledSwarmModels:
         if self.thrust:
             constants.pop("policy_weights")
             constants.pop("alpha_ctrl")
-            constants["body_current"] = np.concatenate(
-                [pol.body_current_mps for pol in self.policies]
+            constants["hold_current"] = np.concatenate(
+                [pol.hold_current_mps for pol in self.policies]
             ).T
             constants["thrust_max_error"] = self.policies[0].max_error_m
         else:

@@ -119,6 +119,10 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
+control:                 # the thrust-level IRL (the paper's reading, the default elsewhere) fails its
+  policy_input: acceleration   # admissibility test on the twin at this current (0.42 m/s at the leader's
+                         # formation point, PITFALLS "Thrust-level IRL"): the easier reading stays here
+
 sim:
   dt_s: 0.05
   horizon_s: 150.0
