@@ -6,16 +6,21 @@ Structure (docs/paper-mapping.md, "Controller"):
   Σ_j ᾱ‖e_ij‖² + β‖e_1tar‖² = q_i ‖p_i − p_i^ref‖² + const, with q_i = ᾱ|N_i| + β_i and
   p_i^ref = (ᾱ Σ_j (p_j − γ_ij) + β_i p_t) / q_i (γ_ij = p_j − p_i). The learned part of the policy
   acts on X_i = [p_i − p_i^ref, ψ_i − ψ_des, ṗ_i, r_i] (8 states).
-* **Model-based layer.** The learned input is the inertial acceleration a = [p̈; ψ̈] (per unit of
-  the learned weights R). The thrust that realises it is computed from the vehicle model of eq (1)
-  with the *twin's* parameter set Ξ^DT and the *estimated* flow (inverse dynamics,
+* **Policy input** (``control.policy_input``). ``thrust`` (the paper's eq 11/17, the default):
+  the IRL learns τ_i itself on the twin's 4-DOF model with one constant model-based term, the
+  hold thrust τ_ff (section "thrust-level policy" below, :func:`learn_thrust_policies`).
+  ``acceleration`` (the easier reading, kept as the switch): the two items below.
+* **Model-based layer** (``acceleration``). The learned input is the inertial acceleration
+  a = [p̈; ψ̈] (per unit of the learned weights R). The thrust that realises it is computed from
+  the vehicle model of eq (1) with the *twin's* parameter set Ξ^DT and the *estimated* flow
+  (inverse dynamics,
   :func:`inverse_dynamics`). This is where the twin parameters enter the controller: a wrong mass
   or buoyancy in Ξ^DT means the realised acceleration differs from the learned one, which is what
   the matching of eq (18)-(20) corrects.
-* **IRL (eq 11-17).** The policy a = W_τ X is learnt off-policy in the twin (noise-free virtual
-  data, as PITFALLS recommends): rollouts of the twin vehicle under the model layer, behaviour
-  policy = initial policy + small exploration, regression on the *realised* acceleration. The
-  learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets data only).
+* **IRL (eq 11-17)** (``acceleration``). The policy a = W_τ X is learnt off-policy in the twin
+  (noise-free virtual data, as PITFALLS recommends): rollouts of the twin vehicle under the model
+  layer, behaviour policy = initial policy + small exploration, regression on the *realised*
+  acceleration. The learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets data only).
 * **Barriers of eq (10).** The inter-AUV term k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term
   k_o/(d_io − ρ)² are bounded and switched on only inside an activation range; the learned value
   function does not represent them (exploration data never come near an obstacle), so they enter
@@ -1029,8 +1034,10 @@ def _closed_loop_costs(policy_fn, rollouts, x0, settings, to_learned, problems, 
     ∫ (Q(X) + uᵀ R u) dt (trapezoid on Q, held u), X at the start and at the end."""
     dt = settings.dt_s
     n_steps = int(round(settings.check_rollout_s / dt))
-    data = irl.collect_rollouts(rollouts, policy_fn, x0, dt, n_steps, None, np.random.default_rng(0),
-                                batched=True)
+    # no exploration: the generator is never drawn from
+    data = irl.collect_rollouts(
+        rollouts, policy_fn, x0, dt, n_steps, None, np.random.default_rng(0), batched=True
+    )
     learned = to_learned(data)
     r = np.asarray(settings.input_weight, dtype=float)
     costs = np.empty(len(learned))
@@ -1260,8 +1267,8 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     τ = τ_ff + Ŵ_τ ϖ_τ(X) + diag(M) J(ψ)ᵀ a_barrier (the numpy :meth:`ThrustPolicy.thrust` and
     :func:`barrier_thrust`). Inputs: those of :func:`casadi_vehicle_accel` except
     ``policy_weights`` (the barrier accelerations come from it with zero policy weights), plus
-    ``thrust_weights`` (4×16), ``hold_current`` (3) v̂^c at the anchor, ``hold`` (4) τ_ff, ``theta_ctrl`` (nθ)
-    and ``thrust_max_error`` (m). Outputs ``tau`` (4) and ``active``."""
+    ``thrust_weights`` (4×16), ``hold_current`` (3) v̂^c at the anchor, ``hold`` (4) τ_ff,
+    ``theta_ctrl`` (nθ) and ``thrust_max_error`` (m). Outputs ``tau`` (4) and ``active``."""
     accel_fn = casadi_vehicle_accel(n_auv, n_obstacles)
     syms = {
         name: ca.SX.sym(name, *accel_fn.size_in(i))

@@ -8,9 +8,11 @@ Per step (dt):
 2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
    planned links (each directed message goes into the ledger); otherwise AUV i sees its
    neighbours' twins. In the ``no-dt`` variant there are no twins and every step is a sync step;
-3. every AUV evaluates its learned policy on its local formation error, adds the barrier gradients
-   (all AUVs and obstacles within sensing range), and turns the acceleration into thrust with the
-   model layer (twin parameters, estimated flow); thrust saturates;
+3. every AUV evaluates its learned policy on its local formation error and adds the barrier
+   gradients (all AUVs and obstacles within sensing range): under ``control.policy_input:
+   thrust`` the policy gives τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) and the barrier accelerations become
+   thrust with the twin's inertia; under ``acceleration`` the acceleration is turned into thrust
+   by the model layer (twin parameters, estimated flow); thrust saturates;
 4. the twins do the same on their own states (the virtual swarm);
 5. plant (true parameters, true flow, surface) and twins (Ξ^DT, estimated flow) are integrated;
 6. at the end of each sync part the twins take a filtered correction towards the measurements and,

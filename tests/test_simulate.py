@@ -17,14 +17,23 @@ from dtrepro.stages import simulate as sim_stage
 K4 = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
 
 
-@pytest.fixture(scope="module")
-def pool_setup():
-    cfg = load_scenario("pool", ["sim.horizon_s=20", "change.time_s=12"])
+def _pool_setup(*overrides: str):
+    cfg = load_scenario("pool", ["sim.horizon_s=20", "change.time_s=12", *overrides])
     ctx = StageContext(cfg, Path("."), "sim", ArtifactWriter(Path(".")), stage_rng(cfg.seed, "sim"))
     # the estimate the controllers get: the configured layout with no current knowledge
     estimated = RBFField(common.layout_alpha(cfg))
     geo, policies = sim_stage.learn(cfg, ctx, estimated, K4)
     return cfg, sim_stage.build_setup(cfg, K4, estimated, policies["auv"], policies["twin"])
+
+
+@pytest.fixture(scope="module")
+def pool_setup():
+    return _pool_setup()
+
+
+@pytest.fixture(scope="module")
+def pool_setup_acceleration():
+    return _pool_setup("control.policy_input=acceleration")
 
 
 def test_stress_start_keeps_every_pair_apart(pool_setup):
@@ -52,10 +61,16 @@ def test_same_seed_same_trajectory(pool_setup):
     assert not np.array_equal(a.x, c.x)
 
 
-@pytest.mark.parametrize("variant", ["dt", "no-dt", "matching"])
-def test_compiled_step_equals_the_numpy_path(pool_setup, variant):
-    """The compiled controller + model step is the numpy controller + model step."""
-    _, setup = pool_setup
+@pytest.mark.parametrize(
+    "variant, policy_input",
+    [("dt", "thrust"), ("no-dt", "thrust"), ("matching", "thrust"), ("dt", "acceleration"),
+     ("matching", "acceleration")],
+)
+def test_compiled_step_equals_the_numpy_path(request, variant, policy_input):
+    """The compiled controller + model step is the numpy controller + model step (both policy
+    inputs)."""
+    fixture = "pool_setup" if policy_input == "thrust" else "pool_setup_acceleration"
+    _, setup = request.getfixturevalue(fixture)
     starts = setup.start_states.copy()  # 0.32 m apart: the inter-AUV barriers act at once
     starts[:, :3] = [[-0.16, 0.5, -0.5], [0.16, 0.5, -0.5], [-0.16, 0.18, -0.5], [0.16, 0.18, -0.5]]
     short = replace(setup, horizon_s=8.0, start_states=starts)
