@@ -20,7 +20,8 @@ Structure (docs/paper-mapping.md, "Controller"):
 * **IRL (eq 11-17)** (``acceleration``). The policy a = W_τ X is learnt off-policy in the twin
   (noise-free virtual data, as PITFALLS recommends): rollouts of the twin vehicle under the model
   layer, behaviour policy = initial policy + small exploration, regression on the *realised*
-  acceleration. The learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets data only).
+  acceleration. The learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets
+  data only).
 * **Barriers of eq (10).** The inter-AUV term k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term
   k_o/(d_io − ρ)² are bounded and switched on only inside an activation range; the learned value
   function does not represent them (exploration data never come near an obstacle), so they enter
