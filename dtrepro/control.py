@@ -1037,7 +1037,8 @@ def _closed_loop_costs(policy_fn, rollouts, x0, settings, to_learned, problems, 
     n_steps = int(round(settings.check_rollout_s / dt))
     # no exploration: the generator is never drawn from
     data = irl.collect_rollouts(
-        rollouts, policy_fn, x0, dt, n_steps, None, np.random.default_rng(0), batched=True
+        rollouts, policy_fn, x0, dt, n_steps, exploration=None, rng=np.random.default_rng(0),
+        batched=True,
     )
     learned = to_learned(data)
     r = np.asarray(settings.input_weight, dtype=float)
