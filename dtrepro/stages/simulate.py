@@ -142,7 +142,6 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | Thrus
     conv = np.concatenate([p.converged for p in policies.values()])
     t1 = np.concatenate([p.table1_iteration for p in policies.values()])
     out = {
-        "reading.control.policy_input": cfg.control.policy_input,
         "irl.iterations": int(iters.max()),
         "irl.converged": int(bool(conv.all())),
         "irl.table1_met": int(bool((t1 >= 0).all())),
