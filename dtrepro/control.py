@@ -842,16 +842,25 @@ class ThrustPolicy:
         """ϖ_τ (N, 16) for X (N, 8), row i with vehicle i's current c_i."""
         return _thrust_policy_features(learned_x, self.hold_current_mps, self.desired_yaw_rad)
 
-    def hold(self, theta: np.ndarray) -> np.ndarray:
-        """τ_ff (N, 4) for the controllers' parameters ``theta`` (N, nθ)."""
-        return hold_thrust(self.anchor_m, self.desired_yaw_rad, theta, self.hold_current_mps,
-                           self.hold_current_jacobian)
+    def hold(
+        self,
+        theta: np.ndarray,
+        anchor_m: np.ndarray | None = None,
+        current: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """τ_ff (N, 4) for the controllers' parameters ``theta`` (N, nθ), at the learning's
+        formation points or at ``anchor_m`` (N, 3) with the estimated ``current`` there
+        ((N, 3) m/s, (N, 3, 3) 1/s) — the formation points move when the mission's offsets do."""
+        if anchor_m is None:
+            anchor_m, current = self.anchor_m, (self.hold_current_mps, self.hold_current_jacobian)
+        return hold_thrust(anchor_m, self.desired_yaw_rad, theta, *current)
 
-    def thrust(self, own_x: np.ndarray, reference_m: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """τ (N, 4) = τ_ff(θ) + Ŵ_τ ϖ_τ(X) before barriers and saturation."""
+    def thrust(
+        self, own_x: np.ndarray, reference_m: np.ndarray, hold: np.ndarray
+    ) -> np.ndarray:
+        """τ (N, 4) = τ_ff + Ŵ_τ ϖ_τ(X) before barriers and saturation (``hold`` = τ_ff)."""
         xl = body_error_state(own_x, reference_m, self.desired_yaw_rad, self.max_error_m)
-        learned = np.einsum("nij,nj->ni", self.policy_weights, self.features(xl))
-        return self.hold(theta) + learned
+        return hold + np.einsum("nij,nj->ni", self.policy_weights, self.features(xl))
 
 
 def barrier_thrust(own_x: np.ndarray, barrier_accel: np.ndarray, theta: np.ndarray) -> np.ndarray:

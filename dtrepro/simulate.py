@@ -459,6 +459,20 @@ def _accel(
     return accel, active
 
 
+def _hold_thrust(
+    setup: SimSetup, geometry: SwarmGeometry, policy: ThrustPolicy, theta: np.ndarray
+) -> np.ndarray:
+    """τ_ff (N, 4) of a group: the twin (``theta`` = Ξ^DT) held at rest at its formation point
+    in force (p_t + offsets; the change moves it) in the estimated current there."""
+    anchor = geometry.target_m[None, :] + geometry.offsets_m
+    est = setup.estimated_flow
+    if est is None:
+        current = (np.zeros_like(anchor), np.zeros((anchor.shape[0], 3, 3)))
+    else:
+        current = est.velocity_and_jacobian(anchor, 0.0)
+    return policy.hold(theta, anchor, current)
+
+
 def _group_thrust(
     setup: SimSetup,
     geometry: SwarmGeometry,
@@ -477,7 +491,7 @@ def _group_thrust(
     dynamics with Ξ^DT and the estimated flow)."""
     if isinstance(policy, ThrustPolicy):
         ref = reference_positions(geometry, neighbour_view)
-        tau = policy.thrust(own_state, ref, theta)
+        tau = policy.thrust(own_state, ref, _hold_thrust(setup, geometry, policy, theta))
         a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
         return tau + barrier_thrust(own_state, a_barrier, theta), active
     accel, active = _accel(
@@ -548,6 +562,7 @@ class CompiledSwarmModels:
         e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
         obs = setup.obstacles
         n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
+        self.setup = setup
         self.thrust = isinstance(setup.policy_auv, ThrustPolicy)
         build = _compiled_thrust_step if self.thrust else _compiled_step
         self.step_fn = BufferedFunction(build(p, total, n, n_obstacles))
@@ -614,13 +629,16 @@ class CompiledSwarmModels:
             inputs["offsets"] = geometry.offsets_m.T
             inputs["own_offset"] = np.tile(geometry.offsets_m, (self.groups, 1)).T
             inputs["target"] = geometry.target_m
-        if self.thrust and (self._hold_theta is None or not np.array_equal(ctrl_theta,
-                                                                          self._hold_theta)):
-            # τ_ff(Ξ^DT) changes only when the twins' parameters do (matching)
+        stale = self._hold_theta is None or not np.array_equal(ctrl_theta, self._hold_theta)
+        if self.thrust and (stale or "offsets" in inputs):
+            # τ_ff changes only with the twins' parameters (matching) or the formation points
             self._hold_theta = np.array(ctrl_theta)
             n = ctrl_theta.shape[0] // self.groups
             inputs["hold"] = np.concatenate(
-                [pol.hold(ctrl_theta[g * n : (g + 1) * n]) for g, pol in enumerate(self.policies)]
+                [
+                    _hold_thrust(self.setup, geometry, pol, ctrl_theta[g * n : (g + 1) * n])
+                    for g, pol in enumerate(self.policies)
+                ]
             ).T
         tau, nxt, active = self.step_fn(**inputs)
         return tau.T, nxt.T, active[0] > 0.5
