@@ -79,6 +79,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (10)'s barrier terms act (paper) or are left out entirely (a test of what they carry)",
     ),
     ReadingSwitch(
+        "control.policy_input",
+        "thrust",
+        "eq (11)/(17): the IRL learns the thrust τ_i on the twin's 4-DOF model (paper) or an "
+        "acceleration turned into thrust by the twin's inverse dynamics",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

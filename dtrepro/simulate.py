@@ -10,9 +10,11 @@ Per step (dt):
    neighbours' twins and its own twin's position (``comm.own_position: twin``: the on-board copy
    of :class:`~dtrepro.twin.OnboardTwins`). In the no-twin variants (``no-dt``, ``no-dt-model``)
    there are no twins and every step is a sync step;
-3. every AUV evaluates its learned policy on its local formation error, adds the barrier gradients
-   (all AUVs and obstacles within sensing range), and turns the acceleration into thrust with the
-   model layer (twin parameters, estimated flow); thrust saturates;
+3. every AUV evaluates its learned policy on its local formation error and adds the barrier
+   gradients (all AUVs and obstacles within sensing range): under ``control.policy_input:
+   thrust`` the policy gives τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) and the barrier accelerations become
+   thrust with the twin's inertia; under ``acceleration`` the acceleration is turned into thrust
+   by the model layer (twin parameters, estimated flow); thrust saturates;
 4. the twins do the same on their own states (the virtual swarm);
 5. plant (true parameters, true flow, surface) and twins (Ξ^DT, estimated flow) are integrated;
 6. at the end of each sync part the twins take a filtered correction towards the measurements and,
@@ -39,9 +41,12 @@ from dtrepro.control import (
     BarrierSettings,
     LearnedPolicy,
     SwarmGeometry,
+    ThrustPolicy,
     auv_barrier_accel,
+    barrier_thrust,
     casadi_inverse_dynamics,
     casadi_vehicle_accel,
+    casadi_vehicle_thrust,
     controller_parameters,
     ground_velocity,
     inverse_dynamics,
@@ -174,8 +179,8 @@ class SimSetup:
     twin_sync_gain: float
     matching: MatchingSettings
     change: MassChange | None
-    policy_auv: LearnedPolicy
-    policy_twin: LearnedPolicy
+    policy_auv: LearnedPolicy | ThrustPolicy
+    policy_twin: LearnedPolicy | ThrustPolicy
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
     own_twin_input: str  # what AUV i's on-board copy of its twin integrates (OnboardTwins)
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
@@ -440,6 +445,28 @@ def swarm_models(setup: SimSetup, n_plants: int, n_twins: int) -> SwarmModels:
     return NumpySwarmModels(setup, n_plants, n_twins)
 
 
+def _barrier_accel(
+    setup: SimSetup,
+    own_state: np.ndarray,
+    reference_m: np.ndarray,
+    sensed_positions: np.ndarray,
+    obstacle_base: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Barrier gradients of eq (10) as inertial accelerations (N, 3) and whether any acted."""
+    a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
+    obs = setup.obstacles
+    a_obs, act_obs = obstacle_barrier_accel(
+        own_state[:, :3],
+        reference_m - own_state[:, :3],
+        obstacle_base,
+        obs.height_m,
+        obs.radius_m,
+        setup.sensing_radius_m,
+        setup.barrier,
+    )
+    return a_auv + a_obs, act_auv | act_obs
+
+
 def _accel(
     setup: SimSetup,
     geometry: SwarmGeometry,
@@ -453,19 +480,52 @@ def _accel(
     ref = reference_positions(geometry, neighbour_view)
     xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
     accel = policy.accel(xl)
-    a_auv, act_auv = auv_barrier_accel(sensed_positions, setup.barrier)
-    obs = setup.obstacles
-    a_obs, act_obs = obstacle_barrier_accel(
-        own_state[:, :3],
-        ref - own_state[:, :3],
-        obstacle_base,
-        obs.height_m,
-        obs.radius_m,
-        setup.sensing_radius_m,
-        setup.barrier,
+    a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
+    accel[:, :3] += a_barrier
+    return accel, active
+
+
+def _hold_thrust(
+    setup: SimSetup, geometry: SwarmGeometry, policy: ThrustPolicy, theta: np.ndarray
+) -> np.ndarray:
+    """τ_ff (N, 4) of a group: the twin (``theta`` = Ξ^DT) held at rest at its formation point
+    in force (p_t + offsets; the change moves it) in the estimated current there."""
+    anchor = geometry.target_m[None, :] + geometry.offsets_m
+    est = setup.estimated_flow
+    if est is None:
+        current = (np.zeros_like(anchor), np.zeros((anchor.shape[0], 3, 3)))
+    else:
+        current = est.velocity_and_jacobian(anchor, 0.0)
+    return policy.hold(theta, anchor, current)
+
+
+def _group_thrust(
+    setup: SimSetup,
+    geometry: SwarmGeometry,
+    policy: LearnedPolicy | ThrustPolicy,
+    own_state: np.ndarray,
+    neighbour_view: np.ndarray,
+    sensed_positions: np.ndarray,
+    obstacle_base: np.ndarray,
+    theta: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unsaturated thrust (N, 4) of a group and whether a barrier acted.
+
+    Thrust policy: τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) plus the barrier accelerations turned into thrust
+    with the twin's inertia and the body rotation (:func:`dtrepro.control.barrier_thrust`).
+    Acceleration policy: learned acceleration + barriers through the model layer (inverse
+    dynamics with Ξ^DT and the estimated flow)."""
+    if isinstance(policy, ThrustPolicy):
+        ref = reference_positions(geometry, neighbour_view)
+        tau = policy.thrust(own_state, ref, _hold_thrust(setup, geometry, policy, theta))
+        a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
+        return tau + barrier_thrust(own_state, a_barrier, theta), active
+    accel, active = _accel(
+        setup, geometry, policy, own_state, neighbour_view, sensed_positions, obstacle_base
     )
-    accel[:, :3] += a_auv + a_obs
-    return accel, act_auv | act_obs
+    est = setup.estimated_flow
+    vc, jac = (None, None) if est is None else est.velocity_and_jacobian(own_state[:, :3], 0.0)
+    return inverse_dynamics(own_state, accel, theta, vc, jac), active
 
 
 def _flow_fn(field: FlowField | None):
@@ -491,7 +551,7 @@ class NumpySwarmModels:
         for g, policy in enumerate(self.policies):
             rows = slice(g * n, (g + 1) * n)
             commands.append(
-                _accel(
+                _group_thrust(
                     setup,
                     geometry,
                     policy,
@@ -499,13 +559,12 @@ class NumpySwarmModels:
                     views_m[rows],
                     sensed_m[rows],
                     obstacle_base_m,
+                    ctrl_theta[rows],
                 )
             )
-        accel = np.concatenate([a for a, _ in commands])
+        thrust = np.concatenate([tau for tau, _ in commands])
         active = np.concatenate([act for _, act in commands])
         est = setup.estimated_flow
-        vc, jac = (None, None) if est is None else est.velocity_and_jacobian(ctrl_x[:, :3], 0.0)
-        thrust = inverse_dynamics(ctrl_x, accel, ctrl_theta, vc, jac)
         tau = saturate_thrust(thrust, setup.thrust_limits)
         x_next = np.empty_like(true_x)
         dt = setup.dt_s
@@ -529,11 +588,14 @@ class CompiledSwarmModels:
         e_col = pad(np.asarray(est_alpha)).reshape(-1, 1)
         obs = setup.obstacles
         n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
-        self.step_fn = BufferedFunction(_compiled_step(p, total, n, n_obstacles))
+        self.setup = setup
+        self.thrust = isinstance(setup.policy_auv, ThrustPolicy)
+        build = _compiled_thrust_step if self.thrust else _compiled_step
+        self.step_fn = BufferedFunction(build(p, total, n, n_obstacles))
         geometry = setup.geometry
         self.groups = total // n
-        policies = [setup.policy_auv, setup.policy_twin][: self.groups]
-        weights = np.concatenate([pol.policy_weights for pol in policies])  # (total, 4, 8)
+        self.policies = [setup.policy_auv, setup.policy_twin][: self.groups]
+        weights = np.concatenate([pol.policy_weights for pol in self.policies])  # (total, 4, ·)
         if obs.count:
             heights = np.asarray(obs.height_m, dtype=float)[None]
             radii = np.asarray(obs.radius_m, dtype=float)[None]
@@ -543,6 +605,7 @@ class CompiledSwarmModels:
             "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
             "beta": np.tile(geometry.beta, self.groups)[None],
             "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
+            "thrust_weights": weights.transpose(1, 0, 2).reshape(4, -1),
             "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
             "obstacle_height": heights,
             "obstacle_radius": radii,
@@ -558,9 +621,19 @@ class CompiledSwarmModels:
             "limits": np.asarray(setup.thrust_limits, dtype=float),
             "dt": setup.dt_s,
         }
+        if self.thrust:
+            constants.pop("policy_weights")
+            constants.pop("alpha_ctrl")
+            constants["hold_current"] = np.concatenate(
+                [pol.hold_current_mps for pol in self.policies]
+            ).T
+            constants["thrust_max_error"] = self.policies[0].max_error_m
+        else:
+            constants.pop("thrust_weights")
         for name, value in constants.items():
             self.step_fn.bind(name, value)
         self._geometry = None
+        self._hold_theta: np.ndarray | None = None
 
     def step(
         self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
@@ -582,6 +655,17 @@ class CompiledSwarmModels:
             inputs["offsets"] = geometry.offsets_m.T
             inputs["own_offset"] = np.tile(geometry.offsets_m, (self.groups, 1)).T
             inputs["target"] = geometry.target_m
+        stale = self._hold_theta is None or not np.array_equal(ctrl_theta, self._hold_theta)
+        if self.thrust and (stale or "offsets" in inputs):
+            # τ_ff changes only with the twins' parameters (matching) or the formation points
+            self._hold_theta = np.array(ctrl_theta)
+            n = ctrl_theta.shape[0] // self.groups
+            inputs["hold"] = np.concatenate(
+                [
+                    _hold_thrust(self.setup, geometry, pol, ctrl_theta[g * n : (g + 1) * n])
+                    for g, pol in enumerate(self.policies)
+                ]
+            ).T
         tau, nxt, active = self.step_fn(**inputs)
         return tau.T, nxt.T, active[0] > 0.5
 
@@ -636,6 +720,49 @@ def _vehicle_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
         syms + list(extra.values()),
         [tau, nxt, active],
         names,
+        ["tau", "x_next", "active"],
+    )
+
+
+_SHARED_THRUST_STEP_INPUTS = tuple(n for n in _SHARED_STEP_INPUTS if n != "alpha_ctrl") + (
+    "thrust_max_error",
+)
+
+
+@lru_cache(maxsize=16)
+def _compiled_thrust_step(
+    n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
+) -> ca.Function:
+    """:func:`_vehicle_thrust_step` compiled and mapped like :func:`_compiled_step`."""
+    fn = compiled_build(_vehicle_thrust_step, n_neurons, n_auv, n_obstacles)
+    shared = [fn.index_in(name) for name in _SHARED_THRUST_STEP_INPUTS]
+    return fn.map("swarm_thrust_step_map", "serial", n_vehicles, shared, [])
+
+
+def _vehicle_thrust_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """A control step of one vehicle under the thrust policy: the thrust command
+    (:func:`dtrepro.control.casadi_vehicle_thrust`, τ_ff given), saturation, RK4 of eq (1) with
+    the surface model (no model inversion anywhere)."""
+    ctrl = casadi_vehicle_thrust(n_auv, n_obstacles)
+    step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
+    names = list(ctrl.name_in())
+    syms = [ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(names)]
+    tau_cmd, active = ctrl(*syms)
+    extra = {
+        "x_true": ca.SX.sym("x_true", 8),
+        "theta_true": ca.SX.sym("theta_true", N_THETA),
+        "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
+        "limits": ca.SX.sym("limits", 4),
+        "dt": ca.SX.sym("dt"),
+    }
+    lim = extra["limits"]
+    tau = ca.fmin(ca.fmax(tau_cmd, -lim), lim)
+    nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
+    return ca.Function(
+        "swarm_thrust_step",
+        syms + list(extra.values()),
+        [tau, nxt, active],
+        names + list(extra),
         ["tau", "x_next", "active"],
     )
 

@@ -10,6 +10,7 @@
 #   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
+#   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -28,4 +29,5 @@ cases:
   - [flow.survey.source=swarm]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
+  - [control.policy_input=acceleration]
 timeout_s: 1800
