@@ -96,6 +96,76 @@ class VortexTruth(Strict):
         return self
 
 
+Bounds = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
+
+
+def _ordered_bounds(name: str, bounds: list[float], low: float, high: float | None) -> None:
+    """``bounds = [lo, hi]`` with ``low <= lo <= hi (<= high)``; else :class:`FieldRuleError`."""
+    lo, hi = bounds
+    if not (low <= lo <= hi and (high is None or hi <= high)):
+        upper = "" if high is None else f" <= {high:g}"
+        raise FieldRuleError(name, f"[{lo:g}, {hi:g}] must satisfy {low:g} <= lo <= hi{upper}")
+
+
+class RandomOceanConfig(Strict):
+    """A seeded random truth inside the model class (``flow.truth: random``, :mod:`dtrepro.oceans`).
+
+    Deterministic from ``seed`` alone (not from the scenario's root seed, which drives the noise):
+    P* neurons, their centres uniform in the scenario's workspace (the box of the start positions,
+    the target, the desired final positions and the obstacles) grown by ``workspace_margin_m``,
+    widths uniform in ``width_m``, an ADCP reading at a point drawn uniformly in the workspace with
+    a direction uniform on the sphere and a log-uniform speed in ``adcp_speed_mps``; the weights
+    solved (minimum norm) so the field reproduces the reading exactly. A draw whose mean speed over
+    the workspace is not within ``max_speed_ratio`` of the reading speed (either way) is redrawn
+    (the min-norm weights of neurons far from p_c make a field the reading does not describe);
+    the number of redraws is part of the draw.
+    """
+
+    seed: int = Field(0, ge=0, description="the ocean's own seed (numpy default_rng)")
+    n_neurons: Annotated[list[int], Field(min_length=2, max_length=2)] = Field(
+        [3, 8], description="P* drawn uniformly from [lo, hi] inclusive (at least 3)"
+    )
+    width_m: Bounds = Field([1.0, 3.0], description="sigma_p uniform in [lo, hi] (m)")
+    adcp_speed_mps: Bounds = Field(
+        [0.02, 0.3], description="|v^c| log-uniform in [lo, hi] (m/s)"
+    )
+    workspace_margin_m: NonNegFloat = Field(
+        1.0, description="centres are drawn in the workspace box grown by this (m)"
+    )
+    max_speed_ratio: Annotated[float, Field(ge=1.0, allow_inf_nan=False)] = Field(
+        3.0,
+        description="accept a draw when its mean speed over the workspace is within "
+        "[1/ratio, ratio] x the reading speed (else redraw)",
+    )
+    max_draws: int = Field(200, ge=1, description="redraws before the seed is refused")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> RandomOceanConfig:
+        _ordered_bounds("n_neurons", [float(n) for n in self.n_neurons], 3.0, None)
+        _ordered_bounds("width_m", self.width_m, 1e-9, None)
+        _ordered_bounds("adcp_speed_mps", self.adcp_speed_mps, 1e-9, None)
+        return self
+
+
+class TidalTruth(Strict):
+    """A sheared, veering tidal stream (``flow.truth: tidal``, :class:`dtrepro.flow.TidalField`):
+    out of the model class, matched in closed form to the scenario's ADCP reading."""
+
+    shear_depth_m: PositiveFloat = Field(
+        2.0, description="the stream's speed decays by 1/e over this depth below p_c (m)"
+    )
+    veer_rad_per_m: FiniteFloat = Field(
+        0.3, description="the heading turns by this per metre of height (rad/m)"
+    )
+    cross_shear_fraction: FiniteFloat = Field(
+        0.5, description="cross-stream shear a: speed x (1 + a tanh(eta / L)) (dimensionless)"
+    )
+    cross_shear_width_m: PositiveFloat = Field(2.0, description="L of the cross-stream shear (m)")
+    tidal_period_s: PositiveFloat = Field(
+        44712.0, description="the stream turns once per period (s); M2 tide: 12.42 h"
+    )
+
+
 class EstimatorConfig(Strict):
     """Gauss-Newton / Levenberg-Marquardt estimator of eq (7)."""
 
@@ -208,12 +278,21 @@ class SurveyConfig(Strict):
 
 
 class FlowConfig(Strict):
-    truth: Literal["rbf", "vortex"] = "rbf"
+    truth: Literal["rbf", "vortex", "tidal", "random"] = Field(
+        "rbf",
+        description="the ground truth: 'rbf' = alpha* from neuron_centres_m / neuron_widths_m "
+        "(the paper's class); 'vortex' = Lamb-Oseen tubes (section 'vortex') and 'tidal' = a "
+        "sheared tidal stream (section 'tidal'), both out of class and matched to the ADCP "
+        "reading; 'random' = a seeded random ocean inside the class (section 'random', which "
+        "draws its own reading: adcp_* are not used)",
+    )
     adcp_position_m: Vec3 = Field(description="p_c, the paper's ADCP reading position")
     adcp_velocity_mps: Vec3 = Field(description="v^c at p_c (m/s)")
     neuron_centres_m: list[Vec3] = Field(min_length=1, description="RBF centres c_p of the truth")
     neuron_widths_m: list[PositiveFloat] = Field(min_length=1, description="RBF widths σ_p (m)")
     vortex: VortexTruth | None = None
+    tidal: TidalTruth = TidalTruth()
+    random: RandomOceanConfig = RandomOceanConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     survey: SurveyConfig = SurveyConfig()
     grid_shape: Annotated[list[Annotated[int, Field(ge=2)]], Field(min_length=3, max_length=3)] = [

@@ -33,7 +33,10 @@ Truths. :func:`rbf_truth_for_scenario` builds the paper's "alpha*" from neuron c
 with the weights solved so that the field reproduces the one ADCP reading exactly
 (:func:`rbf_weights_for_reading`). :class:`VortexField` is a truth *outside* the model class (a
 sum of finite-length Lamb-Oseen vortex tubes with arbitrary axes plus a uniform part), matched
-to the same reading by :func:`vortex_truth_for_reading`.
+to the same reading by :func:`vortex_truth_for_reading`. :class:`TidalField` is a second truth
+outside the class (a depth- and cross-stream-sheared tidal stream that veers with depth and turns
+slowly in time), matched to the reading in closed form by :func:`tidal_truth_for_reading`. Seeded
+random truths *inside* the class are drawn by :mod:`dtrepro.oceans`.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from dtrepro.backend import CASADI, NUMPY
 __all__ = [
     "FlowField",
     "RBFField",
+    "TidalField",
     "UniformField",
     "VortexField",
     "VortexTube",
@@ -64,6 +68,7 @@ __all__ = [
     "rbf_velocity_casadi",
     "rbf_velocity_casadi_function",
     "rbf_weights_for_reading",
+    "tidal_truth_for_reading",
     "vortex_truth_for_reading",
 ]
 
@@ -719,6 +724,169 @@ def vortex_truth_for_reading(
     circulations = _solve_min_norm_exact(basis, velocity, "vortex_truth_for_reading")
     return VortexField(
         tuple(t.with_circulation(c) for t, c in zip(tubes, circulations, strict=True))
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# A sheared tidal current (second out-of-class truth)
+# --------------------------------------------------------------------------------------------
+
+
+def _unit_heading(angle_rad: np.ndarray) -> np.ndarray:
+    """Horizontal unit vectors ``[cos a, sin a, 0]`` for an array of angles (rad)."""
+    angle = np.asarray(angle_rad, dtype=float)
+    return np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class TidalField(FlowField):
+    """A sheared, veering tidal stream: a divergence-free truth outside the RBF model class.
+
+    With the reference point ``p_r`` (the ADCP position), the stream heading
+    ``theta(t) = heading_rad + 2 pi t / T`` (the tide turning with period ``T``), the along-stream
+    unit vector ``e(t) = [cos theta, sin theta, 0]``, the cross-stream unit vector
+    ``n(t) = [-sin theta, cos theta, 0]``, the cross-stream coordinate ``eta = n . (p - p_r)`` and
+    the cross-stream profile ``c(eta) = a tanh(eta / L)``, the velocity is
+
+    ``v(p, t) = U [f(z) e(theta + kappa (z - z_r)) + c(eta) e(t)] + w (1 + c(eta)) z_hat``,
+    ``f(z) = exp((z - z_r) / D)``,
+
+    i.e. a horizontal stream of speed ``U`` at the reference depth that decays with depth over
+    ``D`` (depth shear), veers by ``kappa`` rad per metre of depth (an Ekman-like spiral), is
+    sheared across the stream by the fraction ``a`` over the width ``L``, plus a vertical current
+    ``w`` sheared across the stream the same way. At ``p_r`` and ``t = 0`` it is exactly
+    ``[U cos heading, U sin heading, w]``.
+
+    Divergence-free: the depth-sheared part is horizontal and depends on z only; the
+    cross-stream part points along ``e`` and depends on ``eta`` only, with ``n . e = 0``; the
+    vertical part depends on ``eta`` only (no z). It is not of the form of eq (2): it does not decay
+    away from any centre.
+
+    Parameters
+    ----------
+    reference_m : (3,) array
+        ``p_r`` (m): where the stream equals ``[U e, w]``; its z is the reference depth ``z_r``.
+    speed_mps : float
+        Horizontal speed ``U`` at ``p_r`` (m/s), >= 0.
+    heading_rad : float
+        Stream heading at t = 0 (rad, from +x towards +y).
+    vertical_mps : float
+        Vertical current ``w`` at ``p_r`` (m/s), z up.
+    shear_depth_m : float
+        E-folding depth ``D`` of the depth shear (m), > 0.
+    veer_rad_per_m : float
+        Veering ``kappa`` of the heading per metre of height (rad/m).
+    cross_shear_fraction : float
+        ``a``: the cross-stream shear as a fraction of the speed (dimensionless).
+    cross_shear_width_m : float
+        ``L``: the width over which the cross-stream shear acts (m), > 0.
+    tidal_period_s : float
+        ``T``: the tide's turning period (s), > 0 (12.42 h for the M2 tide).
+    """
+
+    reference_m: np.ndarray
+    speed_mps: float
+    heading_rad: float
+    vertical_mps: float
+    shear_depth_m: float
+    veer_rad_per_m: float
+    cross_shear_fraction: float
+    cross_shear_width_m: float
+    tidal_period_s: float
+
+    def __post_init__(self) -> None:
+        if self.shear_depth_m <= 0.0 or self.cross_shear_width_m <= 0.0:
+            raise ValueError("shear depth and cross-stream width must be positive")
+        if self.tidal_period_s <= 0.0 or self.speed_mps < 0.0:
+            raise ValueError("the tidal period must be positive and the speed non-negative")
+        object.__setattr__(self, "reference_m", _frozen_array(self.reference_m, (3,)))
+        for name in (
+            "speed_mps", "heading_rad", "vertical_mps", "shear_depth_m", "veer_rad_per_m",
+            "cross_shear_fraction", "cross_shear_width_m", "tidal_period_s",
+        ):  # fmt: skip
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def _parts(self, pts: np.ndarray, t: float):
+        heading = self.heading_rad + 2.0 * np.pi * float(t) / self.tidal_period_s
+        along, cross = _unit_heading(heading), _unit_heading(heading + 0.5 * np.pi)
+        rel = pts - self.reference_m
+        height = rel[:, 2]
+        depth_profile = np.exp(height / self.shear_depth_m)
+        veered = heading + self.veer_rad_per_m * height
+        tanh_eta = np.tanh(rel @ cross / self.cross_shear_width_m)
+        cross_profile = self.cross_shear_fraction * tanh_eta
+        return along, cross, depth_profile, veered, tanh_eta, cross_profile
+
+    def velocity(self, points: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """Velocity (m/s) at ``(K, 3)`` points (m) and time ``t`` (s)."""
+        v, _ = self.velocity_and_jacobian(points, t)
+        return v
+
+    def velocity_and_jacobian(
+        self, points: np.ndarray, t: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity (m/s) and analytic spatial Jacobian ``G[k, a, b] = dv_a/dp_b`` (1/s).
+
+        ``G = U (f'(z) e(veered) + f(z) kappa e'(veered)) z_hat^T
+        + (a / L) sech^2(eta / L) (U e + w z_hat) n^T``; its trace is zero (``e``, ``e'`` are
+        horizontal, ``n . e = 0``).
+        """
+        pts, single = _as_points(points)
+        along, cross, depth_profile, veered, tanh_eta, cross_profile = self._parts(pts, t)
+        u, w = self.speed_mps, self.vertical_mps
+        v = u * (depth_profile[:, None] * _unit_heading(veered) + cross_profile[:, None] * along)
+        v[:, 2] += w * (1.0 + cross_profile)
+        d_depth = (u * depth_profile)[:, None] * (
+            _unit_heading(veered) / self.shear_depth_m
+            + self.veer_rad_per_m * _unit_heading(veered + 0.5 * np.pi)
+        )  # dv/dz of the depth-sheared part, (K, 3)
+        sech2 = 1.0 - tanh_eta * tanh_eta
+        d_cross = (self.cross_shear_fraction / self.cross_shear_width_m) * sech2
+        stream = u * along + np.array([0.0, 0.0, w])  # (3,)
+        jac = d_cross[:, None, None] * (stream[None, :, None] * cross[None, None, :])
+        jac[:, :, 2] += d_depth
+        return (v[0], jac[0]) if single else (v, jac)
+
+
+def tidal_truth_for_reading(
+    reading_position_m: np.ndarray,
+    reading_velocity_mps: np.ndarray,
+    shear_depth_m: float,
+    veer_rad_per_m: float,
+    cross_shear_fraction: float,
+    cross_shear_width_m: float,
+    tidal_period_s: float,
+) -> TidalField:
+    """A :class:`TidalField` that reproduces the ADCP reading exactly at t = 0 (closed form).
+
+    The reference point is p_c, so at p_c the field is ``[U cos heading, U sin heading, w]``:
+    ``U`` is the horizontal speed of v^c, the heading its direction (0 when v^c is vertical) and
+    ``w`` its vertical component.
+
+    Parameters
+    ----------
+    reading_position_m, reading_velocity_mps : (3,) arrays
+        ADCP position p_c (m) and velocity v^c (m/s).
+    shear_depth_m, veer_rad_per_m, cross_shear_fraction, cross_shear_width_m, tidal_period_s
+        The shape of the stream, see :class:`TidalField` (m, rad/m, -, m, s).
+
+    Returns
+    -------
+    TidalField
+    """
+    velocity = np.asarray(reading_velocity_mps, dtype=float).reshape(3)
+    horizontal = float(np.hypot(velocity[0], velocity[1]))
+    heading = float(np.arctan2(velocity[1], velocity[0])) if horizontal > 0.0 else 0.0
+    return TidalField(
+        reference_m=np.asarray(reading_position_m, dtype=float),
+        speed_mps=horizontal,
+        heading_rad=heading,
+        vertical_mps=float(velocity[2]),
+        shear_depth_m=shear_depth_m,
+        veer_rad_per_m=veer_rad_per_m,
+        cross_shear_fraction=cross_shear_fraction,
+        cross_shear_width_m=cross_shear_width_m,
+        tidal_period_s=tidal_period_s,
     )
 
 

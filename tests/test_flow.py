@@ -9,6 +9,7 @@ import pytest
 from dtrepro.flow import (
     FlowField,
     RBFField,
+    TidalField,
     UniformField,
     VortexField,
     VortexTube,
@@ -24,6 +25,7 @@ from dtrepro.flow import (
     rbf_velocity_casadi,
     rbf_velocity_casadi_function,
     rbf_weights_for_reading,
+    tidal_truth_for_reading,
     vortex_truth_for_reading,
 )
 
@@ -78,6 +80,26 @@ def random_vortex_field(rng: np.random.Generator) -> VortexField:
     return VortexField(tubes, rng.normal(0.0, 0.05, 3))
 
 
+def random_tidal_field(rng: np.random.Generator) -> TidalField:
+    return TidalField(
+        reference_m=rng.uniform(WORKSPACE_LOWER, WORKSPACE_UPPER),
+        speed_mps=rng.uniform(0.02, 0.3),
+        heading_rad=rng.uniform(-np.pi, np.pi),
+        vertical_mps=rng.normal(0.0, 0.05),
+        shear_depth_m=rng.uniform(1.0, 4.0),
+        veer_rad_per_m=rng.normal(0.0, 0.5),
+        cross_shear_fraction=rng.uniform(-0.8, 0.8),
+        cross_shear_width_m=rng.uniform(1.0, 4.0),
+        tidal_period_s=rng.uniform(100.0, 5e4),
+    )
+
+
+def make_field(rng: np.random.Generator, kind: str, n_neurons: int) -> FlowField:
+    if kind == "rbf":
+        return RBFField(random_alpha(rng, n_neurons))
+    return random_vortex_field(rng) if kind == "vortex" else random_tidal_field(rng)
+
+
 def central_difference_jacobian(flow: FlowField, points: np.ndarray, step: float) -> np.ndarray:
     jac = np.zeros((points.shape[0], 3, 3))
     for b in range(3):
@@ -96,10 +118,10 @@ def rng() -> np.random.Generator:
 # ------------------------------------------------------------------------------- divergence
 
 
-@pytest.mark.parametrize("kind", ["rbf", "vortex"])
+@pytest.mark.parametrize("kind", ["rbf", "vortex", "tidal"])
 def test_divergence_free_analytic_and_finite_difference(rng, kind):
     for _ in range(5):
-        flow = RBFField(random_alpha(rng, 6)) if kind == "rbf" else random_vortex_field(rng)
+        flow = make_field(rng, kind, 6)
         points = random_points(rng, 200)
         v, jac = flow.velocity_and_jacobian(points)
         assert np.max(np.abs(v)) > 1e-3  # non-trivial field
@@ -211,10 +233,10 @@ def test_casadi_parameter_jacobian_is_available(rng):
 # -------------------------------------------------------------------------- Jacobian vs FD
 
 
-@pytest.mark.parametrize("kind", ["rbf", "vortex"])
+@pytest.mark.parametrize("kind", ["rbf", "vortex", "tidal"])
 def test_jacobian_matches_central_differences(rng, kind):
     for _ in range(5):
-        flow = RBFField(random_alpha(rng, 5)) if kind == "rbf" else random_vortex_field(rng)
+        flow = make_field(rng, kind, 5)
         points = random_points(rng, 100)
         _, jac = flow.velocity_and_jacobian(points)
         fd = central_difference_jacobian(flow, points, 1e-5)
@@ -318,6 +340,63 @@ def test_vortex_circulation_mode_rank_deficient_raises():
     parallel = tuple(VortexTube([x, 2.0, -1.0], [0, 0, 1], 1.0, 1.5) for x in (-1.0, 0.0, 3.0))
     with pytest.raises(ValueError, match="rank-deficient"):  # all swirls horizontal at p_c
         vortex_truth_for_reading(parallel, p_c, v_c)
+
+
+# ------------------------------------------------------------------------------- tidal truth
+
+
+TIDAL_SHAPE = dict(
+    shear_depth_m=2.0,
+    veer_rad_per_m=0.3,
+    cross_shear_fraction=0.5,
+    cross_shear_width_m=2.0,
+    tidal_period_s=44712.0,
+)
+
+
+@pytest.mark.parametrize("scenario", list(READINGS))
+def test_tidal_matched_to_reading_reproduces_it(scenario):
+    p_c, v_c = READINGS[scenario]
+    truth = tidal_truth_for_reading(p_c, v_c, **TIDAL_SHAPE)
+    np.testing.assert_allclose(truth.velocity(p_c), v_c, rtol=0, atol=1e-15)
+    _, v = field_on_grid(truth, WORKSPACE_LOWER, WORKSPACE_UPPER, (17, 19, 5))
+    speed = np.linalg.norm(v, axis=1)
+    assert 0.3 < speed.mean() / np.linalg.norm(v_c) < 3.0  # the reading sets its scale
+    assert speed.std() > 0.1 * speed.mean()  # sheared, not uniform: out of the RBF class
+
+
+def test_tidal_vertical_reading_has_no_horizontal_stream():
+    truth = tidal_truth_for_reading([0.0, 0.0, -1.0], [0.0, 0.0, 0.04], **TIDAL_SHAPE)
+    assert truth.speed_mps == 0.0
+    np.testing.assert_allclose(truth.velocity([0.0, 0.0, -1.0]), [0.0, 0.0, 0.04], atol=1e-15)
+
+
+def test_tidal_known_values():
+    """Depth decay, veering and cross-stream shear from their formulas, at hand-picked points."""
+    truth = tidal_truth_for_reading([1.0, 2.0, -0.5], [0.1, 0.0, 0.0], **TIDAL_SHAPE)
+    # 1 m deeper: speed x exp(-1/2), heading veered by -0.3 rad (kappa x height)
+    np.testing.assert_allclose(
+        truth.velocity([1.0, 2.0, -1.5]),
+        0.1 * np.exp(-0.5) * np.array([np.cos(-0.3), np.sin(-0.3), 0.0]),
+        atol=1e-15,
+    )
+    # 2 m across the stream (+y for a stream along +x): 0.1 (1 + 0.5 tanh(1)) along x
+    np.testing.assert_allclose(
+        truth.velocity([1.0, 4.0, -0.5]), [0.1 * (1 + 0.5 * np.tanh(1.0)), 0.0, 0.0], atol=1e-15
+    )
+
+
+def test_tidal_turns_with_the_tide():
+    p_c, v_c = READINGS["lake"]
+    truth = tidal_truth_for_reading(p_c, v_c, **TIDAL_SHAPE)
+    quarter = truth.velocity(p_c, t=TIDAL_SHAPE["tidal_period_s"] / 4)
+    np.testing.assert_allclose(quarter, [-v_c[1], v_c[0], v_c[2]], atol=1e-15)
+    np.testing.assert_allclose(truth.velocity(p_c, t=60.0), v_c, atol=2e-3)  # slow over a survey
+
+
+def test_tidal_rejects_bad_shape():
+    with pytest.raises(ValueError, match="positive"):
+        tidal_truth_for_reading([0, 0, -1], [0.1, 0, 0], **{**TIDAL_SHAPE, "shear_depth_m": 0.0})
 
 
 def test_lamb_oseen_known_answer():

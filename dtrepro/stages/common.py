@@ -14,9 +14,11 @@ from dtrepro.flow import (
     VortexTube,
     make_alpha,
     rbf_truth_for_scenario,
+    tidal_truth_for_reading,
     vortex_truth_for_reading,
 )
-from dtrepro.formation import formation_offsets
+from dtrepro.formation import desired_positions, formation_offsets
+from dtrepro.oceans import RandomOcean, RandomOceanSettings, draw_random_ocean
 
 
 def plant_theta(cfg: Scenario) -> np.ndarray:
@@ -40,9 +42,41 @@ def layout_alpha(cfg: Scenario) -> np.ndarray:
     )
 
 
+def workspace_box(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The scenario's workspace (m): the box of the start positions, the target, the desired final
+    positions and the obstacles (base to top); where a random ocean puts its neurons and reading."""
+    points = [
+        np.asarray(cfg.swarm.start_positions_m, dtype=float),
+        np.asarray([cfg.swarm.target_m], dtype=float),
+        desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
+    ]
+    for obstacle in cfg.obstacles:
+        base = np.asarray(obstacle.base_centre_m, dtype=float)
+        points.append(np.array([base, base + [0.0, 0.0, obstacle.height_m]]))
+    stacked = np.vstack(points)
+    return stacked.min(axis=0), stacked.max(axis=0)
+
+
+def random_ocean(cfg: Scenario) -> RandomOcean:
+    """The seeded random in-class ocean of ``flow.random`` over the scenario's workspace."""
+    lower, upper = workspace_box(cfg)
+    return draw_random_ocean(RandomOceanSettings.from_config(cfg.flow.random), lower, upper)
+
+
+def truth_reading(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The ADCP reading (p_c in m, v^c in m/s) the truth reproduces: the scenario's, or the one a
+    random ocean draws for itself."""
+    if cfg.flow.truth == "random":
+        ocean = random_ocean(cfg)
+        return ocean.reading_position_m, ocean.reading_velocity_mps
+    return np.asarray(cfg.flow.adcp_position_m), np.asarray(cfg.flow.adcp_velocity_mps)
+
+
 def true_field(cfg: Scenario) -> FlowField:
     """The scenario's ground-truth current (never given to an estimator or a twin)."""
     f = cfg.flow
+    if f.truth == "random":
+        return random_ocean(cfg).field
     if f.truth == "rbf":
         return rbf_truth_for_scenario(
             np.asarray(f.neuron_centres_m),
@@ -50,6 +84,23 @@ def true_field(cfg: Scenario) -> FlowField:
             np.asarray(f.adcp_position_m),
             np.asarray(f.adcp_velocity_mps),
         )
+    if f.truth == "tidal":
+        t = f.tidal
+        return tidal_truth_for_reading(
+            np.asarray(f.adcp_position_m),
+            np.asarray(f.adcp_velocity_mps),
+            shear_depth_m=t.shear_depth_m,
+            veer_rad_per_m=t.veer_rad_per_m,
+            cross_shear_fraction=t.cross_shear_fraction,
+            cross_shear_width_m=t.cross_shear_width_m,
+            tidal_period_s=t.tidal_period_s,
+        )
+    return _vortex_truth(cfg)
+
+
+def _vortex_truth(cfg: Scenario) -> VortexField:
+    """The Lamb-Oseen tubes of ``flow.vortex``, circulations matched to the ADCP reading."""
+    f = cfg.flow
     v = f.vortex
     lengths = v.axial_lengths_m or [np.inf] * len(v.core_radii_m)
     tubes = tuple(
@@ -102,7 +153,10 @@ __all__ = [
     "geometry",
     "layout_alpha",
     "plant_theta",
+    "random_ocean",
     "start_states",
     "true_field",
+    "truth_reading",
     "twin_theta",
+    "workspace_box",
 ]
