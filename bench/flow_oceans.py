@@ -1,0 +1,262 @@
+"""The flow estimator on oceans nobody tuned: random in-class truths and two out-of-class fields.
+
+Run: ``.venv/bin/python bench/flow_oceans.py [--quick] [--workers 2] [--out DIR] [--set k=v ...]``
+
+For every scenario geometry of ``tests/data/oceans/random_oceans.yaml`` (pool, lake, sea) it runs
+the real stage as a user would — ``python -m dtrepro.cli estimate-flow GEOMETRY --set
+flow.truth=random --set flow.random.seed=S --out DIR`` for each of the file's 50 seeds, and
+``--set flow.truth=vortex`` / ``--set flow.truth=tidal`` (the two out-of-class fields) — each as a
+subprocess through :func:`dtrepro.sweep.run_point` (threads pinned as in a sweep). ``dtrepro
+sweep`` itself runs the whole pipeline per point (``dtrepro run``: minutes), so this script drives
+the same point runner with the ``estimate-flow`` command instead. The noise seed is each
+scenario's config seed; ``--set`` overrides (e.g. an estimator reading) apply to every point.
+
+It reads each point's ``flow/metrics.json`` — ``flow.e_c_mean_mps`` (e_c),
+``flow.true_speed_mean_mps`` (the field's mean speed on the grid),
+``flow.baseline_e_c_mean_mps`` (the constant-current baseline) and, when the estimator writes
+it, ``flow.oracle_e_c_mean_mps`` (the same family fitted to the true current along the same
+tracks; NaN when absent) — and writes ``points.csv``,
+``summary.json`` and ``summary.md`` (the tables printed): per geometry the fraction of random
+oceans with e_c <= 1.5 x oracle, the e_c / mean speed distribution (median, p90) and the
+e_c / baseline median; per out-of-class field e_c, the oracle, e_c / oracle and baseline / e_c.
+
+``--quick`` (the CI profile): three random oceans per geometry and a 20 s survey
+(``flow.survey.duration_s=20.0``) for every point. A point whose ``point.json`` records the same
+config hash and code version as now is reused (``--force`` reruns).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from dtrepro import sweep
+from dtrepro.config import config_hash, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SEEDS_FILE = ROOT / "tests" / "data" / "oceans" / "random_oceans.yaml"
+OUT_OF_CLASS = ("vortex", "tidal")
+QUICK_OCEANS = 3
+QUICK_OVERRIDES = ("flow.survey.duration_s=20.0",)
+ORACLE_FACTOR = 1.5
+METRICS = (
+    "flow.e_c_mean_mps",
+    "flow.true_speed_mean_mps",
+    "flow.baseline_e_c_mean_mps",
+    "flow.oracle_e_c_mean_mps",
+    "flow.iterations",
+    "flow.converged",
+)
+
+
+def ocean_seeds(path: Path = SEEDS_FILE) -> dict[str, list[int]]:
+    """``{geometry: [flow.random.seed, ...]}`` from the seeds file."""
+    data = yaml.safe_load(Path(path).read_text())
+    return {name: [int(s) for s in entry["seeds"]] for name, entry in data["geometries"].items()}
+
+
+def ocean_points(
+    seeds: dict[str, list[int]], quick: bool, extra: list[str]
+) -> list[dict[str, object]]:
+    """Every point: geometry, ocean label, kind (random | vortex | tidal) and its overrides."""
+    common = [*(QUICK_OVERRIDES if quick else ()), *extra]
+    points = []
+    for geometry, values in seeds.items():
+        for seed in values[:QUICK_OCEANS] if quick else values:
+            overrides = ["flow.truth=random", f"flow.random.seed={seed}", *common]
+            points.append({"geometry": geometry, "ocean": f"random-{seed}", "kind": "random",
+                           "overrides": overrides})  # fmt: skip
+        for kind in OUT_OF_CLASS:
+            points.append({"geometry": geometry, "ocean": kind, "kind": kind,
+                           "overrides": [f"flow.truth={kind}", *common]})  # fmt: skip
+    return points
+
+
+def _point_dir(out: Path, point: dict[str, object]) -> Path:
+    return out / "points" / f"{point['geometry']}-{point['ocean']}"
+
+
+def _reusable(point_dir: Path, hash_: str, code: dict) -> bool:
+    try:
+        record = json.loads((point_dir / sweep.POINT_RECORD).read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return (record.get("config_hash") == hash_ and record.get("code") == code
+            and record.get("result", {}).get("status") == "ok")  # fmt: skip
+
+
+def run_points(points: list[dict], out: Path, workers: int, force: bool) -> list[dict]:
+    """Run (or reuse) every point's ``estimate-flow`` subprocess; returns one result per point."""
+    code = sweep.code_version()
+    tasks, results = [], [None] * len(points)
+    for k, point in enumerate(points):
+        cfg = load_scenario(str(point["geometry"]), list(point["overrides"]))
+        point_dir = _point_dir(out, point)
+        hash_ = config_hash(cfg)
+        point["config_hash"], point["dir"], point["name"] = hash_, point_dir, cfg.name
+        if not force and _reusable(point_dir, hash_, code):
+            results[k] = json.loads((point_dir / sweep.POINT_RECORD).read_text())["result"]
+            continue
+        args = ["-m", "dtrepro.cli", "estimate-flow", str(point["geometry"])]
+        for item in point["overrides"]:
+            args += ["--set", item]
+        tasks.append((k, {"args": [*args, "--out", str(point_dir)], "dir": str(point_dir),
+                          "scenario_dir": str(point_dir / cfg.name), "stages": ["flow"],
+                          "config_hash": hash_, "timeout_s": 900.0}))  # fmt: skip
+
+    def one(item: tuple[int, dict]) -> None:
+        k, task = item
+        result = sweep.run_point(task)
+        results[k] = result
+        record = {"config_hash": task["config_hash"], "code": code, "result": result,
+                  "overrides": points[k]["overrides"]}  # fmt: skip
+        (Path(task["dir"]) / sweep.POINT_RECORD).write_text(json.dumps(record, indent=1))
+        print(f"{points[k]['geometry']:5s} {points[k]['ocean']:12s} {result['status']} "
+              f"{result['wall_s']:.1f} s", flush=True)  # fmt: skip
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        list(pool.map(one, tasks))
+    return results
+
+
+def point_metrics(point: dict) -> dict[str, float]:
+    """The point's flow metrics (NaN for a missing key, e.g. the oracle before it exists)."""
+    path = Path(point["dir"]) / str(point["name"]) / "flow" / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        metrics = {}
+    return {key: float(metrics.get(key, math.nan)) for key in METRICS}
+
+
+def _quantile(values: list[float], q: float) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.quantile(finite, q)) if finite else math.nan
+
+
+def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
+    """Per geometry: the random oceans' statistics and each out-of-class field's numbers."""
+    summary: dict[str, dict] = {}
+    for geometry in dict.fromkeys(p["geometry"] for p in points):
+        mine = [r for p, r in zip(points, rows, strict=True) if p["geometry"] == geometry]
+        rand = [r for r in mine if r["kind"] == "random" and r["status"] == "ok"]
+        e_c = [r["flow.e_c_mean_mps"] for r in rand]
+        oracle = [r["flow.oracle_e_c_mean_mps"] for r in rand]
+        within = [e <= ORACLE_FACTOR * o for e, o in zip(e_c, oracle, strict=True)
+                  if math.isfinite(o)]  # fmt: skip
+        relative = [r["flow.e_c_mean_mps"] / r["flow.true_speed_mean_mps"] for r in rand]
+        to_base = [r["flow.e_c_mean_mps"] / r["flow.baseline_e_c_mean_mps"] for r in rand]
+        entry = {
+            "random_n": sum(r["kind"] == "random" for r in mine),
+            "random_ok": len(rand),
+            "random_with_oracle": len(within),
+            "fraction_within_1.5x_oracle": (sum(within) / len(within)) if within else math.nan,
+            "e_c_over_speed_median": _quantile(relative, 0.5),
+            "e_c_over_speed_p90": _quantile(relative, 0.9),
+            "e_c_over_baseline_median": _quantile(to_base, 0.5),
+            "fraction_e_c_below_speed": (sum(v < 1.0 for v in relative) / len(relative))
+            if relative else math.nan,
+            "iterations_median": _quantile([r["flow.iterations"] for r in rand], 0.5),
+            "iterations_max": max((r["flow.iterations"] for r in rand), default=math.nan),
+        }
+        for r in mine:
+            if r["kind"] in OUT_OF_CLASS:
+                e, o, b = (r[k] for k in ("flow.e_c_mean_mps", "flow.oracle_e_c_mean_mps",
+                                          "flow.baseline_e_c_mean_mps"))  # fmt: skip
+                entry[r["kind"]] = {"status": r["status"], "e_c_mps": e, "oracle_e_c_mps": o,
+                                    "e_c_over_oracle": e / o, "baseline_over_e_c": b / e,
+                                    "speed_mean_mps": r["flow.true_speed_mean_mps"],
+                                    "iterations": r["flow.iterations"]}  # fmt: skip
+        summary[geometry] = entry
+    return summary
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def markdown(summary: dict[str, dict], title: str) -> str:
+    """The two tables of the benchmark as markdown."""
+    lines = [f"### {title}", "", "Random in-class oceans (e_c on the flow stage's grid over the "
+             "operating region):", "",
+             "| geometry | ok / n | e_c <= 1.5 x oracle | e_c / mean speed: median | p90 "
+             "| e_c < mean speed | e_c / baseline: median | eq-7 iterations: median, max |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for geometry, s in summary.items():
+        frac = s["fraction_within_1.5x_oracle"]
+        within = "n/a (no oracle)" if not math.isfinite(frac) else (
+            f"{frac:.0%} of {s['random_with_oracle']}")
+        lines.append(
+            f"| {geometry} | {s['random_ok']} / {s['random_n']} | {within} "
+            f"| {_fmt(s['e_c_over_speed_median'])} | {_fmt(s['e_c_over_speed_p90'])} "
+            f"| {_fmt(100 * s['fraction_e_c_below_speed'], 3)} % "
+            f"| {_fmt(s['e_c_over_baseline_median'])} "
+            f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} |"
+        )
+    lines += ["", "Out of class (matched to the scenario's ADCP reading):", "",
+              "| geometry | field | e_c (m/s) | oracle e_c (m/s) | e_c / oracle "
+              "| baseline / e_c | mean speed (m/s) | iterations |",
+              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for geometry, s in summary.items():
+        for kind in OUT_OF_CLASS:
+            r = s.get(kind)
+            if r is None:
+                continue
+            lines.append(
+                f"| {geometry} | {kind} | {_fmt(r['e_c_mps'])} | {_fmt(r['oracle_e_c_mps'])} "
+                f"| {_fmt(r['e_c_over_oracle'])} | {_fmt(r['baseline_over_e_c'])} "
+                f"| {_fmt(r['speed_mean_mps'])} | {_fmt(r['iterations'])} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out: Path, points: list[dict], rows: list[dict], summary: dict, md: str) -> None:
+    """points.csv (one row per point), summary.json and summary.md in ``out``."""
+    columns = ["geometry", "ocean", "kind", "status", "reason", "wall_s", *METRICS]
+    with open(out / "points.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    (out / "summary.md").write_text(md)
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="CI profile: 3 oceans, 20 s survey")
+    parser.add_argument("--workers", type=int, default=1, help="points run at the same time")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "bench" / "flow_oceans")
+    parser.add_argument("--seeds-file", type=Path, default=SEEDS_FILE)
+    parser.add_argument("--geometry", action="append", default=None,
+                        help="only this geometry (repeatable)")  # fmt: skip
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        help="config override key.path=value for every point (repeatable)")
+    parser.add_argument("--force", action="store_true", help="rerun finished points")
+    args = parser.parse_args(argv)
+    seeds = ocean_seeds(args.seeds_file)
+    if args.geometry:
+        seeds = {g: seeds[g] for g in args.geometry}
+    points = ocean_points(seeds, args.quick, args.overrides)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = run_points(points, args.out, args.workers, args.force)
+    rows = [{**{k: p[k] for k in ("geometry", "ocean", "kind")}, **r, **point_metrics(p)}
+            for p, r in zip(points, results, strict=True)]  # fmt: skip
+    summary = summarise(points, rows)
+    title = "flow on random and out-of-class oceans" + (" (quick)" if args.quick else "")
+    if args.overrides:
+        title += f" ({', '.join(args.overrides)})"
+    md = markdown(summary, title)
+    write_outputs(args.out, points, rows, summary, md)
+    print("\n" + md)
+    return summary
+
+
+if __name__ == "__main__":
+    main()
