@@ -111,10 +111,10 @@ class RandomOceanConfig(Strict):
     """A seeded random truth inside the model class (``flow.truth: random``, :mod:`dtrepro.oceans`).
 
     Deterministic from ``seed`` alone (not from the scenario's root seed, which drives the noise):
-    P* neurons, their centres uniform in the scenario's workspace (the box of the start positions,
-    the target, the desired final positions and the obstacles) grown by ``workspace_margin_m``,
-    widths uniform in ``width_m``, an ADCP reading at a point drawn uniformly in the workspace with
-    a direction uniform on the sphere and a log-uniform speed in ``adcp_speed_mps``; the weights
+    P* neurons, their centres uniform in the swarm's workspace (the box of the start positions,
+    the target and the desired final positions) grown by ``workspace_margin_m``, widths uniform in
+    ``width_m``, an ADCP reading at a point drawn uniformly in the workspace (below z = 0) with a
+    direction uniform on the sphere and a log-uniform speed in ``adcp_speed_mps``; the weights
     solved (minimum norm) so the field reproduces the reading exactly. A draw whose mean speed over
     the workspace is not within ``max_speed_ratio`` of the reading speed (either way) is redrawn
     (the min-norm weights of neurons far from p_c make a field the reading does not describe);

@@ -1,12 +1,13 @@
 """Ocean generators for tests and benchmarks: seeded random truths inside the model class.
 
 A *random ocean* is a truth "alpha*" of the paper's class (eq 2-3) that nobody tuned: P* Gaussian
-neurons with centres uniform in the scenario's workspace (grown by a margin), widths uniform in a
-range, and one ADCP reading — a point drawn uniformly in the workspace, a direction uniform on
-the sphere, a log-uniform speed — that the field reproduces exactly (the weights are the
-minimum-norm solution of ``v(p_c) = v^c``, :func:`dtrepro.flow.rbf_truth_for_scenario`, the same
-solve as the scenario truths). Everything follows from the ocean's own seed; the scenario's root
-seed (sensor noise) is independent of it, so one ocean can be surveyed under many noise seeds.
+neurons with centres uniform in the swarm's workspace (grown by a margin), widths uniform in a
+range, and one ADCP reading — a point drawn uniformly in the workspace (never above the surface
+z = 0), a direction uniform on the sphere, a log-uniform speed — that the field reproduces exactly
+(the weights are the minimum-norm solution of ``v(p_c) = v^c``,
+:func:`dtrepro.flow.rbf_truth_for_scenario`, the same solve as the scenario truths). Everything
+follows from the ocean's own seed; the scenario's root seed (sensor noise) is independent of it,
+so one ocean can be surveyed under many noise seeds.
 
 Acceptance rule (stated, not tuned): the min-norm weights of neurons that are all far from p_c are
 huge, and the field elsewhere is then orders of magnitude faster than its own reading. A draw is
@@ -119,7 +120,9 @@ def _one_draw(
     margin = settings.margin_m
     centres = rng.uniform(lower_m - margin, upper_m + margin, size=(n_neurons, 3))
     widths = rng.uniform(*settings.width_range_m, size=n_neurons)
-    position = rng.uniform(lower_m, upper_m)
+    reading_upper = upper_m.copy()
+    reading_upper[2] = min(upper_m[2], 0.0)  # an ADCP reads below the surface
+    position = rng.uniform(lower_m, reading_upper)
     direction = rng.standard_normal(3)
     direction /= np.linalg.norm(direction)
     log_lo, log_hi = np.log(settings.reading_speed_range_mps)
@@ -139,7 +142,7 @@ def draw_random_ocean(
         Ranges and seed.
     workspace_lower_m, workspace_upper_m : (3,) arrays
         Opposite corners of the scenario's workspace (m): the box of the start positions, the
-        target, the desired final positions and the obstacles.
+        target and the desired final positions (:func:`dtrepro.stages.common.workspace_box`).
 
     Returns
     -------
@@ -153,8 +156,8 @@ def draw_random_ocean(
     """
     lower = np.asarray(workspace_lower_m, dtype=float).reshape(3)
     upper = np.asarray(workspace_upper_m, dtype=float).reshape(3)
-    if np.any(upper < lower):
-        raise ValueError(f"workspace box is inverted: lower {lower}, upper {upper}")
+    if np.any(upper < lower) or lower[2] > 0.0:
+        raise ValueError(f"workspace box is inverted or above the surface: {lower}, {upper}")
     rng = np.random.default_rng(settings.seed)
     for draw in range(1, settings.draw_limit + 1):
         try:

@@ -43,18 +43,18 @@ def layout_alpha(cfg: Scenario) -> np.ndarray:
 
 
 def workspace_box(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """The scenario's workspace (m): the box of the start positions, the target, the desired final
-    positions and the obstacles (base to top); where a random ocean puts its neurons and reading."""
-    points = [
-        np.asarray(cfg.swarm.start_positions_m, dtype=float),
-        np.asarray([cfg.swarm.target_m], dtype=float),
-        desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
-    ]
-    for obstacle in cfg.obstacles:
-        base = np.asarray(obstacle.base_centre_m, dtype=float)
-        points.append(np.array([base, base + [0.0, 0.0, obstacle.height_m]]))
-    stacked = np.vstack(points)
-    return stacked.min(axis=0), stacked.max(axis=0)
+    """The swarm's workspace (m): the box of the start positions, the target and the desired final
+    positions (section ``swarm`` only, so a stage building a random ocean reads no other section;
+    the shipped scenarios' obstacles stand inside it grown by ``flow.random.workspace_margin_m``
+    horizontally). Where a random ocean puts its neurons and its reading."""
+    points = np.vstack(
+        [
+            np.asarray(cfg.swarm.start_positions_m, dtype=float),
+            np.asarray([cfg.swarm.target_m], dtype=float),
+            desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
+        ]
+    )
+    return points.min(axis=0), points.max(axis=0)
 
 
 def random_ocean(cfg: Scenario) -> RandomOcean:
