@@ -177,9 +177,9 @@ QUICK_POINTS = [
 ]
 KNOWN_FAILURES = {
     # measured on main's estimator (its start is the scenario config's truth layout, shifted —
-    # the wrong layout for a random ocean): e_c 0.067 m/s > mean speed 0.049 m/s (baseline 0.046)
-    # with the 20 s survey, 0.069 with 30 s. Strict: once an estimator passes, drop this entry.
-    ("sea", "random-2002"): "main's estimator: e_c 0.067 > mean speed 0.049 m/s (issue 14)",
+    # the wrong layout for a random ocean): e_c 0.061 m/s > mean speed 0.049 m/s (baseline 0.046)
+    # with the 20 s survey, 0.067 with 30 s. Strict: once an estimator passes, drop this entry.
+    ("sea", "random-2002"): "main's estimator: e_c 0.061 > mean speed 0.049 m/s (issue 14)",
 }
 
 
