@@ -187,7 +187,7 @@ def markdown(summary: dict[str, dict], title: str) -> str:
     lines = [f"### {title}", "", "Random in-class oceans (e_c on the flow stage's grid over the "
              "operating region):", "",
              "| geometry | ok / n | e_c <= 1.5 x oracle | e_c / mean speed: median | p90 "
-             "| e_c < mean speed | e_c / baseline: median | eq-7 iterations: median, max |",
+             "| e_c < mean speed (of ok) | e_c / baseline: median | eq-7 iterations: median, max |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         frac = s["fraction_within_1.5x_oracle"]
