@@ -96,6 +96,67 @@ class VortexTruth(Strict):
         return self
 
 
+class EstimatorFamilyConfig(Strict):
+    """The estimator's own RBF family (eq 2-3): its neuron count P̂ and where its neurons start.
+
+    Independent of the truth: no field of this section is read from ``flow.neuron_*``. Whether
+    eq (7) refines centres and widths as well as the weights is ``flow.estimator.free``.
+    """
+
+    n_neurons: Annotated[int, Field(ge=1)] | Literal["known", "select"] = Field(
+        "known",
+        description="P̂: an int; 'known' = the truth's neuron count (the reading 'model order "
+        "known', flow.reading_model_order_known = 1 in metrics.json); 'select' = chosen from "
+        "select_candidates by the information criterion of the start's static fit",
+    )
+    start: Literal["data", "truth_layout"] = Field(
+        "data",
+        description="'data': centres by k-means of the surveyed positions, widths from their "
+        "spacing, weights and layout fitted to local currents of the log (reads no truth); "
+        "'truth_layout': the truth's own centres and widths shifted by initial_centre_shift_m and "
+        "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
+    )
+    n_starts: int = Field(
+        16, ge=1, description="data start: k-means + static fits tried (the best few screened)"
+    )
+    n_screened: int = Field(
+        3, ge=1, description="data start: best static fits screened by a few eq (7) iterations"
+    )
+    screen_iterations: int = Field(
+        3, ge=1, description="eq (7) iterations of each screened start (counted in iterations)"
+    )
+    width_spacing_factor: PositiveFloat = Field(
+        1.0, description="data start: σ^(0) = factor × mean nearest-centre spacing (m)"
+    )
+    min_start_width_m: PositiveFloat = Field(
+        0.5, description="data start: σ^(0) is at least this (m)"
+    )
+    centre_jitter_m: NonNegFloat = Field(
+        0.5, description="data start: Gaussian jitter (m) of the k-means centres per start"
+    )
+    freeze_below_t: NonNegFloat = Field(
+        1.0,
+        description="identifiability rule: a neuron whose start weight the local currents "
+        "determine to less than this many standard errors (|ω_p| / se(ω_p)) keeps its centre and "
+        "width fixed in eq (7) (0: off)",
+    )
+    select_candidates: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = Field(
+        [2, 3, 4, 5, 6], description="n_neurons 'select': the P̂ tried"
+    )
+
+    @model_validator(mode="after")
+    def _screen_within_starts(self) -> EstimatorFamilyConfig:
+        if self.start == "truth_layout" and self.n_neurons != "known":
+            raise FieldRuleError(
+                "n_neurons", "start 'truth_layout' has the truth's neurons: needs 'known'"
+            )
+        if self.n_screened > self.n_starts:
+            raise FieldRuleError(
+                "n_screened", f"{self.n_screened} exceeds n_starts = {self.n_starts}"
+            )
+        return self
+
+
 class EstimatorConfig(Strict):
     """Gauss-Newton / Levenberg-Marquardt estimator of eq (7)."""
 
@@ -134,7 +195,8 @@ class EstimatorConfig(Strict):
     )
     start_strategy: Literal["direct", "weights_first", "local_currents"] = Field(
         "direct",
-        description="'direct': LM on all 5P parameters from α^(0); 'weights_first': a few "
+        description="with family.start 'truth_layout' only: 'direct': LM on all 5P parameters "
+        "from α^(0); 'weights_first': a few "
         "iterations on ω with the initial layout fixed, then all parameters (documented two-phase "
         "start, iterations of both phases counted); 'local_currents': constant currents fitted on "
         "short segments of the log, an RBF fitted to them, then eq (7) (the start's own "
@@ -170,6 +232,7 @@ class EstimatorConfig(Strict):
         description="local_currents start only: zero-mean prior scale on the weights omega "
         "(m^3/s) in the static RBF fit (0: none); eq (7) itself is not regularised",
     )
+    family: EstimatorFamilyConfig = EstimatorFamilyConfig()
 
 
 class SurveyConfig(Strict):

@@ -81,7 +81,7 @@ import numpy as np
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import compiled_build
 from dtrepro.config import EstimatorConfig
-from dtrepro.flow import alpha_from_vector, rbf_velocity_casadi
+from dtrepro.flow import alpha_from_vector, rbf_velocity, rbf_velocity_casadi
 from dtrepro.survey import SurveyLog
 
 # --------------------------------------------------------------------------- settings / results
@@ -288,6 +288,22 @@ class FlowEstimate:
         Gauss–Newton iterations plus static RBF-fit LM iterations); not in ``iterations``.
     init_seconds : float
         Wall time of that start (s); included in ``seconds``.
+    covariance : ndarray, shape (n_free, n_free)
+        Covariance of the free flow parameters at α̂, σ̂² [(LᵀL)⁺] restricted to them (the start
+        offsets marginalised), σ̂² = ‖r‖² / (rows − unknowns): the fit's own error scale.
+    free_mask : ndarray of bool, shape (5P,)
+        Which entries of α (row-major) eq (7) estimated.
+    normal_condition : float
+        Condition number of the column-scaled (unit-free) LᵀL of the free flow parameters at α̂
+        (start offsets marginalised): how well the data determine α.
+    screen_iterations : int
+        Data start: eq (7) iterations spent on the screened starts not chosen.
+    selected_n_neurons : int
+        P̂ of the estimate (0 if the caller fixed the layout).
+    selection_criterion : dict
+        ``n_neurons: select``: BIC per candidate P̂.
+    frozen_neurons : ndarray of int
+        Neurons whose centre and width the identifiability rule kept fixed.
     """
 
     alpha: np.ndarray
@@ -305,6 +321,13 @@ class FlowEstimate:
     start_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     init_iterations: int = 0
     init_seconds: float = 0.0
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    free_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    normal_condition: float = float("nan")
+    screen_iterations: int = 0
+    selected_n_neurons: int = 0
+    selection_criterion: dict = field(default_factory=dict)
+    frozen_neurons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
 
 # --------------------------------------------------------------------------- sampling (eq 4-6)
@@ -798,6 +821,24 @@ class _SolveResult:
     residual_norm: float
     initial_residual_norm: float
     singular_values: np.ndarray
+    covariance: np.ndarray
+    normal_condition: float
+
+
+def _flow_covariance(r: np.ndarray, jac: np.ndarray, n_alpha: int) -> tuple[np.ndarray, float]:
+    """σ̂² [(LᵀL)⁺]_αα (the start offsets marginalised) and the condition number of the
+    column-scaled Schur complement of LᵀL on the flow parameters (unit-free)."""
+    if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(r))):
+        return np.full((n_alpha, n_alpha), np.nan), float("nan")
+    normal = jac.T @ jac
+    variance = float(r @ r) / max(r.size - jac.shape[1], 1)
+    cov_alpha = np.linalg.pinv(normal, hermitian=True)[:n_alpha, :n_alpha]
+    # information on α with the nuisance offsets marginalised, scaled to unit diagonal
+    info = np.linalg.pinv(cov_alpha, hermitian=True)
+    scale = 1.0 / np.sqrt(np.maximum(np.diag(info), 1e-300))
+    eig = np.linalg.eigvalsh(scale[:, None] * info * scale[None, :])
+    condition = float(eig[-1] / eig[0]) if eig[0] > 0 else float("inf")
+    return variance * cov_alpha, condition
 
 
 _DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as diverged
@@ -1118,7 +1159,8 @@ def _gauss_newton(
     sv = (np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
           if np.all(np.isfinite(jac)) else np.zeros(0))
     return _SolveResult(z, iterations, converged, status, history,
-                        float(np.linalg.norm(r)), initial_norm, sv)
+                        float(np.linalg.norm(r)), initial_norm, sv,
+                        *_flow_covariance(r, jac, n_alpha))
 
 
 # --------------------------------------------------------------------------- data-driven start
@@ -1280,6 +1322,48 @@ def _static_rbf_function(n_params: int, n_points: int) -> ca.Function:
     return ca.Function("static_rbf", [a_m, pts], [v_all, jac])
 
 
+def rbf_velocity_and_parameter_jacobian(points: np.ndarray, params: np.ndarray
+                                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq (3) at ``points`` (n, 3) and its analytic Jacobian with respect to α (numpy).
+
+    Per neuron v_p = g_p q_p with g_p = ω_p σ_p⁻⁴ exp(−|d|² / 2σ_p²), d = p − c_p and
+    q_p = (d_y d_z / 2, −d_x d_z, d_x d_y / 2): ∂v_p/∂ω_p = v_p / ω_p (computed without the
+    division), ∂v_p/∂c_p = −∂v_p/∂p, ∂v_p/∂σ_p = v_p (|d|²/σ_p³ − 4/σ_p).
+
+    Returns
+    -------
+    v : ndarray, shape (n, 3)
+        Velocity (m/s).
+    jac : ndarray, shape (n, 3, 5P)
+        ∂v/∂α, columns in the row-major order of α ([ω, c_x, c_y, c_z, σ] per neuron).
+    """
+    alpha = np.asarray(params, dtype=float).reshape(-1, 5)
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    d = pts[:, None, :] - alpha[None, :, 1:4]  # (n, P, 3)
+    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    inv_s2 = 1.0 / alpha[:, 4] ** 2
+    r2 = dx * dx + dy * dy + dz * dz
+    g0 = inv_s2 * inv_s2 * np.exp(-0.5 * r2 * inv_s2)  # (n, P): g / ω
+    q = np.stack([0.5 * dy * dz, -dx * dz, 0.5 * dx * dy], axis=-1)  # (n, P, 3)
+    dv_domega = g0[..., None] * q
+    v_p = alpha[:, 0][None, :, None] * dv_domega
+    # ∂q/∂d (3 x 3 per point and neuron) and ∂g/∂d = −g d / σ²
+    zero = np.zeros_like(dx)
+    dq = np.stack([np.stack([zero, 0.5 * dz, 0.5 * dy], -1),
+                   np.stack([-dz, zero, -dx], -1),
+                   np.stack([0.5 * dy, 0.5 * dx, zero], -1)], axis=-2)  # (n, P, 3, 3)
+    g = alpha[:, 0][None, :] * g0
+    dv_dd = g[..., None, None] * dq - v_p[..., :, None] * (d * inv_s2[None, :, None])[..., None, :]
+    sigma = alpha[:, 4]
+    dv_dsigma = v_p * (r2 / sigma**3 - 4.0 / sigma)[..., None]
+    n, p_count = g.shape
+    jac = np.empty((n, 3, p_count, 5))
+    jac[..., 0] = dv_domega.transpose(0, 2, 1)
+    jac[..., 1:4] = -dv_dd.transpose(0, 2, 1, 3)
+    jac[..., 4] = dv_dsigma.transpose(0, 2, 1)
+    return v_p.sum(axis=1), jac.reshape(n, 3, 5 * p_count)
+
+
 @lru_cache(maxsize=8)
 def _rbf_field_function(n_params: int, n_points: int) -> ca.Function:
     """``(alpha (5P), points (3, n)) -> v (3, n)`` (m/s, eq 3), mapped over the points."""
@@ -1309,6 +1393,7 @@ def fit_rbf_to_currents(
     settings: EstimatorSettings,
     max_fit_iterations: int = 200,
     layout_prior_m: float = 0.5,
+    jacobian: str = "casadi",
 ) -> tuple[np.ndarray, int]:
     """The RBF α of eq (3) that best fits current samples (a cheap static nonlinear fit).
 
@@ -1332,6 +1417,10 @@ def fit_rbf_to_currents(
         Weak prior on the layout: rows (c_p − c_p^(0)) / s and (σ_p − σ_p^(0)) / s with this s
         (m). Without it a neuron that the samples hardly see (a weak one far from the path) can
         drift away and shrink to a vanishing width, from which eq (7) cannot revive it.
+    jacobian : {"casadi", "numpy"}
+        Where eq (3) and ∂v/∂α come from: the CasADi map (the ``local_currents`` start of
+        ``family.start: truth_layout``) or :func:`rbf_velocity_and_parameter_jacobian` (~10x
+        faster; the data start and the oracle, which run many fits).
 
     ``settings.start_weight_prior_m3ps`` (> 0) adds rows ω_p / s_ω (a zero-mean prior on the
     weights, m³/s): the samples then cannot give a neuron they hardly see (far from the path) a
@@ -1346,7 +1435,12 @@ def fit_rbf_to_currents(
     alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
     params0 = alpha0.reshape(-1)
     n_pts = samples.positions.shape[0]
-    fun = _static_rbf_function(params0.size, n_pts)
+    if jacobian == "numpy":
+        def fun(params: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            v, jac = rbf_velocity_and_parameter_jacobian(points.T, params)
+            return v.T, jac.reshape(3 * n_pts, -1)
+    else:
+        fun = _static_rbf_function(params0.size, n_pts)
     chol = np.linalg.cholesky(samples.information)  # W_s = C Cᵀ: residual Cᵀ (v − v̂)
     pts = samples.positions.T
     target = samples.currents
@@ -1405,6 +1499,7 @@ def estimate_flow(
     initial_alpha: np.ndarray,
     settings: EstimatorSettings,
     initial_start_offsets: np.ndarray | None = None,
+    frozen_layout: np.ndarray | None = None,
 ) -> FlowEstimate:
     """Estimate the RBF flow parameters α from a survey log (eq 4-7).
 
@@ -1422,6 +1517,9 @@ def estimate_flow(
     initial_start_offsets : ndarray, shape (N, 3), optional
         Start values of the nuisance start offsets δ_i (default zeros; used only with
         ``estimate_start``), e.g. those of a previous phase.
+    frozen_layout : ndarray of bool, shape (P,), optional
+        Neurons whose centre and width stay at α^(0) (their weight stays free): the
+        identifiability rule of :func:`estimate_flow_data_start`.
 
     Returns
     -------
@@ -1437,6 +1535,11 @@ def estimate_flow(
     if settings.free == "weights":
         free[:] = False
         free[0::5] = True
+    if frozen_layout is not None:
+        frozen = np.asarray(frozen_layout, dtype=bool)
+        if frozen.shape != (alpha0.shape[0],):
+            raise ValueError(f"frozen_layout needs one flag per neuron ({alpha0.shape[0]})")
+        free &= ~np.repeat(frozen, 5) | (np.arange(params0.size) % 5 == 0)
     problem = _Problem(log, twin_theta, settings, "rbf", params0, free)
     z0 = problem.z0.copy()
     if initial_start_offsets is not None and settings.estimate_start:
@@ -1471,6 +1574,9 @@ def estimate_flow(
         initial_residual_norm=res.initial_residual_norm,
         singular_values=res.singular_values,
         start_offsets=np.zeros((log.n_vehicles, 3)) if offsets is None else offsets,
+        covariance=res.covariance,
+        free_mask=free.copy(),
+        normal_condition=res.normal_condition,
     )
 
 
@@ -1565,6 +1671,272 @@ def estimate_flow_local_currents(
         seconds=fit.seconds + init_seconds,
         init_iterations=samples.iterations + static_iterations,
         init_seconds=init_seconds,
+    )
+
+
+# --------------------------------------------------------------------------- the estimator's family
+
+
+@dataclass(frozen=True)
+class FamilySettings:
+    """The estimator's own RBF family and its data-driven start (config
+    ``flow.estimator.family``, :class:`dtrepro.config.EstimatorFamilyConfig`; no defaults here).
+
+    Parameters
+    ----------
+    n_starts : int
+        k-means placements (each jittered) fitted statically to the local currents.
+    n_screened : int
+        The best static fits screened by ``screen_iterations`` iterations of eq (7) each.
+    screen_iterations : int
+        Eq (7) iterations per screened start (counted in the estimate's ``iterations``).
+    width_spacing_factor : float
+        σ^(0) = factor × mean nearest-centre spacing (m).
+    min_start_width_m : float
+        Lower bound of σ^(0) (m).
+    centre_jitter_m : float
+        Standard deviation of the Gaussian jitter of the k-means centres (m).
+    freeze_below_t : float
+        Identifiability rule: a neuron whose start weight is determined to fewer than this many
+        standard errors keeps its centre and width in eq (7) (0: off).
+    select_candidates : tuple of int
+        The P̂ tried by :func:`select_n_neurons`.
+    """
+
+    n_starts: int
+    n_screened: int
+    screen_iterations: int
+    width_spacing_factor: float
+    min_start_width_m: float
+    centre_jitter_m: float
+    freeze_below_t: float
+    select_candidates: tuple[int, ...]
+
+    @classmethod
+    def from_config(cls, section: Any) -> FamilySettings:
+        """Copy every field of ``flow.estimator.family`` of the same name."""
+        values = {f.name: getattr(section, f.name) for f in fields(cls)}
+        values["select_candidates"] = tuple(int(p) for p in values["select_candidates"])
+        return cls(**values)
+
+
+def kmeans_centres(points: np.ndarray, k: int, rng: np.random.Generator,
+                   iterations: int = 50) -> np.ndarray:
+    """k centres (m) of ``points`` (n, 3) by Lloyd's k-means from k distinct random points."""
+    points = np.asarray(points, dtype=float)
+    if not 1 <= k <= len(points):
+        raise ValueError(f"need 1 <= k <= {len(points)} points, got k = {k}")
+    centres = points[rng.choice(len(points), k, replace=False)]
+    for _ in range(iterations):
+        label = np.argmin(((points[:, None] - centres[None]) ** 2).sum(-1), axis=1)
+        moved = np.array([points[label == j].mean(0) if np.any(label == j) else centres[j]
+                          for j in range(k)])
+        if np.allclose(moved, centres):
+            break
+        centres = moved
+    return centres
+
+
+def spacing_widths(centres: np.ndarray, factor: float, floor_m: float) -> np.ndarray:
+    """σ^(0) (m): ``factor`` × the mean nearest-neighbour distance of the centres (≥ floor)."""
+    c = np.asarray(centres, dtype=float)
+    if len(c) < 2:
+        return np.full(len(c), floor_m)
+    d = np.sqrt(((c[:, None] - c[None]) ** 2).sum(-1))
+    np.fill_diagonal(d, np.inf)
+    return np.full(len(c), max(factor * float(d.min(axis=1).mean()), floor_m))
+
+
+def static_fit_cost(samples: LocalCurrents, alpha: np.ndarray) -> float:
+    """Σ_s (v(p_s; α) − v̂_s)ᵀ W_s (v(p_s; α) − v̂_s): the information-weighted misfit of eq (3)
+    to the current samples (a χ² when W_s are the samples' inverse covariances)."""
+    v, _ = rbf_velocity_and_parameter_jacobian(samples.positions, alpha)
+    diff = v - samples.currents
+    return float(np.einsum("si,sij,sj->", diff, samples.information, diff))
+
+
+def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                            settings: EstimatorSettings, rng: np.random.Generator
+                            ) -> list[tuple[float, np.ndarray]]:
+    """Static RBF fits (:func:`fit_rbf_to_currents`) from ``n_starts`` data-driven layouts,
+    best (lowest :func:`static_fit_cost`) first.
+
+    Each layout: k-means centres of the sample positions (along the surveyed tracks) jittered by
+    ``centre_jitter_m``, equal widths from their spacing, ω = 0. Reads the samples only.
+    """
+    out = []
+    for _ in range(family.n_starts):
+        centres = kmeans_centres(samples.positions, n_neurons, rng)
+        widths = spacing_widths(centres, family.width_spacing_factor, family.min_start_width_m)
+        centres = centres + rng.normal(0.0, family.centre_jitter_m, centres.shape)
+        alpha0 = np.column_stack([np.zeros(n_neurons), centres, widths])
+        alpha, _ = fit_rbf_to_currents(samples, alpha0, settings, jacobian="numpy")
+        out.append((static_fit_cost(samples, alpha), alpha))
+    out.sort(key=lambda pair: pair[0])
+    return out
+
+
+def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
+                     settings: EstimatorSettings, rng: np.random.Generator
+                     ) -> tuple[int, dict[int, float]]:
+    """P̂ by the Bayesian information criterion of the static fit to the local currents.
+
+    BIC(P) = χ²(P) + 5P ln(3 n_s) (χ² = :func:`static_fit_cost` of the best of ``n_starts`` fits,
+    n_s samples of 3 components): the stated rule that a neuron must lower the information-
+    weighted misfit by more than 5 ln(3 n_s) to be kept. Candidates above n_s are skipped.
+
+    Returns
+    -------
+    n_neurons : int
+        The P̂ of least BIC.
+    criterion : dict
+        BIC per candidate P̂.
+    """
+    n_s = samples.positions.shape[0]
+    criterion = {}
+    for p in family.select_candidates:
+        if p > n_s:
+            continue
+        best = static_start_candidates(samples, p, family, settings, rng)[0][0]
+        criterion[p] = best + 5 * p * np.log(3 * n_s)
+    if not criterion:
+        raise ValueError(f"no select_candidates <= {n_s} samples")
+    return min(criterion, key=criterion.get), criterion
+
+
+def weight_t_values(samples: LocalCurrents, alpha: np.ndarray) -> np.ndarray:
+    """|ω_p| / se(ω_p) of a static fit (P,): how many standard errors the local currents
+    determine each neuron's weight to (covariance: the weighted Gauss–Newton normal matrix of
+    all 5P parameters, pseudo-inverted, bounded below by the conditional variance 1 / N_pp)."""
+    params = np.asarray(alpha, dtype=float).reshape(-1)
+    _, jac = rbf_velocity_and_parameter_jacobian(samples.positions, params)
+    normal = np.einsum("sji,sjk,skl->il", jac, samples.information, jac)
+    cov = np.linalg.pinv(normal, hermitian=True)
+    # the marginal variance is at least the conditional one, 1 / N_pp; the pseudo-inverse drops
+    # the directions the samples do not see (variance 0 there), the bound restores them
+    diag = np.diag(normal)[0::5]
+    conditional = np.where(diag > 0, 1.0 / np.maximum(diag, 1e-300), np.inf)
+    se = np.sqrt(np.maximum(np.diag(cov)[0::5], conditional))
+    return np.abs(params[0::5]) / se
+
+
+def fit_rbf_direct(positions: np.ndarray, velocities: np.ndarray, n_neurons: int,
+                   family: FamilySettings, settings: EstimatorSettings,
+                   rng: np.random.Generator, sigma_mps: float = 1e-4) -> np.ndarray:
+    """The family fitted straight to current samples (no dynamics, no eq 7): the best of the
+    same data-driven starts as the estimate (:func:`static_start_candidates`).
+
+    Used as the oracle (the caller passes the true current along the surveyed tracks: what the
+    family could do with perfect data); ``sigma_mps`` is the samples' nominal standard error
+    (it only weighs the data against the start's weak layout prior).
+    """
+    pts = np.asarray(positions, dtype=float).reshape(-1, 3)
+    info = np.broadcast_to(np.eye(3) / sigma_mps**2, (len(pts), 3, 3)).copy()
+    samples = LocalCurrents(pts, np.asarray(velocities, dtype=float).reshape(-1, 3), info,
+                            np.zeros((0, 3)), 0)
+    return static_start_candidates(samples, n_neurons, family, settings, rng)[0][1]
+
+
+def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.ndarray,
+                         points: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """Standard error (m/s) of the estimated current at ``points`` (n, 3): √tr(G C Gᵀ) per point,
+    G = ∂v/∂α_free of eq (3) (central differences), C the estimate's covariance of the free
+    flow parameters (:attr:`FlowEstimate.covariance`)."""
+    params = np.asarray(alpha, dtype=float).reshape(-1)
+    idx = np.flatnonzero(np.asarray(free, dtype=bool))
+    if covariance.shape != (idx.size, idx.size):
+        raise ValueError("covariance must match the free parameters")
+    grads = np.empty((len(points), 3, idx.size))
+    for col, k in enumerate(idx):
+        h = step * max(1.0, abs(params[k]))
+        up, down = params.copy(), params.copy()
+        up[k] += h
+        down[k] -= h
+        grads[:, :, col] = (rbf_velocity(points, alpha_from_vector(up))
+                            - rbf_velocity(points, alpha_from_vector(down))) / (2 * h)
+    var = np.einsum("nij,jk,nik->n", grads, covariance, grads)
+    return np.sqrt(np.maximum(var, 0.0))
+
+
+def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
+                         frozen: list[np.ndarray], offsets: np.ndarray | None,
+                         settings: EstimatorSettings, family: FamilySettings
+                         ) -> tuple[FlowEstimate, int, int]:
+    """Screen the starts by ``screen_iterations`` of eq (7) each; continue the one of least
+    residual to the stop rule. Returns its estimate (iterations of its screen and continuation,
+    histories concatenated), the chosen start's index and the other starts' screen iterations."""
+    screen = replace(settings, max_iterations=min(family.screen_iterations,
+                                                  settings.max_iterations))
+    screened = [estimate_flow(log, twin_theta, alpha, screen, offsets, frozen_layout=mask)
+                for alpha, mask in zip(starts, frozen, strict=True)]
+    chosen = int(np.argmin([e.residual_norm for e in screened]))
+    best = screened[chosen]
+    others = sum(e.iterations for e in screened) - best.iterations
+    left = settings.max_iterations - best.iterations
+    if best.converged or left < 1 or best.status.startswith(("stalled", "diverged")):
+        return best, chosen, others
+    rest = estimate_flow(log, twin_theta, best.alpha, replace(settings, max_iterations=left),
+                         best.start_offsets, frozen_layout=frozen[chosen])
+    fit = replace(rest, initial_alpha=best.initial_alpha,
+                  iterations=best.iterations + rest.iterations,
+                  history=list(best.history) + list(rest.history),
+                  seconds=best.seconds + rest.seconds,
+                  initial_residual_norm=best.initial_residual_norm)
+    return fit, chosen, others
+
+
+def estimate_flow_data_start(
+    log: SurveyLog,
+    twin_theta: np.ndarray,
+    n_neurons: int | str,
+    settings: EstimatorSettings,
+    family: FamilySettings,
+    segment_s: float,
+    rng: np.random.Generator,
+) -> FlowEstimate:
+    """Eq (7) from the family's own data-driven start (reads the log only, never the truth).
+
+    1. :func:`local_currents` on ``segment_s`` segments of the log;
+    2. P̂ = ``n_neurons`` or, for "select", :func:`select_n_neurons` (BIC of the static fit);
+    3. :func:`static_start_candidates`: ``n_starts`` k-means layouts along the tracks, each
+       fitted statically to the local currents; the ``n_screened`` best are kept;
+    4. the identifiability rule: a neuron whose start weight is determined to fewer than
+       ``freeze_below_t`` standard errors (:func:`weight_t_values`) keeps its centre and width
+       fixed in eq (7) (its weight stays free), so eq (7) does not crawl along the valley of a
+       neuron the data cannot place;
+    5. :func:`_screen_and_continue`: ``screen_iterations`` of eq (7) from each, the best
+       continued to the stop rule.
+
+    Returns
+    -------
+    FlowEstimate
+        ``iterations``: eq (7) iterations along the chosen start (its screen included);
+        ``screen_iterations``: the other screened starts' eq (7) iterations;
+        ``init_iterations``: segment GN iterations; ``selected_n_neurons`` the P̂
+        used; ``frozen_neurons`` the neurons the rule froze.
+    """
+    start = time.perf_counter()
+    samples = local_currents(log, twin_theta, segment_s, settings.axis_weights)
+    criterion: dict[int, float] = {}
+    if n_neurons == "select":
+        n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
+    candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
+    starts = [alpha for _, alpha in candidates[: family.n_screened]]
+    frozen = [weight_t_values(samples, alpha) < family.freeze_below_t for alpha in starts]
+    init_seconds = time.perf_counter() - start
+    offsets = samples.start_offsets if settings.estimate_start else None
+    fit, chosen, others = _screen_and_continue(log, twin_theta, starts, frozen, offsets,
+                                               settings, family)
+    return replace(
+        fit,
+        initial_alpha=starts[chosen].copy(),
+        seconds=time.perf_counter() - start,
+        init_iterations=samples.iterations,
+        init_seconds=init_seconds,
+        screen_iterations=others,
+        selected_n_neurons=int(n_neurons),
+        selection_criterion=criterion,
+        frozen_neurons=np.flatnonzero(frozen[chosen]),
     )
 
 

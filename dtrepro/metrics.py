@@ -150,7 +150,9 @@ def field_error(v_true: np.ndarray, v_pred: np.ndarray) -> np.ndarray:
 def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, estimate: Any) -> dict:
     """The flow estimate's metrics on the grid: e_c (mean, max), RMSE, the constant-current
     baseline's e_c and its ratio to ours, the true mean speed (m/s), and the estimator's
-    iterations, convergence and residual count (``estimate``: a
+    iterations (eq 7 along the chosen start; the other screened starts' apart), convergence,
+    residual count, P̂, the neurons frozen by the identifiability rule and the condition number
+    of the column-scaled normal matrix LᵀL (``estimate``: a
     :class:`~dtrepro.estimation.FlowEstimate`)."""
     e_c = field_error(v_true, v_pred)
     e_base = field_error(v_true, v_base)
@@ -166,6 +168,21 @@ def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, est
         "flow.converged": int(bool(estimate.converged)),
         "flow.n_residuals": int(estimate.n_residuals),
         "flow.init_iterations": int(estimate.init_iterations),
+        "flow.screen_iterations": int(estimate.screen_iterations),
+        "flow.normal_matrix_condition": float(estimate.normal_condition),
+        "flow.frozen_neurons": int(np.size(estimate.frozen_neurons)),
+        "flow.n_neurons": int(np.shape(estimate.alpha)[0]),
+    }
+
+
+def oracle_metrics(v_true: np.ndarray, v_oracle: np.ndarray, e_c_mean_mps: float) -> dict:
+    """The oracle's e_c on the grid (the estimator's family fitted to the true current along
+    the surveyed tracks, no noise, no dynamics) and the estimate's e_c over it (≥ 1 unless the
+    estimate beat the family's own noise-free fit)."""
+    e_oracle = float(field_error(v_true, v_oracle).mean())
+    return {
+        "flow.oracle_e_c_mean_mps": e_oracle,
+        "flow.estimate_over_oracle": float(e_c_mean_mps / max(e_oracle, 1e-15)),
     }
 
 

@@ -52,6 +52,17 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",
     ),
     ReadingSwitch(
+        "flow.estimator.family.start",
+        "data",
+        "the estimator's start: k-means along the tracks + local currents (paper: reads no truth) "
+        "or the truth's own layout, shifted and widened",
+    ),
+    ReadingSwitch(
+        "flow.estimator.family.n_neurons",
+        "known",
+        "P̂: the truth's neuron count ('known', the model order known), an int, or 'select' (BIC)",
+    ),
+    ReadingSwitch(
         "comm.own_position",
         "twin",
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",

@@ -23,4 +23,6 @@ cases:
   - [comm.sync_s=2.0]
   - [comm.own_position=twin]
   - [flow.survey.source=swarm]
+  - [flow.estimator.family.start=truth_layout]
+  - [flow.estimator.family.n_neurons=select]
 timeout_s: 1800

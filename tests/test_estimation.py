@@ -245,7 +245,8 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     """The estimator's inputs are the log, θ_twin, α^(0) and settings; numeric field
     evaluations are disabled while it runs."""
     assert list(inspect.signature(est.estimate_flow).parameters) == [
-        "log", "twin_theta", "initial_alpha", "settings", "initial_start_offsets"]
+        "log", "twin_theta", "initial_alpha", "settings", "initial_start_offsets",
+        "frozen_layout"]
     assert [f.name for f in dataclasses.fields(survey.SurveyLog)] == [
         "t", "position_meas", "yaw_meas", "tau_applied", "initial_velocity", "dt"]
 
@@ -269,6 +270,16 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     fts = est.estimate_flow(clean_log, theta, perturbed_start(),
                             configured(max_iterations=2, field_tol_mps=1e-4))
     assert fts.iterations == 2 and "field_change_mps" in fts.history[0]
+    # the family's own data-driven start (the default): no α^(0) at all, no field evaluation
+    assert list(inspect.signature(est.estimate_flow_data_start).parameters) == [
+        "log", "twin_theta", "n_neurons", "settings", "family", "segment_s", "rng"]
+    family = dataclasses.replace(est.FamilySettings.from_config(CONFIG.family), n_starts=2,
+                                 n_screened=2, screen_iterations=1)
+    data = est.estimate_flow_data_start(clean_log, theta, 4, configured(max_iterations=2),
+                                        family, CONFIG.init_segment_s, np.random.default_rng(0))
+    assert data.alpha.shape == (4, 5) and data.selected_n_neurons == 4
+    assert data.iterations == 2 and data.screen_iterations == 1
+    assert data.covariance.shape == (np.count_nonzero(data.free_mask),) * 2
 
 
 def test_local_currents_recover_a_uniform_current_without_noise():

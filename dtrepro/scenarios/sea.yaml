@@ -43,12 +43,8 @@ flow:
     start_weight_prior_m3ps: 20.0
     lm_initial_damping: 1.0e-5
     stat_tol: 0.01
-    # field-space small-step stop (notes, "Sea: field-space stop"): the fit then crawls along a
-    # valley (a weak far neuron drifting to absorb the twin's model error) whose steps change the
-    # estimated current where the vehicles went by < 0.1 mm/s; chosen from the default seed's
-    # per-step changes (2.5-7e-4 m/s in the first 8 steps, 6.5e-5 at the 9th), i.e. tuned (in
-    # session 2, under the earlier model-track reading of eq 4; unchanged since)
-    field_tol_mps: 1.0e-4
+    # (the field_tol_mps 1e-4 stop of sessions 2-5, tuned on the config seed, is gone: the
+    # statistical stop above takes its scale from the fit's own residual variance)
     max_iterations: 250
   survey:
     source: guidance

@@ -10,26 +10,39 @@ or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from dtrepro.config import Scenario
 from dtrepro.estimation import (
     EstimatorSettings,
+    FamilySettings,
+    FlowEstimate,
+    LocalCurrents,
     estimate_flow,
+    estimate_flow_data_start,
     estimate_flow_local_currents,
     estimate_flow_weights_first,
+    field_standard_error,
     fit_constant_current,
+    fit_rbf_direct,
+    fit_rbf_to_currents,
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
-from dtrepro.metrics import field_error, flow_metrics
+from dtrepro.metrics import field_error, flow_metrics, oracle_metrics
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
 
+# the oracle samples the true current at every ORACLE_STRIDE-th logged instant (2 s) of each track
+ORACLE_STRIDE = 40
+
 
 def initial_alpha(cfg: Scenario) -> np.ndarray:
-    """α^(0): the configured layout shifted and widened, with ω = scale·0 (documented start)."""
+    """α^(0) of ``flow.estimator.family.start: truth_layout`` (reads the truth: a labelled
+    reading): the truth's own layout shifted and widened, with ω = scale·0."""
     e = cfg.flow.estimator
     alpha = common.layout_alpha(cfg).copy()
     alpha[:, 0] = e.initial_omega_scale
@@ -71,6 +84,66 @@ def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
     )
 
 
+def resolved_n_neurons(cfg: Scenario) -> int | str:
+    """P̂ of ``flow.estimator.family.n_neurons``: an int, "select", or for "known" the truth's
+    neuron count (the reading "model order known")."""
+    n = cfg.flow.estimator.family.n_neurons
+    return len(cfg.flow.neuron_widths_m) if n == "known" else n
+
+
+def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
+         settings: EstimatorSettings) -> FlowEstimate:
+    """Eq (4)-(7) from the family's data-driven start (default, reads no truth) or, with
+    ``family.start: truth_layout``, from the truth's layout by ``start_strategy``."""
+    e = cfg.flow.estimator
+    if e.family.start == "data":
+        return estimate_flow_data_start(log, twin, resolved_n_neurons(cfg), settings,
+                                        FamilySettings.from_config(e.family), e.init_segment_s,
+                                        ctx.sub_rng("estimator_start"))
+    alpha0 = initial_alpha(cfg)
+    if e.start_strategy == "weights_first":
+        est = estimate_flow_weights_first(log, twin, alpha0, settings, e.weight_phase_iterations)
+    elif e.start_strategy == "local_currents":
+        est = estimate_flow_local_currents(log, twin, alpha0, settings, e.init_segment_s)
+    else:
+        est = estimate_flow(log, twin, alpha0, settings)
+    return replace(est, selected_n_neurons=alpha0.shape[0])
+
+
+def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
+                 settings: EstimatorSettings, n_neurons: int) -> np.ndarray:
+    """The benchmark, not the estimator (it reads the truth): the estimator's family (P̂ and
+    start rule) fitted straight to the true current at the measured positions of every
+    ``ORACLE_STRIDE``-th logged instant (no noise, no dynamics)."""
+    points = log.position_meas[::ORACLE_STRIDE].reshape(-1, 3)
+    velocities = truth.velocity(points)
+    family = cfg.flow.estimator.family
+    if family.start == "truth_layout":
+        info = np.broadcast_to(np.eye(3) * 1e8, (len(points), 3, 3)).copy()
+        samples = LocalCurrents(points, velocities, info, np.zeros((0, 3)), 0)
+        return fit_rbf_to_currents(samples, initial_alpha(cfg), settings)[0]
+    return fit_rbf_direct(points, velocities, n_neurons, FamilySettings.from_config(family),
+                          settings, ctx.sub_rng("oracle_start"))
+
+
+def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
+                                settings: EstimatorSettings, est: FlowEstimate,
+                                points: np.ndarray, v_true: np.ndarray, e_c_mean: float) -> dict:
+    """Metrics that say what the data determine: the estimate's standard error on the grid,
+    the oracle's e_c, and the readings of the estimator's family."""
+    family = cfg.flow.estimator.family
+    se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
+    v_oracle = RBFField(oracle_alpha(cfg, ctx, truth, log, settings,
+                                     est.alpha.shape[0])).velocity(points)
+    return {
+        "flow.estimate_standard_error_mps": float(se.mean()),
+        **oracle_metrics(v_true, v_oracle, e_c_mean),
+        "flow.selected_n_neurons": int(est.selected_n_neurons),
+        "flow.reading_model_order_known": int(family.n_neurons == "known"),
+        "flow.reading_start_reads_truth": int(family.start == "truth_layout"),
+    }
+
+
 def run(cfg: Scenario, ctx: StageContext) -> None:
     """Survey (or the ``survey`` stage's log), estimate (eq 2-7), baseline, artifacts; the runner
     draws Fig 2(c)-(e) from them."""
@@ -92,17 +165,8 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     log = survey_log(cfg, ctx, truth)
     twin = common.twin_theta(cfg)
     settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
-    alpha0 = initial_alpha(cfg)
-    if cfg.flow.estimator.start_strategy == "weights_first":
-        est = estimate_flow_weights_first(
-            log, twin, alpha0, settings, cfg.flow.estimator.weight_phase_iterations
-        )
-    elif cfg.flow.estimator.start_strategy == "local_currents":
-        est = estimate_flow_local_currents(
-            log, twin, alpha0, settings, cfg.flow.estimator.init_segment_s
-        )
-    else:
-        est = estimate_flow(log, twin, alpha0, settings)
+    est = _fit(cfg, ctx, log, twin, settings)
+    alpha0 = est.initial_alpha
     v0 = fit_constant_current(log, twin, settings)
 
     lower, upper = operating_region(cfg)
@@ -139,10 +203,15 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
             "converged": est.converged,
             "status": est.status,
             "baseline_constant_current_mps": np.asarray(v0).tolist(),
+            "start": cfg.flow.estimator.family.start,
+            "frozen_neurons": np.asarray(est.frozen_neurons).tolist(),
+            "selection_bic": {str(k): float(v) for k, v in est.selection_criterion.items()},
         },
     )
     ctx.writer.csv("history.csv", list(est.history))
     metrics = flow_metrics(v_true, v_pred, v_base, est)
+    metrics.update(_identifiability_and_oracle(cfg, ctx, truth, log, settings, est, points,
+                                               v_true, float(e_c.mean())))
     metrics["flow.samples_per_window"] = int(settings.samples_per_window)
     metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
     ctx.writer.json("metrics.json", metrics)

@@ -1,0 +1,133 @@
+"""The estimator's own RBF family (flow.estimator.family): data-driven start, P̂ selection, the
+identifiability rule and numbers, and the oracle's direct fit (dtrepro.estimation)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dtrepro import estimation as est
+from dtrepro import flow
+from dtrepro.config import ConfigError, EstimatorConfig, EstimatorFamilyConfig, load_scenario
+
+SETTINGS = dataclasses.replace(est.EstimatorSettings.from_config(EstimatorConfig()), backend="vm")
+FAMILY = est.FamilySettings.from_config(EstimatorFamilyConfig())
+# two neurons beside a straight track (x = 0, z = -0.5, y from 0 to 6 m) and a second track
+TRUE_ALPHA = flow.make_alpha(np.array([0.4, -0.3]), np.array([[0.8, 1.5, -0.2], [-0.6, 4.5, -1.0]]),
+                             np.array([1.4, 1.6]))
+
+
+def track_points(n: int = 60) -> np.ndarray:
+    y = np.linspace(0.0, 6.0, n)
+    first = np.column_stack([np.zeros(n), y, np.full(n, -0.5)])
+    second = np.column_stack([np.full(n, 0.8), y, np.full(n, -1.0)])
+    return np.vstack([first, second])
+
+
+def samples_of(alpha: np.ndarray, points: np.ndarray, sigma: float, rng) -> est.LocalCurrents:
+    v = flow.rbf_velocity(points, alpha) + rng.normal(0.0, sigma, points.shape)
+    info = np.broadcast_to(np.eye(3) / sigma**2, (len(points), 3, 3)).copy()
+    return est.LocalCurrents(points, v, info, np.zeros((0, 3)), 0)
+
+
+def test_parameter_jacobian_matches_central_differences():
+    rng = np.random.default_rng(3)
+    alpha = np.column_stack([rng.normal(size=3), rng.normal(size=(3, 3)), rng.uniform(1, 2, 3)])
+    points = rng.normal(size=(9, 3))
+    v, jac = est.rbf_velocity_and_parameter_jacobian(points, alpha.ravel())
+    np.testing.assert_allclose(v, flow.rbf_velocity(points, alpha), atol=1e-15)
+    h = 1e-6
+    for k in range(alpha.size):
+        up, down = alpha.ravel().copy(), alpha.ravel().copy()
+        up[k] += h
+        down[k] -= h
+        numeric = (flow.rbf_velocity(points, up) - flow.rbf_velocity(points, down)) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, k], numeric, atol=1e-8)
+
+
+def test_kmeans_finds_separated_clusters_and_widths_follow_the_spacing():
+    rng = np.random.default_rng(0)
+    centres = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 4.0, -1.0]])
+    points = np.vstack([c + rng.normal(0, 0.1, (30, 3)) for c in centres])
+    found = est.kmeans_centres(points, 3, np.random.default_rng(1))
+    order = [int(np.argmin(np.linalg.norm(found - c, axis=1))) for c in centres]
+    assert sorted(order) == [0, 1, 2]
+    np.testing.assert_allclose(found[order], centres, atol=0.1)
+    widths = est.spacing_widths(centres, 0.5, 0.1)
+    # nearest-neighbour distances 4, 4 and 4 (first) -> mean 4 (x 0.5)
+    np.testing.assert_allclose(widths, 0.5 * np.mean([4.0, 4.0, np.sqrt(17.0)]))
+    assert est.spacing_widths(centres[:1], 2.0, 0.7)[0] == 0.7
+    with pytest.raises(ValueError):
+        est.kmeans_centres(points[:2], 3, rng)
+
+
+def test_direct_fit_recovers_a_field_in_the_family_from_noise_free_samples():
+    """The oracle's fit: the family (P̂ = 2) fitted to the true current along the tracks, from
+    the data-driven start only, reproduces the field on and near the tracks."""
+    points = track_points()
+    velocities = flow.rbf_velocity(points, TRUE_ALPHA)
+    alpha = est.fit_rbf_direct(points, velocities, 2, FAMILY, SETTINGS, np.random.default_rng(5))
+    assert alpha.shape == (2, 5)
+    near = points + np.array([0.2, 0.1, 0.1])
+    err = np.linalg.norm(flow.rbf_velocity(near, alpha) - flow.rbf_velocity(near, TRUE_ALPHA),
+                         axis=1)
+    speed = np.linalg.norm(flow.rbf_velocity(near, TRUE_ALPHA), axis=1)
+    assert err.mean() < 0.02 * speed.mean()
+
+
+def test_bic_selects_the_true_neuron_count_of_noisy_samples():
+    rng = np.random.default_rng(2)
+    samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
+    family = dataclasses.replace(FAMILY, select_candidates=(1, 2, 3), n_starts=6)
+    chosen, bic = est.select_n_neurons(samples, family, SETTINGS, np.random.default_rng(0))
+    assert chosen == 2 and set(bic) == {1, 2, 3}
+    assert bic[1] > bic[2] + 100  # one neuron cannot explain two
+
+
+def test_weight_t_values_flag_a_neuron_the_samples_do_not_see():
+    """The identifiability rule's number: a neuron 8 m from every sample has an undetermined
+    weight (|ω| / se ≪ 1), the ones beside the track are determined to many standard errors."""
+    rng = np.random.default_rng(4)
+    samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
+    far = np.vstack([TRUE_ALPHA, [0.05, 9.0, 3.0, -1.0, 1.0]])
+    t = est.weight_t_values(samples, far)
+    assert t[0] > 10 and t[1] > 10 and t[2] < 1
+
+
+def test_field_standard_error_is_the_linear_propagation_for_the_weights():
+    """With only the weights free, v is linear in ω: se(p)² = g(p) C g(p)ᵀ exactly."""
+    points = track_points(5)
+    cov = np.array([[4e-4, 1e-4], [1e-4, 9e-4]])
+    free = np.arange(10) % 5 == 0
+    se = est.field_standard_error(TRUE_ALPHA, cov, free, points)
+    g = np.stack([flow.rbf_velocity(points, np.where(np.arange(10) == k, 1.0, TRUE_ALPHA.ravel()
+                                                     * (np.arange(10) % 5 != 0)))
+                  for k in (0, 5)], axis=-1)
+    expected = np.sqrt(np.einsum("nij,jk,nik->n", g, cov, g))
+    np.testing.assert_allclose(se, expected, rtol=1e-6)
+    with pytest.raises(ValueError):
+        est.field_standard_error(TRUE_ALPHA, cov[:1, :1], free, points)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        (["flow.estimator.family.start=truth_layout", "flow.estimator.family.n_neurons=3"],
+         "n_neurons"),
+        (["flow.estimator.family.n_starts=2", "flow.estimator.family.n_screened=3"], "n_screened"),
+        (["flow.estimator.family.n_neurons=0"], "n_neurons"),
+        (["flow.estimator.family.n_neurons=some"], "n_neurons"),
+    ],
+)
+def test_family_config_mistakes_name_the_field(overrides, field):
+    with pytest.raises(ConfigError, match=field):
+        load_scenario("pool", overrides=overrides)
+
+
+def test_family_settings_copy_the_config_section():
+    section = EstimatorFamilyConfig(n_starts=7, select_candidates=[3, 4])
+    family = est.FamilySettings.from_config(section)
+    assert family.n_starts == 7 and family.select_candidates == (3, 4)
+    assert {f.name for f in dataclasses.fields(family)} <= set(EstimatorFamilyConfig.model_fields)
