@@ -111,19 +111,29 @@ class EstimatorFamilyConfig(Strict):
     )
     start: Literal["data", "truth_layout"] = Field(
         "data",
-        description="'data': centres by k-means of the surveyed positions, widths from their "
-        "spacing, weights and layout fitted to local currents of the log (reads no truth); "
+        description="'data': centres placed from the surveyed positions (centre_placement), "
+        "widths from their spacing, weights and layout fitted to local currents of the log, the "
+        "best screened by eq (7) (reads no truth); "
         "'truth_layout': the truth's own centres and widths shifted by initial_centre_shift_m and "
         "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
     )
     n_starts: int = Field(
-        16, ge=1, description="data start: k-means + static fits tried (the best few screened)"
+        32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
     )
     n_screened: int = Field(
         3, ge=1, description="data start: best static fits screened by a few eq (7) iterations"
     )
     screen_iterations: int = Field(
         3, ge=1, description="eq (7) iterations of each screened start (counted in iterations)"
+    )
+    centre_placement: Literal["box", "kmeans"] = Field(
+        "box",
+        description="data start: centres drawn uniformly in the box of the surveyed positions "
+        "grown by box_margin_m ('box'), or k-means centres of those positions jittered by "
+        "centre_jitter_m ('kmeans', on the tracks)",
+    )
+    box_margin_m: NonNegFloat = Field(
+        2.0, description="data start 'box': margin (m) around the surveyed positions' box"
     )
     width_spacing_factor: PositiveFloat = Field(
         1.0, description="data start: σ^(0) = factor × mean nearest-centre spacing (m)"
@@ -132,7 +142,7 @@ class EstimatorFamilyConfig(Strict):
         0.5, description="data start: σ^(0) is at least this (m)"
     )
     centre_jitter_m: NonNegFloat = Field(
-        0.5, description="data start: Gaussian jitter (m) of the k-means centres per start"
+        0.5, description="data start 'kmeans': Gaussian jitter (m) of the centres per start"
     )
     freeze_below_t: NonNegFloat = Field(
         1.0,

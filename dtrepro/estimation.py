@@ -1690,6 +1690,11 @@ class FamilySettings:
         The best static fits screened by ``screen_iterations`` iterations of eq (7) each.
     screen_iterations : int
         Eq (7) iterations per screened start (counted in the estimate's ``iterations``).
+    centre_placement : {"box", "kmeans"}
+        Centres uniform in the box of the sample positions grown by ``box_margin_m``, or k-means
+        centres of the positions jittered by ``centre_jitter_m``.
+    box_margin_m : float
+        Margin of that box (m).
     width_spacing_factor : float
         σ^(0) = factor × mean nearest-centre spacing (m).
     min_start_width_m : float
@@ -1706,6 +1711,8 @@ class FamilySettings:
     n_starts: int
     n_screened: int
     screen_iterations: int
+    centre_placement: str
+    box_margin_m: float
     width_spacing_factor: float
     min_start_width_m: float
     centre_jitter_m: float
@@ -1756,21 +1763,32 @@ def static_fit_cost(samples: LocalCurrents, alpha: np.ndarray) -> float:
 
 
 def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
-                            settings: EstimatorSettings, rng: np.random.Generator
-                            ) -> list[tuple[float, np.ndarray]]:
+                            settings: EstimatorSettings, rng: np.random.Generator,
+                            max_fit_iterations: int = 200) -> list[tuple[float, np.ndarray]]:
     """Static RBF fits (:func:`fit_rbf_to_currents`) from ``n_starts`` data-driven layouts,
     best (lowest :func:`static_fit_cost`) first.
 
-    Each layout: k-means centres of the sample positions (along the surveyed tracks) jittered by
-    ``centre_jitter_m``, equal widths from their spacing, ω = 0. Reads the samples only.
+    Each layout: centres uniform in the box of the sample positions grown by ``box_margin_m``
+    ("box"; neurons beside the tracks, where a field's sources usually are) or k-means centres of
+    the positions jittered by ``centre_jitter_m`` ("kmeans"), equal widths from their spacing,
+    ω = 0. Reads the samples only.
     """
     out = []
+    lower = samples.positions.min(axis=0) - family.box_margin_m
+    upper = samples.positions.max(axis=0) + family.box_margin_m
     for _ in range(family.n_starts):
-        centres = kmeans_centres(samples.positions, n_neurons, rng)
-        widths = spacing_widths(centres, family.width_spacing_factor, family.min_start_width_m)
-        centres = centres + rng.normal(0.0, family.centre_jitter_m, centres.shape)
+        if family.centre_placement == "box":
+            centres = rng.uniform(lower, upper, (n_neurons, 3))
+            widths = spacing_widths(centres, family.width_spacing_factor,
+                                    family.min_start_width_m)
+        else:
+            centres = kmeans_centres(samples.positions, n_neurons, rng)
+            widths = spacing_widths(centres, family.width_spacing_factor,
+                                    family.min_start_width_m)
+            centres = centres + rng.normal(0.0, family.centre_jitter_m, centres.shape)
         alpha0 = np.column_stack([np.zeros(n_neurons), centres, widths])
-        alpha, _ = fit_rbf_to_currents(samples, alpha0, settings, jacobian="numpy")
+        alpha, _ = fit_rbf_to_currents(samples, alpha0, settings, max_fit_iterations,
+                                       jacobian="numpy")
         out.append((static_fit_cost(samples, alpha), alpha))
     out.sort(key=lambda pair: pair[0])
     return out
@@ -1820,6 +1838,9 @@ def weight_t_values(samples: LocalCurrents, alpha: np.ndarray) -> np.ndarray:
     return np.abs(params[0::5]) / se
 
 
+ORACLE_FIT_ITERATIONS = 1000
+
+
 def fit_rbf_direct(positions: np.ndarray, velocities: np.ndarray, n_neurons: int,
                    family: FamilySettings, settings: EstimatorSettings,
                    rng: np.random.Generator, sigma_mps: float = 1e-4) -> np.ndarray:
@@ -1828,13 +1849,16 @@ def fit_rbf_direct(positions: np.ndarray, velocities: np.ndarray, n_neurons: int
 
     Used as the oracle (the caller passes the true current along the surveyed tracks: what the
     family could do with perfect data); ``sigma_mps`` is the samples' nominal standard error
-    (it only weighs the data against the start's weak layout prior).
+    (it only weighs the data against the start's weak layout prior). Each static fit may take
+    ``ORACLE_FIT_ITERATIONS`` LM iterations (noise-free fits converge slowly along shallow
+    directions; the estimate's starts stop at 200 and leave the rest to eq 7).
     """
     pts = np.asarray(positions, dtype=float).reshape(-1, 3)
     info = np.broadcast_to(np.eye(3) / sigma_mps**2, (len(pts), 3, 3)).copy()
     samples = LocalCurrents(pts, np.asarray(velocities, dtype=float).reshape(-1, 3), info,
                             np.zeros((0, 3)), 0)
-    return static_start_candidates(samples, n_neurons, family, settings, rng)[0][1]
+    return static_start_candidates(samples, n_neurons, family, settings, rng,
+                                   ORACLE_FIT_ITERATIONS)[0][1]
 
 
 def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.ndarray,
