@@ -296,7 +296,7 @@ class FlowEstimate:
     normal_condition : float
         Condition number of the column-scaled (unit-free) LᵀL of the free flow parameters at α̂
         (start offsets marginalised): how well the data determine α.
-    screen_iterations : int
+    discarded_screen_iterations : int
         Data start: eq (7) iterations spent on the screened starts not chosen.
     selected_n_neurons : int
         P̂ of the estimate (0 if the caller fixed the layout).
@@ -324,7 +324,7 @@ class FlowEstimate:
     covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     free_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     normal_condition: float = float("nan")
-    screen_iterations: int = 0
+    discarded_screen_iterations: int = 0
     selected_n_neurons: int = 0
     selection_criterion: dict = field(default_factory=dict)
     frozen_neurons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
@@ -1935,7 +1935,7 @@ def estimate_flow_data_start(
     -------
     FlowEstimate
         ``iterations``: eq (7) iterations along the chosen start (its screen included);
-        ``screen_iterations``: the other screened starts' eq (7) iterations;
+        ``discarded_screen_iterations``: the other screened starts' eq (7) iterations;
         ``init_iterations``: segment GN iterations; ``selected_n_neurons`` the P̂
         used; ``frozen_neurons`` the neurons the rule froze.
     """
@@ -1957,7 +1957,7 @@ def estimate_flow_data_start(
         seconds=time.perf_counter() - start,
         init_iterations=samples.iterations,
         init_seconds=init_seconds,
-        screen_iterations=others,
+        discarded_screen_iterations=others,
         selected_n_neurons=int(n_neurons),
         selection_criterion=criterion,
         frozen_neurons=np.flatnonzero(frozen[chosen]),

@@ -168,7 +168,7 @@ def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, est
         "flow.converged": int(bool(estimate.converged)),
         "flow.n_residuals": int(estimate.n_residuals),
         "flow.init_iterations": int(estimate.init_iterations),
-        "flow.screen_iterations": int(estimate.screen_iterations),
+        "flow.discarded_screen_iterations": int(estimate.discarded_screen_iterations),
         "flow.normal_matrix_condition": float(estimate.normal_condition),
         "flow.frozen_neurons": int(np.size(estimate.frozen_neurons)),
         "flow.n_neurons": int(np.shape(estimate.alpha)[0]),

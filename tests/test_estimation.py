@@ -278,7 +278,7 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     data = est.estimate_flow_data_start(clean_log, theta, 4, configured(max_iterations=2),
                                         family, CONFIG.init_segment_s, np.random.default_rng(0))
     assert data.alpha.shape == (4, 5) and data.selected_n_neurons == 4
-    assert data.iterations == 2 and data.screen_iterations == 1
+    assert data.iterations == 2 and data.discarded_screen_iterations == 1
     assert data.covariance.shape == (np.count_nonzero(data.free_mask),) * 2
 
 
