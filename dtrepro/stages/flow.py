@@ -111,10 +111,12 @@ def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
 
 
 def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
-                 settings: EstimatorSettings, n_neurons: int) -> np.ndarray:
+                 settings: EstimatorSettings, estimate_alpha: np.ndarray) -> np.ndarray:
     """The benchmark, not the estimator (it reads the truth): the estimator's family (P̂ and
     start rule) fitted straight to the true current at the measured positions of every
-    ``ORACLE_STRIDE``-th logged instant (no noise, no dynamics)."""
+    ``ORACLE_STRIDE``-th logged instant (no noise, no dynamics); the estimate's α̂ competes as
+    one more start, so the oracle is never worse than the estimate's own layout refitted."""
+    n_neurons = np.shape(estimate_alpha)[0]
     points = log.position_meas[::ORACLE_STRIDE].reshape(-1, 3)
     velocities = truth.velocity(points)
     family = cfg.flow.estimator.family
@@ -123,7 +125,8 @@ def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
         samples = LocalCurrents(points, velocities, info, np.zeros((0, 3)), 0)
         return fit_rbf_to_currents(samples, initial_alpha(cfg), settings)[0]
     return fit_rbf_direct(points, velocities, n_neurons, FamilySettings.from_config(family),
-                          settings, ctx.sub_rng("oracle_start"))
+                          settings, ctx.sub_rng("oracle_start"),
+                          extra_starts=(np.asarray(estimate_alpha),))
 
 
 def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
@@ -134,7 +137,7 @@ def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: Su
     family = cfg.flow.estimator.family
     se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
     v_oracle = RBFField(oracle_alpha(cfg, ctx, truth, log, settings,
-                                     est.alpha.shape[0])).velocity(points)
+                                     est.alpha)).velocity(points)
     return {
         "flow.estimate_standard_error_mps": float(se.mean()),
         **oracle_metrics(v_true, v_oracle, e_c_mean),
