@@ -146,9 +146,9 @@ class EstimatorFamilyConfig(Strict):
     )
     freeze_below_t: NonNegFloat = Field(
         1.0,
-        description="identifiability rule: a neuron whose start weight the local currents "
-        "determine to less than this many standard errors (|ω_p| / se(ω_p)) keeps its centre and "
-        "width fixed in eq (7) (0: off)",
+        description="identifiability rule: a neuron whose weight the screened eq (7) estimate "
+        "determines to less than this many standard errors (|ω_p| / se(ω_p), eq 7's own "
+        "covariance) keeps its centre and width for the rest of eq (7) (0: off)",
     )
     select_candidates: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = Field(
         [2, 3, 4, 5, 6], description="n_neurons 'select': the P̂ tried"

@@ -1702,8 +1702,9 @@ class FamilySettings:
     centre_jitter_m : float
         Standard deviation of the Gaussian jitter of the k-means centres (m).
     freeze_below_t : float
-        Identifiability rule: a neuron whose start weight is determined to fewer than this many
-        standard errors keeps its centre and width in eq (7) (0: off).
+        Identifiability rule: a neuron whose weight the screened eq (7) estimate determines to
+        fewer than this many standard errors keeps its centre and width for the rest of eq (7)
+        (0: off).
     select_candidates : tuple of int
         The P̂ tried by :func:`select_n_neurons`.
     """
@@ -1822,22 +1823,6 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
     return min(criterion, key=criterion.get), criterion
 
 
-def weight_t_values(samples: LocalCurrents, alpha: np.ndarray) -> np.ndarray:
-    """|ω_p| / se(ω_p) of a static fit (P,): how many standard errors the local currents
-    determine each neuron's weight to (covariance: the weighted Gauss–Newton normal matrix of
-    all 5P parameters, pseudo-inverted, bounded below by the conditional variance 1 / N_pp)."""
-    params = np.asarray(alpha, dtype=float).reshape(-1)
-    _, jac = rbf_velocity_and_parameter_jacobian(samples.positions, params)
-    normal = np.einsum("sji,sjk,skl->il", jac, samples.information, jac)
-    cov = np.linalg.pinv(normal, hermitian=True)
-    # the marginal variance is at least the conditional one, 1 / N_pp; the pseudo-inverse drops
-    # the directions the samples do not see (variance 0 there), the bound restores them
-    diag = np.diag(normal)[0::5]
-    conditional = np.where(diag > 0, 1.0 / np.maximum(diag, 1e-300), np.inf)
-    se = np.sqrt(np.maximum(np.diag(cov)[0::5], conditional))
-    return np.abs(params[0::5]) / se
-
-
 ORACLE_FIT_ITERATIONS = 1000
 
 
@@ -1890,31 +1875,49 @@ def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.nda
     return np.sqrt(np.maximum(var, 0.0))
 
 
+def estimate_weight_t_values(estimate: FlowEstimate) -> np.ndarray:
+    """|ω_p| / se(ω_p) of an eq (7) estimate (P,), se from its own covariance
+    (:attr:`FlowEstimate.covariance`); 0 for a weight that was not free."""
+    alpha = np.asarray(estimate.alpha, dtype=float).reshape(-1)
+    free_index = np.flatnonzero(estimate.free_mask)
+    t = np.zeros(alpha.size // 5)
+    variances = np.diag(estimate.covariance)
+    for col, k in enumerate(free_index):
+        if k % 5 == 0 and np.isfinite(variances[col]):
+            t[k // 5] = abs(alpha[k]) / np.sqrt(max(variances[col], 1e-300))
+    return t
+
+
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
-                         frozen: list[np.ndarray], offsets: np.ndarray | None,
-                         settings: EstimatorSettings, family: FamilySettings
-                         ) -> tuple[FlowEstimate, int, int]:
+                         offsets: np.ndarray | None, settings: EstimatorSettings,
+                         family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
     """Screen the starts by ``screen_iterations`` of eq (7) each; continue the one of least
-    residual to the stop rule. Returns its estimate (iterations of its screen and continuation,
-    histories concatenated), the chosen start's index and the other starts' screen iterations."""
+    residual to the stop rule, the layout of a neuron whose weight the screened estimate
+    determines to fewer than ``freeze_below_t`` standard errors (eq 7's own covariance) fixed.
+
+    Returns its estimate (iterations of its screen and continuation, histories concatenated),
+    the chosen start's index, the other starts' screen iterations and the frozen neurons (bool).
+    """
     screen = replace(settings, max_iterations=min(family.screen_iterations,
                                                   settings.max_iterations))
-    screened = [estimate_flow(log, twin_theta, alpha, screen, offsets, frozen_layout=mask)
-                for alpha, mask in zip(starts, frozen, strict=True)]
+    screened = [estimate_flow(log, twin_theta, alpha, screen, offsets) for alpha in starts]
     chosen = int(np.argmin([e.residual_norm for e in screened]))
     best = screened[chosen]
     others = sum(e.iterations for e in screened) - best.iterations
     left = settings.max_iterations - best.iterations
+    frozen = np.zeros(len(best.alpha), dtype=bool)
     if best.converged or left < 1 or best.status.startswith(("stalled", "diverged")):
-        return best, chosen, others
+        return best, chosen, others, frozen
+    if settings.free == "all" and family.freeze_below_t > 0:
+        frozen = estimate_weight_t_values(best) < family.freeze_below_t
     rest = estimate_flow(log, twin_theta, best.alpha, replace(settings, max_iterations=left),
-                         best.start_offsets, frozen_layout=frozen[chosen])
+                         best.start_offsets, frozen_layout=frozen)
     fit = replace(rest, initial_alpha=best.initial_alpha,
                   iterations=best.iterations + rest.iterations,
                   history=list(best.history) + list(rest.history),
                   seconds=best.seconds + rest.seconds,
                   initial_residual_norm=best.initial_residual_norm)
-    return fit, chosen, others
+    return fit, chosen, others, frozen
 
 
 def estimate_flow_data_start(
@@ -1930,14 +1933,14 @@ def estimate_flow_data_start(
 
     1. :func:`local_currents` on ``segment_s`` segments of the log;
     2. P̂ = ``n_neurons`` or, for "select", :func:`select_n_neurons` (BIC of the static fit);
-    3. :func:`static_start_candidates`: ``n_starts`` k-means layouts along the tracks, each
-       fitted statically to the local currents; the ``n_screened`` best are kept;
-    4. the identifiability rule: a neuron whose start weight is determined to fewer than
-       ``freeze_below_t`` standard errors (:func:`weight_t_values`) keeps its centre and width
-       fixed in eq (7) (its weight stays free), so eq (7) does not crawl along the valley of a
-       neuron the data cannot place;
-    5. :func:`_screen_and_continue`: ``screen_iterations`` of eq (7) from each, the best
-       continued to the stop rule.
+    3. :func:`static_start_candidates`: ``n_starts`` layouts placed from the surveyed positions,
+       each fitted statically to the local currents; the ``n_screened`` best are kept;
+    4. :func:`_screen_and_continue`: ``screen_iterations`` of eq (7) from each, the best
+       continued to the stop rule under the identifiability rule: a neuron whose weight the
+       screened estimate determines to fewer than ``freeze_below_t`` standard errors
+       (:func:`estimate_weight_t_values`, eq 7's own covariance) keeps its centre and width
+       (its weight stays free), so eq (7) does not crawl along the valley of a neuron the data
+       cannot place.
 
     Returns
     -------
@@ -1954,11 +1957,10 @@ def estimate_flow_data_start(
         n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
     candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
     starts = [alpha for _, alpha in candidates[: family.n_screened]]
-    frozen = [weight_t_values(samples, alpha) < family.freeze_below_t for alpha in starts]
     init_seconds = time.perf_counter() - start
     offsets = samples.start_offsets if settings.estimate_start else None
-    fit, chosen, others = _screen_and_continue(log, twin_theta, starts, frozen, offsets,
-                                               settings, family)
+    fit, chosen, others, frozen = _screen_and_continue(log, twin_theta, starts, offsets,
+                                                       settings, family)
     return replace(
         fit,
         initial_alpha=starts[chosen].copy(),
@@ -1968,7 +1970,7 @@ def estimate_flow_data_start(
         discarded_screen_iterations=others,
         selected_n_neurons=int(n_neurons),
         selection_criterion=criterion,
-        frozen_neurons=np.flatnonzero(frozen[chosen]),
+        frozen_neurons=np.flatnonzero(frozen),
     )
 
 

@@ -80,20 +80,24 @@ def test_direct_fit_recovers_a_field_in_the_family_from_noise_free_samples():
 def test_bic_selects_the_true_neuron_count_of_noisy_samples():
     rng = np.random.default_rng(2)
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
-    family = dataclasses.replace(FAMILY, select_candidates=(1, 2, 3), n_starts=6)
+    family = dataclasses.replace(FAMILY, select_candidates=(1, 2, 3), n_starts=16)
     chosen, bic = est.select_n_neurons(samples, family, SETTINGS, np.random.default_rng(0))
-    assert chosen == 2 and set(bic) == {1, 2, 3}
+    assert chosen == 2 and set(bic) == {1, 2, 3}, bic
     assert bic[1] > bic[2] + 100  # one neuron cannot explain two
 
 
-def test_weight_t_values_flag_a_neuron_the_samples_do_not_see():
-    """The identifiability rule's number: a neuron 8 m from every sample has an undetermined
-    weight (|ω| / se ≪ 1), the ones beside the track are determined to many standard errors."""
-    rng = np.random.default_rng(4)
-    samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
-    far = np.vstack([TRUE_ALPHA, [0.05, 9.0, 3.0, -1.0, 1.0]])
-    t = est.weight_t_values(samples, far)
-    assert t[0] > 10 and t[1] > 10 and t[2] < 1
+def test_weight_t_values_come_from_the_estimates_own_covariance():
+    """The identifiability rule's number: |ω_p| / se(ω_p) with se from the estimate's covariance
+    of its free parameters; a neuron whose weight was not free gets 0."""
+    alpha = TRUE_ALPHA.copy()
+    free = np.ones(10, dtype=bool)
+    free[5] = False  # the second neuron's weight fixed
+    cov = np.diag(np.arange(1.0, 10.0) * 1e-4)  # 9 free parameters
+    estimate = est.FlowEstimate(alpha=alpha, initial_alpha=alpha, iterations=1, converged=True,
+                                status="converged", history=[], seconds=0.0, n_residuals=10,
+                                free="all", covariance=cov, free_mask=free)
+    t = est.estimate_weight_t_values(estimate)
+    np.testing.assert_allclose(t, [0.4 / np.sqrt(1e-4), 0.0])
 
 
 def test_field_standard_error_is_the_linear_propagation_for_the_weights():
