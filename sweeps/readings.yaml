@@ -30,4 +30,6 @@ cases:
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.policy_input=acceleration]
+  - [flow.estimator.family.start=truth_layout]
+  - [flow.estimator.family.n_neurons=select]
 timeout_s: 1800
