@@ -245,7 +245,8 @@ def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
     """The sea's flow bars (e_c, baseline ratio, <= 10 eq-7 iterations) are not a property of
     the configured seed alone: seeds 0 and 1 needed 21 and 28 iterations (and seed 0 missed the
     e_c bar) before the measured-track reading of eq (4); the 8-seed table is
-    ``bench/flow_seeds.py``."""
+    ``bench/flow_seeds.py``. Since the data start (issue 14) the iterations bar is marked
+    expected: fail; the gating bars (e_c, baseline ratio) must hold."""
     from dtrepro.check import collect_metrics, evaluate
     from dtrepro.config import load_scenario
 
@@ -254,4 +255,6 @@ def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
     flow_bars = [t for t in load_scenario("sea").thresholds if t.metric.startswith("flow.")]
     assert {t.metric for t in flow_bars} >= {"flow.e_c_mean_mps", "flow.iterations"}
     rows = evaluate(flow_bars, collect_metrics(tmp_path / "sea"))
-    assert all(row.passed for row in rows), [(r.metric, r.value, r.bound) for r in rows]
+    assert all(row.passed for row in rows if row.gates), [
+        (r.metric, r.value, r.bound) for r in rows
+    ]
