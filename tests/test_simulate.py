@@ -28,7 +28,7 @@ def _pool_setup(*overrides: str):
 
 @pytest.fixture(scope="module")
 def pool_setup():
-    return _pool_setup()
+    return _pool_setup("control.policy_input=thrust")
 
 
 @pytest.fixture(scope="module")
