@@ -111,10 +111,11 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
-control:                 # the thrust-level IRL (the paper's reading, the pool's default) learns an
-  policy_input: acceleration   # admissible policy here but one twin vehicle never meets Table 1's
-                         # delta_V/delta_tau in 30 iterations (irl.table1_met 0, V vs rollout max 44 %,
-                         # docs/benchmarks.md "Session 6"): the easier reading stays the default
+control:                 # the thrust-level IRL (the paper's reading, control.policy_input: thrust):
+  policy_input: acceleration   # one twin vehicle never meets Table 1's delta_V/delta_tau in 30
+                         # iterations (irl.table1_met 0) and the learner raises PolicyNotAdmissibleError
+                         # in a share of random draws (docs/benchmarks.md "Session 6"): the easier
+                         # reading stays this scenario's default
 
 sim:
   dt_s: 0.05
