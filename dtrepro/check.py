@@ -31,11 +31,11 @@ class CheckRow:
     bound: float
     paper: str
     passed: bool
-    note: str = ""
-    stage: str = ""
-    provenance: str = ""
-    expected: str = "pass"
-    reason: str = ""
+    note: str
+    stage: str
+    provenance: str
+    expected: str
+    reason: str
 
     @property
     def gates(self) -> bool:

@@ -71,8 +71,8 @@ def test_check_exits_0_when_only_a_marked_bar_fails(tmp_path):
         res = runner.invoke(app, ["check", str(path), "--out", str(tmp_path), *short],
                             env={"COLUMNS": "250"})
         assert res.exit_code == code, res.output
-        assert "unexpected pass" in res.output
-    assert "expected fail" in res.output and "see benchmarks" in res.output
+        assert "1 of them passed unexpectedly" in " ".join(res.output.split())
+    assert "2 threshold(s) marked expected: fail (not gating)" in " ".join(res.output.split())
 
 
 def test_every_stage_records_the_readings_of_its_sections(tmp_path):
@@ -107,7 +107,7 @@ def test_report_names_the_reading_a_claim_holds_under():
     verdict = report.claim_verdict(group)
     assert verdict.startswith("holds only under reading")
     assert "comm.own_position=measured (paper: twin)" in verdict
-    paper_cfg = load_scenario("pool", overrides=["comm.own_position=twin"])
+    paper_cfg = load_scenario("pool", overrides=[f"{r.path}={r.paper}" for r in READINGS])
     group.readings = [(p, v, None) for p, v in report.claim_readings(paper_cfg, claim)]
     assert report.claim_verdict(group) == "holds under the paper's reading"
     failing = evaluate([Threshold(metric="m", op="<=", bound=0.1)], {"sim/dt": {"m": 0.5}})

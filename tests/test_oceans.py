@@ -175,11 +175,10 @@ QUICK_POINTS = [
     for p in flow_oceans.ocean_points(SEEDS, quick=True, extra=[])
     if p["kind"] == "random"
 ]
-KNOWN_FAILURES = {
-    # measured on main's estimator (its start is the scenario config's truth layout, shifted —
-    # the wrong layout for a random ocean): e_c 0.061 m/s > mean speed 0.049 m/s (baseline 0.046)
-    # with the 20 s survey, 0.067 with 30 s. Strict: once an estimator passes, drop this entry.
-    ("sea", "random-2002"): "main's estimator: e_c 0.061 > mean speed 0.049 m/s (issue 14)",
+KNOWN_FAILURES: dict[tuple[str, str], str] = {
+    # (geometry, ocean) -> reason, each a strict xfail. The session-5 estimator (start from the
+    # config's truth layout, shifted) failed sea random-2002 (e_c 0.061 > mean speed 0.049 m/s);
+    # the data start passes it, so the entry is gone.
 }
 
 

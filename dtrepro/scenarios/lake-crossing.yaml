@@ -115,6 +115,9 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
+control:                 # the parent scenario's policy reading (docs/paper-mapping.md, eq 11-17); the
+  policy_input: acceleration   # barrier form stays eq (10)'s, the reading this test is about
+
 sim:
   dt_s: 0.05
   horizon_s: 10.0           # crossing: as short as shows the encounters
