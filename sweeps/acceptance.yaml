@@ -1,7 +1,7 @@
 # Acceptance of the controller and flow issues (13, 14): the shipped defaults of every scenario on
 # ten seeds other than the config seed, and the paper's controller reading where a scenario keeps
-# an easier one (lake, sea: control.policy_input=acceleration; sea: control.barrier_form=
-# potential_field). In the pool the second case equals the defaults.
+# an easier one (all three: control.policy_input=acceleration; lake, sea: control.barrier_form=
+# potential_field; pool: eq10 already).
 #   dtrepro sweep sweeps/acceptance.yaml --out results    # -> results/sweeps/acceptance/
 name: acceptance
 scenarios: [pool, lake, sea]
