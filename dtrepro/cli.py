@@ -121,8 +121,17 @@ def _user_input_errors() -> tuple[type[BaseException], ...]:
     return tuple(classes)
 
 
+def _learning_errors() -> tuple[type[BaseException], ...]:
+    """The learned-policy failures (imported only when an exception is being matched)."""
+    from dtrepro.control import PolicyNotAdmissibleError
+
+    return (PolicyNotAdmissibleError,)
+
+
 def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
-    """Wrap a command: user-input errors become one line and exit 2; a bug keeps its traceback."""
+    """Wrap a command: user-input errors become one line and exit 2; a learned policy that fails
+    its admissibility test (a result of the method under this config, not a bug) one line and
+    exit 1; a bug keeps its traceback."""
 
     @functools.wraps(command)
     def guarded(*args: Any, **kwargs: Any) -> Any:
@@ -131,6 +140,8 @@ def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
         except _user_input_errors() as exc:
             lines = str(exc).strip().splitlines() or [type(exc).__name__]
             fail(lines[0])
+        except _learning_errors() as exc:
+            fail(f"{exc} (the easier reading: --set control.policy_input=acceleration)", code=1)
 
     return guarded
 

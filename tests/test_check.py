@@ -113,3 +113,19 @@ def test_report_names_the_reading_a_claim_holds_under():
     failing = evaluate([Threshold(metric="m", op="<=", bound=0.1)], {"sim/dt": {"m": 0.5}})
     group.rows = [report.ClaimRow("m", "<=", 0.1, "", failing[0], None)]
     assert report.claim_verdict(group) == "does not hold"
+
+
+def test_a_policy_that_fails_its_admissibility_test_is_one_line_and_exit_1(monkeypatch, tmp_path):
+    """A failed policy iteration is a result under that config, said in one line (exit 1)."""
+    from dtrepro import cli, control
+
+    def not_admissible(*args, **kwargs):
+        raise control.PolicyNotAdmissibleError("learned thrust policy of vehicle 1 is not "
+                                               "admissible")
+
+    monkeypatch.setattr(cli, "load", not_admissible)
+    res = runner.invoke(app, ["run", "pool", "--out", str(tmp_path)])
+    assert res.exit_code == 1
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: learned thrust policy of vehicle 1")
+    assert "control.policy_input=acceleration" in lines[0]
