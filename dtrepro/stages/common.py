@@ -42,6 +42,12 @@ def layout_alpha(cfg: Scenario) -> np.ndarray:
     )
 
 
+def zero_current() -> RBFField:
+    """A field that is zero everywhere (one neuron of zero weight at the origin): the flow the
+    controllers of a variant without a flow estimate assume. Reads nothing of the truth."""
+    return RBFField(make_alpha(np.zeros(1), np.zeros((1, 3)), np.ones(1)))
+
+
 def workspace_box(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """The swarm's workspace (m): the box of the start positions, the target and the desired final
     positions (section ``swarm`` only, so a stage building a random ocean reads no other section;
@@ -158,5 +164,6 @@ __all__ = [
     "true_field",
     "truth_reading",
     "twin_theta",
+    "zero_current",
     "workspace_box",
 ]

@@ -45,7 +45,6 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     ctx.writer.csv("cumulative.csv", cum)
     metrics = {
         **energy_metrics(ledgers),
-        "reading.energy.T_b_reading": cfg.energy.T_b_reading,
         "energy.T_b": energy_model(cfg).T_b,
     }
     ctx.writer.json("metrics.json", metrics)

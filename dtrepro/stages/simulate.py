@@ -158,12 +158,13 @@ def nominal_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray):
     """The paper's no-DT baseline's knowledge: the set-up and policies without any twin.
 
     The vehicles' nominal (datasheet) parameters are the twins' prior Ξ^DT (never matched); there
-    is no flow estimate (the controllers' flow is the configured neuron layout with zero weights:
-    zero current everywhere); the policies are learned by :func:`dtrepro.control.learn_policies`
-    on that nominal model without current (random stream ``irl/nominal``). Returns
+    is no flow estimate (the controllers' flow is :func:`~dtrepro.stages.common.zero_current`,
+    which reads nothing of the truth); the policies are learned by
+    :func:`dtrepro.control.learn_policies` on that nominal model without current (random stream
+    ``irl/nominal``). Returns
     ``(setup, policies, summary)``.
     """
-    no_current = RBFField(common.layout_alpha(cfg))
+    no_current = common.zero_current()
     geo, policies = learn(cfg, ctx, no_current, links, groups=("nominal",))
     policy = policies["nominal"]
     setup = build_setup(cfg, links, no_current, policy, policy)

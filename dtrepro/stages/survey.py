@@ -19,7 +19,6 @@ from dataclasses import replace
 import numpy as np
 
 from dtrepro.config import Scenario
-from dtrepro.flow import RBFField
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import SurveyLog
@@ -33,7 +32,7 @@ def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
     from dtrepro.stages import simulate as sim_stage
 
     links = sim_stage.read_links(ctx)
-    no_current = RBFField(common.layout_alpha(cfg))
+    no_current = common.zero_current()
     _, policies = sim_stage.learn(cfg, ctx, no_current, links)
     setup = sim_stage.build_setup(cfg, links, no_current, policies["auv"], policies["twin"])
     setup = replace(setup, horizon_s=cfg.flow.survey.duration_s, dt_s=cfg.flow.survey.dt_s)
