@@ -135,3 +135,24 @@ def departures(cfg_dump: dict) -> dict[str, tuple[Any, Any]]:
         if value != r.paper:
             out[r.path] = (value, r.paper)
     return out
+
+
+#: the sections whose switches the ``dt-literal`` closed-loop variant sets to the paper's reading:
+#: the controller's (policy input, barriers) and eq (9)'s (own position, the twin's input)
+CONTROLLER_SECTIONS: tuple[str, ...] = ("control", "comm")
+
+
+def at_paper_reading(cfg_dump: dict, sections: tuple[str, ...]) -> dict:
+    """A copy of a resolved config (``Scenario.model_dump(mode="json")``) with every reading
+    switch of ``sections`` set to the paper's value; the caller validates it."""
+    import copy
+
+    out = copy.deepcopy(cfg_dump)
+    for r in READINGS:
+        if r.section in sections:
+            node = out
+            *parents, leaf = r.path.split(".")
+            for part in parents:
+                node = node[part]
+            node[leaf] = r.paper
+    return out

@@ -105,7 +105,7 @@ def claim_of(metric: str) -> str:
         return "matching"
     if key.startswith("twin."):
         return "twin"
-    if key.startswith(("swarm.", "leader.", "irl.")):
+    if key.startswith(("swarm.", "leader.", "irl.", "control.")):
         return "convergence"
     return "other"
 
@@ -553,12 +553,17 @@ def paper_departures(group: ClaimGroup) -> list[tuple[str, Any, Any]]:
             if path in paper and value != paper[path]]
 
 
+#: the closed-loop variant run under every controller reading at the paper's value
+LITERAL_STAGE = "sim/dt-literal"
+
+
 def claim_verdict(group: ClaimGroup) -> str:
     """One line per claim: whether its bars hold on the config seed, and under which reading.
 
     ``holds`` (every gating bar passes, every reading the paper's), ``holds only under reading
     X`` (they pass, with readings set away from the paper's), ``does not hold`` (a gating bar
-    fails), and the count of bars marked expected: fail.
+    fails); with readings away from the paper's, how many of the claim's ``sim/dt-literal`` bars
+    (the paper's readings) pass; and the count of bars marked expected: fail.
     """
     checks = [row.check for row in group.rows if row.check is not None]
     if not checks:
@@ -574,6 +579,11 @@ def claim_verdict(group: ClaimGroup) -> str:
             for path, value, paper in departures)
     else:
         text = "holds under the paper's reading"
+    literal = [row.check for row in group.rows
+               if row.check is not None and row.metric.startswith(f"{LITERAL_STAGE}:")]
+    if literal and departures:
+        text += (f"; under the paper's reading ({LITERAL_STAGE}): "
+                 f"{sum(c.passed for c in literal)} of {len(literal)} bars pass")
     if marked:
         text += f"; {len(marked)} bar(s) expected to fail ({sum(c.passed for c in marked)} passed)"
     return text

@@ -78,6 +78,11 @@ class Variant:
       vehicle's nominal (datasheet) parameters — the twins' prior Ξ^DT, never matched — no flow
       estimate (zero current), policies learned on that nominal model without current.
 
+    ``readings`` says which config the variant runs under: ``"scenario"`` (the scenario's own
+    reading switches) or ``"paper"`` (every controller and eq (9) switch at the paper's reading,
+    :func:`dtrepro.readings.at_paper_reading`; the ``dt-literal`` variant, reported beside ``dt``
+    wherever a scenario keeps an easier reading).
+
     The stage builds the :class:`SimSetup` of a variant's knowledge; the loop itself only reads
     ``twins``, ``windowed``, ``matching`` and ``change``.
     """
@@ -88,10 +93,14 @@ class Variant:
     matching: bool
     change: bool
     knowledge: str = "twin"
+    readings: str = "scenario"
 
 
 VARIANTS = {
     "dt": Variant("dt", twins=True, windowed=True, matching=True, change=False),
+    "dt-literal": Variant(
+        "dt-literal", twins=True, windowed=True, matching=True, change=False, readings="paper"
+    ),
     "no-dt": Variant(
         "no-dt", twins=False, windowed=False, matching=False, change=False, knowledge="nominal"
     ),

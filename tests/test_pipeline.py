@@ -67,6 +67,13 @@ def test_run_writes_every_stage(pool_run):
         assert all(len(h) == 64 for h in entry["artifacts"].values())
     energy = json.loads((sdir / "energy/metrics.json").read_text())
     assert energy["energy.ratio_nodt_over_dt"] > 3.0  # simulated ledgers, eq (9) windows
+    literal = json.loads((sdir / "sim/dt-literal/metrics.json").read_text())
+    from dtrepro.readings import CONTROLLER_SECTIONS, READINGS
+
+    for r in READINGS:  # dt-literal ran under the paper's controller readings, and says so
+        if r.section in CONTROLLER_SECTIONS:
+            assert literal[f"variant_reading.{r.path}"] == r.paper, r.path
+    assert literal["irl.admissible"] in (0, 1)
     traj = (sdir / "sim/dt/trajectories.csv").read_text().splitlines()[0].split(",")
     for col in ("t", "auv", "x", "psi", "tau_r", "x_twin", "psi_twin"):
         assert col in traj

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Any
 
-SIM_VARIANTS = ("dt", "no-dt", "no-dt-model", "no-matching", "matching")
+SIM_VARIANTS = ("dt", "dt-literal", "no-dt", "no-dt-model", "no-matching", "matching")
 
 
 def _swarm_survey(cfg: Any) -> bool:

@@ -1,5 +1,11 @@
-"""Stage ``sim``: the closed loop (eq 9-20) for the variants dt, no-dt, no-dt-model, no-matching,
-matching.
+"""Stage ``sim``: the closed loop (eq 9-20) for the variants dt, dt-literal, no-dt, no-dt-model,
+no-matching, matching.
+
+``dt-literal`` is ``dt`` with every controller and eq (9) reading switch at the paper's value
+(:func:`variant_config`; thrust-level IRL, eq (10)'s barrier, the virtual twin's position in
+eq 9), on dt's random streams: where a scenario keeps an easier reading, its thresholds say what
+the paper's reading reaches. When its learned policy fails the admissibility test, that refusal
+is its result (``irl.admissible`` 0 in its ``metrics.json``, no closed-loop run).
 
 The two baselines without the twin exchange measured positions at every control step:
 ``no-dt`` is the paper's ("eliminate the DT models", refs 8-15): the vehicle's nominal parameters
@@ -25,11 +31,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from dtrepro.config import Scenario
+from dtrepro.config import Scenario, validate_scenario
 from dtrepro.control import (
     BarrierSettings,
     IRLSettings,
     LearnedPolicy,
+    PolicyNotAdmissibleError,
     ThrustIRLSettings,
     ThrustPolicy,
     learn_policies,
@@ -39,6 +46,7 @@ from dtrepro.dynamics import STATE_NAMES
 from dtrepro.flow import RBFField
 from dtrepro.formation import desired_positions
 from dtrepro.metrics import simulation_metrics, thrust_saturation_fraction
+from dtrepro.readings import CONTROLLER_SECTIONS, at_paper_reading, reading_values
 from dtrepro.runner import StageContext
 from dtrepro.simulate import (
     VARIANTS,
@@ -57,10 +65,11 @@ ALL_VARIANTS = SIM_VARIANTS
 # the order the variants are simulated in (results do not depend on it: every variant has its own
 # random stream); with worker processes the last one runs in a worker from the start, and the
 # matching run before no-matching lets its φ figure be drawn while no-matching runs
-SIMULATION_ORDER = ("dt", "matching", "no-matching", "no-dt-model", "no-dt")
+SIMULATION_ORDER = ("dt", "dt-literal", "matching", "no-matching", "no-dt-model", "no-dt")
 #: a variant's plant / sensor random stream (``plant/<name>``): no-dt-model is the variant that was
 #: called no-dt before the paper's baseline was added, and keeps its stream (its numbers)
-PLANT_STREAM = {"no-dt-model": "no-dt", "no-dt": "no-dt-nominal"}
+#: dt-literal shares dt's stream, so the two differ only in their readings
+PLANT_STREAM = {"no-dt-model": "no-dt", "no-dt": "no-dt-nominal", "dt-literal": "dt"}
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
@@ -184,7 +193,8 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | Thrus
         "irl.converged": int(bool(conv.all())),
         "irl.table1_met": int(bool((t1 >= 0).all())),
         "irl.table1_iteration_max": int(t1.max()),
-        "irl.iterations_to_table1": int(t1.max()) + 1 if (t1 >= 0).all() else -1,
+        # None (null: a threshold on it fails) when a vehicle never met the rule
+        "irl.iterations_to_table1": int(t1.max()) + 1 if (t1 >= 0).all() else None,
     }
     if cfg.control.policy_input == "thrust":
         diag = [p.diagnostics for p in policies.values()]
@@ -334,6 +344,45 @@ def comparison_metrics(sim_dir) -> dict:
     return out
 
 
+def variant_config(cfg: Scenario, variant_name: str) -> Scenario:
+    """The config a variant runs under: the scenario's, or for a ``readings="paper"`` variant
+    (``dt-literal``) the scenario with every controller and eq (9) reading switch at the paper's
+    value (:func:`dtrepro.readings.at_paper_reading`)."""
+    if VARIANTS[variant_name].readings == "scenario":
+        return cfg
+    data = at_paper_reading(cfg.model_dump(mode="json"), CONTROLLER_SECTIONS)
+    return validate_scenario(data)
+
+
+def variant_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray, name: str, cache: dict):
+    """``(cfg, setup, policies, summary)`` of variant ``name``, shared by the variants with the
+    same knowledge and readings (``cache``). A learned policy that fails its admissibility test
+    under a variant's paper reading is that variant's result (``setup`` None, the refusal in
+    ``summary``), not the stage's failure; under the scenario's own readings it raises."""
+    variant = VARIANTS[name]
+    key = (variant.knowledge, variant.readings)
+    if key in cache:
+        return cache[key]
+    vcfg = variant_config(cfg, name)
+    if variant.knowledge == "nominal":
+        cache[key] = (vcfg, *nominal_knowledge(vcfg, ctx, links))
+        return cache[key]
+    estimated = read_estimated_flow(ctx)
+    try:
+        geo, policies = learn(vcfg, ctx, estimated, links)
+    except PolicyNotAdmissibleError as exc:
+        if variant.readings == "scenario":
+            raise
+        cache[key] = (vcfg, None, None, {"irl.admissible": 0, "irl.refusal": str(exc)})
+        return cache[key]
+    setup = build_setup(vcfg, links, estimated, policies["auv"], policies["twin"])
+    summary = policy_summary(vcfg, geo, policies)
+    if variant.readings != "scenario":
+        summary = {"irl.admissible": 1, **summary}
+    cache[key] = (vcfg, setup, policies, summary)
+    return cache[key]
+
+
 def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
     """Simulate ``variants`` and write their artifacts, reporting each variant as it is written
     (:meth:`~dtrepro.runner.StageContext.artifacts_done`: the runner then draws its figures).
@@ -346,26 +395,18 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
     links = read_links(ctx)
-    knowledge = {}  # Variant.knowledge -> (setup, policies, summary)
-    if any(VARIANTS[name].knowledge == "twin" for name in order):
-        estimated = read_estimated_flow(ctx)
-        geo, policies = learn(cfg, ctx, estimated, links)
-        setup = build_setup(cfg, links, estimated, policies["auv"], policies["twin"])
-        knowledge["twin"] = (setup, policies, policy_summary(cfg, geo, policies))
-    if any(VARIANTS[name].knowledge == "nominal" for name in order):
-        knowledge["nominal"] = nominal_knowledge(cfg, ctx, links)
+    cache: dict = {}
+    knowledge = {name: variant_knowledge(cfg, ctx, links, name, cache) for name in order}
     offloaded = None
-    if ctx.parallel and len(order) > 1:
+    if ctx.parallel and len(order) > 1 and knowledge[order[-1]][1] is not None:
         name = order.pop()
         rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")  # pickled: the same stream
         writer = replace(ctx.writer, directory=root / name, written={})
-        job = (cfg, *knowledge[VARIANTS[name].knowledge], name, writer, rng)
-        offloaded = (name, ctx.offload(_variant_in_worker, *job))
+        offloaded = (name, ctx.offload(_variant_in_worker, *knowledge[name], name, writer, rng))
     for name in order:
         writer = replace(ctx.writer, directory=root / name, written={})
         rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")
-        setup, policies, summary = knowledge[VARIANTS[name].knowledge]
-        results[name] = _run_variant(cfg, setup, policies, summary, name, writer, rng, ctx.progress)
+        results[name] = _run_variant(*knowledge[name], name, writer, rng, ctx.progress)
         ctx.writer.written.update(writer.written)
         ctx.artifacts_done(name)
         if offloaded is not None and offloaded[1].done():
@@ -402,9 +443,24 @@ PAPER_CLAIM = {
 }
 
 
+def _variant_labels(variant, cfg: Scenario) -> dict:
+    """What a variant's metrics say about the variant itself; a paper-reading variant records the
+    controller readings it ran under (the runner records the scenario's)."""
+    out = {"sim.variant_twins": int(variant.twins), "sim.variant_knowledge": variant.knowledge}
+    if variant.readings != "scenario":
+        dump = cfg.model_dump(mode="json")
+        values = reading_values(dump, CONTROLLER_SECTIONS)
+        out.update({f"variant_reading.{k}": v for k, v in values.items()})
+    return out
+
+
 def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> dict:
-    """Simulate variant ``name`` and write its artifacts into ``writer.directory``."""
+    """Simulate variant ``name`` and write its artifacts into ``writer.directory`` (only its
+    ``metrics.json``, the learner's refusal, when its policy was not admissible: ``setup`` None)."""
     variant = VARIANTS[name]
+    if setup is None:
+        writer.json("metrics.json", {**summary, **_variant_labels(variant, cfg)})
+        return dict(summary)
     handle = (
         progress(f"{cfg.name} {name}", int(round(cfg.sim.horizon_s / cfg.sim.dt_s)))
         if progress
@@ -418,8 +474,7 @@ def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> 
             handle.close()
     seconds = time.perf_counter() - t0
     metrics = simulation_metrics(res, cfg.safety.safe_distance_rho_m, summary)
-    metrics["sim.variant_twins"] = int(variant.twins)
-    metrics["sim.variant_knowledge"] = variant.knowledge
+    metrics.update(_variant_labels(variant, cfg))
     if name in PAPER_CLAIM:
         metrics["paper.claim"] = PAPER_CLAIM[name]
     metrics["control.thrust_saturation_fraction"] = thrust_saturation_fraction(
