@@ -55,6 +55,11 @@ SIMULATION_JOBS = (
         "fig_effectiveness", {"variants": ("dt",), "panel_files": False}, ("dt",), ("paper",)
     ),
     FigureJob("fig_effectiveness", {"variants": ("dt",), "panel_files": True}, ("dt",), ("all",)),
+    FigureJob(
+        "fig_effectiveness",
+        {"variants": ("dt-literal",), "panel_files": False},
+        ("dt-literal",),
+    ),
     FigureJob("fig_matching", {"variants": ("dt",)}, ("dt",), ("all",)),
     FigureJob("fig_matching", {"variants": ("matching",)}, ("matching",)),
     FigureJob(
