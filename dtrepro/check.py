@@ -69,8 +69,11 @@ def locate(metrics: dict[str, dict[str, float]], name: str) -> tuple[float | Non
     (``flow``, ``sim/dt``, ...) it was read from."""
     if ":" in name:
         where, key = name.split(":", 1)
-        value = metrics.get(where, {}).get(key)
+        folder = metrics.get(where, {})
+        value = folder.get(key)
         if value is None:
+            if folder.get("irl.admissible") == 0:  # a paper-reading variant whose learner refused
+                return None, "not simulated: its learned policy was not admissible", where
             return None, f"missing in {where}/metrics.json", where
         return value, "", where
     hits = [(where, vals[name]) for where, vals in metrics.items() if name in vals]
