@@ -1183,6 +1183,9 @@ class LocalCurrents:
         Fitted start of each vehicle's first segment minus its measured start (m).
     iterations : int
         Batched Gauss–Newton iterations (all segments linearised together count as one).
+    dropped_segments : int
+        Segments whose replay went non-finite (:func:`_segment_gauss_newton`), left out of the
+        arrays above.
     """
 
     positions: np.ndarray
@@ -1190,6 +1193,7 @@ class LocalCurrents:
     information: np.ndarray
     start_offsets: np.ndarray
     iterations: int
+    dropped_segments: int = 0
 
 
 @lru_cache(maxsize=8)
@@ -1278,32 +1282,83 @@ def local_currents(
 
     z = np.zeros((n_seg, 9))
     z[:, 3:6] = measured[:, 0]
-    iterations = 0
     r, jac = evaluate(z)
+    z, r, jac, kept, iterations = _segment_gauss_newton(evaluate, z, r, jac,
+                                                        max_segment_iterations)
+    if not np.any(kept):
+        raise ValueError("local_currents: no segment of the log has a finite constant-current fit")
+    first = np.flatnonzero(starts == 0)
+    start_offsets = z[first, 3:6] - log.position_meas[0, vehicles[first]]
+    r, jac, z = r[kept], jac[kept], z[kept]
     normal = np.einsum("sri,srj->sij", jac, jac)
-    while iterations < max_segment_iterations:
-        iterations += 1
-        grad = np.einsum("sri,sr->si", jac, r)
-        # a relative ridge of 1e-10 guards against a (near) singular segment (e.g. at rest)
-        ridge = 1e-10 * np.einsum("sii->si", normal)[..., None] * np.eye(9)
-        delta = -np.linalg.solve(normal + ridge, grad[..., None])[..., 0]
-        z = z + delta
-        r, jac = evaluate(z)
-        normal = np.einsum("sri,srj->sij", jac, jac)
-        # 0.1 mm/s and 0.1 mm: ~1 % of a sample's standard error (~1 cm/s) with cm-class noise
-        if np.max(np.abs(delta[:, 0:6])) < 1e-4:
-            break
     dof = r.size - z.size
     variance = float(np.sum(r * r)) / max(dof, 1)
-    cov = np.linalg.pinv(normal, hermitian=True)[:, 0:3, 0:3] * variance
-    first = np.flatnonzero(starts == 0)
+    # each kept segment's 9 x 9 normal matrix inverted by a ridged solve (relative ridge 1e-10 of
+    # its diagonal), not pinv: pinv's SVD can fail to converge on a near-singular block
+    ridge = 1e-10 * np.einsum("sii->si", normal)[..., None] * np.eye(9)
+    cov = np.linalg.solve(normal + ridge, np.broadcast_to(np.eye(9), normal.shape))
+    cov = 0.5 * (cov + cov.transpose(0, 2, 1))[:, 0:3, 0:3] * variance
     return LocalCurrents(
-        positions=measured.mean(axis=1),
+        positions=measured.mean(axis=1)[kept],
         currents=z[:, 0:3].copy(),
         information=np.linalg.inv(cov),
-        start_offsets=z[first, 3:6] - log.position_meas[0, vehicles[first]],
+        start_offsets=start_offsets,
         iterations=iterations,
+        dropped_segments=int(n_seg - np.count_nonzero(kept)),
     )
+
+
+def _segment_gauss_newton(
+    evaluate, z: np.ndarray, r: np.ndarray, jac: np.ndarray, max_iterations: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Batched Gauss–Newton of :func:`local_currents` with a stated failure rule.
+
+    A segment whose residual or Jacobian is not finite after a step (the submerged twin model of
+    eq 1 cannot explain it, e.g. the hull breached the surface during the segment and the replay
+    diverged) is put back at its last finite iterate, no longer updated, and reported as not
+    kept: its current is dropped instead of poisoning the pooled variance and the normal matrices.
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``z (n_seg, 9) -> (r (n_seg, 3 (L+1)), jac (n_seg, 3 (L+1), 9))``, weighted residuals.
+    z, r, jac : ndarray
+        Start iterate and its residuals and Jacobian (modified in place).
+    max_iterations : int
+        Maximum batched iterations.
+
+    Returns
+    -------
+    z, r, jac : ndarray
+        Final iterate, weighted residuals and their Jacobian per segment (finite where kept).
+    kept : ndarray of bool, shape (n_seg,)
+        Segments with a finite fit at every step (and at the start).
+    iterations : int
+        Batched iterations (all segments linearised together count as one).
+    """
+
+    def finite(res: np.ndarray, jacobian: np.ndarray) -> np.ndarray:
+        return np.isfinite(res).all(axis=1) & np.isfinite(jacobian).all(axis=(1, 2))
+
+    kept = finite(r, jac)
+    iterations = 0
+    while iterations < max_iterations and np.any(kept):
+        iterations += 1
+        normal = np.einsum("sri,srj->sij", jac[kept], jac[kept])
+        grad = np.einsum("sri,sr->si", jac[kept], r[kept])
+        # a relative ridge of 1e-10 guards against a (near) singular segment (e.g. at rest)
+        ridge = 1e-10 * np.einsum("sii->si", normal)[..., None] * np.eye(9)
+        delta = np.zeros_like(z)
+        delta[kept] = -np.linalg.solve(normal + ridge, grad[..., None])[..., 0]
+        trial = z + delta
+        r_new, jac_new = evaluate(trial)
+        ok = kept & finite(r_new, jac_new)
+        z[ok], r[ok], jac[ok] = trial[ok], r_new[ok], jac_new[ok]
+        kept = ok
+        # 0.1 mm/s and 0.1 mm: ~1 % of a sample's standard error (~1 cm/s) with cm-class noise
+        if not np.any(kept) or np.max(np.abs(delta[kept, 0:6])) < 1e-4:
+            break
+    return z, r, jac, kept, iterations
 
 
 @lru_cache(maxsize=8)
@@ -1888,6 +1943,19 @@ def estimate_weight_t_values(estimate: FlowEstimate) -> np.ndarray:
     return t
 
 
+def _screen_start(log: SurveyLog, twin_theta: np.ndarray, alpha: np.ndarray,
+                  screen: EstimatorSettings, offsets: np.ndarray | None) -> FlowEstimate | None:
+    """The screen of one start, or None when eq (7)'s model is not finite at it (a static fit
+    whose weights extrapolate to a current the twin replay cannot integrate): that start is
+    discarded by the screen, the others compete (stated rule, not a crash)."""
+    try:
+        return estimate_flow(log, twin_theta, alpha, screen, offsets)
+    except ValueError as error:
+        if "not finite at the initial parameters" not in str(error):
+            raise
+        return None
+
+
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
                          offsets: np.ndarray | None, settings: EstimatorSettings,
                          family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
@@ -1900,10 +1968,12 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
     """
     screen = replace(settings, max_iterations=min(family.screen_iterations,
                                                   settings.max_iterations))
-    screened = [estimate_flow(log, twin_theta, alpha, screen, offsets) for alpha in starts]
-    chosen = int(np.argmin([e.residual_norm for e in screened]))
+    screened = [_screen_start(log, twin_theta, alpha, screen, offsets) for alpha in starts]
+    if all(e is None for e in screened):
+        raise ValueError("the model is not finite at any screened start")
+    chosen = int(np.argmin([np.inf if e is None else e.residual_norm for e in screened]))
     best = screened[chosen]
-    others = sum(e.iterations for e in screened) - best.iterations
+    others = sum(e.iterations for e in screened if e is not None) - best.iterations
     left = settings.max_iterations - best.iterations
     frozen = np.zeros(len(best.alpha), dtype=bool)
     if best.converged or left < 1 or best.status.startswith(("stalled", "diverged")):
