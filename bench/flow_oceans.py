@@ -20,6 +20,9 @@ tracks; NaN when absent) — and writes ``points.csv``,
 oceans with e_c <= 1.5 x oracle, the e_c / mean speed distribution (median, p90) and the
 e_c / baseline median; per out-of-class field e_c, the oracle, e_c / oracle and baseline / e_c.
 
+``--summarise-only`` runs nothing and tabulates the points already recorded in ``--out`` (a
+missing point counts as failed).
+
 ``--quick`` (the CI profile): three random oceans per geometry and a 20 s survey
 (``flow.survey.duration_s=20.0``) for every point. A point whose ``point.json`` records the same
 config hash and code version as now is reused (``--force`` reruns).
@@ -45,7 +48,9 @@ SEEDS_FILE = ROOT / "tests" / "data" / "oceans" / "random_oceans.yaml"
 OUT_OF_CLASS = ("vortex", "tidal")
 QUICK_OCEANS = 3
 QUICK_OVERRIDES = ("flow.survey.duration_s=20.0",)
-ORACLE_FACTOR = 1.5
+ORACLE_FACTOR = 1.5  # issue 14: a random in-class ocean's e_c <= 1.5 x its oracle's ...
+ORACLE_SHARE = 0.9  # ... on >= 90 % of the oceans of a geometry
+OUT_OF_CLASS_FACTOR = 2.0  # issue 14: an out-of-class field's e_c <= 2 x the oracle's
 METRICS = (
     "flow.e_c_mean_mps",
     "flow.true_speed_mean_mps",
@@ -92,8 +97,19 @@ def _reusable(point_dir: Path, hash_: str, code: dict) -> bool:
             and record.get("result", {}).get("status") == "ok")  # fmt: skip
 
 
-def run_points(points: list[dict], out: Path, workers: int, force: bool) -> list[dict]:
-    """Run (or reuse) every point's ``estimate-flow`` subprocess; returns one result per point."""
+def recorded_result(point_dir: Path) -> dict:
+    """The point's recorded result whatever code wrote it (``--summarise-only``), or status
+    "missing" when it has none."""
+    try:
+        return json.loads((point_dir / sweep.POINT_RECORD).read_text())["result"]
+    except (OSError, json.JSONDecodeError, KeyError):
+        return {"status": "missing", "reason": "not run", "returncode": None, "wall_s": math.nan}
+
+
+def run_points(points: list[dict], out: Path, workers: int, force: bool,
+               summarise_only: bool = False) -> list[dict]:
+    """Run (or reuse) every point's ``estimate-flow`` subprocess; returns one result per point.
+    With ``summarise_only`` nothing runs: every point's recorded result is read as it is."""
     code = sweep.code_version()
     tasks, results = [], [None] * len(points)
     for k, point in enumerate(points):
@@ -101,6 +117,9 @@ def run_points(points: list[dict], out: Path, workers: int, force: bool) -> list
         point_dir = _point_dir(out, point)
         hash_ = config_hash(cfg)
         point["config_hash"], point["dir"], point["name"] = hash_, point_dir, cfg.name
+        if summarise_only:
+            results[k] = recorded_result(point_dir)
+            continue
         if not force and _reusable(point_dir, hash_, code):
             results[k] = json.loads((point_dir / sweep.POINT_RECORD).read_text())["result"]
             continue
@@ -151,13 +170,24 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
         oracle = [r["flow.oracle_e_c_mean_mps"] for r in rand]
         within = [e <= ORACLE_FACTOR * o for e, o in zip(e_c, oracle, strict=True)
                   if math.isfinite(o)]  # fmt: skip
+        ratio = [e / o for e, o in zip(e_c, oracle, strict=True) if math.isfinite(o) and o > 0]
         relative = [r["flow.e_c_mean_mps"] / r["flow.true_speed_mean_mps"] for r in rand]
+        share = (sum(within) / len(within)) if within else math.nan
         to_base = [r["flow.e_c_mean_mps"] / r["flow.baseline_e_c_mean_mps"] for r in rand]
         entry = {
             "random_n": sum(r["kind"] == "random" for r in mine),
             "random_ok": len(rand),
             "random_with_oracle": len(within),
-            "fraction_within_1.5x_oracle": (sum(within) / len(within)) if within else math.nan,
+            "fraction_within_1.5x_oracle": share,
+            # the issue's rule judged on every random ocean of the geometry (a failed point
+            # counts against it): share of all n within 1.5 x, >= 90 %
+            "verdict_1.5x_oracle_on_90pct": bool(
+                sum(within) >= ORACLE_SHARE * sum(r["kind"] == "random" for r in mine)
+            ) if within else None,
+            "e_c_over_oracle_median": _quantile(ratio, 0.5),
+            "e_c_over_oracle_p90": _quantile(ratio, 0.9),
+            "oracle_over_speed_median": _quantile(
+                [r["flow.oracle_e_c_mean_mps"] / r["flow.true_speed_mean_mps"] for r in rand], 0.5),
             "e_c_over_speed_median": _quantile(relative, 0.5),
             "e_c_over_speed_p90": _quantile(relative, 0.9),
             "e_c_over_baseline_median": _quantile(to_base, 0.5),
@@ -172,6 +202,8 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
                                           "flow.baseline_e_c_mean_mps"))  # fmt: skip
                 entry[r["kind"]] = {"status": r["status"], "e_c_mps": e, "oracle_e_c_mps": o,
                                     "e_c_over_oracle": e / o, "baseline_over_e_c": b / e,
+                                    "verdict_2x_oracle": bool(e <= OUT_OF_CLASS_FACTOR * o)
+                                    if math.isfinite(e) and math.isfinite(o) else None,
                                     "speed_mean_mps": r["flow.true_speed_mean_mps"],
                                     "iterations": r["flow.iterations"]}  # fmt: skip
         summary[geometry] = entry
@@ -186,32 +218,38 @@ def markdown(summary: dict[str, dict], title: str) -> str:
     """The two tables of the benchmark as markdown."""
     lines = [f"### {title}", "", "Random in-class oceans (e_c on the flow stage's grid over the "
              "operating region):", "",
-             "| geometry | ok / n | e_c <= 1.5 x oracle | e_c / mean speed: median | p90 "
-             "| e_c < mean speed (of ok) | e_c / baseline: median | eq-7 iterations: median, max |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| geometry | ok / n | e_c <= 1.5 x oracle (bar: >= 90 %) | e_c / oracle: median "
+             "| p90 | e_c / mean speed: median | p90 | oracle / mean speed: median "
+             "| e_c < mean speed (of ok) | e_c / baseline: median "
+             "| eq-7 iterations: median, max |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         frac = s["fraction_within_1.5x_oracle"]
+        verdict = {True: "pass", False: "FAIL", None: "n/a"}[s["verdict_1.5x_oracle_on_90pct"]]
         within = "n/a (no oracle)" if not math.isfinite(frac) else (
-            f"{frac:.0%} of {s['random_with_oracle']}")
+            f"{frac:.0%} of {s['random_with_oracle']}: {verdict}")
         lines.append(
             f"| {geometry} | {s['random_ok']} / {s['random_n']} | {within} "
+            f"| {_fmt(s['e_c_over_oracle_median'])} | {_fmt(s['e_c_over_oracle_p90'])} "
             f"| {_fmt(s['e_c_over_speed_median'])} | {_fmt(s['e_c_over_speed_p90'])} "
+            f"| {_fmt(s['oracle_over_speed_median'])} "
             f"| {_fmt(100 * s['fraction_e_c_below_speed'], 3)} % "
             f"| {_fmt(s['e_c_over_baseline_median'])} "
             f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} |"
         )
     lines += ["", "Out of class (matched to the scenario's ADCP reading):", "",
               "| geometry | field | e_c (m/s) | oracle e_c (m/s) | e_c / oracle "
-              "| baseline / e_c | mean speed (m/s) | iterations |",
-              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| e_c <= 2 x oracle | baseline / e_c | mean speed (m/s) | iterations |",
+              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         for kind in OUT_OF_CLASS:
             r = s.get(kind)
             if r is None:
                 continue
+            verdict = {True: "pass", False: "FAIL", None: "n/a"}[r["verdict_2x_oracle"]]
             lines.append(
                 f"| {geometry} | {kind} | {_fmt(r['e_c_mps'])} | {_fmt(r['oracle_e_c_mps'])} "
-                f"| {_fmt(r['e_c_over_oracle'])} | {_fmt(r['baseline_over_e_c'])} "
+                f"| {_fmt(r['e_c_over_oracle'])} | {verdict} | {_fmt(r['baseline_over_e_c'])} "
                 f"| {_fmt(r['speed_mean_mps'])} | {_fmt(r['iterations'])} |"
             )
     return "\n".join(lines) + "\n"
@@ -239,13 +277,15 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="config override key.path=value for every point (repeatable)")
     parser.add_argument("--force", action="store_true", help="rerun finished points")
+    parser.add_argument("--summarise-only", action="store_true",
+                        help="run nothing: tabulate the points recorded in --out (any code)")
     args = parser.parse_args(argv)
     seeds = ocean_seeds(args.seeds_file)
     if args.geometry:
         seeds = {g: seeds[g] for g in args.geometry}
     points = ocean_points(seeds, args.quick, args.overrides)
     args.out.mkdir(parents=True, exist_ok=True)
-    results = run_points(points, args.out, args.workers, args.force)
+    results = run_points(points, args.out, args.workers, args.force, args.summarise_only)
     rows = [{**{k: p[k] for k in ("geometry", "ocean", "kind")}, **r, **point_metrics(p)}
             for p, r in zip(points, results, strict=True)]  # fmt: skip
     summary = summarise(points, rows)

@@ -335,6 +335,14 @@ class SurveyConfig(Strict):
         description="survey goals are kept at or below this depth: near the surface the hull "
         "breaches and the (submerged) twin model no longer explains the motion",
     )
+    swarm_depth: Literal["mission", "below_surface_band"] = Field(
+        "mission",
+        description="source 'swarm': 'mission' = the swarm flies its own mission (the paper's "
+        "data source); 'below_surface_band' = the same swarm, controllers and policies, with the "
+        "formation's target lowered during the survey so its shallowest desired position is at "
+        "max_goal_depth_m (near the surface the plant's hull breaches and the submerged twin of "
+        "eq 4-7 explains the lost buoyancy with a spurious vertical current)",
+    )
 
     @model_validator(mode="after")
     def _one_step(self) -> SurveyConfig:

@@ -47,6 +47,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (4)'s data: the swarm's own windows (paper) or a separate guidance survey",
     ),
     ReadingSwitch(
+        "flow.survey.swarm_depth",
+        "mission",
+        "source 'swarm': the swarm flies its own mission (paper) or the same mission with the "
+        "target lowered below the surface band (the submerged twin explains its data)",
+    ),
+    ReadingSwitch(
         "flow.estimator.current_at",
         "measured",
         "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",

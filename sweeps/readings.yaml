@@ -7,6 +7,8 @@
 #   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
 #   comm.own_position   eq (9) own position: the twin's (config, eq 9 literally) vs measured
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
+#   flow.survey.swarm_depth  with source swarm: its mission (paper) vs the mission lowered below
+#                       the surface band (only meaningful together with source=swarm)
 #   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
@@ -27,6 +29,7 @@ cases:
   - [comm.sync_s=2.0]
   - [comm.own_position=measured]
   - [flow.survey.source=swarm]
+  - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.policy_input=acceleration]

@@ -222,3 +222,109 @@ def test_quick_profile_summary_tables(quick_runs):
         assert 0 < entry["e_c_over_speed_median"] < 1  # typically better than no current
         assert entry["e_c_over_speed_median"] <= entry["e_c_over_speed_p90"]
     assert "| pool | 3 / 3 |" in flow_oceans.markdown(summary, "quick")
+
+
+# ------------------------------------------ segments the submerged twin cannot explain (breaching)
+
+
+def _uniform_log(v: np.ndarray):
+    """A noise-free 12 s, two-vehicle guidance log under a uniform current (twin = plant)."""
+    from dtrepro import dynamics as dyn
+    from dtrepro import survey
+    from dtrepro.flow import UniformField
+
+    theta = dyn.bluerov2_heavy().with_neutral_buoyancy().to_vector()
+    starts = np.array([[0.0, 0.0, -0.8], [1.0, 0.0, -0.6]])
+    gains = survey.GuidanceGains(kp_n_per_m=30.0, kd_n_s_per_m=40.0, max_speed_mps=0.15)
+    log = survey.run_survey(np.tile(theta, (2, 1)), UniformField(v), starts,
+                            starts + np.array([0.5, 2.0, -0.2]), 12.0, 0.1, survey.NO_NOISE,
+                            np.random.default_rng(3), [80.0, 80.0, 80.0, 10.0], gains=gains)
+    return log, theta
+
+
+def test_local_currents_drop_a_segment_whose_replay_is_not_finite():
+    """Lake random-1004 (the hull breaching, the replay diverging) crashed in pinv's SVD
+    ("Eigenvalues did not converge"); now such a segment is dropped by the stated rule and the
+    others keep their exact currents."""
+    from dtrepro.config import EstimatorConfig
+    from dtrepro.estimation import local_currents
+
+    v = np.array([0.08, -0.05, 0.02])
+    log, theta = _uniform_log(v)
+    weights = tuple(EstimatorConfig().axis_weights)
+    clean = local_currents(log, theta, 2.0, weights)
+    assert clean.dropped_segments == 0 and clean.currents.shape == (12, 3)
+    positions = log.position_meas.copy()
+    positions[25, 0] = np.nan  # inside vehicle 0's second 2 s segment (steps 20-40)
+    broken = replace(log, position_meas=positions)
+    lc = local_currents(log=broken, twin_theta=theta, segment_s=2.0, axis_weights=weights)
+    assert lc.dropped_segments == 1 and lc.currents.shape == (11, 3)
+    assert lc.positions.shape == (11, 3) and np.isfinite(lc.information).all()
+    np.testing.assert_allclose(lc.currents, np.tile(v, (11, 1)), rtol=0, atol=2e-4)
+    np.testing.assert_allclose(lc.positions, np.delete(clean.positions, 1, axis=0))
+    assert np.all(np.linalg.eigvalsh(lc.information) > 0)
+    everything = replace(log, position_meas=np.full_like(log.position_meas, np.nan))
+    with pytest.raises(ValueError, match="no segment"):
+        local_currents(everything, theta, 2.0, weights)
+
+
+def test_segment_gauss_newton_freezes_a_segment_that_goes_non_finite():
+    """The batched solver's rule on a linear model: segment 1 turns non-finite after its first
+    step, keeps its last finite iterate and is reported not kept; segment 0 is solved."""
+    from dtrepro.estimation import _segment_gauss_newton
+
+    target = np.arange(9.0)
+
+    def evaluate(z):
+        r = np.repeat(z - target, 2, axis=1)  # (2, 18): each unknown seen twice
+        jac = np.tile(np.repeat(np.eye(9), 2, axis=0), (2, 1, 1))
+        r[1] = np.nan if np.any(z[1] != 0) else r[1]
+        return r, jac
+
+    z0 = np.zeros((2, 9))
+    r0, jac0 = evaluate(z0)
+    z, r, _jac, kept, iterations = _segment_gauss_newton(evaluate, z0, r0, jac0, 10)
+    np.testing.assert_array_equal(kept, [True, False])
+    np.testing.assert_allclose(z[0], target)
+    np.testing.assert_array_equal(z[1], 0.0)
+    assert np.isfinite(r).all() and 1 <= iterations <= 3
+
+
+# ------------------------------------------------------------ the swarm survey's depth reading
+
+
+def test_swarm_survey_below_the_surface_band_lowers_only_the_target():
+    from dtrepro.formation import desired_positions
+    from dtrepro.stages.survey import survey_mission
+
+    for geometry in GEOMETRIES:
+        cfg = load_scenario(geometry, ["flow.survey.source=swarm"])
+        assert survey_mission(cfg) is cfg  # the paper's reading: the swarm's own mission
+        low = load_scenario(geometry, ["flow.survey.source=swarm",
+                                       "flow.survey.swarm_depth=below_surface_band"])
+        moved = survey_mission(low)
+        depths = desired_positions(moved.swarm.target_m, moved.swarm.ring_offsets_m)[:, 2]
+        assert depths.max() == pytest.approx(low.flow.survey.max_goal_depth_m)
+        assert moved.swarm.target_m[:2] == low.swarm.target_m[:2]
+        assert moved.swarm.start_positions_m == low.swarm.start_positions_m
+        assert moved.swarm.ring_offsets_m == low.swarm.ring_offsets_m
+    with pytest.raises(ConfigError) as info:
+        load_scenario("pool", ["flow.survey.swarm_depth=deep"])
+    assert str(info.value).startswith("flow.survey.swarm_depth")
+
+
+def test_a_screened_start_whose_model_is_not_finite_is_discarded(monkeypatch):
+    from dtrepro import estimation
+
+    def not_finite(*_args, **_kwargs):
+        raise ValueError("the model is not finite at the initial parameters")
+
+    monkeypatch.setattr(estimation, "estimate_flow", not_finite)
+    assert estimation._screen_start(None, None, None, None, None) is None
+
+    def other(*_args, **_kwargs):
+        raise ValueError("something else")
+
+    monkeypatch.setattr(estimation, "estimate_flow", other)
+    with pytest.raises(ValueError, match="something else"):
+        estimation._screen_start(None, None, None, None, None)

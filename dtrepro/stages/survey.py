@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from dtrepro.config import Scenario
+from dtrepro.formation import desired_positions
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import SurveyLog
@@ -26,11 +27,30 @@ from dtrepro.survey import SurveyLog
 LOG_FIELDS = ("t", "position_meas", "yaw_meas", "tau_applied", "initial_velocity")
 
 
+def survey_mission(cfg: Scenario) -> Scenario:
+    """The scenario the swarm survey flies: ``cfg`` itself (``flow.survey.swarm_depth:
+    mission``), or with ``below_surface_band`` the formation's target lowered by
+
+        Δz = max(0, max_i z_i^des − max_goal_depth_m)
+
+    (z_i^des the desired final depths of the formation, eq 11) so that no desired position lies
+    shallower than ``flow.survey.max_goal_depth_m``; starts, formation and links are unchanged."""
+    survey = cfg.flow.survey
+    if survey.swarm_depth == "mission":
+        return cfg
+    shallowest = float(desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)[:, 2].max())
+    drop = max(0.0, shallowest - survey.max_goal_depth_m)
+    target = [*cfg.swarm.target_m[:2], cfg.swarm.target_m[2] - drop]
+    return cfg.model_copy(update={"swarm": cfg.swarm.model_copy(update={"target_m": target})})
+
+
 def swarm_log(cfg: Scenario, ctx: StageContext) -> SurveyLog:
-    """Survey data from the swarm's own first windows over the planned links."""
+    """Survey data from the swarm's own first windows over the planned links (its mission, or
+    the mission below the surface band: :func:`survey_mission`)."""
     from dtrepro.simulate import VARIANTS, simulate
     from dtrepro.stages import simulate as sim_stage
 
+    cfg = survey_mission(cfg)
     links = sim_stage.read_links(ctx)
     no_current = common.zero_current()
     _, policies = sim_stage.learn(cfg, ctx, no_current, links)
