@@ -1293,11 +1293,9 @@ def local_currents(
     normal = np.einsum("sri,srj->sij", jac, jac)
     dof = r.size - z.size
     variance = float(np.sum(r * r)) / max(dof, 1)
-    # each kept segment's 9 x 9 normal matrix inverted by a ridged solve (relative ridge 1e-10 of
-    # its diagonal), not pinv: pinv's SVD can fail to converge on a near-singular block
-    ridge = 1e-10 * np.einsum("sii->si", normal)[..., None] * np.eye(9)
-    cov = np.linalg.solve(normal + ridge, np.broadcast_to(np.eye(9), normal.shape))
-    cov = 0.5 * (cov + cov.transpose(0, 2, 1))[:, 0:3, 0:3] * variance
+    # only finite blocks reach pinv: its SVD ("Eigenvalues did not converge") failed on the
+    # non-finite normal matrices of diverged segments, not on finite ill-conditioned ones
+    cov = np.linalg.pinv(normal, hermitian=True)[:, 0:3, 0:3] * variance
     return LocalCurrents(
         positions=measured.mean(axis=1)[kept],
         currents=z[:, 0:3].copy(),

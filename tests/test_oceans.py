@@ -199,6 +199,30 @@ def test_quick_profile_run_finishes_with_a_finite_error_below_the_mean_speed(qui
     assert e_c < speed, f"{point['geometry']} {point['ocean']}: e_c {e_c} >= speed {speed}"
 
 
+KNOWN_ORACLE_FAILURES: dict[tuple[str, str], str] = {
+    # (geometry, ocean) -> reason, each a strict xfail of the issue's rule e_c <= 1.5 x oracle
+}
+
+
+@pytest.mark.parametrize(
+    "which",
+    [
+        pytest.param(k, id=f"{g}-{o}", marks=pytest.mark.xfail(
+            strict=True, reason=KNOWN_ORACLE_FAILURES[(g, o)])
+            if (g, o) in KNOWN_ORACLE_FAILURES else ())
+        for k, (g, o) in enumerate(QUICK_POINTS)
+    ],
+)  # fmt: skip
+def test_quick_profile_estimate_within_1_5x_its_oracle(quick_runs, which):
+    """Issue 14's rule per random ocean: the estimate's e_c <= 1.5 x the oracle's (the same
+    family fitted to the true current along the same tracks, no noise, no dynamics)."""
+    point, _cfg, metrics, _alpha = quick_runs[which]
+    e_c, oracle = metrics["flow.e_c_mean_mps"], metrics["flow.oracle_e_c_mean_mps"]
+    assert math.isfinite(oracle) and oracle >= 0
+    assert e_c <= flow_oceans.ORACLE_FACTOR * oracle, (
+        f"{point['geometry']} {point['ocean']}: e_c {e_c:.3g} > 1.5 x oracle {oracle:.3g}")
+
+
 def test_quick_profile_truth_reproduces_its_reading(quick_runs):
     for _point, cfg, _metrics, alpha in quick_runs:
         assert alpha["truth_kind"] == "random"
