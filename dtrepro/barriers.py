@@ -35,6 +35,14 @@ policy's own layer). Two forms (``control.barrier_form``):
 Both add a tangential tie-break round cylinders (``tie_break``, not eq 10: a vehicle on a cylinder's
 axis otherwise stalls behind it). ``control.barriers: off`` removes every barrier term.
 
+**What the pair term reads** (``control.barrier_pair_input``). Eq (10) writes ‖p_i − p_j‖; a
+vehicle knows only its sensors. ``filtered`` (the default): AUV i keeps one constant-velocity
+Kalman filter per sensed neighbour j on the measured relative position z_ij = p̃_i − p̃_j (its
+own and j's sensed position, σ of each from the ``sensors`` section; white acceleration
+``barrier_filter_accel_sigma_mps2``), and the pair term acts on the filtered gap ‖d̂_ij‖ − R#
+(:class:`PairTracks`). ``measured``: the raw sensed positions (each 2 cm noisy in x, y), the
+earlier reading — at a formation spacing 5 cm outside the term's range it kicks on noise.
+
 The expressions are written once against a :mod:`dtrepro.backend` op vocabulary: the numpy
 functions (:func:`auv_barrier_accel`, :func:`obstacle_barrier_accel`) and the CasADi one
 (:func:`casadi_barrier_accel`, used by the compiled step) are the same numbers.
@@ -50,7 +58,10 @@ import numpy as np
 from dtrepro.backend import NUMPY
 
 if TYPE_CHECKING:
-    from dtrepro.config import ControlConfig, SafetyConfig
+    from dtrepro.config import ControlConfig, SafetyConfig, SensorConfig
+
+#: position given to an AUV that is not sensed (out of sensing range): no pair term acts
+FAR_AWAY_M = 1e6
 
 
 @dataclass(frozen=True)
@@ -324,3 +335,108 @@ def casadi_barrier_accel(
         active = active + ca.sum2(mag_o)
     scale = _scale(ops, settings)
     return [scale * c for c in repulsion], active
+
+
+# ------------------------------------------------------------------- what the pair term reads
+@dataclass(frozen=True)
+class PairTrackSettings:
+    """The neighbour filter of the pair term (``control.barrier_pair_input`` and its keys).
+
+    ``filtered`` False: the pair term reads the raw sensed positions (no filter runs).
+    Standard deviations: ``accel_sigma_mps2`` of the relative acceleration (piecewise-constant
+    white acceleration per step), ``horizontal_sigma_m`` / ``depth_sigma_m`` of ONE sensed
+    position (x, y / z; a relative measurement p̃_i − p̃_j has √2 of it), ``start_speed_sigma_mps``
+    of the relative velocity when a track starts.
+    """
+
+    filtered: bool
+    accel_sigma_mps2: float
+    horizontal_sigma_m: float
+    depth_sigma_m: float
+    start_speed_sigma_mps: float
+
+    @classmethod
+    def from_config(cls, control: ControlConfig, sensors: SensorConfig) -> PairTrackSettings:
+        """The filter of the ``control`` section with the position noise of the ``sensors`` one."""
+        return cls(
+            filtered=control.barrier_pair_input == "filtered",
+            accel_sigma_mps2=control.barrier_filter_accel_sigma_mps2,
+            horizontal_sigma_m=sensors.position_sigma_m,
+            depth_sigma_m=sensors.depth_sigma_m,
+            start_speed_sigma_mps=control.barrier_filter_start_speed_sigma_mps,
+        )
+
+
+class PairTracks:
+    """One constant-velocity Kalman filter per ordered pair (i, j) and axis on d_ij = p_i − p_j.
+
+    State per pair and axis: (d, ḋ); model d_{k+1} = d_k + Δt ḋ_k + ½Δt² a, ḋ_{k+1} = ḋ_k + Δt a
+    with a ~ N(0, σ_a²) per step, so Q = σ_a² [[Δt⁴/4, Δt³/2], [Δt³/2, Δt²]]; measurement
+    z_ij = p̃_i − p̃_j with variance 2σ² (two independent sensed positions). A track starts (d = z,
+    ḋ = 0, P = diag(2σ², σ_v²)) when j comes into AUV i's sensing range and ends when it leaves.
+    Reads only sensed positions (never the plant's state).
+
+    Parameters
+    ----------
+    settings : :class:`PairTrackSettings`; n_auv : N; dt_s : Δt (s), the control step.
+    """
+
+    def __init__(self, settings: PairTrackSettings, n_auv: int, dt_s: float) -> None:
+        self.dt_s = dt_s
+        sigma = np.array([settings.horizontal_sigma_m] * 2 + [settings.depth_sigma_m])
+        self.meas_var = 2.0 * sigma**2  # (3,) m²
+        q = settings.accel_sigma_mps2**2
+        self.q11, self.q12, self.q22 = q * dt_s**4 / 4, q * dt_s**3 / 2, q * dt_s**2
+        self.start_speed_var = settings.start_speed_sigma_mps**2
+        shape = (n_auv, n_auv, 3)
+        self.d, self.v = np.zeros(shape), np.zeros(shape)
+        self.p11, self.p12, self.p22 = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.tracked = np.zeros((n_auv, n_auv), dtype=bool)
+
+    def update(self, sensed_m: np.ndarray, in_range: np.ndarray) -> np.ndarray:
+        """One step: predict every track, correct it with the sensed relative position.
+
+        Parameters
+        ----------
+        sensed_m : (N, 3) positions as sensed (AUV i's own measurement; what the others sense of
+            i); in_range : (N, N) bool, j sensed by i (the diagonal is ignored).
+
+        Returns
+        -------
+        d̂ (N, N, 3) m, the filtered p_i − p_j (meaningful where ``in_range``).
+        """
+        z = sensed_m[:, None, :] - sensed_m[None, :, :]
+        dt = self.dt_s
+        # predict (F = [[1, Δt], [0, 1]])
+        self.d += dt * self.v
+        p11 = self.p11 + dt * (2.0 * self.p12 + dt * self.p22) + self.q11
+        p12 = self.p12 + dt * self.p22 + self.q12
+        p22 = self.p22 + self.q22
+        # correct (H = [1, 0])
+        s = p11 + self.meas_var
+        k1, k2 = p11 / s, p12 / s
+        innovation = z - self.d
+        self.d += k1 * innovation
+        self.v += k2 * innovation
+        self.p11, self.p12, self.p22 = (1 - k1) * p11, (1 - k1) * p12, p22 - k2 * p12
+        # tracks that start now
+        start = in_range & ~self.tracked
+        if start.any():
+            self.d[start], self.v[start] = z[start], 0.0
+            self.p11[start], self.p12[start] = self.meas_var, 0.0
+            self.p22[start] = self.start_speed_var
+        self.tracked = in_range.copy()
+        return self.d
+
+
+def pair_barrier_view(
+    own_m: np.ndarray, relative_m: np.ndarray, in_range: np.ndarray
+) -> np.ndarray:
+    """(N, N, 3) the other AUVs placed at own_i − d_ij (the diagonal own, unsensed far away), so
+    that the pair term's difference p_i − p_j is d_ij whichever own position it is given."""
+    n = own_m.shape[0]
+    view = own_m[:, None, :] - relative_m
+    view[~in_range] = FAR_AWAY_M
+    idx = np.arange(n)
+    view[idx, idx] = own_m
+    return view

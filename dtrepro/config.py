@@ -649,6 +649,23 @@ class ControlConfig(Strict):
     barrier_gradient_cap: PositiveFloat = Field(
         5000.0, description="potential_field form: bound on |∇ barrier|"
     )
+    barrier_pair_input: Literal["filtered", "measured"] = Field(
+        "filtered",
+        description="what eq (10)'s pair term reads for ‖p_i − p_j‖: the filtered relative "
+        "position of each sensed neighbour (default: a constant-velocity Kalman filter per pair "
+        "on the sensed p̃_i − p̃_j, sensors' σ; what a vehicle can know of the paper's p_j) or the "
+        "raw sensed positions (measured: the earlier reading, kicked by the sensor noise)",
+    )
+    barrier_filter_accel_sigma_mps2: PositiveFloat = Field(
+        0.1,
+        description="filtered pair input: σ of the relative acceleration of two AUVs per control "
+        "step in the constant-velocity model (m/s²; not given)",
+    )
+    barrier_filter_start_speed_sigma_mps: PositiveFloat = Field(
+        0.5,
+        description="filtered pair input: σ of the relative velocity when a neighbour comes into "
+        "sensing range and its track starts at ḋ = 0 (m/s; not given)",
+    )
     barrier_tie_break: NonNegFloat = Field(
         0.5,
         description="both forms: tangential share round cylinders, towards the goal's side (not "

@@ -85,6 +85,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "earlier potential field (hard cut, capped gradient, gain 1e-3)",
     ),
     ReadingSwitch(
+        "control.barrier_pair_input",
+        "filtered",
+        "eq (10)'s ‖p_i − p_j‖ in the pair term: the filtered relative position of each sensed "
+        "neighbour (what a vehicle can know of it) or the raw sensed positions (noise-kicked)",
+    ),
+    ReadingSwitch(
         "control.barriers",
         True,
         "eq (10)'s barrier terms act (paper) or are left out entirely (a test of what they carry)",

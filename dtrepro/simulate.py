@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Protocol
 import casadi as ca
 import numpy as np
 
+from dtrepro.barriers import FAR_AWAY_M, PairTracks, PairTrackSettings, pair_barrier_view
 from dtrepro.compiled import BufferedFunction, compiled_build
 from dtrepro.control import (
     BarrierSettings,
@@ -167,6 +168,7 @@ class SimSetup:
     geometry: SwarmGeometry
     links: np.ndarray  # (E, 2) planned topology, 0-based
     barrier: BarrierSettings
+    pair_tracks: PairTrackSettings  # what the pair term of eq (10) reads (raw or filtered)
     obstacles: Obstacles
     sensing_radius_m: float
     noise: SensorNoise
@@ -281,7 +283,9 @@ class _Exchange:
     In the sync part the AUVs exchange measured positions over the planned links (each directed
     message is a ledger row); otherwise AUV i sees its neighbours' twins. The twins see the
     measured positions in the sync part and each other otherwise; AUVs sense each other (measured
-    positions, within the sensing radius), twins sense the twins.
+    positions, within the sensing radius), twins sense the twins. Under ``control.
+    barrier_pair_input: filtered`` the AUVs' pair terms read :class:`~dtrepro.barriers.PairTracks`
+    (filtered relative positions) instead of the raw sensed positions.
     """
 
     def __init__(self, setup: SimSetup, n_sync_steps: int) -> None:
@@ -290,6 +294,9 @@ class _Exchange:
         self.directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
         self.own_position = setup.own_position
         self.sensing_radius_m = setup.sensing_radius_m
+        n = setup.start_states.shape[0]
+        filtered = setup.pair_tracks.filtered
+        self.tracks = PairTracks(setup.pair_tracks, n, setup.dt_s) if filtered else None
         self._src, self._dst = self.directed[:, 0].copy(), self.directed[:, 1].copy()
         self._sync_times: list[float] = []
         self._distance = np.empty((n_sync_steps, self.directed.shape[0]))
@@ -322,7 +329,7 @@ class _Exchange:
                 own = meas.copy()
                 own[:, :3] = twin_state[:, :3] if own_twin_m is None else own_twin_m
         view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
-        sensed = _sensed_positions(meas[:, :3], self.sensing_radius_m)
+        sensed = self._sensed(meas[:, :3], own[:, :3])
         if twin_state is None:
             return own, view, sensed
         twin_view_pos = meas[:, :3] if in_sync else twin_state[:, :3]
@@ -335,6 +342,16 @@ class _Exchange:
             np.concatenate([view, twin_view]),
             np.concatenate([sensed, twin_sensed]),
         )
+
+    def _sensed(self, sensed_m: np.ndarray, own_m: np.ndarray) -> np.ndarray:
+        """(N, N, 3) what the AUVs' pair terms read: the raw sensed positions, or each neighbour
+        at own_i − d̂_ij from the filtered relative position (tracks advance one step)."""
+        if self.tracks is None:
+            return _sensed_positions(sensed_m, self.sensing_radius_m)
+        dist = np.linalg.norm(sensed_m[:, None, :] - sensed_m[None, :, :], axis=-1)
+        in_range = dist <= self.sensing_radius_m
+        relative = self.tracks.update(sensed_m, in_range)
+        return pair_barrier_view(own_m, relative, in_range)
 
     def ledger(self, message_bits: float, energy: EnergyModel) -> dict[str, np.ndarray]:
         """The :class:`SimResult` ledger fields: one row per directed message, in send order."""
@@ -357,7 +374,7 @@ def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndar
     seen = np.repeat(positions[None, :, :], n, axis=0)  # np.broadcast_to costs ~8 µs a call
     d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
     far = d > sensing_radius_m
-    seen[far] = 1e6
+    seen[far] = FAR_AWAY_M
     idx = np.arange(n)
     seen[idx, idx] = positions
     return seen
@@ -930,6 +947,7 @@ def simulate(
         info={
             "barrier_mode": "gradient" if setup.barrier.enabled else "off",
             "barrier_form": "eq10" if setup.barrier.eq10 else "potential_field",
+            "barrier_pair_input": "filtered" if setup.pair_tracks.filtered else "measured",
             "own_position": setup.own_position,
             "own_twin_input": setup.own_twin_input,
         },

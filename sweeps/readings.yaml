@@ -8,6 +8,7 @@
 #   comm.own_position   eq (9) own position: the twin's (config, eq 9 literally) vs measured
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
 #   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
+#   control.barrier_pair_input  eq (10) pair term reads filtered neighbour tracks (config) vs raw sensed positions
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
 #   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
@@ -29,6 +30,7 @@ cases:
   - [flow.survey.source=swarm]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
+  - [control.barrier_pair_input=measured]
   - [control.policy_input=acceleration]
   - [flow.estimator.family.start=truth_layout]
   - [flow.estimator.family.n_neurons=select]

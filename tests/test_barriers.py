@@ -10,15 +10,19 @@ import pytest
 
 from dtrepro.backend import CASADI, NUMPY
 from dtrepro.barriers import (
+    FAR_AWAY_M,
     BarrierSettings,
+    PairTracks,
+    PairTrackSettings,
     _cylinder_surface_offset,
     auv_barrier_accel,
     casadi_barrier_accel,
     eq10_barrier_cost,
     obstacle_barrier_accel,
+    pair_barrier_view,
 )
 from dtrepro.check import evaluate
-from dtrepro.config import ConfigError, ControlConfig, SafetyConfig, load_scenario
+from dtrepro.config import ConfigError, ControlConfig, SafetyConfig, SensorConfig, load_scenario
 from dtrepro.flow import RBFField
 from dtrepro.metrics import simulation_metrics
 from dtrepro.runner import ArtifactWriter, StageContext, stage_rng
@@ -198,6 +202,86 @@ def test_casadi_barrier_is_the_numpy_barrier(settings):
 def test_a_floor_outside_the_range_is_one_line_naming_the_field():
     with pytest.raises(ConfigError, match="control.barrier_eq10_floor_m"):
         load_scenario("pool", ["control.barrier_eq10_floor_m=0.2"])
+
+
+# ------------------------------------------------------------------- what the pair term reads
+TRACKS = PairTrackSettings.from_config(ControlConfig(), SensorConfig())
+DT_S = 0.05
+
+
+def _noisy_pair_run(spacing_m, speed_mps, steps, seed):
+    """Two AUVs, AUV 2 at ``spacing_m`` in x from AUV 1 plus ``speed_mps`` t in y, sensed with
+    the sensors' noise; returns the true and the raw / filtered relative positions p_1 − p_2."""
+    rng = np.random.default_rng(seed)
+    tracks = PairTracks(TRACKS, 2, DT_S)
+    sigma = np.array([TRACKS.horizontal_sigma_m] * 2 + [TRACKS.depth_sigma_m])
+    in_range = np.ones((2, 2), dtype=bool)
+    true, raw, filt = [], [], []
+    for k in range(steps):
+        p = np.array([[0.0, 0.0, -1.0], [spacing_m, speed_mps * k * DT_S, -1.0]])
+        sensed = p + sigma * rng.standard_normal((2, 3))
+        filt.append(tracks.update(sensed, in_range)[0, 1].copy())
+        true.append(p[0] - p[1])
+        raw.append(sensed[0] - sensed[1])
+    return np.array(true), np.array(raw), np.array(filt)
+
+
+def test_pair_filter_cuts_the_sensor_noise_and_follows_a_moving_neighbour():
+    for speed in (0.0, 0.3):  # at rest, and a neighbour passing at 0.3 m/s
+        true, raw, filt = _noisy_pair_run(0.4, speed, 2000, seed=4)
+        settled = slice(200, None)
+        raw_err = np.linalg.norm(raw - true, axis=1)[settled]
+        filt_err = np.linalg.norm(filt - true, axis=1)[settled]
+        assert np.sqrt(np.mean(filt_err**2)) < 0.45 * np.sqrt(np.mean(raw_err**2)), speed
+        assert abs(np.mean((filt - true)[settled, 1])) < 2e-3  # no lag on constant velocity
+    # a track starts on the first sensed relative position: no transient from zero
+    _, raw, filt = _noisy_pair_run(0.4, 0.0, 1, seed=5)
+    np.testing.assert_array_equal(filt[0], raw[0])
+
+
+def test_filtered_pair_term_does_not_kick_on_noise_at_the_formation_spacing():
+    """The sea's pairs 0.40 m apart (gap 0.20 m, 5 cm outside the term's range): the raw sensed
+    positions bring the pair term on in a share of steps, the filtered gap hardly ever."""
+    true, raw, filt = _noisy_pair_run(0.4, 0.0, 3000, seed=6)
+    own = np.array([[0.0, 0.0, -1.0], [0.4, 0.0, -1.0]])
+    in_range = np.ones((2, 2), dtype=bool)
+
+    def active_share(rel):
+        hits = 0
+        for d in rel:
+            view = pair_barrier_view(own, np.array([[np.zeros(3), d], [-d, np.zeros(3)]]), in_range)
+            _, active = auv_barrier_accel(view, EQ10)
+            hits += bool(active[0])
+        return hits / len(rel)
+
+    assert active_share(true) == 0.0
+    assert active_share(raw) > 0.02
+    assert active_share(filt[200:]) < 0.1 * active_share(raw)
+
+
+def test_pair_view_gives_the_relative_position_whatever_the_own_position():
+    rng = np.random.default_rng(7)
+    own = rng.normal(size=(3, 3))
+    rel = rng.normal(scale=0.3, size=(3, 3, 3))
+    in_range = np.array([[True, True, False], [True, True, True], [False, True, True]])
+    view = pair_barrier_view(own, rel, in_range)
+    for i in range(3):
+        np.testing.assert_array_equal(view[i, i], own[i])
+        for j in range(3):
+            if i != j and in_range[i, j]:
+                np.testing.assert_allclose(own[i] - view[i, j], rel[i, j], atol=1e-15)
+    assert np.all(view[0, 2] == FAR_AWAY_M) and np.all(view[2, 0] == FAR_AWAY_M)
+
+
+def test_pair_tracks_restart_when_a_neighbour_comes_back_into_range():
+    tracks = PairTracks(TRACKS, 2, DT_S)
+    on, off = np.ones((2, 2), bool), np.eye(2, dtype=bool)
+    a = np.array([[0.0, 0.0, -1.0], [0.5, 0.0, -1.0]])
+    for _ in range(50):
+        tracks.update(a, on)
+    tracks.update(a, off)
+    b = np.array([[0.0, 0.0, -1.0], [1.2, 0.4, -1.0]])
+    np.testing.assert_array_equal(tracks.update(b, on)[1, 0], b[1] - b[0])
 
 
 # --------------------------------------------------------------------------- where they matter

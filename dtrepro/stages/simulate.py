@@ -25,6 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from dtrepro.barriers import PairTrackSettings
 from dtrepro.config import Scenario
 from dtrepro.control import (
     BarrierSettings,
@@ -99,6 +100,7 @@ def build_setup(
         geometry=common.geometry(cfg, adjacency),
         links=links,
         barrier=BarrierSettings.from_config(cfg.control, cfg.safety),
+        pair_tracks=PairTrackSettings.from_config(cfg.control, cfg.sensors),
         obstacles=Obstacles.from_config(cfg.obstacles),
         sensing_radius_m=cfg.safety.sensing_radius_m,
         noise=SensorNoise.from_config(cfg.sensors),
