@@ -657,9 +657,11 @@ class ControlConfig(Strict):
         "raw sensed positions (measured: the earlier reading, kicked by the sensor noise)",
     )
     barrier_filter_accel_sigma_mps2: PositiveFloat = Field(
-        0.1,
+        1.0,
         description="filtered pair input: σ of the relative acceleration of two AUVs per control "
-        "step in the constant-velocity model (m/s²; not given)",
+        "step in the constant-velocity model (m/s²; not given: a quarter of a BlueROV2 Heavy's "
+        "full-thrust acceleration, ~80 N over ~20 kg with added mass, so a track follows a "
+        "barrier-driven swerve; 0.1 lags it: lake-crossing came within 0.246 m)",
     )
     barrier_filter_start_speed_sigma_mps: PositiveFloat = Field(
         0.5,
