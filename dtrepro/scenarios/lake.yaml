@@ -116,9 +116,11 @@ control:                 # the thrust-level IRL (the paper's reading, control.po
                          # iterations (irl.table1_met 0) and the learner raises PolicyNotAdmissibleError
                          # in a share of random draws (docs/benchmarks.md "Session 6"): the easier
                          # reading stays this scenario's default
-  barrier_form: potential_field  # eq (10)'s barrier (the paper's reading) is kicked by the 2 cm position
-                         # noise at the 0.40 m pair spacing: matching bars fail on seeds 4, 7, 10 of
-                         # 1-10 (docs/benchmarks.md "Session 6"); the earlier field stays here
+  barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
+  barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
+                         # spacing kicked it (matching bars failed on seeds 4, 10, session 6);
+                         # filtered, every closed-loop bar on the config seed, the paper's no-dt
+                         # clears the drifting tube (docs/paper-mapping.md, switches)
 
 sim:
   dt_s: 0.05

@@ -119,9 +119,10 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
 control:                 # the thrust-level IRL (the paper's reading, the default elsewhere) fails its
   policy_input: acceleration   # admissibility test on the twin at this current (0.42 m/s at the leader's
                          # formation point, PITFALLS "Thrust-level IRL"): the easier reading stays here
-  barrier_form: potential_field  # eq (10)'s barrier (the paper's reading) is kicked by the 2 cm position
-                         # noise at the 0.40 m pair spacing, 5 cm outside its range: dt swarm error
-                         # 0.060 > 0.05 (docs/benchmarks.md "Session 6"); the earlier field stays here
+  barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
+  barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
+                         # spacing kicked it (dt swarm 0.060 > 0.05, session 6); filtered, every
+                         # closed-loop bar on the config seed (docs/paper-mapping.md, switches)
 
 sim:
   dt_s: 0.05
