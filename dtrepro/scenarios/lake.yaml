@@ -119,8 +119,9 @@ control:                 # the thrust-level IRL (the paper's reading, control.po
   barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
   barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
                          # spacing kicked it (matching bars failed on seeds 4, 10, session 6);
-                         # filtered, every closed-loop bar on the config seed, the paper's no-dt
-                         # clears the drifting tube (docs/paper-mapping.md, switches)
+                         # filtered: every closed-loop bar on the config seed and 9/10 of seeds
+                         # 1-10 (seed 7: the matching misses AUV 3's mass drop; k_o = 0 or the
+                         # potential field pass it), the paper's no-dt clears the tube on all 11
 
 sim:
   dt_s: 0.05

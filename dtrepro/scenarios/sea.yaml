@@ -121,8 +121,9 @@ control:                 # the thrust-level IRL (the paper's reading, the defaul
                          # formation point, PITFALLS "Thrust-level IRL"): the easier reading stays here
   barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
   barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
-                         # spacing kicked it (dt swarm 0.060 > 0.05, session 6); filtered, every
-                         # closed-loop bar on the config seed (docs/paper-mapping.md, switches)
+                         # spacing kicked it (dt swarm 0.060 > 0.05, session 6); filtered: every
+                         # closed-loop bar on the config seed and 9/10 of seeds 1-10 (seed 8: dt
+                         # leader 0.0592, 0.0587 under the potential field)
 
 sim:
   dt_s: 0.05
