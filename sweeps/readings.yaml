@@ -10,6 +10,7 @@
 #   flow.survey.swarm_depth  with source swarm: its mission (paper) vs the mission lowered below
 #                       the surface band (only meaningful together with source=swarm)
 #   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
+#   control.barrier_pair_input  eq (10) pair term reads filtered neighbour tracks (config) vs raw sensed positions
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
 #   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
@@ -32,6 +33,7 @@ cases:
   - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
+  - [control.barrier_pair_input=measured]
   - [control.policy_input=acceleration]
   - [flow.estimator.family.start=truth_layout]
   - [flow.estimator.family.n_neurons=select]

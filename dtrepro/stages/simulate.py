@@ -31,6 +31,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from dtrepro.barriers import PairTrackSettings
 from dtrepro.config import Scenario, validate_scenario
 from dtrepro.control import (
     BarrierSettings,
@@ -108,6 +109,7 @@ def build_setup(
         geometry=common.geometry(cfg, adjacency),
         links=links,
         barrier=BarrierSettings.from_config(cfg.control, cfg.safety),
+        pair_tracks=PairTrackSettings.from_config(cfg.control, cfg.sensors),
         obstacles=Obstacles.from_config(cfg.obstacles),
         sensing_radius_m=cfg.safety.sensing_radius_m,
         noise=SensorNoise.from_config(cfg.sensors),
