@@ -164,7 +164,7 @@ thresholds:
   # exchange at every control step; its swarm errors are reported beside the paper's claim
   # (metric paper.claim in sim/no-dt/metrics.json), not judged here
   - {metric: "sim/no-dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
-  - {metric: "sim/no-dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision", expected: fail, reason: "the paper's no-dt (no flow estimate) hits the drifting tube under the potential-field barrier on every run measured, config seed and seeds 1-10 (docs/benchmarks.md Session 6)"}
+  - {metric: "sim/no-dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
   - {metric: "energy.ratio_nodt_over_dt", op: ">=", bound: 3.0, paper: "higher without DT (Fig 6(b))"}
   # changing environment, with matching (the full method)
   - {metric: "sim/matching:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "approaches 0 (Fig 6(e)-(f))"}
