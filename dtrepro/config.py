@@ -692,6 +692,31 @@ class ControlConfig(Strict):
     thrust_max_error_m: PositiveFloat = Field(
         0.5, description="body-frame position error in the thrust features saturated to this (m)"
     )
+    thrust_initial_policy: Literal["twin_lqr", "hand_pd"] = Field(
+        "twin_lqr",
+        description="initial admissible policy W_τ⁰ of the thrust policy iteration: twin_lqr = "
+        "the LQR gain of the twin's model (Ξ^DT, estimated current) linearised at rest at the "
+        "formation point under τ_ff (standard for IRL; reads no plant); hand_pd = the hand PD "
+        "thrust_initial_kp/kd (session 6)",
+    )
+    thrust_irl_retries: int = Field(
+        2, ge=0,
+        description="a vehicle whose learned thrust policy fails the admissibility test is "
+        "learned again from fresh twin data (new exploration and starts) at most this many times "
+        "before PolicyNotAdmissibleError (0 = raise at once, session 6)",
+    )
+    thrust_table1_weights: Literal["si", "feature_rms"] = Field(
+        "si",
+        description="the weights Table 1's rule ||W^n − W^(n−1)|| ≤ δ is read on (thrust "
+        "policy): si = the raw weights of the bases in SI units (session 6); feature_rms = the "
+        "weights of the features scaled to unit RMS over the twin data (δ_V in cost units, δ_τ "
+        "in N / N·m at a typical state; the learned policy is the same, only the stop moves)",
+    )
+    thrust_behaviour_policy: Literal["initial", "hand_pd"] = Field(
+        "hand_pd",
+        description="the policy the exploration rides on in the IRL rollouts: the initial policy "
+        "W_τ⁰ or the hand PD thrust_initial_kp/kd",
+    )
     irl_check_starts: int = Field(
         8, ge=1, description="closed-loop twin rollouts per vehicle checking a learned policy"
     )

@@ -721,6 +721,10 @@ class ThrustIRLSettings:
     check_starts: int
     check_rollout_s: float
     check_start_error_m: float
+    initial_policy: str
+    behaviour_policy: str
+    retries: int
+    table1_weights: str
     dt_s: float
 
     @classmethod
@@ -748,6 +752,10 @@ class ThrustIRLSettings:
             check_starts=control.irl_check_starts,
             check_rollout_s=control.irl_check_rollout_s,
             check_start_error_m=control.irl_check_start_error_m,
+            initial_policy=control.thrust_initial_policy,
+            behaviour_policy=control.thrust_behaviour_policy,
+            retries=control.thrust_irl_retries,
+            table1_weights=control.thrust_table1_weights,
             dt_s=dt_s,
         )
 
@@ -865,6 +873,55 @@ def initial_thrust_weights(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
     return w0
 
 
+def twin_linearisation(
+    field: RBFField, anchor_m: np.ndarray, desired_yaw_rad: float, theta: np.ndarray,
+    hold: np.ndarray, step: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A (N, 8, 8), B (N, 8, 4): eq (1) of the twin (θ = Ξ^DT, the *estimated* flow ``field``)
+    linearised at rest at its formation point under the hold thrust τ_ff, in the learned
+    coordinates X (:func:`body_error_state`; at rest X = T (x − x_rest), T = diag(R_z(ψ_des)ᵀ,
+    1, I₄)). Central differences of :func:`dtrepro.dynamics.rhs` (``step`` in SI units); the
+    current follows the displaced position. Reads only the twin's model, never the plant."""
+    rest = _rest_states(anchor_m, desired_yaw_rad)
+    n = rest.shape[0]
+
+    def f(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        vc, jac = field.velocity_and_jacobian(x[:, :3], 0.0)
+        return rhs(x, tau, vc, jac, theta)
+
+    a = np.empty((n, 8, 8))
+    b = np.empty((n, 8, 4))
+    for k in range(8):
+        dx = np.zeros(8)
+        dx[k] = step
+        a[:, :, k] = (f(rest + dx, hold) - f(rest - dx, hold)) / (2 * step)
+    for k in range(4):
+        du = np.zeros(4)
+        du[k] = step
+        b[:, :, k] = (f(rest, hold + du) - f(rest, hold - du)) / (2 * step)
+    c, s = np.cos(desired_yaw_rad), np.sin(desired_yaw_rad)
+    t = np.eye(8)
+    t[:2, :2] = [[c, s], [-s, c]]
+    return t @ a @ t.T, t @ b
+
+
+def linearised_lqr_weights(
+    a: np.ndarray, b: np.ndarray, q_i: float, yaw_weight: float, input_weight: np.ndarray
+) -> np.ndarray:
+    """W_τ⁰ (4, 16): the LQR gain u = −K X of the twin's linearisation (A, B) (8×8, 8×4) with
+    the cost of eq (10) Q = diag(q_i I₃, q_ψ, 0₄), R = diag(``input_weight``); zero on the drag
+    features (their linear part at rest is zero). A stabilising start of the policy iteration
+    (Kleinman): the standard initial admissible policy of IRL, from the twin only."""
+    from scipy.linalg import solve_continuous_are
+
+    q = np.diag([q_i, q_i, q_i, yaw_weight, 0.0, 0.0, 0.0, 0.0])
+    r = np.diag(np.asarray(input_weight, dtype=float))
+    p = solve_continuous_are(a, b, q, r)
+    w0 = np.zeros((4, THRUST_POLICY_SIZE))
+    w0[:, :8] = -np.linalg.solve(r, b.T @ p)
+    return w0
+
+
 def _closed_loop_costs(policy_fn, rollouts, x0, settings, to_learned, problems, copies):
     """Closed-loop rollouts of ``policy_fn`` on the twin from ``x0``: per start the cost
     ∫ (Q(X) + uᵀ R u) dt (trapezoid on Q, held u), X at the start and at the end."""
@@ -887,23 +944,36 @@ def _closed_loop_costs(policy_fn, rollouts, x0, settings, to_learned, problems, 
     return costs, start, end
 
 
-def _check_admissible(costs, start, end, group_index) -> None:
-    """Raise :class:`PolicyNotAdmissibleError` unless every check rollout has a finite cost and
-    has settled: final position error ≤ 5 % of the largest start error (+1 mm), yaw likewise."""
+def _inadmissible(costs, start, end) -> np.ndarray:
+    """Mask of check rollouts that did not settle with a finite cost: final position error above
+    5 % of the largest start error (+1 mm), yaw likewise, or a non-finite cost."""
     pos0 = np.linalg.norm(start[:, :3], axis=1).max()
     pos_end = np.linalg.norm(end[:, :3], axis=1)
     yaw0 = np.abs(start[:, 3]).max()
-    bad = (
+    return (
         ~np.isfinite(costs)
         | (pos_end > 0.05 * pos0 + 1e-3)
         | (np.abs(end[:, 3]) > 0.05 * yaw0 + 1e-3)
     )
+
+
+def _inadmissible_message(vehicle: int, start_index: int, cost: float, end: np.ndarray) -> str:
+    return (
+        f"learned thrust policy of vehicle {vehicle + 1} is not admissible on the twin: from "
+        f"start {start_index} the closed loop ends at position error "
+        f"{np.linalg.norm(end[:3]):.3g} m, yaw error {end[3]:.3g} rad, cost {cost:.3g} (policy "
+        "iteration failed)"
+    )
+
+
+def _check_admissible(costs, start, end, group_index) -> None:
+    """Raise :class:`PolicyNotAdmissibleError` unless every check rollout has a finite cost and
+    has settled (:func:`_inadmissible`); ``group_index`` the vehicle of each rollout."""
+    bad = _inadmissible(costs, start, end)
     if bad.any():
         b = int(np.flatnonzero(bad)[0])
         raise PolicyNotAdmissibleError(
-            f"learned thrust policy of vehicle {int(group_index[b]) + 1} is not admissible on the "
-            f"twin: from start {b} the closed loop ends at position error {pos_end[b]:.3g} m, yaw "
-            f"error {end[b, 3]:.3g} rad, cost {costs[b]:.3g} (policy iteration failed)"
+            _inadmissible_message(int(group_index[b]), b, costs[b], end[b])
         )
 
 
@@ -921,14 +991,19 @@ def learn_thrust_policies(
     Data: ``settings.rollouts`` twin rollouts per vehicle (θ̂ = ``twin_theta``, the estimated RBF
     flow ``flow_alpha`` (P, 5) or no current when None/empty — the no-twin baseline passes its
     nominal parameters and no estimate), starting within ±``start_error_m`` of the vehicle's
-    formation point, under the hand PD plus sum-of-sinusoids exploration; thrust saturates as on
-    the plant; the model is never inverted along a rollout. The learner sees (X, u = τ − τ_ff)
-    samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R (:func:`dtrepro.irl.solve_off_policy_irl`).
+    formation point, under the behaviour policy (``behaviour_policy``) plus sum-of-sinusoids
+    exploration; thrust saturates as on the plant; the model is never inverted along a rollout.
+    The learner sees (X, u = τ − τ_ff) samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R
+    (:func:`dtrepro.irl.solve_off_policy_irl`), starting from W_τ⁰ (``initial_policy``: the LQR
+    gain of the twin's linearisation at the hold point, :func:`linearised_lqr_weights`, or the
+    hand PD).
 
     Checks (``diagnostics``): every learned policy is rolled out on the twin from
-    ``check_starts`` starts; a policy that does not settle raises
-    :class:`PolicyNotAdmissibleError` (never "converged"); the learned V(X₀) is compared with
-    the measured closed-loop cost (relative errors); the largest data-matrix condition number.
+    ``check_starts`` starts; a vehicle whose policy does not settle is learned again from fresh
+    twin data (a new exploration stream and new starts; at most ``retries`` times, counted in
+    ``diagnostics["retries"]``); one that still fails raises :class:`PolicyNotAdmissibleError`
+    (never "converged"). The learned V(X₀) is compared with the measured closed-loop cost
+    (relative errors); the largest data-matrix condition number.
     """
     n = q.shape[0]
     alpha = _flow_alpha_or_still(flow_alpha)
@@ -938,44 +1013,44 @@ def learn_thrust_policies(
     body_c = np.stack([c_yaw * vc[:, 0] + s_yaw * vc[:, 1], -s_yaw * vc[:, 0] + c_yaw * vc[:, 1],
                        vc[:, 2], np.zeros(n)], axis=1)
     hold = hold_thrust(anchor_m, desired_yaw_rad, twin_theta, vc, jac)
-    b, dt = settings.rollouts, settings.dt_s
-
-    def to_learned(data, copies):
-        rows = np.repeat(anchor_m, copies, axis=0)
-        return _learned_trajectories(data, rows, desired_yaw_rad, settings.max_error_m)
-
-    w0 = initial_thrust_weights(settings.initial_kp, settings.initial_kd)
-    anchors_b = np.repeat(anchor_m, b, axis=0)
-
-    def behaviour(xv):
-        xl = body_error_state(xv, anchors_b, desired_yaw_rad, settings.max_error_m)
-        return xl[:, :8] @ w0[:, :8].T
-
-    x0 = _rollout_starts(rng, anchor_m, desired_yaw_rad, b, settings.start_error_m, 0.1, 0.5)
-    explore = irl.SumOfSinusoids(amplitude=settings.exploration_N, n_components=6,
-                                 frequency_range=(0.2, 3.0))
-    rollouts = _ThrustTwinRollouts(twin_theta, alpha, hold, anchor_m, b, settings)
-    data = to_learned(irl.collect_rollouts(rollouts, behaviour, x0, dt,
-                                           int(round(settings.rollout_s / dt)), explore, rng), b)
-    interval_steps = max(1, int(round(settings.interval_s / dt)))
-    problems = [
-        _thrust_problem(float(q[i]), settings, vc[i], desired_yaw_rad) for i in range(n)
-    ]
-    results = [
-        irl.solve_off_policy_irl(
-            problems[i], data[i * b : (i + 1) * b], w0, interval_steps,
-            delta_V=settings.delta_V, delta_tau=settings.delta_tau, rel_tol=settings.rel_tol,
-            max_iterations=settings.max_iterations,
-        )
-        for i in range(n)
-    ]
-    weights = np.stack([r.policy_weights for r in results])
-    diagnostics = _thrust_checks(
-        results, problems, weights, twin_theta, alpha, hold, anchor_m, desired_yaw_rad,
-        vc, settings, rng, to_learned,
-    )
+    hand_pd = initial_thrust_weights(settings.initial_kp, settings.initial_kd)
+    if settings.initial_policy == "twin_lqr":
+        lin_a, lin_b = twin_linearisation(field, anchor_m, desired_yaw_rad, twin_theta, hold)
+        w0 = np.stack([
+            linearised_lqr_weights(lin_a[i], lin_b[i], float(q[i]), settings.yaw_weight,
+                                   settings.input_weight)
+            for i in range(n)
+        ])
+    else:
+        w0 = np.repeat(hand_pd[None], n, axis=0)
+    w_behaviour = w0 if settings.behaviour_policy == "initial" else np.repeat(hand_pd[None], n, 0)
+    group = _ThrustGroup(q, twin_theta, alpha, hold, anchor_m, desired_yaw_rad, vc, settings,
+                         w0, w_behaviour)
+    rows = np.arange(n)
+    results: list = [None] * n
+    checks: list = [None] * n
+    retries = np.zeros(n, dtype=int)
+    for attempt in range(settings.retries + 1):
+        res, chk, bad, message = group.learn(rows, rng)
+        for k, i in enumerate(rows):
+            results[i], checks[i] = res[k], chk[k]
+        rows = rows[bad]
+        if rows.size == 0:
+            break
+        if attempt == settings.retries:
+            raise PolicyNotAdmissibleError(
+                message + (f" after {settings.retries} retries" if settings.retries else "")
+            )
+        retries[rows] += 1
+    diagnostics = {
+        "value_vs_rollout_rel": np.stack([c["value_vs_rollout_rel"] for c in checks]),
+        "rollout_cost": np.stack([c["rollout_cost"] for c in checks]),
+        "condition_number_max": np.asarray([c["condition_number_max"] for c in checks]),
+        "hold_thrust_N": hold,
+        "retries": retries,
+    }
     return ThrustPolicy(
-        policy_weights=weights,
+        policy_weights=np.stack([r.policy_weights for r in results]),
         value_weights=np.stack([r.value_weights for r in results]),
         body_current_mps=body_c,
         anchor_m=np.asarray(anchor_m, dtype=float),
@@ -993,38 +1068,112 @@ def learn_thrust_policies(
     )
 
 
-def _thrust_checks(results, problems, weights, twin_theta, alpha, hold, anchor_m,
-                   desired_yaw_rad, hold_current, settings, rng, to_learned) -> dict:
-    """Admissibility (raises), V(X₀) against the closed-loop rollout cost, condition numbers."""
-    n, k = anchor_m.shape[0], settings.check_starts
-    anchors_k = np.repeat(anchor_m, k, axis=0)
-    w_rows = np.repeat(weights, k, axis=0)
-    current_rows = np.repeat(hold_current, k, axis=0)
+def _feature_scales(problem: irl.IRLProblem, data, settings: ThrustIRLSettings):
+    """The weight scales of the stop rules (``settings.table1_weights``): None for the raw
+    weights (``si``), or the RMS of every value and policy feature over the vehicle's twin data
+    (``feature_rms``: the rules then bound the change of V in cost units and of τ in N, N·m at
+    a typical state of the data)."""
+    if settings.table1_weights == "si":
+        return None
+    x = np.concatenate([traj.x for traj in data])
+    value_rms = np.sqrt(np.mean(problem.evaluate_value_basis(x) ** 2, axis=0))
+    policy_rms = np.sqrt(np.mean(problem.evaluate_policy_basis(x) ** 2, axis=0))
+    return value_rms, policy_rms
 
-    def learned_policy(xv):
-        xl = body_error_state(xv, anchors_k, desired_yaw_rad, settings.max_error_m)
-        features = _thrust_policy_features(xl, current_rows, desired_yaw_rad)
-        return np.einsum("nij,nj->ni", w_rows, features)
 
-    check = _ThrustTwinRollouts(twin_theta, alpha, hold, anchor_m, k, settings)
-    x0 = _rollout_starts(rng, anchor_m, desired_yaw_rad, k, settings.check_start_error_m, 0.0,
-                         0.3)
-    costs, start, end = _closed_loop_costs(
-        learned_policy, check, x0, settings, lambda d: to_learned(d, k), problems, k
-    )
-    _check_admissible(costs, start, end, np.repeat(np.arange(n), k))
-    values = np.concatenate(
-        [results[i].value(start[i * k : (i + 1) * k]) for i in range(n)]
-    )
-    rel = np.abs(values - costs) / np.maximum(costs, 1e-12)
-    return {
-        "value_vs_rollout_rel": rel.reshape(n, k),
-        "rollout_cost": costs.reshape(n, k),
-        "condition_number_max": np.asarray(
-            [max(rec.condition_number for rec in r.history) for r in results]
-        ),
-        "hold_thrust_N": hold,
-    }
+@dataclass(frozen=True)
+class _ThrustGroup:
+    """What the thrust IRL of a group needs to learn and check any subset of its vehicles
+    (arrays indexed by vehicle; ``w0`` (N, 4, 16) the initial, ``w_behaviour`` the behaviour
+    policy weights)."""
+
+    q: np.ndarray
+    twin_theta: np.ndarray
+    alpha: np.ndarray
+    hold: np.ndarray
+    anchor_m: np.ndarray
+    desired_yaw_rad: float
+    current: np.ndarray
+    settings: ThrustIRLSettings
+    w0: np.ndarray
+    w_behaviour: np.ndarray
+
+    def to_learned(self, data, rows, copies):
+        anchors = np.repeat(self.anchor_m[rows], copies, axis=0)
+        return _learned_trajectories(data, anchors, self.desired_yaw_rad,
+                                     self.settings.max_error_m)
+
+    def learn(self, rows: np.ndarray, rng: np.random.Generator):
+        """Collect twin data for vehicles ``rows``, run the policy iteration per vehicle and check
+        the policies: (results, checks, bad mask, message of the first bad) over ``rows``."""
+        st, b, dt = self.settings, self.settings.rollouts, self.settings.dt_s
+        anchor = self.anchor_m[rows]
+        gains_b = np.repeat(self.w_behaviour[rows][:, :, :8], b, axis=0)
+        anchors_b = np.repeat(anchor, b, axis=0)
+
+        def behaviour(xv):
+            xl = body_error_state(xv, anchors_b, self.desired_yaw_rad, st.max_error_m)
+            return np.einsum("nij,nj->ni", gains_b, xl[:, :8])
+
+        x0 = _rollout_starts(rng, anchor, self.desired_yaw_rad, b, st.start_error_m, 0.1, 0.5)
+        explore = irl.SumOfSinusoids(amplitude=st.exploration_N, n_components=6,
+                                     frequency_range=(0.2, 3.0))
+        rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
+                                       anchor, b, st)
+        data = self.to_learned(irl.collect_rollouts(
+            rollouts, behaviour, x0, dt, int(round(st.rollout_s / dt)), explore, rng), rows, b)
+        interval_steps = max(1, int(round(st.interval_s / dt)))
+        problems = [_thrust_problem(float(self.q[i]), st, self.current[i], self.desired_yaw_rad)
+                    for i in rows]
+        results = [
+            irl.solve_off_policy_irl(
+                problems[k], data[k * b : (k + 1) * b], self.w0[i], interval_steps,
+                delta_V=st.delta_V, delta_tau=st.delta_tau, rel_tol=st.rel_tol,
+                max_iterations=st.max_iterations,
+                weight_scales=_feature_scales(problems[k], data[k * b : (k + 1) * b], st),
+            )
+            for k, i in enumerate(rows)
+        ]
+        checks, bad, message = self.check(rows, results, problems, rng)
+        return results, checks, bad, message
+
+    def check(self, rows, results, problems, rng):
+        """Admissibility, V(X₀) against the closed-loop rollout cost and condition numbers of
+        the learned policies of vehicles ``rows``: (per-vehicle dicts, bad mask, message)."""
+        st, k = self.settings, self.settings.check_starts
+        anchor = self.anchor_m[rows]
+        anchors_k = np.repeat(anchor, k, axis=0)
+        w_rows = np.repeat(np.stack([r.policy_weights for r in results]), k, axis=0)
+        current_rows = np.repeat(self.current[rows], k, axis=0)
+
+        def learned_policy(xv):
+            xl = body_error_state(xv, anchors_k, self.desired_yaw_rad, st.max_error_m)
+            features = _thrust_policy_features(xl, current_rows, self.desired_yaw_rad)
+            return np.einsum("nij,nj->ni", w_rows, features)
+
+        rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
+                                       anchor, k, st)
+        x0 = _rollout_starts(rng, anchor, self.desired_yaw_rad, k, st.check_start_error_m, 0.0,
+                             0.3)
+        costs, start, end = _closed_loop_costs(
+            learned_policy, rollouts, x0, st, lambda d: self.to_learned(d, rows, k), problems, k
+        )
+        bad_start = _inadmissible(costs, start, end)
+        message = ""
+        if bad_start.any():
+            j = int(np.flatnonzero(bad_start)[0])
+            message = _inadmissible_message(int(rows[j // k]), j % k, costs[j], end[j])
+        checks = []
+        for m, res in enumerate(results):
+            part = slice(m * k, (m + 1) * k)
+            values = res.value(start[part])
+            checks.append({
+                "value_vs_rollout_rel": np.abs(values - costs[part])
+                / np.maximum(costs[part], 1e-12),
+                "rollout_cost": costs[part],
+                "condition_number_max": max(rec.condition_number for rec in res.history),
+            })
+        return checks, bad_start.reshape(len(rows), k).any(axis=1), message
 
 
 def learn_policies(

@@ -765,9 +765,10 @@ class IterationRecord:
     policy_weights : ndarray, shape (m, n_p)
         ``W_tau^{n+1}``.
     value_weight_change : float or None
-        ``||W_v^n - W_v^{n-1}||`` (Euclidean); ``None`` at ``n = 0``.
+        ``||W_v^n - W_v^{n-1}||`` (Euclidean; times the value scales when the solver was given
+        ``weight_scales``); ``None`` at ``n = 0``.
     policy_weight_change : float
-        ``||W_tau^{n+1} - W_tau^n||`` (Frobenius).
+        ``||W_tau^{n+1} - W_tau^n||`` (Frobenius; times the policy scales likewise).
     residual_norm : float
         ``||X w - y||`` of the least-squares problem, cost units.
     relative_residual : float
@@ -925,6 +926,7 @@ def solve_off_policy_irl(
     stride: int | None = None,
     max_condition: float = 1e8,
     rank_deficiency: Literal["raise", "min_norm"] = "raise",
+    weight_scales: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IRLResult:
     """Off-policy IRL policy iteration from data only (eq 12-17).
 
@@ -970,6 +972,11 @@ def solve_off_policy_irl(
     rank_deficiency : {"raise", "min_norm"}, optional
         On a rank-deficient or ill-conditioned data matrix: raise :class:`IRLDataError`
         (default), or use the truncated-SVD minimum-norm solution and flag it in the result.
+    weight_scales : (ndarray (n_v,), ndarray (n_p,)), optional
+        Scales of the value and policy basis functions (e.g. their RMS over the data): the stop
+        rules are then applied to the changes of the weights times these scales (weights of
+        unit-scale features, in cost and input units); the weights themselves are unchanged.
+        Default: the raw weights.
 
     Returns
     -------
@@ -1000,7 +1007,7 @@ def solve_off_policy_irl(
         )
         record = _iteration_record(
             iteration, matrix, target, solution, n_value, policy_weights, previous_value,
-            (rank, condition, deficient), delta_V, delta_tau, rel_tol,
+            (rank, condition, deficient), delta_V, delta_tau, rel_tol, weight_scales,
         )
         history.append(record)
         if record.table1_met and table1_iteration is None:
@@ -1076,6 +1083,7 @@ def _iteration_record(
     delta_V: float,  # noqa: N803 - the paper's symbol
     delta_tau: float,
     rel_tol: float | None,
+    weight_scales: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IterationRecord:
     """Step ``n``'s weights ``W_v^n``, ``W_tau^{n+1}`` from the eq (17) solution, their changes,
     the fit residual and the stop rules (paper's absolute and the relative one) on them;
@@ -1085,10 +1093,11 @@ def _iteration_record(
     next_policy = solution[n_value:].reshape(policy_weights.shape)
     residual = float(np.linalg.norm(matrix @ solution - target))
     target_norm = float(np.linalg.norm(target))
+    value_scale, policy_scale = (1.0, 1.0) if weight_scales is None else weight_scales
     value_change = None
     if previous_value is not None:
-        value_change = float(np.linalg.norm(value_weights - previous_value))
-    policy_change = float(np.linalg.norm(next_policy - policy_weights))
+        value_change = float(np.linalg.norm((value_weights - previous_value) * value_scale))
+    policy_change = float(np.linalg.norm((next_policy - policy_weights) * policy_scale))
     table1_met = (
         value_change is not None and value_change <= delta_V and policy_change <= delta_tau
     )
@@ -1098,8 +1107,10 @@ def _iteration_record(
         tiny = np.finfo(float).tiny
         relative_met = (
             value_change is not None
-            and value_change <= rel_tol * max(float(np.linalg.norm(value_weights)), tiny)
-            and policy_change <= rel_tol * max(float(np.linalg.norm(next_policy)), tiny)
+            and value_change
+            <= rel_tol * max(float(np.linalg.norm(value_weights * value_scale)), tiny)
+            and policy_change
+            <= rel_tol * max(float(np.linalg.norm(next_policy * policy_scale)), tiny)
         )
     return IterationRecord(
         iteration=iteration,
