@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
+from dtrepro import irl
 from dtrepro.config import ControlConfig
 from dtrepro.control import (
     PolicyNotAdmissibleError,
@@ -20,6 +21,8 @@ from dtrepro.control import (
     hold_thrust,
     inertia_diagonal,
     learn_policies,
+    linearised_lqr_weights,
+    twin_linearisation,
 )
 from dtrepro.dynamics import THETA_INDEX, bluerov2_heavy, rhs, stack_theta
 from dtrepro.flow import RBFField
@@ -162,3 +165,90 @@ def test_linear_damping_twin_gives_the_lqr_of_the_linearised_model():
     np.testing.assert_allclose(ratios[:, 0], 1.0, atol=0.03, err_msg=str(ratios))
     np.testing.assert_allclose(ratios[:, 1], 1.0, atol=0.15, err_msg=str(ratios))
     assert np.median(pol.diagnostics["value_vs_rollout_rel"]) < 0.05
+
+
+def test_twin_lqr_start_is_the_lqr_of_the_linearised_twin():
+    """control.thrust_initial_policy: twin_lqr — the linearisation of the twin at rest (no current,
+    linear damping only) is the decoupled mass-damper, and W_τ⁰ is its LQR gain per axis."""
+    vehicle = bluerov2_heavy().with_neutral_buoyancy()
+    theta = stack_theta([vehicle])
+    theta[0, [THETA_INDEX[f"quadratic_damping_{d}"] for d in "uvwr"]] = 0.0
+    damping = np.array([13.7, 15.0, 33.0, 0.5])
+    theta[0, [THETA_INDEX[f"linear_damping_{d}"] for d in "uvwr"]] = damping
+    anchor = np.array([[0.3, -0.2, -1.0]])
+    still = RBFField(np.array([[0.0, 0.0, 0.0, 0.0, 1.0]]))
+    hold = hold_thrust(anchor, 0.7, theta, None, None)
+    a, b = twin_linearisation(still, anchor, 0.7, theta, hold)
+    mass = inertia_diagonal(theta)[0]
+    np.testing.assert_allclose(a[0, :4, 4:], np.eye(4), atol=1e-8)
+    np.testing.assert_allclose(np.diag(a[0, 4:, 4:]), -damping / mass, rtol=1e-6)
+    np.testing.assert_allclose(b[0, 4:], np.diag(1.0 / mass), rtol=1e-6, atol=1e-9)
+    r = _settings().input_weight
+    w0 = linearised_lqr_weights(a[0], b[0], 1.5, 1.0, r)
+    assert w0.shape == (4, 16) and not w0[:, 8:].any()
+    for axis in range(4):
+        k = _lqr_gain(1.5 if axis < 3 else 1.0, r[axis], mass[axis], damping[axis])
+        np.testing.assert_allclose(-w0[axis, [axis, axis + 4]], k, rtol=1e-6)
+    # stabilising: the start of the policy iteration is admissible on the linearisation
+    assert np.linalg.eigvals(a[0] + b[0] @ w0[:, :8]).real.max() < 0.0
+
+
+def test_weight_scales_move_only_the_stop_rule():
+    """control.thrust_table1_weights: feature_rms — the policy iteration is the same, the
+    recorded weight changes (on which Table 1's rule is read) are those of the scaled weights."""
+    a = np.array([[0.0, 1.0], [0.0, -0.5]])
+    b = np.array([[0.0], [1.0]])
+    problem = irl.IRLProblem(
+        state_dim=2, input_dim=1, state_cost=lambda x: np.sum(x**2, axis=1),
+        input_weight=np.array([1.0]), value_basis=irl.quadratic_basis(2),
+        policy_basis=irl.linear_basis(2),
+    )
+    rng = np.random.default_rng(3)
+
+    def step(x, u, dt):
+        return x + dt * (x @ a.T + u @ b.T)
+
+    data = irl.collect_rollouts(step, lambda x: -x @ np.array([[1.0, 1.0]]).T,
+                                rng.uniform(-1, 1, (6, 2)), 0.01, 300,
+                                irl.SumOfSinusoids(1.0), rng)
+    stop = {"delta_V": 0.3, "delta_tau": 0.4, "rel_tol": 1e-9, "max_iterations": 12}
+    w0 = np.array([[-1.0, -1.0]])
+    raw = irl.solve_off_policy_irl(problem, data, w0, 10, **stop)
+    scales = (np.array([2.0, 3.0, 0.5]), np.array([0.1, 10.0]))
+    scaled = irl.solve_off_policy_irl(problem, data, w0, 10, weight_scales=scales, **stop)
+    assert raw.iterations >= 3
+    for r_raw, r_scaled in zip(raw.history, scaled.history, strict=False):
+        np.testing.assert_allclose(r_scaled.policy_weights, r_raw.policy_weights)
+        prev = w0 if r_raw.iteration == 0 else raw.history[r_raw.iteration - 1].policy_weights
+        change = np.linalg.norm((r_raw.policy_weights - prev) * scales[1])
+        assert r_scaled.policy_weight_change == pytest.approx(change)
+
+
+def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
+    """control.thrust_irl_retries: a vehicle failing the admissibility test is learned again
+    from fresh twin data (counted); with no retries left the learner raises."""
+    from dtrepro import control
+
+    calls = []
+    real = control._inadmissible
+
+    def first_check_fails_vehicle_1(costs, start, end):
+        bad = real(costs, start, end)
+        calls.append(len(costs))
+        if len(calls) == 1:
+            bad = bad.copy()
+            bad[: len(costs) // 2] = True  # every check start of vehicle 1 (of 2)
+        return bad
+
+    monkeypatch.setattr(control, "_inadmissible", first_check_fails_vehicle_1)
+    theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
+    anchor = np.array([[0.5, 0.2, -1.0], [-0.4, 0.1, -0.8]])
+    quick = {"rollouts": 12, "rollout_s": 10.0, "check_rollout_s": 20.0, "check_starts": 4}
+    pol = learn_policies(np.array([1.5, 1.0]), theta, ALPHA, _settings(retries=1, **quick),
+                         np.random.default_rng(5), anchor, 0.0)
+    np.testing.assert_array_equal(pol.diagnostics["retries"], [1, 0])
+    assert calls == [8, 4]  # the retry learns and checks vehicle 1 only
+    calls.clear()
+    with pytest.raises(PolicyNotAdmissibleError, match="vehicle 1"):
+        learn_policies(np.array([1.5, 1.0]), theta, ALPHA, _settings(retries=0, **quick),
+                       np.random.default_rng(5), anchor, 0.0)
