@@ -537,6 +537,8 @@ def _solve_vehicle(
 # keeps the twin (Ξ^DT, estimated current) at rest at its formation point (inverse_dynamics at
 # that one state with zero acceleration); the state-dependent inversion is not in this path.
 THRUST_VALUE_SIZE = 44
+#: the speed bound of a DOF whose drag features are not clipped (m/s, rad/s)
+UNBOUNDED_SPEED = 1e6
 THRUST_POLICY_SIZE = 16
 
 
@@ -579,10 +581,19 @@ def _thrust_value_features(x: np.ndarray, current: np.ndarray, desired_yaw: floa
     return np.concatenate([irl.quadratic_basis(8)(x), h, x[:, 0:4] * g], axis=1)
 
 
-def _thrust_policy_features(x: np.ndarray, current: np.ndarray, desired_yaw: float) -> np.ndarray:
+def _thrust_policy_features(
+    x: np.ndarray, current: np.ndarray, desired_yaw: float, speed_bounds: np.ndarray | None = None
+) -> np.ndarray:
     """ϖ_τ(X) (K, 16) = X, h'_k, e_k h''_k: the ν-gradients of the value features (the policy
-    of eq 14 is −½R⁻¹gᵀ∇V with g = M⁻¹ acting on ν only)."""
-    _, g, g2 = _drag_excess(x, current, desired_yaw)
+    of eq 14 is −½R⁻¹gᵀ∇V with g = M⁻¹ acting on ν only). With ``speed_bounds`` ((K or 1, 2, 4):
+    per DOF the lowest and highest ν of the twin data) the drag terms h'_k, h''_k are evaluated
+    at ν clipped to that range (the learned policy is not extrapolated beyond its data; X keeps
+    the raw ν)."""
+    nu_x = x
+    if speed_bounds is not None:
+        nu_x = x.copy()
+        nu_x[:, 4:8] = np.clip(x[:, 4:8], speed_bounds[:, 0], speed_bounds[:, 1])
+    _, g, g2 = _drag_excess(nu_x, current, desired_yaw)
     return np.concatenate([x, g, x[:, 0:4] * g2], axis=1)
 
 
@@ -647,6 +658,8 @@ class ThrustPolicy:
     hold_current_mps, hold_current_jacobian : (N, 3), (N, 3, 3) the estimated current (and its
     Jacobian) at the anchors, from which τ_ff is recomputed with the controller's current Ξ^DT
     (so a matched mass changes the hold thrust); max_error_m : feature saturation;
+    speed_bounds_mps : (N, 2, 4) lowest / highest body velocity of each DOF in the vehicle's twin
+    data, the range the drag features are evaluated in (±1e6 when unbounded);
     diagnostics : the learning checks (:func:`learn_thrust_policies`).
     """
 
@@ -658,6 +671,7 @@ class ThrustPolicy:
     hold_current_mps: np.ndarray
     hold_current_jacobian: np.ndarray
     max_error_m: float
+    speed_bounds_mps: np.ndarray
     iterations: np.ndarray
     converged: np.ndarray
     table1_iteration: np.ndarray
@@ -665,8 +679,9 @@ class ThrustPolicy:
     diagnostics: dict
 
     def features(self, learned_x: np.ndarray) -> np.ndarray:
-        """ϖ_τ (N, 16) for X (N, 8), row i with vehicle i's current c_i."""
-        return _thrust_policy_features(learned_x, self.hold_current_mps, self.desired_yaw_rad)
+        """ϖ_τ (N, 16) for X (N, 8), row i with vehicle i's current c_i and speed bounds."""
+        return _thrust_policy_features(learned_x, self.hold_current_mps, self.desired_yaw_rad,
+                                       self.speed_bounds_mps)
 
     def hold(
         self,
@@ -724,7 +739,13 @@ class ThrustIRLSettings:
     initial_policy: str
     behaviour_policy: str
     retries: int
-    table1_weights: str
+    table1_norm: str
+    start_speed_mps: float
+    check_transit_starts: int
+    check_transit_error_m: float
+    check_transit_speed_mps: float
+    drag_feature_speed: str
+    stop_rule: str
     dt_s: float
 
     @classmethod
@@ -755,7 +776,13 @@ class ThrustIRLSettings:
             initial_policy=control.thrust_initial_policy,
             behaviour_policy=control.thrust_behaviour_policy,
             retries=control.thrust_irl_retries,
-            table1_weights=control.thrust_table1_weights,
+            table1_norm=control.thrust_table1_norm,
+            start_speed_mps=control.thrust_irl_start_speed_mps,
+            check_transit_starts=control.irl_check_transit_starts,
+            check_transit_error_m=control.irl_check_transit_error_m,
+            check_transit_speed_mps=control.irl_check_transit_speed_mps,
+            drag_feature_speed=control.thrust_drag_feature_speed,
+            stop_rule=control.thrust_stop_rule,
             dt_s=dt_s,
         )
 
@@ -1058,6 +1085,7 @@ def learn_thrust_policies(
         hold_current_mps=vc,
         hold_current_jacobian=jac,
         max_error_m=settings.max_error_m,
+        speed_bounds_mps=np.stack([c["speed_bounds_mps"] for c in checks]),
         iterations=np.asarray([r.iterations for r in results]),
         converged=np.asarray([r.converged for r in results]),
         table1_iteration=np.asarray(
@@ -1068,17 +1096,17 @@ def learn_thrust_policies(
     )
 
 
-def _feature_scales(problem: irl.IRLProblem, data, settings: ThrustIRLSettings):
-    """The weight scales of the stop rules (``settings.table1_weights``): None for the raw
-    weights (``si``), or the RMS of every value and policy feature over the vehicle's twin data
-    (``feature_rms``: the rules then bound the change of V in cost units and of τ in N, N·m at
-    a typical state of the data)."""
-    if settings.table1_weights == "si":
+def _function_metrics(problem: irl.IRLProblem, data, settings: ThrustIRLSettings):
+    """The norms of Table 1's rule (``settings.table1_norm``): None for the Euclidean norms of
+    the weights (``weights``), or the Gram matrices ΦᵀΦ/K of the value and policy bases over
+    the vehicle's twin data (``function_rms``: ‖V^n − V^(n−1)‖ is the RMS of the change of V
+    over the data, cost units; ‖τ^n − τ^(n−1)‖ that of the thrust, N and N·m)."""
+    if settings.table1_norm == "weights":
         return None
     x = np.concatenate([traj.x for traj in data])
-    value_rms = np.sqrt(np.mean(problem.evaluate_value_basis(x) ** 2, axis=0))
-    policy_rms = np.sqrt(np.mean(problem.evaluate_policy_basis(x) ** 2, axis=0))
-    return value_rms, policy_rms
+    value = problem.evaluate_value_basis(x)
+    policy = problem.evaluate_policy_basis(x)
+    return value.T @ value / x.shape[0], policy.T @ policy / x.shape[0]
 
 
 @dataclass(frozen=True)
@@ -1115,54 +1143,99 @@ class _ThrustGroup:
             xl = body_error_state(xv, anchors_b, self.desired_yaw_rad, st.max_error_m)
             return np.einsum("nij,nj->ni", gains_b, xl[:, :8])
 
-        x0 = _rollout_starts(rng, anchor, self.desired_yaw_rad, b, st.start_error_m, 0.1, 0.5)
+        x0 = _rollout_starts(rng, anchor, self.desired_yaw_rad, b, st.start_error_m,
+                             st.start_speed_mps, 0.5)
         explore = irl.SumOfSinusoids(amplitude=st.exploration_N, n_components=6,
                                      frequency_range=(0.2, 3.0))
         rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
                                        anchor, b, st)
         data = self.to_learned(irl.collect_rollouts(
             rollouts, behaviour, x0, dt, int(round(st.rollout_s / dt)), explore, rng), rows, b)
+        bounds = np.full((len(rows), 2, 4), UNBOUNDED_SPEED)
+        bounds[:, 0] *= -1.0
+        if st.drag_feature_speed == "data_range":
+            for k in range(len(rows)):
+                nu = np.concatenate([traj.x[:, 4:8] for traj in data[k * b : (k + 1) * b]])
+                bounds[k] = [nu.min(axis=0), nu.max(axis=0)]
         interval_steps = max(1, int(round(st.interval_s / dt)))
         problems = [_thrust_problem(float(self.q[i]), st, self.current[i], self.desired_yaw_rad)
                     for i in rows]
         results = [
             irl.solve_off_policy_irl(
                 problems[k], data[k * b : (k + 1) * b], self.w0[i], interval_steps,
-                delta_V=st.delta_V, delta_tau=st.delta_tau, rel_tol=st.rel_tol,
+                delta_V=st.delta_V, delta_tau=st.delta_tau,
+                rel_tol=None if st.stop_rule == "table1" else st.rel_tol,
                 max_iterations=st.max_iterations,
-                weight_scales=_feature_scales(problems[k], data[k * b : (k + 1) * b], st),
+                weight_metrics=_function_metrics(problems[k], data[k * b : (k + 1) * b], st),
             )
             for k, i in enumerate(rows)
         ]
-        checks, bad, message = self.check(rows, results, problems, rng)
+        checks, bad, message = self.check(rows, results, problems, bounds, rng)
+        for k in range(len(rows)):
+            checks[k]["speed_bounds_mps"] = bounds[k]
         return results, checks, bad, message
 
-    def check(self, rows, results, problems, rng):
-        """Admissibility, V(X₀) against the closed-loop rollout cost and condition numbers of
-        the learned policies of vehicles ``rows``: (per-vehicle dicts, bad mask, message)."""
-        st, k = self.settings, self.settings.check_starts
-        anchor = self.anchor_m[rows]
-        anchors_k = np.repeat(anchor, k, axis=0)
-        w_rows = np.repeat(np.stack([r.policy_weights for r in results]), k, axis=0)
-        current_rows = np.repeat(self.current[rows], k, axis=0)
+    def policy_fn(self, rows, weights, bounds, copies):
+        """The learned policies of vehicles ``rows`` (weights (len(rows), 4, 16), drag-feature
+        speed bounds (len(rows), 2, 4)) on ``copies`` twins each: vehicle states → u."""
+        st = self.settings
+        anchors = np.repeat(self.anchor_m[rows], copies, axis=0)
+        w_rows = np.repeat(weights, copies, axis=0)
+        current_rows = np.repeat(self.current[rows], copies, axis=0)
+        bounds_rows = np.repeat(bounds, copies, axis=0)
 
         def learned_policy(xv):
-            xl = body_error_state(xv, anchors_k, self.desired_yaw_rad, st.max_error_m)
-            features = _thrust_policy_features(xl, current_rows, self.desired_yaw_rad)
+            xl = body_error_state(xv, anchors, self.desired_yaw_rad, st.max_error_m)
+            features = _thrust_policy_features(xl, current_rows, self.desired_yaw_rad,
+                                               bounds_rows)
             return np.einsum("nij,nj->ni", w_rows, features)
 
+        return learned_policy
+
+    def closed_loop(self, rows, weights, bounds, problems, rng, copies, error_m, speed_mps):
+        """Check rollouts of the learned policies from ``copies`` starts per vehicle (position
+        error ≤ ``error_m``, body velocities ±``speed_mps``, yaw ±0.3 rad): cost, start, end."""
+        st = self.settings
         rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
-                                       anchor, k, st)
-        x0 = _rollout_starts(rng, anchor, self.desired_yaw_rad, k, st.check_start_error_m, 0.0,
-                             0.3)
-        costs, start, end = _closed_loop_costs(
-            learned_policy, rollouts, x0, st, lambda d: self.to_learned(d, rows, k), problems, k
+                                       self.anchor_m[rows], copies, st)
+        x0 = _rollout_starts(rng, self.anchor_m[rows], self.desired_yaw_rad, copies, error_m,
+                             speed_mps, 0.3)
+        return _closed_loop_costs(
+            self.policy_fn(rows, weights, bounds, copies), rollouts, x0, st,
+            lambda d: self.to_learned(d, rows, copies), problems, copies,
         )
-        bad_start = _inadmissible(costs, start, end)
+
+    def check(self, rows, results, problems, bounds, rng):
+        """Admissibility, V(X₀) against the closed-loop rollout cost and condition numbers of
+        the learned policies of vehicles ``rows``: (per-vehicle dicts, bad mask, message).
+
+        The check starts (``check_starts`` per vehicle, at rest within ``check_start_error_m``)
+        give the V comparison and the admissibility test; with ``check_transit_starts`` the test
+        also runs from transit-like starts (``check_transit_error_m`` away, body velocities
+        ±``check_transit_speed_mps``: the mission's transit runs at saturated errors and such
+        speeds)."""
+        st, k = self.settings, self.settings.check_starts
+        weights = np.stack([r.policy_weights for r in results])
+        costs, start, end = self.closed_loop(rows, weights, bounds, problems, rng, k,
+                                             st.check_start_error_m, 0.0)
+        bad = _inadmissible(costs, start, end).reshape(len(rows), k)
         message = ""
-        if bad_start.any():
-            j = int(np.flatnonzero(bad_start)[0])
-            message = _inadmissible_message(int(rows[j // k]), j % k, costs[j], end[j])
+        if bad.any():
+            v, j = np.argwhere(bad)[0]
+            message = _inadmissible_message(int(rows[v]), int(j), costs[v * k + j],
+                                            end[v * k + j])
+        if st.check_transit_starts:
+            kt = st.check_transit_starts
+            t_costs, t_start, t_end = self.closed_loop(
+                rows, weights, bounds, problems, rng, kt, st.check_transit_error_m,
+                st.check_transit_speed_mps,
+            )
+            t_bad = _inadmissible(t_costs, t_start, t_end).reshape(len(rows), kt)
+            if t_bad.any() and not message:
+                v, j = np.argwhere(t_bad)[0]
+                message = "transit " + _inadmissible_message(
+                    int(rows[v]), int(j), t_costs[v * kt + j], t_end[v * kt + j])
+            bad = np.concatenate([bad, t_bad], axis=1)
         checks = []
         for m, res in enumerate(results):
             part = slice(m * k, (m + 1) * k)
@@ -1173,7 +1246,7 @@ class _ThrustGroup:
                 "rollout_cost": costs[part],
                 "condition_number_max": max(rec.condition_number for rec in res.history),
             })
-        return checks, bad_start.reshape(len(rows), k).any(axis=1), message
+        return checks, bad.any(axis=1), message
 
 
 def learn_policies(

@@ -766,9 +766,9 @@ class IterationRecord:
         ``W_tau^{n+1}``.
     value_weight_change : float or None
         ``||W_v^n - W_v^{n-1}||`` (Euclidean; times the value scales when the solver was given
-        ``weight_scales``); ``None`` at ``n = 0``.
+        ``weight_metrics``: the RMS change of V); ``None`` at ``n = 0``.
     policy_weight_change : float
-        ``||W_tau^{n+1} - W_tau^n||`` (Frobenius; times the policy scales likewise).
+        ``||W_tau^{n+1} - W_tau^n||`` (Frobenius; the RMS change of u likewise).
     residual_norm : float
         ``||X w - y||`` of the least-squares problem, cost units.
     relative_residual : float
@@ -926,7 +926,7 @@ def solve_off_policy_irl(
     stride: int | None = None,
     max_condition: float = 1e8,
     rank_deficiency: Literal["raise", "min_norm"] = "raise",
-    weight_scales: tuple[np.ndarray, np.ndarray] | None = None,
+    weight_metrics: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IRLResult:
     """Off-policy IRL policy iteration from data only (eq 12-17).
 
@@ -972,11 +972,12 @@ def solve_off_policy_irl(
     rank_deficiency : {"raise", "min_norm"}, optional
         On a rank-deficient or ill-conditioned data matrix: raise :class:`IRLDataError`
         (default), or use the truncated-SVD minimum-norm solution and flag it in the result.
-    weight_scales : (ndarray (n_v,), ndarray (n_p,)), optional
-        Scales of the value and policy basis functions (e.g. their RMS over the data): the stop
-        rules are then applied to the changes of the weights times these scales (weights of
-        unit-scale features, in cost and input units); the weights themselves are unchanged.
-        Default: the raw weights.
+    weight_metrics : (ndarray (n_v, n_v), ndarray (n_p, n_p)), optional
+        Gram matrices G of the value and policy bases over a set of states (e.g.
+        ``ΦᵀΦ / K`` over the data): the stop rules then measure a weight change Δw by
+        ``sqrt(Δwᵀ G Δw)`` (per input row for the policy, summed) — the RMS over those states
+        of the change of the *functions* V and u, in cost and input units. The weights
+        themselves are unchanged. Default: the Euclidean norms of the weights.
 
     Returns
     -------
@@ -1007,7 +1008,7 @@ def solve_off_policy_irl(
         )
         record = _iteration_record(
             iteration, matrix, target, solution, n_value, policy_weights, previous_value,
-            (rank, condition, deficient), delta_V, delta_tau, rel_tol, weight_scales,
+            (rank, condition, deficient), delta_V, delta_tau, rel_tol, weight_metrics,
         )
         history.append(record)
         if record.table1_met and table1_iteration is None:
@@ -1071,6 +1072,16 @@ def _checked_start(
     return policy_weights
 
 
+def _metric_norm(weights: np.ndarray, gram: np.ndarray | None) -> float:
+    """Euclidean/Frobenius norm of ``weights`` ((n,) or (m, n)), or with a Gram matrix ``gram``
+    (n, n) ``sqrt(Σ_rows w G wᵀ)``: the RMS of the function with those weights over the states
+    ``gram`` was built from."""
+    if gram is None:
+        return float(np.linalg.norm(weights))
+    w = np.atleast_2d(weights)
+    return float(np.sqrt(max(float(np.einsum("ki,ij,kj->", w, gram, w)), 0.0)))
+
+
 def _iteration_record(
     iteration: int,
     matrix: np.ndarray,
@@ -1083,7 +1094,7 @@ def _iteration_record(
     delta_V: float,  # noqa: N803 - the paper's symbol
     delta_tau: float,
     rel_tol: float | None,
-    weight_scales: tuple[np.ndarray, np.ndarray] | None = None,
+    weight_metrics: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> IterationRecord:
     """Step ``n``'s weights ``W_v^n``, ``W_tau^{n+1}`` from the eq (17) solution, their changes,
     the fit residual and the stop rules (paper's absolute and the relative one) on them;
@@ -1093,11 +1104,11 @@ def _iteration_record(
     next_policy = solution[n_value:].reshape(policy_weights.shape)
     residual = float(np.linalg.norm(matrix @ solution - target))
     target_norm = float(np.linalg.norm(target))
-    value_scale, policy_scale = (1.0, 1.0) if weight_scales is None else weight_scales
+    value_metric, policy_metric = (None, None) if weight_metrics is None else weight_metrics
     value_change = None
     if previous_value is not None:
-        value_change = float(np.linalg.norm((value_weights - previous_value) * value_scale))
-    policy_change = float(np.linalg.norm((next_policy - policy_weights) * policy_scale))
+        value_change = _metric_norm(value_weights - previous_value, value_metric)
+    policy_change = _metric_norm(next_policy - policy_weights, policy_metric)
     table1_met = (
         value_change is not None and value_change <= delta_V and policy_change <= delta_tau
     )
@@ -1107,10 +1118,8 @@ def _iteration_record(
         tiny = np.finfo(float).tiny
         relative_met = (
             value_change is not None
-            and value_change
-            <= rel_tol * max(float(np.linalg.norm(value_weights * value_scale)), tiny)
-            and policy_change
-            <= rel_tol * max(float(np.linalg.norm(next_policy * policy_scale)), tiny)
+            and value_change <= rel_tol * max(_metric_norm(value_weights, value_metric), tiny)
+            and policy_change <= rel_tol * max(_metric_norm(next_policy, policy_metric), tiny)
         )
     return IterationRecord(
         iteration=iteration,

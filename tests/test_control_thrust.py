@@ -193,9 +193,10 @@ def test_twin_lqr_start_is_the_lqr_of_the_linearised_twin():
     assert np.linalg.eigvals(a[0] + b[0] @ w0[:, :8]).real.max() < 0.0
 
 
-def test_weight_scales_move_only_the_stop_rule():
-    """control.thrust_table1_weights: feature_rms — the policy iteration is the same, the
-    recorded weight changes (on which Table 1's rule is read) are those of the scaled weights."""
+def test_function_norms_move_only_the_stop_rule():
+    """control.thrust_table1_norm: function_rms — the policy iteration is the same; the recorded
+    changes (on which Table 1's rule is read) are the RMS over the states of the change of the
+    functions u and V, not the weights' norms."""
     a = np.array([[0.0, 1.0], [0.0, -0.5]])
     b = np.array([[0.0], [1.0]])
     problem = irl.IRLProblem(
@@ -214,14 +215,19 @@ def test_weight_scales_move_only_the_stop_rule():
     stop = {"delta_V": 0.3, "delta_tau": 0.4, "rel_tol": 1e-9, "max_iterations": 12}
     w0 = np.array([[-1.0, -1.0]])
     raw = irl.solve_off_policy_irl(problem, data, w0, 10, **stop)
-    scales = (np.array([2.0, 3.0, 0.5]), np.array([0.1, 10.0]))
-    scaled = irl.solve_off_policy_irl(problem, data, w0, 10, weight_scales=scales, **stop)
+    states = rng.uniform(-0.5, 0.5, (200, 2))
+    phi_v, phi_p = problem.evaluate_value_basis(states), problem.evaluate_policy_basis(states)
+    metrics = (phi_v.T @ phi_v / 200, phi_p.T @ phi_p / 200)
+    rms = irl.solve_off_policy_irl(problem, data, w0, 10, weight_metrics=metrics, **stop)
     assert raw.iterations >= 3
-    for r_raw, r_scaled in zip(raw.history, scaled.history, strict=False):
-        np.testing.assert_allclose(r_scaled.policy_weights, r_raw.policy_weights)
+    for r_raw, r_rms in zip(raw.history, rms.history, strict=False):
+        np.testing.assert_allclose(r_rms.policy_weights, r_raw.policy_weights)
         prev = w0 if r_raw.iteration == 0 else raw.history[r_raw.iteration - 1].policy_weights
-        change = np.linalg.norm((r_raw.policy_weights - prev) * scales[1])
-        assert r_scaled.policy_weight_change == pytest.approx(change)
+        du = phi_p @ (r_raw.policy_weights - prev).T  # change of u at each state
+        assert r_rms.policy_weight_change == pytest.approx(np.sqrt(np.mean(du**2)))
+        if r_raw.iteration:
+            dv = phi_v @ (r_raw.value_weights - raw.history[r_raw.iteration - 1].value_weights)
+            assert r_rms.value_weight_change == pytest.approx(np.sqrt(np.mean(dv**2)))
 
 
 def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
@@ -243,7 +249,8 @@ def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
     monkeypatch.setattr(control, "_inadmissible", first_check_fails_vehicle_1)
     theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
     anchor = np.array([[0.5, 0.2, -1.0], [-0.4, 0.1, -0.8]])
-    quick = {"rollouts": 12, "rollout_s": 10.0, "check_rollout_s": 20.0, "check_starts": 4}
+    quick = {"rollouts": 12, "rollout_s": 10.0, "check_rollout_s": 20.0, "check_starts": 4,
+             "check_transit_starts": 0}
     pol = learn_policies(np.array([1.5, 1.0]), theta, ALPHA, _settings(retries=1, **quick),
                          np.random.default_rng(5), anchor, 0.0)
     np.testing.assert_array_equal(pol.diagnostics["retries"], [1, 0])
