@@ -1304,8 +1304,11 @@ def learn_policies(
     )
 
 
-def _casadi_thrust_features(ops, x: list, reference: list, desired_yaw, max_error, current):
-    """ϖ_τ(X) (16 scalars) of :func:`_thrust_policy_features` on CasADi scalars."""
+def _casadi_thrust_features(
+    ops, x: list, reference: list, desired_yaw, max_error, current, speed_lo=None, speed_hi=None
+):
+    """ϖ_τ(X) (16 scalars) of :func:`_thrust_policy_features` on CasADi scalars (the drag terms
+    at ν clipped to [``speed_lo``, ``speed_hi``] (4 each) when given)."""
     cs, sn = ops.cos(x[3]), ops.sin(x[3])
     dx, dy, dz = (x[k] - reference[k] for k in range(3))
     err = _saturated_error(ops, cs * dx + sn * dy, -sn * dx + cs * dy, dz, max_error)
@@ -1314,7 +1317,10 @@ def _casadi_thrust_features(ops, x: list, reference: list, desired_yaw, max_erro
     c_rest = _body_current(ops, 0.0 * state[3], desired_yaw, current)
     grads, curvatures = [], []
     for k in range(4):
-        _, grad, curvature = _drag_terms(ops, state[4 + k], c_now[k], c_rest[k])
+        nu = state[4 + k]
+        if speed_lo is not None:
+            nu = ops.fmin(ops.fmax(nu, speed_lo[k]), speed_hi[k])
+        _, grad, curvature = _drag_terms(ops, nu, c_now[k], c_rest[k])
         grads.append(grad)
         curvatures.append(state[k] * curvature)
     return state + grads + curvatures
@@ -1327,7 +1333,8 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     :func:`barrier_thrust`). Inputs: those of :func:`casadi_vehicle_accel` except
     ``policy_weights`` (the barrier accelerations come from it with zero policy weights), plus
     ``thrust_weights`` (4×16), ``hold_current`` (3) v̂^c at the anchor, ``hold`` (4) τ_ff,
-    ``theta_ctrl`` (nθ) and ``thrust_max_error`` (m). Outputs ``tau`` (4) and ``active``."""
+    ``theta_ctrl`` (nθ), ``thrust_max_error`` (m) and ``speed_lo``, ``speed_hi`` (4 each, the
+    drag features' speed bounds). Outputs ``tau`` (4) and ``active``."""
     accel_fn = casadi_vehicle_accel(n_auv, n_obstacles)
     syms = {
         name: ca.SX.sym(name, *accel_fn.size_in(i))
@@ -1341,6 +1348,8 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
         "hold": ca.SX.sym("hold", 4),
         "theta_ctrl": ca.SX.sym("theta_ctrl", N_THETA),
         "thrust_max_error": ca.SX.sym("thrust_max_error"),
+        "speed_lo": ca.SX.sym("speed_lo", 4),
+        "speed_hi": ca.SX.sym("speed_hi", 4),
     }
     own, params = syms["own"], syms["params"]
     alpha_bar, beta = params[0], syms["beta"]
@@ -1358,6 +1367,7 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     features = _casadi_thrust_features(
         CASADI, own_cols, reference, params[2], extra["thrust_max_error"],
         [extra["hold_current"][k] for k in range(3)],
+        [extra["speed_lo"][k] for k in range(4)], [extra["speed_hi"][k] for k in range(4)],
     )
     learned = ca.mtimes(extra["thrust_weights"], ca.vertcat(*features))
     a = barrier["accel"]

@@ -96,6 +96,18 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "acceleration turned into thrust by the twin's inverse dynamics",
     ),
     ReadingSwitch(
+        "control.thrust_table1_norm",
+        "function_rms",
+        "Table 1's rule ‖V^n − V^(n−1)‖ ≤ δ_V, ‖τ^n − τ^(n−1)‖ ≤ δ_τ on the functions (RMS over "
+        "the twin data, paper) or on the Euclidean norms of their basis weights (thrust policy)",
+    ),
+    ReadingSwitch(
+        "control.thrust_stop_rule",
+        "table1",
+        "the thrust policy iteration stops at Table 1's rule (paper) or runs on until a relative "
+        "tolerance also holds (in practice the iteration cap)",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

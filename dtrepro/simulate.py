@@ -628,6 +628,8 @@ class CompiledSwarmModels:
                 [pol.hold_current_mps for pol in self.policies]
             ).T
             constants["thrust_max_error"] = self.policies[0].max_error_m
+            bounds = np.concatenate([pol.speed_bounds_mps for pol in self.policies])
+            constants["speed_lo"], constants["speed_hi"] = bounds[:, 0].T, bounds[:, 1].T
         else:
             constants.pop("thrust_weights")
         for name, value in constants.items():

@@ -11,6 +11,9 @@
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
 #   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
+#   control.thrust_table1_norm  Table 1's rule on the functions V, tau (RMS over the twin data, paper)
+#                       vs on their weights (with policy_input=thrust)
+#   control.thrust_stop_rule  the thrust iteration stops at Table 1's rule (paper) vs a relative tolerance
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -30,6 +33,8 @@ cases:
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.policy_input=acceleration]
+  - [control.policy_input=thrust, control.thrust_table1_norm=weights]
+  - [control.policy_input=thrust, control.thrust_stop_rule=table1_and_relative]
   - [flow.estimator.family.start=truth_layout]
   - [flow.estimator.family.n_neurons=select]
 timeout_s: 1800
