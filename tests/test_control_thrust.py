@@ -259,3 +259,23 @@ def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
     with pytest.raises(PolicyNotAdmissibleError, match="vehicle 1"):
         learn_policies(np.array([1.5, 1.0]), theta, ALPHA, _settings(retries=0, **quick),
                        np.random.default_rng(5), anchor, 0.0)
+
+
+def test_drag_features_are_held_at_the_data_speed_range():
+    """control.thrust_drag_feature_speed: data_range — inside the bounds the policy features are
+    the unclipped ones; outside, the drag terms are those at the nearest bound and X keeps the
+    raw velocity (no extrapolation of h', h'' beyond the data)."""
+    rng = np.random.default_rng(7)
+    current = np.array([0.2, -0.1, 0.0])
+    bounds = np.array([[[-0.2, -0.1, -0.15, -0.3], [0.25, 0.1, 0.15, 0.3]]])
+    inside = np.concatenate([rng.normal(size=(20, 4)) * 0.2, rng.uniform(-0.09, 0.09, (20, 4))],
+                            axis=1)
+    np.testing.assert_allclose(_thrust_policy_features(inside, current, 0.3, bounds),
+                               _thrust_policy_features(inside, current, 0.3))
+    fast = inside.copy()
+    fast[:, 4:8] *= 20.0  # far outside the bounds
+    clipped = fast.copy()
+    clipped[:, 4:8] = np.clip(fast[:, 4:8], bounds[:, 0], bounds[:, 1])
+    held = _thrust_policy_features(fast, current, 0.3, bounds)
+    np.testing.assert_allclose(held[:, 8:], _thrust_policy_features(clipped, current, 0.3)[:, 8:])
+    np.testing.assert_array_equal(held[:, :8], fast)
