@@ -195,6 +195,7 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | Thrus
         out["irl.value_vs_rollout_median_rel"] = float(np.median(rel))
         out["irl.value_vs_rollout_max_rel"] = float(rel.max())
         out["irl.value_check_starts"] = int(rel.size)
+        out["irl.admissibility_retries"] = int(sum(d["retries"].sum() for d in diag))
         return out
     r = np.asarray(cfg.control.input_weight_R, dtype=float)
     worst = 0.0
