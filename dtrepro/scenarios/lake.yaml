@@ -111,11 +111,11 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
-control:                 # the thrust-level IRL (the paper's reading, control.policy_input: thrust):
-  policy_input: acceleration   # one twin vehicle never meets Table 1's delta_V/delta_tau in 30
-                         # iterations (irl.table1_met 0) and the learner raises PolicyNotAdmissibleError
-                         # in a share of random draws (docs/benchmarks.md "Session 6"): the easier
-                         # reading stays this scenario's default
+control:                 # the thrust-level IRL (the paper's reading) with the session-7 learner (twin-LQR
+  policy_input: thrust   # start, Table 1 on the functions' norms, stop at the rule, drag features held at
+                         # the data's speeds, transit check, retries): every closed-loop bar on the config
+                         # seed and 9/10 of seeds 1-10 (seed 7: the matching run's mass error 0.20),
+                         # learning bars 10/10 (docs/paper-mapping.md "Policy input", session 7)
   barrier_form: potential_field  # eq (10)'s barrier (the paper's reading) is kicked by the 2 cm position
                          # noise at the 0.40 m pair spacing: matching bars fail on seeds 4, 7, 10 of
                          # 1-10 (docs/benchmarks.md "Session 6"); the earlier field stays here
