@@ -111,17 +111,14 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
-control:                 # the thrust-level IRL (the paper's reading, control.policy_input: thrust):
-  policy_input: acceleration   # one twin vehicle never meets Table 1's delta_V/delta_tau in 30
-                         # iterations (irl.table1_met 0) and the learner raises PolicyNotAdmissibleError
-                         # in a share of random draws (docs/benchmarks.md "Session 6"): the easier
-                         # reading stays this scenario's default
+control:                 # the thrust-level IRL (the paper's reading) with the session-7 learner (twin-LQR
+  policy_input: thrust   # start, Table 1 on the functions' norms, stop at the rule, drag features held at
+                         # the data's speeds, transit check, retries): learning bars 10/10 of seeds 1-10
+                         # (docs/paper-mapping.md "Policy input", docs/benchmarks.md "Session 7")
   barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
   barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
                          # spacing kicked it (matching bars failed on seeds 4, 10, session 6);
-                         # filtered: every closed-loop bar on the config seed and 9/10 of seeds
-                         # 1-10 (seed 7: the matching misses AUV 3's mass drop; k_o = 0 or the
-                         # potential field pass it), the paper's no-dt clears the tube on all 11
+                         # filtered: the paper's no-dt clears the tube on all 11 seeds measured
 
 sim:
   dt_s: 0.05
