@@ -187,6 +187,13 @@ class EstimatorFamilyConfig(Strict):
         "'truth_layout': the truth's own centres and widths shifted by initial_centre_shift_m and "
         "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
     )
+    segment_s: PositiveFloat = Field(
+        6.0,
+        description="data start: length (s) of the log segments on which local constant "
+        "currents are fitted (session 6 used 3 s, flow.estimator.init_segment_s); longer segments "
+        "give fewer, less noisy samples, and the static fits to them start eq (7) in the basin of "
+        "the least residual (docs/benchmarks.md, session 7)",
+    )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
     )
@@ -869,7 +876,8 @@ def _check_obstacles_clear(cfg: Scenario) -> None:
 
 def _check_sampling(cfg: Scenario) -> None:
     """The survey holds the estimator's M windows and its local-currents segments (5 steps at
-    least, as ``estimation.local_currents``); an IRL rollout holds one interval."""
+    least, as ``estimation.local_currents``; the truth-layout start's and the data start's); an
+    IRL rollout holds one interval."""
     steps = cfg.flow.survey.n_steps
     if cfg.flow.estimator.windows_M > steps:
         raise FieldRuleError(
@@ -884,6 +892,13 @@ def _check_sampling(cfg: Scenario) -> None:
             "flow.estimator.init_segment_s",
             f"{e.init_segment_s} s gives {segment_steps} survey steps; the local_currents start "
             f"needs 5..{steps} (flow.survey.duration_s / dt_s)",
+        )
+    family_steps = int(round(e.family.segment_s / cfg.flow.survey.dt_s))
+    if e.family.start == "data" and not 5 <= family_steps <= steps:
+        raise FieldRuleError(
+            "flow.estimator.family.segment_s",
+            f"{e.family.segment_s} s gives {family_steps} survey steps; the data start needs "
+            f"5..{steps} (flow.survey.duration_s / dt_s)",
         )
     dt = cfg.sim.dt_s
     c = cfg.control

@@ -11,6 +11,7 @@ or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -98,8 +99,8 @@ def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
     e = cfg.flow.estimator
     if e.family.start == "data":
         return estimate_flow_data_start(log, twin, resolved_n_neurons(cfg), settings,
-                                        FamilySettings.from_config(e.family), e.init_segment_s,
-                                        ctx.sub_rng("estimator_start"))
+                                        FamilySettings.from_config(e.family),
+                                        e.family.segment_s, ctx.sub_rng("estimator_start"))
     alpha0 = initial_alpha(cfg)
     if e.start_strategy == "weights_first":
         est = estimate_flow_weights_first(log, twin, alpha0, settings, e.weight_phase_iterations)
@@ -163,20 +164,44 @@ def survey_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
     return guidance_log(cfg, ctx, truth)
 
 
-def _estimate(cfg: Scenario, ctx: StageContext) -> None:
+class FlowFit(NamedTuple):
+    """What :func:`estimate_on_grid` computes: the data, the estimate, the constant-current
+    baseline v0 (m/s) and the three fields (m/s) on the e_c grid ``points`` (m)."""
+
+    truth: Any
+    log: SurveyLog
+    twin: np.ndarray
+    settings: EstimatorSettings
+    estimate: FlowEstimate
+    baseline_mps: np.ndarray
+    points: np.ndarray
+    v_true: np.ndarray
+    v_pred: np.ndarray
+    v_base: np.ndarray
+
+
+def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
+    """The survey data, the eq (4)-(7) estimate, the constant-current baseline and their fields
+    on the grid over the operating region (the stage without its oracle and artifacts; the CI
+    acceptance test over seeds runs this)."""
     truth = common.true_field(cfg)
     log = survey_log(cfg, ctx, truth)
     twin = common.twin_theta(cfg)
     settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
     est = _fit(cfg, ctx, log, twin, settings)
-    alpha0 = est.initial_alpha
     v0 = fit_constant_current(log, twin, settings)
-
     lower, upper = operating_region(cfg)
     shape = tuple(cfg.flow.grid_shape)
     points, v_true = field_on_grid(truth, lower, upper, shape)
     _, v_pred = field_on_grid(RBFField(est.alpha), lower, upper, shape)
     _, v_base = field_on_grid(UniformField(v0), lower, upper, shape)
+    return FlowFit(truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base)
+
+
+def _estimate(cfg: Scenario, ctx: StageContext) -> None:
+    truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base = estimate_on_grid(
+        cfg, ctx)
+    alpha0 = est.initial_alpha
     e_c = field_error(v_true, v_pred)
     e_base = field_error(v_true, v_base)
     field = {
