@@ -187,12 +187,13 @@ class EstimatorFamilyConfig(Strict):
         "'truth_layout': the truth's own centres and widths shifted by initial_centre_shift_m and "
         "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
     )
-    segment_s: PositiveFloat = Field(
-        6.0,
-        description="data start: length (s) of the log segments on which local constant "
-        "currents are fitted (session 6 used 3 s, flow.estimator.init_segment_s); longer segments "
-        "give fewer, less noisy samples, and the static fits to them start eq (7) in the basin of "
-        "the least residual (docs/benchmarks.md, session 7)",
+    segment_s: Annotated[list[PositiveFloat], Field(min_length=1)] = Field(
+        [3.0, 6.0],
+        description="data start: lengths (s) of the log segments on which local constant "
+        "currents are fitted, one set of static fits per length (session 6: [3.0], as "
+        "flow.estimator.init_segment_s); longer segments give fewer samples that average more "
+        "noise; with several lengths the kept fits of all are ranked by eq (7)'s residual at "
+        "the start (docs/benchmarks.md, session 7)",
     )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
@@ -202,6 +203,14 @@ class EstimatorFamilyConfig(Strict):
     )
     screen_iterations: int = Field(
         3, ge=1, description="eq (7) iterations of each screened start (counted in iterations)"
+    )
+    screen_score: Literal["gn_minimum", "residual"] = Field(
+        "gn_minimum",
+        description="data start: the screened start continued is the one of least residual at "
+        "the minimum of eq (7)'s Gauss-Newton model at its screened iterate ('gn_minimum': where "
+        "its basin ends by its own linearisation) or of least residual reached after "
+        "screen_iterations ('residual', session 6: it chose a shallower basin that was ahead "
+        "after 3 iterations)",
     )
     centre_placement: Literal["box", "kmeans"] = Field(
         "box",
@@ -893,13 +902,14 @@ def _check_sampling(cfg: Scenario) -> None:
             f"{e.init_segment_s} s gives {segment_steps} survey steps; the local_currents start "
             f"needs 5..{steps} (flow.survey.duration_s / dt_s)",
         )
-    family_steps = int(round(e.family.segment_s / cfg.flow.survey.dt_s))
-    if e.family.start == "data" and not 5 <= family_steps <= steps:
-        raise FieldRuleError(
-            "flow.estimator.family.segment_s",
-            f"{e.family.segment_s} s gives {family_steps} survey steps; the data start needs "
-            f"5..{steps} (flow.survey.duration_s / dt_s)",
-        )
+    for length in e.family.segment_s if e.family.start == "data" else []:
+        family_steps = int(round(length / cfg.flow.survey.dt_s))
+        if not 5 <= family_steps <= steps:
+            raise FieldRuleError(
+                "flow.estimator.family.segment_s",
+                f"{length} s gives {family_steps} survey steps; the data start needs "
+                f"5..{steps} (flow.survey.duration_s / dt_s)",
+            )
     dt = cfg.sim.dt_s
     c = cfg.control
     rollout_steps = int(round(c.irl_rollout_s / dt))

@@ -296,6 +296,10 @@ class FlowEstimate:
     normal_condition : float
         Condition number of the column-scaled (unit-free) LᵀL of the free flow parameters at α̂
         (start offsets marginalised): how well the data determine α.
+    predicted_min_residual_norm : float
+        √(2 (½‖r‖² − ½‖L δ_GN‖²)) (m) at α̂: the residual norm at the minimum of eq (7)'s
+        Gauss–Newton model there (δ_GN the undamped step, :func:`_predicted_gn_decrease`): where
+        the basin of α̂ ends by its own linearisation (the data start's screen compares by it).
     discarded_screen_iterations : int
         Data start: eq (7) iterations spent on the screened starts not chosen.
     selected_n_neurons : int
@@ -324,6 +328,7 @@ class FlowEstimate:
     covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     free_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     normal_condition: float = float("nan")
+    predicted_min_residual_norm: float = float("nan")
     discarded_screen_iterations: int = 0
     selected_n_neurons: int = 0
     selection_criterion: dict = field(default_factory=dict)
@@ -823,6 +828,7 @@ class _SolveResult:
     singular_values: np.ndarray
     covariance: np.ndarray
     normal_condition: float
+    predicted_min_residual_norm: float
 
 
 def _flow_covariance(r: np.ndarray, jac: np.ndarray, n_alpha: int) -> tuple[np.ndarray, float]:
@@ -1156,11 +1162,15 @@ def _gauss_newton(
     if best_cost < it.cost:
         z = best_z
         r, jac = residual_and_jacobian(z)
-    sv = (np.linalg.svd(jac[:, :n_alpha], compute_uv=False)
-          if np.all(np.isfinite(jac)) else np.zeros(0))
+    finite = bool(np.all(np.isfinite(jac)) and np.all(np.isfinite(r)))
+    sv = np.linalg.svd(jac[:, :n_alpha], compute_uv=False) if finite else np.zeros(0)
+    cost = 0.5 * float(r @ r)
+    predicted_min = (max(cost - _predicted_gn_decrease(jac.T @ jac, jac.T @ r), 0.0) if finite
+                     else float("inf"))
     return _SolveResult(z, iterations, converged, status, history,
                         float(np.linalg.norm(r)), initial_norm, sv,
-                        *_flow_covariance(r, jac, n_alpha))
+                        *_flow_covariance(r, jac, n_alpha),
+                        float(np.sqrt(2.0 * predicted_min)))
 
 
 # --------------------------------------------------------------------------- data-driven start
@@ -1577,6 +1587,7 @@ def estimate_flow(
         covariance=res.covariance,
         free_mask=free.copy(),
         normal_condition=res.normal_condition,
+        predicted_min_residual_norm=res.predicted_min_residual_norm,
     )
 
 
@@ -1690,6 +1701,10 @@ class FamilySettings:
         The best static fits screened by ``screen_iterations`` iterations of eq (7) each.
     screen_iterations : int
         Eq (7) iterations per screened start (counted in the estimate's ``iterations``).
+    screen_score : {"gn_minimum", "residual"}
+        How the screen compares its starts: by the residual at the minimum of eq (7)'s
+        Gauss–Newton model at each screened iterate (where its basin ends by its own
+        linearisation), or by the residual reached after ``screen_iterations`` (session 6).
     centre_placement : {"box", "kmeans"}
         Centres uniform in the box of the sample positions grown by ``box_margin_m``, or k-means
         centres of the positions jittered by ``centre_jitter_m``.
@@ -1712,6 +1727,7 @@ class FamilySettings:
     n_starts: int
     n_screened: int
     screen_iterations: int
+    screen_score: str
     centre_placement: str
     box_margin_m: float
     width_spacing_factor: float
@@ -1888,11 +1904,41 @@ def estimate_weight_t_values(estimate: FlowEstimate) -> np.ndarray:
     return t
 
 
+def eq7_start_residuals(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
+                        offsets: list[np.ndarray | None], settings: EstimatorSettings
+                        ) -> np.ndarray:
+    """‖V^E(α^(0)) − δ^E‖ (m) of eq (4)-(7) at each start (one replay of the twin model per start,
+    positions only, no sensitivities): how well each start explains the whole log, on the same
+    scale for starts fitted to different local-current samples.
+
+    Parameters
+    ----------
+    starts : list of ndarray, shape (P, 5)
+        The starts α^(0) (one P for all).
+    offsets : list of (ndarray, shape (N, 3)) or None
+        Each start's start offsets δ_i (used with ``settings.estimate_start``; None: zeros).
+    """
+    if not starts:
+        return np.zeros(0)
+    first = np.asarray(starts[0], dtype=float).reshape(-1)
+    problem = _Problem(log, twin_theta, settings, "rbf", first, np.ones(first.size, dtype=bool))
+    norms = []
+    for alpha, offset in zip(starts, offsets, strict=True):
+        tail = np.zeros(3 * log.n_vehicles if settings.estimate_start else 0)
+        if settings.estimate_start and offset is not None:
+            tail = np.asarray(offset, dtype=float).ravel()
+        r = problem.residual(np.concatenate([np.asarray(alpha, dtype=float).reshape(-1), tail]))
+        norms.append(float(np.linalg.norm(r)) if np.all(np.isfinite(r)) else float("inf"))
+    return np.asarray(norms)
+
+
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
-                         offsets: np.ndarray | None, settings: EstimatorSettings,
+                         offsets: list[np.ndarray | None], settings: EstimatorSettings,
                          family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
     """Screen the starts by ``screen_iterations`` of eq (7) each; continue the one of least
-    residual to the stop rule, the layout of a neuron whose weight the screened estimate
+    ``screen_score`` (the residual reached, or the residual at the minimum of the Gauss–Newton
+    model at the screened iterate, :attr:`FlowEstimate.predicted_min_residual_norm`) to the
+    stop rule, the layout of a neuron whose weight the screened estimate
     determines to fewer than ``freeze_below_t`` standard errors (eq 7's own covariance) fixed.
 
     Returns its estimate (iterations of its screen and continuation, histories concatenated),
@@ -1900,8 +1946,11 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
     """
     screen = replace(settings, max_iterations=min(family.screen_iterations,
                                                   settings.max_iterations))
-    screened = [estimate_flow(log, twin_theta, alpha, screen, offsets) for alpha in starts]
-    chosen = int(np.argmin([e.residual_norm for e in screened]))
+    screened = [estimate_flow(log, twin_theta, alpha, screen, offset)
+                for alpha, offset in zip(starts, offsets, strict=True)]
+    scores = [e.predicted_min_residual_norm if family.screen_score == "gn_minimum"
+              else e.residual_norm for e in screened]
+    chosen = int(np.argmin(scores))
     best = screened[chosen]
     others = sum(e.iterations for e in screened) - best.iterations
     left = settings.max_iterations - best.iterations
@@ -1926,15 +1975,21 @@ def estimate_flow_data_start(
     n_neurons: int | str,
     settings: EstimatorSettings,
     family: FamilySettings,
-    segment_s: float,
+    segment_s: float | tuple[float, ...],
     rng: np.random.Generator,
 ) -> FlowEstimate:
     """Eq (7) from the family's own data-driven start (reads the log only, never the truth).
 
-    1. :func:`local_currents` on ``segment_s`` segments of the log;
-    2. P̂ = ``n_neurons`` or, for "select", :func:`select_n_neurons` (BIC of the static fit);
-    3. :func:`static_start_candidates`: ``n_starts`` layouts placed from the surveyed positions,
-       each fitted statically to the local currents; the ``n_screened`` best are kept;
+    1. :func:`local_currents` on segments of each length in ``segment_s`` (s) of the log;
+    2. P̂ = ``n_neurons`` or, for "select", :func:`select_n_neurons` (BIC of the static fit to
+       the samples of the first length);
+    3. :func:`static_start_candidates`: per segment length, ``n_starts`` layouts placed from the
+       surveyed positions, each fitted statically to that length's local currents; its
+       ``n_screened`` best (static misfit) are kept. With more than one length the kept starts
+       are ranked by :func:`eq7_start_residuals` (the eq 7 residual at the start: one scale for
+       all) and the ``n_screened`` best go on. Short segments give many noisy samples, long
+       ones few samples that average the noise but blur the field; which serves a log best is
+       not known in advance, and the static misfit on one length's samples does not say it;
     4. :func:`_screen_and_continue`: ``screen_iterations`` of eq (7) from each, the best
        continued to the stop rule under the identifiability rule: a neuron whose weight the
        screened estimate determines to fewer than ``freeze_below_t`` standard errors
@@ -1951,21 +2006,34 @@ def estimate_flow_data_start(
         used; ``frozen_neurons`` the neurons the rule froze.
     """
     start = time.perf_counter()
-    samples = local_currents(log, twin_theta, segment_s, settings.axis_weights)
+    lengths = (segment_s,) if np.isscalar(segment_s) else tuple(segment_s)
+    if not lengths:
+        raise ValueError("segment_s needs at least one segment length")
     criterion: dict[int, float] = {}
-    if n_neurons == "select":
-        n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
-    candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
-    starts = [alpha for _, alpha in candidates[: family.n_screened]]
+    starts: list[np.ndarray] = []
+    offsets: list[np.ndarray | None] = []
+    init_iterations = 0
+    for length in lengths:
+        samples = local_currents(log, twin_theta, float(length), settings.axis_weights)
+        init_iterations += samples.iterations
+        if n_neurons == "select":
+            n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
+        candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
+        starts += [alpha for _, alpha in candidates[: family.n_screened]]
+        offsets += [samples.start_offsets if settings.estimate_start else None] * min(
+            family.n_screened, len(candidates))
+    if len(lengths) > 1:
+        order = np.argsort(eq7_start_residuals(log, twin_theta, starts, offsets, settings),
+                           kind="stable")[: family.n_screened]
+        starts, offsets = [starts[k] for k in order], [offsets[k] for k in order]
     init_seconds = time.perf_counter() - start
-    offsets = samples.start_offsets if settings.estimate_start else None
     fit, chosen, others, frozen = _screen_and_continue(log, twin_theta, starts, offsets,
                                                        settings, family)
     return replace(
         fit,
         initial_alpha=starts[chosen].copy(),
         seconds=time.perf_counter() - start,
-        init_iterations=samples.iterations,
+        init_iterations=init_iterations,
         init_seconds=init_seconds,
         discarded_screen_iterations=others,
         selected_n_neurons=int(n_neurons),

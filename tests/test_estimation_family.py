@@ -123,9 +123,11 @@ def test_field_standard_error_is_the_linear_propagation_for_the_weights():
         (["flow.estimator.family.n_starts=2", "flow.estimator.family.n_screened=3"], "n_screened"),
         (["flow.estimator.family.n_neurons=0"], "n_neurons"),
         (["flow.estimator.family.n_neurons=some"], "n_neurons"),
-        (["flow.estimator.family.segment_s=100"], "flow.estimator.family.segment_s"),
-        (["flow.estimator.family.segment_s=0.1"], "flow.estimator.family.segment_s"),
-        (["flow.estimator.family.segment_s=0"], "segment_s"),
+        (["flow.estimator.family.segment_s=[100]"], "flow.estimator.family.segment_s"),
+        (["flow.estimator.family.segment_s=[3, 0.1]"], "flow.estimator.family.segment_s"),
+        (["flow.estimator.family.segment_s=[0]"], "segment_s"),
+        (["flow.estimator.family.segment_s=[]"], "segment_s"),
+        (["flow.estimator.family.screen_score=best"], "screen_score"),
     ],
 )
 def test_family_config_mistakes_name_the_field(overrides, field):

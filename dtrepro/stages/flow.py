@@ -100,7 +100,8 @@ def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
     if e.family.start == "data":
         return estimate_flow_data_start(log, twin, resolved_n_neurons(cfg), settings,
                                         FamilySettings.from_config(e.family),
-                                        e.family.segment_s, ctx.sub_rng("estimator_start"))
+                                        tuple(e.family.segment_s),
+                                        ctx.sub_rng("estimator_start"))
     alpha0 = initial_alpha(cfg)
     if e.start_strategy == "weights_first":
         est = estimate_flow_weights_first(log, twin, alpha0, settings, e.weight_phase_iterations)
