@@ -4,9 +4,10 @@ Each case is the flow stage's own estimate (:func:`dtrepro.stages.flow.estimate_
 guidance survey, the data start that reads no truth with P̂ = P* — the reading "model order
 known" —, eq 7, the constant-current baseline), judged against the scenario's own gating
 ``flow.*`` thresholds (a bar marked ``expected: fail`` does not gate, as in ``dtrepro check``).
-The CI profile is the scenario as configured with two seeds that failed a flow bar with the
-session-6 start (3 s segments): pool 3 (26 iterations) and 8 (e_c 3.1e-3 m/s), lake 1 (e_c
-4.8e-3) and 2 (e_c 1.41e-2), sea 1 (44 iterations) and 2. The oracle and the artifacts are left
+The cases are the scenarios as configured with two seeds that failed a flow bar with the
+session-6 start (3 s segments, screen by the residual reached): pool 3 (26 iterations) and 8
+(e_c 3.1e-3 m/s), lake 1 (e_c 4.8e-3) and 2 (e_c 1.41e-2); the CI profile runs those four; the
+sea's seeds 1 and 2 are marked slow. The oracle and the artifacts are left
 out (they do not change the estimate); the seeds 1–20 table is in docs/benchmarks.md, session 7.
 """
 
@@ -32,9 +33,15 @@ class _FlowContext:
         return stage_rng(self.cfg.seed, f"flow/{key}")
 
 
+# the sea's eq 7 runs to its 250-iteration cap on seed 1 (its flow.iterations bar is marked
+# expected: fail), minutes of CPU: outside the CI profile
+_SEA = pytest.mark.slow
+
+
 @pytest.mark.parametrize(
     "scenario,seed",
-    [("pool", 3), ("pool", 8), ("lake", 1), ("lake", 2), ("sea", 1), ("sea", 2)],
+    [("pool", 3), ("pool", 8), ("lake", 1), ("lake", 2),
+     pytest.param("sea", 1, marks=_SEA), pytest.param("sea", 2, marks=_SEA)],
 )
 def test_flow_bars_hold_on_other_noise_seeds(scenario: str, seed: int) -> None:
     cfg = load_scenario(scenario, [], seed)
