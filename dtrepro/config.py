@@ -192,14 +192,16 @@ class EstimatorFamilyConfig(Strict):
         description="data start: lengths (s) of the log segments on which local constant "
         "currents are fitted, one set of static fits per length (session 6: [3.0], as "
         "flow.estimator.init_segment_s); longer segments give fewer samples that average more "
-        "noise; with several lengths the kept fits of all are ranked by eq (7)'s residual at "
-        "the start (docs/benchmarks.md, session 7)",
+        "noise; the n_screened best fits of every length are screened (docs/benchmarks.md, "
+        "session 7)",
     )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
     )
     n_screened: int = Field(
-        3, ge=1, description="data start: best static fits screened by a few eq (7) iterations"
+        3, ge=1,
+        description="data start: best static fits per segment length screened by a few eq (7) "
+        "iterations",
     )
     screen_iterations: int = Field(
         3, ge=1, description="eq (7) iterations of each screened start (counted in iterations)"

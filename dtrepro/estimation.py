@@ -1904,34 +1904,6 @@ def estimate_weight_t_values(estimate: FlowEstimate) -> np.ndarray:
     return t
 
 
-def eq7_start_residuals(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
-                        offsets: list[np.ndarray | None], settings: EstimatorSettings
-                        ) -> np.ndarray:
-    """‖V^E(α^(0)) − δ^E‖ (m) of eq (4)-(7) at each start (one replay of the twin model per start,
-    positions only, no sensitivities): how well each start explains the whole log, on the same
-    scale for starts fitted to different local-current samples.
-
-    Parameters
-    ----------
-    starts : list of ndarray, shape (P, 5)
-        The starts α^(0) (one P for all).
-    offsets : list of (ndarray, shape (N, 3)) or None
-        Each start's start offsets δ_i (used with ``settings.estimate_start``; None: zeros).
-    """
-    if not starts:
-        return np.zeros(0)
-    first = np.asarray(starts[0], dtype=float).reshape(-1)
-    problem = _Problem(log, twin_theta, settings, "rbf", first, np.ones(first.size, dtype=bool))
-    norms = []
-    for alpha, offset in zip(starts, offsets, strict=True):
-        tail = np.zeros(3 * log.n_vehicles if settings.estimate_start else 0)
-        if settings.estimate_start and offset is not None:
-            tail = np.asarray(offset, dtype=float).ravel()
-        r = problem.residual(np.concatenate([np.asarray(alpha, dtype=float).reshape(-1), tail]))
-        norms.append(float(np.linalg.norm(r)) if np.all(np.isfinite(r)) else float("inf"))
-    return np.asarray(norms)
-
-
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
                          offsets: list[np.ndarray | None], settings: EstimatorSettings,
                          family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
@@ -1985,11 +1957,11 @@ def estimate_flow_data_start(
        the samples of the first length);
     3. :func:`static_start_candidates`: per segment length, ``n_starts`` layouts placed from the
        surveyed positions, each fitted statically to that length's local currents; its
-       ``n_screened`` best (static misfit) are kept. With more than one length the kept starts
-       are ranked by :func:`eq7_start_residuals` (the eq 7 residual at the start: one scale for
-       all) and the ``n_screened`` best go on. Short segments give many noisy samples, long
-       ones few samples that average the noise but blur the field; which serves a log best is
-       not known in advance, and the static misfit on one length's samples does not say it;
+       ``n_screened`` best (static misfit) are screened, ``n_screened`` × lengths in all.
+       Short segments give many noisy samples, long ones few samples that average the noise
+       but blur the field; which serves a log best is not known in advance (lake config seed:
+       3 s, lake seeds 1 and 2: 6 s), and neither the static misfit on one length's samples
+       nor eq (7)'s residual at the start says it (ranking by it failed lake seeds 1, 2);
     4. :func:`_screen_and_continue`: ``screen_iterations`` of eq (7) from each, the best
        continued to the stop rule under the identifiability rule: a neuron whose weight the
        screened estimate determines to fewer than ``freeze_below_t`` standard errors
@@ -2022,10 +1994,6 @@ def estimate_flow_data_start(
         starts += [alpha for _, alpha in candidates[: family.n_screened]]
         offsets += [samples.start_offsets if settings.estimate_start else None] * min(
             family.n_screened, len(candidates))
-    if len(lengths) > 1:
-        order = np.argsort(eq7_start_residuals(log, twin_theta, starts, offsets, settings),
-                           kind="stable")[: family.n_screened]
-        starts, offsets = [starts[k] for k in order], [offsets[k] for k in order]
     init_seconds = time.perf_counter() - start
     fit, chosen, others, frozen = _screen_and_continue(log, twin_theta, starts, offsets,
                                                        settings, family)
