@@ -1904,6 +1904,27 @@ def estimate_weight_t_values(estimate: FlowEstimate) -> np.ndarray:
     return t
 
 
+def _screen_choice(screened: list[FlowEstimate], score: str) -> int:
+    """The screened start to continue (index).
+
+    "residual": least residual reached. "gn_minimum": of the starts whose Gauss–Newton model
+    predicts a minimum cost ½‖r‖² within one residual variance σ̂²/2 of the least predicted
+    one (a χ² difference under 1: basins the data cannot tell apart), the one of least
+    residual reached (the nearest to its minimum, so the fewest eq 7 iterations left);
+    σ̂² = ‖r‖² / (rows − unknowns) of the best predicted start, its own error scale.
+    """
+    residuals = np.array([e.residual_norm for e in screened])
+    if score == "residual":
+        return int(np.argmin(residuals))
+    predicted = np.array([e.predicted_min_residual_norm for e in screened])
+    best = int(np.argmin(predicted))
+    est = screened[best]
+    dof = max(est.n_residuals - (int(est.free_mask.sum()) + est.start_offsets.size), 1)
+    variance = est.residual_norm**2 / dof
+    tied = 0.5 * predicted**2 <= 0.5 * predicted[best] ** 2 + 0.5 * variance
+    return int(np.flatnonzero(tied)[np.argmin(residuals[tied])])
+
+
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
                          offsets: list[np.ndarray | None], settings: EstimatorSettings,
                          family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
@@ -1920,9 +1941,7 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
                                                   settings.max_iterations))
     screened = [estimate_flow(log, twin_theta, alpha, screen, offset)
                 for alpha, offset in zip(starts, offsets, strict=True)]
-    scores = [e.predicted_min_residual_norm if family.screen_score == "gn_minimum"
-              else e.residual_norm for e in screened]
-    chosen = int(np.argmin(scores))
+    chosen = _screen_choice(screened, family.screen_score)
     best = screened[chosen]
     others = sum(e.iterations for e in screened) - best.iterations
     left = settings.max_iterations - best.iterations
