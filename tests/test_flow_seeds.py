@@ -34,8 +34,8 @@ class _FlowContext:
         return stage_rng(self.cfg.seed, f"flow/{key}")
 
 
-# the sea's eq 7 runs to its 250-iteration cap on seed 1 (its flow.iterations bar is marked
-# expected: fail), minutes of CPU: outside the CI profile
+# the sea's eq 7 may run to its 250-iteration cap (seed 1: 250 with 6 s segments alone, 21 with
+# the default [3, 6]; its flow.iterations bar is marked expected: fail): outside the CI profile
 _SEA = pytest.mark.slow
 
 
