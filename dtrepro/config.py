@@ -187,14 +187,32 @@ class EstimatorFamilyConfig(Strict):
         "'truth_layout': the truth's own centres and widths shifted by initial_centre_shift_m and "
         "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
     )
+    segment_s: Annotated[list[PositiveFloat], Field(min_length=1)] = Field(
+        [3.0, 6.0],
+        description="data start: lengths (s) of the log segments on which local constant "
+        "currents are fitted, one set of static fits per length (session 6: [3.0], as "
+        "flow.estimator.init_segment_s); longer segments give fewer samples that average more "
+        "noise; the n_screened best fits of every length are screened (docs/benchmarks.md, "
+        "session 7)",
+    )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
     )
     n_screened: int = Field(
-        3, ge=1, description="data start: best static fits screened by a few eq (7) iterations"
+        3, ge=1,
+        description="data start: best static fits per segment length screened by a few eq (7) "
+        "iterations",
     )
     screen_iterations: int = Field(
         3, ge=1, description="eq (7) iterations of each screened start (counted in iterations)"
+    )
+    screen_score: Literal["gn_minimum", "residual"] = Field(
+        "gn_minimum",
+        description="data start: the screened start continued is the one of least residual at "
+        "the minimum of eq (7)'s Gauss-Newton model at its screened iterate ('gn_minimum': where "
+        "its basin ends by its own linearisation) or of least residual reached after "
+        "screen_iterations ('residual', session 6: it chose a shallower basin that was ahead "
+        "after 3 iterations)",
     )
     centre_placement: Literal["box", "kmeans"] = Field(
         "box",
@@ -951,7 +969,8 @@ def _check_obstacles_clear(cfg: Scenario) -> None:
 
 def _check_sampling(cfg: Scenario) -> None:
     """The survey holds the estimator's M windows and its local-currents segments (5 steps at
-    least, as ``estimation.local_currents``); an IRL rollout holds one interval."""
+    least, as ``estimation.local_currents``; the truth-layout start's and the data start's); an
+    IRL rollout holds one interval."""
     steps = cfg.flow.survey.n_steps
     if cfg.flow.estimator.windows_M > steps:
         raise FieldRuleError(
@@ -967,6 +986,14 @@ def _check_sampling(cfg: Scenario) -> None:
             f"{e.init_segment_s} s gives {segment_steps} survey steps; the local_currents start "
             f"needs 5..{steps} (flow.survey.duration_s / dt_s)",
         )
+    for length in e.family.segment_s if e.family.start == "data" else []:
+        family_steps = int(round(length / cfg.flow.survey.dt_s))
+        if not 5 <= family_steps <= steps:
+            raise FieldRuleError(
+                "flow.estimator.family.segment_s",
+                f"{length} s gives {family_steps} survey steps; the data start needs "
+                f"5..{steps} (flow.survey.duration_s / dt_s)",
+            )
     dt = cfg.sim.dt_s
     c = cfg.control
     rollout_steps = int(round(c.irl_rollout_s / dt))
