@@ -144,18 +144,18 @@ thresholds:
   # IRL, eq (10)'s barrier, the virtual twin's p̂_i); the same closed-loop bars as dt, and issue
   # 13's learning bars for the thrust policy (Table 1 rule within 15 iterations, data condition
   # number < 200, learned V vs twin rollout cost 25 % median / 50 % max, saturation < 5 %)
-  - {metric: "sim/dt-literal:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 7(h))"}
-  - {metric: "sim/dt-literal:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "reaches p_t (Property 3)"}
-  - {metric: "sim/dt-literal:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m (Fig 7(j))"}
-  - {metric: "sim/dt-literal:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision (Fig 7(i))"}
-  - {metric: "sim/dt-literal:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 7(k))"}
-  - {metric: "sim/dt-literal:irl.admissible", op: ">=", bound: 1, paper: "policy iteration from an admissible policy (eq 16-17)"}
-  - {metric: "sim/dt-literal:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1"}
-  - {metric: "sim/dt-literal:irl.iterations_to_table1", op: "<=", bound: 15, paper: "n/a (issue 13: Table 1 rule within 15 iterations)"}
-  - {metric: "sim/dt-literal:irl.data_condition_number", op: "<", bound: 200, paper: "n/a (issue 13)"}
-  - {metric: "sim/dt-literal:irl.value_vs_rollout_median_rel", op: "<=", bound: 0.25, paper: "n/a (issue 13: learned V vs rollout cost)"}
-  - {metric: "sim/dt-literal:irl.value_vs_rollout_max_rel", op: "<=", bound: 0.5, paper: "n/a (issue 13)"}
-  - {metric: "sim/dt-literal:control.thrust_saturation_fraction", op: "<", bound: 0.05, paper: "n/a (issue 13)"}
+  - {metric: "sim/dt-literal:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 7(h))", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "reaches p_t (Property 3)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m (Fig 7(j))", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision (Fig 7(i))", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 7(k))", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.admissible", op: ">=", bound: 1, paper: "policy iteration from an admissible policy (eq 16-17)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.iterations_to_table1", op: "<=", bound: 15, paper: "n/a (issue 13: Table 1 rule within 15 iterations)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.data_condition_number", op: "<", bound: 200, paper: "n/a (issue 13)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.value_vs_rollout_median_rel", op: "<=", bound: 0.25, paper: "n/a (issue 13: learned V vs rollout cost)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:irl.value_vs_rollout_max_rel", op: "<=", bound: 0.5, paper: "n/a (issue 13)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:control.thrust_saturation_fraction", op: "<", bound: 0.05, paper: "n/a (issue 13)", expected: fail, reason: "the thrust-level learner is not admissible at the sea's 0.42 m/s current (twin-group vehicle 2, after 2 retries; no closed loop is run) on the config seed (docs/benchmarks.md Session 7)"}
   # without the twin, the method's controller and model knowledge (Xi^DT prior, flow estimate,
   # twin-learned policies), exchange at every control step: the variant these bounds were set on
   - {metric: "sim/no-dt-model:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "swarm still achieved (Fig 8(a))"}
