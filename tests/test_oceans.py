@@ -203,9 +203,8 @@ _ORACLE_GAP = "CI profile (20 s survey, P̂ = P*), measured at session 7: e_c {}
 KNOWN_ORACLE_FAILURES: dict[tuple[str, str], str] = {
     # (geometry, ocean) -> reason, each a strict xfail of the issue's rule e_c <= 1.5 x oracle:
     # the estimate's own loss (noise, twin errors, the fit) is larger than what the tracks
-    # could give the same family with perfect data. The rule holds on pool 1, 2 and lake 1003.
-    ("pool", "random-3"): _ORACLE_GAP.format("4.1e-2", "2.1e-2 m/s"),
-    ("lake", "random-1001"): _ORACLE_GAP.format("2.5e-2", "7.0e-3 m/s"),
+    # could give the same family with perfect data. The rule holds on pool 1, 2, 3 and lake
+    # 1001, 1003 (pool 3 and lake 1001 since the screen over two segment lengths, flowrel).
     ("lake", "random-1002"): _ORACLE_GAP.format("5.3e-3", "6.4e-4 m/s"),
     ("sea", "random-2001"): _ORACLE_GAP.format("1.1e-2", "5.1e-6 m/s"),
     ("sea", "random-2002"): _ORACLE_GAP.format("1.8e-2", "9.3e-3 m/s"),

@@ -233,7 +233,8 @@ class ReadRecorder:
     [
         ("flow", ()),
         ("topology", ()),
-        ("survey", ("flow.survey.source=swarm", "flow.survey.duration_s=2")),
+        ("survey", ("flow.survey.source=swarm", "flow.survey.duration_s=2",
+                     "flow.estimator.family.segment_s=[1.0]")),
         ("sim", ()),
         ("energy", ()),
     ],

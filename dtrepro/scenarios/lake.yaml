@@ -136,7 +136,7 @@ thresholds:
   - {metric: "sim/dt:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 5(k))"}
   - {metric: "sim/dt:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1"}
   # dt-literal: dt with every controller / eq (9) reading switch at the paper's value (thrust-level
-  # IRL, eq (10)'s barrier, the virtual twin's p̂_i); the same closed-loop bars as dt, and issue
+  # IRL, eq (10)'s barrier, the virtual twin's own position); the same closed-loop bars as dt, and issue
   # 13's learning bars for the thrust policy (Table 1 rule within 15 iterations, data condition
   # number < 200, learned V vs twin rollout cost 25 % median / 50 % max, saturation < 5 %)
   - {metric: "sim/dt-literal:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 5(h))"}

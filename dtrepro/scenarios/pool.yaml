@@ -126,13 +126,13 @@ thresholds:
   - {metric: "sim/dt:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 2(k))"}
   - {metric: "sim/dt:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1"}
   # dt-literal: dt with every controller / eq (9) reading switch at the paper's value (thrust-level
-  # IRL, eq (10)'s barrier, the virtual twin's p̂_i); the same closed-loop bars as dt, and issue
+  # IRL, eq (10)'s barrier, the virtual twin's own position); the same closed-loop bars as dt, and issue
   # 13's learning bars for the thrust policy (Table 1 rule within 15 iterations, data condition
   # number < 200, learned V vs twin rollout cost 25 % median / 50 % max, saturation < 5 %)
   - {metric: "sim/dt-literal:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 2(h))"}
   - {metric: "sim/dt-literal:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "reaches p_t (Property 3)"}
   - {metric: "sim/dt-literal:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m (Fig 2(j))"}
-  - {metric: "sim/dt-literal:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision (Fig 2(i))", expected: fail, reason: "config seed: with eq 9's virtual-twin p̂_i (twin_policy) the own-position estimate drifts 1.04 m and the obstacle barrier reads it: clearance -0.067 m (docs/benchmarks.md Session 7)"}
+  - {metric: "sim/dt-literal:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision (Fig 2(i))", expected: fail, reason: "config seed: with eq 9's virtual-twin own position (twin_policy) the own-position estimate drifts 1.04 m and the obstacle barrier reads it: clearance -0.067 m (docs/benchmarks.md Session 7)"}
   - {metric: "sim/dt-literal:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "small (Fig 2(k))"}
   - {metric: "sim/dt-literal:irl.admissible", op: ">=", bound: 1, paper: "policy iteration from an admissible policy (eq 16-17)"}
   - {metric: "sim/dt-literal:irl.table1_met", op: ">=", bound: 1, paper: "delta_V, delta_tau of Table 1"}
