@@ -21,7 +21,7 @@ def main(out: str = "results") -> None:
         print("|---|---|---|---|---|")
         for r in rows:
             value = "—" if r.value is None else f"{r.value:.4g}"
-            verdict = "pass" if r.passed else "**FAIL**"
+            verdict = {"FAIL": "**FAIL**"}.get(r.status, r.status)  # or expected fail / unexpected pass
             print(f"| `{r.metric}` | {value} | {r.op} {r.bound:g} | {r.paper} | {verdict} |")
 
 
