@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 from dtrepro.config import ConfigError, Scenario
+from dtrepro.stages import SIM_VARIANTS
 
 BYTES_PER_VALUE = 8
 """float64."""
@@ -44,8 +45,12 @@ MAX_GRID_POINTS = 10**6
 MAX_TOTAL_STEPS = 10**7
 """Most integration steps (all variants, survey, rollouts) accepted without ``--force``: at the
 pool's ~0.4 ms per swarm step, over an hour."""
-CLOSED_LOOP_VARIANTS = 5
-"""dt, no-dt, no-dt-model, matching, no-matching: each a closed loop of ``sim.horizon_s``."""
+CLOSED_LOOP_VARIANTS = len(SIM_VARIANTS)
+"""dt, dt-literal, no-dt, no-dt-model, matching, no-matching: each a closed loop of
+``sim.horizon_s``."""
+IRL_GROUPS = 5
+"""Policy groups learned per run: the AUVs' and the twins' (dt), the same two under the paper's
+readings (dt-literal), and the nominal one (no-dt)."""
 
 
 class RunTooLargeError(ConfigError):
@@ -114,7 +119,7 @@ def _irl(cfg: Scenario) -> Part:
     batch = cfg.swarm.n_auv * c.irl_rollouts
     return Part(
         "IRL rollouts",
-        3 * rollout_steps,
+        IRL_GROUPS * rollout_steps,
         (rollout_steps + 1) * batch * 16 * BYTES_PER_VALUE,
         "control.irl_rollouts, control.irl_rollout_s",
         "fewer or shorter rollouts",

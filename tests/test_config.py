@@ -152,8 +152,9 @@ def test_run_size_of_the_pool():
 
     size = check_run_size(load_scenario("pool"))
     steps = {p.name: p.steps for p in size.parts}
-    assert steps["closed loop"] == 5 * 3000  # five variants of 150 s / 0.05 s
-    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 3 * 400  # auv, twin, nominal
+    assert steps["closed loop"] == 6 * 3000  # six variants of 150 s / 0.05 s
+    # auv, twin (dt), the same under the paper's readings (dt-literal), nominal (no-dt)
+    assert steps["survey"] == 1200 and steps["IRL rollouts"] == 5 * 400
     assert size.grid_points == 17 * 19 * 5
     assert size.largest.name == "closed loop" and size.largest.array_bytes < MAX_ARRAY_BYTES / 500
     big = load_scenario("pool", ["sim.dt_s=1e-6"])
