@@ -150,7 +150,7 @@ SIZING = [
     ("million-rollouts", ["pool", *_s("control.irl_rollouts=1000000")], "control.irl_rollouts"),
     ("survey-1e-7-steps", ["pool", *_s("flow.survey.dt_s=1e-7")], "flow.survey.duration_s"),
     ("horizon-many-steps", ["pool", *_s("sim.horizon_s=2.4e6", "sim.dt_s=1.0")],
-     "integrates 1.2e+07"),
+     "integrates 1.44e+07"),  # six closed loops of 2.4e6 steps
 ]
 
 NAMES = [
