@@ -21,7 +21,8 @@ def main(out: str = "results") -> None:
         print("|---|---|---|---|---|")
         for r in rows:
             value = "—" if r.value is None else f"{r.value:.4g}"
-            verdict = {"FAIL": "**FAIL**"}.get(r.status, r.status)  # or expected fail / unexpected pass
+            # pass, **FAIL**, expected fail or unexpected pass
+            verdict = {"FAIL": "**FAIL**"}.get(r.status, r.status)
             print(f"| `{r.metric}` | {value} | {r.op} {r.bound:g} | {r.paper} | {verdict} |")
 
 
