@@ -214,11 +214,29 @@ class EstimatorFamilyConfig(Strict):
         "screen_iterations ('residual', session 6: it chose a shallower basin that was ahead "
         "after 3 iterations)",
     )
-    centre_placement: Literal["box", "kmeans"] = Field(
-        "box",
-        description="data start: centres drawn uniformly in the box of the surveyed positions "
-        "grown by box_margin_m ('box'), or k-means centres of those positions jittered by "
-        "centre_jitter_m ('kmeans', on the tracks)",
+    centre_placement: Literal["incremental", "box", "kmeans"] = Field(
+        "incremental",
+        description="data start: 'incremental' (deterministic): neurons added one at a time, "
+        "each the dictionary atom (a lattice of centres every dictionary_spacing_m over the box "
+        "of the surveyed positions grown by box_margin_m, times dictionary_widths_m) that best "
+        "explains what the ones before leave of the local currents, then all refined with the "
+        "weights solved linearly (variable projection), one start per segment length; "
+        "'box': n_starts random layouts uniform in that box (session 7); 'kmeans': k-means "
+        "centres of the positions jittered by centre_jitter_m (on the tracks); 'box' and "
+        "'kmeans' screen the n_screened best static fits per segment length",
+    )
+    dictionary_spacing_m: PositiveFloat = Field(
+        0.75, description="data start 'incremental': spacing (m) of the lattice of candidate "
+        "centres",
+    )
+    dictionary_widths_m: Annotated[list[PositiveFloat], Field(min_length=1)] = Field(
+        [0.75, 1.0, 1.5, 2.0, 2.5, 3.0],
+        description="data start 'incremental': candidate widths σ (m) of each lattice centre",
+    )
+    refine_width_range_m: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.3, 5.0),
+        description="data start 'incremental': bounds (m) of the widths in the refinement "
+        "(centres are bounded by the box grown by a further box_margin_m)",
     )
     box_margin_m: NonNegFloat = Field(
         2.0, description="data start 'box': margin (m) around the surveyed positions' box"
@@ -248,6 +266,8 @@ class EstimatorFamilyConfig(Strict):
             raise FieldRuleError(
                 "n_neurons", "start 'truth_layout' has the truth's neurons: needs 'known'"
             )
+        if self.refine_width_range_m[0] >= self.refine_width_range_m[1]:
+            raise FieldRuleError("refine_width_range_m", "needs lower < upper")
         if self.n_screened > self.n_starts:
             raise FieldRuleError(
                 "n_screened", f"{self.n_screened} exceeds n_starts = {self.n_starts}"
@@ -324,6 +344,12 @@ class EstimatorConfig(Strict):
         4.0, ge=1.0,
         description="LM safeguard: a step accepted after k halvings multiplies the damping by "
         "factor^k (from >= 1e-6); 1 = off",
+    )
+    lm_acceleration: Literal["none", "geodesic"] = Field(
+        "none",
+        description="LM step: 'geodesic' adds the geodesic acceleration of Transtrum & Sethna "
+        "(2012), one extra replay per iteration, so steps follow a curved valley of eq (7) "
+        "instead of being halved at its wall; 'none': the damped Gauss-Newton step alone",
     )
     start_weight_prior_m3ps: NonNegFloat = Field(
         0.0,

@@ -81,7 +81,12 @@ import numpy as np
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import compiled_build
 from dtrepro.config import EstimatorConfig
-from dtrepro.flow import alpha_from_vector, rbf_velocity, rbf_velocity_casadi
+from dtrepro.flow import (
+    alpha_from_vector,
+    rbf_neuron_velocities,
+    rbf_velocity,
+    rbf_velocity_casadi,
+)
 from dtrepro.survey import SurveyLog
 
 # --------------------------------------------------------------------------- settings / results
@@ -159,6 +164,8 @@ class EstimatorSettings:
     start_weight_prior_m3ps : float
         Zero-mean prior scale on the weights ω (m³/s) in the static RBF fit of the
         local-currents start only (0: none); eq (7) itself stays unregularised.
+    lm_acceleration : {"none", "geodesic"}
+        LM only: add the geodesic acceleration to the damped step (:func:`_geodesic_step`).
     max_backtracks : int
         LM safeguard: a step that does not decrease the cost is halved up to this many times
         (residual evaluations only) before the damping μ is raised.
@@ -186,6 +193,7 @@ class EstimatorSettings:
     current_at: str
     backtrack_damping_factor: float
     start_weight_prior_m3ps: float
+    lm_acceleration: str
     # the library's own settings (not in the configuration)
     max_backtracks: int = 3
     pairs: tuple[tuple[int, int], ...] | None = None
@@ -308,6 +316,9 @@ class FlowEstimate:
         ``n_neurons: select``: BIC per candidate P̂.
     frozen_neurons : ndarray of int
         Neurons whose centre and width the identifiability rule kept fixed.
+    dropped_segments : int
+        Data start: local-current segments left out because their replay went non-finite
+        (:attr:`LocalCurrents.dropped_segments`, summed over the segment lengths).
     """
 
     alpha: np.ndarray
@@ -333,6 +344,7 @@ class FlowEstimate:
     selected_n_neurons: int = 0
     selection_criterion: dict = field(default_factory=dict)
     frozen_neurons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    dropped_segments: int = 0
 
 
 # --------------------------------------------------------------------------- sampling (eq 4-6)
@@ -851,6 +863,10 @@ _DIVERGENCE_FACTOR = 1e2  # GN: ‖r‖ grown 100-fold over the start counts as 
 _MU_FLOOR = 1e-12
 _BACKTRACK_DAMPING_FLOOR = 1e-6  # μ raised after halved steps starts from at least this
 _DAMPING_EXHAUSTED = 1e16  # LM: μ above this without a decrease ends the solve ("stalled")
+# geodesic acceleration (Transtrum & Sethna 2012): finite-difference step along the velocity and
+# the largest 2‖a‖/‖v‖ used (their α; above it the damped step is taken without the correction)
+_GEODESIC_PROBE = 0.1
+_GEODESIC_MAX_RATIO = 0.75
 
 
 def _predicted_gn_decrease(normal: np.ndarray, grad: np.ndarray) -> float:
@@ -932,12 +948,21 @@ class _LevenbergMarquardt:
         # Marquardt scaling by the largest diag(LᵀL) seen so far (columns that start at zero,
         # e.g. centres while ω = 0, get a tiny floor)
         self.scale = np.maximum(self.scale, np.diag(normal))
+        return self.damped_solve(it, grad), None
+
+    def damped_solve(self, it: _Iterate, rhs: np.ndarray) -> np.ndarray:
+        """−(LᵀL + μ D)⁻¹ rhs with the damping and scaling of the current iteration."""
+        normal, _ = it.normal_equations()
         floor = 1e-12 * max(float(self.scale.max()), 1e-300)
         damped = normal + self.mu * np.diag(np.maximum(self.scale, floor))
         try:
-            return -np.linalg.solve(damped, grad), None
+            return -np.linalg.solve(damped, rhs)
         except np.linalg.LinAlgError:
-            return -np.linalg.lstsq(damped, grad, rcond=None)[0], None
+            return -np.linalg.lstsq(damped, rhs, rcond=None)[0]
+
+    def scaled_norm(self, vector: np.ndarray) -> float:
+        """‖D^½ x‖: a step's length in the metric of the damping (unit-free)."""
+        return float(np.linalg.norm(np.sqrt(self.scale) * vector))
 
     def judge(self, it: _Iterate, step: np.ndarray, finite: bool,
               cost_trial: float) -> tuple[bool, float]:
@@ -1037,9 +1062,18 @@ def _line_search(
     residual_and_jacobian: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     valid: Callable[[np.ndarray], bool],
     rel_tol: float,
+    bend: np.ndarray | None = None,
 ) -> _Trial:
     """Try ``it.z + step``; a step the strategy rejects is halved (a backtracking line search,
-    at the cost of residual evaluations only) up to ``strategy.max_backtracks`` times."""
+    at the cost of residual evaluations only) up to ``strategy.max_backtracks`` times.
+
+    With ``bend`` (½ a of the geodesic acceleration, :func:`_geodesic_step`) the trial is
+    ``t v + t² bend`` at t = 1, ½, ¼ …: halving stays on the second-order path (a scales with
+    v²), instead of shortening its chord.
+    """
+    velocity = step
+    bend = np.zeros_like(step) if bend is None else bend
+    step = velocity + bend
     backtracks = 0
     while True:
         step_norm = float(np.linalg.norm(step[:n_alpha]))
@@ -1061,7 +1095,38 @@ def _line_search(
             return _Trial(step, step_norm, small_step, z_trial, trial_ok, r_trial, jac_trial,
                           finite, cost_trial, rho, accepted, backtracks)
         backtracks += 1
-        step = 0.5 * step
+        fraction = 0.5**backtracks
+        step = fraction * velocity + fraction**2 * bend
+
+
+def _geodesic_step(it: _Iterate, velocity: np.ndarray, strategy: _LevenbergMarquardt,
+                   residual: Callable[[np.ndarray], np.ndarray],
+                   valid: Callable[[np.ndarray], bool]) -> tuple[np.ndarray, float]:
+    """The bend ½a of the LM step with geodesic acceleration, δ = v + a/2 (Transtrum & Sethna
+    2012).
+
+    v is the damped step; a = −(LᵀL + μD)⁻¹ Lᵀ r_vv, r_vv ≈ (2/h)[(r(z + h v) − r(z))/h − L v]
+    the residual's second directional derivative along v (one residual evaluation, h =
+    ``_GEODESIC_PROBE``): the step follows the curve of the valley eq (7)'s linearisation cannot
+    see, instead of overshooting its wall and being halved. Returns ½a and 2‖a‖/‖v‖ (in the
+    damping's metric); a ratio above ``_GEODESIC_MAX_RATIO`` (Transtrum's α) returns no bend
+    (the damped step alone), as does a probe outside the valid set (ratio 0).
+    """
+    probe = it.z + _GEODESIC_PROBE * velocity
+    if not valid(probe):
+        return np.zeros_like(velocity), 0.0
+    r_probe = residual(probe)
+    if not np.all(np.isfinite(r_probe)):
+        return np.zeros_like(velocity), 0.0
+    second = (2.0 / _GEODESIC_PROBE) * ((r_probe - it.r) / _GEODESIC_PROBE - it.jac @ velocity)
+    acceleration = strategy.damped_solve(it, it.jac.T @ second)
+    ratio = 2.0 * strategy.scaled_norm(acceleration) / max(strategy.scaled_norm(velocity),
+                                                           1e-300)
+    if ratio > _GEODESIC_MAX_RATIO:
+        # the second-order term is not small against the step: its estimate is not to be
+        # trusted, take the damped step alone (the line search then guards it)
+        return np.zeros_like(velocity), ratio
+    return 0.5 * acceleration, ratio
 
 
 def _stop_rule_met(it: _Iterate, trial: _Trial, cost_old: float, record: dict,
@@ -1119,9 +1184,15 @@ def _gauss_newton(
             history.append({"step_norm": 0.0, "residual_norm": norm, "trial_residual_norm": norm,
                             "damping": 0.0, "accepted": False})
             break
-        trial = _line_search(it, settings.step_lambda * delta, n_alpha, strategy, residual,
-                             residual_and_jacobian, valid, settings.rel_tol)
+        step, ratio = settings.step_lambda * delta, float("nan")
+        bend = np.zeros_like(step)
+        if settings.lm_acceleration == "geodesic" and isinstance(strategy, _LevenbergMarquardt):
+            bend, ratio = _geodesic_step(it, step, strategy, residual, valid)
+        trial = _line_search(it, step, n_alpha, strategy, residual,
+                             residual_and_jacobian, valid, settings.rel_tol, bend)
         record = trial.record()
+        if np.isfinite(ratio):
+            record["acceleration_ratio"] = ratio
         failure = strategy.trial_failure(trial, iterations)
         if failure is not None:
             status = failure
@@ -1758,8 +1829,9 @@ class FamilySettings:
         How the screen compares its starts: by the residual at the minimum of eq (7)'s
         Gauss–Newton model at each screened iterate (where its basin ends by its own
         linearisation), or by the residual reached after ``screen_iterations`` (session 6).
-    centre_placement : {"box", "kmeans"}
-        Centres uniform in the box of the sample positions grown by ``box_margin_m``, or k-means
+    centre_placement : {"incremental", "box", "kmeans"}
+        :func:`incremental_layouts` (deterministic, one start per segment length), centres
+        uniform in the box of the sample positions grown by ``box_margin_m``, or k-means
         centres of the positions jittered by ``centre_jitter_m``.
     box_margin_m : float
         Margin of that box (m).
@@ -1775,6 +1847,12 @@ class FamilySettings:
         (0: off).
     select_candidates : tuple of int
         The P̂ tried by :func:`select_n_neurons`.
+    dictionary_spacing_m : float
+        "incremental": spacing of the lattice of candidate centres (m).
+    dictionary_widths_m : tuple of float
+        "incremental": candidate widths of every lattice centre (m).
+    refine_width_range_m : tuple of float
+        "incremental": bounds of the widths in the refinement (m).
     """
 
     n_starts: int
@@ -1788,12 +1866,17 @@ class FamilySettings:
     centre_jitter_m: float
     freeze_below_t: float
     select_candidates: tuple[int, ...]
+    dictionary_spacing_m: float
+    dictionary_widths_m: tuple[float, ...]
+    refine_width_range_m: tuple[float, float]
 
     @classmethod
     def from_config(cls, section: Any) -> FamilySettings:
         """Copy every field of ``flow.estimator.family`` of the same name."""
         values = {f.name: getattr(section, f.name) for f in fields(cls)}
         values["select_candidates"] = tuple(int(p) for p in values["select_candidates"])
+        values["dictionary_widths_m"] = tuple(float(w) for w in values["dictionary_widths_m"])
+        values["refine_width_range_m"] = tuple(float(w) for w in values["refine_width_range_m"])
         return cls(**values)
 
 
@@ -1832,17 +1915,106 @@ def static_fit_cost(samples: LocalCurrents, alpha: np.ndarray) -> float:
     return float(np.einsum("si,sij,sj->", diff, samples.information, diff))
 
 
+def _whitened_atoms(samples: LocalCurrents, centres: np.ndarray, widths: np.ndarray
+                    ) -> np.ndarray:
+    """Columns W_s^½ v(p_s; ω = 1, c_j, σ_j) stacked over the samples (3 n_s, n_atoms): each
+    neuron's current at the samples with unit weight, in the samples' information metric."""
+    if len(centres) == 0:
+        return np.zeros((3 * len(samples.positions), 0))
+    chol = np.linalg.cholesky(samples.information)  # W_s = C_s C_sᵀ
+    alpha = np.column_stack([np.ones(len(centres)), centres, widths])
+    velocity = np.stack(rbf_neuron_velocities(samples.positions, alpha), axis=1)  # (s, 3, n)
+    return np.einsum("sji,sjn->sin", chol, velocity).reshape(-1, len(centres))
+
+
+def _projected_weights(atoms: np.ndarray, target: np.ndarray, ridge: float) -> np.ndarray:
+    """ω minimising ‖A ω − y‖² + ridge ‖ω‖² (least squares on the stacked system)."""
+    k = atoms.shape[1]
+    stacked = np.vstack([atoms, np.sqrt(ridge) * np.eye(k)])
+    return np.linalg.lstsq(stacked, np.r_[target, np.zeros(k)], rcond=None)[0]
+
+
+def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: FamilySettings,
+                        weight_prior_m3ps: float) -> list[tuple[float, np.ndarray]]:
+    """Deterministic static starts for P̂ = 1 … ``max_neurons``: neurons added one at a time.
+
+    The dictionary is every centre of a lattice (spacing ``dictionary_spacing_m``) over the box
+    of the sample positions grown by ``box_margin_m``, times every width of
+    ``dictionary_widths_m``. Neuron k is the atom whose current, orthogonalised against the
+    k − 1 neurons before, best explains what they leave of the local currents (in the samples'
+    information metric: orthogonal matching pursuit); then the k centres and widths are refined
+    together by :func:`scipy.optimize.least_squares` with the weights ω solved linearly at every
+    layout (variable projection: eq (3) is linear in ω, so only the layout is searched, and
+    the ω–σ valley of the joint fit is gone), centres bounded by the box grown by a further
+    ``box_margin_m``, widths by ``refine_width_range_m``. A zero-mean prior of scale
+    ``weight_prior_m3ps`` (m³/s; 0: none) on ω is kept, as in :func:`fit_rbf_to_currents`.
+    Reads the samples only, and no random draw.
+
+    Returns
+    -------
+    list of (float, ndarray)
+        Per P̂ = 1 … max_neurons: :func:`static_fit_cost` and α (P̂, 5).
+    """
+    from scipy.optimize import least_squares
+
+    chol = np.linalg.cholesky(samples.information)
+    target = np.einsum("sji,sj->si", chol, samples.currents).reshape(-1)
+    ridge = 1.0 / weight_prior_m3ps**2 if weight_prior_m3ps > 0 else 0.0
+    lower = samples.positions.min(axis=0) - family.box_margin_m
+    upper = samples.positions.max(axis=0) + family.box_margin_m
+    axes = [np.linspace(lo, hi, max(2, int(round((hi - lo) / family.dictionary_spacing_m)) + 1))
+            for lo, hi in zip(lower, upper, strict=True)]
+    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    widths = np.asarray(family.dictionary_widths_m)
+    atom_centres = np.repeat(lattice, len(widths), axis=0)
+    atom_widths = np.tile(widths, len(lattice))
+    atoms = _whitened_atoms(samples, atom_centres, atom_widths)
+
+    def layout_residual(x: np.ndarray) -> np.ndarray:
+        layout = x.reshape(-1, 4)
+        a = _whitened_atoms(samples, layout[:, :3], layout[:, 3])
+        omega = _projected_weights(a, target, ridge)
+        return np.r_[a @ omega - target, np.sqrt(ridge) * omega]
+
+    layout = np.zeros((0, 4))
+    out = []
+    for k in range(1, max_neurons + 1):
+        chosen = _whitened_atoms(samples, layout[:, :3], layout[:, 3])
+        left, orthogonal = target, atoms
+        if k > 1:  # what the k − 1 neurons leave, and the atoms orthogonal to them
+            both = np.c_[target, atoms]
+            both = both - chosen @ np.linalg.lstsq(chosen, both, rcond=None)[0]
+            left, orthogonal = both[:, 0], both[:, 1:]
+        gain = (orthogonal.T @ left) ** 2 / ((orthogonal**2).sum(axis=0) + ridge + 1e-300)
+        best = int(np.argmax(gain))
+        layout = np.vstack([layout, np.r_[atom_centres[best], atom_widths[best]]])
+        low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
+        high = np.tile(np.r_[upper + family.box_margin_m, family.refine_width_range_m[1]], k)
+        x0 = np.clip(layout.reshape(-1), low + 1e-9 * (high - low), high - 1e-9 * (high - low))
+        layout = least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300).x.reshape(
+            -1, 4)
+        omega = _projected_weights(_whitened_atoms(samples, layout[:, :3], layout[:, 3]),
+                                   target, ridge)
+        alpha = np.column_stack([omega, layout])
+        out.append((static_fit_cost(samples, alpha), alpha))
+    return out
+
+
 def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
                             settings: EstimatorSettings, rng: np.random.Generator,
                             max_fit_iterations: int = 200) -> list[tuple[float, np.ndarray]]:
-    """Static RBF fits (:func:`fit_rbf_to_currents`) from ``n_starts`` data-driven layouts,
-    best (lowest :func:`static_fit_cost`) first.
+    """Static RBF fits to the local currents, best (lowest :func:`static_fit_cost`) first.
 
-    Each layout: centres uniform in the box of the sample positions grown by ``box_margin_m``
-    ("box"; neurons beside the tracks, where a field's sources usually are) or k-means centres of
-    the positions jittered by ``centre_jitter_m`` ("kmeans"), equal widths from their spacing,
-    ω = 0. Reads the samples only.
+    "incremental": the one start of :func:`incremental_layouts` (no random draw). Otherwise
+    :func:`fit_rbf_to_currents` from ``n_starts`` layouts: centres uniform in the box of the
+    sample positions grown by ``box_margin_m`` ("box"; neurons beside the tracks, where a
+    field's sources usually are) or k-means centres of the positions jittered by
+    ``centre_jitter_m`` ("kmeans"), equal widths from their spacing, ω = 0. Reads the samples
+    only.
     """
+    if family.centre_placement == "incremental":
+        return [incremental_layouts(samples, n_neurons, family,
+                                    settings.start_weight_prior_m3ps)[-1]]
     out = []
     lower = samples.positions.min(axis=0) - family.box_margin_m
     upper = samples.positions.max(axis=0) + family.box_margin_m
@@ -2019,7 +2191,12 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
         return best, chosen, others, frozen
     if settings.free == "all" and family.freeze_below_t > 0:
         frozen = estimate_weight_t_values(best) < family.freeze_below_t
-    rest = estimate_flow(log, twin_theta, best.alpha, replace(settings, max_iterations=left),
+    # the continuation goes on with the damping the screen ended with (not from the start's)
+    damping = best.history[-1].get("damping", settings.lm_initial_damping) if best.history else (
+        settings.lm_initial_damping)
+    rest = estimate_flow(log, twin_theta, best.alpha,
+                         replace(settings, max_iterations=left,
+                                 lm_initial_damping=max(float(damping), 0.0)),
                          best.start_offsets, frozen_layout=frozen)
     fit = replace(rest, initial_alpha=best.initial_alpha,
                   iterations=best.iterations + rest.iterations,
@@ -2072,10 +2249,11 @@ def estimate_flow_data_start(
     criterion: dict[int, float] = {}
     starts: list[np.ndarray] = []
     offsets: list[np.ndarray | None] = []
-    init_iterations = 0
+    init_iterations = dropped = 0
     for length in lengths:
         samples = local_currents(log, twin_theta, float(length), settings.axis_weights)
         init_iterations += samples.iterations
+        dropped += samples.dropped_segments
         if n_neurons == "select":
             n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
         candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
@@ -2095,6 +2273,7 @@ def estimate_flow_data_start(
         selected_n_neurons=int(n_neurons),
         selection_criterion=criterion,
         frozen_neurons=np.flatnonzero(frozen),
+        dropped_segments=dropped,
     )
 
 

@@ -230,6 +230,18 @@ def rbf_velocity(points: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     return v[0] if single else v
 
 
+def rbf_neuron_velocities(points: np.ndarray, alpha: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each neuron's term of eq (3) at points, not summed: (v_x, v_y, v_z), each (K, P) (m/s).
+
+    The columns of eq (3)'s linear dependence on the weights when ω_p = 1 (variable
+    projection in :func:`dtrepro.estimation.incremental_layouts`).
+    """
+    pts, _ = _as_points(points)
+    _, _, _, (vx_p, vy_p, vz_p, _, _) = _numpy_terms(pts, _as_alpha(alpha))
+    return vx_p, vy_p, vz_p
+
+
 def rbf_velocity_and_jacobian(
     points: np.ndarray, alpha: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

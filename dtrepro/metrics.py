@@ -240,17 +240,24 @@ def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, est
         "flow.normal_matrix_condition": float(estimate.normal_condition),
         "flow.frozen_neurons": int(np.size(estimate.frozen_neurons)),
         "flow.n_neurons": int(np.shape(estimate.alpha)[0]),
+        "flow.dropped_segments": int(getattr(estimate, "dropped_segments", 0)),
     }
 
 
-def oracle_metrics(v_true: np.ndarray, v_oracle: np.ndarray, e_c_mean_mps: float) -> dict:
+def oracle_metrics(v_true: np.ndarray, v_oracle: np.ndarray, e_c_mean_mps: float,
+                   standard_error_mps: float) -> dict:
     """The oracle's e_c on the grid (the estimator's family fitted to the true current along
-    the surveyed tracks, no noise, no dynamics) and the estimate's e_c over it (≥ 1 unless the
-    estimate beat the family's own noise-free fit)."""
+    the surveyed tracks, no noise, no dynamics), the estimate's e_c over it (≥ 1 unless the
+    estimate beat the family's own noise-free fit), and over the floor max(oracle e_c, the
+    estimate's own mean standard error on the grid): what the family can do along these tracks
+    or what the data's noise leaves, whichever is larger (the oracle is noise-free, so in class
+    it is often near exact and no noisy estimate comes within 1.5× of it)."""
     e_oracle = float(field_error(v_true, v_oracle).mean())
+    floor = max(e_oracle, float(standard_error_mps), 1e-15)
     return {
         "flow.oracle_e_c_mean_mps": e_oracle,
         "flow.estimate_over_oracle": float(e_c_mean_mps / max(e_oracle, 1e-15)),
+        "flow.estimate_over_floor": float(e_c_mean_mps / floor),
     }
 
 

@@ -578,3 +578,26 @@ def test_start_weight_prior_keeps_an_unseen_neuron_small(truth):
     for alpha in (free, held):
         fit = np.linalg.norm(flow.rbf_velocity(points, alpha) - truth.velocity(points), axis=1)
         assert fit.mean() < 0.01
+
+
+def test_geodesic_acceleration_follows_a_curved_valley_in_fewer_iterations():
+    """Transtrum's geodesic acceleration on the Rosenbrock residual (a curved, narrow valley like
+    eq 7's ω–σ valley): the same minimum, in fewer iterations than the damped step alone, and
+    the correction is used (2‖a‖/‖v‖ ≤ 0.75, recorded) on most iterations."""
+    def res_jac(z):
+        x, y = z
+        return np.array([10 * (y - x * x), 1 - x]), np.array([[-20 * x, 10.0], [-1.0, 0.0]])
+
+    runs = {}
+    for mode in ("none", "geodesic"):
+        settings = configured(lm_acceleration=mode, delta_alpha=1e-10, rel_tol=1e-12,
+                              max_iterations=200, lm_initial_damping=1e-3)
+        runs[mode] = est._gauss_newton(lambda z: res_jac(z)[0], res_jac,
+                                       np.array([-1.2, 1.0]), 2, lambda z: True, settings)
+        np.testing.assert_allclose(runs[mode].z, [1.0, 1.0], atol=1e-6)
+        assert runs[mode].converged
+    assert runs["geodesic"].iterations < runs["none"].iterations
+    ratios = [h["acceleration_ratio"] for h in runs["geodesic"].history
+              if "acceleration_ratio" in h]
+    assert ratios and np.median(ratios) < 0.75
+    assert all("acceleration_ratio" not in h for h in runs["none"].history)

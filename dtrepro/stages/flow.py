@@ -142,7 +142,7 @@ def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: Su
                                      est.alpha)).velocity(points)
     return {
         "flow.estimate_standard_error_mps": float(se.mean()),
-        **oracle_metrics(v_true, v_oracle, e_c_mean),
+        **oracle_metrics(v_true, v_oracle, e_c_mean, float(se.mean())),
         "flow.selected_n_neurons": int(est.selected_n_neurons),
         "flow.reading_model_order_known": int(family.n_neurons == "known"),
         "flow.reading_start_reads_truth": int(family.start == "truth_layout"),
