@@ -58,6 +58,8 @@ METRICS = (
     "flow.oracle_e_c_mean_mps",
     "flow.iterations",
     "flow.converged",
+    "flow.estimate_standard_error_mps",
+    "flow.estimate_over_floor",
 )
 
 
@@ -173,6 +175,11 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
         ratio = [e / o for e, o in zip(e_c, oracle, strict=True) if math.isfinite(o) and o > 0]
         relative = [r["flow.e_c_mean_mps"] / r["flow.true_speed_mean_mps"] for r in rand]
         share = (sum(within) / len(within)) if within else math.nan
+        # the same rule against the floor max(oracle, the estimate's own standard error): the
+        # oracle is noise-free, so this says whether the estimate is within 1.5 x of what the
+        # family could do or of what the data's noise leaves, whichever is larger
+        floor = [r["flow.estimate_over_floor"] <= ORACLE_FACTOR for r in rand
+                 if math.isfinite(r["flow.estimate_over_floor"])]
         to_base = [r["flow.e_c_mean_mps"] / r["flow.baseline_e_c_mean_mps"] for r in rand]
         entry = {
             "random_n": sum(r["kind"] == "random" for r in mine),
@@ -184,6 +191,10 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
             "verdict_1.5x_oracle_on_90pct": bool(
                 sum(within) >= ORACLE_SHARE * sum(r["kind"] == "random" for r in mine)
             ) if within else None,
+            "fraction_within_1.5x_floor": (sum(floor) / len(floor)) if floor else math.nan,
+            "random_with_floor": len(floor),
+            "e_c_over_floor_median": _quantile([r["flow.estimate_over_floor"] for r in rand], 0.5),
+            "e_c_over_floor_p90": _quantile([r["flow.estimate_over_floor"] for r in rand], 0.9),
             "e_c_over_oracle_median": _quantile(ratio, 0.5),
             "e_c_over_oracle_p90": _quantile(ratio, 0.9),
             "oracle_over_speed_median": _quantile(
@@ -214,6 +225,10 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:.{digits}g}"
 
 
+def _share(fraction: float, n: int) -> str:
+    return "n/a" if not math.isfinite(fraction) else f"{fraction:.0%} of {n}"
+
+
 def markdown(summary: dict[str, dict], title: str) -> str:
     """The two tables of the benchmark as markdown."""
     lines = [f"### {title}", "", "Random in-class oceans (e_c on the flow stage's grid over the "
@@ -221,8 +236,9 @@ def markdown(summary: dict[str, dict], title: str) -> str:
              "| geometry | ok / n | e_c <= 1.5 x oracle (bar: >= 90 %) | e_c / oracle: median "
              "| p90 | e_c / mean speed: median | p90 | oracle / mean speed: median "
              "| e_c < mean speed (of ok) | e_c / baseline: median "
-             "| eq-7 iterations: median, max |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| eq-7 iterations: median, max | e_c <= 1.5 x max(oracle, se) "
+             "| e_c / max(oracle, se): median, p90 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         frac = s["fraction_within_1.5x_oracle"]
         verdict = {True: "pass", False: "FAIL", None: "n/a"}[s["verdict_1.5x_oracle_on_90pct"]]
@@ -235,7 +251,9 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {_fmt(s['oracle_over_speed_median'])} "
             f"| {_fmt(100 * s['fraction_e_c_below_speed'], 3)} % "
             f"| {_fmt(s['e_c_over_baseline_median'])} "
-            f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} |"
+            f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} "
+            f"| {_share(s['fraction_within_1.5x_floor'], s['random_with_floor'])} "
+            f"| {_fmt(s['e_c_over_floor_median'])}, {_fmt(s['e_c_over_floor_p90'])} |"
         )
     lines += ["", "Out of class (matched to the scenario's ADCP reading):", "",
               "| geometry | field | e_c (m/s) | oracle e_c (m/s) | e_c / oracle "

@@ -188,12 +188,12 @@ class EstimatorFamilyConfig(Strict):
         "scaled by initial_width_scale (reads the truth: a labelled easier reading)",
     )
     segment_s: Annotated[list[PositiveFloat], Field(min_length=1)] = Field(
-        [3.0, 6.0],
+        [3.0, 4.5, 6.0],
         description="data start: lengths (s) of the log segments on which local constant "
         "currents are fitted, one set of static fits per length (session 6: [3.0], as "
-        "flow.estimator.init_segment_s); longer segments give fewer samples that average more "
-        "noise; the n_screened best fits of every length are screened (docs/benchmarks.md, "
-        "session 7)",
+        "flow.estimator.init_segment_s; session 7: [3.0, 6.0]); longer segments give fewer "
+        "samples that average more noise; the start of every length is screened "
+        "(docs/benchmarks.md, sessions 7-8)",
     )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
@@ -346,10 +346,11 @@ class EstimatorConfig(Strict):
         "factor^k (from >= 1e-6); 1 = off",
     )
     lm_acceleration: Literal["none", "geodesic"] = Field(
-        "none",
+        "geodesic",
         description="LM step: 'geodesic' adds the geodesic acceleration of Transtrum & Sethna "
         "(2012), one extra replay per iteration, so steps follow a curved valley of eq (7) "
-        "instead of being halved at its wall; 'none': the damped Gauss-Newton step alone",
+        "instead of being halved at its wall; 'none': the damped Gauss-Newton step alone "
+        "(session 7; docs/benchmarks.md, session 8)",
     )
     start_weight_prior_m3ps: NonNegFloat = Field(
         0.0,

@@ -77,6 +77,31 @@ def test_direct_fit_recovers_a_field_in_the_family_from_noise_free_samples():
     assert err.mean() < 0.02 * speed.mean()
 
 
+def test_incremental_start_is_deterministic_nested_and_finds_the_neurons():
+    """The default data start (``centre_placement: incremental``): no random draw (the same
+    layouts twice, whatever the generator), one fit per P̂ = 1, 2, 3 whose misfit does not
+    grow with P̂, and at P̂ = 2 the two neurons of a field in the family, from noisy samples
+    (χ² near its expectation, centres within 0.3 m)."""
+    rng = np.random.default_rng(4)
+    sigma = 0.002
+    samples = samples_of(TRUE_ALPHA, track_points(), sigma, rng)
+    layouts = est.incremental_layouts(samples, 3, FAMILY, 0.0)
+    again = est.incremental_layouts(samples, 3, FAMILY, 0.0)
+    assert [a.shape for _, a in layouts] == [(1, 5), (2, 5), (3, 5)]
+    for (cost, alpha), (cost2, alpha2) in zip(layouts, again, strict=True):
+        assert cost == cost2 and np.array_equal(alpha, alpha2)
+    costs = [cost for cost, _ in layouts]
+    assert costs[0] > costs[1] >= costs[2] - 1e-9
+    n_rows = 3 * len(samples.positions)
+    assert costs[1] < 1.5 * n_rows  # χ² of a right model: about the row count
+    found = layouts[1][1]
+    for centre in TRUE_ALPHA[:, 1:4]:
+        assert np.min(np.linalg.norm(found[:, 1:4] - centre, axis=1)) < 0.3
+    via_candidates = est.static_start_candidates(samples, 2, FAMILY, SETTINGS,
+                                                 np.random.default_rng(99))
+    assert len(via_candidates) == 1 and np.array_equal(via_candidates[0][1], found)
+
+
 def test_bic_selects_the_true_neuron_count_of_noisy_samples():
     rng = np.random.default_rng(2)
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
@@ -128,6 +153,10 @@ def test_field_standard_error_is_the_linear_propagation_for_the_weights():
         (["flow.estimator.family.segment_s=[0]"], "segment_s"),
         (["flow.estimator.family.segment_s=[]"], "segment_s"),
         (["flow.estimator.family.screen_score=best"], "screen_score"),
+        (["flow.estimator.family.refine_width_range_m=[2.0, 1.0]"], "refine_width_range_m"),
+        (["flow.estimator.family.dictionary_spacing_m=0"], "dictionary_spacing_m"),
+        (["flow.estimator.family.centre_placement=grid"], "centre_placement"),
+        (["flow.estimator.lm_acceleration=second"], "lm_acceleration"),
     ],
 )
 def test_family_config_mistakes_name_the_field(overrides, field):
