@@ -4,12 +4,12 @@ Each case is the flow stage's own estimate (:func:`dtrepro.stages.flow.estimate_
 guidance survey, the data start that reads no truth with P̂ = P* — the reading "model order
 known" —, eq 7, the constant-current baseline), judged against the scenario's own gating
 ``flow.*`` thresholds (a bar marked ``expected: fail`` does not gate, as in ``dtrepro check``).
-The cases are the scenarios as configured with two seeds that failed a flow bar with the
-session-6 start (3 s segments, screen by the residual reached): pool 3 (26 iterations) and 8
-(e_c 3.1e-3 m/s), lake 1 (e_c 4.8e-3) and 2 (e_c 1.41e-2); the CI profile runs those four (the
-two lake seeds still fail a bar with the session-7 start: marked strict xfail with the measured
-values); the sea's seeds 1 and 2 are marked slow. The oracle and the artifacts are left
-out (they do not change the estimate); the seeds 1–20 table is in docs/benchmarks.md, session 7.
+The cases are two seeds per scenario that failed a flow bar with an earlier start: pool 3
+(26 iterations) and 8 (e_c 3.1e-3 m/s) with the session-6 start; lake 1 (34 iterations) and 2
+(e_c 3.4e-3) with the session-7 start (random layouts, both fixed by the session-8 incremental
+start); sea 1 and 2 (250 and 44 iterations with the session-6 start; the sea's iteration bar is
+marked expected: fail, so its e_c bars gate here). The oracle and the artifacts are left out
+(they do not change the estimate); the seeds 1–20 table is in docs/benchmarks.md, session 8.
 """
 
 from __future__ import annotations
@@ -34,23 +34,9 @@ class _FlowContext:
         return stage_rng(self.cfg.seed, f"flow/{key}")
 
 
-# the sea's eq 7 may run to its 250-iteration cap (seed 1: 250 with 6 s segments alone, 21 with
-# the default [3, 6]; its flow.iterations bar is marked expected: fail): outside the CI profile
-_SEA = pytest.mark.slow
-
-
-# measured failures of the shipped data start (strict: a fix turns them into a failure to mark)
-_LAKE_1 = pytest.mark.xfail(strict=True, reason="e_c 6.5e-4 passes, but eq 7 takes 34 "
-                            "iterations (bar 10) from the start the screen chooses")
-_LAKE_2 = pytest.mark.xfail(strict=True, reason="the screened starts of both segment lengths "
-                            "lead to a wrong basin: e_c 3.4e-3 m/s (bar 1e-3)")
-
-
 @pytest.mark.parametrize(
     "scenario,seed",
-    [("pool", 3), ("pool", 8),
-     pytest.param("lake", 1, marks=_LAKE_1), pytest.param("lake", 2, marks=_LAKE_2),
-     pytest.param("sea", 1, marks=_SEA), pytest.param("sea", 2, marks=_SEA)],
+    [("pool", 3), ("pool", 8), ("lake", 1), ("lake", 2), ("sea", 1), ("sea", 2)],
 )
 def test_flow_bars_hold_on_other_noise_seeds(scenario: str, seed: int) -> None:
     cfg = load_scenario(scenario, [], seed)

@@ -132,7 +132,7 @@ sim:
 thresholds:
   - {metric: flow.e_c_mean_mps, op: "<=", bound: 5.0e-3, paper: "5e-3 m/s (Fig 7e)"}
   - {metric: flow.baseline_over_estimate, op: ">=", bound: 10.0, paper: "n/a (constant-current baseline)"}
-  - {metric: flow.iterations, op: "<=", bound: 10, paper: "n/a", expected: fail, reason: "the data start reading no truth needs 16 iterations on the config seed, 44 on seed 1 (docs/benchmarks.md Session 6); the truth-layout start needs 250 without the seed-tuned stop it passed with"}
+  - {metric: flow.iterations, op: "<=", bound: 10, paper: "n/a", expected: fail, reason: "the data start reading no truth (session 8: incremental start, geodesic LM) needs 12 iterations on the config seed and <= 10 on 6 of seeds 1-20 (median 18, max 250; docs/benchmarks.md Session 8); the truth-layout start needs 250 without the seed-tuned stop it passed with"}
   # closed loop with the twin (issue: closed loop); 'final' = mean over the last 10 % of the horizon
   - {metric: "sim/dt:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "converges to 0 (Fig 7(h))"}
   - {metric: "sim/dt:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "reaches p_t (Property 3)"}
