@@ -233,8 +233,8 @@ class EstimatorFamilyConfig(Strict):
         [0.75, 1.0, 1.5, 2.0, 2.5, 3.0],
         description="data start 'incremental': candidate widths σ (m) of each lattice centre",
     )
-    refine_width_range_m: tuple[PositiveFloat, PositiveFloat] = Field(
-        (0.3, 5.0),
+    refine_width_range_m: Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)] = Field(
+        [0.3, 5.0],
         description="data start 'incremental': bounds (m) of the widths in the refinement "
         "(centres are bounded by the box grown by a further box_margin_m)",
     )
