@@ -320,6 +320,20 @@ class EstimatorConfig(Strict):
         "measured track p_i(t), as eq (4) and the L of eq (7) write it (reading in "
         "docs/paper-mapping.md); 'model' = at the twin's own predicted position",
     )
+    surface_band_samples: Literal["exclude", "keep"] = Field(
+        "exclude",
+        description="data-validity rule of eq (4)-(7): 'exclude' = a vehicle's eq (4)-(5) errors "
+        "from its first measured depth inside the twin's hull band (z_meas > -h/2 - "
+        "surface_band_margin_m, h the twin's hull_height_m: its hull breaches) on, and every "
+        "local-current segment holding such a sample, are left out (the twin's eq 1 has no "
+        "surface; the windows are cumulative from t^0); 'keep' = every sample (before session 8)",
+    )
+    surface_band_margin_m: NonNegFloat = Field(
+        0.0,
+        description="surface_band_samples 'exclude': the band starts this far below the twin's "
+        "breach depth -h/2 (m); 0: none needed for depth noise, since a vehicle's errors stay "
+        "out from its first measured sample in the band (h/2 = 0.075 m gives z_meas > -h)",
+    )
     backtrack_damping_factor: float = Field(
         4.0, ge=1.0,
         description="LM safeguard: a step accepted after k halvings multiplies the damping by "

@@ -159,6 +159,12 @@ class EstimatorSettings:
     start_weight_prior_m3ps : float
         Zero-mean prior scale on the weights ω (m³/s) in the static RBF fit of the
         local-currents start only (0: none); eq (7) itself stays unregularised.
+    surface_band_samples : {"exclude", "keep"}
+        Data-validity rule (:func:`excluded_by_rule`): "exclude" leaves out of eq (4)-(7) (and
+        of the local-current segments of the data starts) what a vehicle measured once its
+        measured depth entered the twin's own hull band; "keep" uses every sample.
+    surface_band_margin_m : float
+        The band starts this far below the twin's breach depth −h/2 (m).
     max_backtracks : int
         LM safeguard: a step that does not decrease the cost is halved up to this many times
         (residual evaluations only) before the damping μ is raised.
@@ -186,6 +192,8 @@ class EstimatorSettings:
     current_at: str
     backtrack_damping_factor: float
     start_weight_prior_m3ps: float
+    surface_band_samples: str
+    surface_band_margin_m: float
     # the library's own settings (not in the configuration)
     max_backtracks: int = 3
     pairs: tuple[tuple[int, int], ...] | None = None
@@ -239,6 +247,11 @@ class EstimatorSettings:
             raise ValueError(f"backend must be 'vm' or 'jit', got {self.backend!r}")
         if not self.backtrack_damping_factor >= 1.0 or self.start_weight_prior_m3ps < 0:
             raise ValueError("need backtrack_damping_factor >= 1 and start_weight_prior_m3ps >= 0")
+        if self.surface_band_margin_m < 0:
+            raise ValueError("surface_band_margin_m must be >= 0")
+        if self.surface_band_samples not in ("exclude", "keep"):
+            raise ValueError(f"surface_band_samples must be 'exclude' or 'keep', got "
+                             f"{self.surface_band_samples!r}")
         if self.current_at not in ("model", "measured"):
             raise ValueError(f"current_at must be 'model' or 'measured', got {self.current_at!r}")
         if self.pairs is not None:
@@ -421,6 +434,76 @@ def _stack_sensitivities(sens: np.ndarray, schedule: SampleSchedule) -> np.ndarr
 # --------------------------------------------------------------------------- the model (CasADi)
 
 _FlowExpr = Callable[[Any, Any], Any]
+
+
+# ----------------------------------------------------------------------- data validity (surface)
+
+
+def in_surface_band(log: SurveyLog, twin_theta: np.ndarray, margin_m: float) -> np.ndarray:
+    """Samples (K+1, N) whose *measured* depth lies in the twin's own hull band,
+    z_meas > −h/2 − ``margin_m``.
+
+    h is the twin's ``hull_height_m`` (θ of the twin, never the plant's): a hull of height h
+    centred on z breaches the surface at z > −h/2. There the plant's buoyancy and thrust fade
+    with the submerged fraction s(z) = clip(1/2 − z/h, 0, 1)
+    (:func:`dtrepro.dynamics.submerged_fraction`), while the twin's eq (1) of eq (4)-(7) is
+    submerged (s ≡ 1) and explains the lost buoyancy and thrust by a vertical current (lake,
+    swarm survey: −0.11 m/s at z ≈ −0.07 m, s = 0.97).
+    """
+    theta = np.asarray(twin_theta, dtype=float)
+    theta = np.broadcast_to(theta, (log.n_vehicles, dyn.N_THETA)) if theta.ndim == 1 else theta
+    breach = -0.5 * theta[:, dyn.THETA_INDEX["hull_height_m"]] - margin_m
+    return log.position_meas[:, :, 2] > breach[None, :]
+
+
+def excluded_by_rule(log: SurveyLog, twin_theta: np.ndarray,
+                     settings: EstimatorSettings) -> np.ndarray | None:
+    """The samples (K+1, N) the data-validity rule ``settings.surface_band_samples`` leaves
+    out (:func:`in_surface_band` for "exclude"), or None for "keep" (every sample used)."""
+    if settings.surface_band_samples == "keep":
+        return None
+    return in_surface_band(log, twin_theta, settings.surface_band_margin_m)
+
+
+def error_rows_kept(schedule: SampleSchedule, excluded: np.ndarray) -> np.ndarray:
+    """Rows of δ^E (eq 6, the order of :func:`_stack_errors`) that the rule keeps (bool).
+
+    The windows of eq (4)-(5) are cumulative, [t^0, t]: an error sampled at t integrates the
+    twin's model over everything before it, so a vehicle's errors are left out from its first
+    excluded sample on (even after it left the band); a relative error e^R_ij when either vehicle
+    is. ``excluded`` is (K+1, N), indexed by step.
+    """
+    tainted = np.logical_or.accumulate(np.asarray(excluded, dtype=bool), axis=0)
+    i_idx = np.array([i for i, _ in schedule.pairs], dtype=int)
+    j_idx = np.array([j for _, j in schedule.pairs], dtype=int)
+    rel = tainted[schedule.relative_steps.ravel()]  # (M S, N)
+    rel_out = (rel[:, i_idx] | rel[:, j_idx]).T  # (pairs, M S)
+    abs_out = tainted[schedule.absolute_steps.ravel()].T  # (N, M A)
+    return np.repeat(np.concatenate([~rel_out.ravel(), ~abs_out.ravel()]), 3)
+
+
+def surface_band_exclusion(log: SurveyLog, twin_theta: np.ndarray,
+                           settings: EstimatorSettings) -> dict[str, float]:
+    """What the data-validity rule does to a log: ``rows_excluded`` (eq 4-5 rows of δ^E left
+    out, :func:`error_rows_kept`), ``rows`` (all of them), ``samples_in_band_fraction`` (logged
+    samples of every vehicle in the band, :func:`in_surface_band`, whatever the rule)."""
+    schedule = sample_schedule(log.n_steps, log.n_vehicles, settings)
+    band = in_surface_band(log, twin_theta, settings.surface_band_margin_m)
+    excluded = excluded_by_rule(log, twin_theta, settings)
+    rows = 3 * (len(schedule.pairs) * schedule.relative_steps.size
+                + log.n_vehicles * schedule.absolute_steps.size)
+    kept = rows if excluded is None else int(error_rows_kept(schedule, excluded).sum())
+    return {"rows_excluded": rows - kept, "rows": rows,
+            "samples_in_band_fraction": float(band.mean())}
+
+
+def _segments_excluded(excluded: np.ndarray | None, vehicles: np.ndarray, starts: np.ndarray,
+                       length: int) -> np.ndarray:
+    """Local-current segments (vehicle, [start, start + length]) holding an excluded sample."""
+    if excluded is None:
+        return np.zeros(vehicles.size, dtype=bool)
+    cols = starts[:, None] + np.arange(length + 1)[None, :]
+    return np.asarray(excluded, dtype=bool)[cols, vehicles[:, None]].any(axis=1)
 
 
 def _constant_flow(p: Any, v0: Any) -> Any:
@@ -757,8 +840,14 @@ class _Problem:
         measured = log.position_meas[self.model.steps].transpose(1, 0, 2)  # (N, n_s, 3)
         self.p_bar = self.model.positions(_zero_current_params(flow_kind, params0))
         self.delta_e = _stack_errors(measured - self.p_bar, self.slots)
-        self.n_residuals = int(self.delta_e.size) + (3 * log.n_vehicles
-                                                     if self.estimate_start else 0)
+        excluded = excluded_by_rule(log, twin_theta, settings)
+        self.kept_rows = (np.ones(self.delta_e.size, dtype=bool) if excluded is None
+                          else error_rows_kept(self.schedule, excluded))
+        if not np.any(self.kept_rows):
+            raise ValueError("every eq (4)-(5) error is excluded by surface_band_samples: the "
+                             "vehicles were in the twin's hull band from the start")
+        self.n_residuals = int(self.kept_rows.sum()) + (3 * log.n_vehicles
+                                                        if self.estimate_start else 0)
         # every residual row is one axis of a position error: weight it per axis
         self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float),
                                    self.n_residuals // 3)
@@ -775,24 +864,24 @@ class _Problem:
     def residual(self, z: np.ndarray) -> np.ndarray:
         params, offsets = self.split(z)
         v_e = _stack_errors(self.model.positions(params, offsets) - self.p_bar, self.slots)
-        r = v_e - self.delta_e
+        r = (v_e - self.delta_e)[self.kept_rows]
         r = np.concatenate([r, offsets.ravel()]) if offsets is not None else r
         return self.row_weights * r
 
     def residual_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         params, offsets = self.split(z)
         pos, sens = self.model.positions_and_sensitivities(params, offsets)
-        r = _stack_errors(pos - self.p_bar, self.slots) - self.delta_e
+        r = (_stack_errors(pos - self.p_bar, self.slots) - self.delta_e)[self.kept_rows]
         w = self.row_weights
         if offsets is None:
-            return w * r, w[:, None] * _stack_sensitivities(sens, self.slots)
+            return w * r, w[:, None] * _stack_sensitivities(sens, self.slots)[self.kept_rows]
         n, n_f = self.n_vehicles, self.n_free
         # expand each vehicle's own-start columns into the 3N start block
         full = np.zeros(sens.shape[:3] + (n_f + 3 * n,))
         full[..., :n_f] = sens[..., :n_f]
         for i in range(n):
             full[i, ..., n_f + 3 * i:n_f + 3 * i + 3] = sens[i, ..., n_f:]
-        jac = _stack_sensitivities(full, self.slots)
+        jac = _stack_sensitivities(full, self.slots)[self.kept_rows]
         start_rows = np.zeros((3 * n, n_f + 3 * n))
         start_rows[:, n_f:] = np.eye(3 * n)
         return (w * np.concatenate([r, offsets.ravel()]),
@@ -1196,6 +1285,9 @@ class LocalCurrents:
     dropped_segments : int
         Segments whose replay went non-finite (:func:`_segment_gauss_newton`), left out of the
         arrays above.
+    excluded_segments : int
+        Segments holding a sample the data-validity rule excludes (``excluded`` of
+        :func:`local_currents`), not fitted.
     """
 
     positions: np.ndarray
@@ -1204,6 +1296,7 @@ class LocalCurrents:
     start_offsets: np.ndarray
     iterations: int
     dropped_segments: int = 0
+    excluded_segments: int = 0
 
 
 @lru_cache(maxsize=8)
@@ -1235,6 +1328,7 @@ def local_currents(
     segment_s: float,
     axis_weights: tuple[float, float, float],
     max_segment_iterations: int = 10,
+    excluded: np.ndarray | None = None,
 ) -> LocalCurrents:
     """Piecewise-constant currents along each vehicle's path from the log alone.
 
@@ -1258,6 +1352,10 @@ def local_currents(
         :attr:`EstimatorSettings.axis_weights`).
     max_segment_iterations : int
         Maximum batched Gauss–Newton iterations.
+    excluded : ndarray of bool, shape (K+1, N), optional
+        Samples the data-validity rule leaves out (:func:`excluded_by_rule`): a segment holding
+        one is not fitted (its replay starts afresh, so the next segments stay usable); a
+        vehicle whose first segment is excluded gets a zero start offset.
 
     Returns
     -------
@@ -1272,6 +1370,10 @@ def local_currents(
     theta = np.broadcast_to(theta, (n, dyn.N_THETA)) if theta.ndim == 1 else theta
     vehicles = np.repeat(np.arange(n), per_vehicle)
     starts = np.tile(np.arange(per_vehicle) * length, n)
+    out = _segments_excluded(excluded, vehicles, starts, length)
+    if np.all(out):
+        raise ValueError("local_currents: every segment holds a sample the rule excludes")
+    vehicles, starts = vehicles[~out], starts[~out]
     n_seg = vehicles.size
     cols = (starts[:, None] + np.arange(length)[None, :])  # (n_seg, L) steps held
     taus = log.tau_applied[cols, vehicles[:, None]]  # (n_seg, L, 4)
@@ -1298,7 +1400,8 @@ def local_currents(
     if not np.any(kept):
         raise ValueError("local_currents: no segment of the log has a finite constant-current fit")
     first = np.flatnonzero(starts == 0)
-    start_offsets = z[first, 3:6] - log.position_meas[0, vehicles[first]]
+    start_offsets = np.zeros((n, 3))
+    start_offsets[vehicles[first]] = z[first, 3:6] - log.position_meas[0, vehicles[first]]
     r, jac, z = r[kept], jac[kept], z[kept]
     normal = np.einsum("sri,srj->sij", jac, jac)
     dof = r.size - z.size
@@ -1313,6 +1416,7 @@ def local_currents(
         start_offsets=start_offsets,
         iterations=iterations,
         dropped_segments=int(n_seg - np.count_nonzero(kept)),
+        excluded_segments=int(np.count_nonzero(out)),
     )
 
 
@@ -1724,7 +1828,8 @@ def estimate_flow_local_currents(
     if settings.free != "all":
         raise ValueError("the local-currents start estimates all parameters")
     start = time.perf_counter()
-    samples = local_currents(log, twin_theta, segment_s, settings.axis_weights)
+    samples = local_currents(log, twin_theta, segment_s, settings.axis_weights,
+                             excluded=excluded_by_rule(log, twin_theta, settings))
     alpha1, static_iterations = fit_rbf_to_currents(samples, initial_alpha, settings)
     init_seconds = time.perf_counter() - start
     offsets = samples.start_offsets if settings.estimate_start else None
@@ -2074,7 +2179,8 @@ def estimate_flow_data_start(
     offsets: list[np.ndarray | None] = []
     init_iterations = 0
     for length in lengths:
-        samples = local_currents(log, twin_theta, float(length), settings.axis_weights)
+        samples = local_currents(log, twin_theta, float(length), settings.axis_weights,
+                                 excluded=excluded_by_rule(log, twin_theta, settings))
         init_iterations += samples.iterations
         if n_neurons == "select":
             n_neurons, criterion = select_n_neurons(samples, family, settings, rng)

@@ -58,6 +58,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",
     ),
     ReadingSwitch(
+        "flow.estimator.surface_band_samples",
+        "exclude",
+        "eq (4)-(7)'s data: samples the submerged eq (1) can explain (paper's model; a vehicle's "
+        "errors left out from its first measured depth in the twin's hull band on) or every one",
+    ),
+    ReadingSwitch(
         "flow.estimator.family.start",
         "data",
         "the estimator's start: k-means along the tracks + local currents (paper: reads no truth) "

@@ -9,6 +9,9 @@
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
 #   flow.survey.swarm_depth  with source swarm: its mission (paper) vs the mission lowered below
 #                       the surface band (only meaningful together with source=swarm)
+#   flow.estimator.surface_band_samples  eq (4)-(7) leave out a vehicle's errors from its first
+#                       measured depth in the twin's hull band on (config) vs keep every sample
+#                       (swept with source=swarm: the guidance survey never enters the band)
 #   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
 #   control.barrier_pair_input  eq (10) pair term reads filtered neighbour tracks (config) vs raw sensed positions
 #   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
@@ -34,6 +37,7 @@ cases:
   - [comm.own_position=measured]
   - [flow.survey.source=swarm]
   - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
+  - [flow.survey.source=swarm, flow.estimator.surface_band_samples=keep]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.barrier_pair_input=measured]

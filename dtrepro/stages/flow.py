@@ -29,6 +29,7 @@ from dtrepro.estimation import (
     fit_constant_current,
     fit_rbf_direct,
     fit_rbf_to_currents,
+    surface_band_exclusion,
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
@@ -243,6 +244,10 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
                                                v_true, float(e_c.mean())))
     metrics["flow.samples_per_window"] = int(settings.samples_per_window)
     metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
+    band = surface_band_exclusion(log, twin, settings)
+    metrics["flow.surface_band_rows_excluded"] = int(band["rows_excluded"])
+    metrics["flow.surface_band_rows_excluded_fraction"] = band["rows_excluded"] / band["rows"]
+    metrics["flow.surface_band_samples_fraction"] = band["samples_in_band_fraction"]
     ctx.writer.json("metrics.json", metrics)
     # wall times only here (and in the manifest): metrics.json is byte-identical across reruns
     ctx.writer.json(
