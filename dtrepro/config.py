@@ -376,11 +376,30 @@ class SurveyConfig(Strict):
         "eq 4-7 explains the lost buoyancy with a spurious vertical current)",
     )
 
+    swarm_pace: Literal["mission", "paced"] = Field(
+        "mission",
+        description="source 'swarm': 'mission' = the leader heads for p_t from the start (the "
+        "paper's mission; the learned controllers cross the pool at up to ~0.5 m/s, where the "
+        "twin's damping and added-mass errors grow); 'paced' = the same swarm, controllers, "
+        "policies and links, flown in legs of swarm_leg_s whose leader target advances from the "
+        "leader's start towards p_t by swarm_pace_mps x swarm_leg_s per leg",
+    )
+    swarm_pace_mps: PositiveFloat = Field(
+        0.1, description="swarm_pace 'paced': speed at which the leader's leg target advances"
+    )
+    swarm_leg_s: PositiveFloat = Field(
+        10.0, description="swarm_pace 'paced': length of one leg (s), the last one the remainder"
+    )
+
     @model_validator(mode="after")
     def _one_step(self) -> SurveyConfig:
         if self.dt_s > self.duration_s:
             raise FieldRuleError(
                 "dt_s", f"{self.dt_s} s exceeds duration_s = {self.duration_s} s"
+            )
+        if self.swarm_pace == "paced" and self.swarm_leg_s < self.dt_s:
+            raise FieldRuleError(
+                "swarm_leg_s", f"{self.swarm_leg_s} s is shorter than dt_s = {self.dt_s} s"
             )
         return self
 

@@ -53,6 +53,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "target lowered below the surface band (the submerged twin explains its data)",
     ),
     ReadingSwitch(
+        "flow.survey.swarm_pace",
+        "mission",
+        "source 'swarm': the leader heads for p_t at once (paper) or the same mission flown in "
+        "legs whose leader target advances at swarm_pace_mps",
+    ),
+    ReadingSwitch(
         "flow.estimator.current_at",
         "measured",
         "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",

@@ -9,6 +9,8 @@
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
 #   flow.survey.swarm_depth  with source swarm: its mission (paper) vs the mission lowered below
 #                       the surface band (only meaningful together with source=swarm)
+#   flow.survey.swarm_pace  with source swarm: the mission at once (paper) vs paced legs whose
+#                       leader target advances at swarm_pace_mps
 #   flow.estimator.surface_band_samples  eq (4)-(7) leave out a vehicle's errors from its first
 #                       measured depth in the twin's hull band on (config) vs keep every sample
 #                       (swept with source=swarm: the guidance survey never enters the band)
@@ -38,6 +40,7 @@ cases:
   - [flow.survey.source=swarm]
   - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
   - [flow.survey.source=swarm, flow.estimator.surface_band_samples=keep]
+  - [flow.survey.source=swarm, flow.survey.swarm_pace=paced]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.barrier_pair_input=measured]

@@ -177,3 +177,53 @@ def test_config_switch_values_and_margin_are_checked():
         load_scenario("pool", overrides=["flow.estimator.surface_band_samples=drop"])
     with pytest.raises(ConfigError, match="surface_band_margin_m"):
         load_scenario("pool", overrides=["flow.estimator.surface_band_margin_m=-0.1"])
+
+
+# ------------------------------------------------ the paced swarm survey (flow.survey.swarm_pace)
+
+
+def test_leg_targets_advance_at_the_pace_and_stop_at_the_destination():
+    from dtrepro.stages.survey import leg_step_counts, leg_targets
+
+    steps = leg_step_counts(1200, 10.0, 0.05)
+    assert steps == [200] * 6
+    assert leg_step_counts(1210, 10.0, 0.05) == [200] * 6 + [10]
+    start, target = np.array([0.0, 0.5, -0.3]), np.array([0.0, 5.9, -0.1])
+    targets = leg_targets(start, target, 0.1, steps, 0.05)
+    travelled = np.linalg.norm(targets - start, axis=1)
+    np.testing.assert_allclose(travelled, [1.0, 2.0, 3.0, 4.0, 5.0, np.linalg.norm(target - start)])
+    np.testing.assert_allclose(targets[-1], target)
+    direction = (targets - start) / travelled[:, None]
+    np.testing.assert_allclose(direction, np.tile((target - start) / travelled[-1], (6, 1)))
+
+
+def test_paced_swarm_survey_is_one_log_from_rest_whose_leader_keeps_the_pace(tmp_path):
+    """The legs join into one uniform log (no jump at a leg boundary beyond the sensor noise)
+    and the leader never runs ahead of its paced target by more than a formation's slack."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from dtrepro.cli import app
+    from dtrepro.stages.survey import log_from_document
+
+    sets = ["flow.survey.source=swarm", "flow.survey.swarm_pace=paced",
+            "flow.survey.duration_s=20", "flow.survey.swarm_leg_s=5",
+            "flow.survey.swarm_pace_mps=0.1"]
+    args = ["estimate-flow", "pool", "--out", str(tmp_path)]
+    for item in sets:
+        args += ["--set", item]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    log = log_from_document(json.loads((tmp_path / "pool/survey/log.json").read_text()))
+    assert log.position_meas.shape == (401, 4, 3) and log.tau_applied.shape == (400, 4, 4)
+    np.testing.assert_allclose(np.diff(log.t), 0.05)
+    cfg = load_scenario("pool")
+    start = np.asarray(cfg.swarm.start_positions_m[0])
+    travelled = np.linalg.norm(log.position_meas[:, 0] - start, axis=1)
+    assert travelled[-1] < 0.1 * 20.0 + 0.3  # the paced target is 2 m along at t = 20 s
+    steps = np.linalg.norm(np.diff(log.position_meas, axis=0), axis=2)
+    assert steps.max() < 0.2  # 2 cm noise, ~0.1 m/s: no restart jump at the leg boundaries
+    metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
+    assert metrics["reading.flow.survey.swarm_pace"] == "paced"
+    assert metrics["flow.baseline_over_estimate"] > 1.0
