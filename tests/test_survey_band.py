@@ -199,31 +199,66 @@ def test_leg_targets_advance_at_the_pace_and_stop_at_the_destination():
 
 def test_paced_swarm_survey_is_one_log_from_rest_whose_leader_keeps_the_pace(tmp_path):
     """The legs join into one uniform log (no jump at a leg boundary beyond the sensor noise)
-    and the leader never runs ahead of its paced target by more than a formation's slack."""
+    and the leader never runs ahead of its paced target by more than a formation's slack; the
+    mission flown at once runs far ahead of it."""
     import json
 
-    from typer.testing import CliRunner
-
-    from dtrepro.cli import app
+    from dtrepro.runner import run_stages
     from dtrepro.stages.survey import log_from_document
 
-    sets = ["flow.survey.source=swarm", "flow.survey.swarm_pace=paced",
-            "flow.survey.duration_s=20", "flow.survey.swarm_leg_s=5",
-            "flow.survey.swarm_pace_mps=0.1"]
-    args = ["estimate-flow", "pool", "--out", str(tmp_path)]
-    for item in sets:
+    sets = ["flow.survey.source=swarm", "flow.survey.duration_s=20",
+            "flow.survey.swarm_leg_s=5", "flow.survey.swarm_pace_mps=0.1"]
+    travelled = {}
+    for pace in ("paced", "mission"):
+        cfg = load_scenario("pool", [*sets, f"flow.survey.swarm_pace={pace}"])
+        run_stages(cfg, tmp_path / pace, ("topology", "survey"))
+        doc = json.loads((tmp_path / pace / "pool/survey/log.json").read_text())
+        log = log_from_document(doc)
+        assert log.position_meas.shape == (401, 4, 3) and log.tau_applied.shape == (400, 4, 4)
+        np.testing.assert_allclose(np.diff(log.t), 0.05)
+        start = np.asarray(cfg.swarm.start_positions_m[0])
+        travelled[pace] = np.linalg.norm(log.position_meas[:, 0] - start, axis=1)
+        steps = np.linalg.norm(np.diff(log.position_meas, axis=0), axis=2)
+        assert steps.max() < 0.2  # 2 cm noise at ~0.1 m/s: no restart jump between legs
+    assert travelled["paced"].max() < 0.1 * 20.0 + 0.3  # the paced target is 2 m along at 20 s
+    assert travelled["mission"].max() > 3.0
+
+
+# ------------------------------------- the swarm's own windows against the scenario's flow bars
+
+# measured on the config seed (docs/benchmarks-swarmsurvey.md); strict: a fix must be marked
+_LAKE_MISSION = pytest.mark.xfail(strict=True, reason="lake, the swarm's mission: the data start "
+                                  "(32 starts, 3 screened per length) ends in a wrong basin, "
+                                  "e_c 6.60e-3 m/s in 50 iterations (from alpha* 8.66e-4; with "
+                                  "n_starts 64, n_screened 6: 8.66e-4 in 5)")
+_POOL_MISSION = pytest.mark.xfail(strict=True, reason="pool, the swarm's mission: e_c 1.22e-3 "
+                                  "m/s, the twin's +-2 % damping / added-mass errors at the "
+                                  "mission's 0.3-0.5 m/s crossing (twin = plant: 5.2e-4)")
+
+
+@pytest.mark.parametrize("scenario,overrides", [
+    ("sea", []),
+    pytest.param("pool", ["flow.survey.swarm_pace=paced"], marks=pytest.mark.slow),
+    pytest.param("lake", ["flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
+    pytest.param("pool", [], marks=[pytest.mark.slow, _POOL_MISSION]),
+    pytest.param("lake", [], marks=[pytest.mark.slow, _LAKE_MISSION]),
+])
+def test_swarm_source_meets_the_flow_bars_on_the_config_seed(tmp_path, scenario, overrides):
+    """``flow.survey.source: swarm`` with the surface-band rule (default ``exclude``): the
+    scenario's gating ``flow.*`` bars (a bar marked expected: fail does not gate) on its config
+    seed, the swarm flown as its mission (sea) or with a stated survey pattern."""
+    from typer.testing import CliRunner
+
+    from dtrepro.check import collect_metrics, evaluate, gate_passed
+    from dtrepro.cli import app
+
+    args = ["estimate-flow", scenario, "--out", str(tmp_path)]
+    for item in ["flow.survey.source=swarm", *overrides]:
         args += ["--set", item]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
-    log = log_from_document(json.loads((tmp_path / "pool/survey/log.json").read_text()))
-    assert log.position_meas.shape == (401, 4, 3) and log.tau_applied.shape == (400, 4, 4)
-    np.testing.assert_allclose(np.diff(log.t), 0.05)
-    cfg = load_scenario("pool")
-    start = np.asarray(cfg.swarm.start_positions_m[0])
-    travelled = np.linalg.norm(log.position_meas[:, 0] - start, axis=1)
-    assert travelled[-1] < 0.1 * 20.0 + 0.3  # the paced target is 2 m along at t = 20 s
-    steps = np.linalg.norm(np.diff(log.position_meas, axis=0), axis=2)
-    assert steps.max() < 0.2  # 2 cm noise, ~0.1 m/s: no restart jump at the leg boundaries
-    metrics = json.loads((tmp_path / "pool/flow/metrics.json").read_text())
-    assert metrics["reading.flow.survey.swarm_pace"] == "paced"
-    assert metrics["flow.baseline_over_estimate"] > 1.0
+    bars = [t for t in load_scenario(scenario).thresholds if t.metric.startswith("flow.")]
+    rows = evaluate(bars, collect_metrics(tmp_path / scenario))
+    assert {row.metric for row in rows} >= {"flow.e_c_mean_mps", "flow.baseline_over_estimate"}
+    failed = [(r.metric, r.value, r.op, r.bound) for r in rows if r.gates and not r.passed]
+    assert gate_passed(rows), f"{scenario} {overrides}: {failed}"
