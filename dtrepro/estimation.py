@@ -821,7 +821,8 @@ class _Problem:
 
     z = [free flow parameters; start offsets δ_i (3N, if ``estimate_start``)]. With the start
     offsets the model starts from p_i,meas(t^0) + δ_i and the t^0 measurement enters as one more
-    absolute error, e^A_i(t^0) = p_i,meas(t^0) − (p_i,meas(t^0) + δ_i).
+    absolute error, e^A_i(t^0) = p_i,meas(t^0) − (p_i,meas(t^0) + δ_i). Only the rows of
+    δ^E that the data-validity rule keeps (``kept_rows``, :func:`error_rows_kept`) enter r.
     """
 
     def __init__(self, log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,

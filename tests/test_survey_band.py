@@ -238,7 +238,8 @@ _POOL_MISSION = pytest.mark.xfail(strict=True, reason="pool, the swarm's mission
 
 @pytest.mark.parametrize("scenario,overrides", [
     ("sea", []),
-    pytest.param("pool", ["flow.survey.swarm_pace=paced"], marks=pytest.mark.slow),
+    pytest.param("pool", ["flow.survey.swarm_pace=paced",
+                          "flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
     pytest.param("lake", ["flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
     pytest.param("pool", [], marks=[pytest.mark.slow, _POOL_MISSION]),
     pytest.param("lake", [], marks=[pytest.mark.slow, _LAKE_MISSION]),
