@@ -41,6 +41,7 @@ cases:
   - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
   - [flow.survey.source=swarm, flow.estimator.surface_band_samples=keep]
   - [flow.survey.source=swarm, flow.survey.swarm_pace=paced]
+  - [flow.survey.source=swarm, flow.survey.swarm_pace=paced, flow.survey.swarm_depth=below_surface_band]
   - [control.barrier_form=potential_field]
   - [control.barriers=false]
   - [control.barrier_pair_input=measured]
