@@ -385,7 +385,9 @@ class SurveyConfig(Strict):
         "leader's start towards p_t by swarm_pace_mps x swarm_leg_s per leg",
     )
     swarm_pace_mps: PositiveFloat = Field(
-        0.1, description="swarm_pace 'paced': speed at which the leader's leg target advances"
+        0.2, description="swarm_pace 'paced': speed at which the leader's leg target advances "
+        "(0.2: with below_surface_band the pool, lake and sea bars on the config seeds and seed "
+        "1 of pool and lake; lake at 0.15 ends in a wrong basin, docs/benchmarks.md Session 8)"
     )
     swarm_leg_s: PositiveFloat = Field(
         10.0, description="swarm_pace 'paced': length of one leg (s), the last one the remainder"

@@ -240,14 +240,15 @@ _POOL_MISSION = pytest.mark.xfail(strict=True, reason="pool, the swarm's mission
     ("sea", []),
     pytest.param("pool", ["flow.survey.swarm_pace=paced",
                           "flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
-    pytest.param("lake", ["flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
+    pytest.param("lake", ["flow.survey.swarm_pace=paced",
+                          "flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
     pytest.param("pool", [], marks=[pytest.mark.slow, _POOL_MISSION]),
     pytest.param("lake", [], marks=[pytest.mark.slow, _LAKE_MISSION]),
 ])
 def test_swarm_source_meets_the_flow_bars_on_the_config_seed(tmp_path, scenario, overrides):
     """``flow.survey.source: swarm`` with the surface-band rule (default ``exclude``): the
     scenario's gating ``flow.*`` bars (a bar marked expected: fail does not gate) on its config
-    seed, the swarm flown as its mission (sea) or with a stated survey pattern."""
+    seed, the swarm flown as its mission (sea) or paced (0.2 m/s) below the surface band."""
     from typer.testing import CliRunner
 
     from dtrepro.check import collect_metrics, evaluate, gate_passed
