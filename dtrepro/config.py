@@ -340,6 +340,20 @@ class EstimatorConfig(Strict):
         "measured track p_i(t), as eq (4) and the L of eq (7) write it (reading in "
         "docs/paper-mapping.md); 'model' = at the twin's own predicted position",
     )
+    surface_band_samples: Literal["exclude", "keep"] = Field(
+        "exclude",
+        description="data-validity rule of eq (4)-(7): 'exclude' = a vehicle's eq (4)-(5) errors "
+        "from its first measured depth inside the twin's hull band (z_meas > -h/2 - "
+        "surface_band_margin_m, h the twin's hull_height_m: its hull breaches) on, and every "
+        "local-current segment holding such a sample, are left out (the twin's eq 1 has no "
+        "surface; the windows are cumulative from t^0); 'keep' = every sample (before session 8)",
+    )
+    surface_band_margin_m: NonNegFloat = Field(
+        0.0,
+        description="surface_band_samples 'exclude': the band starts this far below the twin's "
+        "breach depth -h/2 (m); 0: none needed for depth noise, since a vehicle's errors stay "
+        "out from its first measured sample in the band (h/2 = 0.075 m gives z_meas > -h)",
+    )
     backtrack_damping_factor: float = Field(
         4.0, ge=1.0,
         description="LM safeguard: a step accepted after k halvings multiplies the damping by "
@@ -389,11 +403,32 @@ class SurveyConfig(Strict):
         "eq 4-7 explains the lost buoyancy with a spurious vertical current)",
     )
 
+    swarm_pace: Literal["mission", "paced"] = Field(
+        "mission",
+        description="source 'swarm': 'mission' = the leader heads for p_t from the start (the "
+        "paper's mission; the learned controllers cross the pool at up to ~0.5 m/s, where the "
+        "twin's damping and added-mass errors grow); 'paced' = the same swarm, controllers, "
+        "policies and links, flown in legs of swarm_leg_s whose leader target advances from the "
+        "leader's start towards p_t by swarm_pace_mps x swarm_leg_s per leg",
+    )
+    swarm_pace_mps: PositiveFloat = Field(
+        0.2, description="swarm_pace 'paced': speed at which the leader's leg target advances "
+        "(0.2: with below_surface_band the pool, lake and sea bars on the config seeds and seed "
+        "1 of pool and lake; lake at 0.15 ends in a wrong basin, docs/benchmarks.md Session 8)"
+    )
+    swarm_leg_s: PositiveFloat = Field(
+        10.0, description="swarm_pace 'paced': length of one leg (s), the last one the remainder"
+    )
+
     @model_validator(mode="after")
     def _one_step(self) -> SurveyConfig:
         if self.dt_s > self.duration_s:
             raise FieldRuleError(
                 "dt_s", f"{self.dt_s} s exceeds duration_s = {self.duration_s} s"
+            )
+        if self.swarm_pace == "paced" and self.swarm_leg_s < self.dt_s:
+            raise FieldRuleError(
+                "swarm_leg_s", f"{self.swarm_leg_s} s is shorter than dt_s = {self.dt_s} s"
             )
         return self
 

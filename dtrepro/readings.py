@@ -53,9 +53,21 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "target lowered below the surface band (the submerged twin explains its data)",
     ),
     ReadingSwitch(
+        "flow.survey.swarm_pace",
+        "mission",
+        "source 'swarm': the leader heads for p_t at once (paper) or the same mission flown in "
+        "legs whose leader target advances at swarm_pace_mps",
+    ),
+    ReadingSwitch(
         "flow.estimator.current_at",
         "measured",
         "eq (4) integrates v^c at the AUV's measured position (paper) or along the model's path",
+    ),
+    ReadingSwitch(
+        "flow.estimator.surface_band_samples",
+        "exclude",
+        "eq (4)-(7)'s data: samples the submerged eq (1) can explain (paper's model; a vehicle's "
+        "errors left out from its first measured depth in the twin's hull band on) or every one",
     ),
     ReadingSwitch(
         "flow.estimator.family.start",
