@@ -273,13 +273,20 @@ def test_estimator_never_reads_the_truth(truth, theta, clean_log, monkeypatch):
     # the family's own data-driven start (the default): no α^(0) at all, no field evaluation
     assert list(inspect.signature(est.estimate_flow_data_start).parameters) == [
         "log", "twin_theta", "n_neurons", "settings", "family", "segment_s", "rng"]
+    # random layouts (session 7's "box"): two starts screened, one iteration each
     family = dataclasses.replace(est.FamilySettings.from_config(CONFIG.family), n_starts=2,
-                                 n_screened=2, screen_iterations=1)
+                                 n_screened=2, screen_iterations=1, centre_placement="box")
     data = est.estimate_flow_data_start(clean_log, theta, 4, configured(max_iterations=2),
                                         family, CONFIG.init_segment_s, np.random.default_rng(0))
     assert data.alpha.shape == (4, 5) and data.selected_n_neurons == 4
     assert data.iterations == 2 and data.discarded_screen_iterations == 1
     assert data.covariance.shape == (np.count_nonzero(data.free_mask),) * 2
+    # the default incremental start: one deterministic start per segment length, none discarded
+    family = dataclasses.replace(family, centre_placement="incremental")
+    data = est.estimate_flow_data_start(clean_log, theta, 4, configured(max_iterations=2),
+                                        family, CONFIG.init_segment_s, np.random.default_rng(0))
+    assert data.alpha.shape == (4, 5) and data.iterations <= 2
+    assert data.discarded_screen_iterations == 0
 
 
 def test_local_currents_recover_a_uniform_current_without_noise():
@@ -353,10 +360,12 @@ def test_field_space_stop_recovers_the_truth_and_measures_the_field_change():
     start = alpha.copy()
     start[:, 0] *= 0.5
     start[:, 1:4] += 0.1
-    # unweighted, no extra damping after halved steps: the settings this known answer was
-    # calibrated with (with the configured 1/σ weights and backtrack factor the tight stop ends
-    # 1.0e-5 from α*, after 46 iterations instead of 30)
-    base = configured(windows=3, axis_weights=(1.0, 1.0, 1.0), backtrack_damping_factor=1.0)
+    # unweighted, no extra damping after halved steps, the damped step without geodesic
+    # acceleration (session 7's): the settings this known answer was calibrated with (with the
+    # configured 1/σ weights and backtrack factor the tight stop ends 1.0e-5 from α*, after 46
+    # iterations instead of 30)
+    base = configured(windows=3, axis_weights=(1.0, 1.0, 1.0), backtrack_damping_factor=1.0,
+                      lm_acceleration="none")
     ref = est.estimate_flow(log, theta, start, base)
     assert ref.converged
     tight = est.estimate_flow(log, theta, start, dataclasses.replace(base, field_tol_mps=1e-7))

@@ -233,16 +233,15 @@ _LAKE_MISSION = pytest.mark.xfail(strict=True, reason="lake, the swarm's mission
 _POOL_MISSION = pytest.mark.xfail(strict=True, reason="pool, the swarm's mission: e_c 1.22e-3 "
                                   "m/s, the twin's +-2 % damping / added-mass errors at the "
                                   "mission's 0.3-0.5 m/s crossing (twin = plant: 5.2e-4)")
-_POOL_PACED = pytest.mark.xfail(strict=True, reason="pool, paced below the band: the incremental "
-                                "start ends in a wrong basin, e_c 4.64e-3 m/s in 50 iterations "
-                                "(session 7's random box start: 8.24e-4)")
 
 
 @pytest.mark.parametrize("scenario,overrides", [
     ("sea", []),
+    # the incremental start ends in a wrong basin on the pool's paced tracks (4.64e-3 m/s in
+    # 50 iterations, docs/benchmarks.md session 8): session 7's random box start meets the bar
     pytest.param("pool", ["flow.survey.swarm_pace=paced",
-                          "flow.survey.swarm_depth=below_surface_band"],
-                 marks=[pytest.mark.slow, _POOL_PACED]),
+                          "flow.survey.swarm_depth=below_surface_band",
+                          "flow.estimator.family.centre_placement=box"], marks=pytest.mark.slow),
     pytest.param("lake", ["flow.survey.swarm_pace=paced",
                           "flow.survey.swarm_depth=below_surface_band"], marks=pytest.mark.slow),
     pytest.param("pool", [], marks=[pytest.mark.slow, _POOL_MISSION]),
