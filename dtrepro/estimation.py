@@ -77,6 +77,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import least_squares
 
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import compiled_build
@@ -2021,15 +2022,15 @@ def static_fit_cost(samples: LocalCurrents, alpha: np.ndarray) -> float:
     return float(np.einsum("si,sij,sj->", diff, samples.information, diff))
 
 
-def _whitened_atoms(samples: LocalCurrents, centres: np.ndarray, widths: np.ndarray
-                    ) -> np.ndarray:
-    """Columns W_s^½ v(p_s; ω = 1, c_j, σ_j) stacked over the samples (3 n_s, n_atoms): each
-    neuron's current at the samples with unit weight, in the samples' information metric."""
+def _whitened_atoms(positions: np.ndarray, chol: np.ndarray, centres: np.ndarray,
+                    widths: np.ndarray) -> np.ndarray:
+    """Columns C_sᵀ v(p_s; ω = 1, c_j, σ_j) stacked over the samples (3 n_s, n_atoms): each
+    neuron's current at the sample ``positions`` with unit weight, in the samples' information
+    metric (``chol``: C_s with W_s = C_s C_sᵀ, (n_s, 3, 3))."""
     if len(centres) == 0:
-        return np.zeros((3 * len(samples.positions), 0))
-    chol = np.linalg.cholesky(samples.information)  # W_s = C_s C_sᵀ
+        return np.zeros((3 * len(positions), 0))
     alpha = np.column_stack([np.ones(len(centres)), centres, widths])
-    velocity = np.stack(rbf_neuron_velocities(samples.positions, alpha), axis=1)  # (s, 3, n)
+    velocity = np.stack(rbf_neuron_velocities(positions, alpha), axis=1)  # (s, 3, n)
     return np.einsum("sji,sjn->sin", chol, velocity).reshape(-1, len(centres))
 
 
@@ -2061,9 +2062,7 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     list of (float, ndarray)
         Per P̂ = 1 … max_neurons: :func:`static_fit_cost` and α (P̂, 5).
     """
-    from scipy.optimize import least_squares
-
-    chol = np.linalg.cholesky(samples.information)
+    chol = np.linalg.cholesky(samples.information)  # W_s = C_s C_sᵀ
     target = np.einsum("sji,sj->si", chol, samples.currents).reshape(-1)
     ridge = 1.0 / weight_prior_m3ps**2 if weight_prior_m3ps > 0 else 0.0
     lower = samples.positions.min(axis=0) - family.box_margin_m
@@ -2074,18 +2073,18 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     widths = np.asarray(family.dictionary_widths_m)
     atom_centres = np.repeat(lattice, len(widths), axis=0)
     atom_widths = np.tile(widths, len(lattice))
-    atoms = _whitened_atoms(samples, atom_centres, atom_widths)
+    atoms = _whitened_atoms(samples.positions, chol, atom_centres, atom_widths)
 
     def layout_residual(x: np.ndarray) -> np.ndarray:
         layout = x.reshape(-1, 4)
-        a = _whitened_atoms(samples, layout[:, :3], layout[:, 3])
+        a = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
         omega = _projected_weights(a, target, ridge)
         return np.r_[a @ omega - target, np.sqrt(ridge) * omega]
 
     layout = np.zeros((0, 4))
     out = []
     for k in range(1, max_neurons + 1):
-        chosen = _whitened_atoms(samples, layout[:, :3], layout[:, 3])
+        chosen = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
         left, orthogonal = target, atoms
         if k > 1:  # what the k − 1 neurons leave, and the atoms orthogonal to them
             both = np.c_[target, atoms]
@@ -2097,10 +2096,10 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
         low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
         high = np.tile(np.r_[upper + family.box_margin_m, family.refine_width_range_m[1]], k)
         x0 = np.clip(layout.reshape(-1), low + 1e-9 * (high - low), high - 1e-9 * (high - low))
-        layout = least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300).x.reshape(
-            -1, 4)
-        omega = _projected_weights(_whitened_atoms(samples, layout[:, :3], layout[:, 3]),
-                                   target, ridge)
+        fit = least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
+        layout = fit.x.reshape(-1, 4)
+        atoms_k = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
+        omega = _projected_weights(atoms_k, target, ridge)
         alpha = np.column_stack([omega, layout])
         out.append((static_fit_cost(samples, alpha), alpha))
     return out
