@@ -77,7 +77,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import least_squares
+from scipy import optimize
 
 from dtrepro import dynamics as dyn
 from dtrepro.compiled import compiled_build
@@ -2096,7 +2096,7 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
         low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
         high = np.tile(np.r_[upper + family.box_margin_m, family.refine_width_range_m[1]], k)
         x0 = np.clip(layout.reshape(-1), low + 1e-9 * (high - low), high - 1e-9 * (high - low))
-        fit = least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
+        fit = optimize.least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
         layout = fit.x.reshape(-1, 4)
         atoms_k = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
         omega = _projected_weights(atoms_k, target, ridge)
