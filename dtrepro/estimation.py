@@ -2146,9 +2146,10 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
                      ) -> tuple[int, dict[int, float]]:
     """P̂ by the Bayesian information criterion of the static fit to the local currents.
 
-    BIC(P) = χ²(P) + 5P ln(3 n_s) (χ² = :func:`static_fit_cost` of the best of ``n_starts`` fits,
-    n_s samples of 3 components): the stated rule that a neuron must lower the information-
-    weighted misfit by more than 5 ln(3 n_s) to be kept. Candidates above n_s are skipped.
+    BIC(P) = χ²(P) + 5P ln(3 n_s) (χ² = :func:`static_fit_cost` of the start's static fit: the
+    incremental pass, or the best of ``n_starts`` random fits; n_s samples of 3 components): the
+    stated rule that a neuron must lower the information-weighted misfit by more than
+    5 ln(3 n_s) to be kept. Candidates above n_s are skipped.
 
     Returns
     -------
@@ -2158,11 +2159,17 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
         BIC per candidate P̂.
     """
     n_s = samples.positions.shape[0]
+    candidates = [p for p in family.select_candidates if p <= n_s]
+    nested = []
+    if family.centre_placement == "incremental" and candidates:
+        # one incremental pass gives the fit of every P̂ up to the largest (the same fits as
+        # a pass stopped at each P̂: each neuron depends only on those before it)
+        nested = incremental_layouts(samples, max(candidates), family,
+                                     settings.start_weight_prior_m3ps)
     criterion = {}
-    for p in family.select_candidates:
-        if p > n_s:
-            continue
-        best = static_start_candidates(samples, p, family, settings, rng)[0][0]
+    for p in candidates:
+        best = (nested[p - 1][0] if nested
+                else static_start_candidates(samples, p, family, settings, rng)[0][0])
         criterion[p] = best + 5 * p * np.log(3 * n_s)
     if not criterion:
         raise ValueError(f"no select_candidates <= {n_s} samples")
