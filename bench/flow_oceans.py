@@ -60,6 +60,11 @@ METRICS = (
     "flow.converged",
     "flow.estimate_standard_error_mps",
     "flow.estimate_over_floor",
+    "flow.data_floor_e_c_mean_mps",
+    "flow.estimate_over_data_floor",
+    "flow.search_loss",
+    "flow.residual_norm",
+    "flow.data_floor_residual_norm",
 )
 
 
@@ -181,6 +186,13 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
         floor = [r["flow.estimate_over_floor"] <= ORACLE_FACTOR for r in rand
                  if math.isfinite(r["flow.estimate_over_floor"])]
         to_base = [r["flow.e_c_mean_mps"] / r["flow.baseline_e_c_mean_mps"] for r in rand]
+        # against the data floor max(oracle, eq 7 on the same data from the oracle's alpha):
+        # within 1.5 x of what the family could do or of what these noisy data and this twin
+        # define in the best noise-free basin, whichever is larger; search_loss: eq 7's own
+        # residual is lower at the floor (a basin the start missed)
+        data_floor = [r["flow.estimate_over_data_floor"] <= ORACLE_FACTOR for r in rand
+                      if math.isfinite(r["flow.estimate_over_data_floor"])]
+        search = [r["flow.search_loss"] == 1 for r in rand if r["flow.search_loss"] >= 0]
         entry = {
             "random_n": sum(r["kind"] == "random" for r in mine),
             "random_ok": len(rand),
@@ -193,6 +205,17 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
             ) if within else None,
             "fraction_within_1.5x_floor": (sum(floor) / len(floor)) if floor else math.nan,
             "random_with_floor": len(floor),
+            "fraction_within_1.5x_data_floor": (sum(data_floor) / len(data_floor))
+            if data_floor else math.nan,
+            "random_with_data_floor": len(data_floor),
+            "verdict_1.5x_data_floor_on_90pct": bool(
+                sum(data_floor) >= ORACLE_SHARE * sum(r["kind"] == "random" for r in mine)
+            ) if data_floor else None,
+            "e_c_over_data_floor_median": _quantile(
+                [r["flow.estimate_over_data_floor"] for r in rand], 0.5),
+            "e_c_over_data_floor_p90": _quantile(
+                [r["flow.estimate_over_data_floor"] for r in rand], 0.9),
+            "fraction_search_loss": (sum(search) / len(search)) if search else math.nan,
             "e_c_over_floor_median": _quantile([r["flow.estimate_over_floor"] for r in rand], 0.5),
             "e_c_over_floor_p90": _quantile([r["flow.estimate_over_floor"] for r in rand], 0.9),
             "e_c_over_oracle_median": _quantile(ratio, 0.5),
@@ -211,7 +234,14 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
             if r["kind"] in OUT_OF_CLASS:
                 e, o, b = (r[k] for k in ("flow.e_c_mean_mps", "flow.oracle_e_c_mean_mps",
                                           "flow.baseline_e_c_mean_mps"))  # fmt: skip
+                f = r["flow.data_floor_e_c_mean_mps"]
                 entry[r["kind"]] = {"status": r["status"], "e_c_mps": e, "oracle_e_c_mps": o,
+                                    "data_floor_e_c_mps": f,
+                                    "e_c_over_data_floor": r["flow.estimate_over_data_floor"],
+                                    "verdict_2x_data_floor": bool(
+                                        r["flow.estimate_over_data_floor"] <= OUT_OF_CLASS_FACTOR)
+                                    if math.isfinite(r["flow.estimate_over_data_floor"])
+                                    else None,
                                     "e_c_over_oracle": e / o, "baseline_over_e_c": b / e,
                                     "verdict_2x_oracle": bool(e <= OUT_OF_CLASS_FACTOR * o)
                                     if math.isfinite(e) and math.isfinite(o) else None,
@@ -237,8 +267,9 @@ def markdown(summary: dict[str, dict], title: str) -> str:
              "| p90 | e_c / mean speed: median | p90 | oracle / mean speed: median "
              "| e_c < mean speed (of ok) | e_c / baseline: median "
              "| eq-7 iterations: median, max | e_c <= 1.5 x max(oracle, se) "
-             "| e_c / max(oracle, se): median, p90 |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| e_c / max(oracle, se): median, p90 | e_c <= 1.5 x max(oracle, data floor) "
+             "| e_c / max(oracle, data floor): median, p90 | search loss |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         frac = s["fraction_within_1.5x_oracle"]
         verdict = {True: "pass", False: "FAIL", None: "n/a"}[s["verdict_1.5x_oracle_on_90pct"]]
@@ -253,21 +284,28 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {_fmt(s['e_c_over_baseline_median'])} "
             f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} "
             f"| {_share(s['fraction_within_1.5x_floor'], s['random_with_floor'])} "
-            f"| {_fmt(s['e_c_over_floor_median'])}, {_fmt(s['e_c_over_floor_p90'])} |"
+            f"| {_fmt(s['e_c_over_floor_median'])}, {_fmt(s['e_c_over_floor_p90'])} "
+            f"| {_share(s['fraction_within_1.5x_data_floor'], s['random_with_data_floor'])} "
+            f"| {_fmt(s['e_c_over_data_floor_median'])}, {_fmt(s['e_c_over_data_floor_p90'])} "
+            f"| {_share(s['fraction_search_loss'], s['random_ok'])} |"
         )
     lines += ["", "Out of class (matched to the scenario's ADCP reading):", "",
               "| geometry | field | e_c (m/s) | oracle e_c (m/s) | e_c / oracle "
-              "| e_c <= 2 x oracle | baseline / e_c | mean speed (m/s) | iterations |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| e_c <= 2 x oracle | data floor e_c (m/s) | e_c <= 2 x max(oracle, data floor) "
+              "| baseline / e_c | mean speed (m/s) | iterations |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         for kind in OUT_OF_CLASS:
             r = s.get(kind)
             if r is None:
                 continue
             verdict = {True: "pass", False: "FAIL", None: "n/a"}[r["verdict_2x_oracle"]]
+            floor_verdict = {True: "pass", False: "FAIL", None: "n/a"}[
+                r["verdict_2x_data_floor"]]
             lines.append(
                 f"| {geometry} | {kind} | {_fmt(r['e_c_mps'])} | {_fmt(r['oracle_e_c_mps'])} "
-                f"| {_fmt(r['e_c_over_oracle'])} | {verdict} | {_fmt(r['baseline_over_e_c'])} "
+                f"| {_fmt(r['e_c_over_oracle'])} | {verdict} | {_fmt(r['data_floor_e_c_mps'])} "
+                f"| {floor_verdict} | {_fmt(r['baseline_over_e_c'])} "
                 f"| {_fmt(r['speed_mean_mps'])} | {_fmt(r['iterations'])} |"
             )
     return "\n".join(lines) + "\n"

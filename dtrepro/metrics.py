@@ -261,6 +261,37 @@ def oracle_metrics(v_true: np.ndarray, v_oracle: np.ndarray, e_c_mean_mps: float
     }
 
 
+def data_floor_metrics(v_true: np.ndarray, v_floor: np.ndarray | None, e_c_mean_mps: float,
+                       oracle_e_c_mps: float, estimate: Any, floor: Any) -> dict:
+    """The data floor: eq (7) on the estimator's own data (the same noisy log, the same twin)
+    continued from the oracle's α — the minimum the data define in the basin of the family's
+    best noise-free fit (a benchmark: it reads the truth through the oracle). Its e_c is what
+    the data's noise and the twin's model error leave where the oracle is near exact; the
+    estimate's e_c over max(oracle e_c, data floor e_c) is the search's own loss, and
+    ``flow.search_loss`` = 1 when eq (7)'s residual at the floor is below the estimate's by a
+    χ² difference of more than 1 (½Δ‖r‖² > σ̂²/2, σ̂² = ‖r‖² / (rows − unknowns) of the
+    estimate): a basin the estimator's own objective prefers and its start did not reach.
+    ``v_floor`` / ``floor`` None (eq 7's model not finite at the oracle's α): NaN."""
+    if floor is None or v_floor is None:
+        nan = float("nan")
+        return {"flow.data_floor_e_c_mean_mps": nan, "flow.data_floor_residual_norm": nan,
+                "flow.residual_norm": float(estimate.residual_norm),
+                "flow.estimate_over_data_floor": nan, "flow.search_loss": -1}
+    e_floor = float(field_error(v_true, v_floor).mean())
+    reference = max(oracle_e_c_mps, e_floor, 1e-15)
+    dof = max(estimate.n_residuals - (int(np.sum(estimate.free_mask))
+                                      + np.size(estimate.start_offsets)), 1)
+    variance = estimate.residual_norm**2 / dof
+    gain = 0.5 * (estimate.residual_norm**2 - floor.residual_norm**2)
+    return {
+        "flow.data_floor_e_c_mean_mps": e_floor,
+        "flow.data_floor_residual_norm": float(floor.residual_norm),
+        "flow.residual_norm": float(estimate.residual_norm),
+        "flow.estimate_over_data_floor": float(e_c_mean_mps / reference),
+        "flow.search_loss": int(gain > 0.5 * variance),
+    }
+
+
 # --------------------------------------------------------------------------- topology (eq 8)
 
 

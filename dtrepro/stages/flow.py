@@ -33,7 +33,7 @@ from dtrepro.estimation import (
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
-from dtrepro.metrics import field_error, flow_metrics, oracle_metrics
+from dtrepro.metrics import data_floor_metrics, field_error, flow_metrics, oracle_metrics
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
@@ -86,11 +86,24 @@ def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
     )
 
 
+def model_order_known(cfg: Scenario) -> bool:
+    """Whether P̂ is the truth's own neuron count (the reading "model order known"): with
+    ``n_neurons: known`` and an RBF truth (``rbf`` or ``random``); an out-of-class truth has no
+    neuron count, and "known" then means the scenario's declared one."""
+    return cfg.flow.estimator.family.n_neurons == "known" and cfg.flow.truth in ("rbf", "random")
+
+
 def resolved_n_neurons(cfg: Scenario) -> int | str:
     """P̂ of ``flow.estimator.family.n_neurons``: an int, "select", or for "known" the truth's
-    neuron count (the reading "model order known")."""
+    neuron count — the scenario's ``flow.neuron_widths_m`` for ``truth: rbf``, the random
+    ocean's own draw P* for ``truth: random`` (the reading "model order known"), and the
+    scenario's declared count for an out-of-class truth (which has none)."""
     n = cfg.flow.estimator.family.n_neurons
-    return len(cfg.flow.neuron_widths_m) if n == "known" else n
+    if n != "known":
+        return n
+    if cfg.flow.truth == "random":
+        return int(np.shape(common.random_ocean(cfg).field.alpha)[0])
+    return len(cfg.flow.neuron_widths_m)
 
 
 def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
@@ -132,20 +145,42 @@ def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
                           extra_starts=(np.asarray(estimate_alpha),))
 
 
+def data_floor(log: SurveyLog, twin: np.ndarray, settings: EstimatorSettings,
+               alpha_oracle: np.ndarray, offsets: np.ndarray) -> FlowEstimate | None:
+    """The benchmark's second reference, not the estimator (it reads the truth through the
+    oracle's α): eq (7) on the estimator's own log, twin and settings, started from the oracle's
+    α and the estimate's start offsets — the minimum the data define in the basin of the
+    family's best noise-free fit (:func:`dtrepro.metrics.data_floor_metrics`). None when eq (7)'s
+    model is not finite there."""
+    try:
+        return estimate_flow(log, twin, np.asarray(alpha_oracle, dtype=float), settings,
+                             offsets if settings.estimate_start else None)
+    except ValueError as error:
+        if "not finite at the initial parameters" not in str(error):
+            raise
+        return None
+
+
 def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
-                                settings: EstimatorSettings, est: FlowEstimate,
+                                twin: np.ndarray, settings: EstimatorSettings, est: FlowEstimate,
                                 points: np.ndarray, v_true: np.ndarray, e_c_mean: float) -> dict:
     """Metrics that say what the data determine: the estimate's standard error on the grid,
-    the oracle's e_c, and the readings of the estimator's family."""
+    the oracle's e_c, the data floor's (:func:`data_floor`) and the readings of the
+    estimator's family."""
     family = cfg.flow.estimator.family
     se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
-    v_oracle = RBFField(oracle_alpha(cfg, ctx, truth, log, settings,
-                                     est.alpha)).velocity(points)
+    alpha_oracle = oracle_alpha(cfg, ctx, truth, log, settings, est.alpha)
+    v_oracle = RBFField(alpha_oracle).velocity(points)
+    floor = data_floor(log, twin, settings, alpha_oracle, est.start_offsets)
+    v_floor = None if floor is None else RBFField(floor.alpha).velocity(points)
+    oracle = oracle_metrics(v_true, v_oracle, e_c_mean, float(se.mean()))
     return {
         "flow.estimate_standard_error_mps": float(se.mean()),
-        **oracle_metrics(v_true, v_oracle, e_c_mean, float(se.mean())),
+        **oracle,
+        **data_floor_metrics(v_true, v_floor, e_c_mean, oracle["flow.oracle_e_c_mean_mps"], est,
+                             floor),
         "flow.selected_n_neurons": int(est.selected_n_neurons),
-        "flow.reading_model_order_known": int(family.n_neurons == "known"),
+        "flow.reading_model_order_known": int(model_order_known(cfg)),
         "flow.reading_start_reads_truth": int(family.start == "truth_layout"),
     }
 
@@ -240,7 +275,7 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     )
     ctx.writer.csv("history.csv", list(est.history))
     metrics = flow_metrics(v_true, v_pred, v_base, est)
-    metrics.update(_identifiability_and_oracle(cfg, ctx, truth, log, settings, est, points,
+    metrics.update(_identifiability_and_oracle(cfg, ctx, truth, log, twin, settings, est, points,
                                                v_true, float(e_c.mean())))
     metrics["flow.samples_per_window"] = int(settings.samples_per_window)
     metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
