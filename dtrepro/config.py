@@ -257,7 +257,9 @@ class EstimatorFamilyConfig(Strict):
         "covariance) keeps its centre and width for the rest of eq (7) (0: off)",
     )
     select_candidates: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = Field(
-        [2, 3, 4, 5, 6], description="n_neurons 'select': the P̂ tried"
+        [2, 3, 4, 5, 6, 7, 8],
+        description="n_neurons 'select': the P̂ tried (session 8: 2-6; 2-8 covers the random "
+        "oceans' P* range flow.random.n_neurons)",
     )
 
     @model_validator(mode="after")

@@ -361,3 +361,93 @@ def test_a_screened_start_whose_model_is_not_finite_is_discarded(monkeypatch):
     monkeypatch.setattr(estimation, "estimate_flow", other)
     with pytest.raises(ValueError, match="something else"):
         estimation._screen_start(None, None, None, None, None)
+
+
+# ------------------------------------------ the reading "model order known" and the data floor
+
+
+def test_model_order_known_on_a_random_ocean_is_its_own_draw():
+    """P̂ = P* means the random ocean's own neuron count, not the scenario's (session 8's bench
+    ran P̂ = 4 on every ocean); an out-of-class truth has no P* and is not labelled known."""
+    from dtrepro.stages import flow as flow_stage
+
+    counts = set()
+    for seed in (1, 2, 3, 11):
+        cfg = load_scenario("pool", ["flow.truth=random", f"flow.random.seed={seed}"])
+        n = flow_stage.resolved_n_neurons(cfg)
+        assert n == common.true_field(cfg).alpha.shape[0]
+        assert flow_stage.model_order_known(cfg)
+        counts.add(n)
+    assert len(counts) > 1  # the draws differ, and so does P̂
+    vortex = load_scenario("pool", ["flow.truth=vortex"])
+    assert flow_stage.resolved_n_neurons(vortex) == len(vortex.flow.neuron_widths_m)
+    assert not flow_stage.model_order_known(vortex)
+    assert flow_stage.model_order_known(load_scenario("pool"))
+    chosen = load_scenario("pool", ["flow.truth=random", "flow.estimator.family.n_neurons=5"])
+    assert flow_stage.resolved_n_neurons(chosen) == 5 and not flow_stage.model_order_known(chosen)
+
+
+class _Fit:
+    """The fields of a FlowEstimate that :func:`data_floor_metrics` reads."""
+
+    def __init__(self, residual_norm, n_residuals=1000, n_free=20, n_offsets=12):
+        self.residual_norm = residual_norm
+        self.n_residuals = n_residuals
+        self.free_mask = np.ones(n_free, dtype=bool)
+        self.start_offsets = np.zeros(n_offsets)
+
+
+def test_data_floor_metrics_known_answers():
+    from dtrepro.metrics import data_floor_metrics
+
+    v_true = np.zeros((4, 3))
+    v_floor = np.tile([0.0, 0.0, 0.002], (4, 1))  # floor e_c = 2e-3 everywhere
+    estimate = _Fit(2.0)  # σ̂² = 4 / (1000 - 32)
+    variance = 4.0 / 968
+    # the floor's residual lower by a χ² difference just over 1: a search loss
+    lower = np.sqrt(4.0 - 1.01 * variance)
+    m = data_floor_metrics(v_true, v_floor, 3e-3, 1e-12, estimate, _Fit(lower))
+    assert m["flow.data_floor_e_c_mean_mps"] == pytest.approx(2e-3)
+    assert m["flow.estimate_over_data_floor"] == pytest.approx(1.5)  # 3e-3 / max(1e-12, 2e-3)
+    assert m["flow.search_loss"] == 1
+    assert m["flow.residual_norm"] == 2.0 and m["flow.data_floor_residual_norm"] == lower
+    # just under 1: the data cannot tell the two apart
+    m = data_floor_metrics(v_true, v_floor, 3e-3, 1e-12, estimate,
+                           _Fit(np.sqrt(4.0 - 0.99 * variance)))
+    assert m["flow.search_loss"] == 0
+    # the oracle is the larger reference: the ratio is taken to it
+    m = data_floor_metrics(v_true, v_floor, 3e-3, 6e-3, estimate, _Fit(2.5))
+    assert m["flow.estimate_over_data_floor"] == pytest.approx(0.5)
+    assert m["flow.search_loss"] == 0
+    # eq (7) not finite at the oracle's α: NaN, search loss unknown (-1)
+    m = data_floor_metrics(v_true, None, 3e-3, 6e-3, estimate, None)
+    assert math.isnan(m["flow.data_floor_e_c_mean_mps"]) and m["flow.search_loss"] == -1
+
+
+class _Context:
+    """The part of a stage context the survey reads: the flow stage's named random streams."""
+
+    def __init__(self, cfg) -> None:
+        self.cfg = cfg
+
+    def sub_rng(self, key: str):
+        return runner.stage_rng(self.cfg.seed, f"flow/{key}")
+
+
+def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log():
+    """The floor continues eq (7) on the same log and twin from the α it is given: from the
+    estimate's own α̂ it stays at (or below) the estimate's residual."""
+    from dtrepro.estimation import EstimatorSettings, estimate_flow
+    from dtrepro.stages import flow as flow_stage
+
+    cfg = load_scenario("pool", ["flow.survey.duration_s=20.0"])
+    ctx = _Context(cfg)
+    truth = common.true_field(cfg)
+    log = flow_stage.survey_log(cfg, ctx, truth)
+    twin = common.twin_theta(cfg)
+    settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
+    alpha = np.asarray(truth.alpha, dtype=float)
+    est = estimate_flow(log, twin, alpha, replace(settings, max_iterations=3))
+    floor = flow_stage.data_floor(log, twin, settings, est.alpha, est.start_offsets)
+    assert floor is not None
+    assert floor.residual_norm <= est.residual_norm * (1 + 1e-9)
