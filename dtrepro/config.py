@@ -238,6 +238,14 @@ class EstimatorFamilyConfig(Strict):
         description="data start 'incremental': bounds (m) of the widths in the refinement "
         "(centres are bounded by the box grown by a further box_margin_m)",
     )
+    neuron_speed_prior_factor: NonNegFloat = Field(
+        10.0,
+        description="data start 'incremental': a zero-mean prior on each neuron's peak speed "
+        "|omega_p| / (e sigma_p^2) of scale this factor x the fastest local current of the "
+        "samples, in the atom choice and the refinement (0: none, session 8, which let an atom "
+        "the samples barely see take a weight of 1e12 on 20 s surveys of random oceans); "
+        "eq (7) itself is not regularised",
+    )
     box_margin_m: NonNegFloat = Field(
         2.0, description="data start 'box': margin (m) around the surveyed positions' box"
     )

@@ -1960,6 +1960,9 @@ class FamilySettings:
         "incremental": candidate widths of every lattice centre (m).
     refine_width_range_m : tuple of float
         "incremental": bounds of the widths in the refinement (m).
+    neuron_speed_prior_factor : float
+        "incremental": scale of the zero-mean prior on each neuron's peak speed, as a multiple
+        of the fastest local current of the samples (0: none; :func:`neuron_speed_ridge`).
     """
 
     n_starts: int
@@ -1976,6 +1979,7 @@ class FamilySettings:
     dictionary_spacing_m: float
     dictionary_widths_m: tuple[float, ...]
     refine_width_range_m: tuple[float, float]
+    neuron_speed_prior_factor: float
 
     @classmethod
     def from_config(cls, section: Any) -> FamilySettings:
@@ -2034,11 +2038,29 @@ def _whitened_atoms(positions: np.ndarray, chol: np.ndarray, centres: np.ndarray
     return np.einsum("sji,sjn->sin", chol, velocity).reshape(-1, len(centres))
 
 
-def _projected_weights(atoms: np.ndarray, target: np.ndarray, ridge: float) -> np.ndarray:
-    """ω minimising ‖A ω − y‖² + ridge ‖ω‖² (least squares on the stacked system)."""
+def _projected_weights(atoms: np.ndarray, target: np.ndarray,
+                       ridge: float | np.ndarray) -> np.ndarray:
+    """ω minimising ‖A ω − y‖² + Σ_j ridge_j ω_j² (least squares on the stacked system;
+    ``ridge`` a scalar or one per column)."""
     k = atoms.shape[1]
-    stacked = np.vstack([atoms, np.sqrt(ridge) * np.eye(k)])
+    root = np.sqrt(np.broadcast_to(np.asarray(ridge, dtype=float), (k,)))
+    stacked = np.vstack([atoms, np.diag(root)])
     return np.linalg.lstsq(stacked, np.r_[target, np.zeros(k)], rcond=None)[0]
+
+
+def neuron_speed_ridge(widths_m: np.ndarray, speed_scale_mps: float,
+                       weight_ridge: float = 0.0) -> np.ndarray:
+    """Ridge per neuron of the prior on its peak speed (1/(m²/s)², one per width).
+
+    A neuron of eq (3) with weight ω_p and width σ_p is fastest, |ω_p| / (e σ_p²) (m/s), on the
+    sphere of radius σ_p / √2 around its centre. A zero-mean Gaussian prior of scale
+    ``speed_scale_mps`` on that peak speed is the ridge 1 / (e σ_p² S)² on ω_p, added to the
+    uniform ``weight_ridge`` (0 scale: no speed prior).
+    """
+    widths = np.asarray(widths_m, dtype=float)
+    if speed_scale_mps <= 0:
+        return np.full(widths.shape, float(weight_ridge))
+    return weight_ridge + 1.0 / (np.e * widths**2 * speed_scale_mps) ** 2
 
 
 def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: FamilySettings,
@@ -2054,7 +2076,11 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     layout (variable projection: eq (3) is linear in ω, so only the layout is searched, and
     the ω–σ valley of the joint fit is gone), centres bounded by the box grown by a further
     ``box_margin_m``, widths by ``refine_width_range_m``. A zero-mean prior of scale
-    ``weight_prior_m3ps`` (m³/s; 0: none) on ω is kept, as in :func:`fit_rbf_to_currents`.
+    ``weight_prior_m3ps`` (m³/s; 0: none) on ω is kept, as in :func:`fit_rbf_to_currents`, and
+    (``neuron_speed_prior_factor`` > 0) a zero-mean prior on each neuron's peak speed of scale
+    factor × the fastest local current of the samples (:func:`neuron_speed_ridge`), in the
+    atom choice and the refinement: an atom the samples barely see (its peak far from the
+    tracks) cannot take the weight that would make it faster than anything measured.
     Reads the samples only, and no random draw.
 
     Returns
@@ -2064,7 +2090,9 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     """
     chol = np.linalg.cholesky(samples.information)  # W_s = C_s C_sᵀ
     target = np.einsum("sji,sj->si", chol, samples.currents).reshape(-1)
-    ridge = 1.0 / weight_prior_m3ps**2 if weight_prior_m3ps > 0 else 0.0
+    weight_ridge = 1.0 / weight_prior_m3ps**2 if weight_prior_m3ps > 0 else 0.0
+    speed_scale = family.neuron_speed_prior_factor * float(
+        np.linalg.norm(samples.currents, axis=1).max(initial=0.0))
     lower = samples.positions.min(axis=0) - family.box_margin_m
     upper = samples.positions.max(axis=0) + family.box_margin_m
     axes = [np.linspace(lo, hi, max(2, int(round((hi - lo) / family.dictionary_spacing_m)) + 1))
@@ -2074,10 +2102,12 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     atom_centres = np.repeat(lattice, len(widths), axis=0)
     atom_widths = np.tile(widths, len(lattice))
     atoms = _whitened_atoms(samples.positions, chol, atom_centres, atom_widths)
+    atom_ridge = neuron_speed_ridge(atom_widths, speed_scale, weight_ridge)
 
     def layout_residual(x: np.ndarray) -> np.ndarray:
         layout = x.reshape(-1, 4)
         a = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
+        ridge = neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge)
         omega = _projected_weights(a, target, ridge)
         return np.r_[a @ omega - target, np.sqrt(ridge) * omega]
 
@@ -2090,7 +2120,7 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
             both = np.c_[target, atoms]
             both = both - chosen @ np.linalg.lstsq(chosen, both, rcond=None)[0]
             left, orthogonal = both[:, 0], both[:, 1:]
-        gain = (orthogonal.T @ left) ** 2 / ((orthogonal**2).sum(axis=0) + ridge + 1e-300)
+        gain = (orthogonal.T @ left) ** 2 / ((orthogonal**2).sum(axis=0) + atom_ridge + 1e-300)
         best = int(np.argmax(gain))
         layout = np.vstack([layout, np.r_[atom_centres[best], atom_widths[best]]])
         low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
@@ -2099,7 +2129,8 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
         fit = optimize.least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
         layout = fit.x.reshape(-1, 4)
         atoms_k = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
-        omega = _projected_weights(atoms_k, target, ridge)
+        omega = _projected_weights(atoms_k, target,
+                                   neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge))
         alpha = np.column_stack([omega, layout])
         out.append((static_fit_cost(samples, alpha), alpha))
     return out
