@@ -102,6 +102,43 @@ def test_incremental_start_is_deterministic_nested_and_finds_the_neurons():
     assert len(via_candidates) == 1 and np.array_equal(via_candidates[0][1], found)
 
 
+def test_neuron_speed_ridge_is_the_prior_on_the_peak_speed():
+    """A neuron of eq (3) is fastest at |ω| / (e σ²): measured on a fine grid, and the ridge
+    1 / (e σ² S)² makes a neuron at peak speed S cost exactly one χ² unit."""
+    axis = np.linspace(-3.0, 3.0, 61)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    for omega, sigma in ((1.0, 1.0), (-0.3, 2.0), (2.5, 0.5)):
+        alpha = np.array([[omega, 0.0, 0.0, 0.0, sigma]])
+        peak = np.linalg.norm(flow.rbf_velocity(grid * sigma, alpha), axis=1).max()
+        assert peak == pytest.approx(abs(omega) / (np.e * sigma**2), rel=2e-3)
+        ridge = est.neuron_speed_ridge(np.array([sigma]), 0.7)[0]
+        at_scale = 0.7 * np.e * sigma**2  # the weight whose peak speed is S = 0.7 m/s
+        assert ridge * at_scale**2 == pytest.approx(1.0)
+    np.testing.assert_array_equal(est.neuron_speed_ridge(np.array([1.0, 2.0]), 0.0, 0.25),
+                                  [0.25, 0.25])
+
+
+def test_incremental_start_gives_no_neuron_a_weight_the_samples_cannot_carry():
+    """Two neurons' field, noisy samples, P̂ = 5 (three neurons too many): without the speed
+    prior (session 8) one of the extra atoms, which the samples barely see, takes a weight
+    that makes it ~1e12 times faster than the fastest sample; with it every neuron's peak speed
+    stays within a few times the samples', and the misfit hardly changes."""
+    samples = samples_of(TRUE_ALPHA, track_points(), 0.002, np.random.default_rng(3))
+    fastest = np.linalg.norm(samples.currents, axis=1).max()
+
+    def peak_ratio(factor):
+        family = dataclasses.replace(FAMILY, neuron_speed_prior_factor=factor)
+        cost, alpha = est.incremental_layouts(samples, 5, family, 0.0)[-1]
+        return (np.abs(alpha[:, 0]) / (np.e * alpha[:, 4] ** 2)).max() / fastest, cost
+
+    unregularised, cost_free = peak_ratio(0.0)
+    regularised, cost_prior = peak_ratio(FAMILY.neuron_speed_prior_factor)
+    assert FAMILY.neuron_speed_prior_factor == 10.0  # the config default
+    assert unregularised > 1e6
+    assert regularised < 5.0
+    assert cost_prior < 1.1 * cost_free + 10.0
+
+
 def test_bic_selects_the_true_neuron_count_of_noisy_samples():
     rng = np.random.default_rng(2)
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
