@@ -6,8 +6,10 @@ Every scenario command takes ``SCENARIO`` (``pool``, ``lake``, ``sea`` or a YAML
 one-line message (never wrapped, the dotted field named) before anything is computed or written:
 an invalid config or override, a run over the size limits of :mod:`dtrepro.sizing` (``--force``
 starts it anyway), an unusable ``--out``; the same holds for the user's errors raised inside a
-stage (an infeasible eq 8 cap, too little IRL data). Any other exception is a bug and keeps its
-traceback (exit 1). A failed ``check`` exits with 1.
+stage (an infeasible eq 8 cap, too little IRL data). A result of the method that ends a stage (a
+learned policy that is not admissible, a flow estimate that cannot be fitted to its log) is one
+line and exit 1. Any other exception is a bug and keeps its traceback (exit 1). A failed
+``check`` exits with 1.
 """
 
 from __future__ import annotations
@@ -128,10 +130,17 @@ def _learning_errors() -> tuple[type[BaseException], ...]:
     return (PolicyNotAdmissibleError,)
 
 
+def _estimation_errors() -> tuple[type[BaseException], ...]:
+    """The estimator's failures on a log (imported only when an exception is being matched)."""
+    from dtrepro.estimation import EstimationError
+
+    return (EstimationError,)
+
+
 def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
     """Wrap a command: user-input errors become one line and exit 2; a learned policy that fails
-    its admissibility test (a result of the method under this config, not a bug) one line and
-    exit 1; a bug keeps its traceback."""
+    its admissibility test or a flow estimate that cannot be fitted to its log (results of the
+    method under this config, not bugs) one line and exit 1; a bug keeps its traceback."""
 
     @functools.wraps(command)
     def guarded(*args: Any, **kwargs: Any) -> Any:
@@ -142,6 +151,9 @@ def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
             fail(lines[0])
         except _learning_errors() as exc:
             fail(f"{exc} (the easier reading: --set control.policy_input=acceleration)", code=1)
+        except _estimation_errors() as exc:
+            fail(f"flow estimation failed: {exc} (a result on this log, see "
+                 "docs/benchmarks.md)", code=1)
 
     return guarded
 

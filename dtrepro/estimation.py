@@ -90,6 +90,13 @@ from dtrepro.flow import (
 )
 from dtrepro.survey import SurveyLog
 
+
+class EstimationError(ValueError):
+    """The estimator cannot fit these data under this config (every error excluded, no finite
+    segment, eq (7)'s model not finite at any start): a result of the method on this log, not
+    a bug. The CLI prints it as one line and exits 1."""
+
+
 # --------------------------------------------------------------------------- settings / results
 
 
@@ -858,7 +865,7 @@ class _Problem:
         self.kept_rows = (np.ones(self.delta_e.size, dtype=bool) if excluded is None
                           else error_rows_kept(self.schedule, excluded))
         if not np.any(self.kept_rows):
-            raise ValueError("every eq (4)-(5) error is excluded by surface_band_samples: the "
+            raise EstimationError("every eq (4)-(5) error is excluded by surface_band_samples: the "
                              "vehicles were in the twin's hull band from the start")
         self.n_residuals = int(self.kept_rows.sum()) + (3 * log.n_vehicles
                                                         if self.estimate_start else 0)
@@ -1260,7 +1267,7 @@ def _gauss_newton(
     z = np.array(z0, dtype=float)
     it = _Iterate(z, *residual_and_jacobian(z))
     if not (np.all(np.isfinite(it.r)) and np.all(np.isfinite(it.jac))):
-        raise ValueError("the model is not finite at the initial parameters")
+        raise EstimationError("the model is not finite at the initial parameters")
     initial_norm = float(np.linalg.norm(it.r))
     best_cost, best_z = it.cost, it.z.copy()
     history: list[dict] = []
@@ -1445,7 +1452,7 @@ def local_currents(
     starts = np.tile(np.arange(per_vehicle) * length, n)
     out = _segments_excluded(excluded, vehicles, starts, length)
     if np.all(out):
-        raise ValueError("local_currents: every segment holds a sample the rule excludes")
+        raise EstimationError("local_currents: every segment holds a sample the rule excludes")
     vehicles, starts = vehicles[~out], starts[~out]
     n_seg = vehicles.size
     cols = (starts[:, None] + np.arange(length)[None, :])  # (n_seg, L) steps held
@@ -1471,7 +1478,8 @@ def local_currents(
     z, r, jac, kept, iterations = _segment_gauss_newton(evaluate, z, r, jac,
                                                         max_segment_iterations)
     if not np.any(kept):
-        raise ValueError("local_currents: no segment of the log has a finite constant-current fit")
+        raise EstimationError("local_currents: no segment of the log has a finite "
+                              "constant-current fit")
     first = np.flatnonzero(starts == 0)
     start_offsets = np.zeros((n, 3))
     start_offsets[vehicles[first]] = z[first, 3:6] - log.position_meas[0, vehicles[first]]
@@ -2324,7 +2332,7 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
                 for alpha, offset in zip(starts, offsets, strict=True)]
     kept = [k for k, e in enumerate(screened) if e is not None]
     if not kept:
-        raise ValueError("the model is not finite at any screened start")
+        raise EstimationError("the model is not finite at any screened start")
     chosen = kept[_screen_choice([screened[k] for k in kept], family.screen_score)]
     best = screened[chosen]
     others = sum(e.iterations for e in screened if e is not None) - best.iterations

@@ -129,3 +129,21 @@ def test_a_policy_that_fails_its_admissibility_test_is_one_line_and_exit_1(monke
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: learned thrust policy of vehicle 1")
     assert "control.policy_input=acceleration" in lines[0]
+
+
+def test_a_flow_estimate_that_cannot_be_fitted_is_one_line_and_exit_1(monkeypatch, tmp_path):
+    """The estimator failing on its log (no finite segment, eq 7 not finite at any start) is a
+    result on that log, said in one line (exit 1), not a traceback."""
+    from dtrepro import cli
+    from dtrepro.estimation import EstimationError
+
+    def no_fit(*args, **kwargs):
+        raise EstimationError("local_currents: no segment of the log has a finite "
+                              "constant-current fit")
+
+    monkeypatch.setattr(cli, "load", no_fit)
+    res = runner.invoke(app, ["estimate-flow", "sea", "--out", str(tmp_path)])
+    assert res.exit_code == 1
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: flow estimation failed: local_currents")
+    assert issubclass(EstimationError, ValueError)  # callers that catch ValueError still do
