@@ -246,6 +246,12 @@ class EstimatorFamilyConfig(Strict):
         "the samples barely see take a weight of 1e12 on 20 s surveys of random oceans); "
         "eq (7) itself is not regularised",
     )
+    exchange_passes: int = Field(
+        0, ge=0,
+        description="data start 'incremental': passes over the P-hat layout in which each "
+        "neuron in turn is replaced by the dictionary atom that best explains what the others "
+        "leave, all refined, the swap kept if the refinement's objective falls (0: none)",
+    )
     box_margin_m: NonNegFloat = Field(
         2.0, description="data start 'box': margin (m) around the surveyed positions' box"
     )

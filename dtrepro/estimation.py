@@ -1971,6 +1971,10 @@ class FamilySettings:
     neuron_speed_prior_factor : float
         "incremental": scale of the zero-mean prior on each neuron's peak speed, as a multiple
         of the fastest local current of the samples (0: none; :func:`neuron_speed_ridge`).
+    exchange_passes : int
+        "incremental": passes over P̂'s layout in which each neuron in turn is replaced by the
+        atom that best explains what the others leave, all refined, kept if the refinement's
+        objective falls (0: none; stops early at a pass that changes nothing).
     """
 
     n_starts: int
@@ -1988,6 +1992,7 @@ class FamilySettings:
     dictionary_widths_m: tuple[float, ...]
     refine_width_range_m: tuple[float, float]
     neuron_speed_prior_factor: float
+    exchange_passes: int
 
     @classmethod
     def from_config(cls, section: Any) -> FamilySettings:
@@ -2088,7 +2093,11 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     (``neuron_speed_prior_factor`` > 0) a zero-mean prior on each neuron's peak speed of scale
     factor × the fastest local current of the samples (:func:`neuron_speed_ridge`), in the
     atom choice and the refinement: an atom the samples barely see (its peak far from the
-    tracks) cannot take the weight that would make it faster than anything measured.
+    tracks) cannot take the weight that would make it faster than anything measured. With
+    ``exchange_passes`` > 0 the P̂ layout then goes through exchange passes: each neuron in
+    turn is replaced by the atom that best explains what the others leave, all are refined,
+    and the swap is kept if the refinement's objective falls (a greedy order can leave a
+    neuron in another basin; the earlier P̂ layouts are not exchanged).
     Reads the samples only, and no random draw.
 
     Returns
@@ -2119,29 +2128,50 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
         omega = _projected_weights(a, target, ridge)
         return np.r_[a @ omega - target, np.sqrt(ridge) * omega]
 
-    layout = np.zeros((0, 4))
-    out = []
-    for k in range(1, max_neurons + 1):
-        chosen = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
+    def next_atom(layout: np.ndarray) -> np.ndarray:
+        """The atom that best explains what ``layout``'s neurons leave (its row [c, σ])."""
         left, orthogonal = target, atoms
-        if k > 1:  # what the k − 1 neurons leave, and the atoms orthogonal to them
+        if len(layout):  # what the neurons leave, and the atoms orthogonal to them
+            chosen = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
             both = np.c_[target, atoms]
             both = both - chosen @ np.linalg.lstsq(chosen, both, rcond=None)[0]
             left, orthogonal = both[:, 0], both[:, 1:]
         gain = (orthogonal.T @ left) ** 2 / ((orthogonal**2).sum(axis=0) + atom_ridge + 1e-300)
         best = int(np.argmax(gain))
-        layout = np.vstack([layout, np.r_[atom_centres[best], atom_widths[best]]])
+        return np.r_[atom_centres[best], atom_widths[best]]
+
+    def refine(layout: np.ndarray) -> tuple[np.ndarray, float]:
+        """All centres and widths refined (weights projected); the layout and its misfit with
+        the priors (the refinement's own objective)."""
+        k = len(layout)
         low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
         high = np.tile(np.r_[upper + family.box_margin_m, family.refine_width_range_m[1]], k)
         x0 = np.clip(layout.reshape(-1), low + 1e-9 * (high - low), high - 1e-9 * (high - low))
         fit = optimize.least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
-        layout = fit.x.reshape(-1, 4)
+        return fit.x.reshape(-1, 4), 2.0 * float(fit.cost)
+
+    def with_weights(layout: np.ndarray) -> np.ndarray:
         atoms_k = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
         omega = _projected_weights(atoms_k, target,
                                    neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge))
-        alpha = np.column_stack([omega, layout])
-        out.append((static_fit_cost(samples, alpha), alpha))
-    return out
+        return np.column_stack([omega, layout])
+
+    layout = np.zeros((0, 4))
+    out = []
+    for _ in range(max_neurons):
+        layout, objective = refine(np.vstack([layout, next_atom(layout)]))
+        out.append(layout)
+    for _ in range(family.exchange_passes):  # P̂'s layout: each neuron swapped for the best atom
+        improved = False
+        for j in range(len(layout)):
+            others = np.delete(layout, j, axis=0)
+            swapped, swapped_objective = refine(np.vstack([others, next_atom(others)]))
+            if swapped_objective < objective * (1.0 - 1e-6):
+                layout, objective, improved = swapped, swapped_objective, True
+        out[-1] = layout
+        if not improved:
+            break
+    return [(static_fit_cost(samples, alpha), alpha) for alpha in map(with_weights, out)]
 
 
 def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,

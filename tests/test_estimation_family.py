@@ -139,6 +139,28 @@ def test_incremental_start_gives_no_neuron_a_weight_the_samples_cannot_carry():
     assert cost_prior < 1.1 * cost_free + 10.0
 
 
+def test_exchange_passes_swap_a_greedy_neuron_out_of_a_wrong_basin():
+    """Three neurons beside the tracks (draw 8): the greedy order alone ends at a misfit 12 times
+    the χ² expectation; exchanging each neuron for the atom that best explains what the others
+    leave brings it to the expectation. The exchange never raises the misfit and adds no
+    random draw."""
+    r = np.random.default_rng(8)
+    alpha = flow.make_alpha(r.normal(0, 0.5, 3), np.column_stack(
+        [r.uniform(-1, 1.5, 3), r.uniform(0, 6, 3), r.uniform(-1.5, 0, 3)]), r.uniform(0.8, 2, 3))
+    samples = samples_of(alpha, track_points(), 0.002, r)
+    n_rows = 3 * len(samples.positions)
+    greedy = est.incremental_layouts(samples, 3, FAMILY, 0.0)
+    family = dataclasses.replace(FAMILY, exchange_passes=2)
+    swapped = est.incremental_layouts(samples, 3, family, 0.0)
+    assert FAMILY.exchange_passes == 0  # the config default
+    assert greedy[-1][0] > 10 * n_rows
+    assert swapped[-1][0] < 1.5 * n_rows
+    for (cost, a), (cost2, a2) in zip(greedy[:-1], swapped[:-1], strict=True):
+        assert cost == cost2 and np.array_equal(a, a2)  # only P̂'s own layout is exchanged
+    again = est.incremental_layouts(samples, 3, family, 0.0)
+    assert np.array_equal(again[-1][1], swapped[-1][1])
+
+
 def test_bic_selects_the_true_neuron_count_of_noisy_samples():
     rng = np.random.default_rng(2)
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
