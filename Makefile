@@ -21,10 +21,10 @@ run: $(STAMP)  ## set up .venv if needed, then run every stage of the pool scena
 	$(BIN)/dtrepro run pool --out $(OUT)
 
 test: $(STAMP)  ## set up .venv if needed, then run the test suite (CI profile, < 10 min)
-	$(BIN)/python -m pytest -q -n 2 -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow"
 
 test-all: $(STAMP)  ## every test, including the slow ones
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 check: $(STAMP)  ## full runs of pool, lake and sea, the threshold check of each, the golden hashes
 	@status=0; for s in $(SCENARIOS); do \

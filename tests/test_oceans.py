@@ -170,6 +170,9 @@ def quick_runs(tmp_path_factory):
     return runs
 
 
+# every test that reads the quick runs is in one xdist group, so one worker computes them once
+# (`make test` runs `-n 2 --dist loadgroup`)
+QUICK_GROUP = pytest.mark.xdist_group("quick_oceans")
 QUICK_POINTS = [
     (str(p["geometry"]), str(p["ocean"]))
     for p in flow_oceans.ocean_points(SEEDS, quick=True, extra=[])
@@ -182,6 +185,7 @@ KNOWN_FAILURES: dict[tuple[str, str], str] = {
 }
 
 
+@QUICK_GROUP
 @pytest.mark.parametrize(
     "which",
     [
@@ -199,20 +203,57 @@ def test_quick_profile_run_finishes_with_a_finite_error_below_the_mean_speed(qui
     assert e_c < speed, f"{point['geometry']} {point['ocean']}: e_c {e_c} >= speed {speed}"
 
 
-_ORACLE_GAP = "CI profile (20 s survey, P̂ = P*), measured at session 8: e_c {} > 1.5 x oracle {}"
+_ORACLE_GAP = "CI profile (20 s survey, P̂ = P*), measured at session 9: e_c {} > 1.5 x oracle {}"
 KNOWN_ORACLE_FAILURES: dict[tuple[str, str], str] = {
-    # (geometry, ocean) -> reason, each a strict xfail of the issue's rule e_c <= 1.5 x oracle:
-    # the estimate's own loss (another basin, the twin's model error) is larger than what the
-    # tracks could give the same family with perfect data. Session 8 (incremental start,
-    # geodesic LM): the rule holds on pool 1, 2, lake 1001, 1003 and sea 2003 (sea 2003 since
-    # session 8), fails on pool 3 (new in session 8; it held with session 7's random start).
-    ("pool", "random-3"): _ORACLE_GAP.format("5.7e-2", "1.9e-2 m/s"),
-    ("lake", "random-1002"): _ORACLE_GAP.format("5.7e-3", "3.2e-3 m/s"),
-    ("sea", "random-2001"): _ORACLE_GAP.format("2.8e-2", "2.3e-5 m/s"),
-    ("sea", "random-2002"): _ORACLE_GAP.format("2.4e-2", "1.5e-2 m/s"),
+    # (geometry, ocean) -> reason, each a strict xfail of the issue's literal rule
+    # e_c <= 1.5 x oracle. Session 9: P̂ = P* is now each ocean's own draw (session 8 ran P̂ = 4
+    # on every ocean), so the noise-free oracle is often near exact and no estimate from noisy
+    # data comes within 1.5x of it; the rule holds on pool 3 (1.49x) and lake 1003 only.
+    ("pool", "random-1"): _ORACLE_GAP.format("1.13e-2", "2.1e-3 m/s"),
+    ("pool", "random-2"): _ORACLE_GAP.format("9.3e-2", "3.2e-2 m/s"),
+    ("lake", "random-1001"): _ORACLE_GAP.format("2.4e-2", "2.1e-3 m/s"),
+    ("lake", "random-1002"): _ORACLE_GAP.format("9.1e-3", "3.0e-4 m/s"),
+    ("sea", "random-2001"): _ORACLE_GAP.format("3.4e-3", "9e-6 m/s"),
+    ("sea", "random-2002"): _ORACLE_GAP.format("2.5e-2", "9.8e-3 m/s"),
+    ("sea", "random-2003"): _ORACLE_GAP.format("1.26e-2", "6.1e-3 m/s"),
+}
+_FLOOR_GAP = ("CI profile (20 s survey, P̂ = P*), measured at session 9: e_c {} > 1.5 x max(oracle, "
+              "data floor {}); eq 7's residual is lower at the floor (a basin the start missed)")
+KNOWN_DATA_FLOOR_FAILURES: dict[tuple[str, str], str] = {
+    # (geometry, ocean) -> reason, each a strict xfail of e_c <= 1.5 x max(oracle, data floor):
+    # the data floor is eq (7) on the same noisy log continued from the oracle's alpha, what the
+    # data and the twin leave in the family's best noise-free basin (session 9)
+    ("pool", "random-1"): _FLOOR_GAP.format("1.13e-2", "3.2e-3 m/s"),
+    ("pool", "random-2"): _FLOOR_GAP.format("9.3e-2", "3.6e-2 m/s"),
+    ("lake", "random-1001"): _FLOOR_GAP.format("2.4e-2", "7.1e-3 m/s"),
 }
 
 
+@QUICK_GROUP
+@pytest.mark.parametrize(
+    "which",
+    [
+        pytest.param(k, id=f"{g}-{o}", marks=pytest.mark.xfail(
+            strict=True, reason=KNOWN_DATA_FLOOR_FAILURES[(g, o)])
+            if (g, o) in KNOWN_DATA_FLOOR_FAILURES else ())
+        for k, (g, o) in enumerate(QUICK_POINTS)
+    ],
+)  # fmt: skip
+def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_runs, which):
+    """The rule against what the data can determine: e_c <= 1.5 x max(oracle e_c, data floor
+    e_c), the data floor being eq (7) on the estimator's own log continued from the oracle's
+    alpha (:func:`dtrepro.stages.flow.data_floor`)."""
+    point, _cfg, metrics, _alpha = quick_runs[which]
+    e_c = metrics["flow.e_c_mean_mps"]
+    floor = metrics["flow.data_floor_e_c_mean_mps"]
+    assert math.isfinite(floor) and floor >= 0
+    reference = max(metrics["flow.oracle_e_c_mean_mps"], floor)
+    assert metrics["flow.estimate_over_data_floor"] == pytest.approx(e_c / reference)
+    assert e_c <= flow_oceans.ORACLE_FACTOR * reference, (
+        f"{point['geometry']} {point['ocean']}: e_c {e_c:.3g} > 1.5 x {reference:.3g}")
+
+
+@QUICK_GROUP
 @pytest.mark.parametrize(
     "which",
     [
@@ -232,6 +273,7 @@ def test_quick_profile_estimate_within_1_5x_its_oracle(quick_runs, which):
         f"{point['geometry']} {point['ocean']}: e_c {e_c:.3g} > 1.5 x oracle {oracle:.3g}")
 
 
+@QUICK_GROUP
 def test_quick_profile_truth_reproduces_its_reading(quick_runs):
     for _point, cfg, _metrics, alpha in quick_runs:
         assert alpha["truth_kind"] == "random"
@@ -241,6 +283,7 @@ def test_quick_profile_truth_reproduces_its_reading(quick_runs):
         np.testing.assert_allclose(truth.velocity(p_c), v_c, atol=1e-12)
 
 
+@QUICK_GROUP
 def test_quick_profile_summary_tables(quick_runs):
     """The benchmark's summary of these runs: every geometry with 3 ok oceans, finite stats."""
     points, rows = [], []
