@@ -214,7 +214,7 @@ class EstimatorFamilyConfig(Strict):
         "screen_iterations ('residual', session 6: it chose a shallower basin that was ahead "
         "after 3 iterations)",
     )
-    centre_placement: Literal["incremental", "box", "kmeans"] = Field(
+    centre_placement: Literal["incremental", "box", "kmeans", "incremental_and_box"] = Field(
         "incremental",
         description="data start: 'incremental' (deterministic): neurons added one at a time, "
         "each the dictionary atom (a lattice of centres every dictionary_spacing_m over the box "
@@ -223,7 +223,9 @@ class EstimatorFamilyConfig(Strict):
         "weights solved linearly (variable projection), one start per segment length; "
         "'box': n_starts random layouts uniform in that box (session 7); 'kmeans': k-means "
         "centres of the positions jittered by centre_jitter_m (on the tracks); 'box' and "
-        "'kmeans' screen the n_screened best static fits per segment length",
+        "'kmeans' screen the n_screened best static fits per segment length; "
+        "'incremental_and_box': the incremental start and the n_screened best box fits per "
+        "segment length, screened together",
     )
     dictionary_spacing_m: PositiveFloat = Field(
         0.75, description="data start 'incremental': spacing (m) of the lattice of candidate "

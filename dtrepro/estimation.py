@@ -1944,10 +1944,11 @@ class FamilySettings:
         How the screen compares its starts: by the residual at the minimum of eq (7)'s
         Gauss–Newton model at each screened iterate (where its basin ends by its own
         linearisation), or by the residual reached after ``screen_iterations`` (session 6).
-    centre_placement : {"incremental", "box", "kmeans"}
+    centre_placement : {"incremental", "box", "kmeans", "incremental_and_box"}
         :func:`incremental_layouts` (deterministic, one start per segment length), centres
-        uniform in the box of the sample positions grown by ``box_margin_m``, or k-means
-        centres of the positions jittered by ``centre_jitter_m``.
+        uniform in the box of the sample positions grown by ``box_margin_m``, k-means
+        centres of the positions jittered by ``centre_jitter_m``, or the incremental start and
+        the ``n_screened`` best box fits, screened together.
     box_margin_m : float
         Margin of that box (m).
     width_spacing_factor : float
@@ -2179,21 +2180,25 @@ def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: Fami
                             max_fit_iterations: int = 200) -> list[tuple[float, np.ndarray]]:
     """Static RBF fits to the local currents, best (lowest :func:`static_fit_cost`) first.
 
-    "incremental": the one start of :func:`incremental_layouts` (no random draw). Otherwise
+    "incremental": the one start of :func:`incremental_layouts` (no random draw);
+    "incremental_and_box": that start first, then the "box" fits best first. Otherwise
     :func:`fit_rbf_to_currents` from ``n_starts`` layouts: centres uniform in the box of the
     sample positions grown by ``box_margin_m`` ("box"; neurons beside the tracks, where a
     field's sources usually are) or k-means centres of the positions jittered by
     ``centre_jitter_m`` ("kmeans"), equal widths from their spacing, ω = 0. Reads the samples
     only.
     """
-    if family.centre_placement == "incremental":
-        return [incremental_layouts(samples, n_neurons, family,
-                                    settings.start_weight_prior_m3ps)[-1]]
+    incremental = []
+    if family.centre_placement in ("incremental", "incremental_and_box"):
+        incremental = [incremental_layouts(samples, n_neurons, family,
+                                           settings.start_weight_prior_m3ps)[-1]]
+        if family.centre_placement == "incremental":
+            return incremental
     out = []
     lower = samples.positions.min(axis=0) - family.box_margin_m
     upper = samples.positions.max(axis=0) + family.box_margin_m
     for _ in range(family.n_starts):
-        if family.centre_placement == "box":
+        if family.centre_placement in ("box", "incremental_and_box"):
             centres = rng.uniform(lower, upper, (n_neurons, 3))
             widths = spacing_widths(centres, family.width_spacing_factor,
                                     family.min_start_width_m)
@@ -2207,7 +2212,7 @@ def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: Fami
                                        jacobian="numpy")
         out.append((static_fit_cost(samples, alpha), alpha))
     out.sort(key=lambda pair: pair[0])
-    return out
+    return incremental + out
 
 
 def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
@@ -2238,7 +2243,8 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
     criterion = {}
     for p in candidates:
         best = (nested[p - 1][0] if nested
-                else static_start_candidates(samples, p, family, settings, rng)[0][0])
+                else min(cost for cost, _ in static_start_candidates(samples, p, family,
+                                                                     settings, rng)))
         criterion[p] = best + 5 * p * np.log(3 * n_s)
     if not criterion:
         raise ValueError(f"no select_candidates <= {n_s} samples")
@@ -2439,9 +2445,10 @@ def estimate_flow_data_start(
         if n_neurons == "select":
             n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
         candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
-        starts += [alpha for _, alpha in candidates[: family.n_screened]]
+        kept = family.n_screened + (family.centre_placement == "incremental_and_box")
+        starts += [alpha for _, alpha in candidates[:kept]]
         offsets += [samples.start_offsets if settings.estimate_start else None] * min(
-            family.n_screened, len(candidates))
+            kept, len(candidates))
     init_seconds = time.perf_counter() - start
     fit, chosen, others, frozen = _screen_and_continue(log, twin_theta, starts, offsets,
                                                        settings, family)
