@@ -161,6 +161,20 @@ def test_exchange_passes_swap_a_greedy_neuron_out_of_a_wrong_basin():
     assert np.array_equal(again[-1][1], swapped[-1][1])
 
 
+def test_incremental_and_box_candidates_put_the_deterministic_start_first():
+    """``centre_placement: incremental_and_box``: the incremental start, then the box fits best
+    first; the estimate screens the first one plus ``n_screened`` of them per segment length."""
+    samples = samples_of(TRUE_ALPHA, track_points(), 0.002, np.random.default_rng(4))
+    family = dataclasses.replace(FAMILY, centre_placement="incremental_and_box", n_starts=4)
+    candidates = est.static_start_candidates(samples, 2, family, SETTINGS,
+                                             np.random.default_rng(0))
+    assert len(candidates) == 1 + 4
+    greedy = est.incremental_layouts(samples, 2, FAMILY, 0.0)[-1]
+    assert candidates[0][0] == greedy[0] and np.array_equal(candidates[0][1], greedy[1])
+    box_costs = [cost for cost, _ in candidates[1:]]
+    assert box_costs == sorted(box_costs)
+
+
 def test_bic_selects_the_true_neuron_count_of_noisy_samples():
     rng = np.random.default_rng(2)
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, rng)
