@@ -15,9 +15,12 @@ It reads each point's ``flow/metrics.json`` — ``flow.e_c_mean_mps`` (e_c),
 ``flow.true_speed_mean_mps`` (the field's mean speed on the grid),
 ``flow.baseline_e_c_mean_mps`` (the constant-current baseline) and, when the estimator writes
 it, ``flow.oracle_e_c_mean_mps`` (the same family fitted to the true current along the same
-tracks; NaN when absent) — and writes ``points.csv``,
+tracks; NaN when absent) and ``flow.data_floor_e_c_mean_mps`` (eq 7 on the same noisy log from
+the oracle's alpha: what the data and the twin leave in the family's best noise-free basin) —
+and writes ``points.csv``,
 ``summary.json`` and ``summary.md`` (the tables printed): per geometry the fraction of random
-oceans with e_c <= 1.5 x oracle, the e_c / mean speed distribution (median, p90) and the
+oceans with e_c <= 1.5 x oracle and with e_c <= 1.5 x max(oracle, data floor), the share of
+search losses, the e_c / mean speed distribution (median, p90) and the
 e_c / baseline median; per out-of-class field e_c, the oracle, e_c / oracle and baseline / e_c.
 
 ``--summarise-only`` runs nothing and tabulates the points already recorded in ``--out`` (a

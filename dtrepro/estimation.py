@@ -2066,8 +2066,9 @@ def neuron_speed_ridge(widths_m: np.ndarray, speed_scale_mps: float,
                        weight_ridge: float = 0.0) -> np.ndarray:
     """Ridge per neuron of the prior on its peak speed (1/(m²/s)², one per width).
 
-    A neuron of eq (3) with weight ω_p and width σ_p is fastest, |ω_p| / (e σ_p²) (m/s), on the
-    sphere of radius σ_p / √2 around its centre. A zero-mean Gaussian prior of scale
+    A neuron of eq (3) with weight ω_p and width σ_p is at most |ω_p| / (e σ_p²) fast (m/s; at
+    √2 σ_p from its centre, off its axis; the tests measure it on a grid). A zero-mean Gaussian
+    prior of scale
     ``speed_scale_mps`` on that peak speed is the ridge 1 / (e σ_p² S)² on ω_p, added to the
     uniform ``weight_ridge`` (0 scale: no speed prior).
     """
