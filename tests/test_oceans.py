@@ -150,34 +150,53 @@ def test_out_of_class_truths_reproduce_the_reading_and_are_divergence_free(geome
 # --------------------------------------------------------------- CI profile of the benchmark
 
 
+QUICK_SPECS = [p for p in flow_oceans.ocean_points(SEEDS, quick=True, extra=[])
+               if p["kind"] == "random"]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
-def quick_runs(tmp_path_factory):
-    """The benchmark's --quick random points, run through the flow stage in this process (the
-    stage itself, no figures), three oceans per geometry."""
+def quick_run(tmp_path_factory):
+    """``quick_run(k)``: the benchmark's --quick random point k run through the flow stage in this
+    process (the stage itself, no figures), once per worker; three oceans per geometry."""
+    assert len(QUICK_SPECS) == 3 * len(GEOMETRIES)
     out = tmp_path_factory.mktemp("oceans")
-    points = [p for p in flow_oceans.ocean_points(SEEDS, quick=True, extra=[])
-              if p["kind"] == "random"]  # fmt: skip
-    assert len(points) == 3 * len(GEOMETRIES)
-    runs = []
-    for point in points:
-        cfg = load_scenario(str(point["geometry"]), list(point["overrides"]))
-        point_dir = out / str(point["ocean"])
-        sdir = runner.scenario_dir(point_dir, cfg)
-        scheduler = runner.FigureScheduler(cfg, sdir, [], ["flow"], workers=1)
-        runner.run_stage("flow", STAGES["flow"], cfg, point_dir, None, scheduler)
-        metrics = json.loads((sdir / "flow" / "metrics.json").read_text())
-        runs.append((point, cfg, metrics, json.loads((sdir / "flow" / "alpha.json").read_text())))
-    return runs
+    cache: dict[int, tuple] = {}
+
+    def run(k: int) -> tuple:
+        if k not in cache:
+            point = QUICK_SPECS[k]
+            cfg = load_scenario(str(point["geometry"]), list(point["overrides"]))
+            point_dir = out / str(point["ocean"])
+            sdir = runner.scenario_dir(point_dir, cfg)
+            scheduler = runner.FigureScheduler(cfg, sdir, [], ["flow"], workers=1)
+            runner.run_stage("flow", STAGES["flow"], cfg, point_dir, None, scheduler)
+            metrics = json.loads((sdir / "flow" / "metrics.json").read_text())
+            cache[k] = (point, cfg, metrics,
+                        json.loads((sdir / "flow" / "alpha.json").read_text()))
+        return cache[k]
+
+    return run
 
 
-# every test that reads the quick runs is in one xdist group, so one worker computes them once
-# (`make test` runs `-n 2 --dist loadgroup`)
-QUICK_GROUP = pytest.mark.xdist_group("quick_oceans")
-QUICK_POINTS = [
-    (str(p["geometry"]), str(p["ocean"]))
-    for p in flow_oceans.ocean_points(SEEDS, quick=True, extra=[])
-    if p["kind"] == "random"
-]
+QUICK_POINTS = [(str(p["geometry"]), str(p["ocean"])) for p in QUICK_SPECS]
+
+
+def quick_group(geometry: str):
+    """The xdist group of a geometry's quick points: one worker computes a geometry's three
+    runs once, and the three geometries spread over the workers (``make test``: ``-n 2
+    --dist loadgroup``)."""
+    return pytest.mark.xdist_group(f"quick_oceans_{geometry}")
+
+
+def quick_params(known: dict[tuple[str, str], str]) -> list:
+    """One parameter per quick point, in its geometry's group, a strict xfail where ``known``
+    gives the measured reason."""
+    return [pytest.param(k, id=f"{g}-{o}", marks=[quick_group(g), *(
+        [pytest.mark.xfail(strict=True, reason=known[(g, o)])] if (g, o) in known else [])])
+        for k, (g, o) in enumerate(QUICK_POINTS)]  # fmt: skip
+
+
+GEOMETRY_PARAMS = [pytest.param(g, marks=quick_group(g)) for g in GEOMETRIES]
 KNOWN_FAILURES: dict[tuple[str, str], str] = {
     # (geometry, ocean) -> reason, each a strict xfail. The session-5 estimator (start from the
     # config's truth layout, shifted) failed sea random-2002 (e_c 0.061 > mean speed 0.049 m/s);
@@ -185,17 +204,9 @@ KNOWN_FAILURES: dict[tuple[str, str], str] = {
 }
 
 
-@QUICK_GROUP
-@pytest.mark.parametrize(
-    "which",
-    [
-        pytest.param(k, id=f"{g}-{o}", marks=pytest.mark.xfail(
-            strict=True, reason=KNOWN_FAILURES[(g, o)]) if (g, o) in KNOWN_FAILURES else ())
-        for k, (g, o) in enumerate(QUICK_POINTS)
-    ],
-)  # fmt: skip
-def test_quick_profile_run_finishes_with_a_finite_error_below_the_mean_speed(quick_runs, which):
-    point, cfg, metrics, _alpha = quick_runs[which]
+@pytest.mark.parametrize("which", quick_params(KNOWN_FAILURES))
+def test_quick_profile_run_finishes_with_a_finite_error_below_the_mean_speed(quick_run, which):
+    point, cfg, metrics, _alpha = quick_run(which)
     assert cfg.flow.survey.duration_s == 20.0  # the CI profile's short survey
     e_c, speed = metrics["flow.e_c_mean_mps"], metrics["flow.true_speed_mean_mps"]
     assert math.isfinite(e_c) and speed > 0
@@ -229,21 +240,12 @@ KNOWN_DATA_FLOOR_FAILURES: dict[tuple[str, str], str] = {
 }
 
 
-@QUICK_GROUP
-@pytest.mark.parametrize(
-    "which",
-    [
-        pytest.param(k, id=f"{g}-{o}", marks=pytest.mark.xfail(
-            strict=True, reason=KNOWN_DATA_FLOOR_FAILURES[(g, o)])
-            if (g, o) in KNOWN_DATA_FLOOR_FAILURES else ())
-        for k, (g, o) in enumerate(QUICK_POINTS)
-    ],
-)  # fmt: skip
-def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_runs, which):
+@pytest.mark.parametrize("which", quick_params(KNOWN_DATA_FLOOR_FAILURES))
+def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_run, which):
     """The rule against what the data can determine: e_c <= 1.5 x max(oracle e_c, data floor
     e_c), the data floor being eq (7) on the estimator's own log continued from the oracle's
     alpha (:func:`dtrepro.stages.flow.data_floor`)."""
-    point, _cfg, metrics, _alpha = quick_runs[which]
+    point, _cfg, metrics, _alpha = quick_run(which)
     e_c = metrics["flow.e_c_mean_mps"]
     floor = metrics["flow.data_floor_e_c_mean_mps"]
     assert math.isfinite(floor) and floor >= 0
@@ -253,29 +255,22 @@ def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_runs, which):
         f"{point['geometry']} {point['ocean']}: e_c {e_c:.3g} > 1.5 x {reference:.3g}")
 
 
-@QUICK_GROUP
-@pytest.mark.parametrize(
-    "which",
-    [
-        pytest.param(k, id=f"{g}-{o}", marks=pytest.mark.xfail(
-            strict=True, reason=KNOWN_ORACLE_FAILURES[(g, o)])
-            if (g, o) in KNOWN_ORACLE_FAILURES else ())
-        for k, (g, o) in enumerate(QUICK_POINTS)
-    ],
-)  # fmt: skip
-def test_quick_profile_estimate_within_1_5x_its_oracle(quick_runs, which):
+@pytest.mark.parametrize("which", quick_params(KNOWN_ORACLE_FAILURES))
+def test_quick_profile_estimate_within_1_5x_its_oracle(quick_run, which):
     """Issue 14's rule per random ocean: the estimate's e_c <= 1.5 x the oracle's (the same
     family fitted to the true current along the same tracks, no noise, no dynamics)."""
-    point, _cfg, metrics, _alpha = quick_runs[which]
+    point, _cfg, metrics, _alpha = quick_run(which)
     e_c, oracle = metrics["flow.e_c_mean_mps"], metrics["flow.oracle_e_c_mean_mps"]
     assert math.isfinite(oracle) and oracle >= 0
     assert e_c <= flow_oceans.ORACLE_FACTOR * oracle, (
         f"{point['geometry']} {point['ocean']}: e_c {e_c:.3g} > 1.5 x oracle {oracle:.3g}")
 
 
-@QUICK_GROUP
-def test_quick_profile_truth_reproduces_its_reading(quick_runs):
-    for _point, cfg, _metrics, alpha in quick_runs:
+@pytest.mark.parametrize("geometry", GEOMETRY_PARAMS)
+def test_quick_profile_truth_reproduces_its_reading(quick_run, geometry):
+    mine = [k for k, (g, _o) in enumerate(QUICK_POINTS) if g == geometry]
+    assert len(mine) == 3
+    for _point, cfg, _metrics, alpha in map(quick_run, mine):
         assert alpha["truth_kind"] == "random"
         truth = RBFField(np.asarray(alpha["true"]))  # the truth the stage wrote
         np.testing.assert_array_equal(truth.alpha, common.true_field(cfg).alpha)
@@ -283,21 +278,23 @@ def test_quick_profile_truth_reproduces_its_reading(quick_runs):
         np.testing.assert_allclose(truth.velocity(p_c), v_c, atol=1e-12)
 
 
-@QUICK_GROUP
-def test_quick_profile_summary_tables(quick_runs):
-    """The benchmark's summary of these runs: every geometry with 3 ok oceans, finite stats."""
+@pytest.mark.parametrize("geometry", GEOMETRY_PARAMS)
+def test_quick_profile_summary_tables(quick_run, geometry):
+    """The benchmark's summary of a geometry's runs: 3 ok oceans, finite stats."""
     points, rows = [], []
-    for point, _cfg, metrics, _alpha in quick_runs:
+    for index in (k for k, (g, _o) in enumerate(QUICK_POINTS) if g == geometry):
+        point, _cfg, metrics, _alpha = quick_run(index)
         points.append(point)
         rows.append({"kind": "random", "status": "ok",
-                     **{k: float(metrics.get(k, math.nan)) for k in flow_oceans.METRICS}})
+                     **{key: float(metrics.get(key, math.nan)) for key in flow_oceans.METRICS}})
     summary = flow_oceans.summarise(points, rows)
-    for geometry in GEOMETRIES:
-        entry = summary[geometry]
-        assert entry["random_ok"] == 3
-        assert 0 < entry["e_c_over_speed_median"] < 1  # typically better than no current
-        assert entry["e_c_over_speed_median"] <= entry["e_c_over_speed_p90"]
-    assert "| pool | 3 / 3 |" in flow_oceans.markdown(summary, "quick")
+    assert list(summary) == [geometry]
+    entry = summary[geometry]
+    assert entry["random_ok"] == 3
+    assert 0 < entry["e_c_over_speed_median"] < 1  # typically better than no current
+    assert entry["e_c_over_speed_median"] <= entry["e_c_over_speed_p90"]
+    assert 0 <= entry["fraction_within_1.5x_data_floor"] <= 1
+    assert f"| {geometry} | 3 / 3 |" in flow_oceans.markdown(summary, "quick")
 
 
 # ------------------------------------------ segments the submerged twin cannot explain (breaching)
