@@ -115,35 +115,44 @@ def test_report_names_the_reading_a_claim_holds_under():
     assert report.claim_verdict(group) == "does not hold"
 
 
-def test_a_policy_that_fails_its_admissibility_test_is_one_line_and_exit_1(monkeypatch, tmp_path):
-    """A failed policy iteration is a result under that config, said in one line (exit 1)."""
-    from dtrepro import cli, control
+def _not_admissible():
+    from dtrepro.control import PolicyNotAdmissibleError
 
-    def not_admissible(*args, **kwargs):
-        raise control.PolicyNotAdmissibleError("learned thrust policy of vehicle 1 is not "
-                                               "admissible")
-
-    monkeypatch.setattr(cli, "load", not_admissible)
-    res = runner.invoke(app, ["run", "pool", "--out", str(tmp_path)])
-    assert res.exit_code == 1
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: learned thrust policy of vehicle 1")
-    assert "control.policy_input=acceleration" in lines[0]
+    return PolicyNotAdmissibleError("learned thrust policy of vehicle 1 is not admissible")
 
 
-def test_a_flow_estimate_that_cannot_be_fitted_is_one_line_and_exit_1(monkeypatch, tmp_path):
-    """The estimator failing on its log (no finite segment, eq 7 not finite at any start) is a
-    result on that log, said in one line (exit 1), not a traceback."""
+def _no_fit():
+    from dtrepro.estimation import EstimationError
+
+    return EstimationError("local_currents: no segment of the log has a finite constant-current "
+                           "fit")
+
+
+@pytest.mark.parametrize(
+    "failure,command,start,hint",
+    [
+        # a failed policy iteration is a result under that config
+        (_not_admissible, "run", "error: learned thrust policy of vehicle 1",
+         "control.policy_input=acceleration"),
+        # the estimator failing on its log (no finite segment, eq 7 not finite at any start)
+        (_no_fit, "estimate-flow", "error: flow estimation failed: local_currents",
+         "docs/benchmarks.md"),
+    ],
+    ids=["policy_not_admissible", "flow_estimate_not_fitted"],
+)
+def test_a_result_that_ends_a_stage_is_one_line_and_exit_1(monkeypatch, tmp_path, failure,
+                                                           command, start, hint):
+    """A result of the method that ends a stage is said in one line (exit 1), not a traceback."""
     from dtrepro import cli
     from dtrepro.estimation import EstimationError
 
-    def no_fit(*args, **kwargs):
-        raise EstimationError("local_currents: no segment of the log has a finite "
-                              "constant-current fit")
+    def fails(*args, **kwargs):
+        raise failure()
 
-    monkeypatch.setattr(cli, "load", no_fit)
-    res = runner.invoke(app, ["estimate-flow", "sea", "--out", str(tmp_path)])
+    monkeypatch.setattr(cli, "load", fails)
+    res = runner.invoke(app, [command, "pool", "--out", str(tmp_path)])
     assert res.exit_code == 1
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: flow estimation failed: local_currents")
+    assert len(lines) == 1 and lines[0].startswith(start)
+    assert hint in lines[0]
     assert issubclass(EstimationError, ValueError)  # callers that catch ValueError still do
