@@ -55,6 +55,19 @@ def plan(w: np.ndarray, cap: int, maximal: bool, **limits) -> TopologyResult:
     return plan_topology(w, cap=cap, maximal=maximal, **limits)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def compiled_planner():
+    """Compile the planner's numba code once before any timed test (``cache=True`` is empty on a
+    fresh clone): a test's time budget then measures the search, not a first compilation on a
+    loaded machine (a fresh-clone CI run once spent its 60 s compiling, nodes = 1)."""
+    w = np.array([[0.0, 1.0, 2.0, 3.0], [1.0, 0.0, 1.5, 2.5], [2.0, 1.5, 0.0, 1.0],
+                  [3.0, 2.5, 1.0, 0.0]])
+    for cap in (2, 3):
+        for maximal in (False, True):
+            for weights in (w, w + 0.25):  # integral and fractional weights
+                plan_topology(weights, cap=cap, maximal=maximal, time_limit_s=600.0)
+
+
 def read_shrd(path: Path) -> np.ndarray:
     """SHRD instance file -> symmetric cost matrix (test-side file I/O)."""
     return parse_shrd(Path(path).read_text())
