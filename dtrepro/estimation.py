@@ -367,6 +367,14 @@ class FlowEstimate:
     frozen_neurons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     dropped_segments: int = 0
 
+    @property
+    def residual_variance(self) -> float:
+        """σ̂² = ‖r‖² / (rows − unknowns), the unknowns being the free flow parameters and the
+        start offsets: the fit's own error scale (the screen's tie rule, the data floor's search
+        loss)."""
+        unknowns = int(np.sum(self.free_mask)) + int(np.size(self.start_offsets))
+        return self.residual_norm**2 / max(self.n_residuals - unknowns, 1)
+
 
 # --------------------------------------------------------------------------- sampling (eq 4-6)
 
@@ -2344,9 +2352,7 @@ def _screen_choice(screened: list[FlowEstimate], score: str) -> int:
         return int(np.argmin(residuals))
     predicted = np.array([e.predicted_min_residual_norm for e in screened])
     best = int(np.argmin(predicted))
-    est = screened[best]
-    dof = max(est.n_residuals - (int(est.free_mask.sum()) + est.start_offsets.size), 1)
-    variance = est.residual_norm**2 / dof
+    variance = screened[best].residual_variance
     tied = 0.5 * predicted**2 <= 0.5 * predicted[best] ** 2 + 0.5 * variance
     return int(np.flatnonzero(tied)[np.argmin(residuals[tied])])
 

@@ -279,16 +279,13 @@ def data_floor_metrics(v_true: np.ndarray, v_floor: np.ndarray | None, e_c_mean_
                 "flow.estimate_over_data_floor": nan, "flow.search_loss": -1}
     e_floor = float(field_error(v_true, v_floor).mean())
     reference = max(oracle_e_c_mps, e_floor, 1e-15)
-    dof = max(estimate.n_residuals - (int(np.sum(estimate.free_mask))
-                                      + np.size(estimate.start_offsets)), 1)
-    variance = estimate.residual_norm**2 / dof
     gain = 0.5 * (estimate.residual_norm**2 - floor.residual_norm**2)
     return {
         "flow.data_floor_e_c_mean_mps": e_floor,
         "flow.data_floor_residual_norm": float(floor.residual_norm),
         "flow.residual_norm": float(estimate.residual_norm),
         "flow.estimate_over_data_floor": float(e_c_mean_mps / reference),
-        "flow.search_loss": int(gain > 0.5 * variance),
+        "flow.search_loss": int(gain > 0.5 * estimate.residual_variance),
     }
 
 

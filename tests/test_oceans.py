@@ -427,14 +427,16 @@ def test_model_order_known_on_a_random_ocean_is_its_own_draw():
     assert flow_stage.resolved_n_neurons(chosen) == 5 and not flow_stage.model_order_known(chosen)
 
 
-class _Fit:
-    """The fields of a FlowEstimate that :func:`data_floor_metrics` reads."""
+def _fit(residual_norm, n_residuals=1000, n_free=20, n_offsets=4):
+    """A FlowEstimate with only what :func:`data_floor_metrics` reads (n_offsets start offsets of
+    3 components each)."""
+    from dtrepro.estimation import FlowEstimate
 
-    def __init__(self, residual_norm, n_residuals=1000, n_free=20, n_offsets=12):
-        self.residual_norm = residual_norm
-        self.n_residuals = n_residuals
-        self.free_mask = np.ones(n_free, dtype=bool)
-        self.start_offsets = np.zeros(n_offsets)
+    return FlowEstimate(alpha=np.zeros((4, 5)), initial_alpha=np.zeros((4, 5)), iterations=1,
+                        converged=True, status="converged", history=[], seconds=0.0,
+                        n_residuals=n_residuals, free="all", residual_norm=residual_norm,
+                        free_mask=np.ones(n_free, dtype=bool),
+                        start_offsets=np.zeros((n_offsets, 3)))
 
 
 def test_data_floor_metrics_known_answers():
@@ -442,21 +444,22 @@ def test_data_floor_metrics_known_answers():
 
     v_true = np.zeros((4, 3))
     v_floor = np.tile([0.0, 0.0, 0.002], (4, 1))  # floor e_c = 2e-3 everywhere
-    estimate = _Fit(2.0)  # σ̂² = 4 / (1000 - 32)
+    estimate = _fit(2.0)  # σ̂² = 4 / (1000 - 32)
     variance = 4.0 / 968
+    assert estimate.residual_variance == pytest.approx(variance)
     # the floor's residual lower by a χ² difference just over 1: a search loss
     lower = np.sqrt(4.0 - 1.01 * variance)
-    m = data_floor_metrics(v_true, v_floor, 3e-3, 1e-12, estimate, _Fit(lower))
+    m = data_floor_metrics(v_true, v_floor, 3e-3, 1e-12, estimate, _fit(lower))
     assert m["flow.data_floor_e_c_mean_mps"] == pytest.approx(2e-3)
     assert m["flow.estimate_over_data_floor"] == pytest.approx(1.5)  # 3e-3 / max(1e-12, 2e-3)
     assert m["flow.search_loss"] == 1
     assert m["flow.residual_norm"] == 2.0 and m["flow.data_floor_residual_norm"] == lower
     # just under 1: the data cannot tell the two apart
     m = data_floor_metrics(v_true, v_floor, 3e-3, 1e-12, estimate,
-                           _Fit(np.sqrt(4.0 - 0.99 * variance)))
+                           _fit(np.sqrt(4.0 - 0.99 * variance)))
     assert m["flow.search_loss"] == 0
     # the oracle is the larger reference: the ratio is taken to it
-    m = data_floor_metrics(v_true, v_floor, 3e-3, 6e-3, estimate, _Fit(2.5))
+    m = data_floor_metrics(v_true, v_floor, 3e-3, 6e-3, estimate, _fit(2.5))
     assert m["flow.estimate_over_data_floor"] == pytest.approx(0.5)
     assert m["flow.search_loss"] == 0
     # eq (7) not finite at the oracle's α: NaN, search loss unknown (-1)
