@@ -2086,6 +2086,86 @@ def neuron_speed_ridge(widths_m: np.ndarray, speed_scale_mps: float,
     return weight_ridge + 1.0 / (np.e * widths**2 * speed_scale_mps) ** 2
 
 
+class ProjectedLayoutResidual:
+    """The residual of eq (3) fitted to current samples with the weights projected out
+    (variable projection), as a function of the layout x = [c_p, σ_p] per neuron, and its
+    closed-form Jacobian.
+
+    r(x) = Ã(x) ω(x) − ỹ with Ã = [A; diag(√ρ)], ỹ = [y; 0]: A's columns are each neuron's
+    unit-weight current at the samples in their information metric (``chol``: C_s with
+    W_s = C_s C_sᵀ), y the samples' currents in the same metric, ρ_p the ridge of
+    :func:`neuron_speed_ridge` (it depends on σ_p) and ω(x) = Ã⁺ỹ. The Jacobian is Golub and
+    Pereyra's: ∂r/∂x_k = P⊥ (∂Ã/∂x_k) ω − (Ã⁺)ᵀ (∂Ã/∂x_k)ᵀ r, P⊥ = I − ÃÃ⁺; each x_k moves one
+    column of Ã (its neuron's), whose derivative is :func:`rbf_velocity_and_parameter_jacobian`
+    at unit weight (and ∂√ρ_p/∂σ_p in the ridge row).
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n, 3)
+        Sample positions (m).
+    chol : ndarray, shape (n, 3, 3)
+        C_s of the samples' information W_s = C_s C_sᵀ ((m/s)⁻¹).
+    target : ndarray, shape (3 n,)
+        C_sᵀ v̂_s stacked (the whitened currents).
+    speed_scale_mps, weight_ridge : float
+        The ridge's parameters (:func:`neuron_speed_ridge`).
+    """
+
+    def __init__(self, positions: np.ndarray, chol: np.ndarray, target: np.ndarray,
+                 speed_scale_mps: float, weight_ridge: float) -> None:
+        self.positions, self.chol, self.target = positions, chol, target
+        self.speed_scale, self.weight_ridge = speed_scale_mps, weight_ridge
+
+    def _ridge_root(self, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """√ρ_p and ∂√ρ_p/∂σ_p per neuron."""
+        ridge = neuron_speed_ridge(widths, self.speed_scale, self.weight_ridge)
+        root = np.sqrt(ridge)
+        if self.speed_scale <= 0:
+            return root, np.zeros_like(root)
+        d_ridge = -4.0 / (np.e**2 * widths**5 * self.speed_scale**2)
+        return root, np.divide(d_ridge, 2.0 * root, out=np.zeros_like(root), where=root > 0)
+
+    def weights(self, x: np.ndarray) -> np.ndarray:
+        """ω(x) (m²/s per neuron)."""
+        layout = np.asarray(x, dtype=float).reshape(-1, 4)
+        atoms = _whitened_atoms(self.positions, self.chol, layout[:, :3], layout[:, 3])
+        ridge = neuron_speed_ridge(layout[:, 3], self.speed_scale, self.weight_ridge)
+        return _projected_weights(atoms, self.target, ridge)
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        """r(x), shape (3 n + P,)."""
+        layout = np.asarray(x, dtype=float).reshape(-1, 4)
+        atoms = _whitened_atoms(self.positions, self.chol, layout[:, :3], layout[:, 3])
+        ridge = neuron_speed_ridge(layout[:, 3], self.speed_scale, self.weight_ridge)
+        omega = _projected_weights(atoms, self.target, ridge)
+        return np.r_[atoms @ omega - self.target, np.sqrt(ridge) * omega]
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """∂r/∂x, shape (3 n + P, 4 P), columns in the order of x ([c_x, c_y, c_z, σ] per
+        neuron)."""
+        layout = np.asarray(x, dtype=float).reshape(-1, 4)
+        k = len(layout)
+        unit = np.column_stack([np.ones(k), layout])
+        _, jac = rbf_velocity_and_parameter_jacobian(self.positions, unit)  # (n, 3, 5k)
+        whitened = np.einsum("sji,sjm->sim", self.chol, jac).reshape(-1, k, 5)
+        root, d_root = self._ridge_root(layout[:, 3])
+        system = np.vstack([whitened[:, :, 0], np.diag(root)])  # Ã
+        rhs = np.r_[self.target, np.zeros(k)]  # ỹ
+        u, s, vt = np.linalg.svd(system, full_matrices=False)
+        keep = s > np.finfo(float).eps * max(system.shape) * s.max(initial=0.0)
+        u, s, vt = u[:, keep], s[keep], vt[keep]
+        omega = vt.T @ ((u.T @ rhs) / s)
+        r = system @ omega - rhs
+        ridge_rows = np.zeros((k, k, 4))
+        ridge_rows[np.arange(k), np.arange(k), 3] = d_root
+        d_columns = np.vstack([whitened[:, :, 1:].reshape(-1, 4 * k),
+                               ridge_rows.reshape(k, 4 * k)])  # ∂(column j)/∂x_(j, m)
+        owner = np.repeat(np.arange(k), 4)
+        projected = (d_columns - u @ (u.T @ d_columns)) * omega[owner]
+        pinv_t = (u / s) @ vt  # (Ã⁺)ᵀ
+        return projected - pinv_t[:, owner] * (d_columns.T @ r)
+
+
 def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: FamilySettings,
                         weight_prior_m3ps: float) -> list[tuple[float, np.ndarray]]:
     """Deterministic static starts for P̂ = 1 … ``max_neurons``: neurons added one at a time.
@@ -2096,8 +2176,9 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     k − 1 neurons before, best explains what they leave of the local currents (in the samples'
     information metric: orthogonal matching pursuit); then the k centres and widths are refined
     together by :func:`scipy.optimize.least_squares` with the weights ω solved linearly at every
-    layout (variable projection: eq (3) is linear in ω, so only the layout is searched, and
-    the ω–σ valley of the joint fit is gone), centres bounded by the box grown by a further
+    layout (variable projection, :class:`ProjectedLayoutResidual` with its closed-form
+    Jacobian: eq (3) is linear in ω, so only the layout is searched, and the ω–σ valley of
+    the joint fit is gone), centres bounded by the box grown by a further
     ``box_margin_m``, widths by ``refine_width_range_m``. A zero-mean prior of scale
     ``weight_prior_m3ps`` (m³/s; 0: none) on ω is kept, as in :func:`fit_rbf_to_currents`, and
     (``neuron_speed_prior_factor`` > 0) a zero-mean prior on each neuron's peak speed of scale
@@ -2131,12 +2212,8 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     atoms = _whitened_atoms(samples.positions, chol, atom_centres, atom_widths)
     atom_ridge = neuron_speed_ridge(atom_widths, speed_scale, weight_ridge)
 
-    def layout_residual(x: np.ndarray) -> np.ndarray:
-        layout = x.reshape(-1, 4)
-        a = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
-        ridge = neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge)
-        omega = _projected_weights(a, target, ridge)
-        return np.r_[a @ omega - target, np.sqrt(ridge) * omega]
+    projected = ProjectedLayoutResidual(samples.positions, chol, target, speed_scale,
+                                        weight_ridge)
 
     def next_atom(layout: np.ndarray) -> np.ndarray:
         """The atom that best explains what ``layout``'s neurons leave (its row [c, σ])."""
@@ -2157,14 +2234,12 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
         low = np.tile(np.r_[lower - family.box_margin_m, family.refine_width_range_m[0]], k)
         high = np.tile(np.r_[upper + family.box_margin_m, family.refine_width_range_m[1]], k)
         x0 = np.clip(layout.reshape(-1), low + 1e-9 * (high - low), high - 1e-9 * (high - low))
-        fit = optimize.least_squares(layout_residual, x0, bounds=(low, high), max_nfev=300)
+        fit = optimize.least_squares(projected.residual, x0, jac=projected.jacobian,
+                                     bounds=(low, high), max_nfev=300)
         return fit.x.reshape(-1, 4), 2.0 * float(fit.cost)
 
     def with_weights(layout: np.ndarray) -> np.ndarray:
-        atoms_k = _whitened_atoms(samples.positions, chol, layout[:, :3], layout[:, 3])
-        omega = _projected_weights(atoms_k, target,
-                                   neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge))
-        return np.column_stack([omega, layout])
+        return np.column_stack([projected.weights(layout), layout])
 
     layout = np.zeros((0, 4))
     out = []

@@ -47,6 +47,35 @@ def test_parameter_jacobian_matches_central_differences():
         np.testing.assert_allclose(jac[:, :, k], numeric, atol=1e-8)
 
 
+@pytest.mark.parametrize(("speed_scale", "weight_ridge"), [(0.5, 0.0), (0.0, 1e-3), (0.2, 1e-2)])
+def test_projected_layout_jacobian_matches_central_differences(speed_scale, weight_ridge):
+    """The incremental start's refinement: Golub-Pereyra's closed-form Jacobian of the
+    variable-projection residual (weights solved out, the speed ridge depending on σ) equals
+    central differences of the residual, and its weights are the stacked least squares'."""
+    rng = np.random.default_rng(0)
+    n = 40
+    positions = rng.uniform(-2.0, 2.0, (n, 3))
+    mix = 0.3 * rng.normal(size=(n, 3, 3)) + 3.0 * np.eye(3)
+    chol = np.linalg.cholesky(np.einsum("sij,skj->sik", mix, mix))
+    target = 0.05 * rng.normal(size=3 * n)
+    problem = est.ProjectedLayoutResidual(positions, chol, target, speed_scale, weight_ridge)
+    x = np.column_stack([rng.uniform(-1.0, 1.0, (3, 3)), rng.uniform(0.8, 2.0, 3)]).ravel()
+    jac = problem.jacobian(x)
+    step = 1e-6
+    central = np.column_stack([(problem.residual(x + step * e) - problem.residual(x - step * e))
+                               / (2 * step) for e in np.eye(x.size)])  # fmt: skip
+    assert jac.shape == (3 * n + 3, 12)
+    np.testing.assert_allclose(jac, central, rtol=0, atol=1e-8 * np.abs(jac).max())
+    layout = x.reshape(3, 4)
+    atoms = est._whitened_atoms(positions, chol, layout[:, :3], layout[:, 3])
+    ridge = est.neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge)
+    stacked = np.vstack([atoms, np.diag(np.sqrt(ridge))])
+    omega = np.linalg.lstsq(stacked, np.r_[target, np.zeros(3)], rcond=None)[0]
+    np.testing.assert_allclose(problem.weights(x), omega, rtol=1e-10)
+    np.testing.assert_allclose(problem.residual(x), stacked @ omega - np.r_[target, np.zeros(3)],
+                               atol=1e-14)
+
+
 def test_kmeans_finds_separated_clusters_and_widths_follow_the_spacing():
     rng = np.random.default_rng(0)
     centres = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 4.0, -1.0]])
@@ -121,8 +150,9 @@ def test_neuron_speed_ridge_is_the_prior_on_the_peak_speed():
 def test_incremental_start_gives_no_neuron_a_weight_the_samples_cannot_carry():
     """Two neurons' field, noisy samples, P̂ = 5 (three neurons too many): without the speed
     prior (session 8) one of the extra atoms, which the samples barely see, takes a weight
-    that makes it ~1e12 times faster than the fastest sample; with it every neuron's peak speed
-    stays within a few times the samples', and the misfit hardly changes."""
+    that makes it thousands of times faster than the fastest sample (~1e12 with session 9's
+    finite-difference refinement, 2.6e3 with the closed-form Jacobian); with it every neuron's
+    peak speed stays within a few times the samples', and the misfit hardly changes."""
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, np.random.default_rng(3))
     fastest = np.linalg.norm(samples.currents, axis=1).max()
 
@@ -134,7 +164,7 @@ def test_incremental_start_gives_no_neuron_a_weight_the_samples_cannot_carry():
     unregularised, cost_free = peak_ratio(0.0)
     regularised, cost_prior = peak_ratio(FAMILY.neuron_speed_prior_factor)
     assert FAMILY.neuron_speed_prior_factor == 10.0  # the config default
-    assert unregularised > 1e6
+    assert unregularised > 1e3
     assert regularised < 5.0
     assert cost_prior < 1.1 * cost_free + 10.0
 
