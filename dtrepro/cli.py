@@ -123,18 +123,19 @@ def _user_input_errors() -> tuple[type[BaseException], ...]:
     return tuple(classes)
 
 
-def _learning_errors() -> tuple[type[BaseException], ...]:
-    """The learned-policy failures (imported only when an exception is being matched)."""
+def _method_results() -> dict[type[BaseException], str]:
+    """The results of the method under a config that end a command (not bugs), each with the
+    format of its one line: a learned policy that fails its admissibility test, a flow estimate
+    that cannot be fitted to its log (imported only when an exception is being matched)."""
     from dtrepro.control import PolicyNotAdmissibleError
-
-    return (PolicyNotAdmissibleError,)
-
-
-def _estimation_errors() -> tuple[type[BaseException], ...]:
-    """The estimator's failures on a log (imported only when an exception is being matched)."""
     from dtrepro.estimation import EstimationError
 
-    return (EstimationError,)
+    return {
+        PolicyNotAdmissibleError:
+            "{} (the easier reading: --set control.policy_input=acceleration)",
+        EstimationError:
+            "flow estimation failed: {} (a result on this log, see docs/benchmarks.md)",
+    }
 
 
 def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
@@ -149,11 +150,10 @@ def user_input_boundary(command: Callable[..., Any]) -> Callable[..., Any]:
         except _user_input_errors() as exc:
             lines = str(exc).strip().splitlines() or [type(exc).__name__]
             fail(lines[0])
-        except _learning_errors() as exc:
-            fail(f"{exc} (the easier reading: --set control.policy_input=acceleration)", code=1)
-        except _estimation_errors() as exc:
-            fail(f"flow estimation failed: {exc} (a result on this log, see "
-                 "docs/benchmarks.md)", code=1)
+        except tuple(_method_results()) as exc:
+            results = _method_results()
+            line = next(results[kind] for kind in type(exc).__mro__ if kind in results)
+            fail(line.format(exc), code=1)
 
     return guarded
 

@@ -19,29 +19,17 @@ import pytest
 from dtrepro.check import evaluate, gate_passed
 from dtrepro.config import load_scenario
 from dtrepro.metrics import flow_metrics
-from dtrepro.runner import stage_rng
 from dtrepro.stages import flow as flow_stage
-
-
-class _FlowContext:
-    """The part of :class:`dtrepro.runner.StageContext` the estimate reads: the scenario and the
-    flow stage's named random streams (the same streams as ``dtrepro estimate-flow``)."""
-
-    def __init__(self, cfg) -> None:
-        self.cfg = cfg
-
-    def sub_rng(self, key: str):
-        return stage_rng(self.cfg.seed, f"flow/{key}")
 
 
 @pytest.mark.parametrize(
     "scenario,seed",
     [("pool", 3), ("pool", 8), ("lake", 1), ("lake", 2), ("sea", 1), ("sea", 2)],
 )
-def test_flow_bars_hold_on_other_noise_seeds(scenario: str, seed: int) -> None:
+def test_flow_bars_hold_on_other_noise_seeds(scenario: str, seed: int, flow_context) -> None:
     cfg = load_scenario(scenario, [], seed)
     assert cfg.flow.estimator.family.start == "data"  # the default start reads no truth
-    fit = flow_stage.estimate_on_grid(cfg, _FlowContext(cfg))
+    fit = flow_stage.estimate_on_grid(cfg, flow_context(cfg))
     metrics = flow_metrics(fit.v_true, fit.v_pred, fit.v_base, fit.estimate)
     bars = [t for t in cfg.thresholds if t.metric.startswith("flow.")]
     rows = evaluate(bars, {"flow": metrics})

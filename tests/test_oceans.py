@@ -467,24 +467,14 @@ def test_data_floor_metrics_known_answers():
     assert math.isnan(m["flow.data_floor_e_c_mean_mps"]) and m["flow.search_loss"] == -1
 
 
-class _Context:
-    """The part of a stage context the survey reads: the flow stage's named random streams."""
-
-    def __init__(self, cfg) -> None:
-        self.cfg = cfg
-
-    def sub_rng(self, key: str):
-        return runner.stage_rng(self.cfg.seed, f"flow/{key}")
-
-
-def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log():
+def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log(flow_context):
     """The floor continues eq (7) on the same log and twin from the α it is given: from the
     estimate's own α̂ it stays at (or below) the estimate's residual."""
     from dtrepro.estimation import EstimatorSettings, estimate_flow
     from dtrepro.stages import flow as flow_stage
 
     cfg = load_scenario("pool", ["flow.survey.duration_s=20.0"])
-    ctx = _Context(cfg)
+    ctx = flow_context(cfg)
     truth = common.true_field(cfg)
     log = flow_stage.survey_log(cfg, ctx, truth)
     twin = common.twin_theta(cfg)
