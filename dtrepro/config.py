@@ -389,6 +389,13 @@ class EstimatorConfig(Strict):
         description="local_currents start only: zero-mean prior scale on the weights omega "
         "(m^3/s) in the static RBF fit (0: none); eq (7) itself is not regularised",
     )
+    eq7_speed_prior_factor: NonNegFloat = Field(
+        0.0,
+        description="data start only: eq (7) also carries the zero-mean prior on each neuron's "
+        "peak speed |omega|/(e sigma^2) of scale factor x the fastest local current of the "
+        "samples, in chi^2 units of the chosen screened start's own residual scale (one row "
+        "per neuron; 0: eq (7) as the paper's, unregularised)",
+    )
     family: EstimatorFamilyConfig = EstimatorFamilyConfig()
 
 

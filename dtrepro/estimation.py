@@ -171,7 +171,12 @@ class EstimatorSettings:
         so the next step does not restart near Gauss–Newton where the quadratic model failed.
     start_weight_prior_m3ps : float
         Zero-mean prior scale on the weights ω (m³/s) in the static RBF fit of the
-        local-currents start only (0: none); eq (7) itself stays unregularised.
+        local-currents start only (0: none).
+    eq7_speed_prior_factor : float
+        :func:`estimate_flow_data_start` only: eq (7)'s continuation carries the prior on each
+        neuron's peak speed of scale factor × the fastest local current (0: none; the
+        derived scale and residual scale are ``prior_peak_speed_mps`` and
+        ``prior_residual_scale``).
     lm_acceleration : {"none", "geodesic"}
         LM only: add the geodesic acceleration to the damped step (:func:`_geodesic_step`).
     surface_band_samples : {"exclude", "keep"}
@@ -187,6 +192,14 @@ class EstimatorSettings:
         Neighbour pairs (0-based) for the relative errors; None = ring (0,1), (1,2), …, (N−1,0).
     min_width_m : float
         Smallest admissible RBF width σ_p (m); LM rejects steps below it, GN reports them.
+    prior_peak_speed_mps : float
+        Scale S (m/s) of a zero-mean prior on each neuron's peak speed |ω_p|/(e σ_p²) in eq (7)
+        ("rbf" flow; 0: none, the paper's eq 7): one residual row s |ω_p| / (e σ_p² S) per
+        neuron, ``prior_residual_scale`` = s the residual scale of eq (7)'s rows, so the row
+        squared is the prior's χ² in the units of the data's. Derived from the data by
+        :func:`estimate_flow_data_start`, not configured.
+    prior_residual_scale : float
+        s (m, in eq 7's weighted residual units) of that prior.
     """
 
     windows: int
@@ -207,6 +220,7 @@ class EstimatorSettings:
     current_at: str
     backtrack_damping_factor: float
     start_weight_prior_m3ps: float
+    eq7_speed_prior_factor: float
     lm_acceleration: str
     surface_band_samples: str
     surface_band_margin_m: float
@@ -214,6 +228,8 @@ class EstimatorSettings:
     max_backtracks: int = 3
     pairs: tuple[tuple[int, int], ...] | None = None
     min_width_m: float = 0.05
+    prior_peak_speed_mps: float = 0.0
+    prior_residual_scale: float = 1.0
 
     @classmethod
     def from_config(cls, section: EstimatorConfig) -> EstimatorSettings:
@@ -263,6 +279,10 @@ class EstimatorSettings:
             raise ValueError(f"backend must be 'vm' or 'jit', got {self.backend!r}")
         if not self.backtrack_damping_factor >= 1.0 or self.start_weight_prior_m3ps < 0:
             raise ValueError("need backtrack_damping_factor >= 1 and start_weight_prior_m3ps >= 0")
+        if (self.eq7_speed_prior_factor < 0 or self.prior_peak_speed_mps < 0
+                or not self.prior_residual_scale > 0):
+            raise ValueError("need eq7_speed_prior_factor >= 0, prior_peak_speed_mps >= 0 and "
+                             "prior_residual_scale > 0")
         if self.surface_band_margin_m < 0:
             raise ValueError("surface_band_margin_m must be >= 0")
         if self.surface_band_samples not in ("exclude", "keep"):
@@ -340,6 +360,9 @@ class FlowEstimate:
     dropped_segments : int
         Data start: local-current segments left out because their replay went non-finite
         (:attr:`LocalCurrents.dropped_segments`, summed over the segment lengths).
+    prior_peak_speed_mps, prior_residual_scale : float
+        The peak-speed prior eq (7) carried (:attr:`EstimatorSettings.prior_peak_speed_mps`;
+        0: none), so a reference run (the data floor) can minimise the same objective.
     """
 
     alpha: np.ndarray
@@ -366,6 +389,8 @@ class FlowEstimate:
     selection_criterion: dict = field(default_factory=dict)
     frozen_neurons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     dropped_segments: int = 0
+    prior_peak_speed_mps: float = 0.0
+    prior_residual_scale: float = 1.0
 
     @property
     def residual_variance(self) -> float:
@@ -875,11 +900,16 @@ class _Problem:
         if not np.any(self.kept_rows):
             raise EstimationError("every eq (4)-(5) error is excluded by surface_band_samples: the "
                              "vehicles were in the twin's hull band from the start")
-        self.n_residuals = int(self.kept_rows.sum()) + (3 * log.n_vehicles
-                                                        if self.estimate_start else 0)
-        # every residual row is one axis of a position error: weight it per axis
-        self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float),
-                                   self.n_residuals // 3)
+        n_errors = int(self.kept_rows.sum()) + (3 * log.n_vehicles if self.estimate_start else 0)
+        # the prior on each neuron's peak speed (settings.prior_peak_speed_mps > 0): one row each
+        self.prior_coefficient = (settings.prior_residual_scale
+                                  / (np.e * settings.prior_peak_speed_mps)
+                                  if flow_kind == "rbf" and settings.prior_peak_speed_mps > 0
+                                  else 0.0)
+        self.n_prior = self.params0.size // 5 if self.prior_coefficient else 0
+        self.n_residuals = n_errors + self.n_prior
+        # every error row is one axis of a position error: weight it per axis
+        self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float), n_errors // 3)
         self.z0 = np.concatenate([self.params0[self.free],
                                   np.zeros(3 * log.n_vehicles if self.estimate_start else 0)])
 
@@ -890,14 +920,36 @@ class _Problem:
         offsets = z[self.n_free:].reshape(-1, 3) if self.estimate_start else None
         return params, offsets
 
+    def prior_rows(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The peak-speed prior's rows k ω_p / σ_p² (k = s / (e S)) and their Jacobian in z
+        (P rows; none without the prior)."""
+        alpha = params.reshape(-1, 5)
+        rows = self.prior_coefficient * alpha[:, 0] / alpha[:, 4] ** 2
+        full = np.zeros((self.n_prior, params.size))
+        index = np.arange(self.n_prior)
+        full[index, 5 * index] = self.prior_coefficient / alpha[:, 4] ** 2
+        full[index, 5 * index + 4] = -2.0 * rows / alpha[:, 4]
+        jac = np.zeros((self.n_prior, self.z0.size))
+        jac[:, :self.n_free] = full[:, self.free]
+        return rows[: self.n_prior], jac
+
     def residual(self, z: np.ndarray) -> np.ndarray:
         params, offsets = self.split(z)
         v_e = _stack_errors(self.model.positions(params, offsets) - self.p_bar, self.slots)
         r = (v_e - self.delta_e)[self.kept_rows]
         r = np.concatenate([r, offsets.ravel()]) if offsets is not None else r
-        return self.row_weights * r
+        if not self.n_prior:
+            return self.row_weights * r
+        return np.concatenate([self.row_weights * r, self.prior_rows(params)[0]])
 
     def residual_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, jac = self._errors_and_jacobian(z)
+        if not self.n_prior:
+            return r, jac
+        rows, prior_jac = self.prior_rows(self.split(z)[0])
+        return np.concatenate([r, rows]), np.vstack([jac, prior_jac])
+
+    def _errors_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         params, offsets = self.split(z)
         pos, sens = self.model.positions_and_sensitivities(params, offsets)
         r = (_stack_errors(pos - self.p_bar, self.slots) - self.delta_e)[self.kept_rows]
@@ -1834,6 +1886,8 @@ def estimate_flow(
         free_mask=free.copy(),
         normal_condition=res.normal_condition,
         predicted_min_residual_norm=res.predicted_min_residual_norm,
+        prior_peak_speed_mps=settings.prior_peak_speed_mps if problem.n_prior else 0.0,
+        prior_residual_scale=settings.prior_residual_scale if problem.n_prior else 1.0,
     )
 
 
@@ -2434,12 +2488,16 @@ def _screen_choice(screened: list[FlowEstimate], score: str) -> int:
 
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
                          offsets: list[np.ndarray | None], settings: EstimatorSettings,
-                         family: FamilySettings) -> tuple[FlowEstimate, int, int, np.ndarray]:
+                         family: FamilySettings, prior_peak_speed_mps: float = 0.0
+                         ) -> tuple[FlowEstimate, int, int, np.ndarray]:
     """Screen the starts by ``screen_iterations`` of eq (7) each; continue the one of least
     ``screen_score`` (the residual reached, or the residual at the minimum of the Gauss–Newton
     model at the screened iterate, :attr:`FlowEstimate.predicted_min_residual_norm`) to the
     stop rule, the layout of a neuron whose weight the screened estimate
     determines to fewer than ``freeze_below_t`` standard errors (eq 7's own covariance) fixed.
+    With ``prior_peak_speed_mps`` = S > 0 the continuation (run even when the screen stopped)
+    carries the prior on each neuron's peak speed of scale S, its rows in the units of the
+    chosen screen's residual scale σ̂ = √(‖r‖² / (rows − unknowns)).
 
     Returns its estimate (iterations of its screen and continuation, histories concatenated),
     the chosen start's index, the other starts' screen iterations and the frozen neurons (bool).
@@ -2456,8 +2514,13 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
     others = sum(e.iterations for e in screened if e is not None) - best.iterations
     left = settings.max_iterations - best.iterations
     frozen = np.zeros(len(best.alpha), dtype=bool)
-    if best.converged or left < 1 or best.status.startswith(("stalled", "diverged")):
+    prior = prior_peak_speed_mps > 0 and settings.free == "all"
+    if left < 1 or (not prior and (best.converged
+                                   or best.status.startswith(("stalled", "diverged")))):
         return best, chosen, others, frozen
+    if prior:  # the continuation minimises eq (7) with the prior, in the screen's own units
+        settings = replace(settings, prior_peak_speed_mps=prior_peak_speed_mps,
+                           prior_residual_scale=float(np.sqrt(best.residual_variance)))
     if settings.free == "all" and family.freeze_below_t > 0:
         frozen = estimate_weight_t_values(best) < family.freeze_below_t
     # the continuation goes on with the damping the screen ended with (not from the start's)
@@ -2501,7 +2564,8 @@ def estimate_flow_data_start(
        screened estimate determines to fewer than ``freeze_below_t`` standard errors
        (:func:`estimate_weight_t_values`, eq 7's own covariance) keeps its centre and width
        (its weight stays free), so eq (7) does not crawl along the valley of a neuron the data
-       cannot place.
+       cannot place; with ``eq7_speed_prior_factor`` > 0 the continuation carries the prior on
+       each neuron's peak speed of scale factor × the fastest local current of any length.
 
     Returns
     -------
@@ -2519,11 +2583,13 @@ def estimate_flow_data_start(
     starts: list[np.ndarray] = []
     offsets: list[np.ndarray | None] = []
     init_iterations = dropped = 0
+    fastest_mps = 0.0
     for length in lengths:
         samples = local_currents(log, twin_theta, float(length), settings.axis_weights,
                                  excluded=excluded_by_rule(log, twin_theta, settings))
         init_iterations += samples.iterations
         dropped += samples.dropped_segments
+        fastest_mps = max(fastest_mps, float(np.linalg.norm(samples.currents, axis=1).max()))
         if n_neurons == "select":
             n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
         candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
@@ -2532,8 +2598,9 @@ def estimate_flow_data_start(
         offsets += [samples.start_offsets if settings.estimate_start else None] * min(
             kept, len(candidates))
     init_seconds = time.perf_counter() - start
-    fit, chosen, others, frozen = _screen_and_continue(log, twin_theta, starts, offsets,
-                                                       settings, family)
+    fit, chosen, others, frozen = _screen_and_continue(
+        log, twin_theta, starts, offsets, settings, family,
+        settings.eq7_speed_prior_factor * fastest_mps)
     return replace(
         fit,
         initial_alpha=starts[chosen].copy(),

@@ -610,3 +610,33 @@ def test_geodesic_acceleration_follows_a_curved_valley_in_fewer_iterations():
               if "acceleration_ratio" in h]
     assert ratios and np.median(ratios) < 0.75
     assert all("acceleration_ratio" not in h for h in runs["none"].history)
+
+
+def test_eq7_speed_prior_rows_and_their_jacobian():
+    """With ``prior_peak_speed_mps`` = S, eq (7)'s residual gains one row per neuron,
+    s ω_p / (e σ_p² S) (s the residual scale), and its Jacobian those rows' exact derivatives
+    in the free unknowns; the error rows are untouched. Without it there is no such row."""
+    alpha = flow.make_alpha(np.array([0.3, -0.2]), np.array([[0.5, 1.0, -0.7], [1.2, 2.0, -0.4]]),
+                            np.array([1.2, 1.5]))
+    log, theta = small_log(flow.RBFField(alpha), duration=8.0)
+    plain = configured(backend="vm", estimate_start=True)
+    with_prior = dataclasses.replace(plain, prior_peak_speed_mps=0.4, prior_residual_scale=0.02)
+    free = np.ones(alpha.size, dtype=bool)
+    free[3] = False  # a frozen centre coordinate has no column
+    base = est._Problem(log, theta, plain, "rbf", alpha.ravel(), free)
+    problem = est._Problem(log, theta, with_prior, "rbf", alpha.ravel(), free)
+    assert problem.n_residuals == base.n_residuals + 2 and base.n_prior == 0
+    z = problem.z0 + 0.01 * np.random.default_rng(1).normal(size=problem.z0.size)
+    r, jac = problem.residual_and_jacobian(z)
+    r0, jac0 = base.residual_and_jacobian(z)
+    np.testing.assert_array_equal(r[:-2], r0)
+    np.testing.assert_array_equal(jac[:-2], jac0)
+    params = problem.split(z)[0].reshape(-1, 5)
+    expected = 0.02 * params[:, 0] / (np.e * params[:, 4] ** 2 * 0.4)
+    np.testing.assert_allclose(r[-2:], expected, rtol=1e-14)
+    np.testing.assert_allclose(problem.residual(z), r, rtol=0, atol=1e-12)
+    step = 1e-7
+    central = np.column_stack([(problem.residual(z + step * e)[-2:]
+                                - problem.residual(z - step * e)[-2:]) / (2 * step)
+                               for e in np.eye(z.size)])  # fmt: skip
+    np.testing.assert_allclose(jac[-2:], central, rtol=1e-6, atol=1e-9)

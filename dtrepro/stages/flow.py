@@ -171,7 +171,10 @@ def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: Su
     se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
     alpha_oracle = oracle_alpha(cfg, ctx, truth, log, settings, est.alpha)
     v_oracle = RBFField(alpha_oracle).velocity(points)
-    floor = data_floor(log, twin, settings, alpha_oracle, est.start_offsets)
+    floor = data_floor(log, twin, replace(settings,
+                                          prior_peak_speed_mps=est.prior_peak_speed_mps,
+                                          prior_residual_scale=est.prior_residual_scale),
+                       alpha_oracle, est.start_offsets)
     v_floor = None if floor is None else RBFField(floor.alpha).velocity(points)
     oracle = oracle_metrics(v_true, v_oracle, e_c_mean, float(se.mean()))
     return {
@@ -180,6 +183,8 @@ def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: Su
         **data_floor_metrics(v_true, v_floor, e_c_mean, oracle["flow.oracle_e_c_mean_mps"], est,
                              floor),
         "flow.selected_n_neurons": int(est.selected_n_neurons),
+        # the scale S (m/s) of eq (7)'s peak-speed prior (0: none, the paper's eq 7)
+        "flow.eq7_speed_prior_mps": float(est.prior_peak_speed_mps),
         "flow.reading_model_order_known": int(model_order_known(cfg)),
         "flow.reading_start_reads_truth": int(family.start == "truth_layout"),
     }
