@@ -222,7 +222,8 @@ KNOWN_ORACLE_FAILURES: dict[tuple[str, str], str] = {
     # data comes within 1.5x of it; the rule holds on pool 3 (1.49x) and lake 1003 only.
     ("pool", "random-1"): _ORACLE_GAP.format("1.13e-2", "2.1e-3 m/s"),
     ("pool", "random-2"): _ORACLE_GAP.format("9.3e-2", "3.2e-2 m/s"),
-    ("lake", "random-1001"): _ORACLE_GAP.format("2.4e-2", "2.1e-3 m/s"),
+    ("lake", "random-1001"): _ORACLE_GAP.format("2.4e-2", "5.2e-3 m/s (session 10; 2.1e-3 before "
+                                                "the closed-form refinement Jacobian)"),
     ("lake", "random-1002"): _ORACLE_GAP.format("9.1e-3", "3.0e-4 m/s"),
     ("sea", "random-2001"): _ORACLE_GAP.format("3.4e-3", "9e-6 m/s"),
     ("sea", "random-2002"): _ORACLE_GAP.format("2.5e-2", "9.8e-3 m/s"),
@@ -236,7 +237,10 @@ KNOWN_DATA_FLOOR_FAILURES: dict[tuple[str, str], str] = {
     # data and the twin leave in the family's best noise-free basin (session 9)
     ("pool", "random-1"): _FLOOR_GAP.format("1.13e-2", "3.2e-3 m/s"),
     ("pool", "random-2"): _FLOOR_GAP.format("9.3e-2", "3.6e-2 m/s"),
-    ("lake", "random-1001"): _FLOOR_GAP.format("2.4e-2", "7.1e-3 m/s"),
+    # lake random-1001 (session 9: floor 7.1e-3, a miss) passes since session 10, vacuously: the
+    # oracle's α moved with the closed-form refinement Jacobian (2.1e-3 -> 5.2e-3 m/s) and eq
+    # (7) continued from it ends at e_c 1.07 m/s with a lower residual than the estimate's
+    # (2.4e-2): the objective prefers a field the truth is far from (docs/benchmarks.md, s. 10)
 }
 
 
