@@ -931,7 +931,7 @@ class _Problem:
         full[index, 5 * index + 4] = -2.0 * rows / alpha[:, 4]
         jac = np.zeros((self.n_prior, self.z0.size))
         jac[:, :self.n_free] = full[:, self.free]
-        return rows[: self.n_prior], jac
+        return rows, jac
 
     def residual(self, z: np.ndarray) -> np.ndarray:
         params, offsets = self.split(z)
@@ -2179,19 +2179,20 @@ class ProjectedLayoutResidual:
         d_ridge = -4.0 / (np.e**2 * widths**5 * self.speed_scale**2)
         return root, np.divide(d_ridge, 2.0 * root, out=np.zeros_like(root), where=root > 0)
 
-    def weights(self, x: np.ndarray) -> np.ndarray:
-        """ω(x) (m²/s per neuron)."""
+    def _solved(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A (3 n, P), ρ (P,) and ω(x) at the layout x."""
         layout = np.asarray(x, dtype=float).reshape(-1, 4)
         atoms = _whitened_atoms(self.positions, self.chol, layout[:, :3], layout[:, 3])
         ridge = neuron_speed_ridge(layout[:, 3], self.speed_scale, self.weight_ridge)
-        return _projected_weights(atoms, self.target, ridge)
+        return atoms, ridge, _projected_weights(atoms, self.target, ridge)
+
+    def weights(self, x: np.ndarray) -> np.ndarray:
+        """ω(x) (m²/s per neuron)."""
+        return self._solved(x)[2]
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         """r(x), shape (3 n + P,)."""
-        layout = np.asarray(x, dtype=float).reshape(-1, 4)
-        atoms = _whitened_atoms(self.positions, self.chol, layout[:, :3], layout[:, 3])
-        ridge = neuron_speed_ridge(layout[:, 3], self.speed_scale, self.weight_ridge)
-        omega = _projected_weights(atoms, self.target, ridge)
+        atoms, ridge, omega = self._solved(x)
         return np.r_[atoms @ omega - self.target, np.sqrt(ridge) * omega]
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
