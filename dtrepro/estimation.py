@@ -2515,7 +2515,7 @@ def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np
     others = sum(e.iterations for e in screened if e is not None) - best.iterations
     left = settings.max_iterations - best.iterations
     frozen = np.zeros(len(best.alpha), dtype=bool)
-    prior = prior_peak_speed_mps > 0 and settings.free == "all"
+    prior = prior_peak_speed_mps > 0
     if left < 1 or (not prior and (best.converged
                                    or best.status.startswith(("stalled", "diverged")))):
         return best, chosen, others, frozen

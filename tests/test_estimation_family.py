@@ -152,20 +152,26 @@ def test_incremental_start_gives_no_neuron_a_weight_the_samples_cannot_carry():
     prior (session 8) one of the extra atoms, which the samples barely see, takes a weight
     that makes it thousands of times faster than the fastest sample (~1e12 with session 9's
     finite-difference refinement, 2.6e3 with the closed-form Jacobian); with it every neuron's
-    peak speed stays within a few times the samples', and the misfit hardly changes."""
+    peak speed stays within a few times the samples', and the misfit hardly changes. The
+    weights say the same: without the prior the largest is over 100 times the truth's largest
+    (130 against 0.4 m²/s), with it within 2 times."""
     samples = samples_of(TRUE_ALPHA, track_points(), 0.002, np.random.default_rng(3))
     fastest = np.linalg.norm(samples.currents, axis=1).max()
+    true_weight = np.abs(TRUE_ALPHA[:, 0]).max()
 
     def peak_ratio(factor):
         family = dataclasses.replace(FAMILY, neuron_speed_prior_factor=factor)
         cost, alpha = est.incremental_layouts(samples, 5, family, 0.0)[-1]
-        return (np.abs(alpha[:, 0]) / (np.e * alpha[:, 4] ** 2)).max() / fastest, cost
+        peak = (np.abs(alpha[:, 0]) / (np.e * alpha[:, 4] ** 2)).max() / fastest
+        return peak, cost, np.abs(alpha[:, 0]).max()
 
-    unregularised, cost_free = peak_ratio(0.0)
-    regularised, cost_prior = peak_ratio(FAMILY.neuron_speed_prior_factor)
+    unregularised, cost_free, weight_free = peak_ratio(0.0)
+    regularised, cost_prior, weight_prior = peak_ratio(FAMILY.neuron_speed_prior_factor)
     assert FAMILY.neuron_speed_prior_factor == 10.0  # the config default
     assert unregularised > 1e3
+    assert weight_free > 100 * true_weight
     assert regularised < 5.0
+    assert weight_prior < 2 * true_weight
     assert cost_prior < 1.1 * cost_free + 10.0
 
 
