@@ -68,7 +68,37 @@ METRICS = (
     "flow.search_loss",
     "flow.residual_norm",
     "flow.data_floor_residual_norm",
+    "flow.selected_n_neurons",
 )
+#: the benchmark's bars that do not reproduce after real attempts: (geometry, verdict key of
+#: the geometry's summary, or "field:key" for an out-of-class field's) -> one-line reason. Each
+#: is judged and shown as "expected fail" (or "unexpected pass"), as ``dtrepro check`` shows a
+#: threshold marked ``expected: fail``.
+_SHARE_REASON = ("{} of the 50 oceans within 1.5 x {} at session 10 (P̂ = P*): other basins of "
+                 "plausible layouts and runaway neurons; docs/benchmarks.md, 'Random oceans: all "
+                 "50 per geometry'")
+EXPECTED_FAIL: dict[tuple[str, str], str] = {
+    ("pool", "verdict_1.5x_oracle_on_90pct"): _SHARE_REASON.format("16 %", "the oracle"),
+    ("lake", "verdict_1.5x_oracle_on_90pct"): _SHARE_REASON.format("18 %", "the oracle"),
+    ("sea", "verdict_1.5x_oracle_on_90pct"): _SHARE_REASON.format("20 %", "the oracle"),
+    ("pool", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("56 %", "the data floor"),
+    ("lake", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("54 %", "the data floor"),
+    ("sea", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("62 %", "the data floor"),
+    ("lake", "tidal:verdict_2x_oracle"): (
+        "2.21 x the oracle at session 10: the paper's unregularised eq 7 lets a neuron run off "
+        "(1.47 x with eq7_speed_prior_factor 10); docs/benchmarks.md, 'eq7_speed_prior_factor: "
+        "10 on 11 oceans'"),
+}
+
+
+def verdict_label(passed: bool | None, geometry: str, key: str) -> str:
+    """``pass``, ``FAIL``, ``expected fail`` / ``unexpected pass`` for a bar of
+    :data:`EXPECTED_FAIL`, or ``n/a`` when the bar could not be judged."""
+    if passed is None:
+        return "n/a"
+    if (geometry, key) in EXPECTED_FAIL:
+        return "unexpected pass" if passed else "expected fail"
+    return "pass" if passed else "FAIL"
 
 
 def ocean_seeds(path: Path = SEEDS_FILE) -> dict[str, list[int]]:
@@ -162,7 +192,13 @@ def point_metrics(point: dict) -> dict[str, float]:
         metrics = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         metrics = {}
-    return {key: float(metrics.get(key, math.nan)) for key in METRICS}
+    values = {key: float(metrics.get(key, math.nan)) for key in METRICS}
+    try:  # the random truth's own neuron count P*, as the stage wrote it
+        true_alpha = json.loads((path.parent / "alpha.json").read_text())["true"]
+    except (OSError, json.JSONDecodeError, KeyError):
+        true_alpha = None
+    values["true_n_neurons"] = float(len(true_alpha)) if true_alpha else math.nan
+    return values
 
 
 def _quantile(values: list[float], q: float) -> float:
@@ -196,6 +232,10 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
         data_floor = [r["flow.estimate_over_data_floor"] <= ORACLE_FACTOR for r in rand
                       if math.isfinite(r["flow.estimate_over_data_floor"])]
         search = [r["flow.search_loss"] == 1 for r in rand if r["flow.search_loss"] >= 0]
+        # P̂ against the ocean's own P* (the same when n_neurons is "known"; "select" chooses)
+        orders = [(r["flow.selected_n_neurons"], r.get("true_n_neurons", math.nan))
+                  for r in rand]
+        orders = [(p, t) for p, t in orders if math.isfinite(p) and math.isfinite(t)]
         entry = {
             "random_n": sum(r["kind"] == "random" for r in mine),
             "random_ok": len(rand),
@@ -232,6 +272,11 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
             if relative else math.nan,
             "iterations_median": _quantile([r["flow.iterations"] for r in rand], 0.5),
             "iterations_max": max((r["flow.iterations"] for r in rand), default=math.nan),
+            "selected_n_neurons_median": _quantile([p for p, _ in orders], 0.5),
+            "fraction_selected_equals_true": (sum(p == t for p, t in orders) / len(orders))
+            if orders else math.nan,
+            "fraction_selected_below_true": (sum(p < t for p, t in orders) / len(orders))
+            if orders else math.nan,
         }
         for r in mine:
             if r["kind"] in OUT_OF_CLASS:
@@ -254,6 +299,19 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
     return summary
 
 
+def expected_failures(summary: dict[str, dict]) -> list[str]:
+    """One line per bar of :data:`EXPECTED_FAIL` in the summary: its label and reason."""
+    lines = []
+    for (geometry, key), reason in EXPECTED_FAIL.items():
+        entry = summary.get(geometry, {})
+        *field, name = key.split(":")
+        entry = entry.get(field[0], {}) if field else entry
+        if name in entry:
+            lines.append(f"- {geometry} `{key}`: {verdict_label(entry[name], geometry, key)} "
+                         f"({reason})")
+    return lines
+
+
 def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:.{digits}g}"
 
@@ -271,11 +329,15 @@ def markdown(summary: dict[str, dict], title: str) -> str:
              "| e_c < mean speed (of ok) | e_c / baseline: median "
              "| eq-7 iterations: median, max | e_c <= 1.5 x max(oracle, se) "
              "| e_c / max(oracle, se): median, p90 | e_c <= 1.5 x max(oracle, data floor) "
-             "| e_c / max(oracle, data floor): median, p90 | search loss |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| e_c / max(oracle, data floor): median, p90 | search loss "
+             "| P̂: median, = P*, < P* |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for geometry, s in summary.items():
         frac = s["fraction_within_1.5x_oracle"]
-        verdict = {True: "pass", False: "FAIL", None: "n/a"}[s["verdict_1.5x_oracle_on_90pct"]]
+        verdict = verdict_label(s["verdict_1.5x_oracle_on_90pct"], geometry,
+                                "verdict_1.5x_oracle_on_90pct")
+        floor_verdict = verdict_label(s["verdict_1.5x_data_floor_on_90pct"], geometry,
+                                      "verdict_1.5x_data_floor_on_90pct")
         within = "n/a (no oracle)" if not math.isfinite(frac) else (
             f"{frac:.0%} of {s['random_with_oracle']}: {verdict}")
         lines.append(
@@ -288,9 +350,13 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {_fmt(s['iterations_median'])}, {_fmt(s['iterations_max'])} "
             f"| {_share(s['fraction_within_1.5x_floor'], s['random_with_floor'])} "
             f"| {_fmt(s['e_c_over_floor_median'])}, {_fmt(s['e_c_over_floor_p90'])} "
-            f"| {_share(s['fraction_within_1.5x_data_floor'], s['random_with_data_floor'])} "
+            f"| {_share(s['fraction_within_1.5x_data_floor'], s['random_with_data_floor'])}: "
+            f"{floor_verdict} "
             f"| {_fmt(s['e_c_over_data_floor_median'])}, {_fmt(s['e_c_over_data_floor_p90'])} "
-            f"| {_share(s['fraction_search_loss'], s['random_ok'])} |"
+            f"| {_share(s['fraction_search_loss'], s['random_ok'])} "
+            f"| {_fmt(s['selected_n_neurons_median'])}, "
+            f"{_fmt(100 * s['fraction_selected_equals_true'], 3)} %, "
+            f"{_fmt(100 * s['fraction_selected_below_true'], 3)} % |"
         )
     lines += ["", "Out of class (matched to the scenario's ADCP reading):", "",
               "| geometry | field | e_c (m/s) | oracle e_c (m/s) | e_c / oracle "
@@ -302,15 +368,18 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             r = s.get(kind)
             if r is None:
                 continue
-            verdict = {True: "pass", False: "FAIL", None: "n/a"}[r["verdict_2x_oracle"]]
-            floor_verdict = {True: "pass", False: "FAIL", None: "n/a"}[
-                r["verdict_2x_data_floor"]]
+            verdict = verdict_label(r["verdict_2x_oracle"], geometry, f"{kind}:verdict_2x_oracle")
+            floor_verdict = verdict_label(r["verdict_2x_data_floor"], geometry,
+                                          f"{kind}:verdict_2x_data_floor")
             lines.append(
                 f"| {geometry} | {kind} | {_fmt(r['e_c_mps'])} | {_fmt(r['oracle_e_c_mps'])} "
                 f"| {_fmt(r['e_c_over_oracle'])} | {verdict} | {_fmt(r['data_floor_e_c_mps'])} "
                 f"| {floor_verdict} | {_fmt(r['baseline_over_e_c'])} "
                 f"| {_fmt(r['speed_mean_mps'])} | {_fmt(r['iterations'])} |"
             )
+    marked = expected_failures(summary)
+    if marked:
+        lines += ["", "Bars marked as not reproducing (they do not count as FAIL):", "", *marked]
     return "\n".join(lines) + "\n"
 
 

@@ -555,18 +555,25 @@ def report_cmd(
     embed: Annotated[
         bool, typer.Option("--embed", help="embed the figures (one movable HTML file)")
     ] = False,
+    oceans: Annotated[
+        Path | None,
+        typer.Option("--oceans", help="ocean benchmark directory (bench/flow_oceans.py --out "
+                     "DIR, has summary.md): its tables and verdicts"),
+    ] = None,
     out: OutOpt = Path("results"),
 ) -> None:
     """Write `OUT/report/index.html` and `report.md`: the paper's claims against ours (config
     seed, pass rate and 5-95 % band over `--sweep`), the readings table (`--readings`), the
-    manifest summary, every figure and the paper-mapping text of each equation.
+    random- and out-of-class-ocean benchmark (`--oceans`), the manifest summary, every figure and
+    the paper-mapping text of each equation.
     """
     from dtrepro.config import BUILTIN_SCENARIOS
     from dtrepro.report import ReportError, write_report
 
     names = BUILTIN_SCENARIOS if scenario == "all" else (scenario,)
     try:
-        html_path, md_path = write_report(names, out, sweep, readings, embed)
+        html_path, md_path = write_report(names, out, sweep, readings, embed,
+                                          oceans_dir=oceans)
     except (ConfigError, ReportError, OSError) as exc:
         fail(str(exc))
         raise

@@ -14,6 +14,9 @@ The report reads files only; it computes no science. Its inputs:
 - with ``readings_dir`` (``--readings``), a readings sweep: one row per swept assignment (the
   summary's ``group``, ``k1=v1;k2=v2``), one column per claim, each cell the number of points on
   which every threshold of the claim passed and the median (p50) of the claim's first metric;
+- with ``oceans_dir`` (``--oceans``), the random- and out-of-class-ocean benchmark of
+  ``bench/flow_oceans.py``: its ``summary.md`` (tables and verdicts, the bars marked as not
+  reproducing shown apart), included as it is;
 - ``docs/paper-mapping.md``, split into its ``##`` sections; each claim links the sections of the
   equations it rests on, each reading switch the section that explains it. An installed wheel has
   no ``docs/``: the report then says so.
@@ -739,6 +742,7 @@ def render_markdown(reports: Sequence[ScenarioReport], context: ReportContext) -
     for report in reports:
         lines += _md_scenario(report, context.report_dir)
     lines += _md_sweep_figures(context)
+    lines += _md_oceans(context)
     lines += _md_mapping(context.mapping)
     return "\n".join(lines).rstrip() + "\n"
 
@@ -754,6 +758,25 @@ def _md_sweep_figures(context: ReportContext) -> list[str]:
     return lines
 
 
+OCEANS_TITLE = "Random and out-of-class oceans (flow estimator, `bench/flow_oceans.py`)"
+
+
+def load_oceans(directory: Path) -> str:
+    """The ocean benchmark's ``summary.md`` in ``directory``; ReportError when it is absent."""
+    path = Path(directory) / "summary.md"
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ReportError(f"--oceans {directory}: no summary.md (run bench/flow_oceans.py "
+                          f"--out {directory})") from exc
+
+
+def _md_oceans(context: ReportContext) -> list[str]:
+    if context.oceans is None:
+        return []
+    return [f"## {OCEANS_TITLE}", "", context.oceans.rstrip(), ""]
+
+
 @dataclass
 class ReportContext:
     """Where the report's inputs are and where it goes."""
@@ -764,6 +787,9 @@ class ReportContext:
     readings: SweepTables | None
     mapping: list[MappingSection] | None
     embed: bool = False
+    #: the ocean benchmark's summary.md (``--oceans``), or None
+    oceans: str | None = None
+    oceans_dir: Path | None = None
 
     def sources(self) -> list[tuple[str, str]]:
         items = [("results", str(self.out))]
@@ -774,6 +800,8 @@ class ReportContext:
                                      f"{n_ok} ok)"))
             else:
                 items.append((label, "none (`--sweep` / `--readings` not given)"))
+        items.append(("ocean benchmark", str(self.oceans_dir) if self.oceans_dir is not None
+                      else "none (`--oceans` not given)"))
         return items
 
     def sweep_figures(self) -> list[Path]:
@@ -949,12 +977,13 @@ def render_html(reports: Sequence[ScenarioReport], context: ReportContext) -> st
         sweep_figs = "<h2>Sweep figures</h2>" + "".join(
             _html_figures([p], p.parent, context) for p in sweep_pngs)
     body = "".join(_html_scenario(r, context) for r in reports)
+    oceans = _markdown_to_html("\n".join(_md_oceans(context)))
     return (
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
         "<title>dtrepro report</title>"
         f"<style>{CSS}</style></head><body>"
         "<h1>dtrepro: the paper's claims against the reproduction</h1>"
-        f"<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{_html_mapping(context.mapping)}"
+        f"<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{oceans}{_html_mapping(context.mapping)}"
         f"<script>{IMAGE_CHECK_SCRIPT}</script></body></html>\n"
     )
 
@@ -967,6 +996,7 @@ def write_report(
     readings_dir: Path | None = None,
     embed: bool = False,
     mapping_path: Path = PAPER_MAPPING,
+    oceans_dir: Path | None = None,
 ) -> tuple[Path, Path]:
     """Write ``OUT/report/index.html`` and ``OUT/report/report.md``; return their paths.
 
@@ -978,11 +1008,13 @@ def write_report(
     sweep_dir, readings_dir : sweep directories of ``dtrepro sweep`` (``DIR/sweeps/<name>``).
     embed : embed the figures as base64 PNG (one movable file) instead of relative links.
     mapping_path : the paper mapping (absent in an installed package).
+    oceans_dir : the output directory of ``bench/flow_oceans.py`` (has summary.md).
 
     Raises
     ------
     ConfigError : a scenario that cannot be loaded.
-    ReportError : a sweep directory without points.csv, a malformed table or manifest.
+    ReportError : a sweep directory without points.csv, an ocean directory without
+        summary.md, a malformed table or manifest.
     """
     out = Path(out)
     report_dir = out / "report"
@@ -991,6 +1023,7 @@ def write_report(
         load_sweep(sweep_dir) if sweep_dir is not None else None,
         load_sweep(readings_dir) if readings_dir is not None else None,
         parse_paper_mapping(mapping_path), embed,
+        load_oceans(oceans_dir) if oceans_dir is not None else None, oceans_dir,
     )
     configs = [load_scenario(name) for name in scenarios]
     reports = [build_scenario_report(cfg, out, context.sweep, context.readings, context.mapping)

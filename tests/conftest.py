@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import pytest
 
 from dtrepro.runner import stage_rng
@@ -23,3 +26,36 @@ class FlowStreams:
 def flow_context():
     """``flow_context(cfg)``: a :class:`FlowStreams` for the scenario ``cfg``."""
     return FlowStreams
+
+
+def load_bench(name: str):
+    """The module ``bench/<name>.py`` (the benchmarks are scripts, not a package)."""
+    path = Path(__file__).resolve().parent.parent / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def synthetic_ocean_rows():
+    """``synthetic_ocean_rows(geometry, n_within, n=10)``: ``(points, rows)`` of n random oceans
+    of ``geometry`` as ``bench/flow_oceans.py`` tabulates them, the first ``n_within`` at e_c =
+    1.2 x the oracle and the rest at 3 x (each e_c / max(oracle, floor) the same), P̂ = P* = 4,
+    and the module itself as the third item."""
+    flow_oceans = load_bench("flow_oceans")
+
+    def rows(geometry: str, n_within: int, n: int = 10):
+        points, table = [], []
+        for k in range(n):
+            ratio = 1.2 if k < n_within else 3.0
+            metrics = {key: 1.0 for key in flow_oceans.METRICS}
+            metrics.update({"flow.oracle_e_c_mean_mps": 1e-3, "flow.e_c_mean_mps": ratio * 1e-3,
+                            "flow.estimate_over_data_floor": ratio,
+                            "flow.estimate_over_floor": ratio, "flow.selected_n_neurons": 4.0,
+                            "flow.search_loss": 0.0})
+            points.append({"geometry": geometry, "ocean": f"random-{k}", "kind": "random"})
+            table.append({"kind": "random", "status": "ok", "true_n_neurons": 4.0, **metrics})
+        return points, table, flow_oceans
+
+    return rows

@@ -301,6 +301,25 @@ def test_quick_profile_summary_tables(quick_run, geometry):
     assert f"| {geometry} | 3 / 3 |" in flow_oceans.markdown(summary, "quick")
 
 
+def test_bars_marked_as_not_reproducing_are_shown_apart(synthetic_ocean_rows):
+    """A bar of ``EXPECTED_FAIL`` fails as "expected fail" and passes as "unexpected pass"; an
+    unmarked bar keeps pass / FAIL (as ``dtrepro check`` treats a threshold marked expected:
+    fail)."""
+    assert ("pool", "verdict_1.5x_oracle_on_90pct") in flow_oceans.EXPECTED_FAIL
+    for n_within, label in ((5, "expected fail"), (10, "unexpected pass")):
+        points, rows, _ = synthetic_ocean_rows("pool", n_within)
+        summary = flow_oceans.summarise(points, rows)
+        entry = summary["pool"]
+        assert entry["fraction_within_1.5x_oracle"] == pytest.approx(n_within / 10)
+        assert entry["fraction_selected_equals_true"] == 1.0
+        md = flow_oceans.markdown(summary, "synthetic")
+        assert f"{n_within / 10:.0%} of 10: {label}" in md
+        assert f"- pool `verdict_1.5x_oracle_on_90pct`: {label} (" in md
+    assert flow_oceans.verdict_label(False, "unmarked", "verdict_1.5x_oracle_on_90pct") == "FAIL"
+    assert flow_oceans.verdict_label(True, "unmarked", "verdict_1.5x_oracle_on_90pct") == "pass"
+    assert flow_oceans.verdict_label(None, "pool", "verdict_1.5x_oracle_on_90pct") == "n/a"
+
+
 # ------------------------------------------ segments the submerged twin cannot explain (breaching)
 
 

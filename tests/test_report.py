@@ -458,3 +458,30 @@ def test_thresholds_fragile_over_the_seeds_are_named(fake, tmp_path, monkeypatch
     assert fragile and len(fragile) < len(table_order)  # the fake sweep misses some bars
     line = next(ln for ln in md.splitlines() if ln.startswith("Passed on the config seed"))
     assert line.split(": ", 1)[1].removesuffix(".").split(", ") == fragile
+
+
+def test_ocean_benchmark_is_included_with_its_marked_bars(synthetic_ocean_rows, fake, tmp_path):
+    """``--oceans DIR``: the benchmark's summary.md in report.md and index.html, a bar marked as
+    not reproducing shown as such; a directory without summary.md exits 2 naming it."""
+    points, rows, flow_oceans = synthetic_ocean_rows("lake", 4)
+    summary = flow_oceans.summarise(points, rows)
+    oceans = tmp_path / "oceans"
+    oceans.mkdir()
+    flow_oceans.write_outputs(oceans, points, rows, summary,
+                              flow_oceans.markdown(summary, "synthetic oceans"))
+    out = tmp_path / "with-oceans"
+    shutil.copytree(fake["out"] / "pool", out / "pool")
+    html_path, md_path = report.write_report(["pool"], out, oceans_dir=oceans)
+    md = md_path.read_text()
+    section = md.split(f"## {report.OCEANS_TITLE}\n", 1)[1]
+    assert "40% of 10: expected fail" in section
+    assert "- lake `verdict_1.5x_oracle_on_90pct`: expected fail (18 % of the 50" in section
+    assert f"ocean benchmark: {oceans}" in md
+    page = html_path.read_text()
+    assert "Random and out-of-class oceans" in page and "40% of 10: expected fail" in page
+    checker = _DomCheck()
+    checker.feed(page)
+    assert len(checker.tables) >= 2  # the claims table and the benchmark's
+    result = CliRunner().invoke(app, ["report", "pool", "--oceans", str(tmp_path / "none"),
+                                      "--out", str(out)])
+    assert result.exit_code == 2 and "no summary.md" in " ".join(result.output.split())
