@@ -275,8 +275,12 @@ def package_versions() -> dict[str, str]:
 
 
 def environment_knobs() -> dict[str, str]:
-    """The ``DTREPRO_*`` environment variables (compile backend, figure workers, ...)."""
-    return {k: v for k, v in sorted(os.environ.items()) if k.startswith("DTREPRO_")}
+    """The ``DTREPRO_*`` environment variables (compile backend, figure workers, ...) and those
+    of :data:`dtrepro.NUMERIC_ENVIRONMENT` (BLAS threads, the numpy and OpenBLAS kernels)."""
+    from dtrepro import NUMERIC_ENVIRONMENT
+
+    return {k: v for k, v in sorted(os.environ.items())
+            if k.startswith("DTREPRO_") or k in NUMERIC_ENVIRONMENT}
 
 
 def scenario_dir(out: Path, cfg: Scenario) -> Path:

@@ -259,3 +259,42 @@ def test_each_stage_reads_exactly_the_sections_it_declares(full_run, tmp_path, s
     fn(recorder, ctx)
     read = recorder.sections_read - {"name", "seed"}
     assert read == set(spec.sections)
+
+
+_KERNEL_VARS = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
+_KERNEL_PROBE = """
+import json, os
+import dtrepro, numpy
+from numpy._core._multiarray_umath import __cpu_features__ as features
+from dtrepro.runner import environment_knobs
+names = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
+print(json.dumps({"env": {k: os.environ.get(k) for k in names}, "manifest": environment_knobs(),
+                  "avx512_loops": bool(features.get("X86_V4"))}))
+"""
+
+
+def _kernel_probe(**extra: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in _KERNEL_VARS} | extra
+    proc = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], env=env, capture_output=True,
+                          text=True, check=True, cwd=Path(__file__).resolve().parent.parent)
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.skipif(os.uname().machine not in ("x86_64", "AMD64"), reason="x86-64 kernels only")
+def test_import_holds_numpy_and_openblas_to_their_avx2_paths_and_the_manifest_says_so():
+    """The goldens are the same bytes on an AVX-512 CPU (this machine) as on the AVX2 machines that
+    wrote them: importing dtrepro turns numpy's AVX-512 loops off and holds OpenBLAS to its
+    Haswell kernel (where the CPU has AVX2 and FMA); a user's own setting is kept; the manifest
+    records both."""
+    from dtrepro import _cpu_flags
+
+    probe = _kernel_probe()
+    assert probe["env"]["NPY_DISABLE_CPU_FEATURES"] == "X86_V4 AVX512_ICL AVX512_SPR"
+    assert probe["avx512_loops"] is False  # numpy honours it
+    expected_core = "Haswell" if {"avx2", "fma"} <= _cpu_flags() else None
+    assert probe["env"]["OPENBLAS_CORETYPE"] == expected_core
+    for key, value in probe["env"].items():
+        assert probe["manifest"].get(key) == value
+    assert probe["manifest"]["OPENBLAS_NUM_THREADS"] == "1"
+    mine = _kernel_probe(OPENBLAS_CORETYPE="Zen", NPY_DISABLE_CPU_FEATURES="AVX512_SPR")
+    assert mine["env"] == {"NPY_DISABLE_CPU_FEATURES": "AVX512_SPR", "OPENBLAS_CORETYPE": "Zen"}
