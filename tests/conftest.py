@@ -39,10 +39,10 @@ def load_bench(name: str):
 
 @pytest.fixture
 def synthetic_ocean_rows():
-    """``synthetic_ocean_rows(geometry, n_within, n=10)``: ``(points, rows)`` of n random oceans
-    of ``geometry`` as ``bench/flow_oceans.py`` tabulates them, the first ``n_within`` at e_c =
-    1.2 x the oracle and the rest at 3 x (each e_c / max(oracle, floor) the same), P̂ = P* = 4,
-    and the module itself as the third item."""
+    """``synthetic_ocean_rows(geometry, n_within, n=10)``: ``(points, rows, flow_oceans)``, n
+    random oceans of ``geometry`` as ``bench/flow_oceans.py`` tabulates them (the first
+    ``n_within`` at e_c = 1.2 x the oracle, the rest at 3 x, each e_c / max(oracle, floor) the
+    same; P̂ = P* = 4) and the benchmark module that tabulates them."""
     flow_oceans = load_bench("flow_oceans")
 
     def rows(geometry: str, n_within: int, n: int = 10):

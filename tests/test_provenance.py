@@ -263,11 +263,11 @@ def test_each_stage_reads_exactly_the_sections_it_declares(full_run, tmp_path, s
 
 _KERNEL_VARS = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
 _KERNEL_PROBE = """
-import json, os
+import json, os, sys
 import dtrepro, numpy
 from numpy._core._multiarray_umath import __cpu_features__ as features
 from dtrepro.runner import environment_knobs
-names = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE")
+names = sys.argv[1:]
 print(json.dumps({"env": {k: os.environ.get(k) for k in names}, "manifest": environment_knobs(),
                   "avx512_loops": bool(features.get("X86_V4"))}))
 """
@@ -275,8 +275,9 @@ print(json.dumps({"env": {k: os.environ.get(k) for k in names}, "manifest": envi
 
 def _kernel_probe(**extra: str) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in _KERNEL_VARS} | extra
-    proc = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], env=env, capture_output=True,
-                          text=True, check=True, cwd=Path(__file__).resolve().parent.parent)
+    proc = subprocess.run([sys.executable, "-c", _KERNEL_PROBE, *_KERNEL_VARS], env=env,
+                          capture_output=True, text=True, check=True,
+                          cwd=Path(__file__).resolve().parent.parent)
     return json.loads(proc.stdout)
 
 
