@@ -4,7 +4,7 @@
 - imports of ``dtrepro.figures`` from ``dtrepro/stages/`` (stages must not drive figures);
 - positional ``None`` placeholders in calls (``f(a, None, b)``: arguments bound by position);
 - duplicated defaults: a library dataclass field or keyword default whose name is also a field of
-  a config section (``dtrepro/config.py``) — the same setting with a second default that can drift.
+  a config section (``dtrepro/config/``) — the same setting with a second default that can drift.
 
 Run: ``python bench/structure.py`` (exit 0 always; prints the counts and the offenders).
 """
@@ -64,7 +64,14 @@ def positional_none_placeholders() -> list[str]:
 
 def _config_fields() -> set[str]:
     names = set()
-    for node in ast.walk(ast.parse((PACKAGE / "config.py").read_text())):
+    for path in sorted((PACKAGE / "config").glob("*.py")):
+        names |= _class_fields(ast.parse(path.read_text()))
+    return names
+
+
+def _class_fields(tree: ast.Module) -> set[str]:
+    names = set()
+    for node in ast.walk(tree):
         if isinstance(node, ast.ClassDef):
             for item in node.body:
                 if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name):
@@ -78,11 +85,11 @@ def _is_none(node: ast.expr) -> bool:
 
 def duplicated_defaults() -> list[str]:
     """Library dataclass fields / keyword arguments with a non-None default named like a config
-    field (``config.py`` itself and the CLI's option declarations are not library defaults)."""
+    field (``dtrepro/config/`` itself and the CLI's option declarations are not library defaults)."""
     fields = _config_fields()
     out = []
     for path in _modules():
-        if path.name in ("config.py", "cli.py"):
+        if "config" in path.relative_to(PACKAGE).parts[:1] or path.name == "cli.py":
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ClassDef):
