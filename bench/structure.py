@@ -72,11 +72,16 @@ def _config_fields() -> set[str]:
 def _class_fields(tree: ast.Module) -> set[str]:
     names = set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.ClassDef):
+        if isinstance(node, ast.ClassDef) and _is_section(node):
             for item in node.body:
                 if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name):
                     names.add(item.target.id)
     return names
+
+
+def _is_section(node: ast.ClassDef) -> bool:
+    """A schema class (a subclass of ``Strict`` or pydantic's ``BaseModel``), not a dataclass."""
+    return any(isinstance(b, ast.Name) and b.id in ("Strict", "BaseModel") for b in node.bases)
 
 
 def _is_none(node: ast.expr) -> bool:
@@ -85,7 +90,7 @@ def _is_none(node: ast.expr) -> bool:
 
 def duplicated_defaults() -> list[str]:
     """Library dataclass fields / keyword arguments with a non-None default named like a config
-    field (``dtrepro/config/`` itself and the CLI's option declarations are not library defaults)."""
+    field (``dtrepro/config/`` itself and the CLI's options are not library defaults)."""
     fields = _config_fields()
     out = []
     for path in _modules():
@@ -117,6 +122,76 @@ def duplicated_defaults() -> list[str]:
     return out
 
 
+def _unwrap(annotation):
+    """The type under ``Annotated[...]`` and ``X | None``; a union of several models stays."""
+    import types
+    import typing
+
+    while True:
+        origin = typing.get_origin(annotation)
+        if origin is typing.Annotated:
+            annotation = typing.get_args(annotation)[0]
+        elif origin in (typing.Union, types.UnionType):
+            members = [a for a in typing.get_args(annotation) if a is not type(None)]
+            if len(members) != 1:
+                return annotation
+            annotation = members[0]
+        else:
+            return annotation
+
+
+def literal_switches() -> list[str]:
+    """Dotted paths of every ``Literal`` switch of the scenario schema.
+
+    A field typed ``Literal[...]`` is a switch at its path; a union of sections told apart by a
+    ``kind`` discriminator is one switch at ``<path>.kind`` (each member's own ``Literal`` kind
+    is its tag, not a switch); list items are walked without an index. ``thresholds`` is the
+    acceptance bar (a comparison per metric), not a switch of the method, and is not walked.
+    """
+    import typing
+
+    from pydantic import BaseModel
+
+    from dtrepro.config import Scenario
+
+    def is_model(tp) -> bool:
+        return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+    out: set[str] = set()
+
+    def walk(model, prefix: str, tag: str | None = None) -> None:
+        for name, field in model.model_fields.items():
+            if name == tag:
+                continue
+            path = f"{prefix}{name}"
+            tp = _unwrap(field.annotation)
+            if typing.get_origin(tp) is list:
+                tp = _unwrap(typing.get_args(tp)[0])
+            members = [m for m in typing.get_args(tp) if is_model(m)]
+            if typing.get_origin(tp) is typing.Literal:
+                out.add(path)
+            elif is_model(tp):
+                walk(tp, path + ".")
+            elif members:
+                out.add(f"{path}.kind")
+                for member in members:
+                    walk(member, path + ".", tag="kind")
+
+    for name, field in Scenario.model_fields.items():
+        tp = _unwrap(field.annotation)
+        if name != "thresholds" and is_model(tp):
+            walk(tp, name + ".")
+    return sorted(out)
+
+
+def unregistered_literal_switches() -> list[str]:
+    """``Literal`` switches neither in ``readings.READINGS`` nor in ``ENGINEERING_OPTIONS``."""
+    from dtrepro.readings import ENGINEERING_OPTIONS, READINGS
+
+    known = {r.path for r in READINGS} | {o.path for o in ENGINEERING_OPTIONS}
+    return [path for path in literal_switches() if path not in known]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-lines", type=int, default=120)
@@ -127,6 +202,8 @@ def main() -> None:
         "stage -> figures imports": stage_figure_imports(),
         "positional None placeholders": positional_none_placeholders(),
         "duplicated defaults (library default named like a config field)": duplicated_defaults(),
+        "Literal switches neither readings nor engineering options":
+            unregistered_literal_switches(),
     }
     for title, rows in sections.items():
         print(f"{title}: {len(rows)}")

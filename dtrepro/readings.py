@@ -139,6 +139,30 @@ READINGS: tuple[ReadingSwitch, ...] = (
 )
 
 
+@dataclass(frozen=True)
+class EngineeringOption:
+    """A ``Literal`` config switch that is not a reading of the paper: an engineering choice.
+
+    The paper says nothing either way (a solver, a cache, a medium-access scheme); no claim
+    depends on which value a scenario takes, so the runner does not record it as a reading.
+
+    Attributes
+    ----------
+    path : str
+        Dotted config key path.
+    meaning : str
+        One line: what the option chooses between.
+    """
+
+    path: str
+    meaning: str
+
+
+#: every ``Literal`` switch of the schema that is not in :data:`READINGS` is listed here
+#: (``tests/test_structure.py`` holds both lists against the schema)
+ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = ()
+
+
 def _get(cfg_dump: dict, path: str) -> Any:
     node: Any = cfg_dump
     for part in path.split("."):

@@ -161,3 +161,18 @@ def test_run_size_of_the_pool():
     with pytest.raises(ConfigError, match=r"^sim\.horizon_s / sim\.dt_s: the closed loop needs"):
         check_run_size(big)
     assert check_run_size(big, force=True).largest.array_bytes > 100 * 2**30
+
+
+def test_a_retired_value_is_refused_by_name_with_where_its_numbers_are():
+    from dtrepro.config import ConfigError, Retired, refuse_retired
+
+    registry = (
+        Retired("control.old_switch", "replay", "see docs/benchmarks.md, 'old switch'"),
+        Retired("flow.gone_key", None, "see docs/benchmarks.md, 'gone key'"),
+    )
+    refuse_retired({"control": {"old_switch": "kept"}}, registry)  # another value passes
+    with pytest.raises(ConfigError, match=r"^control\.old_switch: the value 'replay' was removed; "
+                                          r"see docs/benchmarks\.md, 'old switch'$"):
+        refuse_retired({"control": {"old_switch": "replay"}}, registry)
+    with pytest.raises(ConfigError, match=r"^flow\.gone_key: the key was removed"):
+        refuse_retired({"flow": {"gone_key": 3}}, registry)

@@ -16,9 +16,10 @@ Modules
 -------
 ``_base`` (the strict model, error types, number types), ``flow``, ``swarm`` (swarm, vehicle,
 sensors, obstacles, safety, topology, comm, energy), ``control`` (control, matching),
-``scenario`` (change, sim, thresholds, the ``Scenario`` and its cross-section rules) and
-``loading`` (YAML, ``--set``, validation, canonical JSON and hash). Import names from
-``dtrepro.config``; the split into modules is not part of the interface.
+``scenario`` (change, sim, thresholds, the ``Scenario`` and its cross-section rules),
+``retired`` (removed values, refused by name) and ``loading`` (YAML, ``--set``, validation,
+canonical JSON and hash). Import names from ``dtrepro.config``; the split into modules is not
+part of the interface.
 """
 
 from dtrepro.config._base import (
@@ -57,6 +58,7 @@ from dtrepro.config.loading import (
     scenario_path,
     validate_scenario,
 )
+from dtrepro.config.retired import RETIRED, Retired, refuse_retired
 from dtrepro.config.scenario import ChangeConfig, Scenario, SimConfig, Threshold
 from dtrepro.config.swarm import (
     CommConfig,
@@ -72,13 +74,14 @@ from dtrepro.config.swarm import (
 )
 
 __all__ = [
-    "BUILTIN_SCENARIOS", "MAX_OBSTACLE_RADIUS_M", "SAFE_NAME", "SAME_POINT_M", "SCENARIO_DIR",
-    "Bounds", "ChangeConfig", "CommConfig", "ConfigError", "ControlConfig", "EnergyConfig",
-    "EstimatorConfig", "EstimatorFamilyConfig", "FieldRuleError", "FiniteFloat", "FlowConfig",
-    "MatchingConfig", "NonNegFloat", "NonNegVec4", "ObstacleConfig", "PositiveFloat",
-    "PositiveVec4", "RandomOceanConfig", "SafetyConfig", "Scenario", "SensorConfig", "SimConfig",
-    "Strict", "SurveyConfig", "SwarmConfig", "Threshold", "TidalTruth", "TopologyConfig",
-    "TwinErrorConfig", "Vec3", "VehicleConfig", "VehicleParamsConfig", "VortexTruth",
-    "apply_overrides", "canonical_json", "config_hash", "load_scenario", "read_scenario_file",
-    "scenario_path", "validate_scenario",
+    "BUILTIN_SCENARIOS", "Bounds", "ChangeConfig", "CommConfig", "ConfigError", "ControlConfig",
+    "EnergyConfig", "EstimatorConfig", "EstimatorFamilyConfig", "FieldRuleError", "FiniteFloat",
+    "FlowConfig", "MAX_OBSTACLE_RADIUS_M", "MatchingConfig", "NonNegFloat", "NonNegVec4",
+    "ObstacleConfig", "PositiveFloat", "PositiveVec4", "RETIRED", "RandomOceanConfig",
+    "Retired", "SAFE_NAME", "SAME_POINT_M", "SCENARIO_DIR", "SafetyConfig", "Scenario",
+    "SensorConfig", "SimConfig", "Strict", "SurveyConfig", "SwarmConfig", "Threshold",
+    "TidalTruth", "TopologyConfig", "TwinErrorConfig", "Vec3", "VehicleConfig",
+    "VehicleParamsConfig", "VortexTruth", "apply_overrides", "canonical_json", "config_hash",
+    "load_scenario", "read_scenario_file", "refuse_retired", "scenario_path",
+    "validate_scenario",
 ]

@@ -22,6 +22,7 @@ from dtrepro.config._base import (
     ConfigError,
     FieldRuleError,
 )
+from dtrepro.config.retired import refuse_retired
 from dtrepro.config.scenario import Scenario
 
 
@@ -244,7 +245,11 @@ def load_scenario(
 
 
 def validate_scenario(data: dict[str, Any]) -> Scenario:
-    """Validate a scenario mapping; :class:`ConfigError` naming the dotted field on failure."""
+    """Validate a scenario mapping; :class:`ConfigError` naming the dotted field on failure.
+
+    A retired value (:data:`dtrepro.config.retired.RETIRED`) is refused by name first.
+    """
+    refuse_retired(data)
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
