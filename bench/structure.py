@@ -74,9 +74,23 @@ def _class_fields(tree: ast.Module) -> set[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.ClassDef) and _is_section(node):
             for item in node.body:
-                if isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name):
+                if (
+                    isinstance(item, ast.AnnAssign)
+                    and isinstance(item.target, ast.Name)
+                    and not _is_tag(item.annotation)
+                ):
                     names.add(item.target.id)
     return names
+
+
+def _is_tag(annotation: ast.expr) -> bool:
+    """``Literal["x"]`` with one value: a union member's discriminator tag, not a setting."""
+    return (
+        isinstance(annotation, ast.Subscript)
+        and isinstance(annotation.value, ast.Name)
+        and annotation.value.id == "Literal"
+        and isinstance(annotation.slice, ast.Constant)
+    )
 
 
 def _is_section(node: ast.ClassDef) -> bool:
