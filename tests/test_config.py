@@ -176,3 +176,21 @@ def test_a_retired_value_is_refused_by_name_with_where_its_numbers_are():
         refuse_retired({"control": {"old_switch": "replay"}}, registry)
     with pytest.raises(ConfigError, match=r"^flow\.gone_key: the key was removed"):
         refuse_retired({"flow": {"gone_key": 3}}, registry)
+
+
+def test_set_walks_a_kind_union_by_the_data_s_kind():
+    """``--set a.loss.p=...`` reaches the member the data's ``kind`` selects (or the one that has
+    the key); an unknown kind or a key no member has is one line naming the field."""
+    from dtrepro.config import ConfigError
+    from dtrepro.config.channel import AcousticChannel
+    from dtrepro.config.loading import _child_type
+
+    members = _child_type(AcousticChannel, "loss", "comm.channel.loss", "--set")
+    assert isinstance(members, tuple) and len(members) == 4
+    p_type = _child_type(members, "p", "comm.channel.loss.p", "--set", {"kind": "bernoulli"})
+    assert p_type is float
+    assert _child_type(members, "p", "comm.channel.loss.p", "--set", {}) is float  # only bernoulli
+    with pytest.raises(ConfigError, match=r"^comm\.channel\.loss\.kind: unknown kind 'fog'"):
+        _child_type(members, "p", "comm.channel.loss.p", "--set", {"kind": "fog"})
+    with pytest.raises(ConfigError, match=r"^comm\.channel\.loss\.q: unknown key"):
+        _child_type(members, "q", "comm.channel.loss.q", "--set", {})

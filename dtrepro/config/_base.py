@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic_core import InitErrorDetails
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 BUILTIN_SCENARIOS = ("pool", "lake", "sea")
@@ -72,3 +73,30 @@ def _distinct_points(field: str, points: list, what: str) -> None:
             if math.dist(points[i], q) < SAME_POINT_M:
                 index = j - 1 if field == "ring_offsets_m" else j
                 raise FieldRuleError(f"{field}.{index}", f"{what} as AUV {i + 1} ({list(q)})")
+
+
+def untag_kind(value: Any, handler):
+    """Validate a ``kind`` union member; on failure drop the member's tag from each error path.
+
+    A section with alternatives is ``Annotated[A | B, Field(discriminator="kind"),
+    WrapValidator(untag_kind)]``: each alternative a :class:`Strict` model with a one-value
+    ``kind: Literal[...]`` tag, so a knob of another alternative is an unknown key.
+
+    Pydantic reports an error in a discriminated union at ``<field>.<tag>.<key>``; the key a user
+    writes (YAML, ``--set``) is ``<field>.<key>``, so the tag is removed and the errors re-raised
+    unchanged otherwise.
+    """
+    try:
+        return handler(value)
+    except ValidationError as exc:
+        tag = value.get("kind") if isinstance(value, dict) else None
+        errors = [
+            InitErrorDetails(
+                type=e["type"],
+                loc=e["loc"][1:] if e["loc"][:1] == (tag,) else e["loc"],
+                input=e["input"],
+                ctx=e.get("ctx", {}),
+            )
+            for e in exc.errors()
+        ]
+        raise ValidationError.from_exception_data(exc.title, errors) from None

@@ -9,44 +9,21 @@ airtime for 16 bytes, ~0.09 s processing), the ahoi modem's delivery ratio over 
 12 m, 0.52 at 152 m, 0 at 200 m), and sound at ~1500 m/s.
 
 Unions are told apart by ``kind``; an error inside a member names the field by the path a user
-writes (``loss.p``), not by pydantic's tag (``loss.bernoulli.p``): see :func:`_untagged`.
+writes (``loss.p``), not by pydantic's tag (``loss.bernoulli.p``): see
+:func:`dtrepro.config._base.untag_kind`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, ValidationError, WrapValidator, model_validator
-from pydantic_core import InitErrorDetails
+from pydantic import Field, WrapValidator, model_validator
 
-from dtrepro.config._base import FieldRuleError, NonNegFloat, PositiveFloat, Strict
+from dtrepro.config._base import FieldRuleError, NonNegFloat, PositiveFloat, Strict, untag_kind
 
 Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 OpenProbability = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
-
-
-def _untagged(value: Any, handler):
-    """Validate a ``kind`` union member; on failure drop the member's tag from each error path.
-
-    Pydantic reports an error in a discriminated union at ``<field>.<tag>.<key>``; the key a user
-    writes (YAML, ``--set``) is ``<field>.<key>``, so the tag is removed and the errors re-raised
-    unchanged otherwise.
-    """
-    try:
-        return handler(value)
-    except ValidationError as exc:
-        tag = value.get("kind") if isinstance(value, dict) else None
-        errors = [
-            InitErrorDetails(
-                type=e["type"],
-                loc=e["loc"][1:] if e["loc"][:1] == (tag,) else e["loc"],
-                input=e["input"],
-                ctx=e.get("ctx", {}),
-            )
-            for e in exc.errors()
-        ]
-        raise ValidationError.from_exception_data(exc.title, errors) from None
 
 
 # --------------------------------------------------------------------------- loss models
@@ -147,7 +124,7 @@ class RangeLoss(Strict):
 LossConfig = Annotated[
     NoLoss | BernoulliLoss | GilbertElliottLoss | RangeLoss,
     Field(discriminator="kind"),
-    WrapValidator(_untagged),
+    WrapValidator(untag_kind),
 ]
 
 
@@ -220,7 +197,7 @@ class AcousticChannel(Strict):
 
 
 ChannelConfig = Annotated[
-    IdealChannel | AcousticChannel, Field(discriminator="kind"), WrapValidator(_untagged)
+    IdealChannel | AcousticChannel, Field(discriminator="kind"), WrapValidator(untag_kind)
 ]
 
 
@@ -254,5 +231,5 @@ class EventSync(Strict):
 
 
 SyncConfig = Annotated[
-    PeriodicSync | EventSync, Field(discriminator="kind"), WrapValidator(_untagged)
+    PeriodicSync | EventSync, Field(discriminator="kind"), WrapValidator(untag_kind)
 ]

@@ -106,13 +106,18 @@ def _parse_override(item: str) -> tuple[list[str], Any]:
 
 
 def _schema_type(annotation: Any) -> Any:
-    """The type under ``Annotated[...]`` and ``X | None`` (the non-None member)."""
+    """The type under ``Annotated[...]`` and ``X | None`` (the non-None member).
+
+    A union of several sections (told apart by ``kind``) is returned as the tuple of its members.
+    """
     while True:
         origin = typing.get_origin(annotation)
         if origin is Annotated:
             annotation = typing.get_args(annotation)[0]
         elif origin in (typing.Union, types.UnionType):
             members = [a for a in typing.get_args(annotation) if a is not type(None)]
+            if len(members) > 1 and all(_is_model(m) for m in members):
+                return tuple(members)
             annotation = members[0]
         else:
             return annotation
@@ -122,8 +127,42 @@ def _is_model(tp: Any) -> bool:
     return isinstance(tp, type) and issubclass(tp, BaseModel)
 
 
-def _child_type(tp: Any, part: str, dotted: str, where: str) -> Any:
-    """The schema type of ``part`` under ``tp`` (a model or a list); one-line error otherwise."""
+def _is_section(tp: Any) -> bool:
+    """A section: a model, or a union of models told apart by ``kind``."""
+    return _is_model(tp) or isinstance(tp, tuple)
+
+
+def _tag(member: type[BaseModel]) -> Any:
+    """The member's ``kind`` value (its ``Literal``'s one value), or None."""
+    field = member.model_fields.get("kind")
+    return None if field is None else typing.get_args(field.annotation)[0]
+
+
+def _union_member(members: tuple, node: Any, part: str, dotted: str, where: str) -> Any:
+    """The member of a ``kind`` union that ``node`` (the data at that section) selects.
+
+    The data's ``kind`` selects it; without one, the only member that has ``part``, or the
+    member that is the field's default (the first that has ``part``).
+    """
+    kind = node.get("kind") if isinstance(node, dict) else None
+    if kind is not None:
+        chosen = [m for m in members if _tag(m) == kind]
+        if not chosen:
+            raise ConfigError(f"{dotted.rsplit('.', 1)[0]}.kind: unknown kind {kind!r} ({where})")
+        return chosen[0]
+    having = [m for m in members if part in m.model_fields]
+    if not having:
+        raise ConfigError(f"{dotted}: unknown key ({where})")
+    return having[0]
+
+
+def _child_type(tp: Any, part: str, dotted: str, where: str, node: Any = None) -> Any:
+    """The schema type of ``part`` under ``tp`` (a model, a ``kind`` union or a list).
+
+    ``node`` is the data at ``tp`` (it selects a union's member); one-line error otherwise.
+    """
+    if isinstance(tp, tuple):
+        tp = _union_member(tp, node, part, dotted, where)
     if _is_model(tp):
         if part not in tp.model_fields:
             raise ConfigError(f"{dotted}: unknown key ({where})")
@@ -153,7 +192,7 @@ def _apply_one(out: dict[str, Any], path: list[str], value: Any, where: str) -> 
     tp: Any = Scenario
     for depth, part in enumerate(path):
         dotted = ".".join(path[: depth + 1])
-        child_tp = _child_type(tp, part, dotted, where)
+        child_tp = _child_type(tp, part, dotted, where, node)
         last = depth == len(path) - 1
         if isinstance(node, list):
             index = _list_index(node, part, dotted, where)
@@ -165,7 +204,7 @@ def _apply_one(out: dict[str, Any], path: list[str], value: Any, where: str) -> 
             if last:
                 node[part] = value
                 return
-            if node.get(part) is None and _is_model(child_tp):
+            if node.get(part) is None and _is_section(child_tp):
                 node[part] = {}
             node = node.get(part, [])
         else:
