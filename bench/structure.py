@@ -5,6 +5,10 @@
 - positional ``None`` placeholders in calls (``f(a, None, b)``: arguments bound by position);
 - duplicated defaults: a library dataclass field or keyword default whose name is also a field of
   a config section (``dtrepro/config/``) — the same setting with a second default that can drift.
+- import cycles between files and upward imports against the layers of docs/architecture.md
+  (:data:`LAYERS`), by ``ast`` imports, function-level ones included;
+- modules over 1,200 lines (outside the ``_topology_*`` kernels), the word "session" in
+  ``dtrepro/``, and the pairs of places the ``duplicates`` command finds sharing 10 or more lines.
 
 Run: ``python bench/structure.py`` (exit 0 always; prints the counts and the offenders).
 """
@@ -13,6 +17,9 @@ from __future__ import annotations
 
 import argparse
 import ast
+import re
+import shutil
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -192,6 +199,169 @@ def unregistered_literal_switches() -> list[str]:
     return [path for path in literal_switches() if path not in known]
 
 
+# --------------------------------------------------------------------------- import structure
+
+LAYERS: dict[str, tuple[str, ...]] = {
+    "root": ("__init__",),
+    "settings": ("config", "readings", "sizing"),
+    "files": ("context",),
+    "models": ("dynamics", "flow", "formation", "energy", "backend"),
+    "algorithms": ("estimation", "survey", "topology", "_topology_*", "topology_io", "irl",
+                   "control", "twin", "compiled", "oceans", "barriers"),
+    "loop": ("simulate",),
+    "metrics": ("metrics", "check"),
+    "stages": ("stages",),
+    "runner": ("runner",),
+    "presentation": ("figures", "report", "sweep", "cli"),
+}
+"""The layers of docs/architecture.md, lowest first: a module (or package, by the first name of
+its path under ``dtrepro/``; ``*`` matches a prefix) may import only modules of its own layer or
+of a layer above it in this dict. ``root`` is ``dtrepro/__init__.py`` (environment knobs, the
+version)."""
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imports(path: Path, known: set[str]) -> list[tuple[str, int]]:
+    """The ``dtrepro`` modules ``path`` imports (every ``import`` statement, function-level ones
+    included), each with the line of its statement; ``from pkg import name`` counts as an import
+    of ``pkg.name`` where that is a module, of ``pkg`` otherwise."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        targets: set[str] = set()
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            for alias in node.names:
+                sub = f"{module}.{alias.name}"
+                targets.add(sub if sub in known else module)
+        elif isinstance(node, ast.Import):
+            targets = {alias.name for alias in node.names}
+        out += [(t, node.lineno) for t in sorted(targets & known) if t != name]
+    return out
+
+
+def _import_graph() -> dict[str, list[tuple[str, int]]]:
+    paths = {_module_name(p): p for p in _modules()}
+    return {name: _imports(path, set(paths)) for name, path in paths.items()}
+
+
+def import_cycles() -> list[list[str]]:
+    """Groups of ``dtrepro`` modules that import each other in a cycle (strongly connected
+    components of the file import graph with more than one module), each sorted."""
+    graph = {m: sorted({t for t, _ in deps}) for m, deps in _import_graph().items()}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(node: str) -> None:  # Tarjan's algorithm
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in graph[node]:
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                out.append(sorted(group))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return sorted(out)
+
+
+def layer_of(module: str) -> str | None:
+    """The layer of :data:`LAYERS` a dotted ``dtrepro`` module belongs to (None if unmapped)."""
+    parts = module.split(".")[1:] or ["__init__"]
+    for layer, names in LAYERS.items():
+        for name in names:
+            if parts[0] == name or (name.endswith("*") and parts[0].startswith(name[:-1])):
+                return layer
+    return None
+
+
+def unmapped_modules() -> list[str]:
+    """``dtrepro`` modules no entry of :data:`LAYERS` places in a layer."""
+    return sorted(m for m in _import_graph() if layer_of(m) is None)
+
+
+def upward_imports() -> list[str]:
+    """Import statements from a module of a lower layer of :data:`LAYERS` to one of a higher
+    layer (``path:line importer -> imported``); unmapped modules are not counted."""
+    rank = {layer: i for i, layer in enumerate(LAYERS)}
+    out = []
+    for module, deps in sorted(_import_graph().items()):
+        own = layer_of(module)
+        for target, line in deps:
+            other = layer_of(target)
+            if own is not None and other is not None and rank[other] > rank[own]:
+                out.append(f"{module}:{line} ({own}) -> {target} ({other})")
+    return out
+
+
+def module_lines_over(limit: int) -> list[tuple[str, int]]:
+    """Modules of ``dtrepro/`` longer than ``limit`` lines, outside the ``_topology_*`` kernels
+    (numba kernels kept whole so they compile as one unit), longest first."""
+    out = []
+    for path in _modules():
+        if path.name.startswith("_topology_"):
+            continue
+        n = len(path.read_text().splitlines())
+        if n > limit:
+            out.append((str(path.relative_to(ROOT)), n))
+    return sorted(out, key=lambda item: -item[1])
+
+
+def session_mentions() -> list[str]:
+    """Lines of ``dtrepro/**/*.py`` with the word "session" (any case): the code's history
+    belongs in docs/benchmarks.md, not in its docstrings."""
+    word = re.compile(r"session", re.IGNORECASE)
+    out = []
+    for path in _modules():
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if word.search(line):
+                out.append(f"{path.relative_to(ROOT)}:{number}")
+    return out
+
+
+_DUPLICATE_ROW = re.compile(r"^D\d+\s+(\S+:\d+-\d+)\s+~\s+(\S+:\d+-\d+)(.*)$")
+
+
+def duplicate_pairs(min_lines: int = 10) -> list[str] | None:
+    """The pairs of places in ``dtrepro/`` sharing ``min_lines`` or more identical or same-shape
+    lines, as the ``duplicates`` command lists them (``a.py:10-24 ~ b.py:40-54 ...``, at most 50);
+    None if that command is not installed."""
+    exe = shutil.which("duplicates")
+    if exe is None:
+        return None
+    done = subprocess.run(
+        [exe, "--min-lines", str(min_lines), "--repo", "dtrepro", "--most", "50"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False,
+    )
+    rows = [_DUPLICATE_ROW.match(line.strip()) for line in done.stdout.splitlines()]
+    return [f"{m.group(1)} ~ {m.group(2)}{m.group(3)}" for m in rows if m]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-lines", type=int, default=120)
@@ -204,7 +374,16 @@ def main() -> None:
         "duplicated defaults (library default named like a config field)": duplicated_defaults(),
         "Literal switches neither readings nor engineering options":
             unregistered_literal_switches(),
+        "import cycles between files": [" <-> ".join(c) for c in import_cycles()],
+        "upward imports (against docs/architecture.md's layers)": upward_imports(),
+        "modules without a layer": unmapped_modules(),
+        "modules over 1200 lines (outside _topology_*)": [f"{n:5d}  {w}" for w, n in
+                                                           module_lines_over(1200)],
+        '"session" in dtrepro/': session_mentions(),
     }
+    pairs = duplicate_pairs(10)
+    missing = " (the duplicates command is missing)" if pairs is None else ""
+    sections[f"duplicates pairs of >= 10 lines{missing}"] = pairs or []
     for title, rows in sections.items():
         print(f"{title}: {len(rows)}")
         for row in rows:

@@ -2,7 +2,9 @@
 manifest and the figure schedule.
 
 A stage is a function ``(cfg, ctx) -> None`` that reads its inputs through ``ctx`` and writes its
-artifacts through ``ctx.writer``; it holds the science, the runner holds the I/O bookkeeping.
+artifacts through ``ctx.writer`` (:class:`dtrepro.context.StageContext`,
+:class:`dtrepro.context.ArtifactWriter`, re-exported here); it holds the science, the runner
+holds the I/O bookkeeping.
 Before a stage runs, the artifacts it needs (:data:`dtrepro.stages.SPECS`) are verified: recorded
 in the manifest by a stage computed from the same config sections and seed, and unchanged since
 (:func:`check_inputs`). ``<out>/<scenario>/manifest.json`` holds the latest resolved config, its
@@ -16,238 +18,43 @@ Figures are drawn by :class:`FigureScheduler` from the artifacts, as soon as the
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import platform
 import subprocess
-import tempfile
 import time
-import zlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from dtrepro.config import Scenario, canonical_json, config_hash
+from dtrepro.context import (  # noqa: F401  (re-exported: the runner's public names)
+    ArtifactWriter,
+    StageContext,
+    atomic_write_bytes,
+    json_dumps,
+    sha256_file,
+    stage_rng,
+)
+from dtrepro.figures import (
+    FIGURE_JOBS,
+    figure_workers,
+    remove_stale_figures,
+    render_job,
+    select_jobs,
+    warm_up,
+)
 
 PACKAGES = ("numpy", "scipy", "casadi", "networkx", "matplotlib", "pandas", "pydantic", "numba")
 REPO_ROOT = Path(__file__).resolve().parent.parent
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def sha256_file(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def json_dumps(obj: Any) -> str:
-    """Deterministic JSON (sorted keys, numpy scalars and arrays converted)."""
-
-    def default(o: Any) -> Any:
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, Path):
-            return str(o)
-        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-    return json.dumps(obj, sort_keys=True, indent=2, default=default) + "\n"
-
-
-def _numeric_csv(columns: list[str], values: np.ndarray) -> str:
-    """Header + rows of ``%.9g`` numbers (as ``np.savetxt``, ~2x faster: one %-operation)."""
-    head = ",".join(str(c) for c in columns) + "\n"
-    row = ",".join(["%.9g"] * values.shape[1]) + "\n"
-    return head + (row * values.shape[0]) % tuple(values.ravel().tolist())
-
-
-def _csv_field(value: Any) -> str:
-    if value is None or (isinstance(value, float) and value != value):
-        return ""
-    if isinstance(value, float):
-        return f"{value:.9g}"
-    return str(value)
-
-
-def _records_csv(rows: list[Mapping[str, Any]]) -> str:
-    """Rows of mixed values as ``pd.DataFrame(rows).to_csv(index=False, float_format="%.9g")``
-    writes them: columns in order of first appearance, missing or NaN values empty."""
-    import csv
-
-    columns: dict[str, None] = {}
-    for row in rows:
-        columns.update(dict.fromkeys(row))
-    buf = io.StringIO()
-    out = csv.writer(buf, lineterminator="\n")
-    out.writerow(columns)
-    for row in rows:
-        out.writerow([_csv_field(row.get(c)) for c in columns])
-    return buf.getvalue()
-
-
-@dataclass
-class ArtifactWriter:
-    """Writes a stage's artifacts atomically into ``directory`` and records their hashes."""
-
-    directory: Path
-    base: Path | None = None
-    written: dict[str, str] = field(default_factory=dict)
-    readings: Mapping[str, Any] = field(default_factory=dict)
-    """The reading switches of the stage's sections, added to every ``metrics.json`` it writes
-    as ``"reading.<path>": value`` (:func:`dtrepro.readings.reading_values`)."""
-
-    def _record(self, path: Path) -> Path:
-        base = self.base if self.base is not None else self.directory.parent
-        self.written[path.relative_to(base).as_posix()] = sha256_file(path)
-        return path
-
-    def bytes(self, name: str, data: bytes) -> Path:
-        path = self.directory / name
-        atomic_write_bytes(path, data)
-        return self._record(path)
-
-    def text(self, name: str, text: str) -> Path:
-        return self.bytes(name, text.encode())
-
-    def json(self, name: str, obj: Any) -> Path:
-        if Path(name).name == "metrics.json" and self.readings:
-            obj = {**obj, **{f"reading.{k}": v for k, v in self.readings.items()}}
-        return self.text(name, json_dumps(obj))
-
-    def csv(self, name: str, table: Any) -> Path:
-        """Write a table as CSV (numbers with 9 significant digits, header, no index).
-
-        ``table`` is a pandas DataFrame, a mapping of column name to 1-D array, or a list of row
-        mappings (columns in order of first appearance, a missing value an empty field). The
-        last two never import pandas (~0.2 s) and give the bytes ``DataFrame.to_csv`` would.
-        """
-        if isinstance(table, list):
-            keys = list(table[0]) if table else []
-            if keys and all(
-                list(row) == keys and all(isinstance(v, int | float) for v in row.values())
-                for row in table
-            ):  # all numbers (bools too): as a numeric DataFrame
-                table = {k: np.array([row[k] for row in table], dtype=float) for k in keys}
-            else:
-                return self.text(name, _records_csv(table))
-        if isinstance(table, Mapping):
-            columns = {key: np.asarray(value) for key, value in table.items()}
-            if all(v.dtype.kind in "biuf" for v in columns.values()) and columns:
-                values = np.column_stack([v.astype(float) for v in columns.values()])
-                return self.text(name, _numeric_csv(list(columns), values))
-            n = len(next(iter(columns.values()))) if columns else 0
-            rows = [{k: v[i].item() for k, v in columns.items()} for i in range(n)]
-            return self.text(name, _records_csv(rows))
-        from pandas.api.types import is_bool_dtype, is_numeric_dtype
-
-        numeric = all(is_numeric_dtype(t) or is_bool_dtype(t) for t in table.dtypes)
-        if numeric and len(table.columns):
-            return self.text(name, _numeric_csv(list(table.columns), table.to_numpy(dtype=float)))
-        buf = io.StringIO()
-        table.to_csv(buf, index=False, float_format="%.9g", lineterminator="\n")
-        return self.text(name, buf.getvalue())
-
-    def figure(self, stem: str, fig: Any) -> list[Path]:
-        """Save a matplotlib figure as ``stem.png`` and ``stem.pdf`` (deterministic metadata).
-
-        PNG uses zlib level 1: encoding at the default level took ~2/3 of a figure's PNG time
-        for ~20 % smaller files. The inert placeholder layout engine that ``tight_layout`` leaves
-        behind is dropped first: with any layout engine set, every ``savefig`` draws the figure
-        twice (a layout pass, then the real one), ~1/3 of the saving time; the files are the same.
-        """
-        from matplotlib.layout_engine import PlaceHolderLayoutEngine
-
-        if isinstance(fig.get_layout_engine(), PlaceHolderLayoutEngine):
-            fig.set_layout_engine(None)
-        paths = []
-        for ext, extra in (
-            ("png", {"metadata": {"Software": None}, "pil_kwargs": {"compress_level": 1}}),
-            ("pdf", {"metadata": {"CreationDate": None, "Producer": None}}),
-        ):
-            buf = io.BytesIO()
-            fig.savefig(buf, format=ext, dpi=150, **extra)
-            paths.append(self.bytes(f"{stem}.{ext}", buf.getvalue()))
-        return paths
 
 
 class ProvenanceError(ValueError):
     """A stage's inputs (or a checked result) were produced from another config or seed, or
     changed after the stage that wrote them recorded them. The message is one line naming the
     stage and what differs."""
-
-
-@dataclass
-class StageContext:
-    """What a stage gets: where its outputs go, where other stages' outputs are, its RNG, and
-    (from the runner) a way to report finished artifact units and to run work in a worker."""
-
-    cfg: Scenario
-    scenario_dir: Path
-    stage: str
-    writer: ArtifactWriter
-    rng: np.random.Generator
-    progress: Callable[[str, int], Any] | None = None
-    scheduler: FigureScheduler | None = None
-    rng_namespace: str | None = None
-
-    def input_path(self, stage: str, name: str) -> Path:
-        path = self.scenario_dir / stage / name
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"{path} is missing: run the '{stage}' stage first "
-                f"(e.g. `dtrepro run {self.cfg.name}`)"
-            )
-        return path
-
-    def read_json(self, stage: str, name: str) -> Any:
-        """The JSON artifact ``<stage>/<name>``."""
-        return json.loads(self.input_path(stage, name).read_text())
-
-    def sub_rng(self, key: str) -> np.random.Generator:
-        """An independent generator for a named part of the stage (stable across code changes)."""
-        return stage_rng(self.cfg.seed, f"{self.rng_namespace or self.stage}/{key}")
-
-    @property
-    def parallel(self) -> bool:
-        """Whether :meth:`offload` runs work in a worker process."""
-        return self.scheduler is not None and self.scheduler.parallel
-
-    def offload(self, fn: Callable[..., Any], *args: Any):
-        """Run ``fn(*args)`` in a worker process (a Future; arguments pickled); needs
-        :attr:`parallel`."""
-        assert self.scheduler is not None
-        return self.scheduler.submit(fn, *args)
-
-    def artifacts_done(self, unit: str) -> None:
-        """The sub-folder ``unit`` of this stage (e.g. a sim variant) is complete: the runner
-        may start the figures that read it."""
-        if self.scheduler is not None:
-            self.scheduler.done(f"{self.stage}/{unit}")
-
-
-def stage_rng(seed: int, name: str) -> np.random.Generator:
-    """Child generator of the root seed for a named stage: adding a stage never shifts another."""
-    return np.random.default_rng(
-        np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),))
-    )
 
 
 def git_state() -> dict[str, Any]:
@@ -534,15 +341,11 @@ def _offloaded(fn: Callable[..., Any], args: tuple, warm: tuple[str, ...] | None
     import the plotting stack, which the worker would otherwise do in its first figure job."""
     result = fn(*args)
     if warm is not None:
-        from dtrepro.figures import warm_up
-
         warm_up(warm)
     return result
 
 
 def _draw(job: Any, cfg: Scenario, sdir: Path) -> dict[str, str]:
-    from dtrepro.figures import render_job
-
     return render_job(job, cfg, sdir)
 
 
@@ -569,8 +372,6 @@ class FigureScheduler:
     """
 
     def __init__(self, cfg: Scenario, sdir: Path, jobs: list, planned=(), workers=None) -> None:
-        from dtrepro.figures import FIGURE_JOBS, figure_workers
-
         self.cfg, self.sdir = cfg, Path(sdir)
         self._jobs = list(jobs)
         self._pending = list(jobs)
@@ -583,8 +384,6 @@ class FigureScheduler:
         self._modules = tuple(sorted({job.module for job in jobs}))
         self._three_d = any(job.stage == "sim" for job in jobs)
         if workers > 1:
-            from dtrepro.figures import warm_up
-
             self._pool, forked = _start_pool(workers)
             # forked: one worker imports the plotting stack at once, the other when it draws its
             # first figure (it may first run a stage's work); spawned workers both start empty
@@ -629,8 +428,6 @@ class FigureScheduler:
         did not draw (another figure set, or a run without figures) are removed: they would show
         older artifacts than the ones on disk.
         """
-        from dtrepro.figures import remove_stale_figures
-
         self._submit_ready(final=True)
         drawn: dict[str, dict[str, str]] = {}
         for job, result in sorted(self._results, key=lambda item: self._order[id(item[0])]):
@@ -683,8 +480,6 @@ def run_stage(
     inputs = check_inputs(stage, cfg, sdir)
     own = scheduler is None
     if own:
-        from dtrepro.figures import select_jobs
-
         units = [f"sim/{v}" for v in _sim_variants()] if stage == "sim" else [stage]
         scheduler = FigureScheduler(cfg, sdir, select_jobs([stage], figure_set), units)
     try:
@@ -747,7 +542,6 @@ def run_stages(
     ``functions`` overrides a stage's function (e.g. ``sim`` with chosen variants, which
     ``variants`` then names); ``on_stage(stage, info)`` is called as each stage finishes.
     """
-    from dtrepro.figures import select_jobs
     from dtrepro.stages import STAGES
 
     functions = {name: (functions or {}).get(name) or STAGES[name] for name in stages}
@@ -770,8 +564,6 @@ def redraw_figures(sdir: Path, figure_set: str = "paper", workers: int | None = 
     """Re-draw every figure of a scenario from the artifacts on disk, each with the config its
     stage was computed from (the manifest's, never a live ``--set``); returns the files written.
     Stages not recorded in the manifest are skipped."""
-    from dtrepro.figures import select_jobs
-
     sdir = Path(sdir)
     if not sdir.is_dir():
         raise FileNotFoundError(f"{sdir} does not exist: run `dtrepro run {sdir.name}` first")

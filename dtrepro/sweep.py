@@ -91,6 +91,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from dtrepro.config import ConfigError, Scenario, config_hash, load_scenario
+from dtrepro.context import yaml_text
 
 DEFAULT_TIMEOUT_S = 900.0
 POINT_RECORD = "point.json"
@@ -287,12 +288,6 @@ def _split_assignment(item: str) -> tuple[str, str]:
     except yaml.YAMLError:
         raise ValueError(f"{item!r}: cannot parse the value as YAML") from None
     return key.strip(), yaml_text(value)
-
-
-def yaml_text(value: Any) -> str:
-    """A value as one line of YAML that ``--set`` parses back to the same value."""
-    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip()
-    return text[: -len("...")].strip() if text.endswith("...") else text
 
 
 def _format_validation(err: ValidationError) -> str:
@@ -882,7 +877,7 @@ def run_sweep(
     SweepError
         Bad sweep file, key path or value, or an unreachable scheduler (before any point runs).
     """
-    from dtrepro.runner import atomic_write_bytes, json_dumps
+    from dtrepro.context import atomic_write_bytes, json_dumps
 
     sweep = load_sweep(sweep_path)
     points = expand(sweep, Path(sweep_path))

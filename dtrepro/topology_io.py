@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from dtrepro.runner import ArtifactWriter
+from dtrepro.context import ArtifactWriter
 from dtrepro.topology import plan_topology
 
 

@@ -123,7 +123,7 @@ def render_job(job: FigureJob, cfg, scenario_dir) -> dict[str, str]:
     import importlib
     from pathlib import Path
 
-    from dtrepro.runner import ArtifactWriter
+    from dtrepro.context import ArtifactWriter
 
     directory = Path(scenario_dir) / job.stage
     writer = ArtifactWriter(directory, base=Path(scenario_dir))

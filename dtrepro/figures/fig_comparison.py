@@ -206,7 +206,7 @@ def render(
         Scenario (name, target, change time and description, windows T_w and sync).
     sim_dir : Path
         ``<out>/<scenario>/sim/``; panels whose variant folder is absent are skipped.
-    writer : dtrepro.runner.ArtifactWriter
+    writer : dtrepro.context.ArtifactWriter
         Writes into its current directory (``sim/`` in the simulate stage).
     panel_files : bool
         Also write one file per panel (``fig_4a_no_dt_trajectories`` ...).

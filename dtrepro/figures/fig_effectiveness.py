@@ -633,7 +633,7 @@ def render(
         Scenario (name, safety thresholds ρ and R#, windows T_w and sync, change time, target).
     sim_dir : Path
         ``<out>/<scenario>/sim/`` holding the variant folders; absent variants are skipped.
-    writer : dtrepro.runner.ArtifactWriter
+    writer : dtrepro.context.ArtifactWriter
         Figures go to ``writer.directory / <variant>``; the directory is restored afterwards.
     variants : tuple of str, optional
         Only these variants (default: all of ``VARIANT_ORDER``).

@@ -205,7 +205,7 @@ def render(cfg, sim_dir: Path, writer, variants: tuple[str, ...] | None = None) 
     sim_dir : Path
         ``<out>/<scenario>/sim/``; a variant without ``matching_history.csv`` and
         ``irl_history.csv`` is skipped.
-    writer : dtrepro.runner.ArtifactWriter
+    writer : dtrepro.context.ArtifactWriter
         Figures go to ``writer.directory / <variant>``; the directory is restored afterwards.
     variants : tuple of str, optional
         Only these variants (default: ``MATCHING_VARIANTS``).

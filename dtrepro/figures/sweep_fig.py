@@ -159,8 +159,7 @@ def _two_d(sweep_dir: Path, keys: list[str], grid: dict[str, list[str]], scenari
 
 def draw_sweep_figures(sweep_dir: Path) -> list[Path]:
     """Draw the figures a sweep's shape calls for into ``sweep_dir``; return the files written."""
-    from dtrepro.runner import ArtifactWriter
-    from dtrepro.sweep import yaml_text
+    from dtrepro.context import ArtifactWriter, yaml_text
 
     sweep_dir = Path(sweep_dir)
     info = json.loads((sweep_dir / "sweep.json").read_text())

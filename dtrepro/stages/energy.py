@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 from dtrepro.config import Scenario
+from dtrepro.context import StageContext
 from dtrepro.energy import EnergyModel, cumulative_energy
 from dtrepro.metrics import energy_metrics
-from dtrepro.runner import StageContext
 
 SIM_LEDGERS = {"dt": "dt", "nodt": "no-dt", "nodt_model": "no-dt-model"}  # name -> sim variant
 

@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dtrepro.config import Scenario
+from dtrepro.context import StageContext
 from dtrepro.estimation import (
     EstimatorSettings,
     FamilySettings,
@@ -34,7 +35,6 @@ from dtrepro.estimation import (
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.formation import desired_positions
 from dtrepro.metrics import data_floor_metrics, field_error, flow_metrics, oracle_metrics
-from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from dtrepro.barriers import PairTrackSettings
 from dtrepro.config import Scenario, validate_scenario
+from dtrepro.context import StageContext
 from dtrepro.control import (
     BarrierSettings,
     IRLSettings,
@@ -48,7 +49,6 @@ from dtrepro.flow import RBFField
 from dtrepro.formation import desired_positions
 from dtrepro.metrics import simulation_metrics, thrust_saturation_fraction
 from dtrepro.readings import CONTROLLER_SECTIONS, at_paper_reading, reading_values
-from dtrepro.runner import StageContext
 from dtrepro.simulate import (
     VARIANTS,
     MassChange,
@@ -388,7 +388,7 @@ def variant_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray, name:
 
 def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIANTS) -> dict:
     """Simulate ``variants`` and write their artifacts, reporting each variant as it is written
-    (:meth:`~dtrepro.runner.StageContext.artifacts_done`: the runner then draws its figures).
+    (:meth:`~dtrepro.context.StageContext.artifacts_done`: the runner then draws its figures).
 
     With worker processes (``ctx.parallel``) the last variant of :data:`SIMULATION_ORDER` is
     simulated in a worker while this process runs the others. Every variant draws from its own

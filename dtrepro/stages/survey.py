@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dtrepro.config import Scenario, SurveyConfig
+from dtrepro.context import StageContext
 from dtrepro.formation import desired_positions
-from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import SurveyLog
 

@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 
 from dtrepro.config import Scenario
+from dtrepro.context import StageContext
 from dtrepro.formation import distance_matrix, formation_offsets, ring_edges
 from dtrepro.metrics import topology_metrics
-from dtrepro.runner import StageContext
 from dtrepro.topology import TopologyResult, plan_topology, topology_cost, weights_from_formation
 
 
