@@ -43,6 +43,36 @@ app = typer.Typer(
 console = Console(stderr=True)
 out_console = Console()
 
+
+def package_version() -> str:
+    """The installed distribution's version, as the manifest records it (``versions.dtrepro``)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("dtrepro")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        from dtrepro import __version__
+
+        return __version__
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        out_console.print(f"dtrepro {package_version()}", highlight=False)
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", is_eager=True, callback=_print_version,
+                     help="print the version (the one the manifest records) and exit"),
+    ] = False,
+) -> None:
+    """Reproduce 'Digital Twin-Driven Swarm of AUVs for Marine Exploration' (Yan et al.) in
+    simulation."""
+
 ScenarioArg = Annotated[
     str,
     typer.Argument(help="pool | lake | sea, or a path to a scenario YAML file", show_default=False),
@@ -422,6 +452,19 @@ def run(
         raise typer.Exit(1)
 
 
+def _print_table(table: Table) -> None:
+    """Print ``table`` on stdout: to a terminal at its width, elsewhere (a pipe, a log file) at
+    the table's natural width, so no cell is wrapped or cut at 80 columns."""
+    if out_console.is_terminal:
+        out_console.print(table)
+    else:
+        Console(width=NATURAL_WIDTH).print(table)
+
+
+NATURAL_WIDTH = 10_000
+"""Columns of the console that prints a table to a pipe or file: wider than any table row."""
+
+
 def _print_check(cfg: Scenario, out: Path) -> bool:
     """Print the thresholds table (and the stages whose results belong to another run); True if
     every metric passes and all of them belong to one consistent run of ``cfg``."""
@@ -429,7 +472,8 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
 
     rows = check_scenario(cfg, Path(out) / cfg.name)
     table = Table(title=f"{cfg.name}: metrics vs thresholds")
-    for col in ("metric", "ours", "bound", "paper", "result"):
+    table.add_column("metric", overflow="fold")  # a name is wrapped on a terminal, never cut
+    for col in ("ours", "bound", "paper", "result"):
         table.add_column(col)
     styles = {"pass": "[green]pass[/]", "FAIL": "[red]FAIL[/]",
               "expected fail": "[yellow]expected fail[/]",
@@ -439,7 +483,7 @@ def _print_check(cfg: Scenario, out: Path) -> bool:
         detail = r.note if r.gates else (r.note or r.reason)
         table.add_row(r.metric, value, f"{r.op} {r.bound:g}", r.paper,
                       f"{styles[r.status]} {detail}".rstrip())
-    out_console.print(table)
+    _print_table(table)
     marked = [r for r in rows if not r.gates]
     if marked:
         surprises = sum(r.passed for r in marked)

@@ -592,6 +592,76 @@ def claim_verdict(group: ClaimGroup) -> str:
     return text
 
 
+def claim_holds(group: ClaimGroup) -> tuple[bool | None, bool | None]:
+    """Whether a claim holds on the config seed ``(under the shipped readings, under the
+    paper's)``; None where that is not measured.
+
+    Under the shipped readings: every gating bar passes (None if none was run). Under the
+    paper's: the same verdict where every reading the claim rests on is the paper's; where some
+    are set away from it and all of those are controller or eq (9) readings, whether every bar of
+    the ``sim/dt-literal`` variant (run with those at the paper's values) passes; otherwise None.
+    """
+    from dtrepro.readings import CONTROLLER_SECTIONS, READINGS
+
+    checks = [row.check for row in group.rows if row.check is not None]
+    if not checks:
+        return None, None
+    shipped = all(c.passed for c in checks if c.gates)
+    departures = paper_departures(group)
+    if not departures:
+        return shipped, shipped
+    section = {r.path: r.section for r in READINGS}
+    literal = [row.check for row in group.rows
+               if row.check is not None and row.metric.startswith(f"{LITERAL_STAGE}:")]
+    if literal and all(section[path] in CONTROLLER_SECTIONS for path, _, _ in departures):
+        return shipped, all(c.passed for c in literal)
+    return shipped, None
+
+
+@dataclass(frozen=True)
+class ClaimSummary:
+    """How many of a scenario's claims hold on the config seed (:func:`claim_holds`)."""
+
+    scenario: str
+    judged: int
+    """claims with at least one bar run"""
+    shipped: int
+    """of them, holding under the shipped readings"""
+    paper: int
+    """holding under the paper's readings"""
+    paper_unmeasured: int
+    """claims whose paper-reading verdict no run measures"""
+
+    def sentence(self) -> str:
+        """``pool: 5 of 6 claims hold under the shipped readings, 4 under the paper's (1 not
+        measured under the paper's)``."""
+        text = (f"{self.scenario}: {self.shipped} of {self.judged} claims hold under the shipped "
+                f"readings, {self.paper} under the paper's")
+        if self.paper_unmeasured:
+            text += f" ({self.paper_unmeasured} not measured under the paper's readings)"
+        return text
+
+
+def claim_summary(report: ScenarioReport) -> ClaimSummary:
+    """The counts of :class:`ClaimSummary` over the claims of one scenario report."""
+    verdicts = [claim_holds(group) for group in report.groups]
+    judged = [(s, p) for s, p in verdicts if s is not None]
+    return ClaimSummary(report.name, len(judged), sum(bool(s) for s, _ in judged),
+                        sum(bool(p) for _, p in judged), sum(p is None for _, p in judged))
+
+
+def summary_lines(reports: Sequence[ScenarioReport]) -> list[str]:
+    """One sentence per scenario (:meth:`ClaimSummary.sentence`), then the total over them."""
+    summaries = [claim_summary(r) for r in reports]
+    lines = [s.sentence() for s in summaries]
+    if len(summaries) > 1:
+        total = ClaimSummary("all scenarios", *(sum(getattr(s, f) for s in summaries) for f in
+                                                ("judged", "shipped", "paper",
+                                                 "paper_unmeasured")))
+        lines.append(total.sentence())
+    return lines
+
+
 def _band_cells(band: Band | None) -> list[str]:
     """pass count, pass rate, p5, p50, p95 of a threshold over the seeds sweep."""
     if band is None:
@@ -603,6 +673,11 @@ def _band_cells(band: Band | None) -> list[str]:
 
 CLAIM_COLUMNS = ("claim", "metric", "bar", "paper", "ours (config seed)", "config seed",
                  "seeds passed", "pass rate", "p5", "p50", "p95", "reading")
+
+
+CLAIM_COLUMN_WIDTHS = (9, 16, 5, 10, 7, 13, 6, 4, 4, 4, 4, 18)
+"""Share (%) of the page width of each claims-table column in the HTML report: the table fits
+its window and long cells (metric names, verdicts, readings) wrap."""
 
 
 def claim_table_rows(report: ScenarioReport) -> list[tuple[ClaimGroup, ClaimRow, list[str]]]:
@@ -738,6 +813,7 @@ def _md_mapping(mapping: Sequence[MappingSection] | None) -> list[str]:
 def render_markdown(reports: Sequence[ScenarioReport], context: ReportContext) -> str:
     """report.md: one section per scenario, then the paper mapping."""
     lines = ["# dtrepro: the paper's claims against the reproduction", ""]
+    lines += ["## Summary", "", *(f"- {line}" for line in summary_lines(reports)), ""]
     lines += [f"- {label}: {value}" for label, value in context.sources()] + [""]
     for report in reports:
         lines += _md_scenario(report, context.report_dir)
@@ -830,7 +906,10 @@ tr.config td:first-child { font-weight: 600; }
 figure { display: inline-block; margin: 0.5em; max-width: 46%; vertical-align: top; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
 code { background: #f3f3f3; padding: 0 0.2em; overflow-wrap: anywhere; }
-td.reading { min-width: 14em; max-width: 24em; font-size: 0.95em; }
+td.reading { font-size: 0.95em; }
+table.claims { width: 100%; table-layout: fixed; }
+table.claims th, table.claims td { overflow-wrap: anywhere; }
+section.summary { background: #eef5ee; border-left: 4px solid #4a9a4a; padding: 0.2em 1em; }
 td.fragile { color: #a05a00; font-weight: 600; }
 section.mapping { border-top: 1px solid #ddd; }
 """
@@ -907,7 +986,9 @@ def _html_claims(report: ScenarioReport) -> str:
             tds.append(f'<td class="reading" rowspan="{len(group.rows)}">'
                        f"{_html_readings(group)}</td>")
         rows.append("<tr>" + "".join(tds) + "</tr>")
-    return _html_table(CLAIM_COLUMNS, rows, "claims")
+    columns = "".join(f'<col style="width: {w}%">' for w in CLAIM_COLUMN_WIDTHS)
+    return _html_table(CLAIM_COLUMNS, rows, "claims").replace(
+        "<thead>", f"<colgroup>{columns}</colgroup><thead>", 1)
 
 
 def _html_reading_table(report: ScenarioReport) -> str:
@@ -967,6 +1048,14 @@ def _html_mapping(mapping: Sequence[MappingSection] | None) -> str:
     )
 
 
+def _html_summary(reports: Sequence[ScenarioReport]) -> str:
+    items = "".join(f"<li>{_e(line)}</li>" for line in summary_lines(reports))
+    return (f'<section id="summary" class="summary"><h2>Summary</h2><ul>{items}</ul>'
+            "<p>A claim holds when every bar of it that gates passes on the config seed; under "
+            "the paper's readings, with every reading it rests on at the paper's value (the "
+            f"<code>{LITERAL_STAGE}</code> variant for the controller readings).</p></section>")
+
+
 def render_html(reports: Sequence[ScenarioReport], context: ReportContext) -> str:
     """index.html: self-contained (inline CSS, no network); figures relative or embedded."""
     sources = "".join(f"<li>{_e(k)}: {_e(v)}</li>" for k, v in context.sources())
@@ -983,7 +1072,7 @@ def render_html(reports: Sequence[ScenarioReport], context: ReportContext) -> st
         "<title>dtrepro report</title>"
         f"<style>{CSS}</style></head><body>"
         "<h1>dtrepro: the paper's claims against the reproduction</h1>"
-        f"<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{oceans}{_html_mapping(context.mapping)}"
+        f"{_html_summary(reports)}<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{oceans}{_html_mapping(context.mapping)}"
         f"<script>{IMAGE_CHECK_SCRIPT}</script></body></html>\n"
     )
 

@@ -650,20 +650,29 @@ def _run_local(tasks: list[dict], workers: int, done: Callable[[int, dict], None
     try:
         for future in as_completed(futures):
             done(futures[future], future.result())
-    except BaseException:  # Ctrl-C or a bug: leave no point running (they have own sessions)
+    except BaseException:  # Ctrl-C or a bug: leave no point running (each has its own group)
         pool.shutdown(wait=False, cancel_futures=True)
         kill_running_points()
         raise
     pool.shutdown()
 
 
-def _dask_client(executor: Executor) -> Any:
+DASK_MISSING = ("--executor dask (and --scheduler) need the 'distributed' package, which is not "
+                "installed: pip install 'dtrepro[dask]'")
+"""The one line for a Dask sweep without the ``dask`` extra (pyproject's optional dependency)."""
+
+
+def require_distributed() -> None:
+    """Raise :class:`SweepError` (:data:`DASK_MISSING`) unless ``distributed`` can be imported."""
     try:
-        from distributed import Client, LocalCluster
+        import distributed  # noqa: F401
     except ImportError:
-        raise SweepError(
-            "the dask executor needs dask.distributed: pip install 'dask[distributed]'"
-        ) from None
+        raise SweepError(DASK_MISSING) from None
+
+
+def _dask_client(executor: Executor) -> Any:
+    from distributed import Client, LocalCluster
+
     if executor.scheduler:
         if not re.match(r"^(tcp|tls|inproc|ucx)://[^\s/]+$", executor.scheduler):
             raise SweepError(f"--scheduler {executor.scheduler!r}: expected tcp://HOST:PORT")
@@ -879,6 +888,8 @@ def run_sweep(
     """
     from dtrepro.context import atomic_write_bytes, json_dumps
 
+    if executor.kind == "dask" or executor.scheduler:
+        require_distributed()
     sweep = load_sweep(sweep_path)
     points = expand(sweep, Path(sweep_path))
     sweep_dir = Path(out) / "sweeps" / sweep.name

@@ -153,6 +153,16 @@ SIZING = [
      "integrates 1.44e+07"),  # six closed loops of 2.4e6 steps
 ]
 
+# physically meaningless values, refused by a bound derived from the model
+PHYSICS = [
+    ("volume-cannot-hold-depth", ["pool", *_s("vehicle.plant.volume_m3=1e-6")],
+     "vehicle.plant.volume_m3: 1e-06 m³ gives buoyancy B = 0.00982 N against weight W = 132.6 N"),
+    ("volume-far-too-buoyant", ["pool", *_s("vehicle.plant.volume_m3=1")],
+     "exceeds the heave thrust limit vehicle.thrust_limits.2 = 80 N"),
+    ("absorption-overflows-exp", ["pool", *_s("energy.P_f_per_m=1e6")],
+     "energy.P_f_per_m: 1e+06 1/m over the workspace's largest distance"),
+]
+
 NAMES = [
     ("name-climbs-out", ["pool", *_s("name=../../x")], "name: '../../x' is not a safe"),
     ("name-absolute", ["pool", *_s("name=/tmp/x")], "name: '/tmp/x'"),
@@ -192,7 +202,8 @@ FILES = [
      POOL_TEXT.replace("horizon_s: 150.0", "horizon_s: yes", 1).encode(), "sim.horizon_s"),
 ]
 
-CASES = OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING + NAMES
+CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING
+         + PHYSICS + NAMES)
 
 
 def test_the_corpus_is_large_enough():
@@ -371,3 +382,54 @@ def test_a_bug_through_the_real_entry_point_shows_its_traceback(tmp_path):
     proc = _cli(["plan-topology", "pool", "--out", str(tmp_path / "o")], tmp_path, code)
     assert proc.returncode == 1
     assert "Traceback" in proc.stderr and "ZeroDivisionError: a bug, not the user" in proc.stderr
+
+
+def _pool_with(*pairs: str):
+    from dtrepro.config import load_scenario
+
+    return load_scenario("pool", pairs)
+
+
+def test_the_heave_bound_is_the_thrust_limit():
+    """|W − B| = heave thrust limit is accepted, 0.1 % beyond it refused (eq 1: W = m g,
+    B = ρ g ∇; pool: m = 13.5 kg, ρ = 1000 kg/m³, limit 80 N)."""
+    from dtrepro.config import ConfigError
+
+    m, rho, g, limit = 13.5, 1000.0, 9.82, 80.0
+    edge = (m - limit / g) / rho  # sinks with exactly the limit
+    assert _pool_with(f"vehicle.plant.volume_m3={edge!r}").vehicle.plant.volume_m3 == edge
+    beyond = (m - 1.001 * limit / g) / rho
+    with pytest.raises(ConfigError, match=r"vehicle\.plant\.volume_m3"):
+        _pool_with(f"vehicle.plant.volume_m3={beyond!r}")
+    stronger = _pool_with(f"vehicle.plant.volume_m3={beyond!r}", "vehicle.thrust_limits.2=81")
+    assert stronger.vehicle.plant.net_heave_force_n() == pytest.approx(1.001 * limit)
+
+
+def test_the_absorption_bound_keeps_exp_finite_over_the_workspace():
+    """P(f̄) up to ln(float64 max) / the workspace diagonal is accepted and exp(P l) is finite
+    there; beyond it refused; the Thorp variant does not read P(f̄)."""
+    import math
+    import sys
+
+    import numpy as np
+
+    from dtrepro.config import ConfigError
+    from dtrepro.config.scenario import workspace_diagonal_m
+    from dtrepro.energy import EnergyModel, message_energy_J
+    from dtrepro.formation import desired_positions
+
+    cfg = _pool_with()
+    diagonal = workspace_diagonal_m(cfg)
+    points = np.vstack([cfg.swarm.start_positions_m,
+                        desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)])
+    lower = points.min(axis=0) - cfg.flow.grid_margin_m
+    upper = points.max(axis=0) + cfg.flow.grid_margin_m
+    upper[2] = min(upper[2], 0.0)
+    assert diagonal == pytest.approx(np.linalg.norm(upper - lower), rel=1e-12)
+    edge = math.log(sys.float_info.max) / diagonal * (1 - 1e-12)
+    ok = _pool_with(f"energy.P_f_per_m={edge!r}")
+    energy = message_energy_J(1.0, diagonal, EnergyModel.from_config(ok.energy))
+    assert np.isfinite(energy)
+    with pytest.raises(ConfigError, match=r"energy\.P_f_per_m"):
+        _pool_with(f"energy.P_f_per_m={edge * 1.01!r}")
+    assert _pool_with("energy.model=thorp", "energy.P_f_per_m=1e6").energy.P_f_per_m == 1e6

@@ -156,3 +156,25 @@ def test_a_result_that_ends_a_stage_is_one_line_and_exit_1(monkeypatch, tmp_path
     assert len(lines) == 1 and lines[0].startswith(start)
     assert hint in lines[0]
     assert issubclass(EstimationError, ValueError)  # callers that catch ValueError still do
+
+
+def test_the_threshold_table_never_cuts_a_metric_name_off_a_terminal(tmp_path, monkeypatch):
+    """Piped or logged (stdout not a terminal, 80 columns by default), every metric name of the
+    table stands whole on one line, with its value and verdict beside it."""
+    import dtrepro.check
+
+    cfg = load_scenario("pool")
+    metrics = {"sim/dt": {"swarm.final_error_max_m": 0.0142}}
+    names = [t.metric for t in cfg.thresholds]
+    assert max(len(n) for n in names) > 40  # long enough that 80 columns cut them before
+    monkeypatch.setattr(dtrepro.check, "check_scenario",
+                        lambda cfg, sdir: evaluate(cfg.thresholds, metrics))
+    (tmp_path / "pool").mkdir()
+    res = runner.invoke(app, ["check", "pool", "--out", str(tmp_path)], env={"COLUMNS": "80"})
+    assert res.exit_code == 1  # the other metrics are missing
+    lines = res.stdout.splitlines()
+    assert "…" not in res.stdout
+    for name in names:
+        assert any(f" {name} " in line for line in lines), name
+    row = next(line for line in lines if " sim/dt:swarm.final_error_max_m " in line)
+    assert "0.0142" in row and "pass" in row

@@ -299,3 +299,20 @@ def test_import_holds_numpy_and_openblas_to_their_avx2_paths_and_the_manifest_sa
     assert probe["manifest"]["OPENBLAS_NUM_THREADS"] == "1"
     mine = _kernel_probe(OPENBLAS_CORETYPE="Zen", NPY_DISABLE_CPU_FEATURES="AVX512_SPR")
     assert mine["env"] == {"NPY_DISABLE_CPU_FEATURES": "AVX512_SPR", "OPENBLAS_CORETYPE": "Zen"}
+
+
+def test_version_option_prints_the_version_the_manifest_records():
+    """``dtrepro --version`` prints ``dtrepro <version>`` (exit 0), the manifest's
+    ``versions.dtrepro``; the real entry point says the same."""
+    from typer.testing import CliRunner
+
+    from dtrepro.cli import app
+    from dtrepro.runner import package_versions
+
+    expected = f"dtrepro {package_versions()['dtrepro']}"
+    res = CliRunner().invoke(app, ["--version"])
+    assert res.exit_code == 0, res.output
+    assert res.stdout.strip() == expected
+    proc = subprocess.run([sys.executable, "-m", "dtrepro.cli", "--version"], capture_output=True,
+                          text=True, cwd=Path(__file__).resolve().parent.parent)
+    assert proc.returncode == 0 and proc.stdout.strip() == expected, proc.stderr

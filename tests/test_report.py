@@ -485,3 +485,94 @@ def test_ocean_benchmark_is_included_with_its_marked_bars(synthetic_ocean_rows, 
     result = CliRunner().invoke(app, ["report", "pool", "--oceans", str(tmp_path / "none"),
                                       "--out", str(out)])
     assert result.exit_code == 2 and "no summary.md" in " ".join(result.output.split())
+
+
+# --------------------------------------------------------------------------- summary and width
+def _group(rows: list[tuple[str, bool, str]], readings: list[tuple[str, object]]):
+    """A claim group of bars ``(metric, passed, expected)`` resting on ``readings``."""
+    from dtrepro.check import CheckRow
+
+    checks = [CheckRow(metric, 1.0, "<=", 2.0, "", passed, "", metric.split(":")[0], "",
+                       expected, "" if expected == "pass" else "r")
+              for metric, passed, expected in rows]
+    claim_rows = [report.ClaimRow(c.metric, c.op, c.bound, c.paper, c, None) for c in checks]
+    return report.ClaimGroup(report.CLAIM_BY_KEY["convergence"], claim_rows,
+                             [(path, value, None) for path, value in readings], [])
+
+
+def test_claim_holds_under_the_shipped_and_the_paper_readings():
+    """Known answers: the paper's verdict is the shipped one where every reading is the paper's,
+    the sim/dt-literal bars' where only controller readings depart, unmeasured otherwise."""
+    paper_reading = [("comm.own_twin_input", "twin_policy")]
+    shipped_reading = [("comm.own_twin_input", "measured_velocity")]
+    flow_reading = [("flow.survey.source", "guidance")]
+    dt, literal = "sim/dt:swarm.x", "sim/dt-literal:swarm.x"
+    assert report.claim_holds(_group([(dt, True, "pass")], paper_reading)) == (True, True)
+    assert report.claim_holds(_group([(dt, False, "pass")], paper_reading)) == (False, False)
+    both = [(dt, True, "pass"), (literal, False, "fail")]
+    assert report.claim_holds(_group(both, shipped_reading)) == (True, False)
+    both_pass = [(dt, True, "pass"), (literal, True, "pass")]
+    assert report.claim_holds(_group(both_pass, shipped_reading)) == (True, True)
+    assert report.claim_holds(_group([(dt, True, "pass")], shipped_reading)) == (True, None)
+    assert report.claim_holds(_group(both_pass, flow_reading)) == (True, None)
+    assert report.claim_holds(_group([], paper_reading)) == (None, None)
+
+
+def test_summary_counts_the_claims_of_each_scenario(fake):
+    groups = [
+        _group([("sim/dt:a", True, "pass")], [("comm.own_twin_input", "twin_policy")]),
+        _group([("sim/dt:a", True, "pass"), ("sim/dt-literal:a", False, "fail")],
+               [("comm.own_twin_input", "measured_velocity")]),
+        _group([("flow.a", True, "pass")], [("flow.survey.source", "guidance")]),
+        _group([("sim/dt:a", False, "pass")], []),
+        _group([], []),
+    ]
+    cfg = load_scenario("pool")
+    one = report.ScenarioReport(cfg, fake["out"] / "pool", None, groups, [], None)
+    summary = report.claim_summary(one)
+    assert summary == report.ClaimSummary("pool", 4, 3, 1, 1)
+    assert summary.sentence() == ("pool: 3 of 4 claims hold under the shipped readings, 1 under "
+                                  "the paper's (1 not measured under the paper's readings)")
+    lines = report.summary_lines([one, one])
+    assert lines[-1].startswith("all scenarios: 6 of 8 claims hold under the shipped readings, "
+                                "2 under the paper's")
+
+
+def test_the_summary_stands_at_the_top_of_both_reports(fake):
+    html_text = fake["html"].read_text()
+    summary_at = html_text.index('<section id="summary"')
+    assert summary_at < html_text.index('<section id="scenario-pool"')
+    assert "claims hold under the shipped readings" in html_text[summary_at:]
+    md = fake["md"]
+    assert md.index("## Summary") < md.index("\n## pool\n")
+    assert "- pool: " in md.split("## Summary", 1)[1].split("\n## ", 1)[0]
+
+
+_WIDTH_PROBE = """<script>
+window.addEventListener('load', function () {
+  var table = document.querySelector('table.claims'), page = document.documentElement;
+  var probe = document.createElement('p');
+  probe.id = 'width-probe';
+  probe.setAttribute('data-window', String(window.innerWidth));
+  probe.setAttribute('data-page', String(page.scrollWidth));
+  probe.setAttribute('data-table-right', String(Math.ceil(table.getBoundingClientRect().right)));
+  document.body.appendChild(probe);
+});
+</script></body>"""
+
+
+def test_the_claims_table_fits_a_1400_px_window(fake, tmp_path):
+    """In headless Chromium at 1400 px the page has no horizontal overflow and the claims table
+    ends inside the window (long metric names, verdicts and readings wrap)."""
+    probed = fake["html"].with_name("probed.html")
+    probed.write_text(fake["html"].read_text().replace("</body>", _WIDTH_PROBE, 1))
+    shot = tmp_path / "fit.png"
+    dom = _chromium(f"--screenshot={shot}", "--window-size=1400,1600", "--dump-dom",
+                    probed.resolve().as_uri(), profile=tmp_path / "profile")
+    found = re.search(r'id="width-probe"[^>]*', dom)
+    assert found, "the width probe did not run"
+    probe = dict(re.findall(r'data-([a-z-]+)="(\d+)"', found.group(0)))
+    window = int(probe["window"])
+    assert window == 1400
+    assert int(probe["page"]) <= window, probe
+    assert int(probe["table-right"]) <= window, probe

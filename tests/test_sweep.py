@@ -367,3 +367,34 @@ def test_two_points_building_one_cold_compile_cache_at_once(killed_sweep, tmp_pa
         assert {k: v for k, v in row.items() if k != "wall_s"} == {
             k: v for k, v in other.items() if k != "wall_s"
         }
+
+
+def test_dask_executor_without_distributed_is_one_line_exit_2(tmp_path, monkeypatch):
+    """Without the ``dask`` extra, ``--executor dask`` (or ``--scheduler``) says how to install
+    it in one line (exit 2) before any point runs; no traceback."""
+    import sys
+
+    from dtrepro.sweep import DASK_MISSING
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` fails
+    path = short_sweep(tmp_path, "nodask", [0])
+    for extra in (["--executor", "dask"], ["--scheduler", "tcp://127.0.0.1:8786"]):
+        res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out"),
+                                       *extra], env={"COLUMNS": "40"})
+        assert res.exit_code == 2, (res.output, res.exception)
+        lines = res.stderr.splitlines()
+        assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+        assert lines[0] == f"error: {DASK_MISSING}"
+        assert "pip install 'dtrepro[dask]'" in lines[0]
+        assert not (tmp_path / "out").exists()
+
+
+def test_the_dask_extra_named_in_the_message_is_pyprojects():
+    import tomllib
+
+    from dtrepro.sweep import DASK_MISSING
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    extras = pyproject["project"]["optional-dependencies"]
+    assert any(dep.startswith("dask[distributed]") for dep in extras["dask"])
+    assert "dtrepro[dask]" in DASK_MISSING

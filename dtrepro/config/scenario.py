@@ -125,6 +125,7 @@ class Scenario(Strict):
         _check_obstacles_clear(self)
         _check_sampling(self)
         _check_degree_cap(self)
+        self.energy.check_path_exponent(workspace_diagonal_m(self))
         return self
 
 
@@ -211,3 +212,13 @@ def _check_degree_cap(cfg: Scenario) -> None:
         )
 
 
+def workspace_diagonal_m(cfg: Scenario) -> float:
+    """The diagonal (m) of the swarm's operating region: the box of the start and desired final
+    positions grown by ``flow.grid_margin_m`` (capped at the surface z = 0), the region the flow
+    grid covers; no two AUVs of the mission are farther apart."""
+    points = [*cfg.swarm.start_positions_m, *cfg.swarm.desired_positions_m()]
+    margin = cfg.flow.grid_margin_m
+    lower = [min(p[k] for p in points) - margin[k] for k in range(3)]
+    upper = [max(p[k] for p in points) + margin[k] for k in range(3)]
+    upper[2] = min(upper[2], 0.0)
+    return math.dist(lower, upper)

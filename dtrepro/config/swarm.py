@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import sys
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -101,6 +103,13 @@ class VehicleParamsConfig(Strict):
         "leader depth −0.1 m must be fully submerged)",
     )
 
+    def net_heave_force_n(self) -> float:
+        """W − B of eq (1)'s restoring term g(z) when submerged (N, positive: the vehicle sinks):
+        W = m g, B = ρ g ∇; 0 for ``volume_m3: null`` (trimmed neutral)."""
+        if self.volume_m3 is None:
+            return 0.0
+        return self.gravity_m_s2 * (self.mass_kg - self.water_density_kg_m3 * self.volume_m3)
+
 
 class TwinErrorConfig(Strict):
     """How the twin's prior parameter set Ξ^DT differs from the plant's Ξ (relative factors)."""
@@ -115,6 +124,25 @@ class VehicleConfig(Strict):
     plant: VehicleParamsConfig = VehicleParamsConfig()
     twin: TwinErrorConfig = TwinErrorConfig()
     thrust_limits: PositiveVec4 = Field([80.0, 80.0, 80.0, 10.0], description="N, N, N, N·m")
+
+    @model_validator(mode="after")
+    def _holds_its_depth(self) -> VehicleConfig:
+        """The heave thrusters can balance W − B (eq 1): a submerged vehicle whose weight and
+        buoyancy differ by more than the heave thrust limit cannot hold any depth, whatever its
+        controller does."""
+        net = self.plant.net_heave_force_n()
+        heave = self.thrust_limits[2]
+        if abs(net) > heave:
+            p = self.plant
+            buoyancy = p.water_density_kg_m3 * p.gravity_m_s2 * p.volume_m3
+            raise FieldRuleError(
+                "plant.volume_m3",
+                f"{p.volume_m3:g} m³ gives buoyancy B = {buoyancy:.4g} N against weight W = "
+                f"{p.mass_kg * p.gravity_m_s2:.4g} N; |W − B| = {abs(net):.4g} N exceeds the heave "
+                f"thrust limit vehicle.thrust_limits.2 = {heave:g} N, so no thrust holds a depth "
+                "(eq 1)",
+            )
+        return self
 
 
 class SensorConfig(Strict):
@@ -187,6 +215,10 @@ class CommConfig(Strict):
         return self
 
 
+MAX_EXPONENT = math.log(sys.float_info.max)
+"""ln of the largest float64 (≈ 709.78): exp of anything larger is inf."""
+
+
 class EnergyConfig(Strict):
     """E_total(m, l) = 2 m E_elec + m T_b C H exp(P(f̄) l), Table 1 readings (READING-NOTES)."""
 
@@ -205,5 +237,25 @@ class EnergyConfig(Strict):
     P_f_per_m: PositiveFloat = Field(0.035, description="P(f̄) = 0.035, read per metre")
     f_bar_kHz: PositiveFloat = Field(10.0, description="printed '10Hz'; Thorp variant reads kHz")
     spreading_k: PositiveFloat = Field(1.5, description="Thorp variant: practical spreading")
+
+    def check_path_exponent(self, largest_distance_m: float) -> None:
+        """Refuse a P(f̄) whose path term exp(P(f̄) l) of E_total overflows float64 over the
+        largest distance ``largest_distance_m`` (m) a message can travel in the workspace
+        (``model: paper`` only; the Thorp variant does not read P(f̄)).
+
+        Raises
+        ------
+        FieldRuleError
+            On ``energy.P_f_per_m`` when P(f̄) · l > ln(float64 max) ≈ 709.8.
+        """
+        exponent = self.P_f_per_m * largest_distance_m
+        if self.model == "paper" and exponent > MAX_EXPONENT:
+            raise FieldRuleError(
+                "energy.P_f_per_m",
+                f"{self.P_f_per_m:g} 1/m over the workspace's largest distance "
+                f"{largest_distance_m:.4g} m puts exp({exponent:.4g}) in E_total, beyond float64 "
+                f"(exp overflows above {MAX_EXPONENT:.1f}): at most "
+                f"{MAX_EXPONENT / largest_distance_m:.4g} 1/m here",
+            )
 
 
