@@ -333,9 +333,10 @@ def module_lines_over(limit: int) -> list[tuple[str, int]]:
 
 
 def session_mentions() -> list[str]:
-    """Lines of ``dtrepro/**/*.py`` with the word "session" (any case): the code's history
-    belongs in docs/benchmarks.md, not in its docstrings."""
-    word = re.compile(r"session", re.IGNORECASE)
+    """Lines of ``dtrepro/**/*.py`` with the word "session" or "sessions" (any case): the code's
+    history belongs in docs/benchmarks.md, not in its docstrings. A name that only contains it
+    (``subprocess.Popen(start_new_session=True)``) is not the word."""
+    word = re.compile(r"\bsessions?\b", re.IGNORECASE)
     out = []
     for path in _modules():
         for number, line in enumerate(path.read_text().splitlines(), start=1):

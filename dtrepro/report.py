@@ -1,4 +1,4 @@
-"""The paper-vs-reproduced report (issue 15): ``OUT/report/index.html`` and ``report.md``.
+"""The paper-vs-reproduced report: ``OUT/report/index.html`` and ``report.md``.
 
 The report reads files only; it computes no science. Its inputs:
 

@@ -1,6 +1,6 @@
 """Sized before it starts: the step counts and largest arrays of a run, estimated from the config.
 
-A run whose arrays would not fit this machine used to start, compute for seconds or minutes and
+A run whose arrays would not fit this machine would start, compute for seconds or minutes and
 then die of a ``MemoryError`` (``sim.dt_s=1e-6``: 149 GiB) or run for hours
 (``flow.grid_shape=[1000,1000,100]``). :func:`check_run_size` refuses such a config before any
 stage starts, with one line naming the setting to change, unless the caller forces it
