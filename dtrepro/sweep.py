@@ -91,6 +91,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from dtrepro.config import ConfigError, Scenario, config_hash, load_scenario
+from dtrepro.context import yaml_text
 
 DEFAULT_TIMEOUT_S = 900.0
 POINT_RECORD = "point.json"
@@ -287,12 +288,6 @@ def _split_assignment(item: str) -> tuple[str, str]:
     except yaml.YAMLError:
         raise ValueError(f"{item!r}: cannot parse the value as YAML") from None
     return key.strip(), yaml_text(value)
-
-
-def yaml_text(value: Any) -> str:
-    """A value as one line of YAML that ``--set`` parses back to the same value."""
-    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip()
-    return text[: -len("...")].strip() if text.endswith("...") else text
 
 
 def _format_validation(err: ValidationError) -> str:
@@ -655,20 +650,29 @@ def _run_local(tasks: list[dict], workers: int, done: Callable[[int, dict], None
     try:
         for future in as_completed(futures):
             done(futures[future], future.result())
-    except BaseException:  # Ctrl-C or a bug: leave no point running (they have own sessions)
+    except BaseException:  # Ctrl-C or a bug: leave no point running (each has its own group)
         pool.shutdown(wait=False, cancel_futures=True)
         kill_running_points()
         raise
     pool.shutdown()
 
 
-def _dask_client(executor: Executor) -> Any:
+DASK_MISSING = ("--executor dask (and --scheduler) need the 'distributed' package, which is not "
+                "installed: pip install 'dtrepro[dask]'")
+"""The one line for a Dask sweep without the ``dask`` extra (pyproject's optional dependency)."""
+
+
+def require_distributed() -> None:
+    """Raise :class:`SweepError` (:data:`DASK_MISSING`) unless ``distributed`` can be imported."""
     try:
-        from distributed import Client, LocalCluster
+        import distributed  # noqa: F401
     except ImportError:
-        raise SweepError(
-            "the dask executor needs dask.distributed: pip install 'dask[distributed]'"
-        ) from None
+        raise SweepError(DASK_MISSING) from None
+
+
+def _dask_client(executor: Executor) -> Any:
+    from distributed import Client, LocalCluster
+
     if executor.scheduler:
         if not re.match(r"^(tcp|tls|inproc|ucx)://[^\s/]+$", executor.scheduler):
             raise SweepError(f"--scheduler {executor.scheduler!r}: expected tcp://HOST:PORT")
@@ -882,8 +886,10 @@ def run_sweep(
     SweepError
         Bad sweep file, key path or value, or an unreachable scheduler (before any point runs).
     """
-    from dtrepro.runner import atomic_write_bytes, json_dumps
+    from dtrepro.context import atomic_write_bytes, json_dumps
 
+    if executor.kind == "dask" or executor.scheduler:
+        require_distributed()
     sweep = load_sweep(sweep_path)
     points = expand(sweep, Path(sweep_path))
     sweep_dir = Path(out) / "sweeps" / sweep.name
