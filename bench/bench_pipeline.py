@@ -20,7 +20,7 @@ import numpy as np
 
 from dtrepro import runner
 from dtrepro.config import load_scenario
-from dtrepro.control import IRLSettings, SwarmGeometry, learn_policies
+from dtrepro.control import AccelerationInput, SwarmGeometry, learn_policies
 from dtrepro.dynamics import bluerov2_heavy, stack_theta
 from dtrepro.flow import RBFField
 from dtrepro.simulate import VARIANTS, Obstacles, SimSetup, simulate
@@ -70,11 +70,13 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
     geo = SwarmGeometry(offsets, adjacency, target, beta, 0.5, np.pi / 2)
     theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * n)
     estimated = RBFField(common.true_field(cfg).alpha * 0.9)
+    limits = np.asarray(cfg.vehicle.thrust_limits, dtype=float)
+    irl_input = AccelerationInput.from_config(cfg.control, cfg.sim.dt_s, limits)
     pol = learn_policies(
         geo.q,
         theta,
         np.asarray(estimated.alpha),
-        IRLSettings.from_config(cfg.control, cfg.sim.dt_s),
+        irl_input,
         np.random.default_rng(0),
         target + offsets,
         np.pi / 2,
@@ -93,6 +95,7 @@ def grid_setup(n_side: int, horizon_s: float) -> tuple[SimSetup, int]:
         links=links,
         horizon_s=horizon_s,
         change=None,
+        policy_input=irl_input,
         obstacles=Obstacles(np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), None),
     )
     return SimSetup(**fields), n

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -192,6 +193,86 @@ def unregistered_literal_switches() -> list[str]:
     return [path for path in literal_switches() if path not in known]
 
 
+# ------------------------------------------------------------------- policy inputs (issue 24)
+#: class names that are policy, policy-input or IRL-settings types (isinstance on them is dispatch)
+_POLICY_TYPE = re.compile(r"(Policy|PolicyInput|Input|IRLSettings)$")
+#: words a policy input's name carries in place of ``thrust`` in its acceleration twin
+_ACCELERATION_WORDS = {"accel", "acceleration", "policy", "learned"}
+
+
+def _sources(sources: dict[str, str] | None) -> dict[str, str]:
+    if sources is not None:
+        return sources
+    return {str(p.relative_to(ROOT)): p.read_text() for p in _modules()}
+
+
+def _class_names(node: ast.expr) -> list[str]:
+    if isinstance(node, ast.Tuple):
+        return [name for elt in node.elts for name in _class_names(elt)]
+    if isinstance(node, ast.Attribute):
+        return [node.attr]
+    if isinstance(node, ast.Name):
+        return [node.id]
+    return []
+
+
+def isinstance_policy_dispatch(sources: dict[str, str] | None = None) -> list[str]:
+    """``isinstance(x, C)`` calls whose class argument ``C`` (a name, an attribute or a tuple of
+    them) is a policy, policy-input or IRL-settings type: a class name ending in ``Policy``,
+    ``Input`` or ``IRLSettings``. ``sources`` maps a label to a module's source (default: every
+    module of ``dtrepro/``)."""
+    out = []
+    for label, source in _sources(sources).items():
+        for node in ast.walk(ast.parse(source)):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                    and node.func.id == "isinstance" and len(node.args) == 2
+                    and any(_POLICY_TYPE.search(n) for n in _class_names(node.args[1]))):
+                out.append(f"{label}:{node.lineno}")
+    return out
+
+
+def _name_words(name: str) -> list[str]:
+    """``_compiled_thrust_step`` → [compiled, thrust, step]; ``ThrustIRLSettings`` → [thrust,
+    irl, settings] (snake_case and CamelCase words, lower case)."""
+    words = []
+    for part in name.strip("_").split("_"):
+        words += [w.lower() for w in re.findall(r"[A-Z]+(?![a-z])|[A-Z]?[a-z0-9]+", part)]
+    return words
+
+
+def parallel_policy_pairs(sources: dict[str, str] | None = None) -> list[str]:
+    """Pairs of module-level functions / classes of one module that fork a policy input in two.
+
+    A pair is a name X and a sibling Y (same module, both defined at module level) whose words
+    (:func:`_name_words`) are X's with ``thrust`` inserted (``_rollout_step`` /
+    ``_thrust_rollout_step``, ``IRLSettings`` / ``ThrustIRLSettings``) or substituted for one of
+    ``accel``, ``acceleration``, ``policy``, ``learned`` at the same place
+    (``casadi_vehicle_accel`` / ``casadi_vehicle_thrust``, ``LearnedPolicy`` / ``ThrustPolicy``,
+    ``initial_policy_weights`` / ``initial_thrust_weights``). On ``main`` before issue 24 this
+    counts 10 (8 in ``control.py``, 2 in ``simulate.py``). The implementations of one protocol
+    living in modules of their own (``control/acceleration.py``, ``control/thrust.py``) are not
+    siblings and are not counted. ``sources`` as in :func:`isinstance_policy_dispatch`."""
+    out = []
+    for label, source in _sources(sources).items():
+        tree = ast.parse(source)
+        names = [n.name for n in tree.body if isinstance(n, ast.FunctionDef | ast.ClassDef)]
+        for y in names:
+            wy = _name_words(y)
+            if "thrust" not in wy:
+                continue
+            i = wy.index("thrust")
+            rest = wy[:i] + wy[i + 1 :]
+            for x in names:
+                wx = _name_words(x)
+                if "thrust" in wx:
+                    continue
+                substituted = (len(wx) == len(wy) and wx[:i] + wx[i + 1 :] == rest
+                               and wx[i] in _ACCELERATION_WORDS)
+                if wx == rest or substituted:
+                    out.append(f"{label}: {x} / {y}")
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-lines", type=int, default=120)
@@ -204,6 +285,9 @@ def main() -> None:
         "duplicated defaults (library default named like a config field)": duplicated_defaults(),
         "Literal switches neither readings nor engineering options":
             unregistered_literal_switches(),
+        "isinstance dispatch on policy / policy-input / IRL-settings types":
+            isinstance_policy_dispatch(),
+        "parallel acceleration / thrust pairs": parallel_policy_pairs(),
     }
     for title, rows in sections.items():
         print(f"{title}: {len(rows)}")

@@ -8,7 +8,7 @@ Per step (dt):
 2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
    planned links (each directed message goes into the ledger); otherwise AUV i sees its
    neighbours' twins and its own twin's position (``comm.own_position: twin``: the on-board copy
-   of :class:`~dtrepro.twin.OnboardTwins`). In the no-twin variants (``no-dt``, ``no-dt-model``)
+   of :class:`~dtrepro.twin.OwnPosition`). In the no-twin variants (``no-dt``, ``no-dt-model``)
    there are no twins and every step is a sync step;
 3. every AUV evaluates its learned policy on its local formation error and adds the barrier
    gradients (all AUVs and obstacles within sensing range): under ``control.policy_input:
@@ -30,37 +30,29 @@ change), :class:`dtrepro.twin.DigitalTwin` (the twins), :class:`_DriftingObstacl
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import TYPE_CHECKING, Protocol
 
-import casadi as ca
 import numpy as np
 
 from dtrepro.barriers import FAR_AWAY_M, PairTracks, PairTrackSettings, pair_barrier_view
-from dtrepro.compiled import BufferedFunction, compiled_build
+from dtrepro.compiled import BufferedFunction
 from dtrepro.control import (
     BarrierSettings,
-    LearnedPolicy,
+    Policy,
+    PolicyInput,
     SwarmGeometry,
-    ThrustPolicy,
     auv_barrier_accel,
-    barrier_thrust,
-    casadi_inverse_dynamics,
-    casadi_vehicle_accel,
-    casadi_vehicle_thrust,
     controller_parameters,
     ground_velocity,
-    inverse_dynamics,
-    learned_state,
     obstacle_barrier_accel,
     reference_positions,
 )
-from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rk4_step, rk4_step, saturate_thrust
+from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
 from dtrepro.energy import EnergyModel, message_energy_J
-from dtrepro.flow import FlowField, rbf_velocity_casadi
+from dtrepro.flow import FlowField
 from dtrepro.formation import formation_offsets
 from dtrepro.survey import SensorNoise
-from dtrepro.twin import DigitalTwin, MatchingSettings, OnboardTwins, SyncReport
+from dtrepro.twin import DigitalTwin, MatchingSettings, OwnPosition, SyncReport, onboard_twins
 
 if TYPE_CHECKING:
     from dtrepro.config import ChangeConfig, ObstacleConfig, SwarmConfig
@@ -190,10 +182,11 @@ class SimSetup:
     twin_sync_gain: float
     matching: MatchingSettings
     change: MassChange | None
-    policy_auv: LearnedPolicy | ThrustPolicy
-    policy_twin: LearnedPolicy | ThrustPolicy
+    policy_auv: Policy
+    policy_twin: Policy
+    policy_input: PolicyInput  # what the policies output (control.policy_input): learns, commands
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
-    own_twin_input: str  # what AUV i's on-board copy of its twin integrates (OnboardTwins)
+    own_twin_input: str  # what AUV i's on-board copy of its twin integrates (twin.OwnPosition)
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
 
@@ -327,7 +320,7 @@ class _Exchange:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Controllers' own states (M, 8), views (M, N, 3) and sensed AUVs (M, N, 3), M = N AUVs
         then (with twins) N twins. ``own_twin_m`` (N, 3): p̂_i, AUV i's own twin position
-        (:class:`~dtrepro.twin.OnboardTwins`; the virtual twin's when None)."""
+        (:class:`~dtrepro.twin.OwnPosition`; the virtual twin's when None)."""
         n = meas.shape[0]
         own = meas
         if in_sync or twin_state is None:
@@ -493,65 +486,25 @@ def _barrier_accel(
     return a_auv + a_obs, act_auv | act_obs
 
 
-def _accel(
-    setup: SimSetup,
-    geometry: SwarmGeometry,
-    policy: LearnedPolicy,
-    own_state: np.ndarray,
-    neighbour_view: np.ndarray,
-    sensed_positions: np.ndarray,
-    obstacle_base: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Acceleration command of a group from its view of the swarm: learned policy + barriers."""
-    ref = reference_positions(geometry, neighbour_view)
-    xl = learned_state(own_state, ref, geometry.desired_yaw_rad, setup.max_error_m)
-    accel = policy.accel(xl)
-    a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
-    accel[:, :3] += a_barrier
-    return accel, active
-
-
-def _hold_thrust(
-    setup: SimSetup, geometry: SwarmGeometry, policy: ThrustPolicy, theta: np.ndarray
-) -> np.ndarray:
-    """τ_ff (N, 4) of a group: the twin (``theta`` = Ξ^DT) held at rest at its formation point
-    in force (p_t + offsets; the change moves it) in the estimated current there."""
-    anchor = geometry.target_m[None, :] + geometry.offsets_m
-    est = setup.estimated_flow
-    if est is None:
-        current = (np.zeros_like(anchor), np.zeros((anchor.shape[0], 3, 3)))
-    else:
-        current = est.velocity_and_jacobian(anchor, 0.0)
-    return policy.hold(theta, anchor, current)
-
-
 def _group_thrust(
     setup: SimSetup,
     geometry: SwarmGeometry,
-    policy: LearnedPolicy | ThrustPolicy,
+    policy: Policy,
     own_state: np.ndarray,
     neighbour_view: np.ndarray,
     sensed_positions: np.ndarray,
     obstacle_base: np.ndarray,
     theta: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Unsaturated thrust (N, 4) of a group and whether a barrier acted.
-
-    Thrust policy: τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) plus the barrier accelerations turned into thrust
-    with the twin's inertia and the body rotation (:func:`dtrepro.control.barrier_thrust`).
-    Acceleration policy: learned acceleration + barriers through the model layer (inverse
-    dynamics with Ξ^DT and the estimated flow)."""
-    if isinstance(policy, ThrustPolicy):
-        ref = reference_positions(geometry, neighbour_view)
-        tau = policy.thrust(own_state, ref, _hold_thrust(setup, geometry, policy, theta))
-        a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
-        return tau + barrier_thrust(own_state, a_barrier, theta), active
-    accel, active = _accel(
-        setup, geometry, policy, own_state, neighbour_view, sensed_positions, obstacle_base
+    """Unsaturated thrust (N, 4) of a group and whether a barrier acted: the references p_i^ref
+    from its view of the swarm, the barrier accelerations of eq (10), and the policy input's
+    thrust (:meth:`dtrepro.control.PolicyInput.thrust`, Ξ^DT = ``theta``, the estimated flow)."""
+    ref = reference_positions(geometry, neighbour_view)
+    a_barrier, active = _barrier_accel(setup, own_state, ref, sensed_positions, obstacle_base)
+    tau = setup.policy_input.thrust(
+        policy, own_state, ref, a_barrier, theta, geometry, setup.estimated_flow
     )
-    est = setup.estimated_flow
-    vc, jac = (None, None) if est is None else est.velocity_and_jacobian(own_state[:, :3], 0.0)
-    return inverse_dynamics(own_state, accel, theta, vc, jac), active
+    return tau, active
 
 
 def _flow_fn(field: FlowField | None):
@@ -602,8 +555,10 @@ class NumpySwarmModels:
 
 
 class CompiledSwarmModels:
-    """:class:`SwarmModels` as one compiled CasADi call per step (:func:`_vehicle_step` mapped
-    over the stack), its inputs bound by name; inputs that never change are bound once."""
+    """:class:`SwarmModels` as one compiled CasADi call per step (the policy input's closed-loop
+    step, :meth:`dtrepro.control.PolicyInput.compiled_step`, mapped over the stack), its inputs
+    bound by name; inputs that never change are bound once, those that change only with the
+    controllers' parameters or the formation points when they change."""
 
     def __init__(self, setup: SimSetup, n_plants: int, n_twins: int) -> None:
         n, total = n_plants, n_plants + n_twins
@@ -615,13 +570,11 @@ class CompiledSwarmModels:
         obs = setup.obstacles
         n_obstacles = max(obs.count, 1)  # a far-away dummy when there is none
         self.setup = setup
-        self.thrust = isinstance(setup.policy_auv, ThrustPolicy)
-        build = _compiled_thrust_step if self.thrust else _compiled_step
-        self.step_fn = BufferedFunction(build(p, total, n, n_obstacles))
+        self.policy_input = setup.policy_input
+        self.step_fn = BufferedFunction(self.policy_input.compiled_step(p, total, n, n_obstacles))
         geometry = setup.geometry
         self.groups = total // n
         self.policies = [setup.policy_auv, setup.policy_twin][: self.groups]
-        weights = np.concatenate([pol.policy_weights for pol in self.policies])  # (total, 4, ·)
         if obs.count:
             heights = np.asarray(obs.height_m, dtype=float)[None]
             radii = np.asarray(obs.radius_m, dtype=float)[None]
@@ -630,8 +583,6 @@ class CompiledSwarmModels:
         constants = {
             "adjacency": np.tile(geometry.adjacency.astype(float), (self.groups, 1)).ravel(),
             "beta": np.tile(geometry.beta, self.groups)[None],
-            "policy_weights": weights.transpose(1, 0, 2).reshape(4, -1),
-            "thrust_weights": weights.transpose(1, 0, 2).reshape(4, -1),
             "others": np.tile(1.0 - np.eye(n), (self.groups, 1)).ravel(),
             "obstacle_height": heights,
             "obstacle_radius": radii,
@@ -642,26 +593,15 @@ class CompiledSwarmModels:
                 setup.sensing_radius_m,
                 setup.barrier,
             ),
-            "alpha_ctrl": e_col,
             "alpha_true": np.hstack([np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]),
             "limits": np.asarray(setup.thrust_limits, dtype=float),
             "dt": setup.dt_s,
+            **self.policy_input.step_constants(self.policies, e_col),
         }
-        if self.thrust:
-            constants.pop("policy_weights")
-            constants.pop("alpha_ctrl")
-            constants["hold_current"] = np.concatenate(
-                [pol.hold_current_mps for pol in self.policies]
-            ).T
-            constants["thrust_max_error"] = self.policies[0].max_error_m
-            bounds = np.concatenate([pol.speed_bounds_mps for pol in self.policies])
-            constants["speed_lo"], constants["speed_hi"] = bounds[:, 0].T, bounds[:, 1].T
-        else:
-            constants.pop("thrust_weights")
         for name, value in constants.items():
             self.step_fn.bind(name, value)
         self._geometry = None
-        self._hold_theta: np.ndarray | None = None
+        self._input_theta: np.ndarray | None = None
 
     def step(
         self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
@@ -683,116 +623,15 @@ class CompiledSwarmModels:
             inputs["offsets"] = geometry.offsets_m.T
             inputs["own_offset"] = np.tile(geometry.offsets_m, (self.groups, 1)).T
             inputs["target"] = geometry.target_m
-        stale = self._hold_theta is None or not np.array_equal(ctrl_theta, self._hold_theta)
-        if self.thrust and (stale or "offsets" in inputs):
-            # τ_ff changes only with the twins' parameters (matching) or the formation points
-            self._hold_theta = np.array(ctrl_theta)
-            n = ctrl_theta.shape[0] // self.groups
-            inputs["hold"] = np.concatenate(
-                [
-                    _hold_thrust(self.setup, geometry, pol, ctrl_theta[g * n : (g + 1) * n])
-                    for g, pol in enumerate(self.policies)
-                ]
-            ).T
+        stale = self._input_theta is None or not np.array_equal(ctrl_theta, self._input_theta)
+        if stale or "offsets" in inputs:
+            # e.g. τ_ff: changes only with the twins' parameters (matching) or the formation points
+            self._input_theta = np.array(ctrl_theta)
+            inputs.update(self.policy_input.step_inputs(
+                self.policies, ctrl_theta, geometry, self.setup.estimated_flow
+            ))
         tau, nxt, active = self.step_fn(**inputs)
         return tau.T, nxt.T, active[0] > 0.5
-
-
-_SHARED_STEP_INPUTS = (
-    "offsets",
-    "target",
-    "obstacle_base",
-    "obstacle_height",
-    "obstacle_radius",
-    "params",
-    "alpha_ctrl",
-    "limits",
-    "dt",
-)
-
-
-@lru_cache(maxsize=16)
-def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int) -> ca.Function:
-    """:func:`_vehicle_step` compiled to C once per machine (:mod:`dtrepro.compiled`) and mapped
-    over ``n_vehicles`` stacked vehicles. Inputs in :data:`_SHARED_STEP_INPUTS` are shared."""
-    fn = compiled_build(_vehicle_step, n_neurons, n_auv, n_obstacles)
-    shared = [fn.index_in(name) for name in _SHARED_STEP_INPUTS]
-    return fn.map("swarm_step_map", "serial", n_vehicles, shared, [])
-
-
-def _vehicle_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
-    """One CasADi function for a control step of one vehicle: controller
-    (:func:`dtrepro.control.casadi_vehicle_accel`), model-layer thrust, saturation, RK4 of eq (1)
-    with the surface model."""
-    ctrl = casadi_vehicle_accel(n_auv, n_obstacles)
-    idf = casadi_inverse_dynamics(n_neurons, 1)
-    step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
-    names = list(ctrl.name_in())
-    syms = [ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(names)]
-    accel, active = ctrl(*syms)
-    extra = {
-        "theta_ctrl": ca.SX.sym("theta_ctrl", N_THETA),
-        "alpha_ctrl": ca.SX.sym("alpha_ctrl", 5 * n_neurons),
-        "x_true": ca.SX.sym("x_true", 8),
-        "theta_true": ca.SX.sym("theta_true", N_THETA),
-        "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
-        "limits": ca.SX.sym("limits", 4),
-        "dt": ca.SX.sym("dt"),
-    }
-    lim = extra["limits"]
-    tau = ca.fmin(ca.fmax(idf(syms[0], accel, extra["theta_ctrl"], extra["alpha_ctrl"]), -lim), lim)
-    nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
-    names += list(extra)
-    return ca.Function(
-        "swarm_step",
-        syms + list(extra.values()),
-        [tau, nxt, active],
-        names,
-        ["tau", "x_next", "active"],
-    )
-
-
-_SHARED_THRUST_STEP_INPUTS = tuple(n for n in _SHARED_STEP_INPUTS if n != "alpha_ctrl") + (
-    "thrust_max_error",
-)
-
-
-@lru_cache(maxsize=16)
-def _compiled_thrust_step(
-    n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
-) -> ca.Function:
-    """:func:`_vehicle_thrust_step` compiled and mapped like :func:`_compiled_step`."""
-    fn = compiled_build(_vehicle_thrust_step, n_neurons, n_auv, n_obstacles)
-    shared = [fn.index_in(name) for name in _SHARED_THRUST_STEP_INPUTS]
-    return fn.map("swarm_thrust_step_map", "serial", n_vehicles, shared, [])
-
-
-def _vehicle_thrust_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
-    """A control step of one vehicle under the thrust policy: the thrust command
-    (:func:`dtrepro.control.casadi_vehicle_thrust`, τ_ff given), saturation, RK4 of eq (1) with
-    the surface model (no model inversion anywhere)."""
-    ctrl = casadi_vehicle_thrust(n_auv, n_obstacles)
-    step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
-    names = list(ctrl.name_in())
-    syms = [ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(names)]
-    tau_cmd, active = ctrl(*syms)
-    extra = {
-        "x_true": ca.SX.sym("x_true", 8),
-        "theta_true": ca.SX.sym("theta_true", N_THETA),
-        "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
-        "limits": ca.SX.sym("limits", 4),
-        "dt": ca.SX.sym("dt"),
-    }
-    lim = extra["limits"]
-    tau = ca.fmin(ca.fmax(tau_cmd, -lim), lim)
-    nxt = step(extra["x_true"], tau, extra["dt"], extra["theta_true"], extra["alpha_true"])
-    return ca.Function(
-        "swarm_thrust_step",
-        syms + list(extra.values()),
-        [tau, nxt, active],
-        names + list(extra),
-        ["tau", "x_next", "active"],
-    )
 
 
 # --------------------------------------------------------------------------- records
@@ -871,8 +710,8 @@ def _twins(setup: SimSetup) -> DigitalTwin:
     )
 
 
-def _onboard_twins(setup: SimSetup) -> OnboardTwins:
-    return OnboardTwins(
+def _onboard_twins(setup: SimSetup) -> OwnPosition:
+    return onboard_twins(
         setup.own_twin_input,
         setup.start_states,
         setup.estimated_alpha,

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import casadi as ca
 import numpy as np
@@ -482,10 +482,6 @@ class DigitalTwin:
         return step, changed.any(axis=1)
 
 
-#: What AUV i's on-board copy of its own twin integrates between syncs (``comm.own_twin_input``).
-OWN_TWIN_INPUTS = ("twin_policy", "applied_thrust", "measured_velocity")
-
-
 @lru_cache(maxsize=8)
 def _compiled_twin_step(n_neurons: int, n_vehicles: int) -> ca.Function:
     """The RK4 step of eq (1) with the surface (the twin is the plant model) compiled once per
@@ -499,90 +495,127 @@ def _twin_step(n_neurons: int) -> ca.Function:
     return casadi_rk4_step(flow=None, n_flow_params=0, surface=True)
 
 
-class OnboardTwins:
+class OwnPosition(Protocol):
     """AUV i's own on-board copy of its twin: the p̂_i of eq (9) outside the sync part.
 
     Eq (9) writes p̂_i − p̂_j − γ_ij outside the sync part. The neighbours' twins p̂_j are the
     virtual swarm (:class:`DigitalTwin`, driven by the twins' policy τ̂*, which any AUV can
     evaluate from what was exchanged at the last sync). AUV i's own twin can also use what only
-    AUV i knows on board, ``mode`` (``comm.own_twin_input``):
+    AUV i knows on board: one class per ``comm.own_twin_input`` value (:data:`OWN_POSITIONS`),
+    built by :func:`onboard_twins`.
+    """
 
-    - ``"twin_policy"``: p̂_i is the virtual twin itself (nothing on board is used);
-    - ``"applied_thrust"``: the twin's model (eq 1 with Ξ^DT after matching, the *estimated*
-      flow, the surface) integrated with the thrust AUV i actually applied;
-    - ``"measured_velocity"``: the kinematics of eq (1), ṗ = J(ψ) ν, integrated with AUV i's
-      measured yaw and body velocity (DVL / IMU; no model and no flow estimate).
+    def position(self, virtual_twin_state: np.ndarray) -> np.ndarray:
+        """p̂_i (N, 3) as AUV i's controller uses it outside the sync part."""
+        ...
 
-    Over each sync part the copy is propagated as well and its error to the measurements recorded;
-    at the end of the sync part it takes the same filtered correction as the virtual twin
-    (:meth:`DigitalTwin.sync`, gain ``sync_gain``).
+    def step(
+        self, theta: np.ndarray, measured: np.ndarray, applied_thrust: np.ndarray, in_sync: bool
+    ) -> None:
+        """Advance the copies over one step: ``theta`` (N, nθ) the twins' Ξ^DT in force over the
+        step, ``measured`` (N, 8) what the AUVs measured at its start, ``applied_thrust`` (N, 4)
+        the thrust they applied over it, ``in_sync`` whether it is in a sync part."""
+        ...
+
+    def end_sync_part(self) -> None:
+        """The end of a sync part (the copy's correction towards the measurements)."""
+        ...
+
+
+class TwinPolicyPosition:
+    """``twin_policy``: p̂_i is the virtual twin itself (nothing on board is used)."""
+
+    def __init__(self, start_states, estimated_alpha, dt_s: float, sync_gain: float) -> None:
+        pass
+
+    def position(self, virtual_twin_state: np.ndarray) -> np.ndarray:
+        """The virtual twin's position (N, 3)."""
+        return virtual_twin_state[:, :3]
+
+    def step(self, theta, measured, applied_thrust, in_sync: bool) -> None:
+        """Nothing to advance: the virtual twin moves in :class:`DigitalTwin`."""
+
+    def end_sync_part(self) -> None:
+        """Nothing to correct."""
+
+
+class _CorrectedCopy:
+    """An on-board copy of the twin's state propagated by :meth:`_advance`; over each sync part
+    its error to the measurements is recorded, and at the end of the sync part it takes the same
+    filtered correction as the virtual twin (:meth:`DigitalTwin.sync`, gain ``sync_gain``).
 
     Parameters
     ----------
-    mode : one of :data:`OWN_TWIN_INPUTS`.
     start_states : (N, 8) the AUVs' configured start.
-    estimated_alpha : (P, 5) the estimated flow (``applied_thrust``), or None.
+    estimated_alpha : (P, 5) the estimated flow, or None.
     dt_s : the loop's time step (s).
     sync_gain : share of the mean (measured − copy) state error taken at each sync.
     """
 
     def __init__(
         self,
-        mode: str,
         start_states: np.ndarray,
         estimated_alpha: np.ndarray | None,
         dt_s: float,
         sync_gain: float,
     ) -> None:
-        if mode not in OWN_TWIN_INPUTS:
-            raise ValueError(f"own twin input must be one of {OWN_TWIN_INPUTS}, not {mode!r}")
-        self.mode = mode
         self.state = np.array(start_states, dtype=float)
         self.dt_s = dt_s
         self.sync_gain = sync_gain
-        n = self.state.shape[0]
-        self._step_fn = None
-        if mode == "applied_thrust":
-            from dtrepro.compiled import BufferedFunction
-
-            alpha = np.zeros((0, 5)) if estimated_alpha is None else np.asarray(estimated_alpha)
-            self._step_fn = BufferedFunction(_compiled_twin_step(alpha.shape[0], n))
-            self._step_fn.bind("flow_params", np.tile(alpha.reshape(-1, 1), (1, n)))
-            self._step_fn.bind("dt", dt_s)
         self._measured: list[np.ndarray] = []
         self._own: list[np.ndarray] = []
 
     def position(self, virtual_twin_state: np.ndarray) -> np.ndarray:
-        """p̂_i (N, 3) as AUV i's controller uses it outside the sync part."""
-        if self.mode == "twin_policy":
-            return virtual_twin_state[:, :3]
+        """The copy's position (N, 3)."""
         return self.state[:, :3]
 
     def step(
-        self,
-        theta: np.ndarray,
-        measured: np.ndarray,
-        applied_thrust: np.ndarray,
-        in_sync: bool,
+        self, theta: np.ndarray, measured: np.ndarray, applied_thrust: np.ndarray, in_sync: bool
     ) -> None:
-        """Advance the copies over one step.
-
-        Parameters
-        ----------
-        theta : (N, nθ) the twins' Ξ^DT in force over the step.
-        measured : (N, 8) what the AUVs measured at the start of the step.
-        applied_thrust : (N, 4) the thrust they applied over it.
-        in_sync : whether the step is in a sync part (then the error is recorded).
-        """
-        if self.mode == "twin_policy":
-            return
+        """See :meth:`OwnPosition.step`."""
         if in_sync:
             self._measured.append(measured)
             self._own.append(self.state.copy())
-        if self.mode == "applied_thrust":
-            (nxt,) = self._step_fn(x=self.state.T, tau=applied_thrust.T, theta=theta.T)
-            self.state = nxt.T
+        self.state = self._advance(theta, measured, applied_thrust)
+
+    def _advance(self, theta, measured, applied_thrust) -> np.ndarray:
+        raise NotImplementedError
+
+    def end_sync_part(self) -> None:
+        """The filtered correction towards the sync part's measurements (as
+        :meth:`DigitalTwin.sync`)."""
+        if not self._measured:
             return
+        correction = (np.stack(self._measured) - np.stack(self._own)).mean(axis=0)
+        correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
+        self.state = self.state + self.sync_gain * correction
+        self._measured, self._own = [], []
+
+
+class AppliedThrustPosition(_CorrectedCopy):
+    """``applied_thrust``: the twin's model (eq 1 with Ξ^DT after matching, the *estimated* flow,
+    the surface) integrated with the thrust AUV i actually applied."""
+
+    def __init__(self, start_states, estimated_alpha, dt_s: float, sync_gain: float) -> None:
+        super().__init__(start_states, estimated_alpha, dt_s, sync_gain)
+        from dtrepro.compiled import BufferedFunction
+
+        n = self.state.shape[0]
+        alpha = np.zeros((0, 5)) if estimated_alpha is None else np.asarray(estimated_alpha)
+        self._step_fn = BufferedFunction(_compiled_twin_step(alpha.shape[0], n))
+        self._step_fn.bind("flow_params", np.tile(alpha.reshape(-1, 1), (1, n)))
+        self._step_fn.bind("dt", dt_s)
+
+    def _advance(self, theta, measured, applied_thrust) -> np.ndarray:
+        (nxt,) = self._step_fn(x=self.state.T, tau=applied_thrust.T, theta=theta.T)
+        return nxt.T
+
+
+class MeasuredVelocityPosition(_CorrectedCopy):
+    """``measured_velocity``: the kinematics of eq (1), ṗ = J(ψ) ν, integrated with AUV i's
+    measured yaw and body velocity (DVL / IMU; no model and no flow estimate)."""
+
+    def _advance(self, theta, measured, applied_thrust) -> np.ndarray:
         psi, u, v, w = measured[:, 3], measured[:, 4], measured[:, 5], measured[:, 6]
         c, s = np.cos(psi), np.sin(psi)  # ṗ = J(ψ) ν (eq 1's kinematics)
         state = self.state.copy()
@@ -590,15 +623,31 @@ class OnboardTwins:
         state[:, 1] += self.dt_s * (s * u + c * v)
         state[:, 2] += self.dt_s * w
         state[:, 3:] = measured[:, 3:]
-        self.state = state
+        return state
 
-    def end_sync_part(self) -> None:
-        """The filtered correction towards the sync part's measurements (as
-        :meth:`DigitalTwin.sync`)."""
-        if self.mode == "twin_policy" or not self._measured:
-            self._measured, self._own = [], []
-            return
-        correction = (np.stack(self._measured) - np.stack(self._own)).mean(axis=0)
-        correction[:, 3] = np.angle(np.exp(1j * correction[:, 3]))
-        self.state = self.state + self.sync_gain * correction
-        self._measured, self._own = [], []
+
+#: every ``comm.own_twin_input`` value and the :class:`OwnPosition` that implements it
+OWN_POSITIONS: dict[str, type] = {
+    "twin_policy": TwinPolicyPosition,
+    "applied_thrust": AppliedThrustPosition,
+    "measured_velocity": MeasuredVelocityPosition,
+}
+#: What AUV i's on-board copy of its own twin integrates between syncs (``comm.own_twin_input``).
+OWN_TWIN_INPUTS = tuple(OWN_POSITIONS)
+
+
+def onboard_twins(
+    mode: str,
+    start_states: np.ndarray,
+    estimated_alpha: np.ndarray | None,
+    dt_s: float,
+    sync_gain: float,
+) -> OwnPosition:
+    """The :class:`OwnPosition` of ``mode`` (``comm.own_twin_input``, one of
+    :data:`OWN_TWIN_INPUTS`) from the AUVs' start (N, 8), the estimated flow (P, 5) or None, the
+    loop's step (s) and the sync gain."""
+    if mode not in OWN_POSITIONS:
+        raise ValueError(f"own twin input must be one of {OWN_TWIN_INPUTS}, not {mode!r}")
+    return OWN_POSITIONS[mode](start_states, estimated_alpha, dt_s, sync_gain)
+
+

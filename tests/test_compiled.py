@@ -1,6 +1,5 @@
 """The compiled-and-cached CasADi path agrees with CasADi's VM."""
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -138,15 +137,8 @@ def test_source_digest_follows_the_imports(tmp_path):
         "dynamics", "flow", "twin", "survey", "control", "irl"
     }
     # the simulate step's key covers the model it compiles, not the CLI or the figures
-    package = Path(compiled.__file__).parent
-    closure = set()
-    todo = ["simulate"]
-    while todo:
-        name = todo.pop()
-        if name not in closure and (package / f"{name}.py").is_file():
-            closure.add(name)
-            todo.extend(compiled._imported_modules(package / f"{name}.py"))
-    assert {"dynamics", "flow", "control", "simulate"} <= closure
+    closure = set(compiled.module_source_files("dtrepro.simulate"))
+    assert {"dynamics", "flow", "control", "control.thrust", "simulate"} <= closure
     assert not {"cli", "runner"} & closure
     assert compiled.model_source_digest("dtrepro.simulate") != compiled.model_source_digest(
         "dtrepro.flow"

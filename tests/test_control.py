@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from dtrepro.control import (
+    AccelerationInput,
     BarrierSettings,
-    IRLSettings,
     SwarmGeometry,
     auv_barrier_accel,
     casadi_inverse_dynamics,
@@ -190,7 +190,7 @@ def test_learned_gains_match_riccati():
     theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
     q = np.array([2.5, 1.5])
     r = np.array([0.5, 0.5, 0.5, 5.0])
-    s = IRLSettings(
+    s = AccelerationInput(
         input_weight=r,
         yaw_weight=1.0,
         delta_V=0.3,
@@ -201,6 +201,7 @@ def test_learned_gains_match_riccati():
         rollouts=6,
         rollout_s=20,
         exploration_mps2=0.02,
+        max_error_m=0.35,
         dt_s=0.05,
     )
     pol = learn_policies(q, theta, ALPHA, s, np.random.default_rng(0), np.zeros((2, 3)), 0.0)
@@ -251,7 +252,7 @@ def test_barrier_and_irl_settings_come_from_the_config():
     assert barrier.min_separation_m == 0.3
     assert barrier.safe_distance_m == safety.safe_distance_rho_m
     assert barrier.gradient_cap == control.barrier_gradient_cap
-    irl_settings = IRLSettings.from_config(control, 0.05)
+    irl_settings = AccelerationInput.from_config(control, 0.05, np.full(4, 80.0))
     assert irl_settings.rel_tol == control.irl_rel_tol
     assert irl_settings.max_iterations == control.irl_max_iterations
     np.testing.assert_array_equal(irl_settings.input_weight, control.input_weight_R)

@@ -11,11 +11,7 @@ from dtrepro import irl
 from dtrepro.config import ControlConfig
 from dtrepro.control import (
     PolicyNotAdmissibleError,
-    ThrustIRLSettings,
-    _check_admissible,
-    _drag_excess,
-    _thrust_policy_features,
-    _thrust_value_features,
+    ThrustInput,
     barrier_thrust,
     body_error_state,
     hold_thrust,
@@ -24,6 +20,12 @@ from dtrepro.control import (
     linearised_lqr_weights,
     twin_linearisation,
 )
+from dtrepro.control.thrust import (
+    _check_admissible,
+    _drag_excess,
+    _thrust_policy_features,
+    _thrust_value_features,
+)
 from dtrepro.dynamics import THETA_INDEX, bluerov2_heavy, rhs, stack_theta
 from dtrepro.flow import RBFField
 
@@ -31,8 +33,8 @@ ALPHA = np.array([[0.4, -1.0, 0.5, -0.5, 1.5], [-0.2, 1.0, -0.5, -0.5, 2.0]])
 LIMITS = np.array([80.0, 80.0, 80.0, 10.0])
 
 
-def _settings(**overrides) -> ThrustIRLSettings:
-    return replace(ThrustIRLSettings.from_config(ControlConfig(), 0.05, LIMITS), **overrides)
+def _settings(**overrides) -> ThrustInput:
+    return replace(ThrustInput.from_config(ControlConfig(), 0.05, LIMITS), **overrides)
 
 
 def test_drag_features_are_the_gradients_of_the_value_terms():
@@ -233,10 +235,10 @@ def test_function_norms_move_only_the_stop_rule():
 def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
     """control.thrust_irl_retries: a vehicle failing the admissibility test is learned again
     from fresh twin data (counted); with no retries left the learner raises."""
-    from dtrepro import control
+    from dtrepro.control import thrust
 
     calls = []
-    real = control._inadmissible
+    real = thrust._inadmissible
 
     def first_check_fails_vehicle_1(costs, start, end):
         bad = real(costs, start, end)
@@ -246,7 +248,7 @@ def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
             bad[: len(costs) // 2] = True  # every check start of vehicle 1 (of 2)
         return bad
 
-    monkeypatch.setattr(control, "_inadmissible", first_check_fails_vehicle_1)
+    monkeypatch.setattr(thrust, "_inadmissible", first_check_fails_vehicle_1)
     theta = stack_theta([bluerov2_heavy().with_neutral_buoyancy()] * 2)
     anchor = np.array([[0.5, 0.2, -1.0], [-0.4, 0.1, -0.8]])
     quick = {"rollouts": 12, "rollout_s": 10.0, "check_rollout_s": 20.0, "check_starts": 4,

@@ -27,3 +27,35 @@ def test_no_positional_none_placeholders():
 def test_no_library_default_duplicates_a_config_default():
     """A setting the config defines has no second default in the library that could drift."""
     assert structure.duplicated_defaults() == []
+
+
+# ------------------------------------------------------------------- policy inputs (issue 24)
+def test_no_isinstance_dispatch_on_policy_types():
+    """The loop and the stage call the policy input's methods; none asks which input it holds."""
+    assert structure.isinstance_policy_dispatch() == []
+    probe = {"probe.py": "if isinstance(policy, ThrustPolicy):\n    pass\n"
+                         "ok = isinstance(x, (int, dtrepro.control.ThrustInput))\n"
+                         "fine = isinstance(x, float)\n"}
+    assert structure.isinstance_policy_dispatch(probe) == ["probe.py:1", "probe.py:3"]
+
+
+def test_no_parallel_acceleration_thrust_pairs():
+    """Each policy input is one object in a module of its own: no module-level name X with a
+    sibling X-with-thrust (the counter finds the forks it was built on)."""
+    assert structure.parallel_policy_pairs() == []
+    probe = {"probe.py": "def _rollout_step(): ...\ndef _thrust_rollout_step(): ...\n"
+                         "def casadi_vehicle_accel(): ...\ndef casadi_vehicle_thrust(): ...\n"
+                         "class LearnedPolicy: ...\nclass ThrustPolicy: ...\n"
+                         "def hold_thrust(): ...\n"}
+    assert structure.parallel_policy_pairs(probe) == [
+        "probe.py: _rollout_step / _thrust_rollout_step",
+        "probe.py: casadi_vehicle_accel / casadi_vehicle_thrust",
+        "probe.py: LearnedPolicy / ThrustPolicy",
+    ]
+
+
+def test_no_module_over_1200_lines_in_the_controller():
+    for path in sorted((structure.PACKAGE / "control").glob("*.py")):
+        assert len(path.read_text().splitlines()) <= 1200, path
+    for name in ("simulate.py", "twin.py", "irl.py", "barriers.py"):
+        assert len((structure.PACKAGE / name).read_text().splitlines()) <= 1200, name

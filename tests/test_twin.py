@@ -177,9 +177,9 @@ def test_digital_twin_sync_is_the_filtered_correction():
 
 
 def _onboard(mode, start, sync_gain=1.0):
-    from dtrepro.twin import OnboardTwins
+    from dtrepro.twin import onboard_twins
 
-    return OnboardTwins(mode, start, ALPHA, 0.05, sync_gain)
+    return onboard_twins(mode, start, ALPHA, 0.05, sync_gain)
 
 
 def test_onboard_twin_integrates_the_applied_thrust_in_the_twin_model():
@@ -226,3 +226,17 @@ def test_onboard_twin_sync_correction_and_the_virtual_twin_reading():
     np.testing.assert_array_equal(policy.position(virtual), virtual[:, :3])
     with pytest.raises(ValueError, match="own twin input"):
         _onboard("teleport", x0)
+
+
+def test_every_own_twin_input_has_an_own_position_class():
+    """One :class:`~dtrepro.twin.OwnPosition` class per ``comm.own_twin_input`` value of the
+    config schema, each with the protocol's methods."""
+    import typing
+
+    from dtrepro.config import CommConfig
+    from dtrepro.twin import OWN_POSITIONS
+
+    values = typing.get_args(CommConfig.model_fields["own_twin_input"].annotation)
+    assert set(OWN_POSITIONS) == set(values)
+    for cls in OWN_POSITIONS.values():
+        assert all(callable(getattr(cls, m, None)) for m in ("position", "step", "end_sync_part"))

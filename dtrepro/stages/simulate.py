@@ -10,7 +10,7 @@ is its result (``irl.admissible`` 0 in its ``metrics.json``, no closed-loop run)
 The two baselines without the twin exchange measured positions at every control step:
 ``no-dt`` is the paper's ("eliminate the DT models", refs 8-15): the vehicle's nominal parameters
 (the twins' prior Ξ^DT, never matched), no flow estimate (zero current) and policies learned by
-the same IRL (:func:`dtrepro.control.learn_policies`) on that nominal model without current
+the same IRL (:meth:`dtrepro.control.PolicyInput.learn`) on that nominal model without current
 (:func:`nominal_knowledge`); ``no-dt-model`` keeps the method's controller and model knowledge
 (Ξ^DT prior, the estimated flow, the twin-learned policies) and only replaces the twin by
 real-time exchange.
@@ -35,13 +35,10 @@ from dtrepro.barriers import PairTrackSettings
 from dtrepro.config import Scenario, validate_scenario
 from dtrepro.control import (
     BarrierSettings,
-    IRLSettings,
-    LearnedPolicy,
+    Policy,
+    PolicyInput,
     PolicyNotAdmissibleError,
-    ThrustIRLSettings,
-    ThrustPolicy,
-    learn_policies,
-    riccati_double_integrator,
+    policy_input_from_config,
 )
 from dtrepro.dynamics import STATE_NAMES
 from dtrepro.flow import RBFField
@@ -90,8 +87,8 @@ def build_setup(
     cfg: Scenario,
     links: np.ndarray,
     estimated: RBFField,
-    policy_auv: LearnedPolicy,
-    policy_twin: LearnedPolicy,
+    policy_auv: Policy,
+    policy_twin: Policy,
 ) -> SimSetup:
     n = cfg.swarm.n_auv
     adjacency = np.zeros((n, n), dtype=bool)
@@ -124,9 +121,16 @@ def build_setup(
         change=MassChange.from_config(cfg.change, cfg.swarm),
         policy_auv=policy_auv,
         policy_twin=policy_twin,
+        policy_input=policy_input(cfg),
         own_position=cfg.comm.own_position,
         own_twin_input=cfg.comm.own_twin_input,
     )
+
+
+def policy_input(cfg: Scenario) -> PolicyInput:
+    """The scenario's policy input (``control.policy_input``) with its IRL settings."""
+    limits = np.asarray(cfg.vehicle.thrust_limits, dtype=float)
+    return policy_input_from_config(cfg.control, cfg.sim.dt_s, limits)
 
 
 def learn(
@@ -145,19 +149,14 @@ def learn(
     adjacency[links[:, 1], links[:, 0]] = True
     geo = common.geometry(cfg, adjacency)
     anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
-    if cfg.control.policy_input == "thrust":
-        limits = np.asarray(cfg.vehicle.thrust_limits, dtype=float)
-        settings = ThrustIRLSettings.from_config(cfg.control, cfg.sim.dt_s, limits)
-    else:
-        settings = IRLSettings.from_config(cfg.control, cfg.sim.dt_s)
+    irl_input = policy_input(cfg)
     twin = common.twin_theta(cfg)
     policies = {}
     for group in groups:
-        policies[group] = learn_policies(
+        policies[group] = irl_input.learn(
             geo.q,
             twin,
             np.asarray(estimated.alpha),
-            settings,
             ctx.sub_rng(f"irl/{group}"),
             anchor,
             geo.desired_yaw_rad,
@@ -171,7 +170,7 @@ def nominal_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray):
     The vehicles' nominal (datasheet) parameters are the twins' prior Ξ^DT (never matched); there
     is no flow estimate (the controllers' flow is :func:`~dtrepro.stages.common.zero_current`,
     which reads nothing of the truth); the policies are learned by
-    :func:`dtrepro.control.learn_policies` on that nominal model without current (random stream
+    :meth:`dtrepro.control.PolicyInput.learn` on that nominal model without current (random stream
     ``irl/nominal``). Returns
     ``(setup, policies, summary)``.
     """
@@ -182,11 +181,12 @@ def nominal_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray):
     return setup, policies, policy_summary(cfg, geo, policies)
 
 
-def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | ThrustPolicy]) -> dict:
-    """IRL convergence (both policy inputs) and its checks: for the acceleration policy the
-    learned gains against the closed-form Riccati solution; for the thrust policy the
-    iterations to the Table 1 rule, the data matrix's condition number and the learned V(X₀)
-    against the closed-loop cost measured by rollout on the twin (:func:`learn_thrust_policies`)."""
+def policy_summary(cfg: Scenario, geo, policies: dict[str, Policy]) -> dict:
+    """IRL convergence (both policy inputs) and the policy input's own checks
+    (:meth:`dtrepro.control.PolicyInput.summary`: for the acceleration policy the learned gains
+    against the closed-form Riccati solution; for the thrust policy the data matrix's condition
+    number, the learned V(X₀) against the closed-loop cost measured by rollout on the twin and
+    the admissibility retries)."""
     iters = np.concatenate([p.iterations for p in policies.values()])
     conv = np.concatenate([p.converged for p in policies.values()])
     t1 = np.concatenate([p.table1_iteration for p in policies.values()])
@@ -198,26 +198,7 @@ def policy_summary(cfg: Scenario, geo, policies: dict[str, LearnedPolicy | Thrus
         # None (null: a threshold on it fails) when a vehicle never met the rule
         "irl.iterations_to_table1": int(t1.max()) + 1 if (t1 >= 0).all() else None,
     }
-    if cfg.control.policy_input == "thrust":
-        diag = [p.diagnostics for p in policies.values()]
-        rel = np.concatenate([d["value_vs_rollout_rel"].ravel() for d in diag])
-        out["irl.data_condition_number"] = float(
-            max(d["condition_number_max"].max() for d in diag)
-        )
-        out["irl.value_vs_rollout_median_rel"] = float(np.median(rel))
-        out["irl.value_vs_rollout_max_rel"] = float(rel.max())
-        out["irl.value_check_starts"] = int(rel.size)
-        out["irl.admissibility_retries"] = int(sum(d["retries"].sum() for d in diag))
-        return out
-    r = np.asarray(cfg.control.input_weight_R, dtype=float)
-    worst = 0.0
-    for pol in policies.values():
-        for i in range(pol.policy_weights.shape[0]):
-            for axis in range(3):
-                _, k = riccati_double_integrator(float(geo.q[i]), float(r[axis]))
-                learned = -pol.policy_weights[i, axis, [axis, axis + 4]]
-                worst = max(worst, float(np.max(np.abs(learned - k) / k)))
-    out["irl.riccati_gain_rel_error_max"] = worst
+    out.update(policy_input(cfg).summary(policies, geo.q))
     return out
 
 
@@ -277,7 +258,7 @@ def matching_frame(res: SimResult) -> dict[str, np.ndarray]:
     }
 
 
-def irl_history_frame(policies: dict[str, LearnedPolicy]) -> list[dict]:
+def irl_history_frame(policies: dict[str, Policy]) -> list[dict]:
     rows = []
     for group, pol in policies.items():
         for i, hist in enumerate(pol.history):
@@ -298,25 +279,10 @@ def irl_history_frame(policies: dict[str, LearnedPolicy]) -> list[dict]:
     return rows
 
 
-_BASIS_DOCS = {
-    "acceleration": {
-        "state": "X = [x - x_ref, y - y_ref, z - z_ref, psi - psi_des, xdot, ydot, zdot, r]",
-        "value": "quadratic monomials X_i X_j (i <= j), 36 terms",
-        "policy": "linear X (8 terms) per input; input = [xddot, yddot, zddot, psiddot]",
-    },
-    "thrust": {
-        "state": "X = [R_z(psi)^T (p - p_ref) (saturated), psi - psi_des, u, v, w, r]",
-        "value": "X_i X_j (i <= j, 36), h_k(nu_k) (4), e_k h'_k(nu_k) (4); h_k = |nu_k - c_k|^3 "
-        "minus its 2nd-order Taylor polynomial about nu = 0, c = body-frame estimated current",
-        "policy": "X (8), h'_k (4), e_k h''_k (4) per input; input = tau - tau_ff (N, N, N, N m)",
-    },
-}
-
-
-def weights_doc(policies: dict[str, LearnedPolicy | ThrustPolicy]) -> dict:
-    kind = "thrust" if isinstance(next(iter(policies.values())), ThrustPolicy) else "acceleration"
+def weights_doc(policies: dict[str, Policy], irl_input: PolicyInput) -> dict:
+    """``weights.json``: the bases of the policy input and every group's learned weights."""
     return {
-        "basis": _BASIS_DOCS[kind],
+        "basis": irl_input.basis_doc,
         **{
             group: {
                 "policy_weights": pol.policy_weights.tolist(),
@@ -487,7 +453,7 @@ def _run_variant(cfg, setup, policies, summary, name, writer, rng, progress) -> 
     writer.csv("obstacles.csv", obstacles_frame(res))
     writer.csv("ledger.csv", ledger_frame(res))
     writer.csv("irl_history.csv", irl_history_frame(policies))
-    writer.json("weights.json", weights_doc(policies))
+    writer.json("weights.json", weights_doc(policies, setup.policy_input))
     if res.matching_t.size:
         writer.csv("matching_history.csv", matching_frame(res))
     writer.json("metrics.json", metrics)

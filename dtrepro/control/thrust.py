@@ -1,541 +1,61 @@
-"""The swarm controller of eq (10)-(17), built on the generic IRL solver (:mod:`dtrepro.irl`).
+"""The thrust policy input (``control.policy_input: thrust``, the paper's eq 11 / eq 17): the
+learned policy outputs τ_i itself.
 
-Structure (docs/paper-mapping.md, "Controller"):
+Design (docs/paper-mapping.md, "Controller", and PITFALLS "Thrust-level IRL"):
 
-* **Cost of eq (10), local form.** For AUV i with neighbours N_i held at their current positions,
-  Σ_j ᾱ‖e_ij‖² + β‖e_1tar‖² = q_i ‖p_i − p_i^ref‖² + const, with q_i = ᾱ|N_i| + β_i and
-  p_i^ref = (ᾱ Σ_j (p_j − γ_ij) + β_i p_t) / q_i (γ_ij = p_j − p_i). The learned part of the policy
-  acts on X_i = [p_i − p_i^ref, ψ_i − ψ_des, ṗ_i, r_i] (8 states).
-* **Policy input** (``control.policy_input``). ``thrust`` (the paper's eq 11/17, the default):
-  the IRL learns τ_i itself on the twin's 4-DOF model with one constant model-based term, the
-  hold thrust τ_ff (section "thrust-level policy" below, :func:`learn_thrust_policies`).
-  ``acceleration`` (the easier reading, kept as the switch): the two items below.
-* **Model-based layer** (``acceleration``). The learned input is the inertial acceleration
-  a = [p̈; ψ̈] (per unit of the learned weights R). The thrust that realises it is computed from
-  the vehicle model of eq (1) with the *twin's* parameter set Ξ^DT and the *estimated* flow
-  (inverse dynamics,
-  :func:`inverse_dynamics`). This is where the twin parameters enter the controller: a wrong mass
-  or buoyancy in Ξ^DT means the realised acceleration differs from the learned one, which is what
-  the matching of eq (18)-(20) corrects.
-* **IRL (eq 11-17)** (``acceleration``). The policy a = W_τ X is learnt off-policy in the twin
-  (noise-free virtual data, as PITFALLS recommends): rollouts of the twin vehicle under the model
-  layer, behaviour policy = initial policy + small exploration, regression on the *realised*
-  acceleration. The learner never reads the model (:func:`dtrepro.irl.solve_off_policy_irl` gets
-  data only).
-* **Barriers of eq (10)** (:mod:`dtrepro.barriers`, re-exported here). The inter-AUV term
-  k_ij/(‖p_i − p_j‖ − R#)² and the obstacle term k_o/(d_io − ρ)² enter as −gain·∇(barrier cost)
-  added to the learned command (``control.barrier_form``: eq10 or potential_field;
-  ``control.barriers`` off removes them).
+* X = [R_z(ψ)ᵀ(p − p_ref) (saturated), wrap(ψ − ψ_des), u, v, w, r] (8, body frame);
+* τ = τ_ff + W_τ ϖ_τ(X), ϖ_τ = [X, h'_k, e_k h''_k] (16 features);
+* V = W_v ϖ_v(X), ϖ_v = [X_i X_j (i ≤ j), h_k, e_k h'_k] (44 features),
 
-Everything here is vectorised over vehicles; no function integrates the plant or reads true
-parameters.
+with h_k(ν_k) the part of |ν_k − c_k|³ beyond second order about the equilibrium (ν = 0, relative
+velocity −c_k), c = R_z(ψ_des)ᵀ v̂^c(anchor) the body-frame *estimated* current at the formation
+point (c_r = 0). The only model-based term is the constant hold thrust τ_ff: the thrust that keeps
+the twin (Ξ^DT, estimated current) at rest at its formation point (inverse dynamics at that one
+state with zero acceleration); the state-dependent inversion is not in this path. The barrier
+accelerations of eq (10) become thrust with the twin's inertia (:func:`barrier_thrust`).
+
+The IRL rollouts run the twin's full 4-DOF model under saturated thrust; every learned policy is
+checked on the twin (admissibility, V(X₀) against the closed-loop cost) and learned again from
+fresh data when it fails (:class:`ThrustInput`, the :class:`~dtrepro.control.base.PolicyInput`
+of this reading).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import casadi as ca
 import numpy as np
 
 from dtrepro import irl
 from dtrepro.backend import CASADI, NUMPY
-from dtrepro.barriers import (  # re-exported: the barrier terms of eq (10) live in barriers.py
-    BarrierSettings,
-    casadi_barrier_accel,
-)
-from dtrepro.barriers import auv_barrier_accel as auv_barrier_accel
-from dtrepro.barriers import cylinder_offsets as cylinder_offsets
-from dtrepro.barriers import obstacle_barrier_accel as obstacle_barrier_accel
 from dtrepro.compiled import BufferedFunction, compiled_build
-from dtrepro.dynamics import N_THETA, THETA_INDEX, casadi_rhs, casadi_rk4_step, rhs
-from dtrepro.flow import RBFField, rbf_velocity_casadi, rbf_velocity_casadi_function
+from dtrepro.control.acceleration import casadi_vehicle_accel
+from dtrepro.control.base import (
+    Policy,
+    PolicyNotAdmissibleError,
+    closed_loop_step,
+    flow_alpha_or_still,
+    mapped_step,
+)
+from dtrepro.control.geometry import (
+    inertia_columns,
+    inertia_diagonal,
+    inverse_dynamics,
+    saturated_error,
+    wrap_angle,
+)
+from dtrepro.dynamics import N_THETA, casadi_rk4_step, rhs
+from dtrepro.flow import RBFField, rbf_velocity_casadi
 
 if TYPE_CHECKING:
     from dtrepro.config import ControlConfig
+    from dtrepro.control.geometry import SwarmGeometry
+    from dtrepro.flow import FlowField
 
 
-# --------------------------------------------------------------------------- model-based layer
-def inertia_diagonal(theta: np.ndarray) -> np.ndarray:
-    """Diagonal of M = M_RB + M_A for parameter vectors θ (N, nθ) → (N, 4)."""
-    th = np.atleast_2d(theta)
-    m = th[:, THETA_INDEX["mass_kg"]]
-    iz = th[:, THETA_INDEX["inertia_z_kg_m2"]]
-    added = th[:, [THETA_INDEX[f"added_mass_{d}"] for d in "uvwr"]]
-    return np.stack([m, m, m, iz], axis=1) + added
-
-
-def _ground_velocity_terms(ops, x: list) -> list:
-    """[ẋ, ẏ, ż, ψ̇] = J(ψ) ν from the state components (numpy columns or CasADi scalars)."""
-    c, s = ops.cos(x[3]), ops.sin(x[3])
-    return [c * x[4] - s * x[5], s * x[4] + c * x[5], x[6], x[7]]
-
-
-def ground_velocity(x: np.ndarray) -> np.ndarray:
-    """Inertial velocity [ẋ, ẏ, ż, ψ̇] = J(ψ) ν for states (N, 8) → (N, 4)."""
-    return np.stack(_ground_velocity_terms(NUMPY, list(x.T)), axis=1)
-
-
-def _desired_body_rates(ops, x: list, accel: list) -> list:
-    """ν̇_des = −S(r)ν + J(ψ)ᵀ a (one expression for numpy columns and CasADi scalars)."""
-    psi, u, v, r = x[3], x[4], x[5], x[7]
-    c, s = ops.cos(psi), ops.sin(psi)
-    return [
-        r * v + c * accel[0] + s * accel[1],
-        -r * u - s * accel[0] + c * accel[1],
-        accel[2],
-        accel[3],
-    ]
-
-
-def _inertia_columns(th: list) -> list:
-    return [th[0] + th[2], th[0] + th[3], th[0] + th[4], th[1] + th[5]]
-
-
-def inverse_dynamics(
-    x: np.ndarray,
-    accel: np.ndarray,
-    theta: np.ndarray,
-    current: np.ndarray | None,
-    current_jacobian: np.ndarray | None,
-) -> np.ndarray:
-    """Thrust τ (N, 4) that gives the inertial acceleration ``accel`` = [p̈; ψ̈] under eq (1).
-
-    Uses the model's own right-hand side (surface off: the controller assumes a submerged
-    vehicle): ν̇_des = −S(r)ν + J(ψ)ᵀ a and τ = M (ν̇_des − ν̇|_{τ=0}).
-
-    Parameters
-    ----------
-    x : (N, 8) model state (measured for an AUV, the twin's own for a twin).
-    accel : (N, 4) desired inertial accelerations (m/s², m/s², m/s², rad/s²).
-    theta : (N, nθ) parameters the controller believes (the twin set Ξ^DT).
-    current, current_jacobian : the *estimated* flow at the vehicles (m/s, 1/s), or None.
-    """
-    nu_dot = np.stack(_desired_body_rates(NUMPY, list(x.T), list(accel.T)), axis=1)
-    free = rhs(x, np.zeros((x.shape[0], 4)), current, current_jacobian, theta, surface=False)[:, 4:]
-    return inertia_diagonal(theta) * (nu_dot - free)
-
-
-@lru_cache(maxsize=16)
-def casadi_inverse_dynamics(n_neurons: int, n_vehicles: int) -> ca.Function:
-    """:func:`inverse_dynamics` with the RBF flow of eq (2) inside, compiled by CasADi and mapped
-    over ``n_vehicles``: ``(x[8×n], a[4×n], theta[nθ×n], alpha[5P×n]) -> tau[4×n]``."""
-    x = ca.SX.sym("x", 8)
-    a = ca.SX.sym("a", 4)
-    th = ca.SX.sym("theta", N_THETA)
-    alpha = ca.SX.sym("alpha", 5 * n_neurons)
-    v, g = rbf_velocity_casadi_function(n_neurons)(x[0:3], alpha)
-    free = casadi_rhs(surface=False)(x, ca.SX.zeros(4), v, g, th)[4:8]
-    desired = _desired_body_rates(CASADI, [x[k] for k in range(8)], [a[k] for k in range(4)])
-    inertia = _inertia_columns([th[k] for k in range(N_THETA)])
-    tau = ca.vertcat(*[inertia[k] * (desired[k] - free[k]) for k in range(4)])
-    fn = ca.Function("inverse_dynamics", [x, a, th, alpha], [tau])
-    return fn.map(n_vehicles)
-
-
-# --------------------------------------------------------------------------- local cost (eq 10)
-@dataclass(frozen=True)
-class SwarmGeometry:
-    """Formation data every controller needs.
-
-    Parameters
-    ----------
-    offsets_m : (N, 3) desired position of each AUV relative to the leader (γ_ij = o_j − o_i).
-    adjacency : (N, N) bool, the planned communication topology N_i (eq 8).
-    target_m : (3,) the leader's destination p_t (known to the leader only: β_i = 0 otherwise).
-    beta : (N,) β_i of eq (10) (1 for the leader, 0 for the followers).
-    alpha_bar : ᾱ of eq (10).
-    desired_yaw_rad : heading every AUV holds (not given by the paper).
-    """
-
-    offsets_m: np.ndarray
-    adjacency: np.ndarray
-    target_m: np.ndarray
-    beta: np.ndarray
-    alpha_bar: float
-    desired_yaw_rad: float
-
-    @property
-    def n(self) -> int:
-        return self.offsets_m.shape[0]
-
-    @property
-    def q(self) -> np.ndarray:
-        """Weight q_i = ᾱ|N_i| + β_i of the local quadratic cost (N,)."""
-        return self.alpha_bar * self.adjacency.sum(axis=1) + self.beta
-
-
-def reference_positions(geometry: SwarmGeometry, neighbour_view_m: np.ndarray) -> np.ndarray:
-    """p_i^ref (N, 3) minimising AUV i's quadratic cost of eq (10) for fixed neighbours.
-
-    Parameters
-    ----------
-    neighbour_view_m : (N, N, 3) position of AUV j as seen by AUV i (measured in the sync part
-        of T_w, the twin's otherwise: eq 9).
-    """
-    a = geometry.adjacency.astype(float)
-    off = geometry.offsets_m
-    # p_j − γ_ij = p_j − o_j + o_i
-    desired_from_j = neighbour_view_m - off[None, :, :] + off[:, None, :]
-    num = geometry.alpha_bar * np.einsum("ij,ijk->ik", a, desired_from_j)
-    num += geometry.beta[:, None] * geometry.target_m[None, :]
-    return num / geometry.q[:, None]
-
-
-def _wrap_angle(ops, a):
-    """Angle wrapped to (−π, π] (the same as ``np.angle(np.exp(1j a))``)."""
-    return ops.atan2(ops.sin(a), ops.cos(a))
-
-
-def _saturated_error(ops, ex, ey, ez, max_error_m: float):
-    """Position error scaled down to norm ``max_error_m`` if it is longer."""
-    norm = ops.sqrt(ex * ex + ey * ey + ez * ez)
-    scale = ops.fmin(1.0, max_error_m / ops.fmax(norm, 1e-12))
-    return ex * scale, ey * scale, ez * scale
-
-
-def learned_state(
-    x: np.ndarray, reference_m: np.ndarray, desired_yaw_rad: float, max_error_m: float
-) -> np.ndarray:
-    """X_i = [p − p_ref (saturated to ``max_error_m``), wrap(ψ − ψ_des), ṗ, r] (N, 8)."""
-    err = _saturated_error(NUMPY, *(x[:, :3] - reference_m).T, max_error_m)
-    dpsi = _wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
-    return np.concatenate([np.stack(err, axis=1), dpsi[:, None], ground_velocity(x)], axis=1)
-
-
-CONTROLLER_PARAMETERS = (
-    "alpha_bar",
-    "max_error_m",
-    "desired_yaw_rad",
-    "sensing_radius_m",
-    *BarrierSettings.__dataclass_fields__,
-)
-"""Order of the ``params`` input of :func:`casadi_vehicle_accel`."""
-
-
-def controller_parameters(
-    alpha_bar: float,
-    max_error_m: float,
-    desired_yaw_rad: float,
-    sensing_radius_m: float,
-    barrier: BarrierSettings,
-) -> np.ndarray:
-    """The ``params`` vector of :func:`casadi_vehicle_accel` (order: CONTROLLER_PARAMETERS)."""
-    fields = [getattr(barrier, name) for name in BarrierSettings.__dataclass_fields__]
-    return np.array([alpha_bar, max_error_m, desired_yaw_rad, sensing_radius_m, *fields], float)
-
-
-@lru_cache(maxsize=16)
-def casadi_vehicle_accel(n_auv: int, n_obstacles: int) -> ca.Function:
-    """One vehicle's acceleration command (learned policy + barrier gradients) as CasADi.
-
-    The same kernels as the numpy path (:func:`reference_positions`, :func:`learned_state`,
-    :func:`auv_barrier_accel`, :func:`obstacle_barrier_accel`) on symbolic rows: the AUVs and
-    the obstacles are columns. Inputs: ``own`` (8) the controller's state; ``view`` (3×N)
-    neighbours' positions as seen (eq 9); ``adjacency`` (1×N) this vehicle's row of N_i;
-    ``offsets`` (3×N) formation offsets and ``own_offset`` (3); ``beta``; ``target`` (3);
-    ``policy_weights`` (4×8) Ŵ_τ; ``sensed`` (3×N) other AUVs as sensed and ``others`` (1×N) 1 for
-    j ≠ i; ``obstacle_base`` (3×K), ``obstacle_height``, ``obstacle_radius`` (1×K); ``params``
-    (:data:`CONTROLLER_PARAMETERS`). Outputs: ``accel`` (4) and ``active`` (1 if a barrier acted).
-    """
-    ops = CASADI
-    own = ca.SX.sym("own", 8)
-    view = ca.SX.sym("view", 3, n_auv)
-    adjacency = ca.SX.sym("adjacency", 1, n_auv)
-    offsets = ca.SX.sym("offsets", 3, n_auv)
-    own_offset = ca.SX.sym("own_offset", 3)
-    beta = ca.SX.sym("beta")
-    target = ca.SX.sym("target", 3)
-    weights = ca.SX.sym("policy_weights", 4, 8)
-    sensed = ca.SX.sym("sensed", 3, n_auv)
-    others = ca.SX.sym("others", 1, n_auv)
-    base = ca.SX.sym("obstacle_base", 3, n_obstacles)
-    height = ca.SX.sym("obstacle_height", 1, n_obstacles)
-    radius = ca.SX.sym("obstacle_radius", 1, n_obstacles)
-    params = ca.SX.sym("params", len(CONTROLLER_PARAMETERS))
-    alpha_bar, max_error, desired_yaw, sensing = (params[k] for k in range(4))
-    barrier = BarrierSettings(
-        *(params[4 + k] for k in range(len(BarrierSettings.__dataclass_fields__)))
-    )
-
-    q = alpha_bar * ca.sum2(adjacency) + beta
-    ref = [
-        (
-            alpha_bar * ca.sum2(adjacency * (view[c, :] - offsets[c, :] + own_offset[c]))
-            + beta * target[c]
-        )
-        / q
-        for c in range(3)
-    ]
-    err = _saturated_error(ops, own[0] - ref[0], own[1] - ref[1], own[2] - ref[2], max_error)
-    dpsi = _wrap_angle(ops, own[3] - desired_yaw)
-    state = ca.vertcat(*err, dpsi, *_ground_velocity_terms(ops, [own[k] for k in range(8)]))
-    accel = ca.mtimes(weights, state)
-
-    repulsion, active = casadi_barrier_accel(
-        ops,
-        own,
-        (ref[0] - own[0], ref[1] - own[1]),
-        sensed,
-        others,
-        base,
-        height,
-        radius,
-        sensing,
-        barrier,
-        n_obstacles,
-    )
-    accel = accel + ca.vertcat(*repulsion, 0.0)
-    inputs = [
-        own,
-        view,
-        adjacency,
-        offsets,
-        own_offset,
-        beta,
-        target,
-        weights,
-        sensed,
-        others,
-        base,
-        height,
-        radius,
-        params,
-    ]
-    names = [
-        "own",
-        "view",
-        "adjacency",
-        "offsets",
-        "own_offset",
-        "beta",
-        "target",
-        "policy_weights",
-        "sensed",
-        "others",
-        "obstacle_base",
-        "obstacle_height",
-        "obstacle_radius",
-        "params",
-    ]
-    return ca.Function("vehicle_accel", inputs, [accel, active > 0], names, ["accel", "active"])
-
-
-# --------------------------------------------------------------------------- the learned policy
-@dataclass(frozen=True)
-class LearnedPolicy:
-    """Learned weights of eq (14) for a group of vehicles.
-
-    policy_weights : (N, 4, 8) actor weights Ŵ_τ (a = Ŵ_τ X, linear basis ϖ_τ(X) = X);
-    value_weights : (N, 36) critic weights Ŵ_v on the quadratic basis of X;
-    iterations, converged, table1_iteration : per vehicle.
-    """
-
-    policy_weights: np.ndarray
-    value_weights: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    table1_iteration: np.ndarray
-    history: tuple
-
-    def accel(self, learned_x: np.ndarray) -> np.ndarray:
-        """a (N, 4) = Ŵ_τ X for X (N, 8)."""
-        return np.einsum("nij,nj->ni", self.policy_weights, learned_x)
-
-
-@dataclass(frozen=True)
-class IRLSettings:
-    """Data and stopping settings for learning a group's policies in the twin."""
-
-    input_weight: np.ndarray  # R (4,)
-    yaw_weight: float
-    delta_V: float
-    delta_tau: float
-    rel_tol: float
-    max_iterations: int
-    interval_s: float
-    rollouts: int
-    rollout_s: float
-    exploration_mps2: float
-    dt_s: float
-    initial_gain: tuple[float, float] = (0.02, 0.3)  # (k_p, k_d) of the initial policy
-
-    @classmethod
-    def from_config(cls, control: ControlConfig, dt_s: float) -> IRLSettings:
-        """The IRL settings of the ``control`` section; ``dt_s`` (s) the rollouts' step."""
-        return cls(
-            input_weight=np.asarray(control.input_weight_R, dtype=float),
-            yaw_weight=control.yaw_weight,
-            delta_V=control.delta_V,
-            delta_tau=control.delta_tau,
-            rel_tol=control.irl_rel_tol,
-            max_iterations=control.irl_max_iterations,
-            interval_s=control.irl_interval_s,
-            rollouts=control.irl_rollouts,
-            rollout_s=control.irl_rollout_s,
-            exploration_mps2=control.irl_exploration_mps2,
-            dt_s=dt_s,
-        )
-
-
-def riccati_double_integrator(q: float, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """P and K of ẍ = u with cost q x² + r u² (closed form), for validating the learned weights."""
-    kp = np.sqrt(q / r)
-    kd = np.sqrt(2.0 * kp)
-    p = np.array(
-        [[np.sqrt(q) * np.sqrt(2.0 * np.sqrt(q * r)), np.sqrt(q * r)], [np.sqrt(q * r), r * kd]]
-    )
-    return p, np.array([kp, kd])
-
-
-@lru_cache(maxsize=8)
-def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
-    """:func:`_rollout_step` compiled once per machine and mapped over ``n_vehicles``
-    (α and dt shared)."""
-    fn = compiled_build(_rollout_step, n_neurons)
-    shared = [fn.index_in("alpha"), fn.index_in("dt")]
-    return BufferedFunction(fn.map("irl_rollout_map", "serial", n_vehicles, shared, []))
-
-
-def _rollout_step(n_neurons: int) -> ca.Function:
-    """Model layer + one RK4 step of the twin (no surface) for the IRL rollouts:
-    ``(x, a, theta, alpha, dt) -> x_next``."""
-    x = ca.SX.sym("x", 8)
-    a = ca.SX.sym("a", 4)
-    th = ca.SX.sym("theta", N_THETA)
-    alpha = ca.SX.sym("alpha", 5 * n_neurons)
-    dt = ca.SX.sym("dt")
-    tau = casadi_inverse_dynamics(n_neurons, 1)(x, a, th, alpha)
-    x_next = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=False)(
-        x, tau, dt, th, alpha
-    )
-    return ca.Function(
-        "irl_rollout_step",
-        [x, a, th, alpha, dt],
-        [x_next],
-        ["x", "a", "theta", "alpha", "dt"],
-        ["x_next"],
-    )
-
-
-def initial_policy_weights(initial_gain: tuple[float, float]) -> np.ndarray:
-    """W_τ⁰ (4, 8) of the initial (stabilising) policy: a = −k_p δp − k_d ṗ on x, y, z and
-    −4 k_p δψ − 2 k_d r on yaw."""
-    k0p, k0d = initial_gain
-    w0 = np.zeros((4, 8))
-    for axis in range(4):
-        w0[axis, axis] = -k0p if axis < 3 else -4 * k0p
-        w0[axis, axis + 4] = -k0d if axis < 3 else -2 * k0d
-    return w0
-
-
-class _TwinRollouts:
-    """The twins of a group in the virtual replica, in learned coordinates X = [p − anchor,
-    ψ − ψ_des, ṗ, r]: each step turns the command a into thrust with the model layer (Ξ^DT, the
-    estimated RBF flow α) and integrates eq (1) (no surface), on one compiled call for all
-    ``rollouts`` copies of every vehicle."""
-
-    def __init__(
-        self,
-        twin_theta: np.ndarray,
-        flow_alpha: np.ndarray,
-        anchor_m: np.ndarray,
-        desired_yaw_rad: float,
-        rollouts: int,
-    ) -> None:
-        n = twin_theta.shape[0]
-        self.anchor = np.repeat(anchor_m, rollouts, axis=0)
-        self.desired_yaw_rad = desired_yaw_rad
-        self.step_fn = _compiled_rollout_step(flow_alpha.shape[0], n * rollouts)
-        self.step_fn.bind("theta", np.repeat(twin_theta, rollouts, axis=0).T)
-        self.step_fn.bind("alpha", np.asarray(flow_alpha, dtype=float).reshape(-1))
-
-    def to_vehicle(self, xl: np.ndarray) -> np.ndarray:
-        psi = xl[:, 3] + self.desired_yaw_rad
-        c, s = np.cos(psi), np.sin(psi)
-        vx, vy = xl[:, 4], xl[:, 5]
-        anchor = self.anchor
-        return np.stack(
-            [
-                xl[:, 0] + anchor[:, 0],
-                xl[:, 1] + anchor[:, 1],
-                xl[:, 2] + anchor[:, 2],
-                psi,
-                c * vx + s * vy,
-                -s * vx + c * vy,
-                xl[:, 6],
-                xl[:, 7],
-            ],
-            axis=1,
-        )
-
-    def to_learned(self, xv: np.ndarray) -> np.ndarray:
-        dpsi = np.angle(np.exp(1j * (xv[:, 3] - self.desired_yaw_rad)))
-        return np.concatenate([xv[:, :3] - self.anchor, dpsi[:, None], ground_velocity(xv)], axis=1)
-
-    def __call__(self, xl: np.ndarray, a: np.ndarray, step: float):
-        """One step of length ``step`` (s): next X and the realised acceleration."""
-        xv_next = self.step_fn(x=self.to_vehicle(xl).T, a=a.T, dt=step)[0].T
-        xl_next = self.to_learned(xv_next)
-        realised = (xl_next[:, 4:] - xl[:, 4:]) / step
-        return xl_next, realised
-
-
-def _random_learned_states(rng: np.random.Generator, count: int) -> np.ndarray:
-    """Rollout starts X (count, 8) around the anchor: ±0.6 m, ±0.3 rad, ±0.05 m/s, ±0.05 rad/s."""
-    return np.concatenate(
-        [
-            rng.uniform(-0.6, 0.6, (count, 3)),
-            rng.uniform(-0.3, 0.3, (count, 1)),
-            rng.uniform(-0.05, 0.05, (count, 3)),
-            rng.uniform(-0.05, 0.05, (count, 1)),
-        ],
-        axis=1,
-    )
-
-
-def _solve_vehicle(
-    q_i: float, settings: IRLSettings, data, w0: np.ndarray, interval_steps: int
-) -> irl.IRLResult:
-    """Eq (12)-(17) for one vehicle from its rollouts, cost Q(X) = q_i‖δp‖² + q_ψ δψ², R."""
-    qpsi = float(settings.yaw_weight)
-
-    def state_cost(x: np.ndarray) -> np.ndarray:
-        return q_i * np.sum(x[:, :3] ** 2, axis=1) + qpsi * x[:, 3] ** 2
-
-    problem = irl.IRLProblem(
-        state_dim=8,
-        input_dim=4,
-        state_cost=state_cost,
-        input_weight=np.asarray(settings.input_weight, dtype=float),
-        value_basis=irl.quadratic_basis(8),
-        policy_basis=irl.linear_basis(8),
-    )
-    return irl.solve_off_policy_irl(
-        problem,
-        data,
-        w0,
-        interval_steps,
-        delta_V=settings.delta_V,
-        delta_tau=settings.delta_tau,
-        rel_tol=settings.rel_tol,
-        max_iterations=settings.max_iterations,
-    )
-
-
-# --------------------------------------------------------------------------- thrust-level policy
-# ``control.policy_input: thrust`` (the paper's eq 11 / eq 17: the policy outputs τ_i itself).
-# Design (docs/paper-mapping.md, "Controller", and PITFALLS "Thrust-level IRL"):
-#   X = [R_z(ψ)ᵀ(p − p_ref) (saturated), wrap(ψ − ψ_des), u, v, w, r]   (8, body frame)
-#   τ = τ_ff + W_τ ϖ_τ(X),   ϖ_τ = [X, ∂h/∂ν]   (12 features)
-#   V = W_v ϖ_v(X),           ϖ_v = [X_i X_j (i ≤ j), h_u, h_v, h_w, h_r]   (40 features)
-# with h_k(ν_k) the part of |ν_k − c_k|³ beyond second order about the equilibrium (ν = 0, relative
-# velocity −c_k), c = R_z(ψ_des)ᵀ v̂^c(anchor) the body-frame *estimated* current at the formation
-# point (c_r = 0). The only model-based term is the constant hold thrust τ_ff: the thrust that
-# keeps the twin (Ξ^DT, estimated current) at rest at its formation point (inverse_dynamics at
-# that one state with zero acceleration); the state-dependent inversion is not in this path.
 THRUST_VALUE_SIZE = 44
 #: the speed bound of a DOF whose drag features are not clipped (m/s, rad/s)
 UNBOUNDED_SPEED = 1e6
@@ -624,8 +144,8 @@ def body_error_state(
     c, s = np.cos(x[:, 3]), np.sin(x[:, 3])
     d = x[:, :3] - reference_m
     body = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-    err = _saturated_error(NUMPY, *body.T, max_error_m)
-    dpsi = _wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
+    err = saturated_error(NUMPY, *body.T, max_error_m)
+    dpsi = wrap_angle(NUMPY, x[:, 3] - desired_yaw_rad)
     return np.concatenate([np.stack(err, axis=1), dpsi[:, None], x[:, 4:8]], axis=1)
 
 
@@ -660,7 +180,7 @@ class ThrustPolicy:
     (so a matched mass changes the hold thrust); max_error_m : feature saturation;
     speed_bounds_mps : (N, 2, 4) lowest / highest body velocity of each DOF in the vehicle's twin
     data, the range the drag features are evaluated in (±1e6 when unbounded);
-    diagnostics : the learning checks (:func:`learn_thrust_policies`).
+    diagnostics : the learning checks (:func:`ThrustInput.learn`).
     """
 
     policy_weights: np.ndarray
@@ -704,6 +224,8 @@ class ThrustPolicy:
         return hold + np.einsum("nij,nj->ni", self.policy_weights, self.features(xl))
 
 
+
+
 def barrier_thrust(own_x: np.ndarray, barrier_accel: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """The barrier command (inertial acceleration, m/s², (N, 3)) as thrust (N, 4): rotated into
     the body frame and scaled by the twin's inertia diag(M) (``inertia_diagonal``); no yaw part."""
@@ -715,8 +237,9 @@ def barrier_thrust(own_x: np.ndarray, barrier_accel: np.ndarray, theta: np.ndarr
 
 
 @dataclass(frozen=True)
-class ThrustIRLSettings:
-    """Data, exploration, stopping and checking settings of the thrust-level IRL (SI units)."""
+class ThrustInput:
+    """The thrust policy input: the data, exploration, stopping and checking settings of the
+    thrust-level IRL (SI units) and the :class:`~dtrepro.control.base.PolicyInput` methods."""
 
     input_weight: np.ndarray  # R on τ (4,), 1/N² and 1/(N·m)²
     yaw_weight: float
@@ -748,10 +271,18 @@ class ThrustIRLSettings:
     stop_rule: str
     dt_s: float
 
+    kind: ClassVar[str] = "thrust"
+    basis_doc: ClassVar[dict[str, str]] = {
+        "state": "X = [R_z(psi)^T (p - p_ref) (saturated), psi - psi_des, u, v, w, r]",
+        "value": "X_i X_j (i <= j, 36), h_k(nu_k) (4), e_k h'_k(nu_k) (4); h_k = |nu_k - c_k|^3 "
+        "minus its 2nd-order Taylor polynomial about nu = 0, c = body-frame estimated current",
+        "policy": "X (8), h'_k (4), e_k h''_k (4) per input; input = tau - tau_ff (N, N, N, N m)",
+    }
+
     @classmethod
     def from_config(
         cls, control: ControlConfig, dt_s: float, thrust_limits: np.ndarray
-    ) -> ThrustIRLSettings:
+    ) -> ThrustInput:
         """The thrust-IRL fields of the ``control`` section; ``dt_s`` (s) the rollouts' step,
         ``thrust_limits`` the vehicle's (the twin rollouts saturate like the plant)."""
         return cls(
@@ -787,12 +318,102 @@ class ThrustIRLSettings:
         )
 
 
-class PolicyNotAdmissibleError(RuntimeError):
-    """A learned policy failed the admissibility test on the twin (a closed-loop rollout from one
-    of the check starts did not settle with a finite cost): the policy iteration failed."""
+    def learn(
+        self,
+        q: np.ndarray,
+        twin_theta: np.ndarray,
+        flow_alpha: np.ndarray | None,
+        rng: np.random.Generator,
+        anchor_m: np.ndarray,
+        desired_yaw_rad: float,
+    ) -> ThrustPolicy:
+        """Learn τ_i by off-policy IRL (eq 11-17) on the twins' full 4-DOF model, then check it
+        (:func:`learn_thrust_policies`)."""
+        return learn_thrust_policies(self, q, twin_theta, flow_alpha, rng, anchor_m,
+                                     desired_yaw_rad)
+
+    def thrust(
+        self,
+        policy: ThrustPolicy,
+        own_x: np.ndarray,
+        reference_m: np.ndarray,
+        barrier_accel: np.ndarray,
+        theta: np.ndarray,
+        geometry: SwarmGeometry,
+        estimated_flow: FlowField | None,
+    ) -> np.ndarray:
+        """τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) plus the barrier accelerations turned into thrust with
+        the twin's inertia and the body rotation (:func:`barrier_thrust`); τ_ff at the formation
+        points in force (:func:`formation_hold`)."""
+        hold = formation_hold(policy, theta, geometry, estimated_flow)
+        tau = policy.thrust(own_x, reference_m, hold)
+        return tau + barrier_thrust(own_x, barrier_accel, theta)
+
+    def compiled_step(
+        self, n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int
+    ) -> ca.Function:
+        """:func:`_closed_loop_step` compiled once per machine, mapped over ``n_vehicles``."""
+        return _compiled_step(n_neurons, n_vehicles, n_auv, n_obstacles)
+
+    def step_constants(self, policies: list[Policy], alpha_ctrl: np.ndarray) -> dict:
+        """Ŵ_τ (4, 16·M), the estimated current at the anchors (3, M), the feature saturation
+        and the drag features' speed bounds (4, M each) of every stacked vehicle (the thrust
+        path reads no flow field: ``alpha_ctrl`` is not used)."""
+        weights = np.concatenate([pol.policy_weights for pol in policies])  # (M, 4, 16)
+        bounds = np.concatenate([pol.speed_bounds_mps for pol in policies])
+        return {
+            "thrust_weights": weights.transpose(1, 0, 2).reshape(4, -1),
+            "hold_current": np.concatenate([pol.hold_current_mps for pol in policies]).T,
+            "thrust_max_error": policies[0].max_error_m,
+            "speed_lo": bounds[:, 0].T,
+            "speed_hi": bounds[:, 1].T,
+        }
+
+    def step_inputs(
+        self,
+        policies: list[Policy],
+        theta: np.ndarray,
+        geometry: SwarmGeometry,
+        estimated_flow: FlowField | None,
+    ) -> dict:
+        """τ_ff (4, M) of every stacked group for the controllers' ``theta`` at the formation
+        points in force (:func:`formation_hold`)."""
+        n = theta.shape[0] // len(policies)
+        hold = [formation_hold(pol, theta[g * n : (g + 1) * n], geometry, estimated_flow)
+                for g, pol in enumerate(policies)]
+        return {"hold": np.concatenate(hold).T}
+
+    def summary(self, policies: dict[str, Policy], q: np.ndarray) -> dict:
+        """The learning checks (:func:`learn_thrust_policies`): the data matrix's largest
+        condition number, V(X₀) against the closed-loop rollout cost (median and largest relative
+        error over the check starts) and the admissibility retries."""
+        diag = [p.diagnostics for p in policies.values()]
+        rel = np.concatenate([d["value_vs_rollout_rel"].ravel() for d in diag])
+        return {
+            "irl.data_condition_number": float(max(d["condition_number_max"].max() for d in diag)),
+            "irl.value_vs_rollout_median_rel": float(np.median(rel)),
+            "irl.value_vs_rollout_max_rel": float(rel.max()),
+            "irl.value_check_starts": int(rel.size),
+            "irl.admissibility_retries": int(sum(d["retries"].sum() for d in diag)),
+        }
 
 
-def _thrust_rollout_step(n_neurons: int) -> ca.Function:
+def formation_hold(
+    policy: ThrustPolicy, theta: np.ndarray, geometry: SwarmGeometry,
+    estimated_flow: FlowField | None,
+) -> np.ndarray:
+    """τ_ff (N, 4) of a group: the twin (``theta`` = Ξ^DT) held at rest at its formation point
+    in force (p_t + offsets; the change moves it) in the estimated current there (none without
+    an estimate)."""
+    anchor = geometry.target_m[None, :] + geometry.offsets_m
+    if estimated_flow is None:
+        current = (np.zeros_like(anchor), np.zeros((anchor.shape[0], 3, 3)))
+    else:
+        current = estimated_flow.velocity_and_jacobian(anchor, 0.0)
+    return policy.hold(theta, anchor, current)
+
+
+def _rollout_step(n_neurons: int) -> ca.Function:
     """One RK4 step of the twin (no surface) under a saturated thrust, no model inversion:
     ``(x, tau, theta, alpha, limits, dt) -> (x_next, tau_applied)``."""
     x = ca.SX.sym("x", 8)
@@ -815,20 +436,14 @@ def _thrust_rollout_step(n_neurons: int) -> ca.Function:
 
 
 @lru_cache(maxsize=8)
-def _compiled_thrust_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
-    fn = compiled_build(_thrust_rollout_step, n_neurons)
+def _compiled_rollout_step(n_neurons: int, n_vehicles: int) -> BufferedFunction:
+    fn = compiled_build(_rollout_step, n_neurons)
     shared = [fn.index_in("alpha"), fn.index_in("limits"), fn.index_in("dt")]
     return BufferedFunction(fn.map("irl_thrust_rollout_map", "serial", n_vehicles, shared, []))
 
 
-def _flow_alpha_or_still(flow_alpha: np.ndarray | None) -> np.ndarray:
-    """The estimated RBF weights (P, 5), or one zero-weight neuron (no current) when None."""
-    if flow_alpha is None or np.size(flow_alpha) == 0:
-        return np.array([[0.0, 0.0, 0.0, 0.0, 1.0]])
-    return np.asarray(flow_alpha, dtype=float).reshape(-1, 5)
 
-
-class _ThrustTwinRollouts:
+class _TwinRollouts:
     """``copies`` twins per vehicle in the virtual replica under thrust (vehicle states): the
     input is the learned part u = τ − τ_ff; the step saturates τ and integrates eq (1) (Ξ^DT, the
     estimated flow, no surface) and returns the applied u."""
@@ -837,7 +452,7 @@ class _ThrustTwinRollouts:
         n = twin_theta.shape[0]
         self.hold = np.repeat(hold, copies, axis=0)
         self.anchor = np.repeat(anchor_m, copies, axis=0)
-        self.step_fn = _compiled_thrust_rollout_step(flow_alpha.shape[0], n * copies)
+        self.step_fn = _compiled_rollout_step(flow_alpha.shape[0], n * copies)
         self.step_fn.bind("theta", np.repeat(twin_theta, copies, axis=0).T)
         self.step_fn.bind("alpha", flow_alpha.reshape(-1))
         self.step_fn.bind("limits", settings.thrust_limits)
@@ -845,6 +460,7 @@ class _ThrustTwinRollouts:
     def __call__(self, xv: np.ndarray, u: np.ndarray, step: float):
         x_next, applied = self.step_fn(x=xv.T, tau=(u + self.hold).T, dt=step)
         return x_next.T, applied.T - self.hold
+
 
 
 def _rollout_starts(rng, anchor_m, desired_yaw_rad, copies, error_m, speed_mps, yaw_rad):
@@ -873,7 +489,7 @@ def _learned_trajectories(data, anchor_rows, desired_yaw_rad, max_error_m):
 
 
 def _thrust_problem(
-    q_i: float, settings: ThrustIRLSettings, current: np.ndarray, desired_yaw: float
+    q_i: float, settings: ThrustInput, current: np.ndarray, desired_yaw: float
 ) -> irl.IRLProblem:
     qpsi = float(settings.yaw_weight)
 
@@ -891,7 +507,7 @@ def _thrust_problem(
     )
 
 
-def initial_thrust_weights(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+def hand_pd_weights(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
     """W_τ⁰ (4, 16): the hand PD u = −k_p X_pos − k_d ν (zero on the drag features)."""
     w0 = np.zeros((4, THRUST_POLICY_SIZE))
     for axis in range(4):
@@ -1004,11 +620,12 @@ def _check_admissible(costs, start, end, group_index) -> None:
         )
 
 
+
 def learn_thrust_policies(
+    settings: ThrustInput,
     q: np.ndarray,
     twin_theta: np.ndarray,
     flow_alpha: np.ndarray | None,
-    settings: ThrustIRLSettings,
     rng: np.random.Generator,
     anchor_m: np.ndarray,
     desired_yaw_rad: float,
@@ -1033,14 +650,14 @@ def learn_thrust_policies(
     (relative errors); the largest data-matrix condition number.
     """
     n = q.shape[0]
-    alpha = _flow_alpha_or_still(flow_alpha)
+    alpha = flow_alpha_or_still(flow_alpha)
     field = RBFField(alpha)
     vc, jac = field.velocity_and_jacobian(anchor_m, 0.0)
     c_yaw, s_yaw = np.cos(desired_yaw_rad), np.sin(desired_yaw_rad)
     body_c = np.stack([c_yaw * vc[:, 0] + s_yaw * vc[:, 1], -s_yaw * vc[:, 0] + c_yaw * vc[:, 1],
                        vc[:, 2], np.zeros(n)], axis=1)
     hold = hold_thrust(anchor_m, desired_yaw_rad, twin_theta, vc, jac)
-    hand_pd = initial_thrust_weights(settings.initial_kp, settings.initial_kd)
+    hand_pd = hand_pd_weights(settings.initial_kp, settings.initial_kd)
     if settings.initial_policy == "twin_lqr":
         lin_a, lin_b = twin_linearisation(field, anchor_m, desired_yaw_rad, twin_theta, hold)
         w0 = np.stack([
@@ -1096,7 +713,8 @@ def learn_thrust_policies(
     )
 
 
-def _function_metrics(problem: irl.IRLProblem, data, settings: ThrustIRLSettings):
+
+def _function_metrics(problem: irl.IRLProblem, data, settings: ThrustInput):
     """The norms of Table 1's rule (``settings.table1_norm``): None for the Euclidean norms of
     the weights (``weights``), or the Gram matrices ΦᵀΦ/K of the value and policy bases over
     the vehicle's twin data (``function_rms``: ‖V^n − V^(n−1)‖ is the RMS of the change of V
@@ -1122,7 +740,7 @@ class _ThrustGroup:
     anchor_m: np.ndarray
     desired_yaw_rad: float
     current: np.ndarray
-    settings: ThrustIRLSettings
+    settings: ThrustInput
     w0: np.ndarray
     w_behaviour: np.ndarray
 
@@ -1147,7 +765,7 @@ class _ThrustGroup:
                              st.start_speed_mps, 0.5)
         explore = irl.SumOfSinusoids(amplitude=st.exploration_N, n_components=6,
                                      frequency_range=(0.2, 3.0))
-        rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
+        rollouts = _TwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
                                        anchor, b, st)
         data = self.to_learned(irl.collect_rollouts(
             rollouts, behaviour, x0, dt, int(round(st.rollout_s / dt)), explore, rng), rows, b)
@@ -1196,7 +814,7 @@ class _ThrustGroup:
         """Check rollouts of the learned policies from ``copies`` starts per vehicle (position
         error ≤ ``error_m``, body velocities ±``speed_mps``, yaw ±0.3 rad): cost, start, end."""
         st = self.settings
-        rollouts = _ThrustTwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
+        rollouts = _TwinRollouts(self.twin_theta[rows], self.alpha, self.hold[rows],
                                        self.anchor_m[rows], copies, st)
         x0 = _rollout_starts(rng, self.anchor_m[rows], self.desired_yaw_rad, copies, error_m,
                              speed_mps, 0.3)
@@ -1249,60 +867,6 @@ class _ThrustGroup:
         return checks, bad.any(axis=1), message
 
 
-def learn_policies(
-    q: np.ndarray,
-    twin_theta: np.ndarray,
-    flow_alpha: np.ndarray | None,
-    settings: IRLSettings | ThrustIRLSettings,
-    rng: np.random.Generator,
-    anchor_m: np.ndarray,
-    desired_yaw_rad: float,
-) -> LearnedPolicy | ThrustPolicy:
-    """Learn one policy per vehicle by off-policy IRL on twin rollouts (eq 11-17).
-
-    With :class:`ThrustIRLSettings` (``control.policy_input: thrust``) this is
-    :func:`learn_thrust_policies`; with :class:`IRLSettings` (``acceleration``) the policy below.
-    ``flow_alpha`` None (or empty) means no current estimate (the no-twin baseline with nominal
-    parameters).
-
-    Each vehicle's twin (its parameters θ̂ = ``twin_theta``, the estimated RBF flow ``flow_alpha``
-    (P, 5)) is rolled out in the virtual replica from random states around ``anchor_m`` (its
-    place in the formation), under the initial policy plus a small sum-of-sinusoids exploration;
-    the realised accelerations are recorded. The learner sees only (X, a) samples and the cost
-    Q(X) = q_i‖δp‖² + q_ψ δψ², R.
-    """
-    if isinstance(settings, ThrustIRLSettings):
-        return learn_thrust_policies(
-            q, twin_theta, flow_alpha, settings, rng, anchor_m, desired_yaw_rad
-        )
-    n = q.shape[0]
-    b = settings.rollouts
-    dt = settings.dt_s
-    n_steps = int(round(settings.rollout_s / dt))
-    interval_steps = max(1, int(round(settings.interval_s / dt)))
-    w0 = initial_policy_weights(settings.initial_gain)
-    alpha = _flow_alpha_or_still(flow_alpha)
-    rollouts = _TwinRollouts(twin_theta, alpha, anchor_m, desired_yaw_rad, b)
-    x0 = _random_learned_states(rng, n * b)
-    explore = irl.SumOfSinusoids(amplitude=settings.exploration_mps2, n_components=6)
-    data = irl.collect_rollouts(
-        rollouts, lambda xl: xl @ w0.T, x0, dt, n_steps, explore, rng, batched=True
-    )
-    results = [
-        _solve_vehicle(float(q[i]), settings, data[i * b : (i + 1) * b], w0, interval_steps)
-        for i in range(n)
-    ]
-    return LearnedPolicy(
-        policy_weights=np.stack([r.policy_weights for r in results]),
-        value_weights=np.stack([r.value_weights for r in results]),
-        iterations=np.asarray([r.iterations for r in results]),
-        converged=np.asarray([r.converged for r in results]),
-        table1_iteration=np.asarray(
-            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
-        ),
-        history=tuple(r.history for r in results),
-    )
-
 
 def _casadi_thrust_features(
     ops, x: list, reference: list, desired_yaw, max_error, current, speed_lo=None, speed_hi=None
@@ -1311,8 +875,8 @@ def _casadi_thrust_features(
     at ν clipped to [``speed_lo``, ``speed_hi``] (4 each) when given)."""
     cs, sn = ops.cos(x[3]), ops.sin(x[3])
     dx, dy, dz = (x[k] - reference[k] for k in range(3))
-    err = _saturated_error(ops, cs * dx + sn * dy, -sn * dx + cs * dy, dz, max_error)
-    state = [*err, _wrap_angle(ops, x[3] - desired_yaw), x[4], x[5], x[6], x[7]]
+    err = saturated_error(ops, cs * dx + sn * dy, -sn * dx + cs * dy, dz, max_error)
+    state = [*err, wrap_angle(ops, x[3] - desired_yaw), x[4], x[5], x[6], x[7]]
     c_now = _body_current(ops, state[3], desired_yaw, current)
     c_rest = _body_current(ops, 0.0 * state[3], desired_yaw, current)
     grads, curvatures = [], []
@@ -1372,7 +936,7 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
     learned = ca.mtimes(extra["thrust_weights"], ca.vertcat(*features))
     a = barrier["accel"]
     cs, sn = ca.cos(own[3]), ca.sin(own[3])
-    inertia = _inertia_columns([extra["theta_ctrl"][k] for k in range(N_THETA)])
+    inertia = inertia_columns([extra["theta_ctrl"][k] for k in range(N_THETA)])
     push = ca.vertcat(
         inertia[0] * (cs * a[0] + sn * a[1]), inertia[1] * (-sn * a[0] + cs * a[1]),
         inertia[2] * a[2], 0.0,
@@ -1383,3 +947,36 @@ def casadi_vehicle_thrust(n_auv: int, n_obstacles: int) -> ca.Function:
         "vehicle_thrust", list(inputs.values()), [tau, barrier["active"]], list(inputs),
         ["tau", "active"],
     )
+
+
+#: inputs of the compiled closed-loop step common to every stacked vehicle
+SHARED_STEP_INPUTS = (
+    "offsets",
+    "target",
+    "obstacle_base",
+    "obstacle_height",
+    "obstacle_radius",
+    "params",
+    "limits",
+    "dt",
+    "thrust_max_error",
+)
+
+
+def _closed_loop_step(n_neurons: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """A control step of one vehicle under the thrust policy: the thrust command
+    (:func:`casadi_vehicle_thrust`, τ_ff given), saturation, RK4 of eq (1) with the surface model
+    (:func:`~dtrepro.control.base.closed_loop_step`; no model inversion anywhere)."""
+    ctrl = casadi_vehicle_thrust(n_auv, n_obstacles)
+    command = {name: ca.SX.sym(name, *ctrl.size_in(i)) for i, name in enumerate(ctrl.name_in())}
+    tau, active = ctrl(*command.values())
+    return closed_loop_step("swarm_thrust_step", command, tau, active, n_neurons)
+
+
+@lru_cache(maxsize=16)
+def _compiled_step(n_neurons: int, n_vehicles: int, n_auv: int, n_obstacles: int) -> ca.Function:
+    """:func:`_closed_loop_step` compiled to C once per machine (:mod:`dtrepro.compiled`) and
+    mapped over ``n_vehicles`` stacked vehicles, the inputs of :data:`SHARED_STEP_INPUTS`
+    shared."""
+    fn = compiled_build(_closed_loop_step, n_neurons, n_auv, n_obstacles)
+    return mapped_step(fn, "swarm_thrust_step_map", SHARED_STEP_INPUTS, n_vehicles)
