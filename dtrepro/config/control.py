@@ -144,13 +144,13 @@ class ControlConfig(Strict):
         description="initial admissible policy W_τ⁰ of the thrust policy iteration: twin_lqr = "
         "the LQR gain of the twin's model (Ξ^DT, estimated current) linearised at rest at the "
         "formation point under τ_ff (standard for IRL; reads no plant); hand_pd = the hand PD "
-        "thrust_initial_kp/kd (session 6)",
+        "thrust_initial_kp/kd",
     )
     thrust_irl_retries: int = Field(
         2, ge=0,
         description="a vehicle whose learned thrust policy fails the admissibility test is "
         "learned again from fresh twin data (new exploration and starts) at most this many times "
-        "before PolicyNotAdmissibleError (0 = raise at once, session 6)",
+        "before PolicyNotAdmissibleError (0 = raise at once)",
     )
     thrust_irl_start_speed_mps: NonNegFloat = Field(
         0.1, description="IRL rollouts start with body velocities within ± this (yaw rate ±2×) "
@@ -159,7 +159,7 @@ class ControlConfig(Strict):
     irl_check_transit_starts: int = Field(
         8, ge=0,
         description="thrust policy: extra admissibility rollouts per vehicle from transit-like "
-        "starts (irl_check_transit_error_m, irl_check_transit_speed_mps); 0 = none (session 6)",
+        "starts (irl_check_transit_error_m, irl_check_transit_speed_mps); 0 = none",
     )
     irl_check_transit_error_m: PositiveFloat = Field(
         1.0, description="transit check starts within this distance of the formation point (m)"
@@ -173,20 +173,20 @@ class ControlConfig(Strict):
         description="the body velocities the learned thrust policy's drag features h'_k, h''_k "
         "are evaluated at: data_range = clipped per DOF to the range of the vehicle's twin IRL "
         "data (the policy is not extrapolated where it was not learned); unbounded = the raw "
-        "velocities (session 6)",
+        "velocities",
     )
     thrust_stop_rule: Literal["table1", "table1_and_relative"] = Field(
         "table1",
         description="when the thrust policy iteration stops: table1 = at the first iteration "
         "meeting Table 1's δ_V, δ_τ (the paper); table1_and_relative = once irl_rel_tol also "
-        "holds (session 6; in practice the irl_max_iterations cap)",
+        "holds (in practice the irl_max_iterations cap)",
     )
     thrust_table1_norm: Literal["function_rms", "weights"] = Field(
         "function_rms",
         description="the norms of Table 1's rule ‖V^n − V^(n−1)‖ ≤ δ_V, ‖τ^n − τ^(n−1)‖ ≤ δ_τ "
         "for the thrust policy: function_rms = of the functions, RMS over the vehicle's twin "
         "data (cost units; N and N·m: the paper writes the norms of V and τ); weights = the "
-        "Euclidean norms of the basis weights in SI units (session 6); with thrust_stop_rule "
+        "Euclidean norms of the basis weights in SI units; with thrust_stop_rule "
         "table1 the norm decides where the iteration stops",
     )
     thrust_behaviour_policy: Literal["initial", "hand_pd"] = Field(
