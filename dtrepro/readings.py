@@ -160,7 +160,23 @@ class EngineeringOption:
 
 #: every ``Literal`` switch of the schema that is not in :data:`READINGS` is listed here
 #: (``tests/test_structure.py`` holds both lists against the schema)
-ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = ()
+ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
+    EngineeringOption(
+        "control.thrust_initial_policy",
+        "the thrust policy iteration's admissible start W_τ⁰: the LQR gain of the twin's "
+        "linearisation at the formation point (twin_lqr) or the hand PD gains (hand_pd)",
+    ),
+    EngineeringOption(
+        "control.thrust_behaviour_policy",
+        "the policy the exploration of the thrust IRL rollouts rides on: the hand PD gains "
+        "(hand_pd) or the initial policy W_τ⁰ (initial)",
+    ),
+    EngineeringOption(
+        "control.thrust_drag_feature_speed",
+        "the body velocities the thrust policy's drag features are evaluated at: clipped to the "
+        "range of the vehicle's twin IRL data (data_range) or the raw ones (unbounded)",
+    ),
+)
 
 
 def _get(cfg_dump: dict, path: str) -> Any:

@@ -59,3 +59,11 @@ def test_no_module_over_1200_lines_in_the_controller():
         assert len(path.read_text().splitlines()) <= 1200, path
     for name in ("simulate.py", "twin.py", "irl.py", "barriers.py"):
         assert len((structure.PACKAGE / name).read_text().splitlines()) <= 1200, name
+
+
+def test_every_controller_and_comm_switch_is_registered():
+    """Every ``Literal`` switch under ``control`` / ``comm`` is a reading or an engineering
+    option."""
+    left = [p for p in structure.unregistered_literal_switches()
+            if p.split(".")[0] in ("control", "comm")]
+    assert left == []
