@@ -81,3 +81,42 @@ def test_duplicate_pairs_of_ten_lines_at_most_two():
     if pairs is None:
         pytest.skip("the `duplicates` command is not installed")
     assert len(pairs) <= 2, pairs
+
+# ------------------------------------------------------------------- policy inputs (issue 24)
+def test_no_isinstance_dispatch_on_policy_types():
+    """The loop and the stage call the policy input's methods; none asks which input it holds."""
+    assert structure.isinstance_policy_dispatch() == []
+    probe = {"probe.py": "if isinstance(policy, ThrustPolicy):\n    pass\n"
+                         "ok = isinstance(x, (int, dtrepro.control.ThrustInput))\n"
+                         "fine = isinstance(x, float)\n"}
+    assert structure.isinstance_policy_dispatch(probe) == ["probe.py:1", "probe.py:3"]
+
+
+def test_no_parallel_acceleration_thrust_pairs():
+    """Each policy input is one object in a module of its own: no module-level name X with a
+    sibling X-with-thrust (the counter finds the forks it was built on)."""
+    assert structure.parallel_policy_pairs() == []
+    probe = {"probe.py": "def _rollout_step(): ...\ndef _thrust_rollout_step(): ...\n"
+                         "def casadi_vehicle_accel(): ...\ndef casadi_vehicle_thrust(): ...\n"
+                         "class LearnedPolicy: ...\nclass ThrustPolicy: ...\n"
+                         "def hold_thrust(): ...\n"}
+    assert structure.parallel_policy_pairs(probe) == [
+        "probe.py: _rollout_step / _thrust_rollout_step",
+        "probe.py: casadi_vehicle_accel / casadi_vehicle_thrust",
+        "probe.py: LearnedPolicy / ThrustPolicy",
+    ]
+
+
+def test_no_module_over_1200_lines_in_the_controller():
+    for path in sorted((structure.PACKAGE / "control").glob("*.py")):
+        assert len(path.read_text().splitlines()) <= 1200, path
+    for name in ("simulate.py", "twin.py", "irl.py", "barriers.py"):
+        assert len((structure.PACKAGE / name).read_text().splitlines()) <= 1200, name
+
+
+def test_every_controller_and_comm_switch_is_registered():
+    """Every ``Literal`` switch under ``control`` / ``comm`` is a reading or an engineering
+    option."""
+    left = [p for p in structure.unregistered_literal_switches()
+            if p.split(".")[0] in ("control", "comm")]
+    assert left == []
