@@ -127,10 +127,11 @@ def compile_cached(fn: ca.Function) -> ca.Function:
 
 
 _IMPORT = re.compile(
-    r"^[ \t]*(?:from[ \t]+dtrepro\.(\w+)"  # from dtrepro.flow import ...
+    # from dtrepro.flow import ... / from dtrepro.estimation.lsq import ...
+    r"^[ \t]*(?:from[ \t]+dtrepro\.([\w.]+)"
     # from dtrepro import (a, b) / from dtrepro import a as b
     r"|from[ \t]+dtrepro[ \t]+import[ \t]+(?:\(([\w\s,]+)\)|([\w ,]+))"
-    r"|import[ \t]+dtrepro\.(\w+))",  # import dtrepro.flow
+    r"|import[ \t]+dtrepro\.([\w.]+))",  # import dtrepro.flow
     re.M,
 )
 
@@ -142,8 +143,9 @@ _TYPE_ONLY_BLOCK = re.compile(
 
 
 def _imported_modules(path: Path) -> set[str]:
-    """The ``dtrepro`` top-level modules a source file imports at run time (any indentation;
-    imports inside a top-level ``if TYPE_CHECKING:`` block are for annotations and not counted)."""
+    """The ``dtrepro`` modules a source file imports at run time, dotted below ``dtrepro``
+    (``flow``, ``estimation.lsq``; any indentation; imports inside a top-level
+    ``if TYPE_CHECKING:`` block are for annotations and not counted)."""
     found = set()
     source = _TYPE_ONLY_BLOCK.sub("", path.read_text())
     for sub, grouped, names, plain in _IMPORT.findall(source):
@@ -162,20 +164,38 @@ def model_source_digest(module: str) -> str:
     Part of :func:`compiled_build`'s key: editing a module a builder's expression can depend on
     invalidates the libraries built from the old code; editing the CLI or the figures does not.
     """
+    digest = hashlib.sha256()
+    for name, path in sorted(module_source_files(module).items()):
+        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _module_file(package: Path, name: str) -> Path | None:
+    """The source file of ``dtrepro.<name>`` (``name`` dotted): a module file, or a package's
+    ``__init__.py``; None when there is none."""
+    base = package.joinpath(*name.split("."))
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def module_source_files(module: str) -> dict[str, Path]:
+    """The source files of a ``dtrepro`` module and of every ``dtrepro`` module it imports,
+    transitively, by dotted name below ``dtrepro``: each module of a package (e.g.
+    ``estimation.lsq``) is its own file, and a package imported by name (``config``) is its
+    ``__init__.py`` and what that imports."""
     package = Path(__file__).resolve().parent
-    seen: set[str] = set()
+    found: dict[str, Path] = {}
     todo = [module.removeprefix("dtrepro.")]
     while todo:
         name = todo.pop()
-        path = package / f"{name}.py"
-        if name in seen or not path.is_file():
+        path = None if name in found else _module_file(package, name)
+        if path is None:
             continue
-        seen.add(name)
+        found[name] = path
         todo.extend(_imported_modules(path))
-    digest = hashlib.sha256()
-    for name in sorted(seen):
-        digest.update(name.encode() + b"\0" + (package / f"{name}.py").read_bytes() + b"\0")
-    return digest.hexdigest()
+    return found
 
 
 def compiled_build(build: Callable[..., ca.Function], *args: Hashable) -> ca.Function:

@@ -13,6 +13,9 @@ from dtrepro import dynamics as dyn
 from dtrepro import estimation as est
 from dtrepro import flow, survey
 from dtrepro.config import EstimatorConfig, SensorConfig, SurveyConfig
+from dtrepro.estimation.lsq import _gauss_newton
+from dtrepro.estimation.problem import _field_change_function, _Problem
+from dtrepro.estimation.twin_model import _TwinModel
 
 # the heavy (pool-size) tests use CasADi's JIT when a C compiler is there; results are identical
 BACKEND = "jit" if shutil.which("gcc") or shutil.which("cc") else "vm"
@@ -384,9 +387,9 @@ def test_field_space_stop_recovers_the_truth_and_measures_the_field_change():
 
     assert rms(loose.alpha) < 0.01 * rms(start) and np.max(np.abs(loose.alpha - alpha)) > 1e-2
     # the measure itself: rms over the points of ‖v(p; α_new) − v(p; α_old)‖ (m/s)
-    problem = est._Problem(log, theta, base, "rbf", start.ravel(), np.ones(15, dtype=bool))
+    problem = _Problem(log, theta, base, "rbf", start.ravel(), np.ones(15, dtype=bool))
     sampled = log.position_meas[problem.model.steps].reshape(-1, 3)
-    change = est._field_change_function(problem, sampled)
+    change = _field_change_function(problem, sampled)
     z_new = problem.z0.copy()
     z_new[:15] = alpha.ravel()
     expected = np.sqrt(np.mean(np.sum((flow.rbf_velocity(sampled, alpha)
@@ -500,7 +503,7 @@ def test_measured_track_sensitivities_match_finite_differences():
     settings = configured(windows=2, samples_per_window=4, current_at="measured")
     schedule = est.sample_schedule(log.n_steps, log.n_vehicles, settings)
     sens_index = tuple(range(alpha.size))
-    model = est._TwinModel(log, theta, schedule, "rbf", alpha.size, sens_index, True, "vm",
+    model = _TwinModel(log, theta, schedule, "rbf", alpha.size, sens_index, True, "vm",
                            "measured")
     params = alpha.ravel() * 1.1 + 0.05
     offsets = np.array([[0.01, -0.02, 0.005], [-0.01, 0.0, 0.02]])
@@ -531,7 +534,7 @@ def test_measured_track_takes_the_current_at_the_measured_positions():
     schedule = est.sample_schedule(clean.n_steps, clean.n_vehicles, settings)
     replay = {}
     for mode in ("measured", "model"):
-        model = est._TwinModel(clean, theta, schedule, "rbf", alpha.size, (), False, "vm",
+        model = _TwinModel(clean, theta, schedule, "rbf", alpha.size, (), False, "vm",
                                mode)
         replay[mode] = model.positions(alpha.ravel())
         measured = clean.position_meas[model.steps].transpose(1, 0, 2)
@@ -542,7 +545,7 @@ def test_measured_track_takes_the_current_at_the_measured_positions():
     track[1:, :, 0] += 1.0
     shifted = dataclasses.replace(clean, position_meas=track)
     for mode in ("measured", "model"):
-        model = est._TwinModel(shifted, theta, schedule, "rbf", alpha.size, (), False, "vm", mode)
+        model = _TwinModel(shifted, theta, schedule, "rbf", alpha.size, (), False, "vm", mode)
         change = np.max(np.abs(model.positions(alpha.ravel()) - replay[mode]))
         assert change > 1e-3 if mode == "measured" else change == 0.0
 
@@ -558,7 +561,7 @@ def test_backtracked_steps_raise_the_damping():
         settings = configured(backtrack_damping_factor=factor, delta_alpha=1e-10,
                                          rel_tol=1e-12, max_iterations=200,
                                          lm_initial_damping=1e-8)
-        out[factor] = est._gauss_newton(lambda z: res_jac(z)[0], res_jac,
+        out[factor] = _gauss_newton(lambda z: res_jac(z)[0], res_jac,
                                         np.array([-1.2, 1.0]), 2, lambda z: True, settings)
         np.testing.assert_allclose(out[factor].z, [1.0, 1.0], atol=1e-6)
     raised = [h for h in out[4.0].history if h["accepted"] and h["backtracks"] > 0]
@@ -601,7 +604,7 @@ def test_geodesic_acceleration_follows_a_curved_valley_in_fewer_iterations():
     for mode in ("none", "geodesic"):
         settings = configured(lm_acceleration=mode, delta_alpha=1e-10, rel_tol=1e-12,
                               max_iterations=200, lm_initial_damping=1e-3)
-        runs[mode] = est._gauss_newton(lambda z: res_jac(z)[0], res_jac,
+        runs[mode] = _gauss_newton(lambda z: res_jac(z)[0], res_jac,
                                        np.array([-1.2, 1.0]), 2, lambda z: True, settings)
         np.testing.assert_allclose(runs[mode].z, [1.0, 1.0], atol=1e-6)
         assert runs[mode].converged
@@ -623,8 +626,8 @@ def test_eq7_speed_prior_rows_and_their_jacobian():
     with_prior = dataclasses.replace(plain, prior_peak_speed_mps=0.4, prior_residual_scale=0.02)
     free = np.ones(alpha.size, dtype=bool)
     free[3] = False  # a frozen centre coordinate has no column
-    base = est._Problem(log, theta, plain, "rbf", alpha.ravel(), free)
-    problem = est._Problem(log, theta, with_prior, "rbf", alpha.ravel(), free)
+    base = _Problem(log, theta, plain, "rbf", alpha.ravel(), free)
+    problem = _Problem(log, theta, with_prior, "rbf", alpha.ravel(), free)
     assert problem.n_residuals == base.n_residuals + 2 and base.n_prior == 0
     z = problem.z0 + 0.01 * np.random.default_rng(1).normal(size=problem.z0.size)
     r, jac = problem.residual_and_jacobian(z)
@@ -640,3 +643,19 @@ def test_eq7_speed_prior_rows_and_their_jacobian():
                                 - problem.residual(z - step * e)[-2:]) / (2 * step)
                                for e in np.eye(z.size)])  # fmt: skip
     np.testing.assert_allclose(jac[-2:], central, rtol=1e-6, atol=1e-9)
+
+
+def test_compiled_keys_cover_every_estimator_module_a_builder_imports():
+    """A C library of the estimator is keyed on the source of the module its builder lives in
+    and of every module that one imports, transitively: modules inside the package are
+    followed by their dotted names (a stale library must never be loaded)."""
+    from dtrepro import compiled
+
+    files = compiled.module_source_files("dtrepro.estimation.twin_model")
+    assert {"estimation.twin_model", "estimation.sampling", "estimation.settings", "dynamics",
+            "flow", "compiled"} <= set(files)
+    assert all(path.is_file() for path in files.values())
+    assert "estimation.segment_currents" in compiled.module_source_files(
+        "dtrepro.estimation.segment_currents")
+    assert (compiled.model_source_digest("dtrepro.estimation.twin_model")
+            != compiled.model_source_digest("dtrepro.estimation.segment_currents"))

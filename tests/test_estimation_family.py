@@ -11,6 +11,7 @@ import pytest
 from dtrepro import estimation as est
 from dtrepro import flow
 from dtrepro.config import ConfigError, EstimatorConfig, EstimatorFamilyConfig, load_scenario
+from dtrepro.estimation.static_fit import _whitened_atoms
 
 SETTINGS = dataclasses.replace(est.EstimatorSettings.from_config(EstimatorConfig()), backend="vm")
 FAMILY = est.FamilySettings.from_config(EstimatorFamilyConfig())
@@ -67,7 +68,7 @@ def test_projected_layout_jacobian_matches_central_differences(speed_scale, weig
     assert jac.shape == (3 * n + 3, 12)
     np.testing.assert_allclose(jac, central, rtol=0, atol=1e-8 * np.abs(jac).max())
     layout = x.reshape(3, 4)
-    atoms = est._whitened_atoms(positions, chol, layout[:, :3], layout[:, 3])
+    atoms = _whitened_atoms(positions, chol, layout[:, :3], layout[:, 3])
     ridge = est.neuron_speed_ridge(layout[:, 3], speed_scale, weight_ridge)
     stacked = np.vstack([atoms, np.diag(np.sqrt(ridge))])
     omega = np.linalg.lstsq(stacked, np.r_[target, np.zeros(3)], rcond=None)[0]

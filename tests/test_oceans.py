@@ -367,7 +367,7 @@ def test_local_currents_drop_a_segment_whose_replay_is_not_finite():
 def test_segment_gauss_newton_freezes_a_segment_that_goes_non_finite():
     """The batched solver's rule on a linear model: segment 1 turns non-finite after its first
     step, keeps its last finite iterate and is reported not kept; segment 0 is solved."""
-    from dtrepro.estimation import _segment_gauss_newton
+    from dtrepro.estimation.segment_currents import _segment_gauss_newton
 
     target = np.arange(9.0)
 
@@ -410,20 +410,20 @@ def test_swarm_survey_below_the_surface_band_lowers_only_the_target():
 
 
 def test_a_screened_start_whose_model_is_not_finite_is_discarded(monkeypatch):
-    from dtrepro import estimation
+    from dtrepro.estimation import starts
 
     def not_finite(*_args, **_kwargs):
         raise ValueError("the model is not finite at the initial parameters")
 
-    monkeypatch.setattr(estimation, "estimate_flow", not_finite)
-    assert estimation._screen_start(None, None, None, None, None) is None
+    monkeypatch.setattr(starts, "estimate_flow", not_finite)
+    assert starts._screen_start(None, None, None, None, None) is None
 
     def other(*_args, **_kwargs):
         raise ValueError("something else")
 
-    monkeypatch.setattr(estimation, "estimate_flow", other)
+    monkeypatch.setattr(starts, "estimate_flow", other)
     with pytest.raises(ValueError, match="something else"):
-        estimation._screen_start(None, None, None, None, None)
+        starts._screen_start(None, None, None, None, None)
 
 
 # ------------------------------------------ the reading "model order known" and the data floor

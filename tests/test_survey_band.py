@@ -17,6 +17,7 @@ from dtrepro import dynamics as dyn
 from dtrepro import estimation as est
 from dtrepro import survey
 from dtrepro.config import ConfigError, EstimatorConfig, load_scenario
+from dtrepro.estimation.problem import _Problem
 from dtrepro.flow import UniformField
 
 HULL = dyn.THETA_INDEX["hull_height_m"]
@@ -98,7 +99,7 @@ def test_problem_keeps_exactly_the_rows_the_rule_keeps():
     depths[31:, 2] = -0.02
     log = synthetic_log(depths)
     theta = twin(n)
-    problems = {rule: est._Problem(log, theta, settings(surface_band_samples=rule), "constant",
+    problems = {rule: _Problem(log, theta, settings(surface_band_samples=rule), "constant",
                                    np.zeros(3), np.ones(3, dtype=bool))
                 for rule in ("keep", "exclude")}
     kept = est.error_rows_kept(problems["keep"].schedule, est.in_surface_band(log, theta, 0.0))
@@ -116,7 +117,7 @@ def test_problem_keeps_exactly_the_rows_the_rule_keeps():
 def test_everything_in_the_band_is_refused():
     log = synthetic_log(np.full((41, 2), -0.01))
     with pytest.raises(ValueError, match="surface_band_samples"):
-        est._Problem(log, twin(2), settings(), "constant", np.zeros(3), np.ones(3, dtype=bool))
+        _Problem(log, twin(2), settings(), "constant", np.zeros(3), np.ones(3, dtype=bool))
 
 
 def breaching_log(v: np.ndarray) -> tuple[survey.SurveyLog, np.ndarray]:
