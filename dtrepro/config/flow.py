@@ -336,6 +336,12 @@ class EstimatorConfig(Strict):
     )
     family: EstimatorFamilyConfig = EstimatorFamilyConfig()
 
+    @property
+    def start_name(self) -> str:
+        """The start of eq (7) (a name of ``dtrepro.estimation.START_STRATEGIES``): "data" for
+        ``family.start: data``, else ``start_strategy`` (from the truth's layout)."""
+        return "data" if self.family.start == "data" else self.start_strategy
+
 
 class SurveyConfig(Strict):
     """Where the estimator's data come from (until the swarm run provides its own windows)."""

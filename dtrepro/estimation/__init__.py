@@ -79,7 +79,9 @@ from dtrepro.estimation.lsq import (
     SolverSettings,
 )
 from dtrepro.estimation.placements import (
+    CENTRE_PLACEMENTS,
     ORACLE_FIT_ITERATIONS,
+    CentrePlacement,
     fit_rbf_direct,
     incremental_layouts,
     kmeans_centres,
@@ -113,6 +115,9 @@ from dtrepro.estimation.settings import (
     FamilySettings,
 )
 from dtrepro.estimation.starts import (
+    START_STRATEGIES,
+    StartInputs,
+    estimate,
     estimate_flow_data_start,
     estimate_flow_local_currents,
     estimate_flow_weights_first,
@@ -126,6 +131,11 @@ from dtrepro.estimation.static_fit import (
 )
 
 __all__ = [
+    "CENTRE_PLACEMENTS",
+    "CentrePlacement",
+    "START_STRATEGIES",
+    "StartInputs",
+    "estimate",
     "EstimationError",
     "EstimatorSettings",
     "FamilySettings",

@@ -5,6 +5,7 @@ fitted to the same residuals (:func:`fit_constant_current`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -15,6 +16,23 @@ from dtrepro.estimation.results import FlowEstimate
 from dtrepro.estimation.settings import EstimatorSettings
 from dtrepro.flow import alpha_from_vector
 from dtrepro.survey import SurveyLog
+
+
+def _all_parameters(n_params: int) -> np.ndarray:
+    """"all": every entry of α (ω, centres, widths)."""
+    return np.ones(n_params, dtype=bool)
+
+
+def _weights_only(n_params: int) -> np.ndarray:
+    """"weights": the weights ω only (the layout fixed)."""
+    return np.arange(n_params) % 5 == 0
+
+
+# ``free``: the entries of α (row-major, 5P) eq (7) estimates
+FREE_PARAMETERS: dict[str, Callable[[int], np.ndarray]] = {
+    "all": _all_parameters,
+    "weights": _weights_only,
+}
 
 
 def estimate_flow(
@@ -55,10 +73,7 @@ def estimate_flow(
     if np.any(alpha0[:, 4] <= 0) or not np.all(np.isfinite(alpha0)):
         raise ValueError("initial α must be finite with widths σ_p > 0")
     params0 = alpha0.reshape(-1).copy()
-    free = np.ones(params0.size, dtype=bool)
-    if settings.free == "weights":
-        free[:] = False
-        free[0::5] = True
+    free = FREE_PARAMETERS[settings.free](params0.size)
     if frozen_layout is not None:
         frozen = np.asarray(frozen_layout, dtype=bool)
         if frozen.shape != (alpha0.shape[0],):

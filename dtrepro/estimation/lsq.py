@@ -168,6 +168,14 @@ class _LevenbergMarquardt:
         except np.linalg.LinAlgError:
             return -np.linalg.lstsq(damped, rhs, rcond=None)[0]
 
+    def bend(self, it: _Iterate, velocity: np.ndarray,
+             residual: Callable[[np.ndarray], np.ndarray],
+             valid: Callable[[np.ndarray], bool]) -> tuple[np.ndarray, float]:
+        """The second-order part of the step of ``settings.lm_acceleration``
+        (:data:`LM_ACCELERATIONS`) and its ratio (NaN: none computed)."""
+        return _registered_acceleration(self.settings.lm_acceleration)(
+            it, velocity, self, residual, valid)
+
     def scaled_norm(self, vector: np.ndarray) -> float:
         """‖D^½ x‖: a step's length in the metric of the damping (unit-free)."""
         return float(np.linalg.norm(np.sqrt(self.scale) * vector))
@@ -229,6 +237,12 @@ class _GaussNewton:
               cost_trial: float) -> tuple[bool, float]:
         return True, 1.0
 
+    def bend(self, it: _Iterate, velocity: np.ndarray,
+             residual: Callable[[np.ndarray], np.ndarray],
+             valid: Callable[[np.ndarray], bool]) -> tuple[np.ndarray, float]:
+        """The literal step has no second-order part."""
+        return _no_acceleration(it, velocity, self, residual, valid)
+
     def trial_failure(self, trial: _Trial, iteration: int) -> str | None:
         if trial.finite:
             return None
@@ -258,7 +272,20 @@ class _GaussNewton:
         return status
 
 
-_STEP_STRATEGIES = {"lm": _LevenbergMarquardt, "gn": _GaussNewton}
+# ``method``: the step strategy of eq (7), built as ``(settings, n_unknowns)``
+STEP_STRATEGIES: dict[str, type[_LevenbergMarquardt] | type[_GaussNewton]] = {
+    "lm": _LevenbergMarquardt,
+    "gn": _GaussNewton,
+}
+
+
+def step_strategy(name: str) -> type[_LevenbergMarquardt] | type[_GaussNewton]:
+    """The step strategy registered as ``name`` in :data:`STEP_STRATEGIES`."""
+    try:
+        return STEP_STRATEGIES[name]
+    except KeyError:
+        raise ValueError(f"{name!r} is not a step method; known: "
+                         f"{', '.join(STEP_STRATEGIES)}") from None
 
 
 def _line_search(
@@ -337,6 +364,28 @@ def _geodesic_step(it: _Iterate, velocity: np.ndarray, strategy: _LevenbergMarqu
     return 0.5 * acceleration, ratio
 
 
+def _no_acceleration(it: _Iterate, velocity: np.ndarray, strategy: object,
+                     residual: Callable[[np.ndarray], np.ndarray],
+                     valid: Callable[[np.ndarray], bool]) -> tuple[np.ndarray, float]:
+    """"none": the damped step alone (no bend, no ratio)."""
+    return np.zeros_like(velocity), float("nan")
+
+
+# ``lm_acceleration``: (iterate, damped step, LM strategy, residual, valid) -> (½a, ratio)
+LM_ACCELERATIONS: dict[str, Callable[..., tuple[np.ndarray, float]]] = {
+    "none": _no_acceleration,
+    "geodesic": _geodesic_step,
+}
+
+
+def _registered_acceleration(name: str) -> Callable[..., tuple[np.ndarray, float]]:
+    try:
+        return LM_ACCELERATIONS[name]
+    except KeyError:
+        raise ValueError(f"{name!r} is not an LM acceleration; known: "
+                         f"{', '.join(LM_ACCELERATIONS)}") from None
+
+
 def _stop_rule_met(it: _Iterate, trial: _Trial, cost_old: float, record: dict,
                    settings: SolverSettings, use_field: bool) -> bool:
     """The stop rule after an accepted step: the paper's ‖Δα‖ ≤ δ_α and one of the relative
@@ -373,7 +422,7 @@ def _gauss_newton(
     accepted step in field space for the field-space stop (no linearisation of its own).
     """
     use_field = settings.field_tol_mps > 0.0 and field_change is not None
-    strategy = _STEP_STRATEGIES[settings.method](settings, np.size(z0))
+    strategy = step_strategy(settings.method)(settings, np.size(z0))
     z = np.array(z0, dtype=float)
     it = _Iterate(z, *residual_and_jacobian(z))
     if not (np.all(np.isfinite(it.r)) and np.all(np.isfinite(it.jac))):
@@ -392,10 +441,8 @@ def _gauss_newton(
             history.append({"step_norm": 0.0, "residual_norm": norm, "trial_residual_norm": norm,
                             "damping": 0.0, "accepted": False})
             break
-        step, ratio = settings.step_lambda * delta, float("nan")
-        bend = np.zeros_like(step)
-        if settings.lm_acceleration == "geodesic" and isinstance(strategy, _LevenbergMarquardt):
-            bend, ratio = _geodesic_step(it, step, strategy, residual, valid)
+        step = settings.step_lambda * delta
+        bend, ratio = strategy.bend(it, step, residual, valid)
         trial = _line_search(it, step, n_alpha, strategy, residual,
                              residual_and_jacobian, valid, settings.rel_tol, bend)
         record = trial.record()

@@ -5,6 +5,9 @@ currents, and the choice of P̂ by the information criterion.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import optimize
 
@@ -139,44 +142,121 @@ def incremental_layouts(samples: LocalCurrents, max_neurons: int, family: Family
     return [(static_fit_cost(samples, alpha), alpha) for alpha in map(with_weights, out)]
 
 
-def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
-                            settings: EstimatorSettings, rng: np.random.Generator,
-                            max_fit_iterations: int = 200) -> list[tuple[float, np.ndarray]]:
-    """Static RBF fits to the local currents, best (lowest :func:`static_fit_cost`) first.
-
-    "incremental": the one start of :func:`incremental_layouts` (no random draw);
-    "incremental_and_box": that start first, then the "box" fits best first. Otherwise
-    :func:`fit_rbf_to_currents` from ``n_starts`` layouts: centres uniform in the box of the
-    sample positions grown by ``box_margin_m`` ("box"; neurons beside the tracks, where a
-    field's sources usually are) or k-means centres of the positions jittered by
-    ``centre_jitter_m`` ("kmeans"), equal widths from their spacing, ω = 0. Reads the samples
-    only.
-    """
-    incremental = []
-    if family.centre_placement in ("incremental", "incremental_and_box"):
-        incremental = [incremental_layouts(samples, n_neurons, family,
-                                           settings.start_weight_prior_m3ps)[-1]]
-        if family.centre_placement == "incremental":
-            return incremental
+def _fitted_layouts(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                    settings: EstimatorSettings, centres_and_widths: Callable[[], tuple],
+                    max_fit_iterations: int) -> list[tuple[float, np.ndarray]]:
+    """:func:`fit_rbf_to_currents` from ``n_starts`` layouts of ``centres_and_widths()`` (ω = 0),
+    best (lowest :func:`static_fit_cost`) first."""
     out = []
-    lower = samples.positions.min(axis=0) - family.box_margin_m
-    upper = samples.positions.max(axis=0) + family.box_margin_m
     for _ in range(family.n_starts):
-        if family.centre_placement in ("box", "incremental_and_box"):
-            centres = rng.uniform(lower, upper, (n_neurons, 3))
-            widths = spacing_widths(centres, family.width_spacing_factor,
-                                    family.min_start_width_m)
-        else:
-            centres = kmeans_centres(samples.positions, n_neurons, rng)
-            widths = spacing_widths(centres, family.width_spacing_factor,
-                                    family.min_start_width_m)
-            centres = centres + rng.normal(0.0, family.centre_jitter_m, centres.shape)
+        centres, widths = centres_and_widths()
         alpha0 = np.column_stack([np.zeros(n_neurons), centres, widths])
         alpha, _ = fit_rbf_to_currents(samples, alpha0, settings, max_fit_iterations,
                                        jacobian="numpy")
         out.append((static_fit_cost(samples, alpha), alpha))
     out.sort(key=lambda pair: pair[0])
-    return incremental + out
+    return out
+
+
+def box_placement(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                  settings: EstimatorSettings, rng: np.random.Generator,
+                  max_fit_iterations: int) -> list[tuple[float, np.ndarray]]:
+    """"box": ``n_starts`` layouts with centres uniform in the box of the sample positions
+    grown by ``box_margin_m`` (neurons beside the tracks, where a field's sources usually are),
+    equal widths from their spacing, each fitted statically; best first."""
+    lower = samples.positions.min(axis=0) - family.box_margin_m
+    upper = samples.positions.max(axis=0) + family.box_margin_m
+
+    def layout() -> tuple[np.ndarray, np.ndarray]:
+        centres = rng.uniform(lower, upper, (n_neurons, 3))
+        return centres, spacing_widths(centres, family.width_spacing_factor,
+                                       family.min_start_width_m)
+
+    return _fitted_layouts(samples, n_neurons, family, settings, layout, max_fit_iterations)
+
+
+def kmeans_placement(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                     settings: EstimatorSettings, rng: np.random.Generator,
+                     max_fit_iterations: int) -> list[tuple[float, np.ndarray]]:
+    """"kmeans": ``n_starts`` layouts with k-means centres of the sample positions jittered by
+    ``centre_jitter_m`` (on the tracks), equal widths from their spacing before the jitter, each
+    fitted statically; best first."""
+
+    def layout() -> tuple[np.ndarray, np.ndarray]:
+        centres = kmeans_centres(samples.positions, n_neurons, rng)
+        widths = spacing_widths(centres, family.width_spacing_factor, family.min_start_width_m)
+        return centres + rng.normal(0.0, family.centre_jitter_m, centres.shape), widths
+
+    return _fitted_layouts(samples, n_neurons, family, settings, layout, max_fit_iterations)
+
+
+def incremental_placement(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                          settings: EstimatorSettings, rng: np.random.Generator,
+                          max_fit_iterations: int) -> list[tuple[float, np.ndarray]]:
+    """"incremental": the one start of :func:`incremental_layouts` for P̂ = ``n_neurons`` (no
+    random draw, no static LM fit)."""
+    return [incremental_layouts(samples, n_neurons, family, settings.start_weight_prior_m3ps)[-1]]
+
+
+def incremental_and_box_placement(samples: LocalCurrents, n_neurons: int,
+                                  family: FamilySettings, settings: EstimatorSettings,
+                                  rng: np.random.Generator, max_fit_iterations: int
+                                  ) -> list[tuple[float, np.ndarray]]:
+    """"incremental_and_box": the incremental start first, then the "box" fits best first."""
+    return (incremental_placement(samples, n_neurons, family, settings, rng, max_fit_iterations)
+            + box_placement(samples, n_neurons, family, settings, rng, max_fit_iterations))
+
+
+@dataclass(frozen=True)
+class CentrePlacement:
+    """One centre placement of the data start.
+
+    Attributes
+    ----------
+    candidates : callable
+        ``(samples, n_neurons, family, settings, rng, max_fit_iterations) -> [(cost, α), …]``:
+        static starts fitted to the local currents, in the order they are screened.
+    deterministic_starts : int
+        Leading candidates screened besides the ``n_screened`` best random fits.
+    nested_orders : bool
+        One pass gives the starts of every P̂ up to the largest (:func:`incremental_layouts`:
+        each neuron depends only on those before it), so :func:`select_n_neurons` runs one pass.
+    """
+
+    candidates: Callable[..., list[tuple[float, np.ndarray]]]
+    deterministic_starts: int = 0
+    nested_orders: bool = False
+
+
+CENTRE_PLACEMENTS: dict[str, CentrePlacement] = {
+    "incremental": CentrePlacement(incremental_placement, deterministic_starts=0,
+                                   nested_orders=True),
+    "box": CentrePlacement(box_placement),
+    "kmeans": CentrePlacement(kmeans_placement),
+    "incremental_and_box": CentrePlacement(incremental_and_box_placement,
+                                           deterministic_starts=1),
+}
+
+
+def centre_placement(name: str) -> CentrePlacement:
+    """The placement registered as ``name`` in :data:`CENTRE_PLACEMENTS`."""
+    try:
+        return CENTRE_PLACEMENTS[name]
+    except KeyError:
+        raise ValueError(f"{name!r} is not a centre placement; known: "
+                         f"{', '.join(CENTRE_PLACEMENTS)}") from None
+
+
+def static_start_candidates(samples: LocalCurrents, n_neurons: int, family: FamilySettings,
+                            settings: EstimatorSettings, rng: np.random.Generator,
+                            max_fit_iterations: int = 200) -> list[tuple[float, np.ndarray]]:
+    """Static RBF fits to the local currents of ``family.centre_placement``
+    (:data:`CENTRE_PLACEMENTS`): "incremental" the one start of :func:`incremental_layouts`;
+    "box" / "kmeans" ``n_starts`` layouts fitted by :func:`fit_rbf_to_currents`, best (lowest
+    :func:`static_fit_cost`) first; "incremental_and_box" the incremental start, then the box
+    fits. Reads the samples only."""
+    placement = centre_placement(family.centre_placement)
+    return placement.candidates(samples, n_neurons, family, settings, rng, max_fit_iterations)
 
 
 def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
@@ -199,7 +279,7 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
     n_s = samples.positions.shape[0]
     candidates = [p for p in family.select_candidates if p <= n_s]
     nested = []
-    if family.centre_placement == "incremental" and candidates:
+    if centre_placement(family.centre_placement).nested_orders and candidates:
         # one incremental pass gives the fit of every P̂ up to the largest (the same fits as
         # a pass stopped at each P̂: each neuron depends only on those before it)
         nested = incremental_layouts(samples, max(candidates), family,

@@ -4,6 +4,7 @@ of δ^E are stacked, and the data-validity rule of the surface band.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,9 +115,20 @@ def excluded_by_rule(log: SurveyLog, twin_theta: np.ndarray,
                      settings: EstimatorSettings) -> np.ndarray | None:
     """The samples (K+1, N) the data-validity rule ``settings.surface_band_samples`` leaves
     out (:func:`in_surface_band` for "exclude"), or None for "keep" (every sample used)."""
-    if settings.surface_band_samples == "keep":
-        return None
-    return in_surface_band(log, twin_theta, settings.surface_band_margin_m)
+    return SURFACE_BAND_RULES[settings.surface_band_samples](log, twin_theta,
+                                                            settings.surface_band_margin_m)
+
+
+def _keep_every_sample(log: SurveyLog, twin_theta: np.ndarray, margin_m: float) -> None:
+    """"keep": no sample is excluded."""
+    return None
+
+
+# ``surface_band_samples``: (log, twin θ, margin) -> excluded samples (K+1, N) or None
+SURFACE_BAND_RULES: dict[str, Callable[[SurveyLog, np.ndarray, float], np.ndarray | None]] = {
+    "exclude": in_surface_band,
+    "keep": _keep_every_sample,
+}
 
 
 def error_rows_kept(schedule: SampleSchedule, excluded: np.ndarray) -> np.ndarray:

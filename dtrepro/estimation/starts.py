@@ -6,13 +6,19 @@ continuation of the best under the identifiability rule).
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from dtrepro.estimation.diagnostics import estimate_weight_t_values
 from dtrepro.estimation.eq7 import estimate_flow
-from dtrepro.estimation.placements import select_n_neurons, static_start_candidates
+from dtrepro.estimation.placements import (
+    centre_placement,
+    select_n_neurons,
+    static_start_candidates,
+)
 from dtrepro.estimation.results import EstimationError, FlowEstimate
 from dtrepro.estimation.sampling import excluded_by_rule
 from dtrepro.estimation.segment_currents import local_currents
@@ -129,23 +135,43 @@ def _screen_start(log: SurveyLog, twin_theta: np.ndarray, alpha: np.ndarray,
         return None
 
 
-def _screen_choice(screened: list[FlowEstimate], score: str) -> int:
-    """The screened start to continue (index).
+def _least_residual(screened: list[FlowEstimate]) -> int:
+    """"residual": the screened start of least residual reached."""
+    return int(np.argmin([e.residual_norm for e in screened]))
 
-    "residual": least residual reached. "gn_minimum": of the starts whose Gauss–Newton model
-    predicts a minimum cost ½‖r‖² within one residual variance σ̂²/2 of the least predicted
-    one (a χ² difference under 1: basins the data cannot tell apart), the one of least
-    residual reached (the nearest to its minimum, so the fewest eq 7 iterations left);
-    σ̂² = ‖r‖² / (rows − unknowns) of the best predicted start, its own error scale.
-    """
+
+def _least_gn_minimum(screened: list[FlowEstimate]) -> int:
+    """"gn_minimum": of the starts whose Gauss–Newton model predicts a minimum cost ½‖r‖²
+    within one residual variance σ̂²/2 of the least predicted one (a χ² difference under 1:
+    basins the data cannot tell apart), the one of least residual reached (the nearest to its
+    minimum, so the fewest eq 7 iterations left); σ̂² = ‖r‖² / (rows − unknowns) of the best
+    predicted start, its own error scale."""
     residuals = np.array([e.residual_norm for e in screened])
-    if score == "residual":
-        return int(np.argmin(residuals))
     predicted = np.array([e.predicted_min_residual_norm for e in screened])
     best = int(np.argmin(predicted))
     variance = screened[best].residual_variance
     tied = 0.5 * predicted**2 <= 0.5 * predicted[best] ** 2 + 0.5 * variance
     return int(np.flatnonzero(tied)[np.argmin(residuals[tied])])
+
+
+# ``family.screen_score``: screened estimates -> the index of the one continued
+SCREEN_SCORES: dict[str, Callable[[list[FlowEstimate]], int]] = {
+    "gn_minimum": _least_gn_minimum,
+    "residual": _least_residual,
+}
+
+
+def _screen_choice(screened: list[FlowEstimate], score: str) -> int:
+    """The screened start to continue (index), by the rule ``score`` of :data:`SCREEN_SCORES`."""
+    return _registered(SCREEN_SCORES, score, "screen score")(screened)
+
+
+def _registered(registry: dict[str, Any], name: str, what: str) -> Any:
+    """``registry[name]``, or a one-line ValueError naming the known entries."""
+    try:
+        return registry[name]
+    except KeyError:
+        raise ValueError(f"{name!r} is not a {what}; known: {', '.join(registry)}") from None
 
 
 def _screen_and_continue(log: SurveyLog, twin_theta: np.ndarray, starts: list[np.ndarray],
@@ -255,7 +281,7 @@ def estimate_flow_data_start(
         if n_neurons == "select":
             n_neurons, criterion = select_n_neurons(samples, family, settings, rng)
         candidates = static_start_candidates(samples, int(n_neurons), family, settings, rng)
-        kept = family.n_screened + (family.centre_placement == "incremental_and_box")
+        kept = family.n_screened + centre_placement(family.centre_placement).deterministic_starts
         starts += [alpha for _, alpha in candidates[:kept]]
         offsets += [samples.start_offsets if settings.estimate_start else None] * min(
             kept, len(candidates))
@@ -275,3 +301,129 @@ def estimate_flow_data_start(
         frozen_neurons=np.flatnonzero(frozen),
         dropped_segments=dropped,
     )
+
+
+# --------------------------------------------------------------------------- one entry point
+
+
+@dataclass(frozen=True)
+class StartInputs:
+    """What a start of :data:`START_STRATEGIES` may take besides the log, the twin's parameters
+    and the settings (each start reads only its own fields).
+
+    Parameters
+    ----------
+    family : FamilySettings
+        The estimator's family ("data").
+    n_neurons : int or "select"
+        P̂ ("data").
+    segment_s : tuple of float
+        Local-current segment lengths (s) of the data start ("data").
+    rng : numpy.random.Generator
+        The start's random stream ("data": the box and k-means placements draw from it).
+    init_segment_s : float
+        Segment length (s) of the "local_currents" start.
+    weight_phase_iterations : int
+        Iterations of the weights phase of "weights_first".
+    given_alpha : callable or None
+        ``() -> α^(0)`` (P, 5) of the starts from a given layout ("direct", "weights_first",
+        "local_currents"); called only by them.
+    """
+
+    family: FamilySettings
+    n_neurons: int | str
+    segment_s: tuple[float, ...]
+    rng: np.random.Generator
+    init_segment_s: float
+    weight_phase_iterations: int
+    given_alpha: Callable[[], np.ndarray] | None
+
+    @classmethod
+    def from_config(cls, section: Any, n_neurons: int | str, rng: np.random.Generator,
+                    given_alpha: Callable[[], np.ndarray] | None) -> StartInputs:
+        """The inputs of ``flow.estimator`` (:class:`dtrepro.config.EstimatorConfig`) with the
+        resolved P̂, the start's random stream and the given layout's α^(0) (or None)."""
+        return cls(FamilySettings.from_config(section.family), n_neurons,
+                   tuple(float(s) for s in section.family.segment_s), rng,
+                   float(section.init_segment_s), int(section.weight_phase_iterations),
+                   given_alpha)
+
+    def initial_alpha(self, start: str) -> np.ndarray:
+        """α^(0) of a start from a given layout."""
+        if self.given_alpha is None:
+            raise ValueError(f"start {start!r} needs a given layout α^(0)")
+        return np.asarray(self.given_alpha(), dtype=float).reshape(-1, 5)
+
+
+def data_start(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+               inputs: StartInputs) -> FlowEstimate:
+    """"data": :func:`estimate_flow_data_start` (reads the log only)."""
+    return estimate_flow_data_start(log, twin_theta, inputs.n_neurons, settings, inputs.family,
+                                    inputs.segment_s, inputs.rng)
+
+
+def direct_start(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                 inputs: StartInputs) -> FlowEstimate:
+    """"direct": :func:`estimate_flow` on all 5P parameters from the given α^(0)."""
+    alpha0 = inputs.initial_alpha("direct")
+    fit = estimate_flow(log, twin_theta, alpha0, settings)
+    return replace(fit, selected_n_neurons=alpha0.shape[0])
+
+
+def weights_first_start(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                        inputs: StartInputs) -> FlowEstimate:
+    """"weights_first": :func:`estimate_flow_weights_first` from the given α^(0)."""
+    alpha0 = inputs.initial_alpha("weights_first")
+    fit = estimate_flow_weights_first(log, twin_theta, alpha0, settings,
+                                      inputs.weight_phase_iterations)
+    return replace(fit, selected_n_neurons=alpha0.shape[0])
+
+
+def local_currents_start(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                         inputs: StartInputs) -> FlowEstimate:
+    """"local_currents": :func:`estimate_flow_local_currents` from the given α^(0)'s layout."""
+    alpha0 = inputs.initial_alpha("local_currents")
+    fit = estimate_flow_local_currents(log, twin_theta, alpha0, settings, inputs.init_segment_s)
+    return replace(fit, selected_n_neurons=alpha0.shape[0])
+
+
+# every start of eq (7), one signature: (log, twin_theta, settings, inputs) -> FlowEstimate
+START_STRATEGIES: dict[str, Callable[[SurveyLog, np.ndarray, EstimatorSettings, StartInputs],
+                                     FlowEstimate]] = {
+    "data": data_start,
+    "direct": direct_start,
+    "weights_first": weights_first_start,
+    "local_currents": local_currents_start,
+}
+
+
+def estimate(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+             inputs: StartInputs, start: str = "data") -> FlowEstimate:
+    """Estimate the flow parameters α from a survey log (eq 4-7) from the start ``start``.
+
+    Parameters
+    ----------
+    log : SurveyLog
+        Sensor record (the only data).
+    twin_theta : ndarray, shape (N, N_THETA) or (N_THETA,)
+        The twin's vehicle parameters.
+    settings : EstimatorSettings
+        Solver settings.
+    inputs : StartInputs
+        What the starts take besides (each reads its own).
+    start : str
+        A name of :data:`START_STRATEGIES`: "data" (the family's data-driven start, reads the
+        log only), or from a given layout α^(0): "direct", "weights_first", "local_currents".
+
+    Returns
+    -------
+    FlowEstimate
+        With ``selected_n_neurons`` the P̂ used.
+
+    Raises
+    ------
+    ValueError
+        ``start`` is not registered (one line naming the known starts).
+    """
+    strategy = _registered(START_STRATEGIES, start, "start strategy")
+    return strategy(log, twin_theta, settings, inputs)

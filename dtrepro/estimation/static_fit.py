@@ -59,6 +59,24 @@ def rbf_velocity_and_parameter_jacobian(points: np.ndarray, params: np.ndarray
     return v_p.sum(axis=1), jac.reshape(n, 3, 5 * p_count)
 
 
+def _numpy_field_function(n_params: int, n_points: int) -> Callable:
+    """``(alpha (5P), points (3, n)) -> (v (3, n), ∂vec(v)/∂alpha (3 n, 5P))`` by
+    :func:`rbf_velocity_and_parameter_jacobian`."""
+
+    def fun(params: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v, jac = rbf_velocity_and_parameter_jacobian(points.T, params)
+        return v.T, jac.reshape(3 * n_points, -1)
+
+    return fun
+
+
+# ``jacobian`` of :func:`fit_rbf_to_currents`: (5P, n) -> eq (3) and ∂v/∂α at n points
+STATIC_JACOBIANS: dict[str, Callable[[int, int], Callable]] = {
+    "casadi": _static_rbf_function,
+    "numpy": _numpy_field_function,
+}
+
+
 def fit_rbf_to_currents(
     samples: LocalCurrents,
     initial_alpha: np.ndarray,
@@ -107,12 +125,7 @@ def fit_rbf_to_currents(
     alpha0 = np.asarray(initial_alpha, dtype=float).reshape(-1, 5)
     params0 = alpha0.reshape(-1)
     n_pts = samples.positions.shape[0]
-    if jacobian == "numpy":
-        def fun(params: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            v, jac = rbf_velocity_and_parameter_jacobian(points.T, params)
-            return v.T, jac.reshape(3 * n_pts, -1)
-    else:
-        fun = _static_rbf_function(params0.size, n_pts)
+    fun = STATIC_JACOBIANS[jacobian](params0.size, n_pts)
     chol = np.linalg.cholesky(samples.information)  # W_s = C Cᵀ: residual Cᵀ (v − v̂)
     pts = samples.positions.T
     target = samples.currents

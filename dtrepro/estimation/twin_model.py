@@ -154,9 +154,19 @@ def _trajectory_function(
     as cached C ("jit")."""
     graph_args = (flow_kind, n_params, sens_index, start_sensitivity, n_vehicles, n_steps, dt,
                   steps, current_at)
-    if backend == "jit":
-        return compiled_build(_trajectory_graph, *graph_args)
-    return _trajectory_graph(*graph_args)
+    return BACKENDS[backend](_trajectory_graph, *graph_args)
+
+
+def _virtual_machine(build: Callable[..., ca.Function], *args: Any) -> ca.Function:
+    """"vm": the graph evaluated by CasADi's virtual machine."""
+    return build(*args)
+
+
+# ``backend``: (builder, *its arguments) -> the Function evaluated by the VM or cached C
+BACKENDS: dict[str, Callable[..., ca.Function]] = {
+    "vm": _virtual_machine,
+    "jit": compiled_build,
+}
 
 
 def _trajectory_graph(

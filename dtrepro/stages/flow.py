@@ -21,10 +21,9 @@ from dtrepro.estimation import (
     FamilySettings,
     FlowEstimate,
     LocalCurrents,
+    StartInputs,
+    estimate,
     estimate_flow,
-    estimate_flow_data_start,
-    estimate_flow_local_currents,
-    estimate_flow_weights_first,
     field_standard_error,
     fit_constant_current,
     fit_rbf_direct,
@@ -108,22 +107,14 @@ def resolved_n_neurons(cfg: Scenario) -> int | str:
 
 def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
          settings: EstimatorSettings) -> FlowEstimate:
-    """Eq (4)-(7) from the family's data-driven start (default, reads no truth) or, with
-    ``family.start: truth_layout``, from the truth's layout by ``start_strategy``."""
+    """Eq (4)-(7) from the start ``flow.estimator.start_name`` names
+    (:data:`dtrepro.estimation.START_STRATEGIES`): the family's data-driven start (default,
+    reads no truth) or a start from the truth's layout (:func:`initial_alpha`, read only by
+    those starts)."""
     e = cfg.flow.estimator
-    if e.family.start == "data":
-        return estimate_flow_data_start(log, twin, resolved_n_neurons(cfg), settings,
-                                        FamilySettings.from_config(e.family),
-                                        tuple(e.family.segment_s),
-                                        ctx.sub_rng("estimator_start"))
-    alpha0 = initial_alpha(cfg)
-    if e.start_strategy == "weights_first":
-        est = estimate_flow_weights_first(log, twin, alpha0, settings, e.weight_phase_iterations)
-    elif e.start_strategy == "local_currents":
-        est = estimate_flow_local_currents(log, twin, alpha0, settings, e.init_segment_s)
-    else:
-        est = estimate_flow(log, twin, alpha0, settings)
-    return replace(est, selected_n_neurons=alpha0.shape[0])
+    inputs = StartInputs.from_config(e, resolved_n_neurons(cfg), ctx.sub_rng("estimator_start"),
+                                     lambda: initial_alpha(cfg))
+    return estimate(log, twin, settings, inputs, e.start_name)
 
 
 def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
