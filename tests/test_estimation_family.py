@@ -12,6 +12,7 @@ from dtrepro import estimation as est
 from dtrepro import flow
 from dtrepro.config import ConfigError, EstimatorConfig, EstimatorFamilyConfig, load_scenario
 from dtrepro.estimation.static_fit import _whitened_atoms
+from dtrepro.flow_judge import fit_rbf_direct
 
 SETTINGS = dataclasses.replace(est.EstimatorSettings.from_config(EstimatorConfig()), backend="vm")
 FAMILY = est.FamilySettings.from_config(EstimatorFamilyConfig())
@@ -98,7 +99,7 @@ def test_direct_fit_recovers_a_field_in_the_family_from_noise_free_samples():
     the data-driven start only, reproduces the field on and near the tracks."""
     points = track_points()
     velocities = flow.rbf_velocity(points, TRUE_ALPHA)
-    alpha = est.fit_rbf_direct(points, velocities, 2, FAMILY, SETTINGS, np.random.default_rng(5))
+    alpha = fit_rbf_direct(points, velocities, 2, FAMILY, SETTINGS, np.random.default_rng(5))
     assert alpha.shape == (2, 5)
     near = points + np.array([0.2, 0.1, 0.1])
     err = np.linalg.norm(flow.rbf_velocity(near, alpha) - flow.rbf_velocity(near, TRUE_ALPHA),

@@ -248,7 +248,7 @@ KNOWN_DATA_FLOOR_FAILURES: dict[tuple[str, str], str] = {
 def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_run, which):
     """The rule against what the data can determine: e_c <= 1.5 x max(oracle e_c, data floor
     e_c), the data floor being eq (7) on the estimator's own log continued from the oracle's
-    alpha (:func:`dtrepro.stages.flow.data_floor`)."""
+    alpha (:func:`dtrepro.flow_judge.data_floor`)."""
     point, _cfg, metrics, _alpha = quick_run(which)
     e_c = metrics["flow.e_c_mean_mps"]
     floor = metrics["flow.data_floor_e_c_mean_mps"]
@@ -494,6 +494,7 @@ def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log(flow
     """The floor continues eq (7) on the same log and twin from the α it is given: from the
     estimate's own α̂ it stays at (or below) the estimate's residual."""
     from dtrepro.estimation import EstimatorSettings, estimate_flow
+    from dtrepro.flow_judge import data_floor
     from dtrepro.stages import flow as flow_stage
 
     cfg = load_scenario("pool", ["flow.survey.duration_s=20.0"])
@@ -504,6 +505,6 @@ def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log(flow
     settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
     alpha = np.asarray(truth.alpha, dtype=float)
     est = estimate_flow(log, twin, alpha, replace(settings, max_iterations=3))
-    floor = flow_stage.data_floor(log, twin, settings, est.alpha, est.start_offsets)
+    floor = data_floor(log, twin, settings, est.alpha, est.start_offsets)
     assert floor is not None
     assert floor.residual_norm <= est.residual_norm * (1 + 1e-9)

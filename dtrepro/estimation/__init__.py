@@ -47,7 +47,7 @@ Gauss–Newton α ← α + λ (LᵀL)⁻¹ Lᵀ (δ^E − V^E(α)) with step λ 
 poor start diverges on the 5P parameters (PITFALLS), so by default the step is safeguarded by
 Levenberg–Marquardt damping (Marquardt scaling, Nielsen's update) and a backtracking line search:
 a step that does not decrease the cost, or makes a width σ_p < ``min_width_m``, is halved up to
-``max_backtracks`` times before the damping is raised (this halved the iteration count).
+``max_backtracks`` times before the damping is raised.
 ``method="gn"`` runs the literal eq (7) and reports divergence / rank deficiency in ``status``.
 Stop: an accepted step with ‖Δα‖ ≤ δ_α (Table 1: 0.3, loose) *and* a relative tolerance
 (‖Δz‖ ≤ rel_tol (‖z‖ + rel_tol) or a relative cost decrease ≤ rel_tol); ``rel_tol = 0`` gives
@@ -58,13 +58,30 @@ step that satisfies the paper's rule and changed the estimated current v(p; α) 
 surveyed positions by ≤ ``field_tol_mps`` (rms, m/s) also stops (the paper's ‖Δα‖ ≤ δ_α with
 the physical unit of the estimate instead of α's mixed units).
 
-Starts: :func:`estimate_flow` from a given α^(0); :func:`estimate_flow_weights_first` (ω first,
-then all 5P); :func:`estimate_flow_local_currents` (a data-driven α^(0): constant currents on
-short segments of the log, :func:`local_currents`, and an RBF fitted to them,
-:func:`fit_rbf_to_currents`; its own iterations are reported apart from eq 7's).
+Starts
+------
+:func:`estimate` is the one entry: ``estimate(log, twin_theta, settings, inputs, start)`` runs
+the start registered as ``start`` in :data:`START_STRATEGIES` (one signature each): "data" (the
+family's data-driven start, :func:`estimate_flow_data_start`: local currents, a centre
+placement of :data:`CENTRE_PLACEMENTS`, static fits, a screen by a few eq (7) iterations) and,
+from a given α^(0), "direct" (:func:`estimate_flow`), "weights_first"
+(:func:`estimate_flow_weights_first`: ω first, then all 5P) and "local_currents"
+(:func:`estimate_flow_local_currents`: constant currents on short segments of the log,
+:func:`local_currents`, and an RBF fitted to them, :func:`fit_rbf_to_currents`; its own
+iterations are reported apart from eq 7's).
+
+Modules
+-------
+``results`` (FlowEstimate, EstimationError), ``settings``, ``sampling`` (schedule, stacking,
+surface band), ``twin_model`` (the only CasADi module), ``problem`` (eq 7 residual and
+Jacobian), ``lsq`` (numpy-only damped least squares), ``segment_currents`` (local currents),
+``static_fit`` (eq 3 fitted to current samples), ``placements`` (centre placements, P̂
+selection), ``diagnostics`` (standard errors, t-values), ``eq7`` (:func:`estimate_flow`,
+:func:`fit_constant_current`), ``starts`` (the starts, their registry and :func:`estimate`).
 
 The estimator never reads α* or the true field: its only inputs are the log, the twin's
-parameters, the initial α and the settings.
+parameters, the initial α and the settings. What reads the truth to judge an estimate (the
+oracle, the data floor) is :mod:`dtrepro.flow_judge`, which no module here imports.
 """
 
 from dtrepro.estimation.diagnostics import (
@@ -80,9 +97,7 @@ from dtrepro.estimation.lsq import (
 )
 from dtrepro.estimation.placements import (
     CENTRE_PLACEMENTS,
-    ORACLE_FIT_ITERATIONS,
     CentrePlacement,
-    fit_rbf_direct,
     incremental_layouts,
     kmeans_centres,
     select_n_neurons,
@@ -142,7 +157,6 @@ __all__ = [
     "FlowEstimate",
     "LocalCurrents",
     "MotionIntegralErrors",
-    "ORACLE_FIT_ITERATIONS",
     "ProjectedLayoutResidual",
     "SampleSchedule",
     "SolverSettings",
@@ -155,7 +169,6 @@ __all__ = [
     "excluded_by_rule",
     "field_standard_error",
     "fit_constant_current",
-    "fit_rbf_direct",
     "fit_rbf_to_currents",
     "in_surface_band",
     "incremental_layouts",

@@ -293,34 +293,3 @@ def select_n_neurons(samples: LocalCurrents, family: FamilySettings,
     if not criterion:
         raise ValueError(f"no select_candidates <= {n_s} samples")
     return min(criterion, key=criterion.get), criterion
-
-
-ORACLE_FIT_ITERATIONS = 1000
-
-
-def fit_rbf_direct(positions: np.ndarray, velocities: np.ndarray, n_neurons: int,
-                   family: FamilySettings, settings: EstimatorSettings,
-                   rng: np.random.Generator, sigma_mps: float = 1e-4,
-                   extra_starts: tuple[np.ndarray, ...] = ()) -> np.ndarray:
-    """The family fitted straight to current samples (no dynamics, no eq 7): the best of the
-    same data-driven starts as the estimate (:func:`static_start_candidates`).
-
-    Used as the oracle (the caller passes the true current along the surveyed tracks: what the
-    family could do with perfect data); ``sigma_mps`` is the samples' nominal standard error
-    (it only weighs the data against the start's weak layout prior). Each static fit may take
-    ``ORACLE_FIT_ITERATIONS`` LM iterations (noise-free fits converge slowly along shallow
-    directions; the estimate's starts stop at 200 and leave the rest to eq 7).
-    ``extra_starts`` (e.g. the estimate α̂) are refined on the same samples and compete with
-    the family's starts, so the oracle is at least as good as the estimate's own layout.
-    """
-    pts = np.asarray(positions, dtype=float).reshape(-1, 3)
-    info = np.broadcast_to(np.eye(3) / sigma_mps**2, (len(pts), 3, 3)).copy()
-    samples = LocalCurrents(pts, np.asarray(velocities, dtype=float).reshape(-1, 3), info,
-                            np.zeros((0, 3)), 0)
-    candidates = static_start_candidates(samples, n_neurons, family, settings, rng,
-                                         ORACLE_FIT_ITERATIONS)
-    for start in extra_starts:
-        alpha, _ = fit_rbf_to_currents(samples, start, settings, ORACLE_FIT_ITERATIONS,
-                                       jacobian="numpy")
-        candidates.append((static_fit_cost(samples, alpha), alpha))
-    return min(candidates, key=lambda pair: pair[0])[1]

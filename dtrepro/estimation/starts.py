@@ -398,7 +398,7 @@ START_STRATEGIES: dict[str, Callable[[SurveyLog, np.ndarray, EstimatorSettings, 
 
 
 def estimate(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
-             inputs: StartInputs, start: str = "data") -> FlowEstimate:
+             inputs: StartInputs, start: str) -> FlowEstimate:
     """Estimate the flow parameters α from a survey log (eq 4-7) from the start ``start``.
 
     Parameters

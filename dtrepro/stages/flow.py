@@ -10,7 +10,6 @@ or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -18,27 +17,20 @@ import numpy as np
 from dtrepro.config import Scenario
 from dtrepro.estimation import (
     EstimatorSettings,
-    FamilySettings,
     FlowEstimate,
-    LocalCurrents,
     StartInputs,
     estimate,
-    estimate_flow,
     field_standard_error,
     fit_constant_current,
-    fit_rbf_direct,
-    fit_rbf_to_currents,
     surface_band_exclusion,
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
+from dtrepro.flow_judge import judge_against_truth
 from dtrepro.formation import desired_positions
-from dtrepro.metrics import data_floor_metrics, field_error, flow_metrics, oracle_metrics
+from dtrepro.metrics import field_error, flow_metrics
 from dtrepro.runner import StageContext
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
-
-# the oracle samples the true current at every ORACLE_STRIDE-th logged instant (2 s) of each track
-ORACLE_STRIDE = 40
 
 
 def initial_alpha(cfg: Scenario) -> np.ndarray:
@@ -117,62 +109,21 @@ def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
     return estimate(log, twin, settings, inputs, e.start_name)
 
 
-def oracle_alpha(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
-                 settings: EstimatorSettings, estimate_alpha: np.ndarray) -> np.ndarray:
-    """The benchmark, not the estimator (it reads the truth): the estimator's family (P̂ and
-    start rule) fitted straight to the true current at the measured positions of every
-    ``ORACLE_STRIDE``-th logged instant (no noise, no dynamics); the estimate's α̂ competes as
-    one more start, so the oracle is never worse than the estimate's own layout refitted."""
-    n_neurons = np.shape(estimate_alpha)[0]
-    points = log.position_meas[::ORACLE_STRIDE].reshape(-1, 3)
-    velocities = truth.velocity(points)
-    family = cfg.flow.estimator.family
-    if family.start == "truth_layout":
-        info = np.broadcast_to(np.eye(3) * 1e8, (len(points), 3, 3)).copy()
-        samples = LocalCurrents(points, velocities, info, np.zeros((0, 3)), 0)
-        return fit_rbf_to_currents(samples, initial_alpha(cfg), settings)[0]
-    return fit_rbf_direct(points, velocities, n_neurons, FamilySettings.from_config(family),
-                          settings, ctx.sub_rng("oracle_start"),
-                          extra_starts=(np.asarray(estimate_alpha),))
-
-
-def data_floor(log: SurveyLog, twin: np.ndarray, settings: EstimatorSettings,
-               alpha_oracle: np.ndarray, offsets: np.ndarray) -> FlowEstimate | None:
-    """The benchmark's second reference, not the estimator (it reads the truth through the
-    oracle's α): eq (7) on the estimator's own log, twin and settings, started from the oracle's
-    α and the estimate's start offsets — the minimum the data define in the basin of the
-    family's best noise-free fit (:func:`dtrepro.metrics.data_floor_metrics`). None when eq (7)'s
-    model is not finite there."""
-    try:
-        return estimate_flow(log, twin, np.asarray(alpha_oracle, dtype=float), settings,
-                             offsets if settings.estimate_start else None)
-    except ValueError as error:
-        if "not finite at the initial parameters" not in str(error):
-            raise
-        return None
-
-
 def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
                                 twin: np.ndarray, settings: EstimatorSettings, est: FlowEstimate,
                                 points: np.ndarray, v_true: np.ndarray, e_c_mean: float) -> dict:
     """Metrics that say what the data determine: the estimate's standard error on the grid,
-    the oracle's e_c, the data floor's (:func:`data_floor`) and the readings of the
-    estimator's family."""
+    the oracle's e_c and the data floor's (:func:`dtrepro.flow_judge.judge_against_truth`, the
+    one place that reads the truth to judge the estimate) and the readings of the estimator's
+    family."""
     family = cfg.flow.estimator.family
     se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
-    alpha_oracle = oracle_alpha(cfg, ctx, truth, log, settings, est.alpha)
-    v_oracle = RBFField(alpha_oracle).velocity(points)
-    floor = data_floor(log, twin, replace(settings,
-                                          prior_peak_speed_mps=est.prior_peak_speed_mps,
-                                          prior_residual_scale=est.prior_residual_scale),
-                       alpha_oracle, est.start_offsets)
-    v_floor = None if floor is None else RBFField(floor.alpha).velocity(points)
-    oracle = oracle_metrics(v_true, v_oracle, e_c_mean, float(se.mean()))
+    judged = judge_against_truth(truth, log, twin, settings, est, family, points, v_true,
+                                 e_c_mean, float(se.mean()), ctx.sub_rng("oracle_start"),
+                                 lambda: initial_alpha(cfg))
     return {
         "flow.estimate_standard_error_mps": float(se.mean()),
-        **oracle,
-        **data_floor_metrics(v_true, v_floor, e_c_mean, oracle["flow.oracle_e_c_mean_mps"], est,
-                             floor),
+        **judged,
         "flow.selected_n_neurons": int(est.selected_n_neurons),
         # the scale S (m/s) of eq (7)'s peak-speed prior (0: none, the paper's eq 7)
         "flow.eq7_speed_prior_mps": float(est.prior_peak_speed_mps),
