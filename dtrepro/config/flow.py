@@ -128,10 +128,9 @@ class EstimatorFamilyConfig(Strict):
     segment_s: Annotated[list[PositiveFloat], Field(min_length=1)] = Field(
         [3.0, 4.5, 6.0],
         description="data start: lengths (s) of the log segments on which local constant "
-        "currents are fitted, one set of static fits per length (session 6: [3.0], as "
-        "flow.estimator.init_segment_s; session 7: [3.0, 6.0]); longer segments give fewer "
+        "currents are fitted, one set of static fits per length; longer segments give fewer "
         "samples that average more noise; the start of every length is screened "
-        "(docs/benchmarks.md, sessions 7-8)",
+        "(docs/benchmarks.md)",
     )
     n_starts: int = Field(
         32, ge=1, description="data start: k-means + static fits tried (the best few screened)"
@@ -149,7 +148,7 @@ class EstimatorFamilyConfig(Strict):
         description="data start: the screened start continued is the one of least residual at "
         "the minimum of eq (7)'s Gauss-Newton model at its screened iterate ('gn_minimum': where "
         "its basin ends by its own linearisation) or of least residual reached after "
-        "screen_iterations ('residual', session 6: it chose a shallower basin that was ahead "
+        "screen_iterations ('residual': it can choose a shallower basin that is ahead "
         "after 3 iterations)",
     )
     centre_placement: Literal["incremental", "box", "kmeans", "incremental_and_box"] = Field(
@@ -159,7 +158,7 @@ class EstimatorFamilyConfig(Strict):
         "of the surveyed positions grown by box_margin_m, times dictionary_widths_m) that best "
         "explains what the ones before leave of the local currents, then all refined with the "
         "weights solved linearly (variable projection), one start per segment length; "
-        "'box': n_starts random layouts uniform in that box (session 7); 'kmeans': k-means "
+        "'box': n_starts random layouts uniform in that box; 'kmeans': k-means "
         "centres of the positions jittered by centre_jitter_m (on the tracks); 'box' and "
         "'kmeans' screen the n_screened best static fits per segment length; "
         "'incremental_and_box': the incremental start and the n_screened best box fits per "
@@ -182,7 +181,7 @@ class EstimatorFamilyConfig(Strict):
         10.0,
         description="data start 'incremental': a zero-mean prior on each neuron's peak speed "
         "|omega_p| / (e sigma_p^2) of scale this factor x the fastest local current of the "
-        "samples, in the atom choice and the refinement (0: none, session 8, which let an atom "
+        "samples, in the atom choice and the refinement (0: none, which lets an atom "
         "the samples barely see take a weight of 1e12 on 20 s surveys of random oceans); "
         "eq (7) itself is not regularised",
     )
@@ -212,7 +211,7 @@ class EstimatorFamilyConfig(Strict):
     )
     select_candidates: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = Field(
         [2, 3, 4, 5, 6, 7, 8],
-        description="n_neurons 'select': the P̂ tried (session 8: 2-6; 2-8 covers the random "
+        description="n_neurons 'select': the P̂ tried (2-8 covers the random "
         "oceans' P* range flow.random.n_neurons)",
     )
 
@@ -302,7 +301,7 @@ class EstimatorConfig(Strict):
         "from its first measured depth inside the twin's hull band (z_meas > -h/2 - "
         "surface_band_margin_m, h the twin's hull_height_m: its hull breaches) on, and every "
         "local-current segment holding such a sample, are left out (the twin's eq 1 has no "
-        "surface; the windows are cumulative from t^0); 'keep' = every sample (before session 8)",
+        "surface; the windows are cumulative from t^0); 'keep' = every sample",
     )
     surface_band_margin_m: NonNegFloat = Field(
         0.0,
@@ -320,7 +319,7 @@ class EstimatorConfig(Strict):
         description="LM step: 'geodesic' adds the geodesic acceleration of Transtrum & Sethna "
         "(2012), one extra replay per iteration, so steps follow a curved valley of eq (7) "
         "instead of being halved at its wall; 'none': the damped Gauss-Newton step alone "
-        "(session 7; docs/benchmarks.md, session 8)",
+        "(docs/benchmarks.md)",
     )
     start_weight_prior_m3ps: NonNegFloat = Field(
         0.0,
@@ -383,7 +382,7 @@ class SurveyConfig(Strict):
     swarm_pace_mps: PositiveFloat = Field(
         0.2, description="swarm_pace 'paced': speed at which the leader's leg target advances "
         "(0.2: with below_surface_band the pool, lake and sea bars on the config seeds and seed "
-        "1 of pool and lake; lake at 0.15 ends in a wrong basin, docs/benchmarks.md Session 8)"
+        "1 of pool and lake; lake at 0.15 ends in a wrong basin, docs/benchmarks.md)"
     )
     swarm_leg_s: PositiveFloat = Field(
         10.0, description="swarm_pace 'paced': length of one leg (s), the last one the remainder"

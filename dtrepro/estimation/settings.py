@@ -227,7 +227,7 @@ class FamilySettings:
     screen_score : {"gn_minimum", "residual"}
         How the screen compares its starts: by the residual at the minimum of eq (7)'s
         Gauss–Newton model at each screened iterate (where its basin ends by its own
-        linearisation), or by the residual reached after ``screen_iterations`` (session 6).
+        linearisation), or by the residual reached after ``screen_iterations``.
     centre_placement : {"incremental", "box", "kmeans", "incremental_and_box"}
         :func:`incremental_layouts` (deterministic, one start per segment length), centres
         uniform in the box of the sample positions grown by ``box_margin_m``, k-means
