@@ -160,7 +160,46 @@ class EngineeringOption:
 
 #: every ``Literal`` switch of the schema that is not in :data:`READINGS` is listed here
 #: (``tests/test_structure.py`` holds both lists against the schema)
-ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = ()
+ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
+    EngineeringOption(
+        "flow.truth",
+        "the ground truth the estimate is judged against (an experiment, not a reading of the "
+        "method): the paper's RBF class, out-of-class vortex or tidal fields, or a random ocean",
+    ),
+    EngineeringOption(
+        "flow.estimator.backend",
+        "how eq (7)'s replay is evaluated: CasADi's virtual machine or C compiled once per "
+        "machine and cached (the same expression, equal to rounding)",
+    ),
+    EngineeringOption(
+        "flow.estimator.method",
+        "eq (7)'s step: Gauss-Newton safeguarded by Levenberg-Marquardt damping and a line "
+        "search, or the literal undamped step (which diverges from poor starts)",
+    ),
+    EngineeringOption(
+        "flow.estimator.lm_acceleration",
+        "the LM step alone or with the geodesic acceleration of Transtrum & Sethna (2012)",
+    ),
+    EngineeringOption(
+        "flow.estimator.free",
+        "eq (7) estimates all 5P parameters of alpha or the weights only (layout held)",
+    ),
+    EngineeringOption(
+        "flow.estimator.start_strategy",
+        "with family.start 'truth_layout': eq (7) from the given layout directly, weights "
+        "first, or from local currents (the paper gives no start)",
+    ),
+    EngineeringOption(
+        "flow.estimator.family.centre_placement",
+        "data start: where the family's neurons start (dictionary pursuit, a box, k-means, or "
+        "the pursuit and the box together; the paper gives no start)",
+    ),
+    EngineeringOption(
+        "flow.estimator.family.screen_score",
+        "data start: which screened start eq (7) continues (least residual at its Gauss-Newton "
+        "model's minimum, or least residual reached)",
+    ),
+)
 
 
 def _get(cfg_dump: dict, path: str) -> Any:
