@@ -148,8 +148,8 @@ def test_no_estimator_module_imports_the_judge():
                  if any(m == "dtrepro.flow_judge" or m.startswith("dtrepro.flow_judge.")
                         for m in _dtrepro_imports(p))]
     assert offending == []
-    assert "dtrepro.flow_judge" not in (_PACKAGE / "estimation" / "__init__.py").read_text()
-    # nor through another module: the estimator's transitive dtrepro imports
+    # nor through another module: the estimator's transitive dtrepro imports (the package's
+    # docstring may name the judge; its imports may not)
     from dtrepro.compiled import module_source_files
 
     reached = set(module_source_files("dtrepro.estimation"))
