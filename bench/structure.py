@@ -223,7 +223,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "algorithms": ("estimation", "survey", "topology", "_topology_*", "topology_io", "irl",
                    "control", "twin", "compiled", "oceans", "barriers"),
     "loop": ("simulate", "channel"),
-    "metrics": ("metrics", "check"),
+    "metrics": ("metrics", "check", "flow_judge"),
     "stages": ("stages",),
     "runner": ("runner",),
     "presentation": ("figures", "report", "sweep", "cli"),

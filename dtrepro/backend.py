@@ -49,34 +49,21 @@ class Ops:
         return f"Ops({self.name!r})"
 
 
-NUMPY = Ops(
-    "numpy",
-    where=np.where,
-    fmin=np.minimum,
-    fmax=np.maximum,
-    fabs=np.abs,
-    sqrt=np.sqrt,
-    sign=np.sign,
-    exp=np.exp,
-    sin=np.sin,
-    cos=np.cos,
-    atan2=np.arctan2,
-    logical_and=np.logical_and,
-    sum_last=_sum_last_axis,
-)
+#: each op's numpy and CasADi function (the table of the module docstring)
+_OPS: dict[str, tuple[Any, Any]] = {
+    "where": (np.where, ca.if_else),
+    "fmin": (np.minimum, ca.fmin),
+    "fmax": (np.maximum, ca.fmax),
+    "fabs": (np.abs, ca.fabs),
+    "sqrt": (np.sqrt, ca.sqrt),
+    "sign": (np.sign, ca.sign),
+    "exp": (np.exp, ca.exp),
+    "sin": (np.sin, ca.sin),
+    "cos": (np.cos, ca.cos),
+    "atan2": (np.arctan2, ca.atan2),
+    "logical_and": (np.logical_and, ca.logic_and),
+    "sum_last": (_sum_last_axis, ca.sum2),
+}
 
-CASADI = Ops(
-    "casadi",
-    where=ca.if_else,
-    fmin=ca.fmin,
-    fmax=ca.fmax,
-    fabs=ca.fabs,
-    sqrt=ca.sqrt,
-    sign=ca.sign,
-    exp=ca.exp,
-    sin=ca.sin,
-    cos=ca.cos,
-    atan2=ca.atan2,
-    logical_and=ca.logic_and,
-    sum_last=ca.sum2,
-)
+NUMPY = Ops("numpy", **{name: pair[0] for name, pair in _OPS.items()})
+CASADI = Ops("casadi", **{name: pair[1] for name, pair in _OPS.items()})

@@ -62,13 +62,11 @@ def test_layer_of_places_known_modules():
     assert structure.layer_of("dtrepro.nowhere") is None
 
 
-@pytest.mark.xfail(strict=False, reason=_WAITS)
 def test_no_module_over_1200_lines():
     """No module over 1,200 lines outside the ``_topology_*`` kernels."""
     assert structure.module_lines_over(1200) == []
 
 
-@pytest.mark.xfail(strict=False, reason=_WAITS)
 def test_no_session_in_the_package():
     """Docstrings say what the code does; its history lives in docs/benchmarks.md."""
     assert structure.session_mentions() == []
