@@ -3,11 +3,41 @@
 from __future__ import annotations
 
 import importlib.util
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from dtrepro.runner import stage_rng
+
+# The calls of tests/test_topology.py's ``compiled_planner``: caps 2 and 3 on integral and
+# fractional 4-node weights, for one of the two searches (argv[1]: "dcmst" or "maximal").
+_PLANNER_WARM_UP = """
+import sys
+import numpy as np
+from dtrepro.topology import plan_topology
+w = np.array([[0.0, 1.0, 2.0, 3.0], [1.0, 0.0, 1.5, 2.5], [2.0, 1.5, 0.0, 1.0],
+              [3.0, 2.5, 1.0, 0.0]])
+for cap in (2, 3):
+    for weights in (w, w + 0.25):
+        plan_topology(weights, cap=cap, maximal=sys.argv[1] == "maximal", time_limit_s=600.0)
+"""
+
+
+def pytest_configure(config):
+    """Under xdist, compile the planner's numba kernels into their on-disk cache (``cache=True``)
+    once, in the controller, before the workers start: on a fresh clone each worker would
+    otherwise compile them itself (~55 s each on an idle core). The two searches compile in two
+    processes side by side; with a warm cache each loads in ~1 s."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    jobs = [subprocess.Popen([sys.executable, "-c", _PLANNER_WARM_UP, search])
+            for search in ("dcmst", "maximal")]
+    for job in jobs:
+        if job.wait() != 0:  # the tests themselves then compile (and report any error)
+            config.issue_config_time_warning(pytest.PytestWarning(
+                "compiling the planner's numba kernels before the workers failed"), stacklevel=2)
 
 
 class FlowStreams:
