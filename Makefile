@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 OUT    ?= results
 SCENARIOS := pool lake sea
 
-.PHONY: help run test test-all check figures report bench lint clean
+.PHONY: help run test test-slow test-all check figures report bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/' | column -t -s "$$(printf '\t')"
@@ -20,8 +20,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)  ## set up .venv if needed, then run every stage of the pool scenario
 	$(BIN)/dtrepro run pool --out $(OUT)
 
-test: $(STAMP)  ## set up .venv if needed, then run the test suite (CI profile, < 10 min)
+test: $(STAMP)  ## set up .venv if needed, then run the test suite (CI profile, <= 8 min on 2 cores)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow"
+
+test-slow: $(STAMP)  ## only the tests marked slow (.ci/run runs them after `make test`)
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m slow
 
 test-all: $(STAMP)  ## every test, including the slow ones
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup

@@ -89,3 +89,26 @@ def synthetic_ocean_rows():
         return points, table, flow_oceans
 
     return rows
+
+
+@pytest.fixture(scope="session")
+def pool_run_with(tmp_path_factory):
+    """``pool_run_with(args)``: ``(out, result)`` of ``dtrepro run pool --out OUT *args`` through
+    typer's ``CliRunner``, run once per worker for each ``args`` and shared by the modules that
+    read it (tests/test_pipeline.py and tests/test_provenance.py, the same short horizons; their
+    tests copy the directory before changing anything in it)."""
+    from typer.testing import CliRunner
+
+    from dtrepro.cli import app
+
+    runs: dict[tuple[str, ...], tuple] = {}
+
+    def run(args) -> tuple:
+        key = tuple(args)
+        if key not in runs:
+            out = tmp_path_factory.mktemp("pool_run")
+            runs[key] = (out, CliRunner().invoke(app, ["run", "pool", "--out", str(out), *key]))
+        return runs[key]
+
+    return run
+

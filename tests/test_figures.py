@@ -157,6 +157,7 @@ COMPARISON_PANELS = (
 )
 
 
+@pytest.mark.xdist_group("rendered")  # one worker computes rendered once
 def test_effectiveness_files(rendered):
     sim, _ = rendered
     for stem in ("fig_effectiveness", *EFFECTIVENESS_PANELS):
@@ -167,12 +168,14 @@ def test_effectiveness_files(rendered):
     assert not (sim / "no-dt" / "fig_effectiveness.png").exists()  # no twins, nothing to show
 
 
+@pytest.mark.xdist_group("rendered")  # one worker computes rendered once
 def test_comparison_and_change_files(rendered):
     sim, _ = rendered
     for stem in ("fig_comparison", "fig_change_errors", *COMPARISON_PANELS):
         assert_figure(sim / stem)
 
 
+@pytest.mark.xdist_group("rendered")  # one worker computes rendered once
 def test_matching_files(rendered):
     sim, _ = rendered
     assert_figure(sim / "matching" / "fig_matching_parameters")
@@ -180,6 +183,7 @@ def test_matching_files(rendered):
     assert not (sim / "no-dt" / "fig_matching_parameters.png").exists()
 
 
+@pytest.mark.xdist_group("rendered")  # one worker computes rendered once
 def test_writer_records_every_figure(rendered):
     sim, writer = rendered
     written = set(writer.written)

@@ -22,9 +22,13 @@ from dtrepro.metrics import flow_metrics
 from dtrepro.stages import flow as flow_stage
 
 
+# `make test` runs one seed per scenario; the second (the longer estimate on a fresh clone, 60-90 s
+# under load against 10-20 s) is `slow`, run by `make test-all` and .ci/run (issue 24)
 @pytest.mark.parametrize(
     "scenario,seed",
-    [("pool", 3), ("pool", 8), ("lake", 1), ("lake", 2), ("sea", 1), ("sea", 2)],
+    [pytest.param("pool", 3, marks=pytest.mark.slow), ("pool", 8),
+     ("lake", 1), pytest.param("lake", 2, marks=pytest.mark.slow),
+     pytest.param("sea", 1, marks=pytest.mark.slow), ("sea", 2)],
 )
 def test_flow_bars_hold_on_other_noise_seeds(scenario: str, seed: int, flow_context) -> None:
     cfg = load_scenario(scenario, [], seed)

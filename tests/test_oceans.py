@@ -188,15 +188,24 @@ def quick_group(geometry: str):
     return pytest.mark.xdist_group(f"quick_oceans_{geometry}")
 
 
+# `make test` runs one quick point per geometry (the cheapest flow stage of its three on a fresh
+# clone, ~25-40 CPU-s each); the other six (45-80 CPU-s each, about a quarter of the CPU of
+# `make test` before issue 24) and the tests that read all three runs of a geometry are `slow`:
+# `make test-all` and .ci/run (`make test-slow`) run them (docs/benchmarks.md, issue 24).
+FAST_QUICK_POINTS = {("pool", "random-1"), ("lake", "random-1002"), ("sea", "random-2001")}
+
+
 def quick_params(known: dict[tuple[str, str], str]) -> list:
     """One parameter per quick point, in its geometry's group, a strict xfail where ``known``
-    gives the measured reason."""
+    gives the measured reason, ``slow`` unless in ``FAST_QUICK_POINTS``."""
     return [pytest.param(k, id=f"{g}-{o}", marks=[quick_group(g), *(
-        [pytest.mark.xfail(strict=True, reason=known[(g, o)])] if (g, o) in known else [])])
+        [pytest.mark.xfail(strict=True, reason=known[(g, o)])] if (g, o) in known else []), *(
+        [] if (g, o) in FAST_QUICK_POINTS else [pytest.mark.slow])])
         for k, (g, o) in enumerate(QUICK_POINTS)]  # fmt: skip
 
 
-GEOMETRY_PARAMS = [pytest.param(g, marks=quick_group(g)) for g in GEOMETRIES]
+# slow: each reads the three quick runs of its geometry (two of them slow)
+GEOMETRY_PARAMS = [pytest.param(g, marks=[quick_group(g), pytest.mark.slow]) for g in GEOMETRIES]
 KNOWN_FAILURES: dict[tuple[str, str], str] = {
     # (geometry, ocean) -> reason, each a strict xfail. The session-5 estimator (start from the
     # config's truth layout, shifted) failed sea random-2002 (e_c 0.061 > mean speed 0.049 m/s);

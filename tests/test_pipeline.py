@@ -21,12 +21,11 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def pool_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("results")
-    result = runner.invoke(app, ["run", "pool", "--out", str(out), *CI])
-    return out, result
+def pool_run(pool_run_with):
+    return pool_run_with(CI)
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_run_writes_every_stage(pool_run):
     out, result = pool_run
     assert result.exit_code in (0, 1), result.output
@@ -79,6 +78,7 @@ def test_run_writes_every_stage(pool_run):
         assert col in traj
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_check_agrees_with_run(pool_run):
     out, result = pool_run
     check = runner.invoke(app, ["check", "pool", "--out", str(out), *CI])
@@ -86,6 +86,7 @@ def test_check_agrees_with_run(pool_run):
     assert "pass" in check.output or "FAIL" in check.output
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_same_seed_same_numbers(pool_run, tmp_path):
     out, _ = pool_run
     again = runner.invoke(app, ["estimate-flow", "pool", "--out", str(tmp_path), *CI])
@@ -216,6 +217,7 @@ def test_flow_from_the_swarms_own_windows(tmp_path):
     assert metrics["flow.n_residuals"] > 0
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_variants_in_worker_processes_give_the_same_numbers(pool_run, tmp_path):
     """`simulate` runs the last variant in a forked worker and draws figures in others; a run in
     one process (DTREPRO_FIGURE_WORKERS=1) writes byte-identical trajectories and metrics."""
@@ -247,7 +249,8 @@ def test_variants_in_worker_processes_give_the_same_numbers(pool_run, tmp_path):
     assert same == {k: v for k, v in hashes[1].items() if "timing" not in k}  # every file recorded
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+# seed 1 (~4x seed 0's time on a fresh clone) is `slow`, run by `make test-all` and .ci/run
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
     """The sea's flow bars (e_c, baseline ratio, <= 10 eq-7 iterations) are not a property of
     the configured seed alone: seeds 0 and 1 needed 21 and 28 iterations (and seed 0 missed the

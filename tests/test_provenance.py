@@ -71,9 +71,8 @@ def files(scenario_dir: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("full")
-    result = cli("run", "pool", "--out", str(out), *CI)
+def full_run(pool_run_with) -> Path:
+    out, result = pool_run_with(CI)
     assert result.exit_code in (0, 1), result.output
     return out
 
@@ -83,6 +82,7 @@ def copy_of(full_run: Path, tmp_path: Path) -> Path:
     return tmp_path / "out"
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_two_identical_runs_are_byte_identical_figures_included(full_run, tmp_path):
     again = cli("run", "pool", "--out", str(tmp_path), *CI)
     assert again.exit_code in (0, 1), again.output
@@ -92,6 +92,7 @@ def test_two_identical_runs_are_byte_identical_figures_included(full_run, tmp_pa
     assert [name for name in a if a[name] != b[name]] == []
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_manifest_records_what_each_stage_read(full_run):
     cfg = load_scenario("pool", CI[1::2])
     manifest = read_manifest(full_run / "pool")
@@ -109,6 +110,7 @@ def test_manifest_records_what_each_stage_read(full_run):
     assert verify_results(cfg, full_run / "pool") == {}
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_stale_simulation_is_caught_by_check_and_refused_by_energy(full_run, tmp_path):
     """After a full run, `simulate --set sim.horizon_s=...` leaves the other stages' files: check
     names the stages that disagree (exit non-zero) and energy refuses the other ledgers."""
@@ -128,6 +130,7 @@ def test_stale_simulation_is_caught_by_check_and_refused_by_energy(full_run, tmp
     assert verify_results(load_scenario("pool", short[1::2]), out / "pool") == {}
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_another_seed_into_the_same_out_is_refused_and_named(full_run, tmp_path):
     out = copy_of(full_run, tmp_path)
     res = cli("estimate-flow", "pool", "--out", str(out), "--seed", "7", *CI)
@@ -141,6 +144,7 @@ def test_another_seed_into_the_same_out_is_refused_and_named(full_run, tmp_path)
     assert check7.exit_code != 0 and "sim:" in check7.output
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_a_killed_run_leaves_a_manifest_that_claims_nothing_it_did_not_finish(full_run, tmp_path):
     """A `--seed 7` run killed while simulating over an earlier result: the manifest no longer
     claims the sim stage, and check (either seed) refuses the mix."""
@@ -170,6 +174,7 @@ def test_a_killed_run_leaves_a_manifest_that_claims_nothing_it_did_not_finish(fu
         assert check.exit_code != 0 and "sim:" in check.output
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_an_interrupted_stage_is_not_recorded(full_run, tmp_path):
     out = copy_of(full_run, tmp_path)
     cfg = load_scenario("pool", CI[1::2])
@@ -184,6 +189,7 @@ def test_an_interrupted_stage_is_not_recorded(full_run, tmp_path):
     assert "energy" in verify_results(cfg, out / "pool")
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_an_input_changed_on_disk_is_refused(full_run, tmp_path):
     out = copy_of(full_run, tmp_path)
     cfg = load_scenario("pool", CI[1::2])
@@ -202,6 +208,7 @@ def test_energy_needs_the_simulated_ledgers(tmp_path):
     assert "ledger.csv is missing: run the 'sim' stage first" in line
 
 
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_figures_use_the_config_the_artifacts_were_computed_from(full_run, tmp_path):
     """`figures --set comm.sync_s=2` must not shade sync windows the simulation never used: the
     figures are drawn from the manifest's config, byte-identical to the run's."""
@@ -239,6 +246,7 @@ class ReadRecorder:
         ("energy", ()),
     ],
 )
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
 def test_each_stage_reads_exactly_the_sections_it_declares(full_run, tmp_path, stage, overrides):
     """The declared sections are the provenance of a stage's outputs: a section it read but did
     not declare would let results of another config pass as this one's."""

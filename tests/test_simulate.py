@@ -36,6 +36,7 @@ def pool_setup_acceleration():
     return _pool_setup("control.policy_input=acceleration")
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes pool_setup once
 def test_stress_start_keeps_every_pair_apart(pool_setup):
     cfg, setup = pool_setup
     starts = setup.start_states.copy()
@@ -50,6 +51,7 @@ def test_stress_start_keeps_every_pair_apart(pool_setup):
         assert res.barrier_active.any()
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes pool_setup once
 def test_same_seed_same_trajectory(pool_setup):
     _, setup = pool_setup
     short = replace(setup, horizon_s=6.0)
@@ -61,6 +63,7 @@ def test_same_seed_same_trajectory(pool_setup):
     assert not np.array_equal(a.x, c.x)
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes both pool setups once
 @pytest.mark.parametrize(
     "variant, policy_input",
     [("dt", "thrust"), ("no-dt", "thrust"), ("matching", "thrust"), ("dt", "acceleration"),
@@ -86,6 +89,7 @@ def test_compiled_step_equals_the_numpy_path(request, variant, policy_input):
         np.testing.assert_allclose(fast.x_twin, slow.x_twin, rtol=0, atol=1e-9)
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes pool_setup once
 def test_windowed_ledger_and_twins(pool_setup):
     cfg, setup = pool_setup
     short = replace(setup, horizon_s=10.0)
@@ -119,6 +123,7 @@ def test_windowed_ledger_and_twins(pool_setup):
     assert m["irl.barrier_mode"] == "gradient"
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes pool_setup once
 def test_mass_change_is_applied_to_the_plant_only(pool_setup):
     cfg, setup = pool_setup
     res = simulate(
@@ -148,6 +153,7 @@ def test_obstacles_and_change_come_from_the_config():
     )
 
 
+@pytest.mark.xdist_group("pool_setup")  # one worker computes pool_setup once
 def test_eq9_own_position_is_the_on_board_twin_outside_the_sync_part(pool_setup):
     """Eq (9) literally: outside the sync part AUV i's controller uses its own twin's position
     (the on-board copy), in the sync part its measurement; the decomposition metrics exist."""

@@ -194,6 +194,7 @@ def killed_sweep(tmp_path_factory):
     return path, points, result
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 def test_killed_point_loses_only_itself(killed_sweep):
     _, points, result = killed_sweep
     rows = read_rows(result.directory / "points.csv")
@@ -203,6 +204,7 @@ def test_killed_point_loses_only_itself(killed_sweep):
     assert not any(k.startswith("m:") and v for k, v in rows[1].items())
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 def test_points_csv_holds_every_metric_and_verdict(killed_sweep):
     _, points, result = killed_sweep
     rows = read_rows(result.directory / "points.csv")
@@ -228,6 +230,7 @@ def test_points_csv_holds_every_metric_and_verdict(killed_sweep):
         assert float(row["wall_s"]) > 0
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 def test_summary_statistics_over_the_ok_points(killed_sweep):
     _, _, result = killed_sweep
     rows = read_rows(result.directory / "points.csv")
@@ -247,6 +250,7 @@ def test_summary_statistics_over_the_ok_points(killed_sweep):
     assert info["sweep"]["seeds"] == [1, 2, 3]
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 def test_finished_points_are_reusable_the_killed_one_is_not(killed_sweep):
     _, points, result = killed_sweep
     code = code_version()
@@ -259,6 +263,7 @@ def test_finished_points_are_reusable_the_killed_one_is_not(killed_sweep):
                            {**code, "dtrepro": "other"}) is None  # fmt: skip
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 @pytest.mark.slow
 def test_rerun_resumes_only_the_killed_point_then_force_reruns_all(killed_sweep):
     path, points, result = killed_sweep
@@ -279,6 +284,7 @@ def artifact_hashes(sweep_dir: Path, row: dict[str, str]) -> dict[str, dict[str,
     }
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 @pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_points(killed_sweep, tmp_path):
     _, _, local = killed_sweep
@@ -349,6 +355,7 @@ def test_one_d_grid_figure_and_two_d_pass_rate_map(tmp_path):
     assert _all_pass_rate(rows[:2]) == 1.0
 
 
+@pytest.mark.xdist_group("killed_sweep")  # one worker computes killed_sweep once
 @pytest.mark.slow
 def test_two_points_building_one_cold_compile_cache_at_once(killed_sweep, tmp_path, monkeypatch):
     """Both points compile the CasADi functions into the same empty cache at the same time
