@@ -56,7 +56,15 @@ def test_no_estimator_module_imports_the_judge():
                  if any(m == "dtrepro.flow_judge" or m.startswith("dtrepro.flow_judge.")
                         for m in _dtrepro_imports(p))]
     assert offending == []
-    assert "dtrepro.flow_judge" not in (_PACKAGE / "estimation" / "__init__.py").read_text()
+    # nor at run time: importing the whole estimator does not load the judge
+    import subprocess
+    import sys
+
+    loaded = subprocess.run(
+        [sys.executable, "-c", "import sys, dtrepro.estimation, dtrepro.stages.survey; "
+         "print('dtrepro.flow_judge' in sys.modules)"],
+        capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "False"
 
 
 def test_the_least_squares_solver_is_numpy_only():
