@@ -153,6 +153,16 @@ def test_no_estimator_module_imports_the_judge():
     reached = set(module_source_files("dtrepro.estimation"))
     assert "estimation.lsq" in reached and "flow_judge" not in reached
 
+    # nor at run time: importing the whole estimator does not load the judge
+    import subprocess
+    import sys
+
+    loaded = subprocess.run(
+        [sys.executable, "-c", "import sys, dtrepro.estimation, dtrepro.stages.survey; "
+         "print('dtrepro.flow_judge' in sys.modules)"],
+        capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "False"
+
 
 def test_the_least_squares_solver_is_numpy_only():
     """``estimation/lsq.py`` is generic damped least squares: no vehicle model, configuration,
