@@ -213,6 +213,15 @@ def unregistered_literal_switches() -> list[str]:
     return [path for path in literal_switches() if path not in known]
 
 
+def flat_prefixed_control_fields() -> list[str]:
+    """Fields of ``ControlConfig`` namespaced only by a name prefix (``thrust_*``, ``barrier_*``,
+    ``irl_*``): knobs of one alternative that belong in a section of their own."""
+    from dtrepro.config import ControlConfig
+
+    return [name for name in ControlConfig.model_fields
+            if name.startswith(("thrust_", "barrier_", "irl_"))]
+
+
 # --------------------------------------------------------------------------- import structure
 
 LAYERS: dict[str, tuple[str, ...]] = {
@@ -424,6 +433,14 @@ def _name_words(name: str) -> list[str]:
     return words
 
 
+def _is_union_alternative(node: ast.stmt) -> bool:
+    """A schema class tagged ``kind: Literal["x"]``: one alternative of a config section told
+    apart by ``kind`` (``control.policy``'s thrust and acceleration knobs), not a fork."""
+    return isinstance(node, ast.ClassDef) and _is_section(node) and any(
+        isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name)
+        and item.target.id == "kind" and _is_tag(item.annotation) for item in node.body)
+
+
 def parallel_policy_pairs(sources: dict[str, str] | None = None) -> list[str]:
     """Pairs of module-level functions / classes of one module that fork a policy input in two.
 
@@ -439,7 +456,8 @@ def parallel_policy_pairs(sources: dict[str, str] | None = None) -> list[str]:
     out = []
     for label, source in _sources(sources).items():
         tree = ast.parse(source)
-        names = [n.name for n in tree.body if isinstance(n, ast.FunctionDef | ast.ClassDef)]
+        names = [n.name for n in tree.body if isinstance(n, ast.FunctionDef | ast.ClassDef)
+                 and not _is_union_alternative(n)]
         for y in names:
             wy = _name_words(y)
             if "thrust" not in wy:
@@ -469,6 +487,7 @@ def main() -> None:
         "duplicated defaults (library default named like a config field)": duplicated_defaults(),
         "Literal switches neither readings nor engineering options":
             unregistered_literal_switches(),
+        "flat prefixed fields in ControlConfig": flat_prefixed_control_fields(),
         "import cycles between files": [" <-> ".join(c) for c in import_cycles()],
         "upward imports (against docs/architecture.md's layers)": upward_imports(),
         "modules without a layer": unmapped_modules(),

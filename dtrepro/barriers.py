@@ -19,7 +19,7 @@ improvement step τ = −½R⁻¹Bᵀ∂V/∂X reads ∂V/∂v). So the barrier 
     a_i = −gain · ∇_{p_i} b_i(p_i),
 
 which composes with any policy layer (an inertial acceleration, converted to thrust by the
-policy's own layer). Two forms (``control.barrier_form``):
+policy's own layer). Two forms (``control.barrier.kind``):
 
 ``eq10`` (the default)
     b(g) = k (1/g − 1/g_on)² for g < g_on and 0 beyond — the term k/g² of eq (10) (its leading
@@ -33,13 +33,13 @@ policy's own layer). Two forms (``control.barrier_form``):
     for g ≤ 0), gain 1e-3 — none of its constants is in Table 1.
 
 Both add a tangential tie-break round cylinders (``tie_break``, not eq 10: a vehicle on a cylinder's
-axis otherwise stalls behind it). ``control.barriers: off`` removes every barrier term.
+axis otherwise stalls behind it). ``control.barrier.kind: none`` removes every barrier term.
 
-**What the pair term reads** (``control.barrier_pair_input``). Eq (10) writes ‖p_i − p_j‖; a
+**What the pair term reads** (``control.barrier.pair.kind``). Eq (10) writes ‖p_i − p_j‖; a
 vehicle knows only its sensors. ``filtered`` (the default): AUV i keeps one constant-velocity
 Kalman filter per sensed neighbour j on the measured relative position z_ij = p̃_i − p̃_j (its
 own and j's sensed position, σ of each from the ``sensors`` section; white acceleration
-``barrier_filter_accel_sigma_mps2``), and the pair term acts on the filtered gap ‖d̂_ij‖ − R#
+``pair.accel_sigma_mps2``), and the pair term acts on the filtered gap ‖d̂_ij‖ − R#
 (:class:`PairTracks`). ``measured``: the raw sensed positions (each 2 cm noisy in x, y), the
 earlier reading — at a formation spacing 5 cm outside the term's range it kicks on noise.
 
@@ -69,8 +69,9 @@ class BarrierSettings:
     """The barrier terms of eq (10) for one scenario (see the module docstring).
 
     Every field is a number, so the settings travel as one parameter vector into the compiled
-    step: ``enabled`` 1/0 (``control.barriers``), ``eq10`` 1 for the eq10 form, 0 for the potential
-    field. Gaps g are in m, gains in s² (eq10) or m/s² per unit (potential field).
+    step: ``enabled`` 1/0 (``control.barrier.kind`` not ``none``), ``eq10`` 1 for the eq10
+    form, 0 for the potential field. Gaps g are in m, gains in s² (eq10) or m/s² per unit
+    (potential field).
     """
 
     enabled: float
@@ -91,23 +92,35 @@ class BarrierSettings:
 
     @classmethod
     def from_config(cls, control: ControlConfig, safety: SafetyConfig) -> BarrierSettings:
-        """The barrier terms of the ``control`` section with R# and ρ of the ``safety`` one."""
+        """The barrier terms of ``control.barrier`` with k_ij, k_o of the ``control`` section and
+        R#, ρ of the ``safety`` one.
+
+        The compiled step reads every number and selects the form by ``eq10``; the numbers of the
+        form not chosen (and of both under ``kind: none``, which reads as the eq10 form disabled)
+        are that form's schema defaults, never acting.
+        """
+        from dtrepro.config.control import Eq10Barrier, PotentialFieldBarrier
+
+        barrier = control.barrier
+        eq10 = barrier if barrier.kind == "eq10" else Eq10Barrier()
+        field = (barrier if barrier.kind == "potential_field"
+                 else PotentialFieldBarrier(kind="potential_field"))
         return cls(
-            enabled=1.0 if control.barriers else 0.0,
-            eq10=1.0 if control.barrier_form == "eq10" else 0.0,
+            enabled=0.0 if barrier.kind == "none" else 1.0,
+            eq10=0.0 if barrier.kind == "potential_field" else 1.0,
             k_ij=control.k_ij,
             k_o=control.k_o,
             min_separation_m=safety.min_separation_R_m,
             safe_distance_m=safety.safe_distance_rho_m,
-            auv_range_m=control.barrier_auv_range_m,
-            obstacle_range_m=control.barrier_obstacle_range_m,
-            gain=control.barrier_gain,
-            gradient_cap=control.barrier_gradient_cap,
-            eq10_gain_s2=control.barrier_eq10_gain_s2,
-            eq10_auv_range_m=control.barrier_eq10_auv_range_m,
-            eq10_obstacle_range_m=control.barrier_eq10_obstacle_range_m,
-            eq10_floor_m=control.barrier_eq10_floor_m,
-            tie_break=control.barrier_tie_break,
+            auv_range_m=field.auv_range_m,
+            obstacle_range_m=field.obstacle_range_m,
+            gain=field.gain,
+            gradient_cap=field.gradient_cap,
+            eq10_gain_s2=eq10.gain_s2,
+            eq10_auv_range_m=eq10.auv_range_m,
+            eq10_obstacle_range_m=eq10.obstacle_range_m,
+            eq10_floor_m=eq10.floor_m,
+            tie_break=(field if barrier.kind == "potential_field" else eq10).tie_break,
         )
 
     @property
@@ -340,7 +353,7 @@ def casadi_barrier_accel(
 # ------------------------------------------------------------------- what the pair term reads
 @dataclass(frozen=True)
 class PairTrackSettings:
-    """The neighbour filter of the pair term (``control.barrier_pair_input`` and its keys).
+    """The neighbour filter of the pair term (``control.barrier.pair``).
 
     ``filtered`` False: the pair term reads the raw sensed positions (no filter runs).
     Standard deviations: ``accel_sigma_mps2`` of the relative acceleration (piecewise-constant
@@ -357,13 +370,19 @@ class PairTrackSettings:
 
     @classmethod
     def from_config(cls, control: ControlConfig, sensors: SensorConfig) -> PairTrackSettings:
-        """The filter of the ``control`` section with the position noise of the ``sensors`` one."""
+        """The filter of ``control.barrier.pair`` with the position noise of the ``sensors``
+        section; under ``barrier.kind: none`` (no pair term acts) and ``pair.kind: measured`` (no
+        filter runs) the filter's numbers are its schema defaults."""
+        from dtrepro.config.control import FilteredPairInput
+
+        pair = getattr(control.barrier, "pair", None) or FilteredPairInput()
+        track = pair if pair.kind == "filtered" else FilteredPairInput()
         return cls(
-            filtered=control.barrier_pair_input == "filtered",
-            accel_sigma_mps2=control.barrier_filter_accel_sigma_mps2,
+            filtered=pair.kind == "filtered",
+            accel_sigma_mps2=track.accel_sigma_mps2,
             horizontal_sigma_m=sensors.position_sigma_m,
             depth_sigma_m=sensors.depth_sigma_m,
-            start_speed_sigma_mps=control.barrier_filter_start_speed_sigma_mps,
+            start_speed_sigma_mps=track.start_speed_sigma_mps,
         )
 
 

@@ -162,7 +162,7 @@ def _method_results() -> dict[type[BaseException], str]:
 
     return {
         PolicyNotAdmissibleError:
-            "{} (the easier reading: --set control.policy_input=acceleration)",
+            "{} (the easier reading: --set control.policy.kind=acceleration)",
         EstimationError:
             "flow estimation failed: {} (a result on this log, see docs/benchmarks.md)",
     }
@@ -241,7 +241,8 @@ def _run(stages: tuple[str, ...], cfg: Scenario, out: Path, **options: Any) -> d
         fail(str(exc))
         raise
     except IRLDataError as exc:
-        fail(f"control: {str(exc).splitlines()[0]} (more control.irl_rollouts or irl_rollout_s?)")
+        fail(f"control: {str(exc).splitlines()[0]} "
+             "(more control.policy.rollouts or control.irl.rollout_s?)")
         raise
 
 

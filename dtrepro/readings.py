@@ -23,7 +23,7 @@ class ReadingSwitch:
     Attributes
     ----------
     path : str
-        Dotted config key path (``"comm.own_position"``).
+        Dotted config key path (``"comm.own_position.kind"``).
     paper : Any
         The value that is the paper's reading.
     meaning : str
@@ -81,15 +81,15 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "P̂: the truth's neuron count ('known', the model order known), an int, or 'select' (BIC)",
     ),
     ReadingSwitch(
-        "comm.own_position",
+        "comm.own_position.kind",
         "twin",
         "eq (9) outside the sync part: the twins' positions p̂_i (paper) or the AUV's own position",
     ),
     ReadingSwitch(
-        "comm.own_twin_input",
+        "comm.own_position.twin_input",
         "twin_policy",
-        "p̂_i of eq (9): the virtual twin driven by τ̂* (paper) or an on-board copy integrating "
-        "the AUV's measured velocity / applied thrust",
+        "p̂_i of eq (9) (own_position twin): the virtual twin driven by τ̂* (paper) or an on-board "
+        "copy integrating the AUV's measured velocity / applied thrust",
     ),
     ReadingSwitch(
         "energy.T_b_reading",
@@ -97,36 +97,32 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "Table 1's 'T_b 10^3 bps': T_b = the bit duration 1/bit_rate (paper) or the number 1e3",
     ),
     ReadingSwitch(
-        "control.barrier_form",
+        "control.barrier.kind",
         "eq10",
-        "eq (10)'s barriers: the term k/g² switched off smoothly, gain T²/(4r) (paper) or the "
-        "earlier potential field (hard cut, capped gradient, gain 1e-3)",
+        "eq (10)'s barriers: the term k/g² switched off smoothly, gain T²/(4r) (paper), the "
+        "earlier potential field (hard cut, capped gradient, gain 1e-3), or none (no barrier term "
+        "at all: a test of what they carry)",
     ),
     ReadingSwitch(
-        "control.barrier_pair_input",
+        "control.barrier.pair.kind",
         "filtered",
         "eq (10)'s ‖p_i − p_j‖ in the pair term: the filtered relative position of each sensed "
         "neighbour (what a vehicle can know of it) or the raw sensed positions (noise-kicked)",
     ),
     ReadingSwitch(
-        "control.barriers",
-        True,
-        "eq (10)'s barrier terms act (paper) or are left out entirely (a test of what they carry)",
-    ),
-    ReadingSwitch(
-        "control.policy_input",
+        "control.policy.kind",
         "thrust",
         "eq (11)/(17): the IRL learns the thrust τ_i on the twin's 4-DOF model (paper) or an "
         "acceleration turned into thrust by the twin's inverse dynamics",
     ),
     ReadingSwitch(
-        "control.thrust_table1_norm",
+        "control.policy.table1_norm",
         "function_rms",
         "Table 1's rule ‖V^n − V^(n−1)‖ ≤ δ_V, ‖τ^n − τ^(n−1)‖ ≤ δ_τ on the functions (RMS over "
         "the twin data, paper) or on the Euclidean norms of their basis weights (thrust policy)",
     ),
     ReadingSwitch(
-        "control.thrust_stop_rule",
+        "control.policy.stop_rule",
         "table1",
         "the thrust policy iteration stops at Table 1's rule (paper) or runs on until a relative "
         "tolerance also holds (in practice the iteration cap)",
@@ -162,32 +158,38 @@ class EngineeringOption:
 #: (``tests/test_structure.py`` holds both lists against the schema)
 ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
     EngineeringOption(
-        "control.thrust_initial_policy",
+        "control.policy.initial_policy",
         "the thrust policy iteration's admissible start W_τ⁰: the LQR gain of the twin's "
         "linearisation at the formation point (twin_lqr) or the hand PD gains (hand_pd)",
     ),
     EngineeringOption(
-        "control.thrust_behaviour_policy",
-        "the policy the exploration of the thrust IRL rollouts rides on: the hand PD gains "
-        "(hand_pd) or the initial policy W_τ⁰ (initial)",
-    ),
-    EngineeringOption(
-        "control.thrust_drag_feature_speed",
+        "control.policy.drag_feature_speed",
         "the body velocities the thrust policy's drag features are evaluated at: clipped to the "
         "range of the vehicle's twin IRL data (data_range) or the raw ones (unbounded)",
     ),
 )
 
 
+_ABSENT = object()
+
+
 def _get(cfg_dump: dict, path: str) -> Any:
+    """The value at ``path``, or ``_ABSENT`` where a section on the way does not hold the key (a
+    switch inside an alternative that is not chosen: ``control.policy.stop_rule`` under
+    ``policy.kind: acceleration``)."""
     node: Any = cfg_dump
     for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return _ABSENT
         node = node[part]
     return node
 
 
 def reading_values(cfg_dump: dict, sections: tuple[str, ...] | None = None) -> dict[str, Any]:
     """The value of every reading switch in a resolved config (``Scenario.model_dump()``).
+
+    A switch inside an alternative the config does not choose is left out (the alternative's
+    ``kind`` is itself a switch and says which was chosen).
 
     Parameters
     ----------
@@ -196,19 +198,22 @@ def reading_values(cfg_dump: dict, sections: tuple[str, ...] | None = None) -> d
     sections : tuple of str, optional
         Only switches of these top-level sections (a stage's declared sections); all if None.
     """
-    return {
-        r.path: _get(cfg_dump, r.path)
-        for r in READINGS
-        if sections is None or r.section in sections
-    }
+    out = {}
+    for r in READINGS:
+        if sections is None or r.section in sections:
+            value = _get(cfg_dump, r.path)
+            if value is not _ABSENT:
+                out[r.path] = value
+    return out
 
 
 def departures(cfg_dump: dict) -> dict[str, tuple[Any, Any]]:
-    """The switches set away from the paper's reading: ``{path: (value, paper value)}``."""
+    """The switches set away from the paper's reading: ``{path: (value, paper value)}`` (a switch
+    inside an alternative not chosen is not one: the alternative's ``kind`` is)."""
     out = {}
     for r in READINGS:
         value = _get(cfg_dump, r.path)
-        if value != r.paper:
+        if value is not _ABSENT and value != r.paper:
             out[r.path] = (value, r.paper)
     return out
 
@@ -220,15 +225,29 @@ CONTROLLER_SECTIONS: tuple[str, ...] = ("control", "comm")
 
 def at_paper_reading(cfg_dump: dict, sections: tuple[str, ...]) -> dict:
     """A copy of a resolved config (``Scenario.model_dump(mode="json")``) with every reading
-    switch of ``sections`` set to the paper's value; the caller validates it."""
+    switch of ``sections`` set to the paper's value; the caller validates it.
+
+    A ``kind`` switch that changes replaces its section with ``{"kind": paper}`` (the paper's
+    alternative at its schema defaults: the other alternative's knobs do not belong to it); a
+    switch whose section is missing (inside an alternative just chosen) creates it. The
+    registry lists a ``kind`` before the switches inside its alternative.
+    """
     import copy
 
     out = copy.deepcopy(cfg_dump)
     for r in READINGS:
-        if r.section in sections:
-            node = out
-            *parents, leaf = r.path.split(".")
-            for part in parents:
-                node = node[part]
-            node[leaf] = r.paper
+        if r.section not in sections:
+            continue
+        *parents, leaf = r.path.split(".")
+        node = out
+        for part in parents[:-1]:
+            node = node.setdefault(part, {})
+        if leaf == "kind" and parents:
+            section = node.get(parents[-1])
+            if not isinstance(section, dict) or section.get("kind") != r.paper:
+                node[parents[-1]] = {"kind": r.paper}
+            continue
+        if parents:
+            node = node.setdefault(parents[-1], {})
+        node[leaf] = r.paper
     return out

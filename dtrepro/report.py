@@ -227,8 +227,10 @@ def sections_for(mapping: Sequence[MappingSection] | None, topics: Iterable[str]
 def section_for_reading(
     mapping: Sequence[MappingSection] | None, path: str, preferred: Sequence[MappingSection]
 ) -> MappingSection | None:
-    """The section whose text names the reading (``path`` or its last part in backticks)."""
-    leaf = path.rsplit(".", 1)[-1]
+    """The section whose text names the reading (``path`` or its last part in backticks; for a
+    section's ``kind``, the section's name)."""
+    parts = path.split(".")
+    leaf = parts[-2] if parts[-1] == "kind" and len(parts) > 1 else parts[-1]
     needles = (f"`{path}", f"`{leaf}", f"{leaf}:")
     for section in [*preferred, *(mapping or ())]:
         if any(n in section.body for n in needles):

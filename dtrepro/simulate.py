@@ -7,11 +7,11 @@ Per step (dt):
 1. sensors measure the plant (position, depth, heading, ground velocity, yaw rate) with noise;
 2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
    planned links (each directed message goes into the ledger); otherwise AUV i sees its
-   neighbours' twins and its own twin's position (``comm.own_position: twin``: the on-board copy
-   of :class:`~dtrepro.twin.OwnPosition`). In the no-twin variants (``no-dt``, ``no-dt-model``)
+   neighbours' twins and its own twin's position (``comm.own_position.kind: twin``: the on-board
+   copy of :class:`~dtrepro.twin.OwnPosition`). In the no-twin variants (``no-dt``, ``no-dt-model``)
    there are no twins and every step is a sync step;
 3. every AUV evaluates its learned policy on its local formation error and adds the barrier
-   gradients (all AUVs and obstacles within sensing range): under ``control.policy_input:
+   gradients (all AUVs and obstacles within sensing range): under ``control.policy.kind:
    thrust`` the policy gives τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) and the barrier accelerations become
    thrust with the twin's inertia; under ``acceleration`` the acceleration is turned into thrust
    by the model layer (twin parameters, estimated flow); thrust saturates;
@@ -184,7 +184,7 @@ class SimSetup:
     change: MassChange | None
     policy_auv: Policy
     policy_twin: Policy
-    policy_input: PolicyInput  # what the policies output (control.policy_input): learns, commands
+    policy_input: PolicyInput  # what the policies output (control.policy.kind): learns, commands
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
     own_twin_input: str  # what AUV i's on-board copy of its twin integrates (twin.OwnPosition)
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
@@ -286,7 +286,7 @@ class _Exchange:
     message is a ledger row); otherwise AUV i sees its neighbours' twins. The twins see the
     measured positions in the sync part and each other otherwise; AUVs sense each other (measured
     positions, within the sensing radius), twins sense the twins. Under ``control.
-    barrier_pair_input: filtered`` the AUVs' pair terms read :class:`~dtrepro.barriers.PairTracks`
+    barrier.pair.kind: filtered`` the AUVs' pair terms read :class:`~dtrepro.barriers.PairTracks`
     (filtered relative positions) instead of the raw sensed positions.
     """
 

@@ -115,13 +115,13 @@ def _survey(cfg: Scenario) -> Part:
 
 def _irl(cfg: Scenario) -> Part:
     c = cfg.control
-    rollout_steps = int(round(c.irl_rollout_s / cfg.sim.dt_s))
-    batch = cfg.swarm.n_auv * c.irl_rollouts
+    rollout_steps = int(round(c.irl.rollout_s / cfg.sim.dt_s))
+    batch = cfg.swarm.n_auv * c.policy.rollouts
     return Part(
         "IRL rollouts",
         IRL_GROUPS * rollout_steps,
         (rollout_steps + 1) * batch * 16 * BYTES_PER_VALUE,
-        "control.irl_rollouts, control.irl_rollout_s",
+        "control.policy.rollouts, control.irl.rollout_s",
         "fewer or shorter rollouts",
     )
 

@@ -5,7 +5,7 @@
 # The switches that exist today (docs/paper-mapping.md says why each config takes its value):
 #   energy.T_b_reading  Table 1 "T_b 10^3 bps": the bit duration 1e-3 s (config) vs the factor 1e3
 #   comm.sync_s         the exchanged part of each T_w window: 1 s (config) vs 0.5 s and 2 s
-#   comm.own_position   eq (9) own position: the twin's (config, eq 9 literally) vs measured
+#   comm.own_position.kind  eq (9) own position: the twin's (config, eq 9 literally) vs measured
 #   flow.survey.source  the estimator's data: guidance stand-in (config) vs the swarm's own run
 #   flow.survey.swarm_depth  with source swarm: its mission (paper) vs the mission lowered below
 #                       the surface band (only meaningful together with source=swarm)
@@ -14,14 +14,14 @@
 #   flow.estimator.surface_band_samples  eq (4)-(7) leave out a vehicle's errors from its first
 #                       measured depth in the twin's hull band on (config) vs keep every sample
 #                       (swept with source=swarm: the guidance survey never enters the band)
-#   control.barrier_form  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
-#   control.barrier_pair_input  eq (10) pair term reads filtered neighbour tracks (config) vs raw sensed positions
-#   control.barriers    barrier terms on (config) vs off (what they carry; the *-crossing configs
+#   control.barrier.kind  eq (10)'s barrier: eq10 (config, the paper) vs the earlier potential field
+#   control.barrier.pair.kind  eq (10) pair term reads filtered neighbour tracks (config) vs raw sensed positions
+#   control.barrier.kind=none  barrier terms on (config) vs off (what they carry; the *-crossing configs
 #                       show it where it matters)
-#   control.policy_input  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
-#   control.thrust_table1_norm  Table 1's rule on the functions V, tau (RMS over the twin data, paper)
-#                       vs on their weights (with policy_input=thrust)
-#   control.thrust_stop_rule  the thrust iteration stops at Table 1's rule (paper) vs a relative tolerance
+#   control.policy.kind  the learned policy's output: thrust tau_i (paper) vs an acceleration + inverse dynamics
+#   control.policy.table1_norm  Table 1's rule on the functions V, tau (RMS over the twin data, paper)
+#                       vs on their weights (with policy.kind=thrust)
+#   control.policy.stop_rule  the thrust iteration stops at Table 1's rule (paper) vs a relative tolerance
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -36,18 +36,18 @@ cases:
   - [energy.T_b_reading=factor]
   - [comm.sync_s=0.5]
   - [comm.sync_s=2.0]
-  - [comm.own_position=measured]
+  - [comm.own_position.kind=measured]
   - [flow.survey.source=swarm]
   - [flow.survey.source=swarm, flow.survey.swarm_depth=below_surface_band]
   - [flow.survey.source=swarm, flow.estimator.surface_band_samples=keep]
   - [flow.survey.source=swarm, flow.survey.swarm_pace=paced]
   - [flow.survey.source=swarm, flow.survey.swarm_pace=paced, flow.survey.swarm_depth=below_surface_band]
-  - [control.barrier_form=potential_field]
-  - [control.barriers=false]
-  - [control.barrier_pair_input=measured]
-  - [control.policy_input=acceleration]
-  - [control.policy_input=thrust, control.thrust_table1_norm=weights]
-  - [control.policy_input=thrust, control.thrust_stop_rule=table1_and_relative]
+  - [control.barrier.kind=potential_field]
+  - [control.barrier.kind=none]
+  - [control.barrier.pair.kind=measured]
+  - [control.policy.kind=acceleration]
+  - [control.policy.kind=thrust, control.policy.table1_norm=weights]
+  - [control.policy.kind=thrust, control.policy.stop_rule=table1_and_relative]
   - [flow.estimator.family.start=truth_layout]
   - [flow.estimator.family.n_neurons=select]
 timeout_s: 1800

@@ -53,7 +53,7 @@ OVERRIDE_PATHS = [
 
 TYPES_AND_FINITE = [
     ("bool-for-float", ["pool", *_s("sim.horizon_s=true")], "sim.horizon_s"),
-    ("bool-for-int", ["pool", *_s("control.irl_rollouts=true")], "control.irl_rollouts"),
+    ("bool-for-int", ["pool", *_s("control.policy.rollouts=true")], "control.policy.rollouts"),
     ("float-for-int", ["pool", *_s("topology.cap=2.0")], "topology.cap"),
     ("int-for-bool", ["pool", *_s("topology.maximal=1")], "topology.maximal"),
     ("string-for-float", ["pool", *_s("sim.dt_s=fast")], "sim.dt_s"),
@@ -131,10 +131,10 @@ SAMPLING_AND_CAP = [
     ("tiny-survey", ["pool", *_s("flow.survey.duration_s=0.01")], "flow.survey.dt_s"),
     ("windows-beyond-survey", ["pool", *_s("flow.estimator.windows_M=5000")],
      "flow.estimator.windows_M: 5000 windows"),
-    ("rollout-shorter-than-interval", ["pool", *_s("control.irl_rollout_s=0.01")],
-     "control.irl_rollout_s"),
-    ("interval-longer-than-rollout", ["pool", *_s("control.irl_interval_s=30")],
-     "control.irl_rollout_s"),
+    ("rollout-shorter-than-interval", ["pool", *_s("control.irl.rollout_s=0.01")],
+     "control.irl.rollout_s"),
+    ("interval-longer-than-rollout", ["pool", *_s("control.irl.interval_s=30")],
+     "control.irl.rollout_s"),
     ("cap-one-for-four", ["pool", *_s("topology.cap=1")], "topology.cap: cap 1"),
     ("segment-longer-than-survey", ["lake", *_s("flow.survey.duration_s=2",
                                                 "flow.estimator.init_segment_s=100")],
@@ -147,7 +147,8 @@ SIZING = [
     ("grid-1e8-points", ["pool", *_s("flow.grid_shape=[1000, 1000, 100]")], "flow.grid_shape"),
     ("horizon-1e9", ["pool", *_s("sim.horizon_s=1e9")], "sim.horizon_s / sim.dt_s"),
     ("dt-1e-6", ["pool", *_s("sim.dt_s=1e-6")], "sim.horizon_s / sim.dt_s"),
-    ("million-rollouts", ["pool", *_s("control.irl_rollouts=1000000")], "control.irl_rollouts"),
+    ("million-rollouts", ["pool", *_s("control.policy.rollouts=1000000")],
+     "control.policy.rollouts"),
     ("survey-1e-7-steps", ["pool", *_s("flow.survey.dt_s=1e-7")], "flow.survey.duration_s"),
     ("horizon-many-steps", ["pool", *_s("sim.horizon_s=2.4e6", "sim.dt_s=1.0")],
      "integrates 1.44e+07"),  # six closed loops of 2.4e6 steps

@@ -30,9 +30,11 @@ from dtrepro.simulate import VARIANTS, simulate
 from dtrepro.stages import common
 from dtrepro.stages import simulate as sim_stage
 
-EQ10 = BarrierSettings.from_config(ControlConfig(barrier_tie_break=0.0), SafetyConfig())
+EQ10 = BarrierSettings.from_config(
+    ControlConfig(barrier={"kind": "eq10", "tie_break": 0.0}), SafetyConfig()
+)
 POTENTIAL = BarrierSettings.from_config(
-    ControlConfig(barrier_form="potential_field"), SafetyConfig()
+    ControlConfig(barrier={"kind": "potential_field"}), SafetyConfig()
 )
 SENSING_M = 1.5
 BASE = np.array([[0.0, 0.0, -1.0], [0.8, 0.3, -1.2]])
@@ -200,8 +202,8 @@ def test_casadi_barrier_is_the_numpy_barrier(settings):
 
 
 def test_a_floor_outside_the_range_is_one_line_naming_the_field():
-    with pytest.raises(ConfigError, match="control.barrier_eq10_floor_m"):
-        load_scenario("pool", ["control.barrier_eq10_floor_m=0.2"])
+    with pytest.raises(ConfigError, match="control.barrier.floor_m"):
+        load_scenario("pool", ["control.barrier.floor_m=0.2"])
 
 
 # ------------------------------------------------------------------- what the pair term reads
@@ -312,7 +314,7 @@ def _rows(cfg, setup, variant: str):
 @pytest.mark.parametrize("name", ["pool-crossing", "lake-crossing", "sea-crossing"])
 def test_crossing_collides_without_barriers_and_keeps_every_distance_with_them(name):
     cfg, setup = _setup(name)
-    assert cfg.control.barriers and cfg.control.barrier_form == "eq10"
+    assert cfg.control.barrier.kind == "eq10"
     off = replace(setup, barrier=replace(setup.barrier, enabled=0.0))
     for variant in ("dt", "no-dt"):
         on_rows = _rows(cfg, setup, variant)

@@ -94,7 +94,7 @@ def test_every_stage_records_the_readings_of_its_sections(tmp_path):
 def test_report_names_the_reading_a_claim_holds_under():
     from dtrepro import report
 
-    cfg = load_scenario("pool", overrides=["comm.own_position=measured"])
+    cfg = load_scenario("pool", overrides=["comm.own_position.kind=measured"])
     claim = next(c for c in report.CLAIMS if c.key == "convergence")
     bar = Threshold(metric="m", op="<=", bound=1.0)
     rows = evaluate([bar], {"sim/dt": {"m": 0.5}})
@@ -106,7 +106,7 @@ def test_report_names_the_reading_a_claim_holds_under():
     )
     verdict = report.claim_verdict(group)
     assert verdict.startswith("holds only under reading")
-    assert "comm.own_position=measured (paper: twin)" in verdict
+    assert "comm.own_position.kind=measured (paper: twin)" in verdict
     paper_cfg = load_scenario("pool", overrides=[f"{r.path}={r.paper}" for r in READINGS])
     group.readings = [(p, v, None) for p, v in report.claim_readings(paper_cfg, claim)]
     assert report.claim_verdict(group) == "holds under the paper's reading"
@@ -133,7 +133,7 @@ def _no_fit():
     [
         # a failed policy iteration is a result under that config
         (_not_admissible, "run", "error: learned thrust policy of vehicle 1",
-         "control.policy_input=acceleration"),
+         "control.policy.kind=acceleration"),
         # the estimator failing on its log (no finite segment, eq 7 not finite at any start)
         (_no_fit, "estimate-flow", "error: flow estimation failed: local_currents",
          "docs/benchmarks.md"),

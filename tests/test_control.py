@@ -95,7 +95,7 @@ def test_reference_positions_minimise_the_local_cost():
 def _potential_field_settings() -> BarrierSettings:
     from dtrepro.config import ControlConfig, SafetyConfig
 
-    control = ControlConfig(barrier_form="potential_field")
+    control = ControlConfig(barrier={"kind": "potential_field"})
     return BarrierSettings.from_config(control, SafetyConfig())
 
 
@@ -246,14 +246,16 @@ def test_inverse_dynamics_is_batched(n):
 def test_barrier_and_irl_settings_come_from_the_config():
     from dtrepro.config import ControlConfig, SafetyConfig
 
-    control, safety = ControlConfig(k_ij=0.7), SafetyConfig(min_separation_R_m=0.3)
+    control = ControlConfig(k_ij=0.7, policy={"kind": "acceleration"},
+                            barrier={"kind": "potential_field"})
+    safety = SafetyConfig(min_separation_R_m=0.3)
     barrier = BarrierSettings.from_config(control, safety)
     assert (barrier.k_ij, barrier.k_o) == (0.7, control.k_o)
     assert barrier.min_separation_m == 0.3
     assert barrier.safe_distance_m == safety.safe_distance_rho_m
-    assert barrier.gradient_cap == control.barrier_gradient_cap
+    assert barrier.gradient_cap == control.barrier.gradient_cap
     irl_settings = AccelerationInput.from_config(control, 0.05, np.full(4, 80.0))
-    assert irl_settings.rel_tol == control.irl_rel_tol
-    assert irl_settings.max_iterations == control.irl_max_iterations
-    np.testing.assert_array_equal(irl_settings.input_weight, control.input_weight_R)
+    assert irl_settings.rel_tol == control.irl.rel_tol
+    assert irl_settings.max_iterations == control.irl.max_iterations
+    np.testing.assert_array_equal(irl_settings.input_weight, control.policy.input_weight_R)
     assert irl_settings.dt_s == 0.05

@@ -1,4 +1,4 @@
-"""The thrust-level learned policy (control.policy_input: thrust): bases, hold thrust, barrier
+"""The thrust-level learned policy (control.policy.kind: thrust): bases, hold thrust, barrier
 conversion, the learning checks and a known answer (LQR of the linearised linear-damping twin)."""
 
 from dataclasses import replace
@@ -170,7 +170,7 @@ def test_linear_damping_twin_gives_the_lqr_of_the_linearised_model():
 
 
 def test_twin_lqr_start_is_the_lqr_of_the_linearised_twin():
-    """control.thrust_initial_policy: twin_lqr — the linearisation of the twin at rest (no current,
+    """control.policy.initial_policy: twin_lqr — the linearisation of the twin at rest (no current,
     linear damping only) is the decoupled mass-damper, and W_τ⁰ is its LQR gain per axis."""
     vehicle = bluerov2_heavy().with_neutral_buoyancy()
     theta = stack_theta([vehicle])
@@ -196,7 +196,7 @@ def test_twin_lqr_start_is_the_lqr_of_the_linearised_twin():
 
 
 def test_function_norms_move_only_the_stop_rule():
-    """control.thrust_table1_norm: function_rms — the policy iteration is the same; the recorded
+    """control.policy.table1_norm: function_rms — the policy iteration is the same; the recorded
     changes (on which Table 1's rule is read) are the RMS over the states of the change of the
     functions u and V, not the weights' norms."""
     a = np.array([[0.0, 1.0], [0.0, -0.5]])
@@ -233,7 +233,7 @@ def test_function_norms_move_only_the_stop_rule():
 
 
 def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
-    """control.thrust_irl_retries: a vehicle failing the admissibility test is learned again
+    """control.policy.retries: a vehicle failing the admissibility test is learned again
     from fresh twin data (counted); with no retries left the learner raises."""
     from dtrepro.control import thrust
 
@@ -264,7 +264,7 @@ def test_a_vehicle_that_fails_its_check_is_learned_again(monkeypatch):
 
 
 def test_drag_features_are_held_at_the_data_speed_range():
-    """control.thrust_drag_feature_speed: data_range — inside the bounds the policy features are
+    """control.policy.drag_feature_speed: data_range — inside the bounds the policy features are
     the unclipped ones; outside, the drag terms are those at the nearest bound and X keeps the
     raw velocity (no extrapolation of h', h'' beyond the data)."""
     rng = np.random.default_rng(7)

@@ -46,7 +46,7 @@ def test_a_refused_literal_policy_is_the_variants_result_not_the_stages_failure(
     )
     assert metrics["irl.admissible"] == 0
     doc = written["metrics.json"]
-    assert doc["variant_reading.control.policy_input"] == "thrust"
+    assert doc["variant_reading.control.policy.kind"] == "thrust"
     assert "swarm.final_error_max_m" not in doc  # nothing simulated, nothing claimed
     # under the scenario's own readings a refusal stays the stage's error
     with pytest.raises(PolicyNotAdmissibleError):

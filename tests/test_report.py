@@ -157,8 +157,8 @@ def _fake_sweep(directory: Path, name: str, cases: list[list[tuple[str, str]]], 
 READING_CASES = [
     [],
     [("comm.sync_s", "2.0")],
-    [("comm.own_position", "measured")],
-    [("comm.own_position", "measured"), ("comm.sync_s", "0.5")],
+    [("comm.own_position.kind", "measured")],
+    [("comm.own_position.kind", "measured"), ("comm.sync_s", "0.5")],
 ]
 
 
@@ -214,7 +214,7 @@ def test_every_threshold_of_the_shipped_configs_belongs_to_a_named_claim():
 
 def test_reading_switches_come_from_the_schema():
     paths = report.switch_paths(load_scenario("pool").__class__)
-    for path in ("comm.own_position", "flow.estimator.current_at", "flow.survey.source",
+    for path in ("comm.own_position.kind", "flow.estimator.current_at", "flow.survey.source",
                  "energy.model", "topology.maximal"):
         assert path in paths
     assert "flow.estimator.backend" not in paths  # an implementation switch
@@ -300,11 +300,11 @@ def test_readings_table_numbers_equal_points_csv(fake):
     claims = [c for c in report.CLAIMS if any(report.claim_of(t.metric) == c.key
                                               for t in cfg.thresholds)]
     assert [r["reading"] for r in rows] == [
-        "nothing switched (config)", "comm.sync_s=2.0", "comm.own_position=measured",
-        "comm.own_position=measured;comm.sync_s=0.5"]
+        "nothing switched (config)", "comm.sync_s=2.0", "comm.own_position.kind=measured",
+        "comm.own_position.kind=measured;comm.sync_s=0.5"]
     for row, case in zip(rows, READING_CASES, strict=True):
         members = [p for p in points
-                   if {k: p[f"set:{k}"] for k in ("comm.sync_s", "comm.own_position")
+                   if {k: p[f"set:{k}"] for k in ("comm.sync_s", "comm.own_position.kind")
                        if p[f"set:{k}"]} == dict(case)]
         assert len(members) == 3 and all(p["set:sim.dt_s"] == "0.05" for p in members)
         for claim in claims:
@@ -324,7 +324,7 @@ def test_report_shows_manifest_figures_and_mapping(fake):
     assert "](../sweeps/seeds/metric_vs_seed.png)" in md
     assert "](../sweeps/readings/metric_vs_seed.png)" in md
     assert '<a id="map-eq-4-7"></a>' in md and "(#map-eq-4-7)" in md
-    assert "`comm.own_position` = twin ([Eq (9)](#map-eq-9))" in md
+    assert "`comm.own_position.kind` = twin ([Eq (9)](#map-eq-9))" in md
 
 
 def test_missing_mapping_and_missing_run_are_stated(tmp_path):
@@ -503,8 +503,8 @@ def _group(rows: list[tuple[str, bool, str]], readings: list[tuple[str, object]]
 def test_claim_holds_under_the_shipped_and_the_paper_readings():
     """Known answers: the paper's verdict is the shipped one where every reading is the paper's,
     the sim/dt-literal bars' where only controller readings depart, unmeasured otherwise."""
-    paper_reading = [("comm.own_twin_input", "twin_policy")]
-    shipped_reading = [("comm.own_twin_input", "measured_velocity")]
+    paper_reading = [("comm.own_position.twin_input", "twin_policy")]
+    shipped_reading = [("comm.own_position.twin_input", "measured_velocity")]
     flow_reading = [("flow.survey.source", "guidance")]
     dt, literal = "sim/dt:swarm.x", "sim/dt-literal:swarm.x"
     assert report.claim_holds(_group([(dt, True, "pass")], paper_reading)) == (True, True)
@@ -520,9 +520,9 @@ def test_claim_holds_under_the_shipped_and_the_paper_readings():
 
 def test_summary_counts_the_claims_of_each_scenario(fake):
     groups = [
-        _group([("sim/dt:a", True, "pass")], [("comm.own_twin_input", "twin_policy")]),
+        _group([("sim/dt:a", True, "pass")], [("comm.own_position.twin_input", "twin_policy")]),
         _group([("sim/dt:a", True, "pass"), ("sim/dt-literal:a", False, "fail")],
-               [("comm.own_twin_input", "measured_velocity")]),
+               [("comm.own_position.twin_input", "measured_velocity")]),
         _group([("flow.a", True, "pass")], [("flow.survey.source", "guidance")]),
         _group([("sim/dt:a", False, "pass")], []),
         _group([], []),

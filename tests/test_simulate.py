@@ -28,12 +28,12 @@ def _pool_setup(*overrides: str):
 
 @pytest.fixture(scope="module")
 def pool_setup():
-    return _pool_setup("control.policy_input=thrust")
+    return _pool_setup("control.policy.kind=thrust")
 
 
 @pytest.fixture(scope="module")
 def pool_setup_acceleration():
-    return _pool_setup("control.policy_input=acceleration")
+    return _pool_setup("control.policy.kind=acceleration")
 
 
 def test_stress_start_keeps_every_pair_apart(pool_setup):

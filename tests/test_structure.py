@@ -120,3 +120,9 @@ def test_every_controller_and_comm_switch_is_registered():
     left = [p for p in structure.unregistered_literal_switches()
             if p.split(".")[0] in ("control", "comm")]
     assert left == []
+
+
+def test_no_flat_prefixed_fields_in_the_control_config():
+    """The knobs of each policy input and barrier form live in a section of their own
+    (``control.policy``, ``control.irl``, ``control.barrier``), not behind a name prefix."""
+    assert structure.flat_prefixed_control_fields() == []

@@ -67,7 +67,7 @@ RANDOM_SWEEP = """\
       seed: 7
       sensors.position_sigma_m: {uniform: [0.01, 0.03]}
       energy.bit_rate_bps: {loguniform: [1.0e-3, 1.0e3]}
-      comm.own_position: {choice: [measured, twin]}
+      comm.own_position.kind: {choice: [measured, twin]}
 """
 
 
@@ -83,7 +83,7 @@ def test_expansion_of_seeds_grid_and_random_draws(tmp_path):
         assert values["comm.sync_s"] in ("0.5", "1.0")
         assert 0.01 <= float(values["sensors.position_sigma_m"]) <= 0.03
         assert 1e-3 <= float(values["energy.bit_rate_bps"]) <= 1e3
-        assert values["comm.own_position"] in ("measured", "twin")
+        assert values["comm.own_position.kind"] in ("measured", "twin")
         assert p.cfg.seed == p.seed and p.cfg.comm.sync_s == float(values["comm.sync_s"])
     # the two seeds of one assignment share their group; groups name only swept keys
     groups = {p.group for p in points}
@@ -101,14 +101,14 @@ def test_cases_and_config_seed(tmp_path):
         """\
         name: cases
         scenarios: [pool]
-        cases: [[], [energy.T_b_reading=factor], [comm.sync_s=2, comm.own_position=twin]]
+        cases: [[], [energy.T_b_reading=factor], [comm.sync_s=2, comm.own_position.kind=twin]]
         """,
     )
     points = expand(load_sweep(path), path)
     assert [p.group for p in points] == [
         "",
         "energy.T_b_reading=factor",
-        "comm.sync_s=2;comm.own_position=twin",
+        "comm.sync_s=2;comm.own_position.kind=twin",
     ]
     assert {p.seed for p in points} == {20251}  # the config seed
     assert points[1].cfg.energy.T_b_reading == "factor"

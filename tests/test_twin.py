@@ -229,14 +229,14 @@ def test_onboard_twin_sync_correction_and_the_virtual_twin_reading():
 
 
 def test_every_own_twin_input_has_an_own_position_class():
-    """One :class:`~dtrepro.twin.OwnPosition` class per ``comm.own_twin_input`` value of the
-    config schema, each with the protocol's methods."""
+    """One :class:`~dtrepro.twin.OwnPosition` class per ``comm.own_position.twin_input`` value of
+    the config schema, each with the protocol's methods."""
     import typing
 
-    from dtrepro.config import CommConfig
+    from dtrepro.config.swarm import TwinOwnPosition
     from dtrepro.twin import OWN_POSITIONS
 
-    values = typing.get_args(CommConfig.model_fields["own_twin_input"].annotation)
+    values = typing.get_args(TwinOwnPosition.model_fields["twin_input"].annotation)
     assert set(OWN_POSITIONS) == set(values)
     for cls in OWN_POSITIONS.values():
         assert all(callable(getattr(cls, m, None)) for m in ("position", "step", "end_sync_part"))

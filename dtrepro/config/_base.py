@@ -100,3 +100,20 @@ def untag_kind(value: Any, handler):
             for e in exc.errors()
         ]
         raise ValidationError.from_exception_data(exc.title, errors) from None
+
+
+def default_kind(tag: str):
+    """A before-validator giving a ``kind`` union's mapping without ``kind`` the tag ``tag``.
+
+    A section with alternatives and a default alternative is ``Annotated[A | B,
+    Field(discriminator="kind"), WrapValidator(untag_kind), BeforeValidator(default_kind("a"))]``:
+    a mapping that names no ``kind`` (``policy: {rollouts: 10}``) is validated as alternative
+    ``a``, the default, as ``--set`` walks it (:func:`dtrepro.config.loading._union_member`).
+    """
+
+    def with_kind(value: Any) -> Any:
+        if isinstance(value, dict) and "kind" not in value:
+            return {"kind": tag, **value}
+        return value
+
+    return with_kind

@@ -156,6 +156,12 @@ def _union_member(members: tuple, node: Any, part: str, dotted: str, where: str)
     return having[0]
 
 
+def _node_kind(members: tuple, node: dict) -> Any:
+    """The ``kind`` the data at a union section selects: its own, else the default member's (the
+    union's first, as :func:`dtrepro.config._base.default_kind` fills it in)."""
+    return node.get("kind", _tag(members[0]))
+
+
 def _child_type(tp: Any, part: str, dotted: str, where: str, node: Any = None) -> Any:
     """The schema type of ``part`` under ``tp`` (a model, a ``kind`` union or a list).
 
@@ -187,7 +193,13 @@ def _list_index(node: list, part: str, dotted: str, where: str) -> int:
 
 
 def _apply_one(out: dict[str, Any], path: list[str], value: Any, where: str) -> None:
-    """Set ``path`` to ``value`` in ``out``, walking the schema alongside the data."""
+    """Set ``path`` to ``value`` in ``out``, walking the schema alongside the data.
+
+    Setting the ``kind`` of a section with alternatives to another alternative replaces the
+    section with ``{kind: value}`` (the new alternative at its schema defaults): the knobs of the
+    one it had belong to no other. Overrides apply in order, so a knob of the new alternative is
+    given after its ``kind``.
+    """
     node: Any = out
     tp: Any = Scenario
     for depth, part in enumerate(path):
@@ -201,6 +213,10 @@ def _apply_one(out: dict[str, Any], path: list[str], value: Any, where: str) -> 
                 return
             node = node[index]
         elif isinstance(node, dict):
+            if last and part == "kind" and isinstance(tp, tuple) and value != _node_kind(tp, node):
+                node.clear()  # another alternative: the knobs set for this one do not belong to it
+                node[part] = value
+                return
             if last:
                 node[part] = value
                 return
@@ -223,6 +239,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | tuple[str, ...]
     out = copy.deepcopy(data)
     for item in overrides:
         path, value = _parse_override(item)
+        retired: Any = value
+        for part in reversed(path):
+            retired = {part: retired}
+        refuse_retired(retired)  # a removed key is refused by name, not as an unknown one
         _apply_one(out, path, value, f"--set {item}")
     return out
 

@@ -24,7 +24,7 @@ class Retired:
     Attributes
     ----------
     path : str
-        Dotted key path in the scenario mapping (``"control.thrust_behaviour_policy"``).
+        Dotted key path in the scenario mapping (``"control.policy.behaviour_policy"``).
     value : Any
         The retired value; ``None`` retires the key whatever its value.
     record : str
@@ -37,7 +37,17 @@ class Retired:
     record: str
 
 
-RETIRED: tuple[Retired, ...] = ()
+_BEHAVIOUR_RECORD = (
+    "the thrust IRL's exploration always rides on the hand PD (control.policy.initial_kp, "
+    "initial_kd); riding on the initial policy W_τ⁰ ('initial') was reached by no shipped "
+    "scenario, sweep or test and no numbers were recorded for it (the thrust learner's numbers: "
+    "docs/benchmarks.md, Session 7, 'What each helper branch changed')"
+)
+
+RETIRED: tuple[Retired, ...] = (
+    Retired(path="control.policy.behaviour_policy", value=None, record=_BEHAVIOUR_RECORD),
+    Retired(path="control.thrust_behaviour_policy", value=None, record=_BEHAVIOUR_RECORD),
+)
 
 
 def _lookup(data: Any, path: str) -> tuple[bool, Any]:

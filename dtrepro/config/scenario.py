@@ -192,13 +192,13 @@ def _check_sampling(cfg: Scenario) -> None:
             )
     dt = cfg.sim.dt_s
     c = cfg.control
-    rollout_steps = int(round(c.irl_rollout_s / dt))
-    interval_steps = max(1, int(round(c.irl_interval_s / dt)))
+    rollout_steps = int(round(c.irl.rollout_s / dt))
+    interval_steps = max(1, int(round(c.irl.interval_s / dt)))
     if rollout_steps < interval_steps:
         raise FieldRuleError(
-            "control.irl_rollout_s",
-            f"{c.irl_rollout_s} s is shorter than one IRL interval "
-            f"(control.irl_interval_s = {c.irl_interval_s} s at sim.dt_s = {dt} s)",
+            "control.irl.rollout_s",
+            f"{c.irl.rollout_s} s is shorter than one IRL interval "
+            f"(control.irl.interval_s = {c.irl.interval_s} s at sim.dt_s = {dt} s)",
         )
 
 

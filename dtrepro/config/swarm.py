@@ -6,7 +6,7 @@ import math
 import sys
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import BeforeValidator, Field, WrapValidator, field_validator, model_validator
 
 from dtrepro.config._base import (
     MAX_OBSTACLE_RADIUS_M,
@@ -20,6 +20,8 @@ from dtrepro.config._base import (
     Strict,
     Vec3,
     _distinct_points,
+    default_kind,
+    untag_kind,
 )
 
 
@@ -186,24 +188,46 @@ class TopologyConfig(Strict):
     time_limit_s: PositiveFloat = 30.0
 
 
+class TwinOwnPosition(Strict):
+    """``own_position.kind: twin``: AUV i's own p̂_i of eq (9) outside the sync part is its
+    on-board copy of its own twin (:class:`dtrepro.twin.OwnPosition`)."""
+
+    kind: Literal["twin"] = "twin"
+    twin_input: Literal["measured_velocity", "applied_thrust", "twin_policy"] = Field(
+        "measured_velocity",
+        description="what AUV i's on-board copy of its own twin integrates between syncs: the "
+        "kinematics of eq (1) with the AUV's measured yaw and body velocity (default); eq (1) "
+        "with Ξ^DT, the estimated flow and the thrust the AUV applied; or nothing of its own: "
+        "the virtual twin driven by the twins' policy τ̂* (the paper's twins)",
+    )
+
+
+class MeasuredOwnPosition(Strict):
+    """``own_position.kind: measured``: AUV i uses its own measured position."""
+
+    kind: Literal["measured"]
+
+
+OwnPositionConfig = Annotated[
+    TwinOwnPosition | MeasuredOwnPosition,
+    Field(discriminator="kind"),
+    WrapValidator(untag_kind),
+    BeforeValidator(default_kind("twin")),
+]
+"""``comm.own_position``: the twin's (default, eq 9 literally) or the AUV's measured position."""
+
+
 class CommConfig(Strict):
     window_T_w_s: PositiveFloat = Field(5.0, description="Table 1: T_w = 5 s")
     sync_s: PositiveFloat = Field(
         1.0, description="first part of T_w with real exchange (not given)"
     )
     message_bits: PositiveFloat = Field(256.0, description="bits of one position message")
-    own_position: Literal["measured", "twin"] = Field(
-        "twin",
+    own_position: OwnPositionConfig = Field(
+        default_factory=TwinOwnPosition,
         description="what AUV i uses for its own position outside the sync part: its twin's "
-        "(default: eq 9 literally writes p̂_i − p̂_j − γ_ij) or its own measurement",
-    )
-    own_twin_input: Literal["measured_velocity", "applied_thrust", "twin_policy"] = Field(
-        "measured_velocity",
-        description="with own_position: twin, what AUV i's on-board copy of its own twin "
-        "integrates between syncs: the kinematics of eq (1) with the AUV's measured yaw and body "
-        "velocity (default); eq (1) with Ξ^DT, the estimated flow and the thrust the AUV "
-        "applied; or nothing of its own: the virtual twin driven by the twins' policy τ̂* (the "
-        "paper's twins)",
+        "(kind: twin, default: eq 9 literally writes p̂_i − p̂_j − γ_ij) or its own measurement "
+        "(kind: measured)",
     )
 
     @model_validator(mode="after")

@@ -8,13 +8,13 @@ Modules (docs/paper-mapping.md, "Controller"):
 * :mod:`~dtrepro.control.base`: the :class:`PolicyInput` protocol — what a policy input does:
   learn the policies in the twin (eq 11-17), give a group's thrust for its state, build the
   compiled closed-loop step and its bound constants — and the pieces its implementations share;
-* :mod:`~dtrepro.control.thrust` (``control.policy_input: thrust``, the paper's eq 11/17): the
+* :mod:`~dtrepro.control.thrust` (``control.policy.kind: thrust``, the paper's eq 11/17): the
   policy outputs τ_i = τ_ff + Ŵ_τ ϖ_τ(X), learned on the twin's 4-DOF model;
 * :mod:`~dtrepro.control.acceleration` (``acceleration``): the policy outputs an inertial
   acceleration that the model layer turns into thrust;
 * the barriers of eq (10) live in :mod:`dtrepro.barriers` (re-exported here).
 
-:data:`POLICY_INPUTS` maps each ``control.policy_input`` value to its implementation;
+:data:`POLICY_INPUTS` maps each ``control.policy.kind`` value to its implementation;
 :func:`policy_input_from_config` chooses it once from the config. Nothing here integrates the
 plant or reads true parameters.
 """
@@ -66,7 +66,7 @@ from dtrepro.control.thrust import (
 if TYPE_CHECKING:
     from dtrepro.config import ControlConfig
 
-#: every ``control.policy_input`` value and the :class:`PolicyInput` that implements it
+#: every ``control.policy.kind`` value and the :class:`PolicyInput` that implements it
 POLICY_INPUTS: dict[str, type] = {cls.kind: cls for cls in (ThrustInput, AccelerationInput)}
 
 
@@ -76,7 +76,7 @@ def policy_input_from_config(
     """The policy input of the ``control`` section with its settings (``dt_s`` (s) the twin
     rollouts' step, ``thrust_limits`` the vehicle's: the thrust rollouts saturate like the
     plant)."""
-    return POLICY_INPUTS[control.policy_input].from_config(control, dt_s, thrust_limits)
+    return POLICY_INPUTS[control.policy.kind].from_config(control, dt_s, thrust_limits)
 
 
 def learn_policies(

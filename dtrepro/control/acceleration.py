@@ -1,4 +1,4 @@
-"""The acceleration policy input (``control.policy_input: acceleration``): a = Ŵ_τ X through the
+"""The acceleration policy input (``control.policy.kind: acceleration``): a = Ŵ_τ X through the
 model layer.
 
 * **Policy.** The learned input is the inertial acceleration a = [p̈; ψ̈] (per unit of the
@@ -228,17 +228,17 @@ class AccelerationInput:
         """The IRL settings of the ``control`` section; ``dt_s`` (s) the rollouts' step
         (``thrust_limits``: the model layer does not saturate the twin rollouts)."""
         return cls(
-            input_weight=np.asarray(control.input_weight_R, dtype=float),
+            input_weight=np.asarray(control.policy.input_weight_R, dtype=float),
             yaw_weight=control.yaw_weight,
             delta_V=control.delta_V,
             delta_tau=control.delta_tau,
-            rel_tol=control.irl_rel_tol,
-            max_iterations=control.irl_max_iterations,
-            interval_s=control.irl_interval_s,
-            rollouts=control.irl_rollouts,
-            rollout_s=control.irl_rollout_s,
-            exploration_mps2=control.irl_exploration_mps2,
-            max_error_m=control.max_error_m,
+            rel_tol=control.irl.rel_tol,
+            max_iterations=control.irl.max_iterations,
+            interval_s=control.irl.interval_s,
+            rollouts=control.policy.rollouts,
+            rollout_s=control.irl.rollout_s,
+            exploration_mps2=control.policy.exploration_mps2,
+            max_error_m=control.policy.max_error_m,
             dt_s=dt_s,
         )
 

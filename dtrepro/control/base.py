@@ -1,6 +1,6 @@
 """What every policy input of the controller does (:class:`PolicyInput`), and the pieces they share.
 
-A policy input (``control.policy_input``) says what the learned policy of eq (14) outputs: an
+A policy input (``control.policy.kind``) says what the learned policy of eq (14) outputs: an
 inertial acceleration turned into thrust by the model layer (:mod:`dtrepro.control.acceleration`)
 or the thrust τ_i itself (:mod:`dtrepro.control.thrust`, eq 11/17). Each is one object, chosen
 once from the config (:data:`dtrepro.control.POLICY_INPUTS`), that learns the policies in the twin
@@ -54,7 +54,7 @@ class PolicyInput(Protocol):
     """One policy input of eq (14): its settings (SI units) and everything that depends on what
     the policy outputs.
 
-    ``kind`` is its ``control.policy_input`` value; ``basis_doc`` describes its state, value and
+    ``kind`` is its ``control.policy.kind`` value; ``basis_doc`` describes its state, value and
     policy bases for ``weights.json``.
     """
 

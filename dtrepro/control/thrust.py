@@ -1,4 +1,4 @@
-"""The thrust policy input (``control.policy_input: thrust``, the paper's eq 11 / eq 17): the
+"""The thrust policy input (``control.policy.kind: thrust``, the paper's eq 11 / eq 17): the
 learned policy outputs τ_i itself.
 
 Design (docs/paper-mapping.md, "Controller", and PITFALLS "Thrust-level IRL"):
@@ -260,7 +260,6 @@ class ThrustInput:
     check_rollout_s: float
     check_start_error_m: float
     initial_policy: str
-    behaviour_policy: str
     retries: int
     table1_norm: str
     start_speed_mps: float
@@ -286,34 +285,33 @@ class ThrustInput:
         """The thrust-IRL fields of the ``control`` section; ``dt_s`` (s) the rollouts' step,
         ``thrust_limits`` the vehicle's (the twin rollouts saturate like the plant)."""
         return cls(
-            input_weight=np.asarray(control.thrust_input_weight_R, dtype=float),
+            input_weight=np.asarray(control.policy.input_weight_R, dtype=float),
             yaw_weight=control.yaw_weight,
             delta_V=control.delta_V,
             delta_tau=control.delta_tau,
-            rel_tol=control.irl_rel_tol,
-            max_iterations=control.irl_max_iterations,
-            interval_s=control.irl_interval_s,
-            rollouts=control.thrust_irl_rollouts,
-            rollout_s=control.irl_rollout_s,
-            start_error_m=control.thrust_irl_start_error_m,
-            exploration_N=np.asarray(control.thrust_irl_exploration_N, dtype=float),
-            initial_kp=np.asarray(control.thrust_initial_kp, dtype=float),
-            initial_kd=np.asarray(control.thrust_initial_kd, dtype=float),
-            max_error_m=control.thrust_max_error_m,
+            rel_tol=control.irl.rel_tol,
+            max_iterations=control.irl.max_iterations,
+            interval_s=control.irl.interval_s,
+            rollouts=control.policy.rollouts,
+            rollout_s=control.irl.rollout_s,
+            start_error_m=control.policy.start_error_m,
+            exploration_N=np.asarray(control.policy.exploration_N, dtype=float),
+            initial_kp=np.asarray(control.policy.initial_kp, dtype=float),
+            initial_kd=np.asarray(control.policy.initial_kd, dtype=float),
+            max_error_m=control.policy.max_error_m,
             thrust_limits=np.asarray(thrust_limits, dtype=float),
-            check_starts=control.irl_check_starts,
-            check_rollout_s=control.irl_check_rollout_s,
-            check_start_error_m=control.irl_check_start_error_m,
-            initial_policy=control.thrust_initial_policy,
-            behaviour_policy=control.thrust_behaviour_policy,
-            retries=control.thrust_irl_retries,
-            table1_norm=control.thrust_table1_norm,
-            start_speed_mps=control.thrust_irl_start_speed_mps,
-            check_transit_starts=control.irl_check_transit_starts,
-            check_transit_error_m=control.irl_check_transit_error_m,
-            check_transit_speed_mps=control.irl_check_transit_speed_mps,
-            drag_feature_speed=control.thrust_drag_feature_speed,
-            stop_rule=control.thrust_stop_rule,
+            check_starts=control.policy.check.rollouts,
+            check_rollout_s=control.policy.check.rollout_s,
+            check_start_error_m=control.policy.check.start_error_m,
+            initial_policy=control.policy.initial_policy,
+            retries=control.policy.retries,
+            table1_norm=control.policy.table1_norm,
+            start_speed_mps=control.policy.start_speed_mps,
+            check_transit_starts=control.policy.check.transit_rollouts,
+            check_transit_error_m=control.policy.check.transit_error_m,
+            check_transit_speed_mps=control.policy.check.transit_speed_mps,
+            drag_feature_speed=control.policy.drag_feature_speed,
+            stop_rule=control.policy.stop_rule,
             dt_s=dt_s,
         )
 
@@ -635,8 +633,9 @@ def learn_thrust_policies(
     Data: ``settings.rollouts`` twin rollouts per vehicle (θ̂ = ``twin_theta``, the estimated RBF
     flow ``flow_alpha`` (P, 5) or no current when None/empty — the no-twin baseline passes its
     nominal parameters and no estimate), starting within ±``start_error_m`` of the vehicle's
-    formation point, under the behaviour policy (``behaviour_policy``) plus sum-of-sinusoids
-    exploration; thrust saturates as on the plant; the model is never inverted along a rollout.
+    formation point, under the behaviour policy (the hand PD ``initial_kp``, ``initial_kd``)
+    plus sum-of-sinusoids exploration; thrust saturates as on the plant; the model is never
+    inverted along a rollout.
     The learner sees (X, u = τ − τ_ff) samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R
     (:func:`dtrepro.irl.solve_off_policy_irl`), starting from W_τ⁰ (``initial_policy``: the LQR
     gain of the twin's linearisation at the hold point, :func:`linearised_lqr_weights`, or the
@@ -667,7 +666,7 @@ def learn_thrust_policies(
         ])
     else:
         w0 = np.repeat(hand_pd[None], n, axis=0)
-    w_behaviour = w0 if settings.behaviour_policy == "initial" else np.repeat(hand_pd[None], n, 0)
+    w_behaviour = np.repeat(hand_pd[None], n, axis=0)
     group = _ThrustGroup(q, twin_theta, alpha, hold, anchor_m, desired_yaw_rad, vc, settings,
                          w0, w_behaviour)
     rows = np.arange(n)

@@ -112,11 +112,11 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
 control:                 # the thrust-level IRL (the paper's reading) with the session-7 learner (twin-LQR
-  policy_input: thrust   # start, Table 1 on the functions' norms, stop at the rule, drag features held at
+  policy: {kind: thrust} # start, Table 1 on the functions' norms, stop at the rule, drag features held at
                          # the data's speeds, transit check, retries): learning bars 10/10 of seeds 1-10
                          # (docs/paper-mapping.md "Policy input", docs/benchmarks.md "Session 7")
-  barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
-  barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
+  barrier: {kind: eq10, pair: {kind: filtered}}  # eq (10)'s barrier (the paper's reading), its pair term on the filtered
+                         # neighbour tracks: the raw 2 cm position noise at the 0.40 m
                          # spacing kicked it (matching bars failed on seeds 4, 10, session 6);
                          # filtered: the paper's no-dt clears the tube on all 11 seeds measured
 

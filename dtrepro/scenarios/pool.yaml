@@ -105,8 +105,8 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   mass_drop_fraction: 0.3        # not given
   new_depth_m: -0.2              # paper: operating depth -0.8 -> -0.2 m
 
-control:                 # the thrust-level IRL (the paper's reading, control.policy_input: thrust) passes every
-  policy_input: acceleration   # closed-loop bar here (issue 13 report) but its learner raises
+control:                 # the thrust-level IRL (the paper's reading, control.policy.kind: thrust) passes every
+  policy: {kind: acceleration} # closed-loop bar here (issue 13 report) but its learner raises
                          # PolicyNotAdmissibleError in a share of random draws (the survey stage's, sweep points):
                          # until that is fixed the easier reading is this scenario's default
 

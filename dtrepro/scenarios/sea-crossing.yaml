@@ -125,7 +125,7 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
 control:                 # the parent scenario's policy reading (docs/paper-mapping.md, eq 11-17); the
-  policy_input: acceleration   # barrier form stays eq (10)'s, the reading this test is about
+  policy: {kind: acceleration} # barrier form stays eq (10)'s, the reading this test is about
 
 sim:
   dt_s: 0.05
@@ -133,7 +133,7 @@ sim:
 
 thresholds:
   # the barrier test (issue 13): every distance kept with the barriers on; with
-  # control.barriers=off the same run collides (tests/test_barriers.py)
+  # control.barrier.kind=none the same run collides (tests/test_barriers.py)
   - {metric: "sim/dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
   - {metric: "sim/dt:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
   - {metric: "sim/no-dt:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}

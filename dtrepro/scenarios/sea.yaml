@@ -117,10 +117,10 @@ change:                  # changing-environment experiment (paper: mass of AUVs 
   new_depth_m: -0.2              # paper: operating depth -0.4 -> -0.2 m
 
 control:                 # the thrust-level IRL (the paper's reading, the default elsewhere) fails its
-  policy_input: acceleration   # admissibility test on the twin at this current (0.42 m/s at the leader's
+  policy: {kind: acceleration} # admissibility test on the twin at this current (0.42 m/s at the leader's
                          # formation point, PITFALLS "Thrust-level IRL"): the easier reading stays here
-  barrier_form: eq10     # eq (10)'s barrier (the paper's reading), its pair term on the filtered
-  barrier_pair_input: filtered  # neighbour tracks: the raw 2 cm position noise at the 0.40 m
+  barrier: {kind: eq10, pair: {kind: filtered}}  # eq (10)'s barrier (the paper's reading), its pair term on the filtered
+                         # neighbour tracks: the raw 2 cm position noise at the 0.40 m
                          # spacing kicked it (dt swarm 0.060 > 0.05, session 6); filtered: every
                          # closed-loop bar on the config seed and 9/10 of seeds 1-10 (seed 8: dt
                          # leader 0.0592, 0.0587 under the potential field)

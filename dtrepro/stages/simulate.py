@@ -33,6 +33,7 @@ import numpy as np
 
 from dtrepro.barriers import PairTrackSettings
 from dtrepro.config import Scenario, validate_scenario
+from dtrepro.config.swarm import TwinOwnPosition
 from dtrepro.context import StageContext
 from dtrepro.control import (
     BarrierSettings,
@@ -115,20 +116,28 @@ def build_setup(
         sync_s=cfg.comm.sync_s,
         message_bits=cfg.comm.message_bits,
         energy=energy_model(cfg),
-        max_error_m=cfg.control.max_error_m,
+        max_error_m=cfg.control.policy.max_error_m,
         twin_sync_gain=cfg.matching.twin_sync_gain,
         matching=MatchingSettings.from_config(cfg.matching),
         change=MassChange.from_config(cfg.change, cfg.swarm),
         policy_auv=policy_auv,
         policy_twin=policy_twin,
         policy_input=policy_input(cfg),
-        own_position=cfg.comm.own_position,
-        own_twin_input=cfg.comm.own_twin_input,
+        own_position=cfg.comm.own_position.kind,
+        own_twin_input=own_twin_input(cfg),
     )
 
 
+def own_twin_input(cfg: Scenario) -> str:
+    """What AUV i's on-board copy of its own twin integrates (``comm.own_position.twin_input``);
+    under ``own_position.kind: measured`` the copy still runs but its position is never used, and
+    it integrates the schema's default input."""
+    own = cfg.comm.own_position
+    return own.twin_input if own.kind == "twin" else TwinOwnPosition().twin_input
+
+
 def policy_input(cfg: Scenario) -> PolicyInput:
-    """The scenario's policy input (``control.policy_input``) with its IRL settings."""
+    """The scenario's policy input (``control.policy.kind``) with its IRL settings."""
     limits = np.asarray(cfg.vehicle.thrust_limits, dtype=float)
     return policy_input_from_config(cfg.control, cfg.sim.dt_s, limits)
 
