@@ -203,8 +203,43 @@ FILES = [
      POOL_TEXT.replace("horizon_s: 150.0", "horizon_s: yes", 1).encode(), "sim.horizon_s"),
 ]
 
+# a knob of the alternative not chosen, or under a gate that is off, is an unknown key by name
+# (pool: control.policy.kind acceleration, barrier eq10 with a filtered pair input, own twin)
+ALTERNATIVES = [
+    ("thrust-knob-under-acceleration", ["pool", *_s("control.policy.stop_rule=table1")],
+     "control.policy.stop_rule: unknown key"),
+    ("thrust-check-under-acceleration", ["pool", *_s("control.policy.check.rollouts=3")],
+     "control.policy.check: unknown key"),
+    ("acceleration-knob-under-thrust",
+     ["pool", *_s("control.policy.kind=thrust", "control.policy.exploration_mps2=0.1")],
+     "control.policy.exploration_mps2: unknown key"),
+    ("potential-field-knob-under-eq10", ["pool", *_s("control.barrier.gradient_cap=10")],
+     "control.barrier.gradient_cap: unknown key"),
+    ("eq10-knob-under-potential-field",
+     ["pool", *_s("control.barrier.kind=potential_field", "control.barrier.floor_m=0.02")],
+     "control.barrier.floor_m: unknown key"),
+    ("barrier-knob-with-barriers-off",
+     ["pool", *_s("control.barrier.kind=none", "control.barrier.tie_break=0.1")],
+     "control.barrier.tie_break: unknown key"),
+    ("filter-knob-on-measured-pair",
+     ["pool", *_s("control.barrier.pair.kind=measured",
+                  "control.barrier.pair.accel_sigma_mps2=2")],
+     "control.barrier.pair.accel_sigma_mps2: unknown key"),
+    ("twin-input-with-measured-own-position",
+     ["pool", *_s("comm.own_position.kind=measured", "comm.own_position.twin_input=twin_policy")],
+     "comm.own_position.twin_input: unknown key"),
+    ("unknown-policy-kind", ["pool", *_s("control.policy.kind=torque")],
+     "control.policy: Input tag 'torque'"),
+    ("retired-behaviour-policy", ["pool", *_s("control.policy.behaviour_policy=initial")],
+     "control.policy.behaviour_policy: the key was removed"),
+    ("retired-flat-behaviour-policy", ["pool", *_s("control.thrust_behaviour_policy=initial")],
+     "control.thrust_behaviour_policy: the key was removed"),
+    ("flat-prefixed-key-gone", ["pool", *_s("control.thrust_stop_rule=table1")],
+     "control.thrust_stop_rule: unknown key"),
+]
+
 CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING
-         + PHYSICS + NAMES)
+         + PHYSICS + NAMES + ALTERNATIVES)
 
 
 def test_the_corpus_is_large_enough():

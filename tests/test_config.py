@@ -194,3 +194,71 @@ def test_set_walks_a_kind_union_by_the_data_s_kind():
         _child_type(members, "p", "comm.channel.loss.p", "--set", {"kind": "fog"})
     with pytest.raises(ConfigError, match=r"^comm\.channel\.loss\.q: unknown key"):
         _child_type(members, "q", "comm.channel.loss.q", "--set", {})
+
+
+# --------------------------------------------------------------------------- kind sections
+def test_a_knob_of_the_other_alternative_in_a_file_is_one_line_naming_it():
+    """Validation (a YAML mapping, not ``--set``) names the key as written, without the tag."""
+    from dtrepro.config import read_scenario_file, scenario_path, validate_scenario
+
+    cases = {
+        "control.policy.stop_rule": {"policy": {"kind": "acceleration", "stop_rule": "table1"}},
+        "control.policy.exploration_mps2": {"policy": {"exploration_mps2": 0.1}},  # thrust default
+        "control.barrier.gain": {"barrier": {"gain": 1e-3}},  # eq10 default
+        "control.barrier.pair": {"barrier": {"kind": "none", "pair": {"kind": "filtered"}}},
+    }
+    for field, control in cases.items():
+        data = read_scenario_file(scenario_path("pool"))
+        data["control"] = control
+        with pytest.raises(ConfigError) as err:
+            validate_scenario(data)
+        line = str(err.value)
+        assert line.startswith(f"{field}: unknown key") and "\n" not in line, line
+
+
+def test_setting_a_kind_replaces_the_section_with_the_new_alternative():
+    lake = load_scenario("lake")  # thrust, the default alternative
+    assert lake.control.policy.kind == "thrust"
+    tuned = load_scenario("lake", overrides=["control.policy.rollouts=12",
+                                             "control.policy.stop_rule=table1_and_relative"])
+    assert (tuned.control.policy.rollouts, tuned.control.policy.stop_rule) == (
+        12, "table1_and_relative")
+    moved = load_scenario("lake", overrides=["control.policy.rollouts=12",
+                                             "control.policy.stop_rule=table1_and_relative",
+                                             "control.policy.kind=acceleration"])
+    default_acceleration = load_scenario("pool").control.policy
+    assert moved.control.policy == default_acceleration  # the thrust knobs did not come along
+    # the same kind keeps the section; a knob after the kind belongs to the new alternative
+    kept = load_scenario("lake", overrides=["control.policy.rollouts=12",
+                                            "control.policy.kind=thrust"])
+    assert kept.control.policy.rollouts == 12
+    after = load_scenario("lake", overrides=["control.policy.kind=acceleration",
+                                             "control.policy.rollouts=3"])
+    assert (after.control.policy.kind, after.control.policy.rollouts) == ("acceleration", 3)
+    off = load_scenario("lake", overrides=["control.barrier.kind=none"])
+    assert off.control.barrier.model_dump() == {"kind": "none"}
+    back = load_scenario("lake", overrides=["control.barrier.kind=none",
+                                            "control.barrier.kind=potential_field"])
+    assert back.control.barrier.kind == "potential_field" and back.control.barrier.gain == 1e-3
+
+
+def test_at_paper_reading_replaces_a_changed_kind_with_the_paper_alternative():
+    from dtrepro.config import validate_scenario
+    from dtrepro.readings import CONTROLLER_SECTIONS, at_paper_reading, departures
+
+    cfg = load_scenario("pool", overrides=["control.barrier.kind=none",
+                                           "comm.own_position.kind=measured"])
+    dump = cfg.model_dump(mode="json")
+    assert dump["control"]["policy"]["kind"] == "acceleration"
+    assert "pair" not in dump["control"]["barrier"]
+    paper = at_paper_reading(dump, CONTROLLER_SECTIONS)
+    assert paper["control"]["policy"] == {"kind": "thrust", "table1_norm": "function_rms",
+                                          "stop_rule": "table1"}
+    assert paper["control"]["barrier"] == {"kind": "eq10", "pair": {"kind": "filtered"}}
+    assert paper["comm"]["own_position"] == {"kind": "twin", "twin_input": "twin_policy"}
+    literal = validate_scenario(paper)
+    assert not [p for p in departures(literal.model_dump(mode="json"))
+                if p.split(".")[0] in CONTROLLER_SECTIONS]
+    # the paper alternatives at their schema defaults, the scenario's other knobs kept
+    assert literal.control.policy.rollouts == 30 and literal.control.barrier.floor_m == 0.01
+    assert literal.control.irl == cfg.control.irl and literal.control.k_o == cfg.control.k_o
