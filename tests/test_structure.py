@@ -182,3 +182,9 @@ def test_no_estimator_module_is_over_600_lines():
     sizes = {p.name: len(p.read_text().splitlines())
              for p in (_PACKAGE / "estimation").glob("*.py")}
     assert max(sizes.values()) <= 600, sizes
+
+
+def test_no_flat_prefixed_fields_in_the_control_config():
+    """The knobs of each policy input and barrier form live in a section of their own
+    (``control.policy``, ``control.irl``, ``control.barrier``), not behind a name prefix."""
+    assert structure.flat_prefixed_control_fields() == []
