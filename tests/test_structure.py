@@ -31,7 +31,6 @@ def test_no_library_default_duplicates_a_config_default():
     assert structure.duplicated_defaults() == []
 
 
-_WAITS = "waits for the estimation/control split"
 
 
 def test_no_import_cycle_between_files():
@@ -72,7 +71,6 @@ def test_no_session_in_the_package():
     assert structure.session_mentions() == []
 
 
-@pytest.mark.xfail(strict=False, reason=_WAITS)
 def test_duplicate_pairs_of_ten_lines_at_most_two():
     """The ``duplicates`` command finds at most 2 pairs of places sharing >= 10 lines."""
     pairs = structure.duplicate_pairs(10)

@@ -41,7 +41,7 @@ _BEHAVIOUR_RECORD = (
     "the thrust IRL's exploration always rides on the hand PD (control.policy.initial_kp, "
     "initial_kd); riding on the initial policy W_τ⁰ ('initial') was reached by no shipped "
     "scenario, sweep or test and no numbers were recorded for it (the thrust learner's numbers: "
-    "docs/benchmarks.md, Session 7, 'What each helper branch changed')"
+    "docs/benchmarks.md, the paper's readings as defaults, 'What each helper branch changed')"
 )
 
 RETIRED: tuple[Retired, ...] = (

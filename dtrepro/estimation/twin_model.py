@@ -6,6 +6,7 @@ vehicles; VM or cached C), the constant-current segment replays of the local cur
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from functools import lru_cache
 from typing import Any
@@ -138,23 +139,12 @@ def _anchored_rk4_step(flow_kind: str, n_params: int, dt: float,
 
 
 @lru_cache(maxsize=16)
-def _trajectory_function(
-    flow_kind: str,
-    n_params: int,
-    sens_index: tuple[int, ...] | None,
-    start_sensitivity: bool,
-    n_vehicles: int,
-    n_steps: int,
-    dt: float,
-    steps: tuple[int, ...],
-    current_at: str,
-    backend: str,
-) -> ca.Function:
-    """:func:`_trajectory_graph` of the other arguments, in CasADi's VM (``backend="vm"``) or
-    as cached C ("jit")."""
-    graph_args = (flow_kind, n_params, sens_index, start_sensitivity, n_vehicles, n_steps, dt,
-                  steps, current_at)
-    return BACKENDS[backend](_trajectory_graph, *graph_args)
+def _trajectory_function(backend: str, **graph_args: Any) -> ca.Function:
+    """:func:`_trajectory_graph` of ``graph_args`` (its arguments, by name), in CasADi's VM
+    (``backend="vm"``) or as cached C ("jit"); the graph's arguments reach the backend in the
+    order of its signature (that tuple is part of the compiled library's key)."""
+    ordered = tuple(graph_args[name] for name in inspect.signature(_trajectory_graph).parameters)
+    return BACKENDS[backend](_trajectory_graph, *ordered)
 
 
 def _virtual_machine(build: Callable[..., ca.Function], *args: Any) -> ca.Function:
