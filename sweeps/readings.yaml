@@ -49,5 +49,6 @@ cases:
   - [control.policy.kind=thrust, control.policy.table1_norm=weights]
   - [control.policy.kind=thrust, control.policy.stop_rule=table1_and_relative]
   - [flow.estimator.family.start=truth_layout]
+  - [flow.estimator.family.start=truth_layout, flow.estimator.start_strategy=local_currents]
   - [flow.estimator.family.n_neurons=select]
 timeout_s: 1800

@@ -125,6 +125,10 @@ GEOMETRY = [
     ("sync-longer-than-window", ["pool", *_s("comm.sync_s=6")], "comm.sync_s"),
 ]
 
+#: the start that reads flow.estimator.init_segment_s (its knob is refused under any other start)
+_LOCAL_CURRENTS = ("flow.estimator.family.start=truth_layout",
+                   "flow.estimator.start_strategy=local_currents")
+
 SAMPLING_AND_CAP = [
     ("dt-above-horizon", ["pool", *_s("sim.dt_s=200")], "sim.dt_s: 200"),
     ("tiny-horizon", ["pool", *_s("sim.horizon_s=0.01")], "sim.dt_s"),
@@ -136,11 +140,19 @@ SAMPLING_AND_CAP = [
     ("interval-longer-than-rollout", ["pool", *_s("control.irl.interval_s=30")],
      "control.irl.rollout_s"),
     ("cap-one-for-four", ["pool", *_s("topology.cap=1")], "topology.cap: cap 1"),
-    ("segment-longer-than-survey", ["lake", *_s("flow.survey.duration_s=2",
+    ("segment-longer-than-survey", ["lake", *_s("flow.survey.duration_s=2", *_LOCAL_CURRENTS,
                                                 "flow.estimator.init_segment_s=100")],
      "flow.estimator.init_segment_s: 100.0 s gives 2000 survey steps"),
-    ("segment-under-five-steps", ["sea", *_s("flow.estimator.init_segment_s=0.1")],
+    ("segment-under-five-steps",
+     ["sea", *_s(*_LOCAL_CURRENTS, "flow.estimator.init_segment_s=0.1")],
      "flow.estimator.init_segment_s"),
+    # a knob whose gate is closed does nothing: refused by name
+    ("start-strategy-under-the-data-start",
+     ["pool", *_s("flow.estimator.start_strategy=local_currents")],
+     "flow.estimator.start_strategy: has an effect only when family.start is 'truth_layout'"),
+    ("segment-under-another-start", ["lake", *_s("flow.estimator.family.start=truth_layout",
+                                                 "flow.estimator.init_segment_s=2")],
+     "flow.estimator.init_segment_s: has an effect only when the start is 'local_currents'"),
 ]
 
 SIZING = [

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from collections.abc import Callable
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -334,6 +335,30 @@ class EstimatorConfig(Strict):
         "per neuron; 0: eq (7) as the paper's, unregularised)",
     )
     family: EstimatorFamilyConfig = EstimatorFamilyConfig()
+
+    #: knobs read only under a gate: ``{knob: (what the gate is, is it open)}``; a knob whose
+    #: gate is closed must keep its default (a value away from it would do nothing)
+    _GATED: ClassVar[dict[str, tuple[str, Callable[[EstimatorConfig], bool]]]] = {
+        "start_strategy": ("family.start is 'truth_layout'",
+                           lambda e: e.family.start == "truth_layout"),
+        "initial_omega_scale": ("family.start is 'truth_layout'",
+                                lambda e: e.family.start == "truth_layout"),
+        "initial_centre_shift_m": ("family.start is 'truth_layout'",
+                                   lambda e: e.family.start == "truth_layout"),
+        "initial_width_scale": ("family.start is 'truth_layout'",
+                                lambda e: e.family.start == "truth_layout"),
+        "init_segment_s": ("the start is 'local_currents'",
+                           lambda e: e.start_name == "local_currents"),
+        "weight_phase_iterations": ("the start is 'weights_first'",
+                                    lambda e: e.start_name == "weights_first"),
+    }
+
+    @model_validator(mode="after")
+    def _no_knob_behind_a_closed_gate(self) -> EstimatorConfig:
+        for knob, (gate, is_open) in self._GATED.items():
+            if not is_open(self) and getattr(self, knob) != type(self).model_fields[knob].default:
+                raise FieldRuleError(knob, f"has an effect only when {gate}; leave it out")
+        return self
 
     @property
     def start_name(self) -> str:

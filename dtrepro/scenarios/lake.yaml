@@ -32,10 +32,6 @@ flow:
     absolute_samples_per_window: 100
     step_lambda: 1.0        # paper Table 1: lambda
     delta_alpha: 0.3        # paper Table 1: delta_alpha (absolute; a statistical stop is added)
-    # data-driven start (notes): constant currents on 3 s segments of the log, an RBF fitted to
-    # them, then eq (7); its own iterations/seconds are flow.init_iterations / flow.init_seconds
-    start_strategy: local_currents
-    init_segment_s: 3.0
     # not given: a zero-mean prior (scale 20 m^3/s, a neuron peak speed of ~1-2 m/s at
     # sigma ~2 m) on omega in the start's static fit only, so a neuron the path hardly sees
     # gets no huge cancelling omega (sea seed 1: -1441) for eq (7) to undo (notes)
