@@ -38,7 +38,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-_FLAGS = ("-O2", "-fPIC", "-shared")
+# -O1: the generated C is long straight-line code, which gcc's -O2 passes compile ~1.7x slower
+# (a 2.3 MB eq 7 trajectory: 14 vs 8 CPU-s) for no measurable gain in evaluation time; neither
+# level reorders floating-point arithmetic, so both give the same bits
+_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
 def cache_directory() -> Path:
