@@ -186,3 +186,19 @@ def test_no_flat_prefixed_fields_in_the_control_config():
     """The knobs of each policy input and barrier form live in a section of their own
     (``control.policy``, ``control.irl``, ``control.barrier``), not behind a name prefix."""
     assert structure.flat_prefixed_control_fields() == []
+
+
+def test_no_shipped_scenario_sets_a_knob_behind_a_closed_gate():
+    """Inert keys: a shipped scenario names no estimator knob whose gate its own settings close
+    (a knob of another ``kind`` alternative is already an unknown key)."""
+    from dtrepro.config import SCENARIO_DIR, EstimatorConfig, load_scenario, read_scenario_file
+
+    gated = EstimatorConfig._GATED
+    checked = 0
+    for path in sorted(SCENARIO_DIR.glob("*.yaml")):
+        raw = read_scenario_file(path).get("flow", {}).get("estimator", {})
+        estimator = load_scenario(str(path)).flow.estimator
+        inert = [k for k, (_, is_open) in gated.items() if k in raw and not is_open(estimator)]
+        assert inert == [], f"{path.name}: {inert}"
+        checked += 1
+    assert checked >= 6
