@@ -6,9 +6,9 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, WrapValidator
 from pydantic_core import InitErrorDetails
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -78,9 +78,7 @@ def _distinct_points(field: str, points: list, what: str) -> None:
 def untag_kind(value: Any, handler):
     """Validate a ``kind`` union member; on failure drop the member's tag from each error path.
 
-    A section with alternatives is ``Annotated[A | B, Field(discriminator="kind"),
-    WrapValidator(untag_kind)]``: each alternative a :class:`Strict` model with a one-value
-    ``kind: Literal[...]`` tag, so a knob of another alternative is an unknown key.
+    Used by :func:`kind_union`, the type of a section with alternatives.
 
     Pydantic reports an error in a discriminated union at ``<field>.<tag>.<key>``; the key a user
     writes (YAML, ``--set``) is ``<field>.<key>``, so the tag is removed and the errors re-raised
@@ -105,10 +103,9 @@ def untag_kind(value: Any, handler):
 def default_kind(tag: str):
     """A before-validator giving a ``kind`` union's mapping without ``kind`` the tag ``tag``.
 
-    A section with alternatives and a default alternative is ``Annotated[A | B,
-    Field(discriminator="kind"), WrapValidator(untag_kind), BeforeValidator(default_kind("a"))]``:
-    a mapping that names no ``kind`` (``policy: {rollouts: 10}``) is validated as alternative
-    ``a``, the default, as ``--set`` walks it (:func:`dtrepro.config.loading._union_member`).
+    Used by :func:`kind_union` with ``default="a"``: a mapping that names no ``kind``
+    (``policy: {rollouts: 10}``) is validated as alternative ``a``, the default, as ``--set``
+    walks it (:func:`dtrepro.config.loading._union_member`).
     """
 
     def with_kind(value: Any) -> Any:
@@ -117,3 +114,17 @@ def default_kind(tag: str):
         return value
 
     return with_kind
+
+
+def kind_union(*members: type[BaseModel], default: str | None = None) -> Any:
+    """The type of a section with alternatives told apart by ``kind``.
+
+    Each member is a :class:`Strict` model with a one-value ``kind: Literal[...]`` tag, so a
+    knob of another alternative is an unknown key; an error inside a member names the path a
+    user writes (:func:`untag_kind`); with ``default``, a mapping that names no ``kind`` is that
+    alternative (:func:`default_kind`).
+    """
+    parts: list[Any] = [Field(discriminator="kind"), WrapValidator(untag_kind)]
+    if default is not None:
+        parts.append(BeforeValidator(default_kind(default)))
+    return Annotated[(Union[members], *parts)]  # noqa: UP007 - a runtime union of classes

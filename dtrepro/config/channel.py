@@ -18,9 +18,15 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import Field, WrapValidator, model_validator
+from pydantic import Field, model_validator
 
-from dtrepro.config._base import FieldRuleError, NonNegFloat, PositiveFloat, Strict, untag_kind
+from dtrepro.config._base import (
+    FieldRuleError,
+    NonNegFloat,
+    PositiveFloat,
+    Strict,
+    kind_union,
+)
 
 Probability = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
 OpenProbability = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
@@ -121,11 +127,7 @@ class RangeLoss(Strict):
         return self
 
 
-LossConfig = Annotated[
-    NoLoss | BernoulliLoss | GilbertElliottLoss | RangeLoss,
-    Field(discriminator="kind"),
-    WrapValidator(untag_kind),
-]
+LossConfig = kind_union(NoLoss, BernoulliLoss, GilbertElliottLoss, RangeLoss)
 
 
 # --------------------------------------------------------------------------- outages
@@ -196,9 +198,7 @@ class AcousticChannel(Strict):
     )
 
 
-ChannelConfig = Annotated[
-    IdealChannel | AcousticChannel, Field(discriminator="kind"), WrapValidator(untag_kind)
-]
+ChannelConfig = kind_union(IdealChannel, AcousticChannel)
 
 
 # --------------------------------------------------------------------------- synchronisation
@@ -230,6 +230,4 @@ class EventSync(Strict):
         return self
 
 
-SyncConfig = Annotated[
-    PeriodicSync | EventSync, Field(discriminator="kind"), WrapValidator(untag_kind)
-]
+SyncConfig = kind_union(PeriodicSync, EventSync)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BeforeValidator, Field, WrapValidator, model_validator
+from pydantic import Field, model_validator
 
 from dtrepro.config._base import (
     FieldRuleError,
@@ -20,8 +20,7 @@ from dtrepro.config._base import (
     PositiveFloat,
     PositiveVec4,
     Strict,
-    default_kind,
-    untag_kind,
+    kind_union,
 )
 
 
@@ -135,12 +134,7 @@ class AccelerationPolicyConfig(Strict):
     )
 
 
-PolicyConfig = Annotated[
-    ThrustPolicyConfig | AccelerationPolicyConfig,
-    Field(discriminator="kind"),
-    WrapValidator(untag_kind),
-    BeforeValidator(default_kind("thrust")),
-]
+PolicyConfig = kind_union(ThrustPolicyConfig, AccelerationPolicyConfig, default="thrust")
 """``control.policy``: the thrust input (default, the paper) or the acceleration input."""
 
 
@@ -179,12 +173,7 @@ class MeasuredPairInput(Strict):
     kind: Literal["measured"]
 
 
-PairInputConfig = Annotated[
-    FilteredPairInput | MeasuredPairInput,
-    Field(discriminator="kind"),
-    WrapValidator(untag_kind),
-    BeforeValidator(default_kind("filtered")),
-]
+PairInputConfig = kind_union(FilteredPairInput, MeasuredPairInput, default="filtered")
 """What eq (10)'s pair term reads for ‖p_i − p_j‖."""
 
 
@@ -259,12 +248,7 @@ class NoBarrier(Strict):
     kind: Literal["none"]
 
 
-BarrierConfig = Annotated[
-    Eq10Barrier | PotentialFieldBarrier | NoBarrier,
-    Field(discriminator="kind"),
-    WrapValidator(untag_kind),
-    BeforeValidator(default_kind("eq10")),
-]
+BarrierConfig = kind_union(Eq10Barrier, PotentialFieldBarrier, NoBarrier, default="eq10")
 """``control.barrier``: eq (10)'s barrier form (default eq10, the paper), the potential field, or
 none."""
 

@@ -6,7 +6,7 @@ import math
 import sys
 from typing import Annotated, Literal
 
-from pydantic import BeforeValidator, Field, WrapValidator, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from dtrepro.config._base import (
     MAX_OBSTACLE_RADIUS_M,
@@ -20,8 +20,7 @@ from dtrepro.config._base import (
     Strict,
     Vec3,
     _distinct_points,
-    default_kind,
-    untag_kind,
+    kind_union,
 )
 
 
@@ -208,12 +207,7 @@ class MeasuredOwnPosition(Strict):
     kind: Literal["measured"]
 
 
-OwnPositionConfig = Annotated[
-    TwinOwnPosition | MeasuredOwnPosition,
-    Field(discriminator="kind"),
-    WrapValidator(untag_kind),
-    BeforeValidator(default_kind("twin")),
-]
+OwnPositionConfig = kind_union(TwinOwnPosition, MeasuredOwnPosition, default="twin")
 """``comm.own_position``: the twin's (default, eq 9 literally) or the AUV's measured position."""
 
 
