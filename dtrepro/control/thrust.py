@@ -236,6 +236,99 @@ def barrier_thrust(own_x: np.ndarray, barrier_accel: np.ndarray, theta: np.ndarr
     return inertia_diagonal(theta) * body
 
 
+def learn_thrust_policies(
+    settings: ThrustInput,
+    q: np.ndarray,
+    twin_theta: np.ndarray,
+    flow_alpha: np.ndarray | None,
+    rng: np.random.Generator,
+    anchor_m: np.ndarray,
+    desired_yaw_rad: float,
+) -> ThrustPolicy:
+    """Learn τ_i by off-policy IRL (eq 11-17) on the twins' full 4-DOF model, then check it.
+
+    Data: ``settings.rollouts`` twin rollouts per vehicle (θ̂ = ``twin_theta``, the estimated RBF
+    flow ``flow_alpha`` (P, 5) or no current when None/empty — the no-twin baseline passes its
+    nominal parameters and no estimate), starting within ±``start_error_m`` of the vehicle's
+    formation point, under the behaviour policy (the hand PD ``initial_kp``, ``initial_kd``)
+    plus sum-of-sinusoids exploration; thrust saturates as on the plant; the model is never
+    inverted along a rollout.
+    The learner sees (X, u = τ − τ_ff) samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R
+    (:func:`dtrepro.irl.solve_off_policy_irl`), starting from W_τ⁰ (``initial_policy``: the LQR
+    gain of the twin's linearisation at the hold point, :func:`linearised_lqr_weights`, or the
+    hand PD).
+
+    Checks (``diagnostics``): every learned policy is rolled out on the twin from
+    ``check_starts`` starts; a vehicle whose policy does not settle is learned again from fresh
+    twin data (a new exploration stream and new starts; at most ``retries`` times, counted in
+    ``diagnostics["retries"]``); one that still fails raises :class:`PolicyNotAdmissibleError`
+    (never "converged"). The learned V(X₀) is compared with the measured closed-loop cost
+    (relative errors); the largest data-matrix condition number.
+    """
+    n = q.shape[0]
+    alpha = flow_alpha_or_still(flow_alpha)
+    field = RBFField(alpha)
+    vc, jac = field.velocity_and_jacobian(anchor_m, 0.0)
+    c_yaw, s_yaw = np.cos(desired_yaw_rad), np.sin(desired_yaw_rad)
+    body_c = np.stack([c_yaw * vc[:, 0] + s_yaw * vc[:, 1], -s_yaw * vc[:, 0] + c_yaw * vc[:, 1],
+                       vc[:, 2], np.zeros(n)], axis=1)
+    hold = hold_thrust(anchor_m, desired_yaw_rad, twin_theta, vc, jac)
+    hand_pd = hand_pd_weights(settings.initial_kp, settings.initial_kd)
+    if settings.initial_policy == "twin_lqr":
+        lin_a, lin_b = twin_linearisation(field, anchor_m, desired_yaw_rad, twin_theta, hold)
+        w0 = np.stack([
+            linearised_lqr_weights(lin_a[i], lin_b[i], float(q[i]), settings.yaw_weight,
+                                   settings.input_weight)
+            for i in range(n)
+        ])
+    else:
+        w0 = np.repeat(hand_pd[None], n, axis=0)
+    w_behaviour = np.repeat(hand_pd[None], n, axis=0)
+    group = _ThrustGroup(q, twin_theta, alpha, hold, anchor_m, desired_yaw_rad, vc, settings,
+                         w0, w_behaviour)
+    rows = np.arange(n)
+    results: list = [None] * n
+    checks: list = [None] * n
+    retries = np.zeros(n, dtype=int)
+    for attempt in range(settings.retries + 1):
+        res, chk, bad, message = group.learn(rows, rng)
+        for k, i in enumerate(rows):
+            results[i], checks[i] = res[k], chk[k]
+        rows = rows[bad]
+        if rows.size == 0:
+            break
+        if attempt == settings.retries:
+            raise PolicyNotAdmissibleError(
+                message + (f" after {settings.retries} retries" if settings.retries else "")
+            )
+        retries[rows] += 1
+    diagnostics = {
+        "value_vs_rollout_rel": np.stack([c["value_vs_rollout_rel"] for c in checks]),
+        "rollout_cost": np.stack([c["rollout_cost"] for c in checks]),
+        "condition_number_max": np.asarray([c["condition_number_max"] for c in checks]),
+        "hold_thrust_N": hold,
+        "retries": retries,
+    }
+    return ThrustPolicy(
+        policy_weights=np.stack([r.policy_weights for r in results]),
+        value_weights=np.stack([r.value_weights for r in results]),
+        body_current_mps=body_c,
+        anchor_m=np.asarray(anchor_m, dtype=float),
+        desired_yaw_rad=float(desired_yaw_rad),
+        hold_current_mps=vc,
+        hold_current_jacobian=jac,
+        max_error_m=settings.max_error_m,
+        speed_bounds_mps=np.stack([c["speed_bounds_mps"] for c in checks]),
+        iterations=np.asarray([r.iterations for r in results]),
+        converged=np.asarray([r.converged for r in results]),
+        table1_iteration=np.asarray(
+            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
+        ),
+        history=tuple(r.history for r in results),
+        diagnostics=diagnostics,
+    )
+
+
 @dataclass(frozen=True)
 class ThrustInput:
     """The thrust policy input: the data, exploration, stopping and checking settings of the
@@ -315,20 +408,8 @@ class ThrustInput:
             dt_s=dt_s,
         )
 
-
-    def learn(
-        self,
-        q: np.ndarray,
-        twin_theta: np.ndarray,
-        flow_alpha: np.ndarray | None,
-        rng: np.random.Generator,
-        anchor_m: np.ndarray,
-        desired_yaw_rad: float,
-    ) -> ThrustPolicy:
-        """Learn τ_i by off-policy IRL (eq 11-17) on the twins' full 4-DOF model, then check it
-        (:func:`learn_thrust_policies`)."""
-        return learn_thrust_policies(self, q, twin_theta, flow_alpha, rng, anchor_m,
-                                     desired_yaw_rad)
+    #: see :meth:`dtrepro.control.base.PolicyInput.learn`
+    learn = learn_thrust_policies
 
     def thrust(
         self,
@@ -616,101 +697,6 @@ def _check_admissible(costs, start, end, group_index) -> None:
         raise PolicyNotAdmissibleError(
             _inadmissible_message(int(group_index[b]), b, costs[b], end[b])
         )
-
-
-
-def learn_thrust_policies(
-    settings: ThrustInput,
-    q: np.ndarray,
-    twin_theta: np.ndarray,
-    flow_alpha: np.ndarray | None,
-    rng: np.random.Generator,
-    anchor_m: np.ndarray,
-    desired_yaw_rad: float,
-) -> ThrustPolicy:
-    """Learn τ_i by off-policy IRL (eq 11-17) on the twins' full 4-DOF model, then check it.
-
-    Data: ``settings.rollouts`` twin rollouts per vehicle (θ̂ = ``twin_theta``, the estimated RBF
-    flow ``flow_alpha`` (P, 5) or no current when None/empty — the no-twin baseline passes its
-    nominal parameters and no estimate), starting within ±``start_error_m`` of the vehicle's
-    formation point, under the behaviour policy (the hand PD ``initial_kp``, ``initial_kd``)
-    plus sum-of-sinusoids exploration; thrust saturates as on the plant; the model is never
-    inverted along a rollout.
-    The learner sees (X, u = τ − τ_ff) samples and the cost Q(X) = q_i‖e_b‖² + q_ψ e_ψ², R
-    (:func:`dtrepro.irl.solve_off_policy_irl`), starting from W_τ⁰ (``initial_policy``: the LQR
-    gain of the twin's linearisation at the hold point, :func:`linearised_lqr_weights`, or the
-    hand PD).
-
-    Checks (``diagnostics``): every learned policy is rolled out on the twin from
-    ``check_starts`` starts; a vehicle whose policy does not settle is learned again from fresh
-    twin data (a new exploration stream and new starts; at most ``retries`` times, counted in
-    ``diagnostics["retries"]``); one that still fails raises :class:`PolicyNotAdmissibleError`
-    (never "converged"). The learned V(X₀) is compared with the measured closed-loop cost
-    (relative errors); the largest data-matrix condition number.
-    """
-    n = q.shape[0]
-    alpha = flow_alpha_or_still(flow_alpha)
-    field = RBFField(alpha)
-    vc, jac = field.velocity_and_jacobian(anchor_m, 0.0)
-    c_yaw, s_yaw = np.cos(desired_yaw_rad), np.sin(desired_yaw_rad)
-    body_c = np.stack([c_yaw * vc[:, 0] + s_yaw * vc[:, 1], -s_yaw * vc[:, 0] + c_yaw * vc[:, 1],
-                       vc[:, 2], np.zeros(n)], axis=1)
-    hold = hold_thrust(anchor_m, desired_yaw_rad, twin_theta, vc, jac)
-    hand_pd = hand_pd_weights(settings.initial_kp, settings.initial_kd)
-    if settings.initial_policy == "twin_lqr":
-        lin_a, lin_b = twin_linearisation(field, anchor_m, desired_yaw_rad, twin_theta, hold)
-        w0 = np.stack([
-            linearised_lqr_weights(lin_a[i], lin_b[i], float(q[i]), settings.yaw_weight,
-                                   settings.input_weight)
-            for i in range(n)
-        ])
-    else:
-        w0 = np.repeat(hand_pd[None], n, axis=0)
-    w_behaviour = np.repeat(hand_pd[None], n, axis=0)
-    group = _ThrustGroup(q, twin_theta, alpha, hold, anchor_m, desired_yaw_rad, vc, settings,
-                         w0, w_behaviour)
-    rows = np.arange(n)
-    results: list = [None] * n
-    checks: list = [None] * n
-    retries = np.zeros(n, dtype=int)
-    for attempt in range(settings.retries + 1):
-        res, chk, bad, message = group.learn(rows, rng)
-        for k, i in enumerate(rows):
-            results[i], checks[i] = res[k], chk[k]
-        rows = rows[bad]
-        if rows.size == 0:
-            break
-        if attempt == settings.retries:
-            raise PolicyNotAdmissibleError(
-                message + (f" after {settings.retries} retries" if settings.retries else "")
-            )
-        retries[rows] += 1
-    diagnostics = {
-        "value_vs_rollout_rel": np.stack([c["value_vs_rollout_rel"] for c in checks]),
-        "rollout_cost": np.stack([c["rollout_cost"] for c in checks]),
-        "condition_number_max": np.asarray([c["condition_number_max"] for c in checks]),
-        "hold_thrust_N": hold,
-        "retries": retries,
-    }
-    return ThrustPolicy(
-        policy_weights=np.stack([r.policy_weights for r in results]),
-        value_weights=np.stack([r.value_weights for r in results]),
-        body_current_mps=body_c,
-        anchor_m=np.asarray(anchor_m, dtype=float),
-        desired_yaw_rad=float(desired_yaw_rad),
-        hold_current_mps=vc,
-        hold_current_jacobian=jac,
-        max_error_m=settings.max_error_m,
-        speed_bounds_mps=np.stack([c["speed_bounds_mps"] for c in checks]),
-        iterations=np.asarray([r.iterations for r in results]),
-        converged=np.asarray([r.converged for r in results]),
-        table1_iteration=np.asarray(
-            [-1 if r.table1_iteration is None else r.table1_iteration for r in results]
-        ),
-        history=tuple(r.history for r in results),
-        diagnostics=diagnostics,
-    )
-
 
 
 def _function_metrics(problem: irl.IRLProblem, data, settings: ThrustInput):
