@@ -231,7 +231,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "models": ("dynamics", "flow", "formation", "energy", "backend"),
     "algorithms": ("estimation", "survey", "topology", "_topology_*", "topology_io", "irl",
                    "control", "twin", "compiled", "oceans", "barriers"),
-    "loop": ("simulate", "channel"),
+    "loop": ("simulate", "channel", "exchange"),
     "metrics": ("metrics", "check", "flow_judge"),
     "stages": ("stages",),
     "runner": ("runner",),

@@ -65,11 +65,8 @@ def airtime_s(message_bits: float, bit_rate_bps: float) -> float:
 def slot_s(
     cfg: AcousticChannel, message_bits: float, bit_rate_bps: float, messages_per_slot: int
 ) -> float:
-    """One TDMA slot (s): ``messages_per_slot`` airtimes back to back, the guard time and the
-    largest propagation delay ``max_range_m / sound_speed_mps``."""
-    propagation = cfg.max_range_m / cfg.sound_speed_mps
-    airtime = messages_per_slot * airtime_s(message_bits, bit_rate_bps)
-    return airtime + cfg.guard_time_s + propagation
+    """One TDMA slot (s): :meth:`~dtrepro.config.AcousticChannel.slot_s`."""
+    return cfg.slot_s(message_bits, bit_rate_bps, messages_per_slot)
 
 
 def tdma_round_s(
@@ -80,7 +77,7 @@ def tdma_round_s(
     With Table 1's 10^3 bps and 256-bit messages, a 0.01 s guard and 100 m of range, four AUVs
     need 4 × (0.256 + 0.01 + 0.0667) = 1.33 s.
     """
-    return n_auv * slot_s(cfg, message_bits, bit_rate_bps, 1)
+    return cfg.round_s(n_auv, message_bits, bit_rate_bps)
 
 
 @dataclass(frozen=True)

@@ -340,8 +340,9 @@ def simulate_cmd(
             "--variant",
             help="dt (twins + matching), no-dt (the paper's baseline without DT models: nominal "
             "model, no flow estimate, exchange every step), no-dt-model (the twin's model, "
-            "exchange every step), no-matching and matching (the changing-environment pair), "
-            "comma-separated, or all",
+            "exchange every step), no-dt-rejection (no-dt with a disturbance observer or integral "
+            "action: the conventional baseline that rejects a current), no-matching and matching "
+            "(the changing-environment pair), comma-separated, or all",
         ),
     ] = "all",
     figures: Annotated[

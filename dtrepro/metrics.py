@@ -187,6 +187,8 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
     }
     out.update(policy_info)
     out.update(error_decomposition(res))
+    if res.ledger_delivered is not None:
+        out.update(communication_metrics(res))
     match = matching_error_norms(res)
     if match is not None:
         out["twin.final_matching_error_max_m"] = _final(match.max(axis=1))
@@ -205,6 +207,47 @@ def simulation_metrics(res: SimResult, safe_distance_m: float, policy_info: dict
             np.abs(res.matching_drag_factor[-1] - 1).max()
         )
     return out
+
+
+def communication_metrics(res: SimResult) -> dict:
+    """What the acoustic channel carried (``comm.*``): transmissions (broadcasts), receptions
+    attempted, delivered and lost, the delivery ratio, the age of each AUV's newest information on
+    each planned neighbour at every step (mean, p95, max; from t = 0, when the starting positions
+    are known) and the share of (step, pair) ages above ``stale_age_s``, the receptions that
+    found stale information, and the channel's labels."""
+    from dtrepro.channel import Receptions, age_summary, information_age
+
+    delivered = res.ledger_delivered.astype(bool)
+    rows = Receptions(
+        t_send_s=res.ledger_t,
+        t_arrival_s=np.where(delivered, res.ledger_t + np.nan_to_num(res.ledger_delay_s), np.inf),
+        src=res.ledger_src,
+        dst=res.ledger_dst,
+        distance_m=res.ledger_distance_m,
+        bits=res.ledger_bits,
+        delivered=delivered,
+        energy_J=res.ledger_energy_J,
+    )
+    links = np.asarray(res.links, dtype=int).reshape(-1, 2)
+    pairs = np.concatenate([links, links[:, ::-1]])
+    stale_age = float(res.info["stale_age_s"])
+    age = age_summary(information_age(res.t, rows, pairs, known_at_s=0.0), stale_age)
+    sends = np.unique(np.stack([res.ledger_src, res.ledger_t]), axis=1).shape[1] if rows else 0
+    return {
+        "comm.channel": res.info["channel"],
+        "comm.sync": res.info["sync"],
+        "comm.tdma_round_s": float(res.info["tdma_round_s"]),
+        "comm.transmissions": int(sends),
+        "comm.receptions": int(delivered.size),
+        "comm.delivered": int(delivered.sum()),
+        "comm.lost": int((~delivered).sum()),
+        "comm.delivery_ratio": float(delivered.mean()) if delivered.size else float("nan"),
+        "comm.age_mean_s": age["mean_s"],
+        "comm.age_p95_s": age["p95_s"],
+        "comm.age_max_s": age["max_s"],
+        "comm.stale_fraction": age["stale_fraction"],
+        "comm.stale_receptions": int(np.asarray(res.ledger_stale).sum()),
+    }
 
 
 # --------------------------------------------------------------------------- flow (eq 2-7)
@@ -309,14 +352,15 @@ def topology_metrics(result: Any, ring_cost: float) -> dict:
 def energy_metrics(ledgers: Mapping[str, Any]) -> dict:
     """Total communication energy (J) and message counts of the twin (``"dt"``) and no-twin
     ledgers (tables with an ``energy_J`` column): ``"nodt"`` the paper's baseline without DT
-    models, and, when given, ``"nodt_model"`` (the method's model, real-time exchange); the ratio
-    of each no-twin ledger to the twin's."""
+    models, and, when given, ``"nodt_model"`` (the method's model, real-time exchange) and
+    ``"nodt_rejection"`` (the baseline with disturbance rejection); the ratio of each no-twin
+    ledger to the twin's."""
     e_dt = float(ledgers["dt"]["energy_J"].sum())
     out: dict[str, float | int] = {
         "energy.dt_J": e_dt,
         "energy.messages_dt": int(len(ledgers["dt"])),
     }
-    for name in ("nodt", "nodt_model"):
+    for name in ("nodt", "nodt_model", "nodt_rejection"):
         if name not in ledgers:
             continue
         e_no = float(ledgers[name]["energy_J"].sum())

@@ -201,6 +201,40 @@ ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
         "the pursuit and the box together; the paper gives no start)",
     ),
     EngineeringOption(
+        "comm.channel.kind",
+        "the medium eq (9)'s messages cross (an experiment, not a reading: the paper's channel is "
+        "ideal): every message at once, or one shared acoustic medium with TDMA, delay and loss",
+    ),
+    EngineeringOption(
+        "comm.channel.medium_access",
+        "acoustic channel: how the AUVs share the medium (TDMA, one slot per AUV per round)",
+    ),
+    EngineeringOption(
+        "comm.channel.energy_per",
+        "acoustic channel: one broadcast per slot (amplifier term at the farthest planned "
+        "neighbour, electronics term at each receiver) or one E_total message per planned link",
+    ),
+    EngineeringOption(
+        "comm.channel.loss.kind",
+        "acoustic channel: per-receiver loss (none, Bernoulli, Gilbert-Elliott bursts, or a "
+        "delivery-ratio-vs-distance table)",
+    ),
+    EngineeringOption(
+        "comm.channel.payload",
+        "acoustic channel: what an AUV with a twin sends of itself, its twin's state (its "
+        "filtered estimate) or its latest raw measurement",
+    ),
+    EngineeringOption(
+        "comm.channel.periodic_sync_part",
+        "acoustic channel, periodic sync: the sync part lasts at least one full TDMA round "
+        "(full_rounds) or holds only the slots that start within comm.sync_s (slot_starts)",
+    ),
+    EngineeringOption(
+        "comm.sync.kind",
+        "when the AUVs transmit (an extension, not a reading: eq 9 is periodic): the sync part "
+        "of every window T_w, or event-triggered by the sender's own prediction error",
+    ),
+    EngineeringOption(
         "flow.estimator.family.screen_score",
         "data start: which screened start eq (7) continues (least residual at its Gauss-Newton "
         "model's minimum, or least residual reached)",

@@ -34,12 +34,13 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from dtrepro.barriers import FAR_AWAY_M, PairTracks, PairTrackSettings, pair_barrier_view
+from dtrepro.barriers import PairTrackSettings
 from dtrepro.compiled import BufferedFunction
 from dtrepro.control import (
     BarrierSettings,
     Policy,
     PolicyInput,
+    Rejection,
     SwarmGeometry,
     auv_barrier_accel,
     controller_parameters,
@@ -48,14 +49,15 @@ from dtrepro.control import (
     reference_positions,
 )
 from dtrepro.dynamics import THETA_INDEX, rk4_step, saturate_thrust
-from dtrepro.energy import EnergyModel, message_energy_J
+from dtrepro.energy import EnergyModel
+from dtrepro.exchange import make_exchange
 from dtrepro.flow import FlowField
 from dtrepro.formation import formation_offsets
 from dtrepro.survey import SensorNoise
 from dtrepro.twin import DigitalTwin, MatchingSettings, OwnPosition, SyncReport, onboard_twins
 
 if TYPE_CHECKING:
-    from dtrepro.config import ChangeConfig, ObstacleConfig, SwarmConfig
+    from dtrepro.config import ChangeConfig, ChannelConfig, ObstacleConfig, SwarmConfig, SyncConfig
 
 MASS = THETA_INDEX["mass_kg"]
 
@@ -70,6 +72,10 @@ class Variant:
     - ``"nominal"``: the paper's no-DT baseline ("eliminate the DT models", refs 8-15): the
       vehicle's nominal (datasheet) parameters — the twins' prior Ξ^DT, never matched — no flow
       estimate (zero current), policies learned on that nominal model without current.
+
+    ``rejection``: the conventional baseline's disturbance rejection
+    (:mod:`dtrepro.control.rejection`, ``control.rejection``); ``no-dt-rejection`` is ``no-dt``
+    with it.
 
     ``readings`` says which config the variant runs under: ``"scenario"`` (the scenario's own
     reading switches) or ``"paper"`` (every controller and eq (9) switch at the paper's reading,
@@ -87,6 +93,7 @@ class Variant:
     change: bool
     knowledge: str = "twin"
     readings: str = "scenario"
+    rejection: bool = False  # the baseline's disturbance rejection (no-dt-rejection)
 
 
 VARIANTS = {
@@ -99,6 +106,10 @@ VARIANTS = {
     ),
     "no-dt-model": Variant(
         "no-dt-model", twins=False, windowed=False, matching=False, change=False
+    ),
+    "no-dt-rejection": Variant(
+        "no-dt-rejection", twins=False, windowed=False, matching=False, change=False,
+        knowledge="nominal", rejection=True,
     ),
     "no-matching": Variant("no-matching", twins=True, windowed=True, matching=False, change=True),
     "matching": Variant("matching", twins=True, windowed=True, matching=True, change=True),
@@ -185,8 +196,12 @@ class SimSetup:
     policy_auv: Policy
     policy_twin: Policy
     policy_input: PolicyInput  # what the policies output (control.policy.kind): learns, commands
+    rejection: Rejection  # the no-dt-rejection variant's disturbance rejection (control.rejection)
     own_position: str  # "measured" | "twin": AUV i's own position outside the sync part
     own_twin_input: str  # what AUV i's on-board copy of its twin integrates (twin.OwnPosition)
+    channel: ChannelConfig  # comm.channel: the medium eq (9)'s messages cross
+    sync: SyncConfig  # comm.sync: when the twins' AUVs transmit on the acoustic channel
+    bit_rate_bps: float  # the channel's bit rate (energy.bit_rate_bps)
     compiled_models: bool = True  # compiled CasADi step when both flows are RBF; False: numpy
 
 
@@ -230,6 +245,9 @@ class SimResult:
     yaw_meas: np.ndarray  # (K+1, N)
     sync: np.ndarray
     info: dict = field(default_factory=dict)
+    ledger_delivered: np.ndarray | None = None  # (L,) 1/0, acoustic channel only
+    ledger_delay_s: np.ndarray | None = None  # (L,) arrival − send, NaN when lost
+    ledger_stale: np.ndarray | None = None  # (L,) 1: the receiver's information was stale
 
 
 # --------------------------------------------------------------------------- sensing
@@ -276,110 +294,6 @@ class _Schedule:
     @property
     def steps(self) -> int:
         return self.sync.size
-
-
-# --------------------------------------------------------------------------- communication
-class _Exchange:
-    """Eq (9): what every controller sees of the swarm at a step, and the message ledger.
-
-    In the sync part the AUVs exchange measured positions over the planned links (each directed
-    message is a ledger row); otherwise AUV i sees its neighbours' twins. The twins see the
-    measured positions in the sync part and each other otherwise; AUVs sense each other (measured
-    positions, within the sensing radius), twins sense the twins. Under ``control.
-    barrier.pair.kind: filtered`` the AUVs' pair terms read :class:`~dtrepro.barriers.PairTracks`
-    (filtered relative positions) instead of the raw sensed positions.
-    """
-
-    def __init__(self, setup: SimSetup, n_sync_steps: int) -> None:
-        links = np.asarray(setup.links, dtype=int).reshape(-1, 2)
-        self.links = links
-        self.directed = np.concatenate([links, links[:, ::-1]])  # (2E, 2) src, dst
-        self.own_position = setup.own_position
-        self.sensing_radius_m = setup.sensing_radius_m
-        n = setup.start_states.shape[0]
-        filtered = setup.pair_tracks.filtered
-        self.tracks = PairTracks(setup.pair_tracks, n, setup.dt_s) if filtered else None
-        self._src, self._dst = self.directed[:, 0].copy(), self.directed[:, 1].copy()
-        self._sync_times: list[float] = []
-        self._distance = np.empty((n_sync_steps, self.directed.shape[0]))
-
-    def send(self, t: float, x: np.ndarray) -> None:
-        """One sync step's messages: every planned link, both directions (true distance)."""
-        if not self.directed.size:
-            return
-        diff = x[self._src, :3] - x[self._dst, :3]
-        self._distance[len(self._sync_times)] = np.linalg.norm(diff, axis=1)
-        self._sync_times.append(t)
-
-    def views(
-        self,
-        meas: np.ndarray,
-        twin_state: np.ndarray | None,
-        in_sync: bool,
-        own_twin_m: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Controllers' own states (M, 8), views (M, N, 3) and sensed AUVs (M, N, 3), M = N AUVs
-        then (with twins) N twins. ``own_twin_m`` (N, 3): p̂_i, AUV i's own twin position
-        (:class:`~dtrepro.twin.OwnPosition`; the virtual twin's when None)."""
-        n = meas.shape[0]
-        own = meas
-        if in_sync or twin_state is None:
-            view_pos = meas[:, :3]
-        else:
-            view_pos = twin_state[:, :3]
-            if self.own_position == "twin":
-                own = meas.copy()
-                own[:, :3] = twin_state[:, :3] if own_twin_m is None else own_twin_m
-        view = np.repeat(view_pos[None, :, :], n, axis=0)  # (i, j): j as i sees it
-        sensed = self._sensed(meas[:, :3], own[:, :3])
-        if twin_state is None:
-            return own, view, sensed
-        twin_view_pos = meas[:, :3] if in_sync else twin_state[:, :3]
-        twin_view = np.repeat(twin_view_pos[None, :, :], n, axis=0)
-        idx = np.arange(n)
-        twin_view[idx, idx] = twin_state[:, :3]
-        twin_sensed = np.repeat(twin_state[None, :, :3], n, axis=0)
-        return (
-            np.concatenate([own, twin_state]),
-            np.concatenate([view, twin_view]),
-            np.concatenate([sensed, twin_sensed]),
-        )
-
-    def _sensed(self, sensed_m: np.ndarray, own_m: np.ndarray) -> np.ndarray:
-        """(N, N, 3) what the AUVs' pair terms read: the raw sensed positions, or each neighbour
-        at own_i − d̂_ij from the filtered relative position (tracks advance one step)."""
-        if self.tracks is None:
-            return _sensed_positions(sensed_m, self.sensing_radius_m)
-        dist = np.linalg.norm(sensed_m[:, None, :] - sensed_m[None, :, :], axis=-1)
-        in_range = dist <= self.sensing_radius_m
-        relative = self.tracks.update(sensed_m, in_range)
-        return pair_barrier_view(own_m, relative, in_range)
-
-    def ledger(self, message_bits: float, energy: EnergyModel) -> dict[str, np.ndarray]:
-        """The :class:`SimResult` ledger fields: one row per directed message, in send order."""
-        steps, per_step = len(self._sync_times), self.directed.shape[0]
-        distance = self._distance[:steps].reshape(-1) if per_step else np.empty(0)
-        m = distance.size
-        return {
-            "ledger_t": np.repeat(np.asarray(self._sync_times, dtype=float), per_step),
-            "ledger_src": np.tile(self.directed[:, 0], steps),
-            "ledger_dst": np.tile(self.directed[:, 1], steps),
-            "ledger_bits": np.full(m, float(message_bits)),
-            "ledger_distance_m": distance,
-            "ledger_energy_J": message_energy_J(message_bits, distance, energy),
-        }
-
-
-def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
-    """(N, N, 3): AUV j as sensed by AUV i (its measured position); out of range → far away."""
-    n = positions.shape[0]
-    seen = np.repeat(positions[None, :, :], n, axis=0)  # np.broadcast_to costs ~8 µs a call
-    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
-    far = d > sensing_radius_m
-    seen[far] = FAR_AWAY_M
-    idx = np.arange(n)
-    seen[idx, idx] = positions
-    return seen
 
 
 # --------------------------------------------------------------------------- the world
@@ -436,6 +350,8 @@ class SwarmModels(Protocol):
     eq 10) from its view, the thrust realising it under the model (Ξ^DT of ``ctrl_theta``, the
     estimated flow), saturation, and one RK4 step of eq (1) of every stacked vehicle in its own
     world (plants: true parameters and flow, with the surface; twins: Ξ^DT, the estimated flow).
+    ``thrust_bias`` (N, 4), when given, is added to the plants' commanded thrust before
+    saturation (the no-dt-integral baseline's integral thrust).
     Returns thrust (M, 4), next states (M, 8) and whether a barrier acted (M,).
     """
 
@@ -450,6 +366,7 @@ class SwarmModels(Protocol):
         true_x: np.ndarray,
         true_theta: np.ndarray,
         t: float,
+        thrust_bias: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
@@ -522,7 +439,7 @@ class NumpySwarmModels:
 
     def step(
         self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
-        true_theta, t,
+        true_theta, t, thrust_bias=None,
     ):
         """See :class:`SwarmModels`."""
         setup, n = self.setup, self.n_plants
@@ -542,6 +459,8 @@ class NumpySwarmModels:
                 )
             )
         thrust = np.concatenate([tau for tau, _ in commands])
+        if thrust_bias is not None:
+            thrust[:n] += thrust_bias
         active = np.concatenate([act for _, act in commands])
         est = setup.estimated_flow
         tau = saturate_thrust(thrust, setup.thrust_limits)
@@ -596,6 +515,7 @@ class CompiledSwarmModels:
             "alpha_true": np.hstack([np.tile(t_col, (1, n_plants)), np.tile(e_col, (1, n_twins))]),
             "limits": np.asarray(setup.thrust_limits, dtype=float),
             "dt": setup.dt_s,
+            "tau_bias": np.zeros((4, total)),
             **self.policy_input.step_constants(self.policies, e_col),
         }
         for name, value in constants.items():
@@ -605,7 +525,7 @@ class CompiledSwarmModels:
 
     def step(
         self, ctrl_x, views_m, sensed_m, geometry, obstacle_base_m, ctrl_theta, true_x,
-        true_theta, t,
+        true_theta, t, thrust_bias=None,
     ):
         """See :class:`SwarmModels`."""
         base = obstacle_base_m if obstacle_base_m.shape[0] else np.array([[1e6, 1e6, -1e6]])
@@ -618,6 +538,10 @@ class CompiledSwarmModels:
             "x_true": true_x.T,
             "theta_true": true_theta.T,
         }
+        if thrust_bias is not None:
+            bias = np.zeros((4, true_x.shape[0]))
+            bias[:, : thrust_bias.shape[0]] = thrust_bias.T
+            inputs["tau_bias"] = bias
         if geometry is not self._geometry:  # the desired offsets change with the geometry
             self._geometry = geometry
             inputs["offsets"] = geometry.offsets_m.T
@@ -732,15 +656,16 @@ def simulate(
     docstring; ``progress.advance`` is called about 100 times)."""
     schedule = _Schedule.build(setup, variant.windowed)
     n = setup.start_states.shape[0]
-    (meas_rng,) = rng.spawn(1)
+    (meas_rng,) = rng.spawn(1)  # first: the acoustic channel's stream is spawned after it
     plant = _Plant(setup, setup.change if variant.change else None)
     twin = _twins(setup) if variant.twins else None
     onboard = _onboard_twins(setup) if variant.twins else None
     prior_theta = np.array(setup.twin_theta, dtype=float)  # what controllers believe without twins
-    exchange = _Exchange(setup, int(schedule.sync.sum()))
+    exchange = make_exchange(setup, variant, int(schedule.sync.sum()), rng)
     obstacles = _DriftingObstacles(setup.obstacles, setup.true_flow, setup.dt_s)
     models = swarm_models(setup, n, n if twin is not None else 0)
     record = _Record(schedule, n, setup.obstacles.count, twins=twin is not None)
+    rejection = setup.rejection.fresh() if variant.rejection else None
     record.state(0, plant, twin, obstacles.base)
     tick = max(1, schedule.steps // 100)
     for k in range(schedule.steps):
@@ -749,12 +674,14 @@ def simulate(
         meas = _measure(plant.state, setup.noise, meas_rng)  # 1. sensors
         record.measurement(k, meas)
         in_sync = bool(schedule.sync[k])
-        if in_sync:  # 2. eq (9): real exchange over the planned links
-            exchange.send(tk, plant.state)
         twin_state = None if twin is None else twin.state
+        exchange.communicate(tk, meas, plant.state, in_sync, twin_state)  # 2. eq (9): messages
         own_twin = None if twin is None else onboard.position(twin_state)
         ctrl_x, views, sensed = exchange.views(meas, twin_state, in_sync, own_twin)
         believed = prior_theta if twin is None else twin.theta  # Ξ^DT
+        bias = None  # no-dt-rejection: its observer's or integral's thrust
+        if rejection is not None:
+            bias = rejection.thrust(plant.geometry, ctrl_x, views, believed)
         # 3.-5. controllers, model-layer thrust, saturation, RK4 of plants and twins
         tau, nxt, active = models.step(
             ctrl_x,
@@ -766,10 +693,14 @@ def simulate(
             _stacked(plant.state, twin_state),
             _stacked(plant.theta, None if twin is None else twin.theta),
             tk,
+            bias,  # no-dt-rejection: the baseline's disturbance rejection
         )
         record.control(k, ctrl_x, tau, active)
+        if rejection is not None:
+            rejection.applied(tau[:n])
         if twin is not None:
             onboard.step(twin.theta, meas, tau[:n], in_sync)
+            exchange.twin_moved(twin.state, nxt[n:])
             twin.step(nxt[n:], meas if in_sync else None, tau[:n])
         obstacles.drift(tk)
         plant.state = nxt[:n]
@@ -800,5 +731,6 @@ def simulate(
             "barrier_pair_input": "filtered" if setup.pair_tracks.filtered else "measured",
             "own_position": setup.own_position,
             "own_twin_input": setup.own_twin_input,
+            **exchange.info(),
         },
     )

@@ -32,6 +32,10 @@ The sweep file (YAML; unknown keys are errors)
     unchanged scenario). Combined with ``grid`` and ``random`` by the Cartesian product.
 ``timeout_s``
     Per-point wall-time limit in seconds (default 900); a point over it is ``timeout``.
+``thresholds``
+    Bars of the sweep itself, ``[{metric, op, bound}, ...]`` as in a scenario file, judged on
+    every point beside the scenario's own thresholds (e.g. a looser bar that an acceptance sets
+    for a harder channel); their ``points.csv`` columns are ``pass:<metric> <op> <bound>``.
 
 Every point is ``scenario x seed x case x grid assignment x random draw``. Its id is a stable
 12-hex-digit hash of (scenario, seed, sorted overrides). Key paths and values are validated by
@@ -196,6 +200,21 @@ class RandomDraws(_Strict):
         return out
 
 
+class SweepThreshold(_Strict):
+    """A bar of the sweep itself (``thresholds``), judged on every point beside its scenario's
+    own thresholds: ``metric op bound`` as in a scenario file."""
+
+    metric: str
+    op: Literal["<=", "<", ">=", ">"]
+    bound: float = Field(allow_inf_nan=False)
+
+    @property
+    def column(self) -> str:
+        """Its ``points.csv`` column: ``pass:<metric> <op> <bound>`` (a scenario threshold's
+        column is ``pass:<metric>``)."""
+        return f"pass:{self.metric} {self.op} {self.bound:g}"
+
+
 class SweepFile(_Strict):
     """The sweep file; see the module docstring for every key."""
 
@@ -207,6 +226,7 @@ class SweepFile(_Strict):
     random: RandomDraws | None = None
     cases: list[list[str]] = Field(default_factory=lambda: [[]], min_length=1)
     timeout_s: float = Field(DEFAULT_TIMEOUT_S, gt=0, allow_inf_nan=False)
+    thresholds: list[SweepThreshold] = []
 
     @field_validator("name")
     @classmethod
@@ -730,9 +750,16 @@ def _cell(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
 
 
-def point_row(point: Point, result: Mapping[str, Any], sweep_dir: Path) -> dict[str, str]:
-    """One row of points.csv: identity, status, overrides, metrics and threshold verdicts."""
+def point_row(
+    point: Point,
+    result: Mapping[str, Any],
+    sweep_dir: Path,
+    extra_thresholds: Sequence[SweepThreshold] = (),
+) -> dict[str, str]:
+    """One row of points.csv: identity, status, overrides, metrics and threshold verdicts (the
+    scenario's, then the sweep file's ``extra_thresholds``)."""
     from dtrepro.check import collect_metrics, evaluate
+    from dtrepro.config import Threshold
 
     point_dir = sweep_dir / "points" / point.id
     row = {
@@ -753,6 +780,9 @@ def point_row(point: Point, result: Mapping[str, Any], sweep_dir: Path) -> dict[
             row[f"m:{stage}:{key}"] = _cell(metrics[stage][key])
     for check in evaluate(point.cfg.thresholds, metrics):
         row[f"pass:{check.metric}"] = "" if check.value is None else str(int(check.passed))
+    for bar in extra_thresholds:
+        (check,) = evaluate([Threshold(metric=bar.metric, op=bar.op, bound=bar.bound)], metrics)
+        row[bar.column] = "" if check.value is None else str(int(check.passed))
     return row
 
 
@@ -925,7 +955,7 @@ def run_sweep(
     finally:
         if handle is not None:
             handle.close()
-    rows = [point_row(p, results[k], sweep_dir) for k, p in enumerate(points)]
+    rows = [point_row(p, results[k], sweep_dir, sweep.thresholds) for k, p in enumerate(points)]
     atomic_write_bytes(sweep_dir / "points.csv", csv_text(rows, _columns(rows)).encode())
     summary = summary_rows(points, rows)
     atomic_write_bytes(sweep_dir / "summary.csv", csv_text(summary, SUMMARY_COLUMNS).encode())

@@ -475,7 +475,6 @@ BAD = [
     ({"sync": {"kind": "periodic", "threshold_m": 0.1}}, "sync.threshold_m: unknown key"),
     ({"sync": {"kind": "event", "threshold_m": 0.0, "heartbeat_s": 5.0}}, "sync.threshold_m"),
     ({"sync": {"kind": "event", "threshold_m": -0.1, "heartbeat_s": 5.0}}, "sync.threshold_m"),
-    ({"sync": {"kind": "event", "heartbeat_s": 5.0}}, "sync.threshold_m: missing required key"),
     ({"sync": {"kind": "event", "threshold_m": 0.1, "heartbeat_s": 0.0}}, "sync.heartbeat_s"),
     ({"sync": {"kind": "event", "threshold_m": 0.1, "heartbeat_s": 5.0, "min_interval_s": -1}},
      "sync.min_interval_s"),

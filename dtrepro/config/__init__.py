@@ -39,6 +39,20 @@ from dtrepro.config._base import (
     Strict,
     Vec3,
 )
+from dtrepro.config.channel import (
+    AcousticChannel,
+    BernoulliLoss,
+    ChannelConfig,
+    EventSync,
+    GilbertElliottLoss,
+    IdealChannel,
+    LossConfig,
+    NoLoss,
+    Outage,
+    PeriodicSync,
+    RangeLoss,
+    SyncConfig,
+)
 from dtrepro.config.control import ControlConfig, MatchingConfig
 from dtrepro.config.flow import (
     EstimatorConfig,
@@ -74,6 +88,8 @@ from dtrepro.config.swarm import (
 )
 
 __all__ = [
+    "AcousticChannel", "BernoulliLoss", "ChannelConfig", "EventSync", "GilbertElliottLoss",
+    "IdealChannel", "LossConfig", "NoLoss", "Outage", "PeriodicSync", "RangeLoss", "SyncConfig",
     "BUILTIN_SCENARIOS", "Bounds", "ChangeConfig", "CommConfig", "ConfigError", "ControlConfig",
     "EnergyConfig", "EstimatorConfig", "EstimatorFamilyConfig", "FieldRuleError", "FiniteFloat",
     "FlowConfig", "MAX_OBSTACLE_RADIUS_M", "MatchingConfig", "NonNegFloat", "NonNegVec4",

@@ -196,6 +196,31 @@ class AcousticChannel(Strict):
         10.0,
         description="a neighbour's newest information older than this is recorded as stale",
     )
+    payload: Literal["twin_estimate", "measured"] = Field(
+        "twin_estimate",
+        description="what an AUV with a twin sends of itself: its twin's state (its estimate, "
+        "corrected by its own measurements at every sync part) or its latest raw measurement; "
+        "AUVs without a twin always send the measurement",
+    )
+    periodic_sync_part: Literal["full_rounds", "slot_starts"] = Field(
+        "full_rounds",
+        description="how eq (9)'s sync part comm.sync_s is read when one TDMA round is longer: "
+        "it lasts max(1, floor(sync_s / round)) full rounds (full_rounds) or holds the slots "
+        "that start within sync_s (slot_starts: an AUV whose slot starts later never sends)",
+    )
+
+
+    def slot_s(self, message_bits: float, bit_rate_bps: float, messages_per_slot: int = 1) -> float:
+        """One TDMA slot (s): ``messages_per_slot`` airtimes (bits / bit rate) back to back, the
+        guard time and the largest propagation delay ``max_range_m / sound_speed_mps``."""
+        airtime = messages_per_slot * float(message_bits) / float(bit_rate_bps)
+        return airtime + self.guard_time_s + self.max_range_m / self.sound_speed_mps
+
+    def round_s(
+        self, n_auv: int, message_bits: float, bit_rate_bps: float, messages_per_slot: int = 1
+    ) -> float:
+        """One TDMA round (s): one slot per AUV."""
+        return n_auv * self.slot_s(message_bits, bit_rate_bps, messages_per_slot)
 
 
 ChannelConfig = kind_union(IdealChannel, AcousticChannel)
@@ -216,9 +241,15 @@ class EventSync(Strict):
     TDMA round, checked where the channel is wired in)."""
 
     kind: Literal["event"]
-    threshold_m: PositiveFloat
-    heartbeat_s: PositiveFloat
-    min_interval_s: NonNegFloat = 0.0
+    threshold_m: PositiveFloat = Field(
+        0.1, description="prediction error (m) of the sender's own copy that triggers a message"
+    )
+    heartbeat_s: PositiveFloat = Field(10.0, description="longest silence (s) of an AUV")
+    min_interval_s: NonNegFloat = Field(
+        2.0,
+        description="shortest time (s) between two messages of one AUV; at least one TDMA round "
+        "(no Zeno behaviour)",
+    )
 
     @model_validator(mode="after")
     def _interval_within_heartbeat(self) -> EventSync:

@@ -254,6 +254,32 @@ none."""
 
 
 # --------------------------------------------------------------------------- control / matching
+class ObserverRejection(Strict):
+    """A disturbance observer on the measured body velocities (:mod:`dtrepro.control.
+    rejection`): the force the nominal model does not explain, low-pass filtered, is cancelled."""
+
+    kind: Literal["observer"] = "observer"
+    time_constant_s: PositiveFloat = Field(2.0, description="the estimate's low-pass filter (s)")
+    limit_N: PositiveFloat = Field(
+        60.0, description="the largest estimated force per channel (N; N·m in yaw)"
+    )
+
+
+class IntegralRejection(Strict):
+    """Integral action on the measured formation and target error (:mod:`dtrepro.control.
+    rejection`)."""
+
+    kind: Literal["integral"]
+    gain_N_per_m_s: PositiveFloat = Field(
+        5.0, description="k_I of the integral force F_i = k_I ∫ (p_i^ref − p_i) dt"
+    )
+    limit_N: PositiveFloat = Field(60.0, description="anti-windup: the largest |F_i| (N)")
+
+
+RejectionConfig = kind_union(ObserverRejection, IntegralRejection, default="observer")
+"""``control.rejection``: the no-dt-rejection baseline's disturbance observer or integral action."""
+
+
 class ControlConfig(Strict):
     """Eq (10)-(17): cost weights (Table 1), the policy input, the IRL and the barriers."""
 
@@ -267,6 +293,11 @@ class ControlConfig(Strict):
     policy: PolicyConfig = Field(default_factory=ThrustPolicyConfig)
     irl: IrlConfig = Field(default_factory=IrlConfig)
     barrier: BarrierConfig = Field(default_factory=Eq10Barrier)
+    rejection: RejectionConfig = Field(
+        default_factory=ObserverRejection,
+        description="the no-dt-rejection baseline's disturbance rejection (the paper's no-dt has "
+        "none and is kept as it is)",
+    )
 
 
 class MatchingConfig(Strict):

@@ -125,8 +125,51 @@ class Scenario(Strict):
         _check_obstacles_clear(self)
         _check_sampling(self)
         _check_degree_cap(self)
+        _check_channel(self)
         self.energy.check_path_exponent(workspace_diagonal_m(self))
         return self
+
+
+def _check_channel(cfg: Scenario) -> None:
+    """The acoustic channel's TDMA round fits the window T_w, its outages name AUVs that exist
+    inside the horizon, and event-triggered sync runs on the acoustic channel with a minimum
+    interval of at least one round."""
+    comm, n, horizon = cfg.comm, cfg.swarm.n_auv, cfg.sim.horizon_s
+    channel, sync = comm.channel, comm.sync
+    if channel.kind == "ideal":
+        if sync.kind == "event":
+            raise FieldRuleError(
+                "comm.sync.kind",
+                "event needs comm.channel.kind: acoustic (the ideal channel has no slots)",
+            )
+        return
+    per_slot = cfg.topology.cap if channel.energy_per == "unicast" else 1
+    round_s = channel.round_s(n, comm.message_bits, cfg.energy.bit_rate_bps, per_slot)
+    if round_s > comm.window_T_w_s:
+        raise FieldRuleError(
+            "comm.channel",
+            f"one TDMA round takes {round_s:.3g} s, longer than comm.window_T_w_s = "
+            f"{comm.window_T_w_s:g} s",
+        )
+    for k, outage in enumerate(channel.outages):
+        where = f"comm.channel.outages.{k}"
+        if outage.t0_s >= horizon:
+            raise FieldRuleError(
+                f"{where}.t0_s", f"{outage.t0_s:g} s is not inside sim.horizon_s = {horizon:g} s"
+            )
+        if outage.t1_s > horizon:
+            raise FieldRuleError(
+                f"{where}.t1_s", f"{outage.t1_s:g} s is after sim.horizon_s = {horizon:g} s"
+            )
+        named = [outage.auv] if outage.auv is not None else list(outage.link)
+        key = "auv" if outage.auv is not None else "link"
+        if max(named) > n:
+            raise FieldRuleError(f"{where}.{key}", f"names AUV {max(named)}, but the swarm has {n}")
+    if sync.kind == "event" and sync.min_interval_s < round_s:
+        raise FieldRuleError(
+            "comm.sync.min_interval_s",
+            f"{sync.min_interval_s:g} s is shorter than one TDMA round ({round_s:.3g} s)",
+        )
 
 
 def _check_change(cfg: Scenario) -> None:

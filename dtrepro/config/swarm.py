@@ -22,6 +22,7 @@ from dtrepro.config._base import (
     _distinct_points,
     kind_union,
 )
+from dtrepro.config.channel import ChannelConfig, IdealChannel, PeriodicSync, SyncConfig
 
 
 # --------------------------------------------------------------------------- swarm
@@ -222,6 +223,16 @@ class CommConfig(Strict):
         description="what AUV i uses for its own position outside the sync part: its twin's "
         "(kind: twin, default: eq 9 literally writes p̂_i − p̂_j − γ_ij) or its own measurement "
         "(kind: measured)",
+    )
+    channel: ChannelConfig = Field(
+        default_factory=IdealChannel,
+        description="the medium eq (9)'s messages cross: ideal (the paper: every message at once, "
+        "none lost) or one shared acoustic medium with TDMA, delay, loss and outages",
+    )
+    sync: SyncConfig = Field(
+        default_factory=PeriodicSync,
+        description="when the twins' AUVs transmit: periodic (the paper: the first sync_s of "
+        "every window T_w) or event-triggered (sender-side prediction error, heartbeat)",
     )
 
     @model_validator(mode="after")

@@ -12,6 +12,8 @@ Modules (docs/paper-mapping.md, "Controller"):
   policy outputs τ_i = τ_ff + Ŵ_τ ϖ_τ(X), learned on the twin's 4-DOF model;
 * :mod:`~dtrepro.control.acceleration` (``acceleration``): the policy outputs an inertial
   acceleration that the model layer turns into thrust;
+* :mod:`~dtrepro.control.rejection`: the conventional no-twin baseline's disturbance rejection
+  (``no-dt-rejection``: a disturbance observer or integral action beside the learned policy);
 * the barriers of eq (10) live in :mod:`dtrepro.barriers` (re-exported here).
 
 :data:`POLICY_INPUTS` maps each ``control.policy.kind`` value to its implementation;
@@ -50,6 +52,12 @@ from dtrepro.control.geometry import (
     inverse_dynamics,
     learned_state,
     reference_positions,
+)
+from dtrepro.control.rejection import (
+    DisturbanceObserver,
+    IntegralAction,
+    Rejection,
+    rejection_from_config,
 )
 from dtrepro.control.thrust import (
     ThrustBases,
@@ -98,6 +106,10 @@ __all__ = [
     "CONTROLLER_PARAMETERS",
     "POLICY_INPUTS",
     "AccelerationInput",
+    "DisturbanceObserver",
+    "IntegralAction",
+    "Rejection",
+    "rejection_from_config",
     "AccelerationPolicy",
     "BarrierSettings",
     "Policy",

@@ -135,7 +135,9 @@ def closed_loop_step(
     eq (1) with the surface model of the vehicle in its own world (``x_true``, ``theta_true``,
     ``alpha_true``: a plant's true state, parameters and flow, or a twin's).
 
-    Inputs: ``command``'s, then ``x_true``, ``theta_true``, ``alpha_true``, ``limits``, ``dt``;
+    Inputs: ``command``'s, then ``x_true``, ``theta_true``, ``alpha_true``, ``limits``, ``dt``,
+    ``tau_bias`` (added to the command before saturation: the no-dt-integral baseline's integral
+    thrust, zero otherwise);
     outputs ``tau`` (applied thrust), ``x_next`` and ``active`` (1 if a barrier acted).
     """
     step = casadi_rk4_step(rbf_velocity_casadi, 5 * n_neurons, surface=True)
@@ -145,9 +147,10 @@ def closed_loop_step(
         "alpha_true": ca.SX.sym("alpha_true", 5 * n_neurons),
         "limits": ca.SX.sym("limits", 4),
         "dt": ca.SX.sym("dt"),
+        "tau_bias": ca.SX.sym("tau_bias", 4),
     }
     lim = world["limits"]
-    tau = ca.fmin(ca.fmax(tau_command, -lim), lim)
+    tau = ca.fmin(ca.fmax(tau_command + world["tau_bias"], -lim), lim)
     nxt = step(world["x_true"], tau, world["dt"], world["theta_true"], world["alpha_true"])
     inputs = {**command, **world}
     return ca.Function(

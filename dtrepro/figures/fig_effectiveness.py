@@ -38,13 +38,16 @@ from dtrepro.metrics import (
 )
 
 EFFECTIVENESS_FIG = {"pool": "2", "lake": "5", "sea": "7"}
-VARIANT_ORDER = ("dt", "dt-literal", "no-dt", "no-dt-model", "no-matching", "matching")
+VARIANT_ORDER = (
+    "dt", "dt-literal", "no-dt", "no-dt-model", "no-dt-rejection", "no-matching", "matching"
+)
 CHANGE_VARIANTS = ("no-matching", "matching")
 VARIANT_TITLE = {
     "dt": "with DT (eq 9 windows, matching on)",
     "dt-literal": "with DT, every controller reading the paper's (thrust IRL, eq 10, twin p̂_i)",
     "no-dt": "without DT models (nominal model, exchange every step)",
     "no-dt-model": "no DT, the twin's model (exchange every step)",
+    "no-dt-rejection": "without DT models, with disturbance rejection (exchange every step)",
     "no-matching": "changing scenario, DT without matching",
     "matching": "changing scenario, DT with matching",
 }

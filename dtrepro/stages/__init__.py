@@ -17,7 +17,9 @@ from dataclasses import dataclass
 from importlib import import_module
 from typing import Any
 
-SIM_VARIANTS = ("dt", "dt-literal", "no-dt", "no-dt-model", "no-matching", "matching")
+SIM_VARIANTS = (
+    "dt", "dt-literal", "no-dt", "no-dt-model", "no-dt-rejection", "no-matching", "matching"
+)
 
 
 def _swarm_survey(cfg: Any) -> bool:
@@ -130,9 +132,11 @@ SPECS: dict[str, StageSpec] = {
                 Need("sim", "dt/ledger.csv"),
                 Need("sim", "no-dt/ledger.csv"),
                 Need("sim", "no-dt-model/ledger.csv"),
+                Need("sim", "no-dt-rejection/ledger.csv"),
             ),
             writes=("ledger_dt.csv", "ledger_nodt.csv", "ledger_nodt_model.csv",
-                    "cumulative.csv", "metrics.json", "sources.json"),
+                    "cumulative.csv", "metrics.json", "sources.json",
+                    "rejection/metrics.json"),
         ),
     )
 }

@@ -6,7 +6,9 @@ simulator's own transmissions (declared in :data:`dtrepro.stages.SPECS`: the run
 run this stage when they are missing or were simulated from another config or seed; no other
 method is substituted). Outputs: ``energy/ledger_dt.csv``, ``energy/ledger_nodt.csv``,
 ``energy/ledger_nodt_model.csv``, ``energy/metrics.json`` (:func:`dtrepro.metrics.energy_metrics`),
-``energy/cumulative.csv``, ``energy/sources.json``; the runner draws the Fig 4(b)/6(b)/8(b)
+``energy/cumulative.csv``, ``energy/sources.json``, and ``energy/rejection/metrics.json`` (the
+ratio of ``sim/no-dt-rejection/ledger.csv``, the baseline with disturbance rejection, to dt's);
+the runner draws the Fig 4(b)/6(b)/8(b)
 analogue from them.
 """
 
@@ -20,6 +22,9 @@ from dtrepro.energy import EnergyModel, cumulative_energy
 from dtrepro.metrics import energy_metrics
 
 SIM_LEDGERS = {"dt": "dt", "nodt": "no-dt", "nodt_model": "no-dt-model"}  # name -> sim variant
+#: the conventional baseline that does the job (disturbance rejection): its ratio to dt is
+#: written to ``energy/rejection/metrics.json`` (a file of its own: the others keep their bytes)
+REJECTION_LEDGER = "no-dt-rejection"
 
 
 def energy_model(cfg: Scenario) -> EnergyModel:
@@ -49,3 +54,10 @@ def run(cfg: Scenario, ctx: StageContext) -> None:
     }
     ctx.writer.json("metrics.json", metrics)
     ctx.writer.json("sources.json", {"model": cfg.energy.model, **sources})
+    rejecting = pd.read_csv(ctx.input_path("sim", f"{REJECTION_LEDGER}/ledger.csv"))
+    claim = energy_metrics({"dt": ledgers["dt"], "nodt_rejection": rejecting})
+    ctx.writer.json("rejection/metrics.json", {
+        key: claim[key] for key in
+        ("energy.nodt_rejection_J", "energy.ratio_nodt_rejection_over_dt",
+         "energy.messages_nodt_rejection")
+    })

@@ -41,8 +41,10 @@ from dtrepro.control import (
     PolicyInput,
     PolicyNotAdmissibleError,
     policy_input_from_config,
+    rejection_from_config,
 )
 from dtrepro.dynamics import STATE_NAMES
+from dtrepro.exchange import sync_part_s
 from dtrepro.flow import RBFField
 from dtrepro.formation import desired_positions
 from dtrepro.metrics import simulation_metrics, thrust_saturation_fraction
@@ -64,11 +66,19 @@ ALL_VARIANTS = SIM_VARIANTS
 # the order the variants are simulated in (results do not depend on it: every variant has its own
 # random stream); with worker processes the last one runs in a worker from the start, and the
 # matching run before no-matching lets its φ figure be drawn while no-matching runs
-SIMULATION_ORDER = ("dt", "dt-literal", "matching", "no-matching", "no-dt-model", "no-dt")
+SIMULATION_ORDER = (
+    "dt", "dt-literal", "matching", "no-matching", "no-dt-model", "no-dt-rejection", "no-dt"
+)
 #: a variant's plant / sensor random stream (``plant/<name>``): no-dt-model is the variant that was
 #: called no-dt before the paper's baseline was added, and keeps its stream (its numbers)
 #: dt-literal shares dt's stream, so the two differ only in their readings
-PLANT_STREAM = {"no-dt-model": "no-dt", "no-dt": "no-dt-nominal", "dt-literal": "dt"}
+#: no-dt-rejection shares no-dt's stream, so the two differ only in the disturbance rejection
+PLANT_STREAM = {
+    "no-dt-model": "no-dt",
+    "no-dt": "no-dt-nominal",
+    "no-dt-rejection": "no-dt-nominal",
+    "dt-literal": "dt",
+}
 
 
 def read_estimated_flow(ctx: StageContext) -> RBFField:
@@ -113,7 +123,9 @@ def build_setup(
         noise=SensorNoise.from_config(cfg.sensors),
         thrust_limits=np.asarray(cfg.vehicle.thrust_limits, dtype=float),
         window_s=cfg.comm.window_T_w_s,
-        sync_s=cfg.comm.sync_s,
+        sync_s=sync_part_s(
+            cfg.comm.channel, n, cfg.comm.message_bits, cfg.energy.bit_rate_bps, cfg.comm.sync_s
+        ),
         message_bits=cfg.comm.message_bits,
         energy=energy_model(cfg),
         max_error_m=cfg.control.policy.max_error_m,
@@ -125,6 +137,10 @@ def build_setup(
         policy_input=policy_input(cfg),
         own_position=cfg.comm.own_position.kind,
         own_twin_input=own_twin_input(cfg),
+        rejection=rejection_from_config(cfg.control.rejection, cfg.sim.dt_s, n),
+        channel=cfg.comm.channel,
+        sync=cfg.comm.sync,
+        bit_rate_bps=cfg.energy.bit_rate_bps,
     )
 
 
@@ -250,6 +266,15 @@ def ledger_frame(res: SimResult) -> dict[str, np.ndarray]:
         "bits": res.ledger_bits,
         "distance_m": res.ledger_distance_m,
         "energy_J": res.ledger_energy_J,
+        **(
+            {}
+            if res.ledger_delivered is None
+            else {
+                "delivered": res.ledger_delivered,
+                "delay_s": res.ledger_delay_s,
+                "stale": res.ledger_stale,
+            }
+        ),
     }
 
 
@@ -418,6 +443,8 @@ def _collect(offloaded, results: dict, ctx: StageContext) -> None:
 PAPER_CLAIM = {
     "no-dt": "conventional approaches (no DT models, refs 8-15) accomplish swarm control, but "
     "they incur higher energy consumption (Fig 4(a)-(b), 6(a)-(b), 8(a)-(b))",
+    "no-dt-rejection": "conventional approaches (no DT models, refs 8-15) accomplish swarm "
+    "control, but they incur higher energy consumption (here with disturbance rejection)",
 }
 
 
