@@ -227,9 +227,11 @@ def _run(stages: tuple[str, ...], cfg: Scenario, out: Path, **options: Any) -> d
     from dtrepro.irl import IRLDataError
 
     def report(stage: str, info: dict[str, Any]) -> None:
+        how = (f"reused from {info['reused_from']}" if "reused_from" in info
+               else f"in {info['seconds']:.2f} s")
         console.print(
-            f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts in "
-            f"{info['seconds']:.2f} s → {Path(out) / cfg.name / stage}",
+            f"[green]{cfg.name}/{stage}[/]: {len(info['artifacts'])} artifacts {how} → "
+            f"{Path(out) / cfg.name / stage}",
             highlight=False,
         )
 
@@ -439,6 +441,15 @@ def run(
     seed: SeedOpt = None,
     set_: SetOpt = None,
     force: ForceOpt = False,
+    reuse_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--reuse-from",
+            help="another run's --out: copy the stages whose outputs there were computed from "
+            "this config's view and seed by this code (e.g. the flow estimate when only comm "
+            "changes) instead of running them",
+        ),
+    ] = None,
 ) -> None:
     """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
 
@@ -449,7 +460,7 @@ def run(
     from dtrepro.stages import pipeline
 
     cfg = load(scenario, seed, set_, out, force)
-    _run(pipeline(cfg), cfg, out)
+    _run(pipeline(cfg), cfg, out, reuse_from=reuse_from)
     if not _print_check(cfg, out):
         raise typer.Exit(1)
 

@@ -198,7 +198,7 @@ class AcousticExchange(IdealExchange):
         # AUV i's copy of j: the anchor (received position), its send time and the twin
         # displacement of j at that time; the starting positions are known to all at t = 0
         self.anchor_m = np.repeat(start[None], n, axis=0)
-        self.anchor_t = np.zeros((n, n))
+        self.anchor_t = np.full((n, n), -np.inf)  # any message is newer than the start
         self.anchor_twin_m = np.zeros((n, n, 3))
         self.twin_displacement_m = np.zeros((n, 3))  # D_j: j's twin's motion (no corrections)
         self.own_anchor_m, self.own_anchor_twin_m = start.copy(), np.zeros((n, 3))
@@ -231,7 +231,7 @@ class AcousticExchange(IdealExchange):
             if self.windowed and round((ts - origin) / tdma.slot_s) >= self.slots_per_window:
                 continue
             if self.trigger is not None:
-                due = self.trigger.due(ts, meas[auv, :3], self.own_prediction()[auv])
+                due = self.trigger.due(ts, meas[:, :3], self.own_prediction())[auv]
                 if not due:
                     continue
                 self.trigger.sent(ts, auv)
@@ -251,7 +251,7 @@ class AcousticExchange(IdealExchange):
         for src, dst, ts in zip(
             rows.src.tolist(), rows.dst.tolist(), rows.t_send_s.tolist(), strict=True
         ):
-            if ts <= self.anchor_t[dst, src]:  # an older message than the one held
+            if ts < self.anchor_t[dst, src]:  # an older message than the one held
                 continue
             position, twin = self._payload[(src, round(ts, 9))]
             self.anchor_m[dst, src], self.anchor_twin_m[dst, src] = position, twin

@@ -201,6 +201,12 @@ ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
         "the pursuit and the box together; the paper gives no start)",
     ),
     EngineeringOption(
+        "control.rejection.kind",
+        "the no-dt-rejection baseline's disturbance rejection (not a reading: the paper's no-dt "
+        "has none): a disturbance observer on the measured velocities, or integral action on "
+        "the measured formation and target error",
+    ),
+    EngineeringOption(
         "comm.channel.kind",
         "the medium eq (9)'s messages cross (an experiment, not a reading: the paper's channel is "
         "ideal): every message at once, or one shared acoustic medium with TDMA, delay and loss",

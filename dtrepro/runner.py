@@ -25,6 +25,7 @@ import subprocess
 import time
 from collections.abc import Callable, Mapping
 from datetime import datetime, timezone
+from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,31 @@ def git_state() -> dict[str, Any]:
     commit = run("rev-parse", "HEAD")
     status = run("status", "--porcelain", "--untracked-files=no")
     return {"commit": commit, "dirty": bool(status) if status is not None else None}
+
+
+@lru_cache(maxsize=1)
+def code_version() -> dict[str, Any]:
+    """What the points are computed by: package version, git commit, a hash of uncommitted edits.
+
+    The diff hash makes a dirty tree's points reusable only by the same uncommitted code.
+    """
+    from dtrepro import __version__
+
+    state = git_state()
+    version: dict[str, Any] = {"dtrepro": __version__, **state}
+    if state.get("dirty"):
+        try:
+            diff = subprocess.run(
+                ["git", "diff", "HEAD", "--binary"],
+                cwd=REPO_ROOT,
+                capture_output=True,
+                timeout=10,
+                check=True,
+            ).stdout
+            version["diff_sha256"] = hashlib.sha256(diff).hexdigest()
+        except (OSError, subprocess.SubprocessError):
+            version["diff_sha256"] = None
+    return version
 
 
 def package_versions() -> dict[str, str]:
@@ -284,6 +310,7 @@ def _edit_manifest(
             "configs": {k: v for k, v in sorted(configs.items()) if k in used},
             "versions": package_versions(),
             "git": git_state(),
+            "code": code_version(),
             "environment": environment_knobs(),
             "stages": dict(sorted(stages.items())),
         }
@@ -526,6 +553,40 @@ def _run_recorded(stage, spec, fn, cfg, sdir, inputs, progress, scheduler) -> di
     return {"seconds": seconds, "artifacts": writer.written, "result": result}
 
 
+def reusable_stages(cfg: Scenario, source_sdir: Path, stages: tuple[str, ...]) -> list[str]:
+    """Of ``stages`` (in pipeline order), those whose recorded outputs in ``source_sdir`` belong
+    to ``cfg`` (:func:`stage_problem` finds nothing: the same view of the config and seed, the
+    artifacts unchanged, inputs from stages reused too) and were computed by the same code
+    (:func:`code_version`); none when ``source_sdir`` holds no manifest."""
+    source = read_manifest(source_sdir)
+    if not source or source.get("code") != code_version():
+        return []
+    current = _current_config(cfg)
+    reused: list[str] = []
+    for stage in stages:
+        needs = {need.stage for need in _spec(stage).needs_for(cfg)}
+        if needs <= set(reused) and stage_problem(source, stage, current, source_sdir) is None:
+            reused.append(stage)
+    return reused
+
+
+def reuse_stage(stage: str, cfg: Scenario, sdir: Path, source_sdir: Path) -> dict[str, Any]:
+    """Copy ``stage``'s outputs from ``source_sdir`` (checked by :func:`reusable_stages`) into
+    ``sdir`` and record them, under ``cfg``'s config hash, with ``reused_from``."""
+    import shutil
+
+    entry = read_manifest(source_sdir)["stages"][stage]
+    forget_stage(sdir, cfg, stage)
+    target = Path(sdir) / stage
+    if target.exists():
+        shutil.rmtree(target)
+    shutil.copytree(Path(source_sdir) / stage, target)
+    entry = {**entry, "config_hash": config_hash(cfg), "reused_from": str(Path(source_sdir))}
+    update_manifest(sdir, cfg, stage, entry)
+    return {"seconds": 0.0, "artifacts": dict(entry.get("artifacts", {})), "result": None,
+            "reused_from": str(source_sdir)}
+
+
 def run_stages(
     cfg: Scenario,
     out: Path,
@@ -535,22 +596,33 @@ def run_stages(
     figure_set: str = "paper",
     variants: tuple[str, ...] | None = None,
     on_stage: Callable[[str, dict[str, Any]], Any] | None = None,
+    reuse_from: Path | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run ``stages`` in order with one figure scheduler: each figure is drawn as soon as what it
     reads is written (the closed-loop ones while later variants simulate).
 
     ``functions`` overrides a stage's function (e.g. ``sim`` with chosen variants, which
     ``variants`` then names); ``on_stage(stage, info)`` is called as each stage finishes.
+    ``reuse_from`` (another run's ``--out``): the leading stages whose outputs there belong to
+    ``cfg`` and this code (:func:`reusable_stages`) are copied, not run (a sweep's points that
+    differ only downstream share their flow estimate and topology this way).
     """
     from dtrepro.stages import STAGES
 
     functions = {name: (functions or {}).get(name) or STAGES[name] for name in stages}
     # imported before the workers fork, so they inherit the modules the stages load
     sdir = scenario_dir(out, cfg)
+    results = {}
+    if reuse_from is not None:
+        source = scenario_dir(Path(reuse_from), cfg)
+        for stage in reusable_stages(cfg, source, stages):
+            results[stage] = reuse_stage(stage, cfg, sdir, source)
+            if on_stage is not None:
+                on_stage(stage, results[stage])
+        stages = tuple(s for s in stages if s not in results)
     units = [s for s in stages if s != "sim"]
     if "sim" in stages:
         units += [f"sim/{v}" for v in (variants or _sim_variants())]
-    results = {}
     with FigureScheduler(cfg, sdir, select_jobs(stages, figure_set), units) as scheduler:
         for stage in stages:
             results[stage] = run_stage(stage, functions[stage], cfg, out, progress, scheduler)

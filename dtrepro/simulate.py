@@ -73,7 +73,7 @@ class Variant:
       vehicle's nominal (datasheet) parameters — the twins' prior Ξ^DT, never matched — no flow
       estimate (zero current), policies learned on that nominal model without current.
 
-    ``rejection``: the conventional baseline's disturbance rejection
+    ``rejects_disturbance``: the conventional baseline's disturbance rejection
     (:mod:`dtrepro.control.rejection`, ``control.rejection``); ``no-dt-rejection`` is ``no-dt``
     with it.
 
@@ -93,7 +93,7 @@ class Variant:
     change: bool
     knowledge: str = "twin"
     readings: str = "scenario"
-    rejection: bool = False  # the baseline's disturbance rejection (no-dt-rejection)
+    rejects_disturbance: bool = False  # the baseline's disturbance rejection (no-dt-rejection)
 
 
 VARIANTS = {
@@ -109,7 +109,7 @@ VARIANTS = {
     ),
     "no-dt-rejection": Variant(
         "no-dt-rejection", twins=False, windowed=False, matching=False, change=False,
-        knowledge="nominal", rejection=True,
+        knowledge="nominal", rejects_disturbance=True,
     ),
     "no-matching": Variant("no-matching", twins=True, windowed=True, matching=False, change=True),
     "matching": Variant("matching", twins=True, windowed=True, matching=True, change=True),
@@ -665,7 +665,7 @@ def simulate(
     obstacles = _DriftingObstacles(setup.obstacles, setup.true_flow, setup.dt_s)
     models = swarm_models(setup, n, n if twin is not None else 0)
     record = _Record(schedule, n, setup.obstacles.count, twins=twin is not None)
-    rejection = setup.rejection.fresh() if variant.rejection else None
+    rejection = setup.rejection.fresh() if variant.rejects_disturbance else None
     record.state(0, plant, twin, obstacles.base)
     tick = max(1, schedule.steps // 100)
     for k in range(schedule.steps):

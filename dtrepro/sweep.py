@@ -32,7 +32,12 @@ The sweep file (YAML; unknown keys are errors)
     unchanged scenario). Combined with ``grid`` and ``random`` by the Cartesian product.
 ``timeout_s``
     Per-point wall-time limit in seconds (default 900); a point over it is ``timeout``.
-``thresholds``
+``share_upstream``
+    Default true: the points of one (scenario, seed) run after the first of them and copy its
+    upstream stages whose outputs belong to them (``dtrepro run --reuse-from``: e.g. the flow
+    estimate and topology of points that differ only in ``comm``); false runs every stage of
+    every point.
+``bars``
     Bars of the sweep itself, ``[{metric, op, bound}, ...]`` as in a scenario file, judged on
     every point beside the scenario's own thresholds (e.g. a looser bar that an acceptance sets
     for a harder channel); their ``points.csv`` columns are ``pass:<metric> <op> <bound>``.
@@ -201,12 +206,12 @@ class RandomDraws(_Strict):
 
 
 class SweepThreshold(_Strict):
-    """A bar of the sweep itself (``thresholds``), judged on every point beside its scenario's
+    """A bar of the sweep itself (``bars``), judged on every point beside its scenario's
     own thresholds: ``metric op bound`` as in a scenario file."""
 
     metric: str
     op: Literal["<=", "<", ">=", ">"]
-    bound: float = Field(allow_inf_nan=False)
+    bound: Annotated[float, Field(allow_inf_nan=False)]
 
     @property
     def column(self) -> str:
@@ -226,7 +231,8 @@ class SweepFile(_Strict):
     random: RandomDraws | None = None
     cases: list[list[str]] = Field(default_factory=lambda: [[]], min_length=1)
     timeout_s: float = Field(DEFAULT_TIMEOUT_S, gt=0, allow_inf_nan=False)
-    thresholds: list[SweepThreshold] = []
+    bars: list[SweepThreshold] = []
+    share_upstream: bool = True
 
     @field_validator("name")
     @classmethod
@@ -457,28 +463,10 @@ def _load_point_config(
 
 # --------------------------------------------------------------------------- running one point
 def code_version() -> dict[str, Any]:
-    """What the points are computed by: package version, git commit, a hash of uncommitted edits.
+    """What the points are computed by (:func:`dtrepro.runner.code_version`)."""
+    from dtrepro.runner import code_version as runner_code_version
 
-    The diff hash makes a dirty tree's points reusable only by the same uncommitted code.
-    """
-    from dtrepro import __version__
-    from dtrepro.runner import REPO_ROOT, git_state
-
-    state = git_state()
-    version: dict[str, Any] = {"dtrepro": __version__, **state}
-    if state.get("dirty"):
-        try:
-            diff = subprocess.run(
-                ["git", "diff", "HEAD", "--binary"],
-                cwd=REPO_ROOT,
-                capture_output=True,
-                timeout=10,
-                check=True,
-            ).stdout
-            version["diff_sha256"] = hashlib.sha256(diff).hexdigest()
-        except (OSError, subprocess.SubprocessError):
-            version["diff_sha256"] = None
-    return version
+    return runner_code_version()
 
 
 def pipeline_stages(cfg: Scenario) -> tuple[str, ...]:
@@ -876,11 +864,43 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def _task(point: Point, sweep_dir: Path, timeout_s: float) -> dict[str, Any]:
+def _phases(
+    points: list[Point],
+    pending: list[int],
+    results: Mapping[int, Mapping[str, Any]],
+    sweep_dir: Path,
+    share: bool,
+) -> list[list[tuple[int, Path | None]]]:
+    """The pending points in two phases of ``(index, reuse source)``: first one point of each
+    (scenario, seed) without a finished point, then the others, each reusing the upstream stages
+    (``dtrepro run --reuse-from``) of its group's first point. Without ``share``, one phase and no
+    reuse. The bytes of a point do not depend on it: reused stages are copies of what the point
+    would compute."""
+    if not share:
+        return [[(k, None) for k in pending]]
+    source: dict[tuple[str, int], int] = {}
+    for k, result in results.items():
+        if result.get("status") == "ok":
+            source.setdefault((points[k].scenario, points[k].seed), k)
+    first, second = [], []
+    for k in pending:
+        group = (points[k].scenario, points[k].seed)
+        if group in source:
+            second.append((k, sweep_dir / "points" / points[source[group]].id))
+        else:
+            source[group] = k
+            first.append((k, None))
+    return [phase for phase in (first, second) if phase]
+
+
+def _task(
+    point: Point, sweep_dir: Path, timeout_s: float, reuse_from: Path | None = None
+) -> dict[str, Any]:
     point_dir = sweep_dir / "points" / point.id
+    reuse = [] if reuse_from is None else ["--reuse-from", str(reuse_from)]
     return {
         "id": point.id,
-        "args": point_arguments(point, point_dir),
+        "args": [*point_arguments(point, point_dir), *reuse],
         "dir": str(point_dir),
         "scenario_dir": str(point_dir / point.cfg.name),
         "stages": list(pipeline_stages(point.cfg)),
@@ -937,8 +957,7 @@ def run_sweep(
     if handle is not None and results:
         handle.advance(len(results))
 
-    def done(index: int, result: dict[str, Any]) -> None:
-        k = pending[index]
+    def done(k: int, result: dict[str, Any]) -> None:
         results[k] = result
         record = {**point_record(points[k], code), "result": result}
         atomic_write_bytes(sweep_dir / "points" / points[k].id / POINT_RECORD,
@@ -946,16 +965,22 @@ def run_sweep(
         if handle is not None:
             handle.advance(1)
 
-    tasks = [_task(points[k], sweep_dir, sweep.timeout_s) for k in pending]
     try:
-        if tasks and (executor.kind == "dask" or executor.scheduler):
-            _run_dask(tasks, executor, done)
-        elif tasks:
-            _run_local(tasks, executor.n_workers(), done)
+        for phase in _phases(points, pending, results, sweep_dir, sweep.share_upstream):
+            tasks = [_task(points[k], sweep_dir, sweep.timeout_s, source) for k, source in phase]
+            keys = [k for k, _ in phase]
+
+            def done_in_phase(index: int, result: dict[str, Any], keys=keys) -> None:
+                done(keys[index], result)
+
+            if tasks and (executor.kind == "dask" or executor.scheduler):
+                _run_dask(tasks, executor, done_in_phase)
+            elif tasks:
+                _run_local(tasks, executor.n_workers(), done_in_phase)
     finally:
         if handle is not None:
             handle.close()
-    rows = [point_row(p, results[k], sweep_dir, sweep.thresholds) for k, p in enumerate(points)]
+    rows = [point_row(p, results[k], sweep_dir, sweep.bars) for k, p in enumerate(points)]
     atomic_write_bytes(sweep_dir / "points.csv", csv_text(rows, _columns(rows)).encode())
     summary = summary_rows(points, rows)
     atomic_write_bytes(sweep_dir / "summary.csv", csv_text(summary, SUMMARY_COLUMNS).encode())

@@ -163,7 +163,37 @@ SIZING = [
      "control.policy.rollouts"),
     ("survey-1e-7-steps", ["pool", *_s("flow.survey.dt_s=1e-7")], "flow.survey.duration_s"),
     ("horizon-many-steps", ["pool", *_s("sim.horizon_s=2.4e6", "sim.dt_s=1.0")],
-     "integrates 1.44e+07"),  # six closed loops of 2.4e6 steps
+     "integrates 1.68e+07"),  # seven closed loops of 2.4e6 steps
+]
+
+# the acoustic channel (issue 25): refused before anything runs, the field named
+_AC = "comm.channel.kind=acoustic"
+CHANNEL = [
+    ("tdma-round-longer-than-window", ["pool", *_s(_AC, "comm.window_T_w_s=1.2", "comm.sync_s=1")],
+     "comm.channel: one TDMA round takes 1.33 s, longer than comm.window_T_w_s = 1.2 s"),
+    ("loss-probability-above-one",
+     ["pool", *_s(_AC, "comm.channel.loss.kind=bernoulli", "comm.channel.loss.p=1.5")],
+     "comm.channel.loss.p: Input should be less than or equal to 1"),
+    ("range-table-not-monotone",
+     ["pool", *_s(_AC, "comm.channel.loss.kind=range", "comm.channel.loss.distances_m=[10, 5]",
+                  "comm.channel.loss.delivery_ratios=[0.9, 0.5]")],
+     "comm.channel.loss.distances_m"),
+    ("outage-after-the-horizon",
+     ["pool", *_s(_AC, "comm.channel.outages=[{auv: 2, t0_s: 100, t1_s: 200}]")],
+     "comm.channel.outages.0.t1_s: 200 s is after sim.horizon_s = 150 s"),
+    ("outage-of-a-missing-auv",
+     ["pool", *_s(_AC, "comm.channel.outages=[{auv: 7, t0_s: 10, t1_s: 20}]")],
+     "comm.channel.outages.0.auv: names AUV 7, but the swarm has 4"),
+    ("event-threshold-zero",
+     ["pool", *_s(_AC, "comm.sync.kind=event", "comm.sync.threshold_m=0")],
+     "comm.sync.threshold_m: Input should be greater than 0"),
+    ("event-faster-than-a-round",
+     ["pool", *_s(_AC, "comm.sync.kind=event", "comm.sync.min_interval_s=0.5")],
+     "comm.sync.min_interval_s: 0.5 s is shorter than one TDMA round (1.33 s)"),
+    ("event-on-the-ideal-channel", ["pool", *_s("comm.sync.kind=event")],
+     "comm.sync.kind: event needs comm.channel.kind: acoustic"),
+    ("knob-of-another-loss", ["pool", *_s(_AC, "comm.channel.loss.p=0.3")],
+     "comm.channel.loss.p"),
 ]
 
 # physically meaningless values, refused by a bound derived from the model
@@ -250,7 +280,7 @@ ALTERNATIVES = [
      "control.thrust_stop_rule: unknown key"),
 ]
 
-CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING
+CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING + CHANNEL
          + PHYSICS + NAMES + ALTERNATIVES)
 
 

@@ -152,7 +152,7 @@ def test_run_size_of_the_pool():
 
     size = check_run_size(load_scenario("pool"))
     steps = {p.name: p.steps for p in size.parts}
-    assert steps["closed loop"] == 6 * 3000  # six variants of 150 s / 0.05 s
+    assert steps["closed loop"] == 7 * 3000  # seven variants of 150 s / 0.05 s
     # auv, twin (dt), the same under the paper's readings (dt-literal), nominal (no-dt)
     assert steps["survey"] == 1200 and steps["IRL rollouts"] == 5 * 400
     assert size.grid_points == 17 * 19 * 5

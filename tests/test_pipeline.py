@@ -268,3 +268,28 @@ def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
     assert all(row.passed for row in rows if row.gates), [
         (r.metric, r.value, r.bound) for r in rows
     ]
+
+
+@pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
+def test_reuse_from_copies_the_upstream_stages_a_channel_change_leaves(pool_run, tmp_path):
+    """``--reuse-from``: with only comm changed, flow and topology are copied (byte-equal, with
+    ``reused_from`` in the manifest) and the closed loop runs; the channel's ledger columns
+    appear."""
+    src, result = pool_run
+    assert result.exit_code in (0, 1), result.output
+    out = tmp_path / "acoustic"
+    args = ["run", "pool", "--out", str(out), "--reuse-from", str(src), *CI,
+            "--set", "comm.channel.kind=acoustic"]
+    again = runner.invoke(app, args)
+    assert again.exit_code in (0, 1), again.output
+    assert "reused from" in again.output
+    manifest = json.loads((out / "pool" / "manifest.json").read_text())
+    source = json.loads((src / "pool" / "manifest.json").read_text())
+    for stage in ("flow", "topology"):
+        assert manifest["stages"][stage]["reused_from"] == str(src / "pool")
+        assert manifest["stages"][stage]["artifacts"] == source["stages"][stage]["artifacts"]
+    assert "reused_from" not in manifest["stages"]["sim"]
+    header = (out / "pool" / "sim" / "dt" / "ledger.csv").read_text().splitlines()[0]
+    assert header.split(",")[-3:] == ["delivered", "delay_s", "stale"]
+    metrics = json.loads((out / "pool" / "sim" / "dt" / "metrics.json").read_text())
+    assert metrics["comm.channel"] == "acoustic" and metrics["comm.lost"] == 0

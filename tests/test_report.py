@@ -166,7 +166,7 @@ READING_CASES = [
 def fake(tmp_path_factory):
     """A results directory with a pool run, a 20-seed sweep and a readings sweep (4 cases x 3
     seeds, every point also setting sim.dt_s)."""
-    rng = np.random.default_rng(17)  # a draw where some bars, not all, miss over the seeds
+    rng = np.random.default_rng(18)  # a draw where some bars, not all, miss over the seeds
     out = tmp_path_factory.mktemp("report")
     metrics = _fake_run(out, "pool", rng)
     sweep = out / "sweeps" / "seeds"

@@ -24,9 +24,11 @@ from dtrepro.check import collect_metrics, evaluate
 from dtrepro.cli import app
 from dtrepro.sweep import (
     Executor,
+    _phases,
     code_version,
     expand,
     load_sweep,
+    point_row,
     reusable_result,
     run_sweep,
 )
@@ -405,3 +407,38 @@ def test_the_dask_extra_named_in_the_message_is_pyprojects():
     extras = pyproject["project"]["optional-dependencies"]
     assert any(dep.startswith("dask[distributed]") for dep in extras["dask"])
     assert "dtrepro[dask]" in DASK_MISSING
+
+
+# --------------------------------------------------------------------------- shared upstream, bars
+def test_points_of_one_seed_run_after_the_first_and_reuse_its_upstream(tmp_path):
+    path = short_sweep(tmp_path, "share", [1, 2], "cases:\n  - []\n  - [comm.sync_s=0.5]\n")
+    points = expand(load_sweep(path), path)
+    sweep_dir = tmp_path / "out" / "sweeps" / "share"
+    first, second = _phases(points, list(range(len(points))), {}, sweep_dir, share=True)
+    assert sorted(points[k].seed for k, _ in first) == [1, 2]
+    assert all(source is None for _, source in first)
+    leader = {points[k].seed: k for k, _ in first}
+    for k, source in second:
+        assert source == sweep_dir / "points" / points[leader[points[k].seed]].id
+    finished = {leader[1]: {"status": "ok"}}
+    pending = [k for k in range(len(points)) if k != leader[1]]
+    phases = _phases(points, pending, finished, sweep_dir, share=True)
+    reusing = {k for phase in phases for k, source in phase if source is not None}
+    assert {k for k in pending if points[k].seed == 1} <= reusing
+    (alone,) = _phases(points, pending, finished, sweep_dir, share=False)
+    assert [k for k, _ in alone] == pending and all(s is None for _, s in alone)
+
+
+def test_a_sweep_bar_gets_its_own_column(tmp_path):
+    bar_text = "bars:\n  - {metric: 'sim/dt:swarm.final_error_max_m', op: '<=', bound: 0.1}\n"
+    path = short_sweep(tmp_path, "bars", [1], bar_text)
+    sweep = load_sweep(path)
+    (point,) = expand(sweep, path)
+    (bar,) = sweep.bars
+    assert bar.column == "pass:sim/dt:swarm.final_error_max_m <= 0.1"
+    metrics_dir = tmp_path / "p" / "points" / point.id / "pool" / "sim" / "dt"
+    metrics_dir.mkdir(parents=True)
+    (metrics_dir / "metrics.json").write_text(json.dumps({"swarm.final_error_max_m": 0.07}))
+    row = point_row(point, {"status": "ok"}, tmp_path / "p", sweep.bars)
+    assert row[bar.column] == "1"
+    assert row["pass:sim/dt:swarm.final_error_max_m"] == "0"  # the scenario's own 0.05 bar

@@ -127,7 +127,7 @@ class RangeLoss(Strict):
         return self
 
 
-LossConfig = kind_union(NoLoss, BernoulliLoss, GilbertElliottLoss, RangeLoss)
+LossConfig = kind_union(NoLoss, BernoulliLoss, GilbertElliottLoss, RangeLoss, default="none")
 
 
 # --------------------------------------------------------------------------- outages
@@ -223,7 +223,7 @@ class AcousticChannel(Strict):
         return n_auv * self.slot_s(message_bits, bit_rate_bps, messages_per_slot)
 
 
-ChannelConfig = kind_union(IdealChannel, AcousticChannel)
+ChannelConfig = kind_union(IdealChannel, AcousticChannel, default="ideal")
 
 
 # --------------------------------------------------------------------------- synchronisation
@@ -261,4 +261,4 @@ class EventSync(Strict):
         return self
 
 
-SyncConfig = kind_union(PeriodicSync, EventSync)
+SyncConfig = kind_union(PeriodicSync, EventSync, default="periodic")

@@ -114,7 +114,8 @@ class DisturbanceObserver:
             self.estimate_N = np.clip(
                 self.estimate_N + gain * (raw - self.estimate_N), -self.limit_N, self.limit_N
             )
-        free = rhs(own_x, np.zeros((own_x.shape[0], 4)), None, None, theta, surface=False)[:, 4:]
+        still = np.zeros((own_x.shape[0], 4))
+        free = rhs(own_x, still, current=None, current_jacobian=None, theta=theta)[:, 4:]
         self._previous = (nu.copy(), free, inertia_diagonal(theta))
         return -self.estimate_N
 
