@@ -232,7 +232,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "algorithms": ("estimation", "survey", "topology", "_topology_*", "topology_io", "irl",
                    "control", "twin", "compiled", "oceans", "barriers"),
     "loop": ("simulate", "channel", "exchange"),
-    "metrics": ("metrics", "check", "flow_judge"),
+    "metrics": ("metrics", "check", "flow_judge", "channel_summary"),
     "stages": ("stages",),
     "runner": ("runner",),
     "presentation": ("figures", "report", "sweep", "cli"),

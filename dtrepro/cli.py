@@ -617,12 +617,18 @@ def report_cmd(
         typer.Option("--oceans", help="ocean benchmark directory (bench/flow_oceans.py --out "
                      "DIR, has summary.md): its tables and verdicts"),
     ] = None,
+    channel: Annotated[
+        Path | None,
+        typer.Option("--channel", help="channel sweep directory (dtrepro sweep "
+                     "sweeps/channel.yaml): the energy claim on the acoustic channel"),
+    ] = None,
     out: OutOpt = Path("results"),
 ) -> None:
     """Write `OUT/report/index.html` and `report.md`: the paper's claims against ours (config
     seed, pass rate and 5-95 % band over `--sweep`), the readings table (`--readings`), the
-    random- and out-of-class-ocean benchmark (`--oceans`), the manifest summary, every figure and
-    the paper-mapping text of each equation.
+    random- and out-of-class-ocean benchmark (`--oceans`), the energy claim on the acoustic
+    channel (`--channel`), the manifest summary, every figure and the paper-mapping text of each
+    equation.
     """
     from dtrepro.config import BUILTIN_SCENARIOS
     from dtrepro.report import ReportError, write_report
@@ -630,7 +636,7 @@ def report_cmd(
     names = BUILTIN_SCENARIOS if scenario == "all" else (scenario,)
     try:
         html_path, md_path = write_report(names, out, sweep, readings, embed,
-                                          oceans_dir=oceans)
+                                          oceans_dir=oceans, channel_dir=channel)
     except (ConfigError, ReportError, OSError) as exc:
         fail(str(exc))
         raise

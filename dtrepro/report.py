@@ -821,6 +821,7 @@ def render_markdown(reports: Sequence[ScenarioReport], context: ReportContext) -
         lines += _md_scenario(report, context.report_dir)
     lines += _md_sweep_figures(context)
     lines += _md_oceans(context)
+    lines += _md_channel(context)
     lines += _md_mapping(context.mapping)
     return "\n".join(lines).rstrip() + "\n"
 
@@ -839,6 +840,13 @@ def _md_sweep_figures(context: ReportContext) -> list[str]:
 OCEANS_TITLE = "Random and out-of-class oceans (flow estimator, `bench/flow_oceans.py`)"
 
 
+def _channel_dir(directory: Path | None) -> Path | None:
+    if directory is not None and not (Path(directory) / "points.csv").is_file():
+        raise ReportError(f"--channel {directory}: no points.csv (run dtrepro sweep "
+                          "sweeps/channel.yaml)")
+    return None if directory is None else Path(directory)
+
+
 def load_oceans(directory: Path) -> str:
     """The ocean benchmark's ``summary.md`` in ``directory``; ReportError when it is absent."""
     path = Path(directory) / "summary.md"
@@ -855,6 +863,25 @@ def _md_oceans(context: ReportContext) -> list[str]:
     return [f"## {OCEANS_TITLE}", "", context.oceans.rstrip(), ""]
 
 
+CHANNEL_TITLE = "The energy claim on the acoustic channel (`--channel`)"
+
+
+def _md_channel(context: ReportContext, figures: bool = True) -> list[str]:
+    """The channel sweep's claim lines, tables (:mod:`dtrepro.channel_summary`) and figures."""
+    if context.channel_dir is None:
+        return []
+    from dtrepro.channel_summary import claim_lines, summarise
+
+    lines = [f"## {CHANNEL_TITLE}", "", "\"Conventional approaches accomplish swarm control, "
+             "but they incur higher energy consumption\" (the conventional baseline with "
+             "disturbance rejection, no-dt-rejection, against dt on the same channel):", ""]
+    lines += [f"- {line}" for line in claim_lines(context.channel_dir)] + [""]
+    lines += summarise(context.channel_dir).splitlines()[2:]
+    for png in sorted(context.channel_dir.glob("fig_channel_*.png")) if figures else []:
+        lines += [f"![{png.name}]({context.image_source(png)})", ""]
+    return lines
+
+
 @dataclass
 class ReportContext:
     """Where the report's inputs are and where it goes."""
@@ -868,6 +895,8 @@ class ReportContext:
     #: the ocean benchmark's summary.md (``--oceans``), or None
     oceans: str | None = None
     oceans_dir: Path | None = None
+    #: a channel sweep directory (``--channel``), or None
+    channel_dir: Path | None = None
 
     def sources(self) -> list[tuple[str, str]]:
         items = [("results", str(self.out))]
@@ -880,6 +909,8 @@ class ReportContext:
                 items.append((label, "none (`--sweep` / `--readings` not given)"))
         items.append(("ocean benchmark", str(self.oceans_dir) if self.oceans_dir is not None
                       else "none (`--oceans` not given)"))
+        items.append(("channel sweep", str(self.channel_dir) if self.channel_dir is not None
+                      else "none (`--channel` not given)"))
         return items
 
     def sweep_figures(self) -> list[Path]:
@@ -1069,12 +1100,17 @@ def render_html(reports: Sequence[ScenarioReport], context: ReportContext) -> st
             _html_figures([p], p.parent, context) for p in sweep_pngs)
     body = "".join(_html_scenario(r, context) for r in reports)
     oceans = _markdown_to_html("\n".join(_md_oceans(context)))
+    channel = _markdown_to_html("\n".join(_md_channel(context, figures=False)))
+    if context.channel_dir is not None:
+        channel += "".join(_html_figures([p], p.parent, context)
+                           for p in sorted(context.channel_dir.glob("fig_channel_*.png")))
     return (
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
         "<title>dtrepro report</title>"
         f"<style>{CSS}</style></head><body>"
         "<h1>dtrepro: the paper's claims against the reproduction</h1>"
-        f"{_html_summary(reports)}<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{oceans}{_html_mapping(context.mapping)}"
+        f"{_html_summary(reports)}<ul>{sources}</ul><p>{nav}</p>{body}{sweep_figs}{oceans}{channel}"
+        f"{_html_mapping(context.mapping)}"
         f"<script>{IMAGE_CHECK_SCRIPT}</script></body></html>\n"
     )
 
@@ -1088,6 +1124,7 @@ def write_report(
     embed: bool = False,
     mapping_path: Path = PAPER_MAPPING,
     oceans_dir: Path | None = None,
+    channel_dir: Path | None = None,
 ) -> tuple[Path, Path]:
     """Write ``OUT/report/index.html`` and ``OUT/report/report.md``; return their paths.
 
@@ -1100,6 +1137,7 @@ def write_report(
     embed : embed the figures as base64 PNG (one movable file) instead of relative links.
     mapping_path : the paper mapping (absent in an installed package).
     oceans_dir : the output directory of ``bench/flow_oceans.py`` (has summary.md).
+    channel_dir : a channel sweep directory (``sweeps/channel.yaml``'s, has points.csv).
 
     Raises
     ------
@@ -1115,6 +1153,7 @@ def write_report(
         load_sweep(readings_dir) if readings_dir is not None else None,
         parse_paper_mapping(mapping_path), embed,
         load_oceans(oceans_dir) if oceans_dir is not None else None, oceans_dir,
+        _channel_dir(channel_dir),
     )
     configs = [load_scenario(name) for name in scenarios]
     reports = [build_scenario_report(cfg, out, context.sweep, context.readings, context.mapping)

@@ -576,3 +576,44 @@ def test_the_claims_table_fits_a_1400_px_window(fake, tmp_path):
     assert window == 1400
     assert int(probe["page"]) <= window, probe
     assert int(probe["table-right"]) <= window, probe
+
+
+def _channel_sweep(directory: Path) -> Path:
+    """A channel sweep's points.csv: the ideal and the acoustic case on 20 seeds each; the
+    conventional baseline forms on every ideal seed, on 15 of 20 acoustic ones."""
+    directory.mkdir(parents=True)
+    columns = ["point", "scenario", "seed", "status", "set:comm.channel.kind",
+               "m:energy:energy.ratio_nodt_over_dt",
+               "m:energy/rejection:energy.ratio_nodt_rejection_over_dt",
+               "m:sim/dt:swarm.final_error_max_m", "m:sim/dt:comm.transmissions",
+               *[f"pass:{bar}" for bar in ("sim/dt:swarm.final_error_max_m",
+                                            "sim/no-dt-rejection:swarm.final_error_max_m",
+                                            "sim/no-dt-rejection:leader.final_target_error_m")]]
+    rows = []
+    for kind in ("", "acoustic"):
+        for seed in range(1, 21):
+            forms = "1" if kind == "" or seed <= 15 else "0"
+            rows.append([f"p{kind}{seed}", "pool", seed, "ok", kind, "5.0",
+                         "5.0" if kind == "" else "3.76", "0.02", "" if kind == "" else "120",
+                         "1", forms, forms])
+    with open(directory / "points.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(columns)
+        writer.writerows(rows)
+    return directory
+
+
+def test_channel_sweep_gives_the_energy_claim_on_both_channels(fake, tmp_path):
+    channel = _channel_sweep(tmp_path / "sweeps" / "channel")
+    out = tmp_path / "with-channel"
+    shutil.copytree(fake["out"] / "pool", out / "pool")
+    html_path, md_path = report.write_report(["pool"], out, channel_dir=channel)
+    md = md_path.read_text()
+    assert report.CHANNEL_TITLE in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("- pool: ideal channel"))
+    assert "ideal channel: holds (forms on 20/20; more energy on 20/20)" in line
+    assert "acoustic channel: does not hold (forms on 15/20; more energy on 20/20)" in line
+    assert "3.76 [3.76, 3.76]" in md
+    assert report.CHANNEL_TITLE.split(" (")[0] in html_path.read_text()
+    with pytest.raises(report.ReportError, match="--channel"):
+        report.write_report(["pool"], out, channel_dir=tmp_path / "nothing")

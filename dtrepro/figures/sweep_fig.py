@@ -8,7 +8,9 @@
 - ``cases`` only (no grid, no random; e.g. the readings): the 1-D figure with one tick per case
   (``config`` = the unchanged scenario): ``fig_sweep_<scenario>.png|pdf``.
 
-Other sweeps (seeds only, random draws, grid with cases) have their tables and no figure.
+Other sweeps (seeds only, random draws, grid with cases) have their tables and no figure of these.
+A sweep with acoustic-channel points also gets the channel figures
+(:mod:`dtrepro.figures.channel_fig`).
 """
 
 from __future__ import annotations
@@ -160,6 +162,7 @@ def _two_d(sweep_dir: Path, keys: list[str], grid: dict[str, list[str]], scenari
 def draw_sweep_figures(sweep_dir: Path) -> list[Path]:
     """Draw the figures a sweep's shape calls for into ``sweep_dir``; return the files written."""
     from dtrepro.context import ArtifactWriter, yaml_text
+    from dtrepro.figures.channel_fig import draw_channel_figures
 
     sweep_dir = Path(sweep_dir)
     info = json.loads((sweep_dir / "sweep.json").read_text())
@@ -169,8 +172,9 @@ def draw_sweep_figures(sweep_dir: Path) -> list[Path]:
     random = spec.get("random") is not None
     writer = ArtifactWriter(sweep_dir, base=sweep_dir)
     scenarios = list(dict.fromkeys(r["scenario"] for r in _read_csv(sweep_dir / "points.csv")))
+    draw_channel_figures(sweep_dir, writer)
     if random or (grid and cases != [[]]) or len(grid) > 2:
-        return []
+        return [sweep_dir / name for name in writer.written]
     for scenario in scenarios:
         if len(grid) == 1:
             ((key, values),) = grid.items()
