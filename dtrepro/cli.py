@@ -450,6 +450,10 @@ def run(
             "changes) instead of running them",
         ),
     ] = None,
+    figures: Annotated[
+        bool,
+        typer.Option("--figures/--no-figures", help="draw the figures (or later: dtrepro figures)"),
+    ] = True,
 ) -> None:
     """Run every stage of a scenario in order (flow, topology, sim, energy), then check thresholds.
 
@@ -460,7 +464,8 @@ def run(
     from dtrepro.stages import pipeline
 
     cfg = load(scenario, seed, set_, out, force)
-    _run(pipeline(cfg), cfg, out, reuse_from=reuse_from)
+    _run(pipeline(cfg), cfg, out, reuse_from=reuse_from,
+         figure_set="paper" if figures else "none")
     if not _print_check(cfg, out):
         raise typer.Exit(1)
 

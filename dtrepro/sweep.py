@@ -32,6 +32,9 @@ The sweep file (YAML; unknown keys are errors)
     unchanged scenario). Combined with ``grid`` and ``random`` by the Cartesian product.
 ``timeout_s``
     Per-point wall-time limit in seconds (default 900); a point over it is ``timeout``.
+``figures``
+    Default true: every point draws its run's figures; false runs the points with
+    ``--no-figures`` (``dtrepro figures`` draws them later from the artifacts).
 ``share_upstream``
     Default true: the points of one (scenario, seed) run after the first of them and copy its
     upstream stages whose outputs belong to them (``dtrepro run --reuse-from``: e.g. the flow
@@ -233,6 +236,7 @@ class SweepFile(_Strict):
     timeout_s: float = Field(DEFAULT_TIMEOUT_S, gt=0, allow_inf_nan=False)
     bars: list[SweepThreshold] = []
     share_upstream: bool = True
+    figures: bool = True
 
     @field_validator("name")
     @classmethod
@@ -894,10 +898,12 @@ def _phases(
 
 
 def _task(
-    point: Point, sweep_dir: Path, timeout_s: float, reuse_from: Path | None = None
+    point: Point, sweep_dir: Path, timeout_s: float, reuse_from: Path | None = None,
+    figures: bool = True,
 ) -> dict[str, Any]:
     point_dir = sweep_dir / "points" / point.id
     reuse = [] if reuse_from is None else ["--reuse-from", str(reuse_from)]
+    reuse += [] if figures else ["--no-figures"]
     return {
         "id": point.id,
         "args": [*point_arguments(point, point_dir), *reuse],
@@ -967,7 +973,8 @@ def run_sweep(
 
     try:
         for phase in _phases(points, pending, results, sweep_dir, sweep.share_upstream):
-            tasks = [_task(points[k], sweep_dir, sweep.timeout_s, source) for k, source in phase]
+            tasks = [_task(points[k], sweep_dir, sweep.timeout_s, source, sweep.figures)
+                     for k, source in phase]
             keys = [k for k, _ in phase]
 
             def done_in_phase(index: int, result: dict[str, Any], keys=keys) -> None:

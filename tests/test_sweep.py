@@ -25,6 +25,7 @@ from dtrepro.cli import app
 from dtrepro.sweep import (
     Executor,
     _phases,
+    _task,
     code_version,
     expand,
     load_sweep,
@@ -442,3 +443,13 @@ def test_a_sweep_bar_gets_its_own_column(tmp_path):
     row = point_row(point, {"status": "ok"}, tmp_path / "p", sweep.bars)
     assert row[bar.column] == "1"
     assert row["pass:sim/dt:swarm.final_error_max_m"] == "0"  # the scenario's own 0.05 bar
+
+
+def test_a_sweep_without_figures_runs_its_points_with_no_figures(tmp_path):
+    path = short_sweep(tmp_path, "nofig", [1], "figures: false\n")
+    sweep = load_sweep(path)
+    (point,) = expand(sweep, path)
+    assert not sweep.figures
+    assert _task(point, tmp_path, 10.0, None, figures=False)["args"][-1] == "--no-figures"
+    reuse = _task(point, tmp_path, 10.0, tmp_path / "leader")["args"][-2:]
+    assert reuse == ["--reuse-from", str(tmp_path / "leader")]
