@@ -154,6 +154,9 @@ class Receptions:
         }
 
 
+_NOTHING = Receptions.empty()
+
+
 # --------------------------------------------------------------------------- loss
 class _GilbertElliott:
     """One two-state chain per directed link, advanced to the step of each message (closed form
@@ -244,6 +247,7 @@ class Channel:
     _pending: list[Receptions] = field(default_factory=list, init=False, repr=False)
     _log: list[Receptions] = field(default_factory=list, init=False, repr=False)
     _busy_until_s: float = field(default=-np.inf, init=False, repr=False)
+    _next_arrival_s: float = field(default=np.inf, init=False, repr=False)
 
     def __post_init__(self) -> None:
         acoustic = isinstance(self.cfg, AcousticChannel)
@@ -321,14 +325,21 @@ class Channel:
 
     def _keep(self, out: Receptions) -> Receptions:
         self._log.append(out)
-        self._pending.append(out.select(out.delivered))
+        delivered = out.select(out.delivered)
+        self._pending.append(delivered)
+        if len(delivered):
+            self._next_arrival_s = min(self._next_arrival_s, float(delivered.t_arrival_s.min()))
         return out
 
     def arrivals(self, t_s: float) -> Receptions:
         """Delivered rows that arrived by ``t_s`` and were not returned before, by arrival time."""
+        if t_s + TIME_EPS_S < self._next_arrival_s:
+            return _NOTHING  # nothing due (the common case between slots)
         pending = Receptions.concat(self._pending)
         due = pending.t_arrival_s <= t_s + TIME_EPS_S
-        self._pending = [pending.select(~due)]
+        left = pending.select(~due)
+        self._pending = [left]
+        self._next_arrival_s = float(left.t_arrival_s.min()) if len(left) else np.inf
         now = pending.select(due)
         return now.select(np.argsort(now.t_arrival_s, kind="stable"))
 

@@ -363,7 +363,7 @@ def variant_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray, name:
     under a variant's paper reading is that variant's result (``setup`` None, the refusal in
     ``summary``), not the stage's failure; under the scenario's own readings it raises."""
     variant = VARIANTS[name]
-    key = (variant.knowledge, variant.readings)
+    key = knowledge_key(name)
     if key in cache:
         return cache[key]
     vcfg = variant_config(cfg, name)
@@ -390,53 +390,68 @@ def run(cfg: Scenario, ctx: StageContext, variants: tuple[str, ...] = ALL_VARIAN
     """Simulate ``variants`` and write their artifacts, reporting each variant as it is written
     (:meth:`~dtrepro.context.StageContext.artifacts_done`: the runner then draws its figures).
 
-    With worker processes (``ctx.parallel``) the last variant of :data:`SIMULATION_ORDER` is
-    simulated in a worker while this process runs the others. Every variant draws from its own
-    random stream, so the numbers do not depend on where or when it ran.
+    With worker processes (``ctx.parallel``) the variants are grouped by the knowledge they
+    share (:func:`knowledge_key`: the twin's, the twin's under the paper's readings, the nominal
+    one); every group but the twin's learns its policies and simulates in a worker while this
+    process learns and runs the twin's. Every variant draws from its own random stream and every
+    learner from its own, so the numbers do not depend on where or when they ran.
     """
     root = ctx.writer.directory
     order = sorted(variants, key=SIMULATION_ORDER.index)
     results = {}
     links = read_links(ctx)
-    cache: dict = {}
-    knowledge = {name: variant_knowledge(cfg, ctx, links, name, cache) for name in order}
-    offloaded = None
-    if ctx.parallel and len(order) > 1 and knowledge[order[-1]][1] is not None:
-        name = order.pop()
-        rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")  # pickled: the same stream
-        writer = replace(ctx.writer, directory=root / name, written={})
-        offloaded = (name, ctx.offload(_variant_in_worker, *knowledge[name], name, writer, rng))
+    groups: dict[tuple[str, str], list[str]] = {}
     for name in order:
+        groups.setdefault(knowledge_key(name), []).append(name)
+    offloaded = []
+    if ctx.parallel and len(groups) > 1:
+        local = ("twin", "scenario") if ("twin", "scenario") in groups else next(iter(groups))
+        worker_ctx = replace(ctx, scheduler=None, progress=None)
+        for key, names in groups.items():
+            if key == local:
+                continue
+            writers = {n: replace(ctx.writer, directory=root / n, written={}) for n in names}
+            rngs = {n: ctx.sub_rng(f"plant/{PLANT_STREAM.get(n, n)}") for n in names}
+            future = ctx.offload(_group_in_worker, cfg, worker_ctx, links, names, writers, rngs)
+            offloaded.append((names, future))
+            order = [n for n in order if n not in names]
+    cache: dict = {}
+    for name in order:
+        knowledge = variant_knowledge(cfg, ctx, links, name, cache)
         writer = replace(ctx.writer, directory=root / name, written={})
         rng = ctx.sub_rng(f"plant/{PLANT_STREAM.get(name, name)}")
-        results[name] = _run_variant(*knowledge[name], name, writer, rng, ctx.progress)
+        results[name] = _run_variant(*knowledge, name, writer, rng, ctx.progress)
         ctx.writer.written.update(writer.written)
         ctx.artifacts_done(name)
-        if offloaded is not None and offloaded[1].done():
-            _collect(offloaded, results, ctx)
-            offloaded = None
-    if offloaded is not None:
-        _collect(offloaded, results, ctx)
+    for names, future in offloaded:
+        done = future.result()
+        for name in names:
+            results[name], written = done[name]
+            ctx.writer.written.update(written)
+            ctx.artifacts_done(name)
     comparison = comparison_metrics(root)
     if comparison:
         ctx.writer.json("metrics.json", comparison)
     return {name: results[name] for name in variants}
 
 
-def _variant_in_worker(
-    cfg, setup, policies, summary, name: str, writer, rng
-) -> tuple[dict, dict[str, str]]:
-    """Simulate one variant in a worker process and write its artifacts there (``writer``: a
-    fresh copy of the stage's writer for ``sim/<name>/``)."""
-    metrics = _run_variant(cfg, setup, policies, summary, name, writer, rng, None)
-    return metrics, writer.written
+def knowledge_key(name: str) -> tuple[str, str]:
+    """What variant ``name`` shares its learned policies and set-up with: (knowledge, readings)."""
+    variant = VARIANTS[name]
+    return variant.knowledge, variant.readings
 
 
-def _collect(offloaded, results: dict, ctx: StageContext) -> None:
-    name, future = offloaded
-    results[name], written = future.result()
-    ctx.writer.written.update(written)
-    ctx.artifacts_done(name)
+def _group_in_worker(cfg, ctx, links, names, writers, rngs) -> dict[str, tuple[dict, dict]]:
+    """Learn the knowledge ``names`` share and simulate each in a worker process, writing their
+    artifacts there (``writers[name]``: a fresh copy of the stage's writer for ``sim/<name>/``);
+    ``{name: (metrics, files written)}``."""
+    cache: dict = {}
+    out = {}
+    for name in names:
+        knowledge = variant_knowledge(cfg, ctx, links, name, cache)
+        metrics = _run_variant(*knowledge, name, writers[name], rngs[name], None)
+        out[name] = (metrics, writers[name].written)
+    return out
 
 
 #: the paper's words on a variant, reported beside its metrics (no threshold)
