@@ -1,12 +1,12 @@
 # The channel figures (issue 25): energy against final swarm error for periodic sync at several
 # windows T_w and event-triggered sync at several thresholds, on the ideal and the acoustic channel,
-# and the loss sweep (Bernoulli 0, 10, 20, 30, 50 % per receiver, no extra delay), on seeds 1-5 of
-# every scenario (the bands are over five seeds; the acceptance's counts are sweeps/channel.yaml's).
+# and the loss sweep (Bernoulli 0, 10, 20, 30, 50 % per receiver, no extra delay), on seeds 1-3 of
+# every scenario (the bands are over three seeds; the acceptance's counts are sweeps/channel.yaml's).
 #   dtrepro sweep sweeps/channel-figures.yaml --out results
 #   -> results/sweeps/channel-figures/fig_channel_energy_<scenario>.png, fig_channel_loss_<...>.png
 name: channel-figures
 scenarios: [pool, lake, sea]
-seeds: {first: 1, count: 5}
+seeds: {first: 1, count: 3}
 cases:
   - []
   - [comm.channel.kind=acoustic]
