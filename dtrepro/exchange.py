@@ -111,14 +111,7 @@ class IdealExchange:
             return own, view, sensed
         twin_view_pos = meas[:, :3] if in_sync else twin_state[:, :3]
         twin_view = np.repeat(twin_view_pos[None, :, :], n, axis=0)
-        idx = np.arange(n)
-        twin_view[idx, idx] = twin_state[:, :3]
-        twin_sensed = np.repeat(twin_state[None, :, :3], n, axis=0)
-        return (
-            np.concatenate([own, twin_state]),
-            np.concatenate([view, twin_view]),
-            np.concatenate([sensed, twin_sensed]),
-        )
+        return _with_twins(own, view, sensed, twin_state, twin_view)
 
     def _sensed(self, sensed_m: np.ndarray, own_m: np.ndarray) -> np.ndarray:
         """(N, N, 3) what the AUVs' pair terms read: the raw sensed positions, or each neighbour
@@ -143,6 +136,20 @@ class IdealExchange:
             "ledger_distance_m": distance,
             "ledger_energy_J": message_energy_J(message_bits, distance, energy),
         }
+
+
+def _with_twins(own, view, sensed, twin_state, twin_view):
+    """The AUVs' (own, views, sensed) stacked over the twins': each twin sees itself at its own
+    state in ``twin_view`` (changed in place) and senses the other twins."""
+    n = twin_state.shape[0]
+    idx = np.arange(n)
+    twin_view[idx, idx] = twin_state[:, :3]
+    twin_sensed = np.repeat(twin_state[None, :, :3], n, axis=0)
+    return (
+        np.concatenate([own, twin_state]),
+        np.concatenate([view, twin_view]),
+        np.concatenate([sensed, twin_sensed]),
+    )
 
 
 def _sensed_positions(positions: np.ndarray, sensing_radius_m: float) -> np.ndarray:
@@ -276,14 +283,7 @@ class AcousticExchange(IdealExchange):
         sensed = self._sensed(meas[:, :3], own[:, :3])
         if twin_state is None:
             return own, view, sensed
-        twin_view = view.copy()
-        twin_view[idx, idx] = twin_state[:, :3]
-        twin_sensed = np.repeat(twin_state[None, :, :3], n, axis=0)
-        return (
-            np.concatenate([own, twin_state]),
-            np.concatenate([view, twin_view]),
-            np.concatenate([sensed, twin_sensed]),
-        )
+        return _with_twins(own, view, sensed, twin_state, view.copy())
 
     def ledger(self, message_bits: float, energy: EnergyModel) -> dict[str, np.ndarray]:
         """Every attempted reception (lost ones included), in send order, with ``delivered``,

@@ -21,7 +21,7 @@ parameters and the applied thrust; neither reads the current or the true paramet
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -72,7 +72,7 @@ class IntegralAction:
         self.force_N = np.zeros((self.n_auv, 3))
 
     def fresh(self) -> IntegralAction:
-        return IntegralAction(self.gain_N_per_m_s, self.limit_N, self.dt_s, self.n_auv)
+        return replace(self)  # __post_init__ sets the state to zero
 
     def thrust(self, geometry, own_x, views_m, theta) -> np.ndarray:
         error = reference_positions(geometry, views_m) - own_x[:, :3]
@@ -103,7 +103,7 @@ class DisturbanceObserver:
         self._tau: np.ndarray | None = None
 
     def fresh(self) -> DisturbanceObserver:
-        return DisturbanceObserver(self.time_constant_s, self.limit_N, self.dt_s, self.n_auv)
+        return replace(self)  # __post_init__ sets the state to zero
 
     def thrust(self, geometry, own_x, views_m, theta) -> np.ndarray:
         nu = own_x[:, 4:8]
