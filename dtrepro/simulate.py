@@ -8,20 +8,23 @@ Per step (dt):
 2. eq (9): in the first ``sync_s`` of every window T_w the AUVs exchange measured positions over the
    planned links (each directed message goes into the ledger); otherwise AUV i sees its
    neighbours' twins and its own twin's position (``comm.own_position.kind: twin``: the on-board
-   copy of :class:`~dtrepro.twin.OwnPosition`). In the no-twin variants (``no-dt``, ``no-dt-model``)
-   there are no twins and every step is a sync step;
+   copy of :class:`~dtrepro.twin.OwnPosition`). In the no-twin variants (``no-dt``, ``no-dt-model``,
+   ``no-dt-rejection``) there are no twins and every step is a sync step. On the acoustic channel
+   (``comm.channel.kind: acoustic``) the messages cross a shared TDMA medium and AUV i sees its
+   copies of its neighbours, re-anchored by what it received (:mod:`dtrepro.exchange`);
 3. every AUV evaluates its learned policy on its local formation error and adds the barrier
    gradients (all AUVs and obstacles within sensing range): under ``control.policy.kind:
    thrust`` the policy gives τ = τ_ff(Ξ^DT) + Ŵ_τ ϖ_τ(X) and the barrier accelerations become
    thrust with the twin's inertia; under ``acceleration`` the acceleration is turned into thrust
-   by the model layer (twin parameters, estimated flow); thrust saturates;
+   by the model layer (twin parameters, estimated flow); ``no-dt-rejection`` adds its disturbance
+   rejection's thrust (:mod:`dtrepro.control.rejection`); thrust saturates;
 4. the twins do the same on their own states (the virtual swarm);
 5. plant (true parameters, true flow, surface) and twins (Ξ^DT, estimated flow) are integrated;
 6. at the end of each sync part the twins take a filtered correction towards the measurements and,
    when matching is on, their mass is matched (eq 18-20).
 
-Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), :class:`_Exchange`
-(eq 9: views and the message ledger), :class:`_Plant` (true states and parameters, the mass
+Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), the exchange
+(eq 9: views and the message ledger, :func:`dtrepro.exchange.make_exchange`), :class:`_Plant` (true states and parameters, the mass
 change), :class:`dtrepro.twin.DigitalTwin` (the twins), :class:`_DriftingObstacles`,
 :class:`SwarmModels` (controllers, model layer and integrator; numpy or compiled, chosen once by
 :func:`swarm_models`) and :class:`_Record` (the preallocated trajectory).
@@ -256,7 +259,7 @@ def _measure(x: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.
 
     The 8N standard normals are drawn in one call, in the order of one draw per quantity
     (horizontal position (N, 2), depth, yaw, ground velocity (N, 3), yaw rate): the same numbers
-    as separate draws, in a quarter of the time."""
+    as separate draws, with one call instead of five."""
     n = x.shape[0]
     z = rng.standard_normal(8 * n)
     meas = np.empty_like(x)
