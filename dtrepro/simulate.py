@@ -25,8 +25,8 @@ Per step (dt):
 
 Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), the exchange
 (eq 9: views and the message ledger, :func:`dtrepro.exchange.make_exchange`), :class:`_Plant`
-(true states and parameters, the mass change), :class:`dtrepro.twin.DigitalTwin` (the twins), :class:`_DriftingObstacles`,
-:class:`SwarmModels` (controllers, model layer and integrator; numpy or compiled, chosen once by
+(true states and parameters, the mass change), :class:`dtrepro.twin.DigitalTwin` (the twins),
+:class:`_DriftingObstacles`, :class:`SwarmModels` (controllers, model layer and integrator; numpy or compiled, chosen once by
 :func:`swarm_models`) and :class:`_Record` (the preallocated trajectory).
 """
 
