@@ -23,11 +23,12 @@ Per step (dt):
 6. at the end of each sync part the twins take a filtered correction towards the measurements and,
    when matching is on, their mass is matched (eq 18-20).
 
-Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), the exchange
-(eq 9: views and the message ledger, :func:`dtrepro.exchange.make_exchange`), :class:`_Plant`
-(true states and parameters, the mass change), :class:`dtrepro.twin.DigitalTwin` (the twins),
-:class:`_DriftingObstacles`, :class:`SwarmModels` (controllers, model layer and integrator; numpy or compiled, chosen once by
-:func:`swarm_models`) and :class:`_Record` (the preallocated trajectory).
+Named parts: :func:`_measure` (sensors), :class:`_Schedule` (the windows T_w), the exchange (eq 9:
+views and the message ledger, :func:`dtrepro.exchange.make_exchange`), :class:`_Plant` (true states
+and parameters, the mass change), :class:`dtrepro.twin.DigitalTwin` (the twins),
+:class:`_DriftingObstacles`, :class:`SwarmModels` (controllers, model layer and integrator; numpy
+or compiled, chosen once by :func:`swarm_models`) and :class:`_Record` (the preallocated
+trajectory).
 """
 
 from __future__ import annotations
