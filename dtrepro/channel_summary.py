@@ -209,12 +209,13 @@ def summarise(sweep_dir: Path, title: str = "The acoustic channel") -> str:
         lines += _table(
             ("case", "no-dt / dt", "no-dt-rejection / dt", "no-dt swarm error (m)",
              "no-dt-rejection: swarm & leader ≤ 0.05 m", "no-dt-rejection swarm error (m)",
-             "claim"),
+             "no-dt-rejection min distance (m)", "claim"),
             [[case_label(c), _band(m, "m:energy:energy.ratio_nodt_over_dt"),
               _band(m, "m:energy/rejection:energy.ratio_nodt_rejection_over_dt"),
               _band(m, "m:sim/no-dt:swarm.final_error_max_m"),
               _count(passes(m, CONVENTIONAL_BARS), len(m)),
-              _band(m, "m:sim/no-dt-rejection:swarm.final_error_max_m"), claim_verdict(m)]
+              _band(m, "m:sim/no-dt-rejection:swarm.final_error_max_m"),
+              _band(m, "m:sim/no-dt-rejection:swarm.min_inter_auv_distance_m"), claim_verdict(m)]
              for c, m in cases.items()],
         )
         event = _event_rows(cases)
