@@ -271,6 +271,7 @@ def test_sea_flow_bars_hold_on_other_noise_seeds(tmp_path, seed):
 
 
 @pytest.mark.xdist_group("pool_ci_run")  # one worker runs the short pool run (pool_run_with)
+@pytest.mark.slow  # a second short pool run (~15 s): make test-slow
 def test_reuse_from_copies_the_upstream_stages_a_channel_change_leaves(pool_run, tmp_path):
     """``--reuse-from``: with only comm changed, flow and topology are copied (byte-equal, with
     ``reused_from`` in the manifest) and the closed loop runs; the channel's ledger columns
