@@ -31,3 +31,4 @@ cases:
 bars:
   - {metric: "sim/dt:swarm.final_error_max_m", op: "<=", bound: 0.1}
 timeout_s: 1800
+figures: false   # a point's figures: dtrepro figures POINT_DIR; the sweep's are drawn from points.csv
