@@ -236,6 +236,15 @@ ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
         "(full_rounds) or holds only the slots that start within comm.sync_s (slot_starts)",
     ),
     EngineeringOption(
+        "swarm.formation.kind",
+        "the shape of a generated formation (ring, lattice, wedge, ellipse; an extension for "
+        "swarms of any size: the paper's four AUVs are written by hand)",
+    ),
+    EngineeringOption(
+        "swarm.formation.start.kind",
+        "how a generated formation's start positions are laid out (a seeded jittered lattice)",
+    ),
+    EngineeringOption(
         "comm.sync.kind",
         "when the AUVs transmit (an extension, not a reading: eq 9 is periodic): the sync part "
         "of every window T_w, or event-triggered by the sender's own prediction error",

@@ -196,6 +196,32 @@ CHANNEL = [
      "comm.channel.loss.p"),
 ]
 
+_GEN = ("swarm.ring_offsets_m=null", "swarm.start_positions_m=null")
+FORMATION = [
+    ("formation-beside-hand-written-offsets",
+     ["pool", *_s("swarm.formation={kind: ring, n: 4, spacing_m: 1.0}")],
+     "swarm.ring_offsets_m: is given beside swarm.formation and differs"),
+    ("no-formation-and-no-offsets", ["pool", *_s("swarm.ring_offsets_m=null")],
+     "swarm.ring_offsets_m: is required unless swarm.formation generates it"),
+    ("formation-unknown-kind",
+     ["pool", *_s(*_GEN, "swarm.formation={kind: hexagon, n: 4, spacing_m: 1.0}")],
+     "swarm.formation: Input tag 'hexagon'"),
+    ("formation-knob-of-another-kind",
+     ["pool", *_s(*_GEN, "swarm.formation={kind: ring, n: 4, spacing_m: 1.0, axis_ratio: 2}")],
+     "swarm.formation.axis_ratio: unknown key"),
+    ("formation-start-jitter-meets",
+     ["pool", *_s(*_GEN, "swarm.formation={kind: lattice, n: 4, spacing_m: 1.0, "
+                  "start: {jitter_m: 0.5}}")],
+     "swarm.formation.start.jitter_m: 0.5 m is not below a quarter"),
+    ("formation-start-above-surface",
+     ["pool", *_s(*_GEN, "swarm.formation={kind: ring, n: 4, spacing_m: 1.0, "
+                  "start: {centre_offset_m: [0, -6, 0.5]}}")],
+     "swarm.formation.start.centre_offset_m: puts a start position at or above the surface"),
+    ("formation-more-layers-than-auvs",
+     ["pool", *_s(*_GEN, "swarm.formation={kind: ring, n: 3, spacing_m: 1.0, depth_layers: 4}")],
+     "swarm.formation.depth_layers: 4 layers for 3 AUVs"),
+]
+
 # physically meaningless values, refused by a bound derived from the model
 PHYSICS = [
     ("volume-cannot-hold-depth", ["pool", *_s("vehicle.plant.volume_m3=1e-6")],
@@ -281,7 +307,7 @@ ALTERNATIVES = [
 ]
 
 CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING + CHANNEL
-         + PHYSICS + NAMES + ALTERNATIVES)
+         + FORMATION + PHYSICS + NAMES + ALTERNATIVES)
 
 
 def test_the_corpus_is_large_enough():

@@ -23,21 +23,35 @@ from dtrepro.config._base import (
     kind_union,
 )
 from dtrepro.config.channel import ChannelConfig, IdealChannel, PeriodicSync, SyncConfig
+from dtrepro.config.formation import FormationConfig, generate
 
 
 # --------------------------------------------------------------------------- swarm
 class SwarmConfig(Strict):
+    """The swarm: the leader's target, the formation (ring offsets) and the start positions.
+
+    Write ``ring_offsets_m`` and ``start_positions_m`` by hand (the paper's four AUVs), or give a
+    generated ``formation`` (:mod:`dtrepro.config.formation`) and leave them out (or null): the
+    schema fills them in, so every stage reads the same two lists either way. Given beside a
+    formation, they must be the ones it generates (a resolved config re-validates).
+    """
+
     target_m: Vec3 = Field(description="p_t, the leader's destination")
-    ring_offsets_m: list[Vec3] = Field(
-        min_length=2,
+    formation: FormationConfig | None = Field(
+        None, description="a generated formation and start (ring | lattice | wedge | ellipse)"
+    )
+    ring_offsets_m: Annotated[list[Vec3], Field(min_length=2)] | None = Field(
+        None,
         description="γ_12, γ_23, …, γ_N1 with γ_ij = p_j − p_i (READING-NOTES); they must close",
     )
-    start_positions_m: list[Vec3] = Field(min_length=2)
+    start_positions_m: Annotated[list[Vec3], Field(min_length=2)] | None = None
     start_yaw_rad: FiniteFloat = 0.0
 
     @field_validator("ring_offsets_m")
     @classmethod
-    def _closes(cls, v: list[list[float]]) -> list[list[float]]:
+    def _closes(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is None:
+            return v
         s = [sum(g[k] for g in v) for k in range(3)]
         if max(abs(c) for c in s) > 1e-9:
             raise ValueError(f"formation offsets do not close: their sum is {s}, must be 0")
@@ -46,6 +60,7 @@ class SwarmConfig(Strict):
     @model_validator(mode="after")
     def _geometry(self) -> SwarmConfig:
         """Sizes agree, starts distinct, formation non-degenerate and below the surface (z < 0)."""
+        self._fill_from_formation()
         if len(self.start_positions_m) != len(self.ring_offsets_m):
             raise FieldRuleError(
                 "start_positions_m",
@@ -66,6 +81,31 @@ class SwarmConfig(Strict):
                     f"puts AUV {i + 1}'s desired point at z = {p[2]:.6g} m, above the surface",
                 )
         return self
+
+    def _fill_from_formation(self) -> None:
+        """Generate the two lists from ``formation``; without one, both must be given."""
+        if self.formation is None:
+            for name in ("ring_offsets_m", "start_positions_m"):
+                if getattr(self, name) is None:
+                    raise FieldRuleError(name, "is required unless swarm.formation generates it")
+            return
+        offsets, starts = generate(self.formation, self.target_m)
+        generated = {"ring_offsets_m": offsets, "start_positions_m": starts}
+        for name, value in generated.items():
+            given = getattr(self, name)
+            if given is None:
+                object.__setattr__(self, name, value)  # frozen: filled once, while validating
+            elif given != value:
+                raise FieldRuleError(
+                    name,
+                    f"is given beside swarm.formation and differs from what it generates: "
+                    f"give one or the other (--set swarm.{name}=null)",
+                )
+        if max(p[2] for p in self.start_positions_m) >= 0:
+            raise FieldRuleError(
+                "formation.start.centre_offset_m",
+                "puts a start position at or above the surface (z >= 0)",
+            )
 
     @property
     def n_auv(self) -> int:
