@@ -897,6 +897,10 @@ def _solve_least_squares(
     rank = int(np.count_nonzero(kept))
     smallest = singular[-1] if singular.size == n_unknowns else 0.0
     condition = float(singular[0] / smallest) if smallest > 0.0 else math.inf
+    if rank < n_unknowns <= n_rows and condition <= max_condition:
+        # below the Gram's resolution but not beyond the condition limit: the SVD of the
+        # (equilibrated) data matrix itself decides, at numpy's rank tolerance
+        return _solve_by_svd(scaled, target, scales, iteration, max_condition, rank_deficiency)
     deficient = rank < n_unknowns or condition > max_condition
     if deficient and rank_deficiency == "raise":
         raise IRLDataError(
@@ -908,6 +912,39 @@ def _solve_least_squares(
         kept &= singular >= singular[0] / max_condition
     projected = vectors[:, kept].T @ (scaled.T @ target)
     solution = (vectors[:, kept] @ (projected / eigenvalues[kept])) / scales
+    if not np.all(np.isfinite(solution)):
+        raise FloatingPointError(f"non-finite IRL weights at iteration {iteration}")
+    return solution, rank, condition, deficient
+
+
+def _solve_by_svd(
+    scaled: np.ndarray,
+    target: np.ndarray,
+    scales: np.ndarray,
+    iteration: int,
+    max_condition: float,
+    rank_deficiency: Literal["raise", "min_norm"],
+) -> tuple[np.ndarray, int, float, bool]:
+    """Eq (17) through the SVD of the column-equilibrated data matrix ``scaled`` (rows × n).
+
+    Called when the Gram route cannot resolve the smallest singular values (it squares them):
+    the SVD resolves them to ``σ_max · max(rows, n) · eps`` (numpy's ``matrix_rank`` rule), so
+    a matrix whose condition number is within ``max_condition`` is solved as full rank here.
+    """
+    n_rows, n_unknowns = scaled.shape
+    left, singular, right_t = np.linalg.svd(scaled, full_matrices=False)
+    tolerance = singular[0] * max(n_rows, n_unknowns) * np.finfo(float).eps
+    kept = singular > tolerance
+    rank = int(np.count_nonzero(kept))
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0.0 else math.inf
+    deficient = rank < n_unknowns or condition > max_condition
+    if deficient and rank_deficiency == "raise":
+        raise IRLDataError(
+            iteration, rank, n_unknowns, condition, singular.copy(), max_condition, n_rows
+        )
+    if deficient:
+        kept &= singular >= singular[0] / max_condition
+    solution = (right_t[kept].T @ ((left[:, kept].T @ target) / singular[kept])) / scales
     if not np.all(np.isfinite(solution)):
         raise FloatingPointError(f"non-finite IRL weights at iteration {iteration}")
     return solution, rank, condition, deficient

@@ -525,3 +525,28 @@ def test_stop_rule_is_the_callers():
     data = lq_data(UNSTABLE_A, UNSTABLE_B, UNSTABLE_K0, 0)
     with pytest.raises(TypeError, match="delta_V"):
         solve_off_policy_irl(lq_problem(np.eye(2), np.array([1.0])), data, -UNSTABLE_K0, 10)
+
+
+def test_a_singular_value_below_the_grams_resolution_is_decided_by_the_svd():
+    """Condition 1e6 (within the 1e8 limit) but a smallest singular value the Gram route cannot
+    resolve (σ_min < σ_max · rows · sqrt(eps)): solved as full rank through the SVD, equal to
+    numpy's least squares; a truly singular matrix is still refused."""
+    from dtrepro.irl import _solve_least_squares
+
+    rng = np.random.default_rng(3)
+    rows, n = 400, 8
+    left, _ = np.linalg.qr(rng.standard_normal((rows, n)))
+    right, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    matrix = left @ np.diag(np.geomspace(1.0, 1e-6, n)) @ right.T
+    target = rng.standard_normal(rows)
+    scaled = matrix / np.linalg.norm(matrix, axis=0)
+    singular = np.linalg.svd(scaled, compute_uv=False)
+    assert singular[-1] < singular[0] * rows * np.sqrt(np.finfo(float).eps)  # the Gram's blind spot
+    solution, rank, condition, deficient = _solve_least_squares(matrix, target, 1, 1e8, "raise")
+    assert rank == n and not deficient and condition == pytest.approx(singular[0] / singular[-1])
+    expected = np.linalg.lstsq(matrix, target, rcond=None)[0]
+    np.testing.assert_allclose(solution, expected, rtol=1e-6)
+    singular_matrix = matrix.copy()
+    singular_matrix[:, -1] = singular_matrix[:, 0]
+    with pytest.raises(IRLDataError):
+        _solve_least_squares(singular_matrix, target, 1, 1e8, "raise")
