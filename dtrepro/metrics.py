@@ -53,6 +53,24 @@ def pair_distances(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.norm(p[:, iu[0]] - p[:, iu[1]], axis=-1), np.stack(iu, axis=1)
 
 
+def nearest_neighbour_distances(p: np.ndarray, chunk_bytes: float = 32e6) -> np.ndarray:
+    """Each AUV's distance to its nearest other AUV (K, N), m, from positions ``p`` (K, N, 3).
+
+    The minimum over AUVs is the minimum over every pair (``pair_distances``) without the
+    (K, N(N−1)/2) array: the pairwise distances are formed ``chunk_bytes`` at a time.
+    """
+    k, n = p.shape[:2]
+    out = np.empty((k, n))
+    step = max(1, int(chunk_bytes // (8 * 3 * n * n)))
+    eye = np.eye(n, dtype=bool)
+    for start in range(0, k, step):
+        block = p[start : start + step]
+        d = np.linalg.norm(block[:, :, None, :] - block[:, None, :, :], axis=-1)
+        d[:, eye] = np.inf
+        out[start : start + step] = d.min(axis=2)
+    return out
+
+
 def swarm_error_norms(res: SimResult) -> np.ndarray:
     """‖e_ij‖ (K+1, E) over the planned links, e_ij = (p_j − p_i) − γ_ij (γ in force at each t)."""
     return pair_errors(res.x[:, :, :3], res.offsets_m, res.links)

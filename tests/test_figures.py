@@ -389,3 +389,62 @@ def test_figures_of_another_set_are_removed(tmp_path, cfg):
     draw_sim_figures(cfg, tmp_path, "none")
     assert not list(sim.rglob("fig_*"))
     assert (sim / "dt" / "trajectories.csv").is_file()  # only figures are removed
+
+
+def test_nearest_neighbour_distances_equal_brute_force_in_chunks():
+    from dtrepro.metrics import nearest_neighbour_distances, pair_distances
+
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-5.0, 5.0, (37, 9, 3))
+    nearest = nearest_neighbour_distances(p, chunk_bytes=9 * 9 * 3 * 8 * 5)  # 5 samples a chunk
+    brute = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.where(np.eye(9), np.inf, 0)
+    np.testing.assert_allclose(nearest, brute.min(axis=2))
+    assert nearest.min() == pytest.approx(pair_distances(p)[0].min())
+
+
+def test_a_large_swarm_is_drawn_as_bands_not_one_line_per_series(cfg):
+    """40 AUVs: 780 pairs, 40 matching errors, 80 AUV-obstacle series; each panel draws the
+    median, the 5-95 % band and the extreme, and the minimum annotated is the pairs' minimum."""
+    import matplotlib.pyplot as plt
+
+    from dtrepro.figures.fig_effectiveness import (
+        ObstacleTrack,
+        RunData,
+        draw_inter_auv_distances,
+        draw_matching_errors,
+        draw_obstacle_distances,
+        draw_swarm_errors,
+    )
+    from dtrepro.metrics import pair_distances
+
+    rng = np.random.default_rng(5)
+    n, t = 40, np.linspace(0.0, 20.0, 41)
+    grid = np.stack(np.meshgrid(np.arange(8.0), np.arange(5.0), [-1.0]), -1).reshape(-1, 3)
+    p = grid[None] + 0.05 * rng.standard_normal((t.size, n, 3))
+    bases = np.broadcast_to(np.array([[2.5, 1.5, -2.0], [5.5, 2.5, -2.0]]), (t.size, 2, 3))
+    obstacles = ObstacleTrack(t=t, base_m=bases, height_m=np.array([2.0, 2.0]),
+                              radius_m=np.array([0.15, 0.15]))
+    run = RunData(variant="dt", t=t, p=p, p_twin=p + 0.01,
+                  offsets=np.broadcast_to(grid - grid[0], p.shape), obstacles=obstacles,
+                  metrics={})
+    edges = np.array([(i, i + 1) for i in range(n - 1)])
+    panels = [
+        lambda ax: draw_swarm_errors(ax, run, cfg, edges, "chain"),
+        lambda ax: draw_inter_auv_distances(ax, run, cfg),
+        lambda ax: draw_matching_errors(ax, run, cfg),
+        lambda ax: draw_obstacle_distances(ax, run, cfg),
+    ]
+    for draw in panels:
+        fig, ax = plt.subplots()
+        draw(ax)
+        labels = [text.get_text() for text in ax.get_legend().get_texts()]
+        banded = [lab for lab in labels if lab.startswith(("median of", "5–95 % of", "max of",
+                                                           "min of"))]
+        assert len(banded) == 3, labels
+        assert len(labels) <= 6, labels  # no line per series
+        plt.close(fig)
+    fig, ax = plt.subplots()
+    draw_inter_auv_distances(ax, run, cfg)
+    text = " ".join(a.get_text() for a in ax.texts)
+    assert f"min {pair_distances(p)[0].min():.3f} m" in text
+    plt.close(fig)

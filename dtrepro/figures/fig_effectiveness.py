@@ -28,10 +28,11 @@ import pandas as pd
 from matplotlib.collections import PolyCollection
 from matplotlib.ticker import MaxNLocator
 
-from dtrepro.figures.style import auv_colour, close, fixed_layout, new_figure
+from dtrepro.figures.style import MAX_LINES, auv_colour, close, draw_band, fixed_layout, new_figure
 from dtrepro.metrics import (
     cylinder_surface_distances,
     final_mean,
+    nearest_neighbour_distances,
     pair_distances,
     pair_errors,
     position_errors,
@@ -434,7 +435,9 @@ def draw_swarm_errors(ax, run: RunData, cfg, edges: np.ndarray, edge_note: str) 
     fin = final_value(err)
     if run.windowed:
         shade_sync_parts(ax, cfg, run.t[-1])
-    for e, (i, j) in enumerate(edges):
+    if len(edges) > MAX_LINES:
+        draw_band(ax, run.t, err, PAIR_COLOURS[0], "links")
+    for e, (i, j) in enumerate(edges if len(edges) <= MAX_LINES else []):
         ax.plot(
             run.t,
             err[:, e],
@@ -455,7 +458,10 @@ def draw_obstacle_distances(ax, run: RunData, cfg) -> None:
     rho = cfg.safety.safe_distance_rho_m
     if run.windowed:
         shade_sync_parts(ax, cfg, run.t[-1], label=False)
-    for a in range(run.n_auv):
+    banded = run.n_auv * dist.shape[2] > MAX_LINES
+    if banded:
+        draw_band(ax, run.t, dist.min(axis=2), auv_colour(1), "AUVs' nearest obstacle", "min")
+    for a in range(0 if banded else run.n_auv):
         for m in range(dist.shape[2]):
             ax.plot(
                 run.t,
@@ -487,6 +493,9 @@ def draw_obstacle_distances(ax, run: RunData, cfg) -> None:
 
 
 def draw_inter_auv_distances(ax, run: RunData, cfg) -> None:
+    if run.n_auv * (run.n_auv - 1) // 2 > MAX_LINES:
+        _draw_nearest_neighbour_distances(ax, run, cfg)
+        return
     dist, pairs = inter_auv_distances(run.p)
     threshold = cfg.safety.safe_distance_rho_m
     if run.windowed:
@@ -520,12 +529,35 @@ def draw_inter_auv_distances(ax, run: RunData, cfg) -> None:
     ax.legend(fontsize=7, ncol=2, loc="upper right")
 
 
+def _draw_nearest_neighbour_distances(ax, run: RunData, cfg) -> None:
+    """Panel (j) for a large swarm: each AUV's distance to its nearest other AUV as bands (the
+    minimum over them is the minimum over every pair), with ρ and R#."""
+    nearest = nearest_neighbour_distances(run.p)
+    if run.windowed:
+        shade_sync_parts(ax, cfg, run.t[-1], label=False)
+    draw_band(ax, run.t, nearest, PAIR_COLOURS[0], "AUVs' nearest neighbour", "min")
+    rho, r_sharp = cfg.safety.safe_distance_rho_m, cfg.safety.min_separation_R_m
+    ax.axhline(rho, color="r", ls="--", lw=1.2, label=f"safety threshold {rho:g} m")
+    ax.axhline(r_sharp, color="r", ls=":", lw=1.0, label=f"R# = {r_sharp:g} m (barrier)")
+    mark_change(ax, cfg, run)
+    k, a = np.unravel_index(np.argmin(nearest), nearest.shape)
+    annotate_minimum(ax, run, float(run.t[k]), float(nearest[k, a]),
+                     f"min {nearest[k, a]:.3f} m (AUV {a + 1}, t = {run.t[k]:.1f} s)", above=False)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("distance to the nearest AUV (m)")
+    ax.set_xlim(run.t[0], run.t[-1])
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7, loc="upper right")
+
+
 def draw_matching_errors(ax, run: RunData, cfg) -> None:
     err = matching_error_norms(run)
     assert err is not None
     fin = final_value(err)
     shade_sync_parts(ax, cfg, run.t[-1], label=False)
-    for a in range(run.n_auv):
+    if run.n_auv > MAX_LINES:
+        draw_band(ax, run.t, err, auv_colour(1), "AUVs")
+    for a in range(run.n_auv if run.n_auv <= MAX_LINES else 0):
         ax.plot(
             run.t,
             err[:, a],

@@ -52,3 +52,22 @@ def fixed_layout(
     fig.subplots_adjust(
         left=left, right=right, bottom=bottom, top=top, wspace=wspace, hspace=hspace
     )
+
+
+MAX_LINES = 12
+"""A panel draws one line per series up to this many series; beyond it, percentile bands
+(:func:`draw_band`), so a swarm of 64 or 256 AUVs stays readable."""
+
+
+def draw_band(ax, t, values, colour: str, label: str, extreme: str = "max") -> None:
+    """Median, 5–95 % band and the extreme (``max`` or ``min``) over the series of ``values``
+    (T, K) at each time ``t`` (T,): one panel line per statistic instead of K lines."""
+    import numpy as np
+
+    low, mid, high = np.percentile(values, [5.0, 50.0, 95.0], axis=1)
+    worst = values.max(axis=1) if extreme == "max" else values.min(axis=1)
+    k = values.shape[1]
+    ax.fill_between(t, low, high, color=colour, alpha=0.25, lw=0, label=f"5–95 % of {k} {label}")
+    ax.plot(t, mid, color=colour, lw=1.3, label=f"median of {k} {label}")
+    ax.plot(t, worst, color=colour, lw=0.9, ls="--",
+            label=f"{extreme} of {k} {label} (final {worst[-1]:.3f} m)")
