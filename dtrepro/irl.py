@@ -880,6 +880,11 @@ def _solve_least_squares(
     the eigen-decomposition of the (small, n_unknowns²) Gram matrix: its eigenvalues are the
     squared singular values of ``X``, which give the rank and the condition number. This avoids
     an SVD of the tall data matrix (thousands of rows), which was the learner's bottleneck.
+
+    The Gram matrix squares the singular values, so it resolves them only down to
+    ``σ_max · max(rows, n) · sqrt(eps)``. A matrix with a singular value below that but a
+    condition number within ``max_condition`` is solved through the SVD of ``X`` itself, which
+    resolves them to numpy's ``matrix_rank`` tolerance ``σ_max · max(rows, n) · eps``.
     """
     n_rows, n_unknowns = matrix.shape
     scales = np.linalg.norm(matrix, axis=0)
@@ -890,17 +895,25 @@ def _solve_least_squares(
     order = np.argsort(eigenvalues)[::-1]
     eigenvalues, vectors = eigenvalues[order], vectors[:, order]
     singular = np.sqrt(np.maximum(eigenvalues, 0.0))
-    # the Gram matrix squares the condition number: resolve singular values down to sqrt(eps)
-    eps = np.sqrt(np.finfo(float).eps)
-    tolerance = singular[0] * max(n_rows, n_unknowns) * eps if singular.size else 0
+    eps = np.finfo(float).eps
+    tolerance = singular[0] * max(n_rows, n_unknowns) * np.sqrt(eps) if singular.size else 0
+
+    def solve_kept(kept: np.ndarray) -> np.ndarray:
+        projected = vectors[:, kept].T @ (scaled.T @ target)
+        return vectors[:, kept] @ (projected / eigenvalues[kept])
+
+    full = singular.size == n_unknowns <= n_rows and singular[-1] > 0.0
+    if full and singular[-1] <= tolerance and singular[0] / singular[-1] <= max_condition:
+        left, singular, right_t = np.linalg.svd(scaled, full_matrices=False)
+        tolerance = singular[0] * max(n_rows, n_unknowns) * eps
+
+        def solve_kept(kept: np.ndarray) -> np.ndarray:
+            return right_t[kept].T @ ((left[:, kept].T @ target) / singular[kept])
+
     kept = singular > tolerance
     rank = int(np.count_nonzero(kept))
     smallest = singular[-1] if singular.size == n_unknowns else 0.0
     condition = float(singular[0] / smallest) if smallest > 0.0 else math.inf
-    if rank < n_unknowns <= n_rows and condition <= max_condition:
-        # below the Gram's resolution but not beyond the condition limit: the SVD of the
-        # (equilibrated) data matrix itself decides, at numpy's rank tolerance
-        return _solve_by_svd(scaled, target, scales, iteration, max_condition, rank_deficiency)
     deficient = rank < n_unknowns or condition > max_condition
     if deficient and rank_deficiency == "raise":
         raise IRLDataError(
@@ -910,41 +923,7 @@ def _solve_least_squares(
         # minimum-norm solution of the equilibrated problem: drop directions below the
         # tolerance and those that make the kept block worse than max_condition
         kept &= singular >= singular[0] / max_condition
-    projected = vectors[:, kept].T @ (scaled.T @ target)
-    solution = (vectors[:, kept] @ (projected / eigenvalues[kept])) / scales
-    if not np.all(np.isfinite(solution)):
-        raise FloatingPointError(f"non-finite IRL weights at iteration {iteration}")
-    return solution, rank, condition, deficient
-
-
-def _solve_by_svd(
-    scaled: np.ndarray,
-    target: np.ndarray,
-    scales: np.ndarray,
-    iteration: int,
-    max_condition: float,
-    rank_deficiency: Literal["raise", "min_norm"],
-) -> tuple[np.ndarray, int, float, bool]:
-    """Eq (17) through the SVD of the column-equilibrated data matrix ``scaled`` (rows × n).
-
-    Called when the Gram route cannot resolve the smallest singular values (it squares them):
-    the SVD resolves them to ``σ_max · max(rows, n) · eps`` (numpy's ``matrix_rank`` rule), so
-    a matrix whose condition number is within ``max_condition`` is solved as full rank here.
-    """
-    n_rows, n_unknowns = scaled.shape
-    left, singular, right_t = np.linalg.svd(scaled, full_matrices=False)
-    tolerance = singular[0] * max(n_rows, n_unknowns) * np.finfo(float).eps
-    kept = singular > tolerance
-    rank = int(np.count_nonzero(kept))
-    condition = float(singular[0] / singular[-1]) if singular[-1] > 0.0 else math.inf
-    deficient = rank < n_unknowns or condition > max_condition
-    if deficient and rank_deficiency == "raise":
-        raise IRLDataError(
-            iteration, rank, n_unknowns, condition, singular.copy(), max_condition, n_rows
-        )
-    if deficient:
-        kept &= singular >= singular[0] / max_condition
-    solution = (right_t[kept].T @ ((left[:, kept].T @ target) / singular[kept])) / scales
+    solution = solve_kept(kept) / scales
     if not np.all(np.isfinite(solution)):
         raise FloatingPointError(f"non-finite IRL weights at iteration {iteration}")
     return solution, rank, condition, deficient
