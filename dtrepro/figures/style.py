@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")  # files only, never a window; before pyplot is imported
 
@@ -62,8 +63,6 @@ MAX_LINES = 12
 def draw_band(ax, t, values, colour: str, label: str, extreme: str = "max") -> None:
     """Median, 5–95 % band and the extreme (``max`` or ``min``) over the series of ``values``
     (T, K) at each time ``t`` (T,): one panel line per statistic instead of K lines."""
-    import numpy as np
-
     low, mid, high = np.percentile(values, [5.0, 50.0, 95.0], axis=1)
     worst = values.max(axis=1) if extreme == "max" else values.min(axis=1)
     k = values.shape[1]
