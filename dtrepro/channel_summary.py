@@ -130,9 +130,14 @@ def claim_verdict(rows: Sequence[dict[str, str]]) -> str:
             f"{more}/{n})")
 
 
+#: overrides that make a case a degraded channel (loss, outages)
+DEGRADING_KEYS = ("comm.channel.loss.kind", "comm.channel.outages")
+
+
 def claim_lines(sweep_dir: Path) -> list[str]:
-    """One line per scenario: the energy claim's verdict on the ideal channel and on the plain
-    acoustic one (:func:`claim_verdict`)."""
+    """One line per scenario: the energy claim's verdict on the ideal channel, on the plain
+    acoustic one (:func:`claim_verdict`) and over the degraded cases (loss or outages: how many
+    hold, and the one where the conventional baseline forms least often)."""
     rows = read_points(sweep_dir)
     out = []
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
@@ -143,6 +148,14 @@ def claim_lines(sweep_dir: Path) -> list[str]:
             members = next((m for c, m in cases.items() if dict(c) == keys), None)
             if members is not None:
                 parts.append(f"{label}: {claim_verdict(members)}")
+        degraded = {c: m for c, m in cases.items() if any(k in dict(c) for k in DEGRADING_KEYS)}
+        if degraded:
+            verdicts = {c: claim_verdict(m) for c, m in degraded.items()}
+            held = sum(v.startswith("holds") for v in verdicts.values())
+            worst = min(degraded, key=lambda c: passes(degraded[c], CONVENTIONAL_BARS)
+                        / len(degraded[c]))
+            parts.append(f"under loss or outages: holds in {held} of {len(degraded)} cases "
+                         f"(fewest: {case_label(worst)}, {verdicts[worst]})")
         if parts:
             out.append(f"{scenario}: " + "; ".join(parts))
     return out
