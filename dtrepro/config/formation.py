@@ -240,33 +240,29 @@ def ring_offsets(points: list[Point]) -> list[list[float]]:
 
 
 def start_points(shape: _Shape, target_m: list[float], desired: list[Point]) -> list[Point]:
-    """The jittered start lattice (m), slot k taken by the AUV whose desired point ranks k-th
-    front to back, left to right, layer by layer."""
+    """The jittered start lattice (m): each layer a near-square grid (:func:`_grid`) centred on
+    ``target_m + start.centre_offset_m``; slot k, k-th front to back, left to right, layer by
+    layer, is taken by the AUV whose desired point ranks k-th the same way."""
     start = shape.start
     spacing = start.spacing_m or shape.spacing_m
     f, lat = _frame(start.centre_offset_m)
-    centre = [t + o for t, o in zip(target_m, start.centre_offset_m, strict=True)]
+
+    def rank(p: Point) -> tuple[float, float, float]:
+        forward, lateral = p[0] * f[0] + p[1] * f[1], p[0] * lat[0] + p[1] * lat[1]
+        return (round(-p[2], 6), round(-forward, 6), lateral)
+
     slots: list[Point] = []
     for layer, count in enumerate(layer_counts(shape.n, shape.depth_layers)):
-        cols = math.ceil(math.sqrt(count))
-        rows = math.ceil(count / cols)
-        for k in range(count):
-            row, col = divmod(k, cols)
-            in_row = min(cols, count - row * cols)
-            a = ((rows - 1) / 2 - row) * spacing
-            b = (col - (in_row - 1) / 2) * spacing
-            slots.append(_to_world(a, b, -layer * spacing, f, lat))
+        half_depth = (math.ceil(count / math.ceil(math.sqrt(count))) - 1) / 2 * spacing
+        slots += [_to_world(a + half_depth, b, -layer * spacing, f, lat)
+                  for a, b in _grid(count, spacing)]
+    slots.sort(key=rank)
+    centre = [t + o for t, o in zip(target_m, start.centre_offset_m, strict=True)]
     draw, jitter = random.Random(start.seed), start.jitter_m
     slots = [
         tuple(c + s + draw.uniform(-jitter, jitter) for c, s in zip(centre, slot, strict=True))
         for slot in slots
     ]
-
-    def rank(p: Point) -> tuple[float, float, float]:
-        rel = [p[c] - target_m[c] for c in range(3)]
-        return (round(-rel[2], 6), round(-(rel[0] * f[0] + rel[1] * f[1]), 6),
-                rel[0] * lat[0] + rel[1] * lat[1])
-
     order = sorted(range(len(desired)), key=lambda i: rank(desired[i]))
     starts: list[Point] = [(0.0, 0.0, 0.0)] * len(desired)
     for slot, auv in zip(slots, order, strict=True):
