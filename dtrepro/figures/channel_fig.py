@@ -42,6 +42,7 @@ def _energy_figure(groups, scenario: str, writer) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9.5, 6.0), constrained_layout=True)
+    dt_points: list[tuple[float, float, str]] = []
     for variant, (label, colour, marker) in VARIANTS.items():
         first = True
         for case, members in groups.items():
@@ -59,8 +60,8 @@ def _energy_figure(groups, scenario: str, writer) -> None:
             )
             first = False
             if variant == "dt":
-                ax.annotate(case_label(case), (energy[0], error[0]), textcoords="offset points",
-                            xytext=(6, 4), fontsize=8, color=colour)
+                dt_points.append((energy[0], error[0], case_label(case)))
+    _label_clusters(ax, dt_points, VARIANTS["dt"][1])
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.axhline(0.05, color="0.4", ls="--", lw=1)
@@ -73,6 +74,27 @@ def _energy_figure(groups, scenario: str, writer) -> None:
     ax.grid(True, which="both", alpha=0.3)
     writer.figure(f"fig_channel_energy_{scenario}", fig)
     plt.close(fig)
+
+
+def _label_clusters(ax, points: list[tuple[float, float, str]], colour: str) -> None:
+    """One label per cluster of points at the same energy (within 3 %): the cases at one energy
+    (e.g. every loss rate: lost messages cost what delivered ones do) are listed together, by
+    error, next to the cluster's highest (or, every other cluster, lowest) point, instead of
+    labels drawn over each other."""
+    clusters: list[list[tuple[float, float, str]]] = []
+    for point in sorted(points):
+        if clusters and point[0] <= 1.03 * clusters[-1][0][0]:
+            clusters[-1].append(point)
+        else:
+            clusters.append([point])
+    for k, cluster in enumerate(clusters):
+        # neighbouring clusters alternate: the label above the highest point, or below the lowest
+        above = k % 2 == 0
+        cluster.sort(key=lambda p: -p[1] if above else p[1])
+        energy, error, _ = cluster[0]
+        ax.annotate("\n".join(p[2] for p in cluster), (energy, error), textcoords="offset points",
+                    xytext=(6, 4 if above else -6), fontsize=8, color=colour,
+                    va="bottom" if above else "top")
 
 
 def _loss_cases(groups) -> list[tuple[float, list[dict[str, str]]]]:
