@@ -113,6 +113,14 @@ def _count(n: int, total: int) -> str:
     return f"{n}/{total}"
 
 
+def _loose_count(rows: Sequence[dict[str, str]]) -> str:
+    """The sweep's own 0.1 m swarm bar passed on how many rows; "–" when the sweep has no such
+    bar (its column is missing, e.g. the figures sweep)."""
+    if not rows or LOOSE_SWARM_BAR not in rows[0]:
+        return "–"
+    return _count(sum(r[LOOSE_SWARM_BAR] == "1" for r in rows), len(rows))
+
+
 def claim_verdict(rows: Sequence[dict[str, str]]) -> str:
     """Whether "conventional approaches accomplish swarm control but use more energy" holds on
     these points: the conventional baseline with disturbance rejection meets its swarm and
@@ -208,7 +216,7 @@ def summarise(sweep_dir: Path, title: str = "The acoustic channel") -> str:
              "dt swarm error (m)", "dt leader error (m)", "transmissions", "delivered",
              "age mean / max (s)"),
             [[case_label(c), str(len(m)), _count(passes(m, DT_BARS), len(m)),
-              _count(sum(r.get(LOOSE_SWARM_BAR) == "1" for r in m), len(m)),
+              _loose_count(m),
               _count(passes(m, SAFETY_BARS), len(m)),
               _band(m, "m:sim/dt:swarm.final_error_max_m"),
               _median(m, "m:sim/dt:leader.final_target_error_m"),

@@ -33,3 +33,15 @@ def test_claim_lines_judge_the_degraded_cases_apart(tmp_path):
     assert "acoustic channel: holds (forms on 20/20" in line
     assert ("under loss or outages: holds in 1 of 2 cases (fewest: acoustic, loss 0.3, does not "
             "hold (forms on 10/20; more energy on 20/20))") in line
+
+
+def test_a_sweep_without_the_loose_bar_shows_a_dash_not_zero(tmp_path):
+    from dtrepro.channel_summary import summarise
+
+    with open(tmp_path / "points.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(COLUMNS)
+        writer.writerows([[f"p{s}", "pool", s, "ok", "acoustic", "", "", "", "3.76", "1", "1"]
+                          for s in (1, 2, 3)])
+    row = next(line for line in summarise(tmp_path).splitlines() if line.startswith("| acoustic"))
+    assert row.split(" | ")[3] == "–"  # case, ok, every bar, then the loose bar
