@@ -188,7 +188,7 @@ def _wedge(count: int, spacing: float, half_angle_deg: float) -> list[tuple[floa
     """The apex, then the right arm outwards and the left arm back inwards (one cycle)."""
     theta = math.radians(half_angle_deg)
     right = [(-r * spacing * math.cos(theta), r * spacing * math.sin(theta))
-             for r in range(1, (count - 1) // 2 + (count - 1) % 2 + 1)]
+             for r in range(1, count // 2 + 1)]
     left = [(-r * spacing * math.cos(theta), -r * spacing * math.sin(theta))
             for r in range(1, (count - 1) // 2 + 1)]
     return [(0.0, 0.0), *right, *reversed(left)]

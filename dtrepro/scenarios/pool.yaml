@@ -159,9 +159,9 @@ thresholds:
   # clearance are judged like dt's; the sea's distance, 0.234 m on its config seed, is marked)
   - {metric: "sim/no-dt-rejection:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "conventional approaches accomplish swarm control"}
   - {metric: "sim/no-dt-rejection:leader.final_target_error_m", op: "<=", bound: 0.05, paper: "conventional approaches accomplish swarm control"}
-  - {metric: "energy/rejection:energy.ratio_nodt_rejection_over_dt", op: ">=", bound: 3.0, paper: "higher without DT (Fig 4(b))"}
   - {metric: "sim/no-dt-rejection:swarm.min_inter_auv_distance_m", op: ">", bound: 0.25, paper: "> 0.25 m"}
   - {metric: "sim/no-dt-rejection:swarm.min_obstacle_clearance_m", op: ">=", bound: 0.0, paper: "no collision"}
+  - {metric: "energy/rejection:energy.ratio_nodt_rejection_over_dt", op: ">=", bound: 3.0, paper: "higher without DT (Fig 4(b))"}
   # changing environment, with matching (the full method)
   - {metric: "sim/matching:twin.final_matching_error_max_m", op: "<=", bound: 0.05, paper: "approaches 0 (Fig 4(e)-(f))"}
   - {metric: "sim/matching:swarm.final_error_max_m", op: "<=", bound: 0.05, paper: "approaches 0"}
