@@ -69,7 +69,14 @@ METRICS = (
     "flow.residual_norm",
     "flow.data_floor_residual_norm",
     "flow.selected_n_neurons",
+    "flow.sigma_mean_mps",
+    "flow.calibration_within_2sigma_share",
+    "flow.sigma_over_e_c",
+    "flow.identifiable_share",
+    "flow.e_c_identifiable_mean_mps",
 )
+CALIBRATION_SHARE = 0.85  # issue 27: median share of grid points with |v̂ - v| <= 2 σ̂ >= 85 % ...
+OVERCONFIDENCE = 0.2  # ... and no ocean with mean σ̂ < 0.2 x its e_c
 #: the benchmark's bars that do not reproduce after real attempts: (geometry, verdict key of
 #: the geometry's summary, or "field:key" for an out-of-class field's) -> one-line reason. Each
 #: is judged and shown as "expected fail" (or "unexpected pass"), as ``dtrepro check`` shows a
@@ -295,8 +302,35 @@ def summarise(points: list[dict], rows: list[dict]) -> dict[str, dict]:
                                     if math.isfinite(e) and math.isfinite(o) else None,
                                     "speed_mean_mps": r["flow.true_speed_mean_mps"],
                                     "iterations": r["flow.iterations"]}  # fmt: skip
+        entry["calibration"] = calibration_summary(mine)
         summary[geometry] = entry
     return summary
+
+
+def calibration_summary(rows: list[dict]) -> dict:
+    """Issue 27's calibration of σ̂ over a geometry's points: the random oceans' median share of
+    grid points with |v̂ − v| <= 2σ̂ (bar: >= 85 %), every point's mean σ̂ / e_c (bar: none
+    below 0.2, random and out of class alike) and the identifiable share."""
+    ok = [r for r in rows if r["status"] == "ok"
+          and math.isfinite(r["flow.calibration_within_2sigma_share"])]
+    rand = [r for r in ok if r["kind"] == "random"]
+    shares = [r["flow.calibration_within_2sigma_share"] for r in rand]
+    ratios = [r["flow.sigma_over_e_c"] for r in ok]
+    median = _quantile(shares, 0.5)
+    return {
+        "n": len(ok),
+        "random_share_within_2sigma_median": median,
+        "random_share_within_2sigma_p10": _quantile(shares, 0.1),
+        "verdict_share_median_85pct": bool(median >= CALIBRATION_SHARE) if shares else None,
+        "sigma_over_e_c_min": min(ratios, default=math.nan),
+        "sigma_over_e_c_median": _quantile(ratios, 0.5),
+        "overconfident": [r["ocean"] for r in ok if r["flow.sigma_over_e_c"] < OVERCONFIDENCE],
+        "verdict_never_5x_overconfident": (all(v >= OVERCONFIDENCE for v in ratios)
+                                           if ratios else None),
+        "identifiable_share_median": _quantile([r["flow.identifiable_share"] for r in ok], 0.5),
+        "e_c_identifiable_over_e_c_median": _quantile(
+            [r["flow.e_c_identifiable_mean_mps"] / r["flow.e_c_mean_mps"] for r in ok], 0.5),
+    }
 
 
 def expected_failures(summary: dict[str, dict]) -> list[str]:
@@ -377,6 +411,23 @@ def markdown(summary: dict[str, dict], title: str) -> str:
                 f"| {floor_verdict} | {_fmt(r['baseline_over_e_c'])} "
                 f"| {_fmt(r['speed_mean_mps'])} | {_fmt(r['iterations'])} |"
             )
+    lines += ["", "Calibration of the predictive σ̂ (every ok point; random: the in-class oceans):",
+              "", "| geometry | points | random: share |v̂ − v| <= 2σ̂, median (bar >= 85 %) | p10 "
+              "| mean σ̂ / e_c: min (bar >= 0.2), median | below 0.2 | identifiable share: median "
+              "| e_c identifiable / e_c: median |", "|---|---|---|---|---|---|---|---|"]
+    for geometry, s in summary.items():
+        c = s.get("calibration")
+        if not c:
+            continue
+        share = verdict_label(c["verdict_share_median_85pct"], geometry, "calibration_share")
+        never = verdict_label(c["verdict_never_5x_overconfident"], geometry, "overconfidence")
+        lines.append(
+            f"| {geometry} | {c['n']} | {_fmt(100 * c['random_share_within_2sigma_median'])} %: "
+            f"{share} | {_fmt(100 * c['random_share_within_2sigma_p10'])} % "
+            f"| {_fmt(c['sigma_over_e_c_min'])}: {never}, {_fmt(c['sigma_over_e_c_median'])} "
+            f"| {', '.join(c['overconfident']) or 'none'} "
+            f"| {_fmt(100 * c['identifiable_share_median'])} % "
+            f"| {_fmt(c['e_c_identifiable_over_e_c_median'])} |")
     marked = expected_failures(summary)
     if marked:
         lines += ["", "Bars marked as not reproducing (they do not count as FAIL):", "", *marked]

@@ -11,7 +11,8 @@ family and the data could give:
   continued from the oracle's α — the minimum the data define in the basin of the family's best
   noise-free fit;
 * :func:`judge_against_truth`: both, as the metrics of :func:`dtrepro.metrics.oracle_metrics`
-  and :func:`dtrepro.metrics.data_floor_metrics` on the e_c grid.
+  and :func:`dtrepro.metrics.data_floor_metrics` on the e_c grid, and the calibration of the
+  estimate's predictive σ̂ (:func:`dtrepro.metrics.calibration_metrics`).
 
 No module of :mod:`dtrepro.estimation` imports this one (``tests/test_structure.py`` checks it).
 """
@@ -35,7 +36,7 @@ from dtrepro.estimation import (
     static_start_candidates,
 )
 from dtrepro.flow import RBFField
-from dtrepro.metrics import data_floor_metrics, oracle_metrics
+from dtrepro.metrics import calibration_metrics, data_floor_metrics, oracle_metrics
 from dtrepro.survey import SurveyLog
 
 # the oracle samples the true current at every ORACLE_STRIDE-th logged instant (2 s) of each track
@@ -115,10 +116,14 @@ def judge_against_truth(truth: Any, log: SurveyLog, twin: np.ndarray,
                         settings: EstimatorSettings, est: FlowEstimate, family: Any,
                         points: np.ndarray, v_true: np.ndarray, e_c_mean: float,
                         standard_error_mps: float, rng: np.random.Generator,
-                        given_alpha: Callable[[], np.ndarray]) -> dict:
+                        given_alpha: Callable[[], np.ndarray],
+                        sigma_mps: np.ndarray | None = None) -> dict:
     """The oracle's and the data floor's metrics of an estimate on the e_c grid ``points``
     (``v_true`` the true current there, ``e_c_mean`` the estimate's mean e_c, m/s): the data
-    floor minimises the objective the estimate's eq (7) carried (its peak-speed prior)."""
+    floor minimises the objective the estimate's eq (7) carried (its peak-speed prior). With
+    ``sigma_mps`` (the estimate's predictive σ̂ at ``points``,
+    :func:`dtrepro.estimation.field_uncertainty`) also its calibration against the truth
+    (:func:`dtrepro.metrics.calibration_metrics`)."""
     alpha_oracle = oracle_alpha(truth, log, settings, family, est.alpha, rng, given_alpha)
     v_oracle = RBFField(alpha_oracle).velocity(points)
     floor = data_floor(log, twin, replace(settings,
@@ -127,6 +132,8 @@ def judge_against_truth(truth: Any, log: SurveyLog, twin: np.ndarray,
                        alpha_oracle, est.start_offsets)
     v_floor = None if floor is None else RBFField(floor.alpha).velocity(points)
     oracle = oracle_metrics(v_true, v_oracle, e_c_mean, standard_error_mps)
-    return {**oracle,
+    calibration = ({} if sigma_mps is None else
+                   calibration_metrics(v_true, RBFField(est.alpha).velocity(points), sigma_mps))
+    return {**oracle, **calibration,
             **data_floor_metrics(v_true, v_floor, e_c_mean, oracle["flow.oracle_e_c_mean_mps"],
                                  est, floor)}

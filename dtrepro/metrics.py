@@ -305,6 +305,42 @@ def flow_metrics(v_true: np.ndarray, v_pred: np.ndarray, v_base: np.ndarray, est
     }
 
 
+def uncertainty_metrics(uncertainty: Any, v_pred: np.ndarray, e_c: np.ndarray,
+                        identifiable_fraction: float) -> dict:
+    """The predictive uncertainty σ̂ of the flow estimate on the grid
+    (:class:`~dtrepro.estimation.FieldUncertainty`): its mean and the means of its parts (m/s),
+    the identifiable share (points where σ̂ ≤ ``identifiable_fraction`` × the estimated speed
+    ‖v̂‖) and e_c (m/s, ``e_c`` per point) over that region (NaN where it is empty)."""
+    sigma = np.asarray(uncertainty.sigma_mps, dtype=float)
+    identifiable = sigma <= identifiable_fraction * np.linalg.norm(v_pred, axis=1)
+    e_c = np.asarray(e_c, dtype=float)
+    out = {
+        "flow.sigma_mean_mps": float(sigma.mean()),
+        "flow.sigma_fit_mean_mps": float(np.mean(uncertainty.fit_mps)),
+        "flow.sigma_twin_mean_mps": float(np.mean(uncertainty.twin_mps)),
+        "flow.sigma_misfit_mean_mps": float(np.mean(uncertainty.misfit_mps)),
+        "flow.coverage_gap_mean": float(np.mean(uncertainty.coverage_gap)),
+        "flow.misfit_scale_mps": float(uncertainty.misfit_scale_mps),
+        "flow.identifiable_share": float(identifiable.mean()),
+        "flow.e_c_identifiable_mean_mps": (float(e_c[identifiable].mean()) if identifiable.any()
+                                           else float("nan")),
+    }
+    for group, value in uncertainty.twin_group_mps.items():
+        out[f"flow.sigma_twin_{group}_mean_mps"] = float(value)
+    return out
+
+
+def calibration_metrics(v_true: np.ndarray, v_pred: np.ndarray, sigma_mps: np.ndarray) -> dict:
+    """How σ̂ (m/s, per point) measures up to the actual error ‖v̂ − v‖: the share of points
+    with ‖v̂ − v‖ ≤ 2σ̂ and mean σ̂ / mean e_c (< 1: overconfident on average)."""
+    error = field_error(v_true, v_pred)
+    sigma = np.asarray(sigma_mps, dtype=float)
+    return {
+        "flow.calibration_within_2sigma_share": float(np.mean(error <= 2.0 * sigma)),
+        "flow.sigma_over_e_c": float(sigma.mean() / max(float(error.mean()), 1e-15)),
+    }
+
+
 def oracle_metrics(v_true: np.ndarray, v_oracle: np.ndarray, e_c_mean_mps: float,
                    standard_error_mps: float) -> dict:
     """The oracle's e_c on the grid (the estimator's family fitted to the true current along

@@ -61,6 +61,8 @@ from dtrepro.config.flow import (
     RandomOceanConfig,
     SurveyConfig,
     TidalTruth,
+    TwinPriorSigma,
+    UncertaintyConfig,
     VortexTruth,
 )
 from dtrepro.config.loading import (
@@ -96,7 +98,8 @@ __all__ = [
     "ObstacleConfig", "PositiveFloat", "PositiveVec4", "RETIRED", "RandomOceanConfig",
     "Retired", "SAFE_NAME", "SAME_POINT_M", "SCENARIO_DIR", "SafetyConfig", "Scenario",
     "SensorConfig", "SimConfig", "Strict", "SurveyConfig", "SwarmConfig", "Threshold",
-    "TidalTruth", "TopologyConfig", "TwinErrorConfig", "Vec3", "VehicleConfig",
+    "TidalTruth", "TopologyConfig", "TwinErrorConfig", "TwinPriorSigma", "UncertaintyConfig",
+    "Vec3", "VehicleConfig",
     "VehicleParamsConfig", "VortexTruth", "apply_overrides", "canonical_json", "config_hash",
     "load_scenario", "read_scenario_file", "refuse_retired", "scenario_path",
     "validate_scenario",

@@ -431,6 +431,30 @@ class SurveyConfig(Strict):
         return int(round(self.duration_s / self.dt_s))
 
 
+class TwinPriorSigma(Strict):
+    """How well the twin's parameters are known, as relative standard deviations (1σ) of the
+    groups ``vehicle.twin`` perturbs. Read by the flow estimate's uncertainty only (the twin's
+    parameters are not estimated): the estimator never sees the plant's values."""
+
+    mass_fraction: NonNegFloat = Field(
+        0.05, description="rigid-body mass, the displaced volume scaled with it (the twin's trim "
+        "kept: a mass error is not read as a buoyancy error)")
+    added_mass_fraction: NonNegFloat = 0.05
+    linear_damping_fraction: NonNegFloat = 0.05
+    quadratic_damping_fraction: NonNegFloat = 0.05
+
+
+class UncertaintyConfig(Strict):
+    """The flow estimate's predictive uncertainty σ̂ on the e_c grid (``field.csv`` column
+    ``sigma_mps``): eq (7)'s own covariance, the twin's parameter uncertainty propagated through
+    the fit, and the data's misfit and coverage (docs/paper-mapping.md, 'Flow uncertainty')."""
+
+    twin_prior: TwinPriorSigma = TwinPriorSigma()
+    identifiable_sigma_fraction: PositiveFloat = Field(
+        0.1, description="a grid point is identifiable when σ̂ <= this fraction of the estimated "
+        "speed there (flow.identifiable_share, flow.e_c_identifiable_mean_mps)")
+
+
 class FlowConfig(Strict):
     truth: Literal["rbf", "vortex", "tidal", "random"] = Field(
         "rbf",
@@ -449,6 +473,7 @@ class FlowConfig(Strict):
     random: RandomOceanConfig = RandomOceanConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     survey: SurveyConfig = SurveyConfig()
+    uncertainty: UncertaintyConfig = UncertaintyConfig()
     grid_shape: Annotated[list[Annotated[int, Field(ge=2)]], Field(min_length=3, max_length=3)] = [
         17,
         19,

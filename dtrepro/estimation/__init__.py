@@ -76,7 +76,8 @@ Modules
 surface band), ``twin_model`` (the only CasADi module), ``problem`` (eq 7 residual and
 Jacobian), ``lsq`` (numpy-only damped least squares), ``segment_currents`` (local currents),
 ``static_fit`` (eq 3 fitted to current samples), ``placements`` (centre placements, P̂
-selection), ``diagnostics`` (standard errors, t-values), ``eq7`` (:func:`estimate_flow`,
+selection), ``diagnostics`` (standard errors, t-values), ``uncertainty`` (the predictive σ̂ of the
+field), ``eq7`` (:func:`estimate_flow`,
 :func:`fit_constant_current`), ``starts`` (the starts, their registry and :func:`estimate`).
 
 The estimator never reads α* or the true field: its only inputs are the log, the twin's
@@ -86,6 +87,7 @@ oracle, the data floor) is :mod:`dtrepro.flow_judge`, which no module here impor
 
 from dtrepro.estimation.diagnostics import (
     estimate_weight_t_values,
+    field_parameter_jacobian,
     field_standard_error,
 )
 from dtrepro.estimation.eq7 import (
@@ -144,15 +146,25 @@ from dtrepro.estimation.static_fit import (
     rbf_velocity_and_parameter_jacobian,
     static_fit_cost,
 )
+from dtrepro.estimation.uncertainty import (
+    TWIN_PARAMETER_GROUPS,
+    FieldUncertainty,
+    coverage_gap,
+    field_uncertainty,
+    misfit_and_coverage,
+    twin_parameter_spread,
+)
 
 __all__ = [
     "CENTRE_PLACEMENTS",
     "CentrePlacement",
     "START_STRATEGIES",
+    "TWIN_PARAMETER_GROUPS",
     "StartInputs",
     "estimate",
     "EstimationError",
     "EstimatorSettings",
+    "FieldUncertainty",
     "FamilySettings",
     "FlowEstimate",
     "LocalCurrents",
@@ -160,6 +172,7 @@ __all__ = [
     "ProjectedLayoutResidual",
     "SampleSchedule",
     "SolverSettings",
+    "coverage_gap",
     "error_rows_kept",
     "estimate_flow",
     "estimate_flow_data_start",
@@ -167,13 +180,16 @@ __all__ = [
     "estimate_flow_weights_first",
     "estimate_weight_t_values",
     "excluded_by_rule",
+    "field_parameter_jacobian",
     "field_standard_error",
+    "field_uncertainty",
     "fit_constant_current",
     "fit_rbf_to_currents",
     "in_surface_band",
     "incremental_layouts",
     "kmeans_centres",
     "local_currents",
+    "misfit_and_coverage",
     "motion_integral_errors",
     "neuron_speed_ridge",
     "rbf_velocity_and_parameter_jacobian",
@@ -184,4 +200,5 @@ __all__ = [
     "static_fit_cost",
     "static_start_candidates",
     "surface_band_exclusion",
+    "twin_parameter_spread",
 ]

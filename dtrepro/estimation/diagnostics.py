@@ -10,15 +10,12 @@ from dtrepro.estimation.results import FlowEstimate
 from dtrepro.flow import alpha_from_vector, rbf_velocity
 
 
-def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.ndarray,
-                         points: np.ndarray, step: float = 1e-6) -> np.ndarray:
-    """Standard error (m/s) of the estimated current at ``points`` (n, 3): √tr(G C Gᵀ) per point,
-    G = ∂v/∂α_free of eq (3) (central differences), C the estimate's covariance of the free
-    flow parameters (:attr:`FlowEstimate.covariance`)."""
+def field_parameter_jacobian(alpha: np.ndarray, free: np.ndarray, points: np.ndarray,
+                             step: float = 1e-6) -> np.ndarray:
+    """G = ∂v/∂α_free of eq (3) at ``points`` (n, 3), shape (n, 3, n_free), by central
+    differences (relative step ``step``)."""
     params = np.asarray(alpha, dtype=float).reshape(-1)
     idx = np.flatnonzero(np.asarray(free, dtype=bool))
-    if covariance.shape != (idx.size, idx.size):
-        raise ValueError("covariance must match the free parameters")
     grads = np.empty((len(points), 3, idx.size))
     for col, k in enumerate(idx):
         h = step * max(1.0, abs(params[k]))
@@ -27,6 +24,18 @@ def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.nda
         down[k] -= h
         grads[:, :, col] = (rbf_velocity(points, alpha_from_vector(up))
                             - rbf_velocity(points, alpha_from_vector(down))) / (2 * h)
+    return grads
+
+
+def field_standard_error(alpha: np.ndarray, covariance: np.ndarray, free: np.ndarray,
+                         points: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """Standard error (m/s) of the estimated current at ``points`` (n, 3): √tr(G C Gᵀ) per point,
+    G = ∂v/∂α_free of eq (3) (:func:`field_parameter_jacobian`), C the estimate's covariance of
+    the free flow parameters (:attr:`FlowEstimate.covariance`)."""
+    n_free = int(np.sum(np.asarray(free, dtype=bool)))
+    if covariance.shape != (n_free, n_free):
+        raise ValueError("covariance must match the free parameters")
+    grads = field_parameter_jacobian(alpha, free, points, step)
     var = np.einsum("nij,jk,nik->n", grads, covariance, grads)
     return np.sqrt(np.maximum(var, 0.0))
 

@@ -1,8 +1,8 @@
 """Stage ``flow``: survey data, the eq (4)-(7) estimate of the RBF flow field, its e_c map.
 
 Outputs in ``<out>/<scenario>/flow/``: ``alpha.json`` (true, initial, estimated α per neuron and
-the iterations), ``field.csv`` (grid points with true and predicted velocity, e_c and the
-constant-current baseline's error), ``history.csv`` (per iteration), ``metrics.json``
+the iterations), ``field.csv`` (grid points with true and predicted velocity, e_c, the
+constant-current baseline's error and the estimate's predictive σ̂ with its parts), ``history.csv`` (per iteration), ``metrics.json``
 (:func:`dtrepro.metrics.flow_metrics`); the runner draws the Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e)
 analogues from them. The estimator is given the survey log only: the guidance survey run here,
 or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
@@ -10,6 +10,7 @@ or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
 
 from __future__ import annotations
 
+import time
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -18,17 +19,18 @@ from dtrepro.config import Scenario
 from dtrepro.context import StageContext
 from dtrepro.estimation import (
     EstimatorSettings,
+    FieldUncertainty,
     FlowEstimate,
     StartInputs,
     estimate,
-    field_standard_error,
+    field_uncertainty,
     fit_constant_current,
     surface_band_exclusion,
 )
 from dtrepro.flow import RBFField, UniformField, field_on_grid
 from dtrepro.flow_judge import judge_against_truth
 from dtrepro.formation import desired_positions
-from dtrepro.metrics import field_error, flow_metrics
+from dtrepro.metrics import field_error, flow_metrics, uncertainty_metrics
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
 
@@ -111,16 +113,17 @@ def _fit(cfg: Scenario, ctx: StageContext, log: SurveyLog, twin: np.ndarray,
 
 def _identifiability_and_oracle(cfg: Scenario, ctx: StageContext, truth, log: SurveyLog,
                                 twin: np.ndarray, settings: EstimatorSettings, est: FlowEstimate,
-                                points: np.ndarray, v_true: np.ndarray, e_c_mean: float) -> dict:
+                                points: np.ndarray, v_true: np.ndarray, e_c_mean: float,
+                                uncertainty: FieldUncertainty) -> dict:
     """Metrics that say what the data determine: the estimate's standard error on the grid,
-    the oracle's e_c and the data floor's (:func:`dtrepro.flow_judge.judge_against_truth`, the
-    one place that reads the truth to judge the estimate) and the readings of the estimator's
-    family."""
+    the oracle's e_c and the data floor's and the calibration of the predictive σ̂
+    (:func:`dtrepro.flow_judge.judge_against_truth`, the one place that reads the truth to
+    judge the estimate) and the readings of the estimator's family."""
     family = cfg.flow.estimator.family
-    se = field_standard_error(est.alpha, est.covariance, est.free_mask, points)
+    se = uncertainty.fit_mps
     judged = judge_against_truth(truth, log, twin, settings, est, family, points, v_true,
                                  e_c_mean, float(se.mean()), ctx.sub_rng("oracle_start"),
-                                 lambda: initial_alpha(cfg))
+                                 lambda: initial_alpha(cfg), uncertainty.sigma_mps)
     return {
         "flow.estimate_standard_error_mps": float(se.mean()),
         **judged,
@@ -182,9 +185,24 @@ def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
     return FlowFit(truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base)
 
 
+def uncertainty_on_grid(cfg: Scenario, fit: FlowFit) -> FieldUncertainty:
+    """The estimate's predictive σ̂ on the grid (:func:`dtrepro.estimation.field_uncertainty`):
+    the twin's prior uncertainty ``flow.uncertainty.twin_prior``, the family's segment
+    lengths."""
+    prior = cfg.flow.uncertainty.twin_prior
+    fractions = {"mass": prior.mass_fraction, "added_mass": prior.added_mass_fraction,
+                 "linear_damping": prior.linear_damping_fraction,
+                 "quadratic_damping": prior.quadratic_damping_fraction}
+    return field_uncertainty(fit.log, fit.twin, fit.settings, fit.estimate, fit.points,
+                             fractions, tuple(cfg.flow.estimator.family.segment_s))
+
+
 def _estimate(cfg: Scenario, ctx: StageContext) -> None:
-    truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base = estimate_on_grid(
-        cfg, ctx)
+    fit = estimate_on_grid(cfg, ctx)
+    truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base = fit
+    started = time.perf_counter()
+    uncertainty = uncertainty_on_grid(cfg, fit)
+    uncertainty_s = time.perf_counter() - started
     alpha0 = est.initial_alpha
     e_c = field_error(v_true, v_pred)
     e_base = field_error(v_true, v_base)
@@ -200,6 +218,11 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
         "vz_pred": v_pred[:, 2],
         "e_c": e_c,
         "e_c_baseline": e_base,
+        "sigma_mps": uncertainty.sigma_mps,
+        "sigma_fit_mps": uncertainty.fit_mps,
+        "sigma_twin_mps": uncertainty.twin_mps,
+        "sigma_misfit_mps": uncertainty.misfit_mps,
+        "coverage_gap": uncertainty.coverage_gap,
     }
     ctx.writer.csv("field.csv", field)
     true_alpha = getattr(truth, "alpha", None)
@@ -222,8 +245,10 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     )
     ctx.writer.csv("history.csv", list(est.history))
     metrics = flow_metrics(v_true, v_pred, v_base, est)
+    metrics.update(uncertainty_metrics(uncertainty, v_pred, e_c,
+                                       cfg.flow.uncertainty.identifiable_sigma_fraction))
     metrics.update(_identifiability_and_oracle(cfg, ctx, truth, log, twin, settings, est, points,
-                                               v_true, float(e_c.mean())))
+                                               v_true, float(e_c.mean()), uncertainty))
     metrics["flow.samples_per_window"] = int(settings.samples_per_window)
     metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
     band = surface_band_exclusion(log, twin, settings)
@@ -234,5 +259,6 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     # wall times only here (and in the manifest): metrics.json is byte-identical across reruns
     ctx.writer.json(
         "timing.json",
-        {"estimator_s": float(est.seconds), "estimator_init_s": float(est.init_seconds)},
+        {"estimator_s": float(est.seconds), "estimator_init_s": float(est.init_seconds),
+         "uncertainty_s": float(uncertainty_s)},
     )

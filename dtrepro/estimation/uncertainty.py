@@ -1,0 +1,219 @@
+"""What the flow estimate does not know: its predictive uncertainty σ̂ (m/s) on a set of points.
+
+Eq (7)'s own covariance (:func:`dtrepro.estimation.field_standard_error`, σ̂² (LᵀL)⁺ through
+eq 3) is the spread the sensor noise alone would leave if the twin were exact, the family held
+the truth and the residuals were independent. On the surveys here none of the three holds, and
+that covariance is 5-70× smaller than the actual e_c (docs/benchmarks.md, session 15). The
+predictive uncertainty adds the two causes the data can measure, each from the log, the twin's
+parameters and the estimate only (never the truth):
+
+* **the twin's parameters** (:func:`twin_parameter_spread`): the twin's prior Ξ^DT is known only
+  to a stated relative standard deviation per group (mass, added mass, linear and quadratic
+  damping; ``flow.uncertainty.twin_prior``). Eq (7) absorbs a parameter error into the field;
+  to first order the shift is Δz = −(JᵀJ)⁺ Jᵀ Δr, Δr the residual change when the group is
+  moved by one standard deviation (central differences of the same twin replay), and the field
+  moves by G Δz (G = ∂v/∂α of eq 3). The groups are taken as independent, each common to every
+  vehicle (the twins share one prior).
+* **the data's misfit and coverage** (:func:`misfit_and_coverage`): the local currents of the
+  data start (constant currents on short segments of each track, :func:`local_currents`, with
+  their own information matrices) are a field-space view of the same log that does not go
+  through the RBF family. Their mean squared disagreement with the estimate beyond their own
+  noise, m² = mean ‖v̂(p_s) − u_s‖² − mean tr Σ_s (≥ 0), is the estimate's error where the
+  vehicles went. Away from the segments the data say nothing: there the error may be as large
+  as the current itself, A² = mean ‖u_s‖² − mean tr Σ_s. A Gaussian-process posterior variance
+  fraction f(x) ∈ [0, 1] (squared-exponential kernel of length ℓ = √2 × the estimate's
+  median width σ_p, the correlation length of a field of Gaussian neurons, nugget mean tr Σ_s / A² at the segment positions) blends the two:
+  σ²_misfit(x) = (1 − f) m² + f A². Each segment length of the family is evaluated and the
+  largest σ²_misfit per point kept.
+
+σ̂² = σ²_fit + σ²_twin + σ²_misfit. The parts are returned apart, so a figure or metric can say
+which dominates. The calibration of σ̂ against the truth (the share of points with
+|v̂ − v| ≤ 2σ̂) is judged outside the estimator, in :mod:`dtrepro.flow_judge`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from dtrepro.dynamics import THETA_INDEX
+from dtrepro.estimation.diagnostics import field_parameter_jacobian
+from dtrepro.estimation.problem import _Problem
+from dtrepro.estimation.results import FlowEstimate
+from dtrepro.estimation.sampling import _stack_errors, excluded_by_rule
+from dtrepro.estimation.segment_currents import local_currents
+from dtrepro.estimation.settings import EstimatorSettings
+from dtrepro.flow import RBFField
+from dtrepro.survey import SurveyLog
+
+_DOF = ("u", "v", "w", "r")
+#: the twin's parameter groups (``vehicle.twin``'s factors) -> the entries of θ each scales; the
+#: mass group scales the displaced volume with the mass, so the twin's trim is kept
+TWIN_PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {
+    "mass": (THETA_INDEX["mass_kg"], THETA_INDEX["volume_m3"]),
+    "added_mass": tuple(THETA_INDEX[f"added_mass_{d}"] for d in _DOF),
+    "linear_damping": tuple(THETA_INDEX[f"linear_damping_{d}"] for d in _DOF),
+    "quadratic_damping": tuple(THETA_INDEX[f"quadratic_damping_{d}"] for d in _DOF),
+}
+
+#: the correlation length of a field of Gaussian neurons of width σ_p: the autocorrelation of
+#: exp(−|x|²/2σ²) is exp(−|x|²/4σ²), a squared-exponential kernel of length √2 σ
+CORRELATION_PER_WIDTH = float(np.sqrt(2.0))
+
+
+@dataclass(frozen=True)
+class FieldUncertainty:
+    """The predictive uncertainty of an estimated current at n points and its parts (m/s).
+
+    Parameters
+    ----------
+    sigma_mps : ndarray, shape (n,)
+        σ̂ = √(σ²_fit + σ²_twin + σ²_misfit): the standard deviation of the speed error
+        ‖v̂ − v‖ that the data and the twin's prior leave (per point, all three axes).
+    fit_mps, twin_mps, misfit_mps : ndarray, shape (n,)
+        Eq (7)'s own standard error, the twin's parameter uncertainty propagated, and the
+        misfit/coverage part.
+    coverage_gap : ndarray, shape (n,)
+        f(x) ∈ [0, 1] of the segment length that gave the largest misfit part: 0 where the
+        segments determine the current, 1 where they say nothing.
+    misfit_scale_mps, far_scale_mps : float
+        m and A (the largest over the segment lengths).
+    twin_group_mps : dict
+        Mean over the points of each twin group's field shift (m/s).
+    """
+
+    sigma_mps: np.ndarray
+    fit_mps: np.ndarray
+    twin_mps: np.ndarray
+    misfit_mps: np.ndarray
+    coverage_gap: np.ndarray
+    misfit_scale_mps: float
+    far_scale_mps: float
+    twin_group_mps: dict
+
+
+def _estimate_problem(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                      estimate: FlowEstimate) -> tuple[_Problem, np.ndarray]:
+    """Eq (7)'s problem at the estimate (its free parameters, start offsets, prior rows) and z."""
+    params = np.asarray(estimate.alpha, dtype=float).reshape(-1)
+    problem = _Problem(log, twin_theta, settings, "rbf", params, estimate.free_mask)
+    offsets = np.asarray(estimate.start_offsets).ravel() if settings.estimate_start else []
+    return problem, np.concatenate([params[estimate.free_mask], offsets])
+
+
+def _residual_with_twin(problem: _Problem, log: SurveyLog, twin_theta: np.ndarray,
+                        settings: EstimatorSettings, z: np.ndarray) -> np.ndarray:
+    """Eq (7)'s residual at z with another twin's parameters: the same rows (data-validity rule
+    and weights of ``problem``), the replay of ``twin_theta``."""
+    params, offsets = problem.split(z)
+    other = _Problem(log, twin_theta, settings, "rbf", problem.params0, problem.free)
+    positions = other.model.positions(params, offsets)
+    r = (_stack_errors(positions - problem.p_bar, problem.slots) - problem.delta_e)
+    r = r[problem.kept_rows]
+    if offsets is not None:
+        r = np.concatenate([r, offsets.ravel()])
+    r = problem.row_weights * r
+    if problem.n_prior:
+        r = np.concatenate([r, problem.prior_rows(params)[0]])
+    return r
+
+
+def twin_parameter_spread(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                          estimate: FlowEstimate, points: np.ndarray,
+                          fractions: Mapping[str, float],
+                          field_jacobian: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Standard deviation (m/s) of the estimated current at ``points`` (n, 3) from the twin's
+    parameter uncertainty (``fractions``: group of :data:`TWIN_PARAMETER_GROUPS` -> relative
+    1σ), to first order: each group moved by ±1σ, the residual change Δr by central
+    differences, the fit's shift Δz = −(JᵀJ)⁺ Jᵀ Δr, the field's G Δz; groups independent.
+
+    Returns the per-point standard deviation and each group's mean field shift (m/s).
+    """
+    theta = np.array(np.broadcast_to(twin_theta, (log.n_vehicles, np.shape(twin_theta)[-1])),
+                     dtype=float)
+    problem, z = _estimate_problem(log, theta, settings, estimate)
+    _, jac = problem.residual_and_jacobian(z)
+    normal_inverse = np.linalg.pinv(jac.T @ jac, hermitian=True)
+    grads = (field_parameter_jacobian(estimate.alpha, estimate.free_mask, points)
+             if field_jacobian is None else field_jacobian)
+    variance = np.zeros(len(points))
+    groups: dict[str, float] = {}
+    for name, fraction in fractions.items():
+        if fraction <= 0:
+            groups[name] = 0.0
+            continue
+        index = list(TWIN_PARAMETER_GROUPS[name])
+        moved = []
+        for sign in (1.0, -1.0):
+            other = theta.copy()
+            other[:, index] *= 1.0 + sign * fraction
+            moved.append(_residual_with_twin(problem, log, other, settings, z))
+        delta_r = 0.5 * (moved[0] - moved[1])
+        delta_z = -normal_inverse @ (jac.T @ delta_r)
+        shift = np.einsum("nij,j->ni", grads, delta_z[: problem.n_free])
+        variance += np.sum(shift**2, axis=1)
+        groups[name] = float(np.linalg.norm(shift, axis=1).mean())
+    return np.sqrt(variance), groups
+
+
+def coverage_gap(samples: np.ndarray, points: np.ndarray, length_m: float,
+                 nugget: float) -> np.ndarray:
+    """f(x) = 1 − k(x)ᵀ (K + nugget I)⁻¹ k(x) ∈ [0, 1] of a unit-variance squared-exponential
+    Gaussian process of length ``length_m`` observed at ``samples`` (m, (s, 3)) with relative
+    noise variance ``nugget``: the share of the prior variance left at ``points`` (n, 3)."""
+    def kernel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        d2 = np.sum((a[:, None, :] - b[None, :, :]) ** 2, axis=2)
+        return np.exp(-0.5 * d2 / length_m**2)
+
+    gram = kernel(samples, samples) + max(nugget, 1e-9) * np.eye(len(samples))
+    cross = kernel(points, samples)
+    solved = np.linalg.solve(gram, cross.T)
+    return np.clip(1.0 - np.einsum("ns,sn->n", cross, solved), 0.0, 1.0)
+
+
+def misfit_and_coverage(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                        estimate: FlowEstimate, points: np.ndarray,
+                        segment_s: tuple[float, ...]
+                        ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """σ_misfit (m/s) at ``points``: (1 − f) m² + f A² per segment length, the largest kept
+    (module docstring). Returns σ_misfit, that length's f, and the largest m and A (m/s)."""
+    field = RBFField(np.asarray(estimate.alpha, dtype=float))
+    length_m = CORRELATION_PER_WIDTH * float(np.median(np.asarray(estimate.alpha)[:, 4]))
+    excluded = excluded_by_rule(log, twin_theta, settings)
+    best = (np.zeros(len(points)), np.zeros(len(points)))
+    scale = far = 0.0
+    for seconds in segment_s:
+        samples = local_currents(log, twin_theta, float(seconds), settings.axis_weights,
+                                 excluded=excluded)
+        noise = float(np.mean(np.trace(np.linalg.inv(samples.information), axis1=1, axis2=2)))
+        misfit = field.velocity(samples.positions) - samples.currents
+        m2 = max(float(np.mean(np.sum(misfit**2, axis=1))) - noise, 0.0)
+        a2 = max(float(np.mean(np.sum(samples.currents**2, axis=1))) - noise, 0.0)
+        gap = coverage_gap(samples.positions, points, length_m, noise / max(a2, 1e-12))
+        variance = (1.0 - gap) * m2 + gap * a2
+        scale, far = max(scale, np.sqrt(m2)), max(far, np.sqrt(a2))
+        if variance.sum() >= best[0].sum():
+            best = (variance, gap)
+    return np.sqrt(best[0]), best[1], float(scale), float(far)
+
+
+def field_uncertainty(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                      estimate: FlowEstimate, points: np.ndarray,
+                      twin_fractions: Mapping[str, float],
+                      segment_s: tuple[float, ...]) -> FieldUncertainty:
+    """The predictive uncertainty of ``estimate``'s current at ``points`` (n, 3) (module
+    docstring): eq (7)'s covariance, the twin's parameter spread (``twin_fractions``, relative
+    1σ per group) and the local currents' misfit and coverage (segment lengths ``segment_s``,
+    s)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    grads = field_parameter_jacobian(estimate.alpha, estimate.free_mask, points)
+    cov = np.asarray(estimate.covariance, dtype=float)
+    fit = np.sqrt(np.maximum(np.einsum("nij,jk,nik->n", grads, cov, grads), 0.0))
+    twin, groups = twin_parameter_spread(log, twin_theta, settings, estimate, points,
+                                         twin_fractions, grads)
+    misfit, gap, scale, far = misfit_and_coverage(log, twin_theta, settings, estimate, points,
+                                                  tuple(segment_s))
+    sigma = np.sqrt(fit**2 + twin**2 + misfit**2)
+    return FieldUncertainty(sigma, fit, twin, misfit, gap, scale, far, groups)
