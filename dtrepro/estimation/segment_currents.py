@@ -46,6 +46,9 @@ class LocalCurrents:
     excluded_segments : int
         Segments holding a sample the data-validity rule excludes (``excluded`` of
         :func:`local_currents`), not fitted.
+    segments : ndarray of int, shape (n_seg, 2), optional
+        Each kept segment's vehicle and first step in the log (two fits of logs with the same
+        steps are compared segment by segment through it).
     """
 
     positions: np.ndarray
@@ -55,6 +58,7 @@ class LocalCurrents:
     iterations: int
     dropped_segments: int = 0
     excluded_segments: int = 0
+    segments: np.ndarray | None = None
 
 
 def local_currents(
@@ -153,6 +157,7 @@ def local_currents(
         iterations=iterations,
         dropped_segments=int(n_seg - np.count_nonzero(kept)),
         excluded_segments=int(np.count_nonzero(out)),
+        segments=np.stack([vehicles, starts], axis=1)[kept],
     )
 
 

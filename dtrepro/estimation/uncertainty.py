@@ -17,14 +17,17 @@ parameters and the estimate only (never the truth):
 * **the data's misfit and coverage** (:func:`misfit_and_coverage`): the local currents of the
   data start (constant currents on short segments of each track, :func:`local_currents`, with
   their own information matrices) are a field-space view of the same log that does not go
-  through the RBF family. Their mean squared disagreement with the estimate beyond their own
-  noise, m² = mean ‖v̂(p_s) − u_s‖² − mean tr Σ_s (≥ 0), is the estimate's error where the
-  vehicles went. Away from the segments the data say nothing: there the error may be as large
-  as the current itself, A² = mean ‖u_s‖² − mean tr Σ_s. A Gaussian-process posterior variance
-  fraction f(x) ∈ [0, 1] (squared-exponential kernel of length ℓ = √2 × the estimate's
-  median width σ_p, the correlation length of a field of Gaussian neurons, nugget mean tr Σ_s / A² at the segment positions) blends the two:
-  σ²_misfit(x) = (1 − f) m² + f A². Each segment length of the family is evaluated and the
-  largest σ²_misfit per point kept.
+  through the RBF family. Their mean squared disagreement with the local currents of the
+  estimate's own noise-free replay (:func:`estimate_replay`, fitted the same way so the segment
+  fit's own bias cancels) beyond their noise, m² = mean ‖û_s − u_s‖² − mean tr Σ_s (≥ 0), is
+  the estimate's error where the vehicles went. Away from the segments the data say nothing:
+  there the error may be as large as the current itself, A² = mean ‖u_s‖² − mean tr Σ_s. A
+  Gaussian-process posterior variance fraction f(x) ∈ [0, 1] (squared-exponential kernel of
+  length ℓ = √2 × the estimate's median width σ_p, the correlation length of a field of
+  Gaussian neurons; observed at the segment positions, a jitter nugget only: f says where
+  the segments are, not how noisy their currents are) blends the
+  two: σ²_misfit(x) = (1 − f) m² + f A². Of the family's segment lengths the one giving the
+  largest σ²_misfit over the points is kept.
 
 σ̂² = σ²_fit + σ²_twin + σ²_misfit. The parts are returned apart, so a figure or metric can say
 which dominates. The calibration of σ̂ against the truth (the share of points with
@@ -42,10 +45,10 @@ from dtrepro.dynamics import THETA_INDEX
 from dtrepro.estimation.diagnostics import field_parameter_jacobian
 from dtrepro.estimation.problem import _Problem
 from dtrepro.estimation.results import FlowEstimate
-from dtrepro.estimation.sampling import _stack_errors, excluded_by_rule
-from dtrepro.estimation.segment_currents import local_currents
+from dtrepro.estimation.sampling import SampleSchedule, _stack_errors, excluded_by_rule
+from dtrepro.estimation.segment_currents import LocalCurrents, local_currents
 from dtrepro.estimation.settings import EstimatorSettings
-from dtrepro.flow import RBFField
+from dtrepro.estimation.twin_model import _TwinModel
 from dtrepro.survey import SurveyLog
 
 _DOF = ("u", "v", "w", "r")
@@ -61,6 +64,10 @@ TWIN_PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {
 #: the correlation length of a field of Gaussian neurons of width σ_p: the autocorrelation of
 #: exp(−|x|²/2σ²) is exp(−|x|²/4σ²), a squared-exponential kernel of length √2 σ
 CORRELATION_PER_WIDTH = float(np.sqrt(2.0))
+#: the coverage gap's relative nugget: f measures where the segments are, not how noisy their
+#: currents are (the noise is eq 7's covariance's part); a jitter that keeps K + nugget I
+#: positive definite for segments much closer than ℓ
+COVERAGE_NUGGET = 1e-6
 
 
 @dataclass(frozen=True)
@@ -79,7 +86,7 @@ class FieldUncertainty:
         f(x) ∈ [0, 1] of the segment length that gave the largest misfit part: 0 where the
         segments determine the current, 1 where they say nothing.
     misfit_scale_mps, far_scale_mps : float
-        m and A (the largest over the segment lengths).
+        m and A of the segment length that gave the misfit part.
     twin_group_mps : dict
         Mean over the points of each twin group's field shift (m/s).
     """
@@ -173,30 +180,63 @@ def coverage_gap(samples: np.ndarray, points: np.ndarray, length_m: float,
     return np.clip(1.0 - np.einsum("ns,sn->n", cross, solved), 0.0, 1.0)
 
 
+def estimate_replay(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                    estimate: FlowEstimate) -> SurveyLog:
+    """The log the twin would have recorded under the estimated current: eq (7)'s own model
+    (the same thrust, heading and current lookup, the estimated start offsets) replayed at every
+    step, noise free — what the estimate predicts the data to be."""
+    k = log.n_steps
+    steps = np.arange(1, k + 1)
+    schedule = SampleSchedule(np.array([k]), steps[None, :], steps[None, :], ())
+    params = np.asarray(estimate.alpha, dtype=float).reshape(-1)
+    model = _TwinModel(log, twin_theta, schedule, "rbf", params.size, (), False,
+                       settings.backend, settings.current_at)
+    offsets = np.asarray(estimate.start_offsets, dtype=float) if settings.estimate_start else None
+    start = log.position_meas[0] + (0.0 if offsets is None else offsets)
+    positions = np.concatenate([start[None], model.positions(params, offsets).transpose(1, 0, 2)])
+    return SurveyLog(log.t, positions, log.yaw_meas, log.tau_applied, log.initial_velocity, log.dt)
+
+
+def _common_segments(a: LocalCurrents, b: LocalCurrents) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into ``a`` and ``b`` of the segments both kept (same vehicle, same first step)."""
+    keys_a = [tuple(row) for row in np.asarray(a.segments)]
+    where_b = {tuple(row): j for j, row in enumerate(np.asarray(b.segments))}
+    pairs = [(i, where_b[key]) for i, key in enumerate(keys_a) if key in where_b]
+    index = np.array(pairs, dtype=int).reshape(-1, 2)
+    return index[:, 0], index[:, 1]
+
+
 def misfit_and_coverage(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
                         estimate: FlowEstimate, points: np.ndarray,
                         segment_s: tuple[float, ...]
                         ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """σ_misfit (m/s) at ``points``: (1 − f) m² + f A² per segment length, the largest kept
-    (module docstring). Returns σ_misfit, that length's f, and the largest m and A (m/s)."""
-    field = RBFField(np.asarray(estimate.alpha, dtype=float))
+    (module docstring). The local currents of the data are compared with those of the
+    estimate's own replay (:func:`estimate_replay`) fitted the same way, so the segment fit's
+    own bias (a constant current over a segment of a varying current, the heading's coupling)
+    cancels. Returns σ_misfit, and f, m and A (m/s) of the length that gave it."""
     length_m = CORRELATION_PER_WIDTH * float(np.median(np.asarray(estimate.alpha)[:, 4]))
     excluded = excluded_by_rule(log, twin_theta, settings)
-    best = (np.zeros(len(points)), np.zeros(len(points)))
-    scale = far = 0.0
+    replay = estimate_replay(log, twin_theta, settings, estimate)
+    best = (np.zeros(len(points)), np.zeros(len(points)), 0.0, 0.0)
     for seconds in segment_s:
-        samples = local_currents(log, twin_theta, float(seconds), settings.axis_weights,
-                                 excluded=excluded)
-        noise = float(np.mean(np.trace(np.linalg.inv(samples.information), axis1=1, axis2=2)))
-        misfit = field.velocity(samples.positions) - samples.currents
+        data = local_currents(log, twin_theta, float(seconds), settings.axis_weights,
+                              excluded=excluded)
+        predicted = local_currents(replay, twin_theta, float(seconds), settings.axis_weights,
+                                   excluded=excluded)
+        mine, theirs = _common_segments(data, predicted)
+        if mine.size == 0:
+            continue
+        noise = float(np.mean(np.trace(np.linalg.inv(data.information[mine]), axis1=1,
+                                       axis2=2)))
+        misfit = data.currents[mine] - predicted.currents[theirs]
         m2 = max(float(np.mean(np.sum(misfit**2, axis=1))) - noise, 0.0)
-        a2 = max(float(np.mean(np.sum(samples.currents**2, axis=1))) - noise, 0.0)
-        gap = coverage_gap(samples.positions, points, length_m, noise / max(a2, 1e-12))
+        a2 = max(float(np.mean(np.sum(data.currents[mine] ** 2, axis=1))) - noise, 0.0)
+        gap = coverage_gap(data.positions[mine], points, length_m, COVERAGE_NUGGET)
         variance = (1.0 - gap) * m2 + gap * a2
-        scale, far = max(scale, np.sqrt(m2)), max(far, np.sqrt(a2))
         if variance.sum() >= best[0].sum():
-            best = (variance, gap)
-    return np.sqrt(best[0]), best[1], float(scale), float(far)
+            best = (variance, gap, float(np.sqrt(m2)), float(np.sqrt(a2)))
+    return np.sqrt(best[0]), best[1], best[2], best[3]
 
 
 def field_uncertainty(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,

@@ -2,7 +2,8 @@
 
 Outputs in ``<out>/<scenario>/flow/``: ``alpha.json`` (true, initial, estimated α per neuron and
 the iterations), ``field.csv`` (grid points with true and predicted velocity, e_c, the
-constant-current baseline's error and the estimate's predictive σ̂ with its parts), ``history.csv`` (per iteration), ``metrics.json``
+constant-current baseline's error and the predictive σ̂ with its parts), ``history.csv`` (per
+iteration), ``metrics.json``
 (:func:`dtrepro.metrics.flow_metrics`); the runner draws the Fig 2(c)-(e) / 5(c)-(e) / 7(c)-(e)
 analogues from them. The estimator is given the survey log only: the guidance survey run here,
 or (``flow.survey.source: swarm``) ``survey/log.json`` of the ``survey`` stage.
