@@ -444,6 +444,7 @@ class ScenarioReport:
     figures: list[Path]
     readings: list[ReadingRow] | None
     notes: list[str] = field(default_factory=list)
+    flow_uncertainty: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def name(self) -> str:
@@ -460,6 +461,33 @@ def _manifest(scenario_dir: Path) -> dict[str, Any] | None:
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise ReportError(f"{path}: not valid JSON ({exc.msg})") from None
+
+
+#: the flow stage's uncertainty metrics the report shows, in order: metrics.json key -> label
+FLOW_UNCERTAINTY_LINES: tuple[tuple[str, str], ...] = (
+    ("flow.e_c_mean_mps", "e_c over the whole grid (m/s, the paper's metric)"),
+    ("flow.e_c_identifiable_mean_mps", "e_c over the identifiable region (m/s)"),
+    ("flow.identifiable_share", "identifiable share of the grid (σ̂ ≤ the stated fraction of "
+                                "the estimated speed)"),
+    ("flow.sigma_mean_mps", "mean predictive σ̂ (m/s)"),
+    ("flow.calibration_within_2sigma_share", "share of the grid with |v̂ − v| ≤ 2σ̂"),
+    ("flow.sigma_over_e_c", "mean σ̂ / mean e_c"),
+)
+
+
+def flow_uncertainty_lines(scenario_dir: Path) -> list[tuple[str, str]]:
+    """(label, value) of :data:`FLOW_UNCERTAINTY_LINES` from ``flow/metrics.json`` (empty when
+    the run has none, or its flow stage predates the predictive σ̂)."""
+    import json
+
+    path = Path(scenario_dir) / "flow" / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return []
+    if "flow.sigma_mean_mps" not in metrics:
+        return []
+    return [(label, format_number(metrics.get(key))) for key, label in FLOW_UNCERTAINTY_LINES]
 
 
 def _group_is_config(cfg: Scenario, group: str) -> bool:
@@ -531,7 +559,8 @@ def build_scenario_report(
     if readings is not None and readings.rows(cfg.name):
         reading_rows = _reading_rows(cfg, readings, groups)
     figures = sorted(scenario_dir.rglob("*.png")) if scenario_dir.is_dir() else []
-    return ScenarioReport(cfg, scenario_dir, manifest, groups, figures, reading_rows, notes)
+    return ScenarioReport(cfg, scenario_dir, manifest, groups, figures, reading_rows, notes,
+                          flow_uncertainty_lines(scenario_dir))
 
 
 def _yaml_text(value: Any) -> str:
@@ -779,6 +808,9 @@ def _md_scenario(report: ScenarioReport, report_dir: Path) -> list[str]:
     lines += ["Equations each claim rests on: " + "; ".join(
         f"{g.claim.key}: " + (", ".join(_md_section_link(s) for s in g.sections) or "—")
         for g in report.groups), ""]
+    if report.flow_uncertainty:
+        lines += ["### Flow estimate: what the data determine", ""]
+        lines += [f"- {label}: {value}" for label, value in report.flow_uncertainty] + [""]
     if report.readings is not None:
         lines += ["### Readings", "",
                   "Cells: points on which every threshold of the claim passed / points · median "
@@ -1063,9 +1095,12 @@ def _html_scenario(report: ScenarioReport, context: ReportContext) -> str:
     figures = _html_figures(report.figures, report.scenario_dir, context)
     judged = any(r.band is not None and r.check is not None for g in report.groups for r in g.rows)
     fragile = f'<p class="note">{_e(_fragile_text(report))}</p>' if judged else ""
+    uncertainty = ("<h3>Flow estimate: what the data determine</h3><ul>" + "".join(
+        f"<li>{_e(label)}: {_e(value)}</li>" for label, value in report.flow_uncertainty)
+        + "</ul>") if report.flow_uncertainty else ""
     return (f'<section id="scenario-{_e(report.name)}"><h2>{_e(report.name)}</h2>'
             f"<p>{_e(report.cfg.description)}</p>{notes}<h3>Claims</h3>{_html_claims(report)}"
-            f"{fragile}"
+            f"{fragile}{uncertainty}"
             f"{_html_reading_table(report)}{_html_run(report)}"
             f"<h3>Figures</h3>{figures or '<p>No figures.</p>'}</section>")
 

@@ -244,8 +244,11 @@ def run_survey(
         Plant parameters (eq 1), see :data:`dtrepro.dynamics.THETA_NAMES`.
     true_field : FlowField
         The true current (read here, by the simulated world; never by the estimator).
-    start_positions, goal_positions : ndarray, shape (N, 3)
-        Start (at rest) and goal positions (m).
+    start_positions : ndarray, shape (N, 3)
+        Start positions (at rest) (m).
+    goal_positions : ndarray, shape (N, 3) or (K, N, 3)
+        Goal positions (m): one per vehicle, or one per vehicle and step (a plan's carrot,
+        :mod:`dtrepro.survey_plan`).
     duration_s, dt : float
         Survey length and step (s); the plant is integrated with RK4 (surface model on) and τ is
         held over each step.
@@ -272,9 +275,10 @@ def run_survey(
     start = np.asarray(start_positions, dtype=float)
     goal = np.asarray(goal_positions, dtype=float)
     n = start.shape[0]
-    if start.shape != (n, 3) or goal.shape != (n, 3):
-        raise ValueError("start_positions and goal_positions must have shape (N, 3)")
     n_steps = int(round(duration_s / dt))
+    if start.shape != (n, 3) or goal.shape not in ((n, 3), (n_steps, n, 3)):
+        raise ValueError("start_positions must have shape (N, 3) and goal_positions (N, 3) or "
+                         "(K, N, 3)")
     if n_steps < 1:
         raise ValueError("duration_s must cover at least one step")
     theta = np.asarray(plant_theta, dtype=float)
@@ -314,7 +318,8 @@ def run_survey(
             vel_est += blend * ((p_m - positions[k - 1]) / dt - vel_est)
             rate_est += blend * (_wrap(yaw_m - yaws[k - 1]) / dt - rate_est)
         tau = dyn.saturate_thrust(
-            gains.thrust(goal, p_m, yaw_m, yaw_ref, vel_est, rate_est), limits)
+            gains.thrust(goal if goal.ndim == 2 else goal[k], p_m, yaw_m, yaw_ref, vel_est,
+                         rate_est), limits)
         taus[k] = tau
         if stepper is None:
             x = dyn.rk4_step(x, tau, dt, theta, flow_fn, t=k * dt, surface=True)

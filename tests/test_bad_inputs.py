@@ -223,6 +223,22 @@ FORMATION = [
 ]
 
 # physically meaningless values, refused by a bound derived from the model
+SURVEY_PLAN = [
+    ("coverage-legs-beyond-the-survey",
+     ["pool", *_s("flow.survey.plan=coverage", "flow.survey.coverage_legs=2")],
+     "flow.survey.coverage_legs: 2 legs need"),
+    ("coverage-region-above-the-goal-depth",
+     ["pool", *_s("flow.survey.plan=coverage", "flow.survey.max_goal_depth_m=-3.0")],
+     "flow.survey.max_goal_depth_m: -3 m is below the whole operating region"),
+    ("coverage-legs-zero",
+     ["pool", *_s("flow.survey.plan=coverage", "flow.survey.coverage_legs=0")],
+     "flow.survey.coverage_legs: Input should be greater than or equal to 1"),
+    ("uncertainty-negative-twin-prior",
+     ["pool", *_s("flow.uncertainty.twin_prior.mass_fraction=-0.1")],
+     "flow.uncertainty.twin_prior.mass_fraction: Input should be greater than or equal to 0"),
+]
+
+
 PHYSICS = [
     ("volume-cannot-hold-depth", ["pool", *_s("vehicle.plant.volume_m3=1e-6")],
      "vehicle.plant.volume_m3: 1e-06 m³ gives buoyancy B = 0.00982 N against weight W = 132.6 N"),
@@ -307,7 +323,7 @@ ALTERNATIVES = [
 ]
 
 CASES = (OVERRIDE_PATHS + TYPES_AND_FINITE + RANGES + GEOMETRY + SAMPLING_AND_CAP + SIZING + CHANNEL
-         + FORMATION + PHYSICS + NAMES + ALTERNATIVES)
+         + FORMATION + SURVEY_PLAN + PHYSICS + NAMES + ALTERNATIVES)
 
 
 def test_the_corpus_is_large_enough():

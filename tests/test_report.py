@@ -617,3 +617,25 @@ def test_channel_sweep_gives_the_energy_claim_on_both_channels(fake, tmp_path):
     assert report.CHANNEL_TITLE.split(" (")[0] in html_path.read_text()
     with pytest.raises(report.ReportError, match="--channel"):
         report.write_report(["pool"], out, channel_dir=tmp_path / "nothing")
+
+
+def test_the_flow_estimates_uncertainty_is_shown_beside_its_e_c(tmp_path):
+    """Item 5 of issue 27: e_c over the whole grid and over the identifiable region, with the
+    σ̂ it rests on, from flow/metrics.json; absent (no section) for a run without σ̂."""
+    out = tmp_path / "results"
+    _fake_run(out, "pool", np.random.default_rng(3))
+    path = out / "pool" / "flow" / "metrics.json"
+    assert report.flow_uncertainty_lines(out / "pool") == []
+    metrics = json.loads(path.read_text())
+    metrics.update({"flow.e_c_mean_mps": 6.0e-4, "flow.e_c_identifiable_mean_mps": 4.5e-4,
+                    "flow.identifiable_share": 0.35, "flow.sigma_mean_mps": 7.6e-3,
+                    "flow.calibration_within_2sigma_share": 1.0, "flow.sigma_over_e_c": 12.7})
+    path.write_text(json.dumps(metrics))
+    html_path, md_path = report.write_report(["pool"], out, None, None)
+    md = md_path.read_text()
+    section = md.split("### Flow estimate: what the data determine\n", 1)[1].split("###", 1)[0]
+    assert "- e_c over the whole grid (m/s, the paper's metric): 0.0006" in section
+    assert "- e_c over the identifiable region (m/s): 0.00045" in section
+    assert "identifiable share of the grid" in section and ": 0.35" in section
+    assert "mean σ̂ / mean e_c: 12.7" in section
+    assert "e_c over the identifiable region (m/s): 0.00045" in html_path.read_text()

@@ -375,6 +375,16 @@ class SurveyConfig(Strict):
         description="guidance: stand-in PD towards the formation; swarm: the first duration_s of "
         "the learned swarm's own run (no-dt exchange, controllers without any current knowledge)",
     )
+    plan: Literal["formation", "coverage"] = Field(
+        "formation",
+        description="source 'guidance': where the AUVs go. 'formation' = each heads for its "
+        "desired position at the target; 'coverage' = the operating region (where e_c is "
+        "evaluated) shared out in strips across x, coverage_legs legs along y per AUV, each a "
+        "diagonal in depth, flown by a carrot at guidance_max_speed_mps (dtrepro/survey_plan.py)",
+    )
+    coverage_legs: int = Field(
+        1, ge=1, description="plan 'coverage': legs per AUV across its strip; refused when the "
+        "longest path does not fit duration_s at guidance_max_speed_mps")
     duration_s: PositiveFloat = 60.0
     dt_s: PositiveFloat = 0.05
     guidance_kp_n_per_m: PositiveFloat = Field(100.0, description="stand-in survey guidance P gain")

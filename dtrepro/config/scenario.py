@@ -126,8 +126,29 @@ class Scenario(Strict):
         _check_sampling(self)
         _check_degree_cap(self)
         _check_channel(self)
+        _check_survey_plan(self)
         self.energy.check_path_exponent(workspace_diagonal_m(self))
         return self
+
+
+def _check_survey_plan(cfg: Scenario) -> None:
+    """A coverage survey's legs fit its duration at the guidance's speed and stay in the
+    operating region (:func:`dtrepro.survey_plan.coverage_track_problem`)."""
+    survey = cfg.flow.survey
+    if survey.plan != "coverage":
+        return
+    import numpy as np
+
+    from dtrepro.survey_plan import coverage_track_problem, operating_box
+
+    starts = np.asarray(cfg.swarm.start_positions_m, dtype=float)
+    lower, upper = operating_box(np.vstack([starts, np.asarray(cfg.swarm.desired_positions_m())]),
+                                 np.asarray(cfg.flow.grid_margin_m))
+    problem = coverage_track_problem(starts, lower, upper, survey.coverage_legs,
+                                     survey.max_goal_depth_m, survey.guidance_max_speed_mps,
+                                     survey.duration_s)
+    if problem is not None:
+        raise FieldRuleError(*problem)
 
 
 def _check_channel(cfg: Scenario) -> None:

@@ -34,6 +34,7 @@ from dtrepro.formation import desired_positions
 from dtrepro.metrics import field_error, flow_metrics, uncertainty_metrics
 from dtrepro.stages import common
 from dtrepro.survey import GuidanceGains, SensorNoise, SurveyLog, run_survey
+from dtrepro.survey_plan import carrot_goals, coverage_path, operating_box
 
 
 def initial_alpha(cfg: Scenario) -> np.ndarray:
@@ -55,21 +56,32 @@ def operating_region(cfg: Scenario) -> tuple[np.ndarray, np.ndarray]:
             desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m),
         ]
     )
-    margin = np.asarray(cfg.flow.grid_margin_m)
-    lower, upper = pts.min(axis=0) - margin, pts.max(axis=0) + margin
-    upper[2] = min(upper[2], 0.0)
-    return lower, upper
+    return operating_box(pts, np.asarray(cfg.flow.grid_margin_m))
+
+
+def survey_goals(cfg: Scenario) -> np.ndarray:
+    """The survey's goals (``flow.survey.plan``, :mod:`dtrepro.survey_plan`): the desired
+    positions in the formation (N, 3), depth kept at or below ``max_goal_depth_m``
+    ("formation"), or each AUV's carrot along its coverage legs at every step (K, N, 3)."""
+    survey = cfg.flow.survey
+    if survey.plan == "coverage":
+        lower, upper = operating_region(cfg)
+        paths = coverage_path(np.asarray(cfg.swarm.start_positions_m), lower, upper,
+                              survey.coverage_legs, survey.max_goal_depth_m)
+        return carrot_goals(paths, survey.guidance_max_speed_mps, survey.dt_s, survey.n_steps)
+    goals = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
+    goals[:, 2] = np.minimum(goals[:, 2], survey.max_goal_depth_m)
+    return goals
 
 
 def guidance_log(cfg: Scenario, ctx: StageContext, truth) -> SurveyLog:
-    """Survey data from the stand-in guidance towards the formation at the target."""
-    goals = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
-    goals[:, 2] = np.minimum(goals[:, 2], cfg.flow.survey.max_goal_depth_m)
+    """Survey data from the stand-in guidance along the plan ``flow.survey.plan``
+    (:func:`survey_goals`)."""
     return run_survey(
         common.plant_theta(cfg),
         truth,
         np.asarray(cfg.swarm.start_positions_m),
-        goals,
+        survey_goals(cfg),
         cfg.flow.survey.duration_s,
         cfg.flow.survey.dt_s,
         SensorNoise.from_config(cfg.sensors),
