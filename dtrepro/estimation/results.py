@@ -79,6 +79,9 @@ class FlowEstimate:
     prior_peak_speed_mps, prior_residual_scale : float
         The peak-speed prior eq (7) carried (:attr:`EstimatorSettings.prior_peak_speed_mps`;
         0: none), so a reference run (the data floor) can minimise the same objective.
+    local_currents : dict
+        Data start: its local currents per segment length (s -> :class:`LocalCurrents`), kept
+        for the predictive uncertainty (:func:`dtrepro.estimation.field_uncertainty`).
     """
 
     alpha: np.ndarray
@@ -107,6 +110,7 @@ class FlowEstimate:
     dropped_segments: int = 0
     prior_peak_speed_mps: float = 0.0
     prior_residual_scale: float = 1.0
+    local_currents: dict = field(default_factory=dict)
 
     @property
     def residual_variance(self) -> float:

@@ -272,9 +272,11 @@ def estimate_flow_data_start(
     offsets: list[np.ndarray | None] = []
     init_iterations = dropped = 0
     fastest_mps = 0.0
+    samples_by_length = {}
     for length in lengths:
         samples = local_currents(log, twin_theta, float(length), settings.axis_weights,
                                  excluded=excluded_by_rule(log, twin_theta, settings))
+        samples_by_length[float(length)] = samples
         init_iterations += samples.iterations
         dropped += samples.dropped_segments
         fastest_mps = max(fastest_mps, float(np.linalg.norm(samples.currents, axis=1).max()))
@@ -300,6 +302,7 @@ def estimate_flow_data_start(
         selection_criterion=criterion,
         frozen_neurons=np.flatnonzero(frozen),
         dropped_segments=dropped,
+        local_currents=samples_by_length,
     )
 
 

@@ -220,8 +220,10 @@ def misfit_and_coverage(log: SurveyLog, twin_theta: np.ndarray, settings: Estima
     replay = estimate_replay(log, twin_theta, settings, estimate)
     best = (np.zeros(len(points)), np.zeros(len(points)), 0.0, 0.0)
     for seconds in segment_s:
-        data = local_currents(log, twin_theta, float(seconds), settings.axis_weights,
-                              excluded=excluded)
+        data = estimate.local_currents.get(float(seconds))  # the data start's own
+        if data is None:
+            data = local_currents(log, twin_theta, float(seconds), settings.axis_weights,
+                                  excluded=excluded)
         predicted = local_currents(replay, twin_theta, float(seconds), settings.axis_weights,
                                    excluded=excluded)
         mine, theirs = _common_segments(data, predicted)
