@@ -228,7 +228,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "root": ("__init__",),
     "settings": ("config", "readings", "sizing"),
     "files": ("context",),
-    "models": ("dynamics", "flow", "formation", "energy", "backend"),
+    "models": ("dynamics", "flow", "formation", "survey_plan", "energy", "backend"),
     "algorithms": ("estimation", "survey", "topology", "_topology_*", "topology_io", "irl",
                    "control", "twin", "compiled", "oceans", "barriers"),
     "loop": ("simulate", "channel", "exchange"),

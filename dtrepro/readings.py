@@ -173,6 +173,12 @@ ENGINEERING_OPTIONS: tuple[EngineeringOption, ...] = (
         "method): the paper's RBF class, out-of-class vortex or tidal fields, or a random ocean",
     ),
     EngineeringOption(
+        "flow.survey.plan",
+        "source 'guidance': where the stand-in survey's AUVs go (an experiment design, not a "
+        "reading: the paper's data are the swarm's own mission): to the formation, or coverage "
+        "legs over the operating region",
+    ),
+    EngineeringOption(
         "flow.estimator.backend",
         "how eq (7)'s replay is evaluated: CasADi's virtual machine or C compiled once per "
         "machine and cached (the same expression, equal to rounding)",

@@ -3,7 +3,7 @@
 Eq (7)'s own covariance (:func:`dtrepro.estimation.field_standard_error`, σ̂² (LᵀL)⁺ through
 eq 3) is the spread the sensor noise alone would leave if the twin were exact, the family held
 the truth and the residuals were independent. On the surveys here none of the three holds, and
-that covariance is 5-70× smaller than the actual e_c (docs/benchmarks.md, session 15). The
+that covariance is 5-70× smaller than the actual e_c (docs/benchmarks.md, "The predictive σ̂"). The
 predictive uncertainty adds the two causes the data can measure, each from the log, the twin's
 parameters and the estimate only (never the truth):
 
