@@ -128,6 +128,12 @@ READINGS: tuple[ReadingSwitch, ...] = (
         "tolerance also holds (in practice the iteration cap)",
     ),
     ReadingSwitch(
+        "flow.estimator.twin_parameters",
+        "prior",
+        "eq (7) with the twin's prior parameters (paper) or the twin's mass, added mass and "
+        "damping estimated with the flow from the same survey (model error kept out of the field)",
+    ),
+    ReadingSwitch(
         "energy.model",
         "paper",
         "E_total as printed (paper) or with Thorp absorption",

@@ -22,6 +22,8 @@
 #   control.policy.table1_norm  Table 1's rule on the functions V, tau (RMS over the twin data, paper)
 #                       vs on their weights (with policy.kind=thrust)
 #   control.policy.stop_rule  the thrust iteration stops at Table 1's rule (paper) vs a relative tolerance
+#   flow.estimator.twin_parameters  eq (7) with the twin's prior (paper) vs the twin's mass, added mass and
+#                       damping estimated with the flow (they then seed the sim stage's twins)
 #
 # To add a reading (the controller and flow issues add more: policy input level, no-dt baseline
 # kind, barrier on/off, estimator start / family): add one case per non-default value, e.g.
@@ -51,4 +53,5 @@ cases:
   - [flow.estimator.family.start=truth_layout]
   - [flow.estimator.family.start=truth_layout, flow.estimator.start_strategy=local_currents]
   - [flow.estimator.family.n_neurons=select]
+  - [flow.estimator.twin_parameters=estimated]
 timeout_s: 1800

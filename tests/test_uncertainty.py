@@ -145,3 +145,31 @@ def test_calibration_and_uncertainty_metrics_known_answers():
     nowhere = uncertainty_metrics(parts, v_pred, e_c, identifiable_fraction=0.01)
     assert nowhere["flow.identifiable_share"] == 0.0
     assert np.isnan(nowhere["flow.e_c_identifiable_mean_mps"])
+
+
+def test_joint_twin_estimate_recovers_a_weight_error_and_the_field(truth, theta,
+                                                                  clean_short_log):  # noqa: F811
+    """Oracle: noise free, the twin's mass 3 % high (a weight error: the displaced volume is
+    right). Started at α* the joint estimate (prior width 5 %) brings the mass factor back to
+    1/1.03 and keeps the field; eq (7) alone with that twin bends the field."""
+    settings = dataclasses.replace(configured(), max_iterations=40)
+    wrong = theta.copy()
+    wrong[:, list(est.ESTIMATED_TWIN_GROUPS["mass"])] *= 1.03
+    bent = est.estimate_flow(clean_short_log, wrong, truth.alpha, settings)
+    points, v_true = flow.field_on_grid(truth, *WORKSPACE, (9, 9, 3))
+
+    def e_c(alpha):
+        return float(np.linalg.norm(flow.rbf_velocity(points, alpha) - v_true, axis=1).mean())
+
+    at_truth = dataclasses.replace(bent, alpha=truth.alpha.copy(),
+                                   start_offsets=np.zeros_like(bent.start_offsets))
+    joint, twin = est.estimate_flow_and_twin(clean_short_log, wrong, settings, at_truth,
+                                             {"mass": 0.05})
+    assert set(twin.factors) == {"mass"} and joint.converged
+    assert twin.factors["mass"] == pytest.approx(1 / 1.03, rel=1e-4)  # the prior pulls a hair
+    np.testing.assert_allclose(twin.theta[:, 0], theta[:, 0], rtol=1e-4)
+    assert e_c(joint.alpha) < 1e-5 < 0.01 * e_c(bent.alpha)
+    assert joint.iterations > at_truth.iterations
+    assert joint.covariance.shape == bent.covariance.shape
+    doc = twin.as_document()
+    assert doc["groups"]["mass"]["prior_fraction"] == 0.05 and len(doc["theta"]) == 4

@@ -267,6 +267,14 @@ class EstimatorConfig(Strict):
     estimate_start: bool = Field(
         True, description="treat each start position as unknown (nuisance)"
     )
+    twin_parameters: Literal["prior", "estimated"] = Field(
+        "prior",
+        description="'prior': eq (7) estimates the flow with the twin's prior Xi^DT (the "
+        "paper); 'estimated': the twin's mass, added-mass and damping factors are estimated "
+        "with alpha from the same survey, each with the prior width of "
+        "flow.uncertainty.twin_prior (dtrepro/estimation/twin_joint.py), and seed the twins "
+        "of the sim stage",
+    )
     start_strategy: Literal["direct", "weights_first", "local_currents"] = Field(
         "direct",
         description="with family.start 'truth_layout' only: 'direct': LM on all 5P parameters "

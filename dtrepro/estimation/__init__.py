@@ -146,6 +146,11 @@ from dtrepro.estimation.static_fit import (
     rbf_velocity_and_parameter_jacobian,
     static_fit_cost,
 )
+from dtrepro.estimation.twin_joint import (
+    ESTIMATED_TWIN_GROUPS,
+    TwinParameterEstimate,
+    estimate_flow_and_twin,
+)
 from dtrepro.estimation.uncertainty import (
     TWIN_PARAMETER_GROUPS,
     FieldUncertainty,
@@ -157,6 +162,7 @@ from dtrepro.estimation.uncertainty import (
 
 __all__ = [
     "CENTRE_PLACEMENTS",
+    "ESTIMATED_TWIN_GROUPS",
     "CentrePlacement",
     "START_STRATEGIES",
     "TWIN_PARAMETER_GROUPS",
@@ -172,9 +178,11 @@ __all__ = [
     "ProjectedLayoutResidual",
     "SampleSchedule",
     "SolverSettings",
+    "TwinParameterEstimate",
     "coverage_gap",
     "error_rows_kept",
     "estimate_flow",
+    "estimate_flow_and_twin",
     "estimate_flow_data_start",
     "estimate_flow_local_currents",
     "estimate_flow_weights_first",

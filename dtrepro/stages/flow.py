@@ -23,7 +23,9 @@ from dtrepro.estimation import (
     FieldUncertainty,
     FlowEstimate,
     StartInputs,
+    TwinParameterEstimate,
     estimate,
+    estimate_flow_and_twin,
     field_uncertainty,
     fit_constant_current,
     surface_band_exclusion,
@@ -178,6 +180,7 @@ class FlowFit(NamedTuple):
     v_true: np.ndarray
     v_pred: np.ndarray
     v_base: np.ndarray
+    twin_estimate: TwinParameterEstimate | None = None
 
 
 def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
@@ -189,30 +192,43 @@ def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
     twin = common.twin_theta(cfg)
     settings = EstimatorSettings.from_config(cfg.flow.estimator).fit_sampling_to_log(log.n_steps)
     est = _fit(cfg, ctx, log, twin, settings)
+    twin_estimate = None
+    if cfg.flow.estimator.twin_parameters == "estimated":
+        est, twin_estimate = estimate_flow_and_twin(log, twin, settings, est,
+                                                    twin_prior_fractions(cfg))
+        twin = twin_estimate.theta  # the baseline, σ̂ and the judges see the twin estimated
     v0 = fit_constant_current(log, twin, settings)
     lower, upper = operating_region(cfg)
     shape = tuple(cfg.flow.grid_shape)
     points, v_true = field_on_grid(truth, lower, upper, shape)
     _, v_pred = field_on_grid(RBFField(est.alpha), lower, upper, shape)
     _, v_base = field_on_grid(UniformField(v0), lower, upper, shape)
-    return FlowFit(truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base)
+    return FlowFit(truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base,
+                   twin_estimate)
+
+
+def twin_prior_fractions(cfg: Scenario) -> dict[str, float]:
+    """``flow.uncertainty.twin_prior`` as group -> relative 1σ."""
+    prior = cfg.flow.uncertainty.twin_prior
+    return {"mass": prior.mass_fraction, "added_mass": prior.added_mass_fraction,
+            "linear_damping": prior.linear_damping_fraction,
+            "quadratic_damping": prior.quadratic_damping_fraction}
 
 
 def uncertainty_on_grid(cfg: Scenario, fit: FlowFit) -> FieldUncertainty:
     """The estimate's predictive σ̂ on the grid (:func:`dtrepro.estimation.field_uncertainty`):
-    the twin's prior uncertainty ``flow.uncertainty.twin_prior``, the family's segment
-    lengths."""
-    prior = cfg.flow.uncertainty.twin_prior
-    fractions = {"mass": prior.mass_fraction, "added_mass": prior.added_mass_fraction,
-                 "linear_damping": prior.linear_damping_fraction,
-                 "quadratic_damping": prior.quadratic_damping_fraction}
+    the twin's prior uncertainty ``flow.uncertainty.twin_prior`` of the groups not estimated
+    with α (the fit's covariance holds those that were), the family's segment lengths."""
+    estimated = {} if fit.twin_estimate is None else fit.twin_estimate.factors
+    fractions = {group: width for group, width in twin_prior_fractions(cfg).items()
+                 if group not in estimated}
     return field_uncertainty(fit.log, fit.twin, fit.settings, fit.estimate, fit.points,
                              fractions, tuple(cfg.flow.estimator.family.segment_s))
 
 
 def _estimate(cfg: Scenario, ctx: StageContext) -> None:
     fit = estimate_on_grid(cfg, ctx)
-    truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base = fit
+    truth, log, twin, settings, est, v0, points, v_true, v_pred, v_base, twin_estimate = fit
     started = time.perf_counter()
     uncertainty = uncertainty_on_grid(cfg, fit)
     uncertainty_s = time.perf_counter() - started
@@ -254,6 +270,7 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
             "start": cfg.flow.estimator.family.start,
             "frozen_neurons": np.asarray(est.frozen_neurons).tolist(),
             "selection_bic": {str(k): float(v) for k, v in est.selection_criterion.items()},
+            **({} if twin_estimate is None else {"twin": twin_estimate.as_document()}),
         },
     )
     ctx.writer.csv("history.csv", list(est.history))
@@ -262,6 +279,11 @@ def _estimate(cfg: Scenario, ctx: StageContext) -> None:
                                        cfg.flow.uncertainty.identifiable_sigma_fraction))
     metrics.update(_identifiability_and_oracle(cfg, ctx, truth, log, twin, settings, est, points,
                                                v_true, float(e_c.mean()), uncertainty))
+    if twin_estimate is not None:
+        for group, factor in twin_estimate.factors.items():
+            metrics[f"flow.twin_factor_{group}"] = factor
+            metrics[f"flow.twin_factor_{group}_standard_error"] = (
+                twin_estimate.standard_errors[group])
     metrics["flow.samples_per_window"] = int(settings.samples_per_window)
     metrics["flow.absolute_samples_per_window"] = int(settings.absolute_samples_per_window)
     band = surface_band_exclusion(log, twin, settings)

@@ -86,6 +86,19 @@ def read_estimated_flow(ctx: StageContext) -> RBFField:
     return RBFField(np.asarray(data["estimated"], dtype=float))
 
 
+def twin_theta(cfg: Scenario, ctx: StageContext) -> np.ndarray:
+    """The twins' Ξ^DT (N, nθ): the prior (:func:`common.twin_theta`), or with
+    ``flow.estimator.twin_parameters: estimated`` the parameters the flow stage estimated with
+    α from the survey (``flow/alpha.json``, key ``twin``)."""
+    if cfg.flow.estimator.twin_parameters != "estimated":
+        return common.twin_theta(cfg)
+    data = ctx.read_json("flow", "alpha.json")
+    if "twin" not in data:
+        raise FileNotFoundError("flow/alpha.json has no estimated twin: rerun the 'flow' stage "
+                                "with flow.estimator.twin_parameters: estimated")
+    return np.asarray(data["twin"]["theta"], dtype=float)
+
+
 def read_links(ctx: StageContext) -> np.ndarray:
     import csv
 
@@ -100,6 +113,7 @@ def build_setup(
     estimated: RBFField,
     policy_auv: Policy,
     policy_twin: Policy,
+    twin: np.ndarray | None = None,
 ) -> SimSetup:
     n = cfg.swarm.n_auv
     adjacency = np.zeros((n, n), dtype=bool)
@@ -110,7 +124,7 @@ def build_setup(
         horizon_s=cfg.sim.horizon_s,
         start_states=common.start_states(cfg),
         plant_theta=common.plant_theta(cfg),
-        twin_theta=common.twin_theta(cfg),
+        twin_theta=common.twin_theta(cfg) if twin is None else twin,
         true_flow=common.true_field(cfg),
         estimated_flow=estimated,
         estimated_alpha=np.asarray(estimated.alpha),
@@ -164,10 +178,11 @@ def learn(
     estimated: RBFField,
     links: np.ndarray,
     groups: tuple[str, ...] = ("auv", "twin"),
+    twin: np.ndarray | None = None,
 ):
     """Learn the AUVs' (τ*) and the twins' (τ̂*) policies by IRL in the twin model (eq 11-17),
     one per name in ``groups`` (each its own random stream ``irl/<group>``), in the flow
-    ``estimated``."""
+    ``estimated``, with the twins' parameters ``twin`` (default: the prior Ξ^DT)."""
     n = cfg.swarm.n_auv
     adjacency = np.zeros((n, n), dtype=bool)
     adjacency[links[:, 0], links[:, 1]] = True
@@ -175,7 +190,7 @@ def learn(
     geo = common.geometry(cfg, adjacency)
     anchor = desired_positions(cfg.swarm.target_m, cfg.swarm.ring_offsets_m)
     irl_input = policy_input(cfg)
-    twin = common.twin_theta(cfg)
+    twin = common.twin_theta(cfg) if twin is None else twin
     policies = {}
     for group in groups:
         policies[group] = irl_input.learn(
@@ -371,14 +386,15 @@ def variant_knowledge(cfg: Scenario, ctx: StageContext, links: np.ndarray, name:
         cache[key] = (vcfg, *nominal_knowledge(vcfg, ctx, links))
         return cache[key]
     estimated = read_estimated_flow(ctx)
+    twin = twin_theta(vcfg, ctx)
     try:
-        geo, policies = learn(vcfg, ctx, estimated, links)
+        geo, policies = learn(vcfg, ctx, estimated, links, twin=twin)
     except PolicyNotAdmissibleError as exc:
         if variant.readings == "scenario":
             raise
         cache[key] = (vcfg, None, None, {"irl.admissible": 0, "irl.refusal": str(exc)})
         return cache[key]
-    setup = build_setup(vcfg, links, estimated, policies["auv"], policies["twin"])
+    setup = build_setup(vcfg, links, estimated, policies["auv"], policies["twin"], twin)
     summary = policy_summary(vcfg, geo, policies)
     if variant.readings != "scenario":
         summary = {"irl.admissible": 1, **summary}

@@ -1,0 +1,184 @@
+"""Model error is not flow: the twin's uncertain parameters estimated with α from the same survey.
+
+``flow.estimator.twin_parameters: estimated`` (a reading; the paper's eq 7 estimates the flow
+with the twin it has, ``prior``). The thrust is known, so a twin whose mass, added mass or
+damping is a few per cent off explains the data with a bent current (eq 7 absorbs the model error
+into the field). Here the groups ``vehicle.twin`` perturbs get one relative factor each, common
+to every vehicle (the twins share one prior): θ_g = θ^DT_g (1 + g), estimated jointly with the
+free flow parameters and the start offsets, each with a zero-mean Gaussian prior of the stated
+relative standard deviation (``flow.uncertainty.twin_prior``): one residual row s g / s_g, s the
+residual scale of eq (7)'s rows at the start, so the prior's χ² is in the data's units. The
+residual's derivative in g is a central difference of the same twin replay (four groups: eight
+position replays per linearisation); the rest of the Jacobian is eq (7)'s own.
+
+The mass group scales the mass alone (as ``vehicle.twin.mass_factor`` does): with the displaced
+volume known, a mass error is a weight error, which the depth-holding thrust in the log
+determines well.
+
+The estimator never reads the plant's parameters: its inputs are the log, the twin's prior,
+the estimate it continues and the prior's widths.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from dtrepro.dynamics import THETA_INDEX
+from dtrepro.estimation.lsq import _gauss_newton
+from dtrepro.estimation.problem import _Problem
+from dtrepro.estimation.results import FlowEstimate
+from dtrepro.estimation.settings import EstimatorSettings
+from dtrepro.estimation.twin_model import _TwinModel
+from dtrepro.flow import alpha_from_vector
+from dtrepro.survey import SurveyLog
+
+_DOF = ("u", "v", "w", "r")
+#: the groups of ``vehicle.twin`` -> the entries of θ each factor scales (mass alone)
+ESTIMATED_TWIN_GROUPS: dict[str, tuple[int, ...]] = {
+    "mass": (THETA_INDEX["mass_kg"],),
+    "added_mass": tuple(THETA_INDEX[f"added_mass_{d}"] for d in _DOF),
+    "linear_damping": tuple(THETA_INDEX[f"linear_damping_{d}"] for d in _DOF),
+    "quadratic_damping": tuple(THETA_INDEX[f"quadratic_damping_{d}"] for d in _DOF),
+}
+_FD_STEP = 1e-4  # relative step of the factors' central differences
+
+
+@dataclass(frozen=True)
+class TwinParameterEstimate:
+    """The twin's parameter factors estimated with α.
+
+    Parameters
+    ----------
+    factors : dict
+        Group -> estimated 1 + g (the twin's prior × factor is the estimate).
+    standard_errors : dict
+        Group -> standard error of g (the joint fit's covariance).
+    prior_fractions : dict
+        Group -> the prior's relative standard deviation s_g.
+    theta : ndarray, shape (N, N_THETA)
+        The twin's parameters with the estimated factors.
+    """
+
+    factors: dict
+    standard_errors: dict
+    prior_fractions: dict
+    theta: np.ndarray
+
+    def as_document(self) -> dict:
+        """The artifact's JSON form."""
+        return {"groups": {g: {"factor": float(self.factors[g]),
+                               "standard_error": float(self.standard_errors[g]),
+                               "prior_fraction": float(self.prior_fractions[g])}
+                           for g in self.factors},
+                "theta": np.asarray(self.theta).tolist()}
+
+
+def scaled_theta(theta: np.ndarray, groups: tuple[str, ...], g: np.ndarray) -> np.ndarray:
+    """θ with each group's entries scaled by 1 + g (N, N_THETA)."""
+    out = np.array(theta, dtype=float, copy=True)
+    for name, value in zip(groups, g, strict=True):
+        out[:, list(ESTIMATED_TWIN_GROUPS[name])] *= 1.0 + value
+    return out
+
+
+class _JointProblem:
+    """Eq (7)'s residual with the twin's factors appended to z and their prior rows."""
+
+    def __init__(self, base: _Problem, log: SurveyLog, theta: np.ndarray,
+                 settings: EstimatorSettings, groups: tuple[str, ...], widths: np.ndarray,
+                 scale: float) -> None:
+        self.base, self.log, self.theta, self.settings = base, log, theta, settings
+        self.groups, self.n_z = groups, base.z0.size
+        self.prior = scale / widths  # prior rows: scale g / s_g
+        self._cache: tuple[bytes, _Problem] | None = None
+
+    def at(self, g: np.ndarray) -> _Problem:
+        """The base problem with its twin replay at factors g (rows and data unchanged)."""
+        key = np.asarray(g, dtype=float).tobytes()
+        if self._cache is None or self._cache[0] != key:
+            problem = copy.copy(self.base)
+            problem.model = _TwinModel(
+                self.log, scaled_theta(self.theta, self.groups, g), self.base.schedule, "rbf",
+                self.base.params0.size, tuple(int(k) for k in np.flatnonzero(self.base.free)),
+                self.base.estimate_start, self.settings.backend, self.settings.current_at)
+            self._cache = (key, problem)
+        return self._cache[1]
+
+    def residual(self, z: np.ndarray) -> np.ndarray:
+        g = z[self.n_z:]
+        return np.concatenate([self.at(g).residual(z[:self.n_z]), self.prior * g])
+
+    def residual_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        head, g = z[:self.n_z], z[self.n_z:]
+        r, jac = self.at(g).residual_and_jacobian(head)
+        columns = []
+        for k in range(g.size):
+            up, down = g.copy(), g.copy()
+            up[k] += _FD_STEP
+            down[k] -= _FD_STEP
+            columns.append((self.at(up).residual(head) - self.at(down).residual(head))
+                           / (2 * _FD_STEP))
+        self.at(g)  # back to the iterate's replay
+        rows = np.hstack([jac, np.column_stack(columns)])
+        prior_rows = np.hstack([np.zeros((g.size, self.n_z)), np.diag(self.prior)])
+        return (np.concatenate([r, self.prior * g]), np.vstack([rows, prior_rows]))
+
+
+def estimate_flow_and_twin(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
+                           estimate: FlowEstimate, prior_fractions: Mapping[str, float]
+                           ) -> tuple[FlowEstimate, TwinParameterEstimate]:
+    """Continue ``estimate`` with the twin's factors of the groups of ``prior_fractions`` (those
+    with a width > 0) estimated jointly (module docstring): eq (7)'s solver and stop rules on
+    z = [free flow parameters, start offsets, g], the prior's rows appended. The returned
+    estimate's covariance marginalises the start offsets and g; its iterations add the joint
+    iterations to ``estimate``'s."""
+    groups = tuple(name for name, width in prior_fractions.items() if width > 0)
+    widths = np.array([prior_fractions[name] for name in groups], dtype=float)
+    theta = np.array(np.broadcast_to(twin_theta, (log.n_vehicles, np.shape(twin_theta)[-1])),
+                     dtype=float)
+    params = np.asarray(estimate.alpha, dtype=float).reshape(-1)
+    base = _Problem(log, theta, settings, "rbf", params, estimate.free_mask)
+    offsets = np.asarray(estimate.start_offsets).ravel() if settings.estimate_start else []
+    z0 = np.concatenate([params[estimate.free_mask], offsets, np.zeros(len(groups))])
+    scale = float(np.sqrt(estimate.residual_variance))
+    joint = _JointProblem(base, log, theta, settings, groups, widths, scale)
+
+    def valid(z: np.ndarray) -> bool:
+        full, _ = base.split(z[:base.z0.size])
+        return bool(np.all(np.isfinite(z)) and np.all(full[4::5] >= settings.min_width_m)
+                    and np.all(z[base.z0.size:] > -0.5))
+
+    res = _gauss_newton(joint.residual, joint.residual_and_jacobian, z0, base.n_free, valid,
+                        settings)
+    head, g = res.z[:base.z0.size], res.z[base.z0.size:]
+    full, start = base.split(head)
+    r, jac = joint.residual_and_jacobian(res.z)
+    variance = float(r @ r) / max(r.size - jac.shape[1], 1)
+    cov = np.linalg.pinv(jac.T @ jac, hermitian=True) * variance
+    g_se = np.sqrt(np.maximum(np.diag(cov)[base.z0.size:], 0.0))
+    fit = replace(
+        estimate,
+        alpha=alpha_from_vector(full),
+        iterations=estimate.iterations + res.iterations,
+        converged=res.converged,
+        status=res.status,
+        history=list(estimate.history) + list(res.history),
+        residual_norm=float(np.linalg.norm(r[:r.size - len(groups)])),
+        singular_values=res.singular_values,
+        start_offsets=estimate.start_offsets if start is None else start,
+        covariance=res.covariance,
+        normal_condition=res.normal_condition,
+        predicted_min_residual_norm=res.predicted_min_residual_norm,
+        n_residuals=estimate.n_residuals + len(groups),
+    )
+    twin = TwinParameterEstimate(
+        factors={name: 1.0 + float(v) for name, v in zip(groups, g, strict=True)},
+        standard_errors={name: float(s) for name, s in zip(groups, g_se, strict=True)},
+        prior_fractions={name: float(w) for name, w in zip(groups, widths, strict=True)},
+        theta=scaled_theta(theta, groups, g),
+    )
+    return fit, twin
