@@ -173,3 +173,29 @@ def test_joint_twin_estimate_recovers_a_weight_error_and_the_field(truth, theta,
     assert joint.covariance.shape == bent.covariance.shape
     doc = twin.as_document()
     assert doc["groups"]["mass"]["prior_fraction"] == 0.05 and len(doc["theta"]) == 4
+
+
+def test_the_sim_stage_seeds_its_twins_with_the_parameters_the_flow_stage_estimated(tmp_path):
+    import json
+
+    from dtrepro.config import load_scenario
+    from dtrepro.stages import common
+    from dtrepro.stages import simulate as sim_stage
+
+    class Inputs:  # the part of StageContext the sim stage reads the flow artifact through
+        def __init__(self, document):
+            self.document = document
+
+        def read_json(self, stage, name):
+            assert (stage, name) == ("flow", "alpha.json")
+            return json.loads(json.dumps(self.document))
+
+    prior = load_scenario("pool")
+    np.testing.assert_array_equal(sim_stage.twin_theta(prior, Inputs({})),
+                                  common.twin_theta(prior))
+    cfg = load_scenario("pool", ["flow.estimator.twin_parameters=estimated"])
+    estimated = common.twin_theta(cfg) * 1.01
+    got = sim_stage.twin_theta(cfg, Inputs({"twin": {"theta": estimated.tolist()}}))
+    np.testing.assert_array_equal(got, estimated)
+    with pytest.raises(FileNotFoundError, match="no estimated twin"):
+        sim_stage.twin_theta(cfg, Inputs({"estimated": []}))
