@@ -253,6 +253,24 @@ KNOWN_DATA_FLOOR_FAILURES: dict[tuple[str, str], str] = {
 }
 
 
+KNOWN_OVERCONFIDENT: dict[tuple[str, str], str] = {
+    # (geometry, ocean) -> reason, each a strict xfail of issue 27's bar: mean σ̂ >= 0.2 x e_c
+}
+
+
+@pytest.mark.parametrize("which", quick_params(KNOWN_OVERCONFIDENT))
+def test_quick_profile_uncertainty_is_never_5x_overconfident(quick_run, which):
+    """Issue 27: the predictive σ̂ (:func:`dtrepro.estimation.field_uncertainty`) is never five
+    times smaller than the actual e_c, and the stage reports its calibration and identifiable
+    region (judged against the truth in flow_judge)."""
+    point, _cfg, metrics, _alpha = quick_run(which)
+    ratio = metrics["flow.sigma_over_e_c"]
+    assert ratio >= 0.2, f"{point['geometry']} {point['ocean']}: mean σ̂ / e_c = {ratio:.3g}"
+    assert 0.0 <= metrics["flow.calibration_within_2sigma_share"] <= 1.0
+    assert 0.0 <= metrics["flow.identifiable_share"] <= 1.0
+    assert metrics["flow.sigma_mean_mps"] >= metrics["flow.estimate_standard_error_mps"]
+
+
 @pytest.mark.parametrize("which", quick_params(KNOWN_DATA_FLOOR_FAILURES))
 def test_quick_profile_estimate_within_1_5x_its_data_floor(quick_run, which):
     """The rule against what the data can determine: e_c <= 1.5 x max(oracle e_c, data floor
