@@ -535,3 +535,24 @@ def test_data_floor_is_eq7_from_the_oracles_alpha_on_the_estimators_own_log(flow
     floor = data_floor(log, twin, settings, est.alpha, est.start_offsets)
     assert floor is not None
     assert floor.residual_norm <= est.residual_norm * (1 + 1e-9)
+
+
+def test_calibration_summary_known_answers():
+    """bench/flow_oceans.py's issue-27 table: the random oceans' median 2σ̂ share against 85 %,
+    every point's σ̂ / e_c against 0.2 (out-of-class fields included), failed points left out."""
+    bench = flow_oceans
+
+    def row(ocean, kind, share, ratio, status="ok"):
+        return {"ocean": ocean, "kind": kind, "status": status,
+                "flow.calibration_within_2sigma_share": share, "flow.sigma_over_e_c": ratio,
+                "flow.identifiable_share": 0.5, "flow.e_c_identifiable_mean_mps": 1.0,
+                "flow.e_c_mean_mps": 2.0}
+
+    rows = [row("random-1", "random", 0.80, 1.0), row("random-2", "random", 0.90, 3.0),
+            row("random-3", "random", 0.95, 0.5), row("vortex", "vortex", 0.10, 0.15),
+            row("random-4", "random", math.nan, math.nan, status="failed")]
+    c = bench.calibration_summary(rows)
+    assert c["n"] == 4 and c["random_share_within_2sigma_median"] == 0.90
+    assert c["verdict_share_median_85pct"] is True
+    assert c["overconfident"] == ["vortex"] and c["verdict_never_5x_overconfident"] is False
+    assert c["sigma_over_e_c_min"] == 0.15 and c["e_c_identifiable_over_e_c_median"] == 0.5
