@@ -28,7 +28,7 @@ def test_literal_config_sets_every_controller_switch_to_the_paper(scenario):
 def test_a_refused_literal_policy_is_the_variants_result_not_the_stages_failure(monkeypatch):
     cfg = load_scenario("pool")
 
-    def refuse(vcfg, ctx, estimated, links, groups=("auv", "twin")):
+    def refuse(vcfg, ctx, estimated, links, groups=("auv", "twin"), twin=None):
         raise PolicyNotAdmissibleError("AUV 2: rollout cost grows (test)")
 
     monkeypatch.setattr(sim_stage, "learn", refuse)
