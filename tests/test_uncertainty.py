@@ -65,7 +65,7 @@ def test_twin_spread_is_the_first_order_shift_of_a_refit_with_the_perturbed_twin
     spread, groups = est.twin_parameter_spread(
         clean_short_log, theta, settings, exact_estimate, points,
         {"quadratic_damping": fraction, "mass": 0.0})
-    assert groups["mass"] == 0.0 and groups["quadratic_damping"] > 0
+    assert set(groups) == {"quadratic_damping"} and groups["quadratic_damping"] > 0
     moved = theta.copy()
     moved[:, list(est.TWIN_PARAMETER_GROUPS["quadratic_damping"])] *= 1.0 + fraction
     refit = est.estimate_flow(clean_short_log, moved, exact_estimate.alpha,
@@ -154,7 +154,7 @@ def test_joint_twin_estimate_recovers_a_weight_error_and_the_field(truth, theta,
     1/1.03 and keeps the field; eq (7) alone with that twin bends the field."""
     settings = dataclasses.replace(configured(), max_iterations=40)
     wrong = theta.copy()
-    wrong[:, list(est.ESTIMATED_TWIN_GROUPS["mass"])] *= 1.03
+    wrong[:, list(est.ESTIMATED_TWIN_GROUPS["weight"])] *= 1.03
     bent = est.estimate_flow(clean_short_log, wrong, truth.alpha, settings)
     points, v_true = flow.field_on_grid(truth, *WORKSPACE, (9, 9, 3))
 
@@ -164,15 +164,15 @@ def test_joint_twin_estimate_recovers_a_weight_error_and_the_field(truth, theta,
     at_truth = dataclasses.replace(bent, alpha=truth.alpha.copy(),
                                    start_offsets=np.zeros_like(bent.start_offsets))
     joint, twin = est.estimate_flow_and_twin(clean_short_log, wrong, settings, at_truth,
-                                             {"mass": 0.05})
-    assert set(twin.factors) == {"mass"} and joint.converged
-    assert twin.factors["mass"] == pytest.approx(1 / 1.03, rel=1e-4)  # the prior pulls a hair
+                                             {"weight": 0.05, "mass": 0.0})
+    assert set(twin.factors) == {"weight"} and joint.converged
+    assert twin.factors["weight"] == pytest.approx(1 / 1.03, rel=1e-4)  # the prior pulls a hair
     np.testing.assert_allclose(twin.theta[:, 0], theta[:, 0], rtol=1e-4)
     assert e_c(joint.alpha) < 1e-5 < 0.01 * e_c(bent.alpha)
     assert joint.iterations > at_truth.iterations
     assert joint.covariance.shape == bent.covariance.shape
     doc = twin.as_document()
-    assert doc["groups"]["mass"]["prior_fraction"] == 0.05 and len(doc["theta"]) == 4
+    assert doc["groups"]["weight"]["prior_fraction"] == 0.05 and len(doc["theta"]) == 4
 
 
 def test_the_sim_stage_seeds_its_twins_with_the_parameters_the_flow_stage_estimated(tmp_path):

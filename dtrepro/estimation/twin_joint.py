@@ -11,9 +11,12 @@ residual scale of eq (7)'s rows at the start, so the prior's χ² is in the data
 residual's derivative in g is a central difference of the same twin replay (four groups: eight
 position replays per linearisation); the rest of the Jacobian is eq (7)'s own.
 
-The mass group scales the mass alone (as ``vehicle.twin.mass_factor`` does): with the displaced
-volume known, a mass error is a weight error, which the depth-holding thrust in the log
-determines well.
+The groups are :data:`dtrepro.estimation.uncertainty.TWIN_PARAMETER_GROUPS`: "mass" keeps the
+twin's trim (inertia only), "weight" scales the mass alone (the kind of error
+``vehicle.twin.mass_factor`` makes: W − B moves); a group is estimated when its prior width is
+above 0. A weight error and a uniform vertical current move the data alike, so from eq (7)'s
+estimate in the basin such a twin bent it into, the joint fit rarely finds its way back
+(docs/benchmarks.md, "The twin's parameters estimated with the flow").
 
 The estimator never reads the plant's parameters: its inputs are the log, the twin's prior,
 the estimate it continues and the prior's widths.
@@ -27,23 +30,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from dtrepro.dynamics import THETA_INDEX
 from dtrepro.estimation.lsq import _gauss_newton
 from dtrepro.estimation.problem import _Problem
 from dtrepro.estimation.results import FlowEstimate
 from dtrepro.estimation.settings import EstimatorSettings
 from dtrepro.estimation.twin_model import _TwinModel
+from dtrepro.estimation.uncertainty import TWIN_PARAMETER_GROUPS
 from dtrepro.flow import alpha_from_vector
 from dtrepro.survey import SurveyLog
 
-_DOF = ("u", "v", "w", "r")
-#: the groups of ``vehicle.twin`` -> the entries of θ each factor scales (mass alone)
-ESTIMATED_TWIN_GROUPS: dict[str, tuple[int, ...]] = {
-    "mass": (THETA_INDEX["mass_kg"],),
-    "added_mass": tuple(THETA_INDEX[f"added_mass_{d}"] for d in _DOF),
-    "linear_damping": tuple(THETA_INDEX[f"linear_damping_{d}"] for d in _DOF),
-    "quadratic_damping": tuple(THETA_INDEX[f"quadratic_damping_{d}"] for d in _DOF),
-}
+#: the groups a joint estimate may scale: those of the predictive uncertainty (one registry)
+ESTIMATED_TWIN_GROUPS: dict[str, tuple[int, ...]] = TWIN_PARAMETER_GROUPS
 _FD_STEP = 1e-4  # relative step of the factors' central differences
 
 

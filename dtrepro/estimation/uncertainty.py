@@ -52,10 +52,13 @@ from dtrepro.estimation.twin_model import _TwinModel
 from dtrepro.survey import SurveyLog
 
 _DOF = ("u", "v", "w", "r")
-#: the twin's parameter groups (``vehicle.twin``'s factors) -> the entries of θ each scales; the
-#: mass group scales the displaced volume with the mass, so the twin's trim is kept
+#: the twin's parameter groups -> the entries of θ each scales: "mass" scales the displaced volume
+#: with the mass (the twin's trim kept: inertia only), "weight" the mass alone (W − B moves:
+#: ``vehicle.twin.mass_factor``'s kind of error, which the data cannot tell from a uniform
+#: vertical current)
 TWIN_PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {
     "mass": (THETA_INDEX["mass_kg"], THETA_INDEX["volume_m3"]),
+    "weight": (THETA_INDEX["mass_kg"],),
     "added_mass": tuple(THETA_INDEX[f"added_mass_{d}"] for d in _DOF),
     "linear_damping": tuple(THETA_INDEX[f"linear_damping_{d}"] for d in _DOF),
     "quadratic_damping": tuple(THETA_INDEX[f"quadratic_damping_{d}"] for d in _DOF),
@@ -148,8 +151,7 @@ def twin_parameter_spread(log: SurveyLog, twin_theta: np.ndarray, settings: Esti
     variance = np.zeros(len(points))
     groups: dict[str, float] = {}
     for name, fraction in fractions.items():
-        if fraction <= 0:
-            groups[name] = 0.0
+        if fraction <= 0:  # not uncertain: no part, no metric
             continue
         index = list(TWIN_PARAMETER_GROUPS[name])
         moved = []

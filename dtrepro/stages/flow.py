@@ -210,7 +210,8 @@ def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
 def twin_prior_fractions(cfg: Scenario) -> dict[str, float]:
     """``flow.uncertainty.twin_prior`` as group -> relative 1σ."""
     prior = cfg.flow.uncertainty.twin_prior
-    return {"mass": prior.mass_fraction, "added_mass": prior.added_mass_fraction,
+    return {"mass": prior.mass_fraction, "weight": prior.weight_fraction,
+            "added_mass": prior.added_mass_fraction,
             "linear_damping": prior.linear_damping_fraction,
             "quadratic_damping": prior.quadratic_damping_fraction}
 
