@@ -121,19 +121,8 @@ def test_calibration_and_uncertainty_metrics_known_answers():
     assert cal["flow.calibration_within_2sigma_share"] == 0.5
     assert cal["flow.sigma_over_e_c"] == pytest.approx(0.1 / 0.25)
 
-    @dataclasses.dataclass
-    class Parts:
-        sigma_mps: np.ndarray
-        fit_mps: np.ndarray
-        twin_mps: np.ndarray
-        misfit_mps: np.ndarray
-        coverage_gap: np.ndarray
-        misfit_scale_mps: float
-        far_scale_mps: float
-        twin_group_mps: dict
-
-    parts = Parts(sigma, sigma / 2, sigma / 2, sigma / 2, np.array([0, 0.5, 1, 1]), 0.01, 0.2,
-                  {"mass": 0.003})
+    parts = est.FieldUncertainty(sigma, sigma / 2, sigma / 2, sigma / 2, np.array([0, 0.5, 1, 1]),
+                                 0.01, 0.2, {"mass": 0.003})
     e_c = np.array([0.1, 0.2, 0.3, 0.4])
     m = uncertainty_metrics(parts, v_pred, e_c, identifiable_fraction=0.5)
     # σ̂ = 0.1 <= 0.5 ‖v̂‖ where ‖v̂‖ >= 0.2: the last three points
