@@ -4,6 +4,7 @@ r(z) = V^E(α) − δ^E with the start offsets and the peak-speed prior, and its
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -75,6 +76,7 @@ class _Problem:
         self.free = np.asarray(free, dtype=bool)
         self.estimate_start = settings.estimate_start
         sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
+        self.model_kind = flow_kind
         self.model = _TwinModel(log, twin_theta, self.schedule, flow_kind, params0.size,
                                 sens_index, self.estimate_start, settings.backend,
                                 settings.current_at)
@@ -102,6 +104,18 @@ class _Problem:
         self.row_weights = np.tile(np.asarray(settings.axis_weights, dtype=float), n_errors // 3)
         self.z0 = np.concatenate([self.params0[self.free],
                                   np.zeros(3 * log.n_vehicles if self.estimate_start else 0)])
+
+    def with_twin(self, log: SurveyLog, twin_theta: np.ndarray,
+                  settings: EstimatorSettings) -> _Problem:
+        """The same problem (rows, weights, δ^E, p̄) with the twin replay of other parameters
+        ``twin_theta`` (N, nθ): r(z) = its positions − the measured ones on the same rows (p̄
+        cancels), so the residual of another twin without its own p̄ or data-validity rule."""
+        other = copy.copy(self)
+        sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
+        other.model = _TwinModel(log, twin_theta, self.schedule, self.model_kind,
+                                 self.params0.size, sens_index, self.estimate_start,
+                                 settings.backend, settings.current_at)
+        return other
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Full flow parameters and start offsets (N, 3) from z."""

@@ -24,7 +24,6 @@ the estimate it continues and the prior's widths.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
@@ -34,7 +33,6 @@ from dtrepro.estimation.lsq import _gauss_newton
 from dtrepro.estimation.problem import _Problem
 from dtrepro.estimation.results import FlowEstimate
 from dtrepro.estimation.settings import EstimatorSettings
-from dtrepro.estimation.twin_model import _TwinModel
 from dtrepro.estimation.uncertainty import TWIN_PARAMETER_GROUPS
 from dtrepro.flow import alpha_from_vector
 from dtrepro.survey import SurveyLog
@@ -97,12 +95,8 @@ class _JointProblem:
         """The base problem with its twin replay at factors g (rows and data unchanged)."""
         key = np.asarray(g, dtype=float).tobytes()
         if self._cache is None or self._cache[0] != key:
-            problem = copy.copy(self.base)
-            problem.model = _TwinModel(
-                self.log, scaled_theta(self.theta, self.groups, g), self.base.schedule, "rbf",
-                self.base.params0.size, tuple(int(k) for k in np.flatnonzero(self.base.free)),
-                self.base.estimate_start, self.settings.backend, self.settings.current_at)
-            self._cache = (key, problem)
+            theta = scaled_theta(self.theta, self.groups, g)
+            self._cache = (key, self.base.with_twin(self.log, theta, self.settings))
         return self._cache[1]
 
     def residual(self, z: np.ndarray) -> np.ndarray:

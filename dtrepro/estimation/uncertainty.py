@@ -45,7 +45,7 @@ from dtrepro.dynamics import THETA_INDEX
 from dtrepro.estimation.diagnostics import field_parameter_jacobian
 from dtrepro.estimation.problem import _Problem
 from dtrepro.estimation.results import FlowEstimate
-from dtrepro.estimation.sampling import SampleSchedule, _stack_errors, excluded_by_rule
+from dtrepro.estimation.sampling import SampleSchedule, excluded_by_rule
 from dtrepro.estimation.segment_currents import LocalCurrents, local_currents
 from dtrepro.estimation.settings import EstimatorSettings
 from dtrepro.estimation.twin_model import _TwinModel
@@ -113,23 +113,6 @@ def _estimate_problem(log: SurveyLog, twin_theta: np.ndarray, settings: Estimato
     return problem, np.concatenate([params[estimate.free_mask], offsets])
 
 
-def _residual_with_twin(problem: _Problem, log: SurveyLog, twin_theta: np.ndarray,
-                        settings: EstimatorSettings, z: np.ndarray) -> np.ndarray:
-    """Eq (7)'s residual at z with another twin's parameters: the same rows (data-validity rule
-    and weights of ``problem``), the replay of ``twin_theta``."""
-    params, offsets = problem.split(z)
-    other = _Problem(log, twin_theta, settings, "rbf", problem.params0, problem.free)
-    positions = other.model.positions(params, offsets)
-    r = (_stack_errors(positions - problem.p_bar, problem.slots) - problem.delta_e)
-    r = r[problem.kept_rows]
-    if offsets is not None:
-        r = np.concatenate([r, offsets.ravel()])
-    r = problem.row_weights * r
-    if problem.n_prior:
-        r = np.concatenate([r, problem.prior_rows(params)[0]])
-    return r
-
-
 def twin_parameter_spread(log: SurveyLog, twin_theta: np.ndarray, settings: EstimatorSettings,
                           estimate: FlowEstimate, points: np.ndarray,
                           fractions: Mapping[str, float],
@@ -158,7 +141,7 @@ def twin_parameter_spread(log: SurveyLog, twin_theta: np.ndarray, settings: Esti
         for sign in (1.0, -1.0):
             other = theta.copy()
             other[:, index] *= 1.0 + sign * fraction
-            moved.append(_residual_with_twin(problem, log, other, settings, z))
+            moved.append(problem.with_twin(log, other, settings).residual(z))
         delta_r = 0.5 * (moved[0] - moved[1])
         delta_z = -normal_inverse @ (jac.T @ delta_r)
         shift = np.einsum("nij,j->ni", grads, delta_z[: problem.n_free])
