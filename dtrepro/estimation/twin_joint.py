@@ -33,7 +33,7 @@ from dtrepro.estimation.lsq import _gauss_newton
 from dtrepro.estimation.problem import _Problem
 from dtrepro.estimation.results import FlowEstimate
 from dtrepro.estimation.settings import EstimatorSettings
-from dtrepro.estimation.uncertainty import TWIN_PARAMETER_GROUPS
+from dtrepro.estimation.uncertainty import TWIN_PARAMETER_GROUPS, _estimate_problem
 from dtrepro.flow import alpha_from_vector
 from dtrepro.survey import SurveyLog
 
@@ -131,10 +131,8 @@ def estimate_flow_and_twin(log: SurveyLog, twin_theta: np.ndarray, settings: Est
     widths = np.array([prior_fractions[name] for name in groups], dtype=float)
     theta = np.array(np.broadcast_to(twin_theta, (log.n_vehicles, np.shape(twin_theta)[-1])),
                      dtype=float)
-    params = np.asarray(estimate.alpha, dtype=float).reshape(-1)
-    base = _Problem(log, theta, settings, "rbf", params, estimate.free_mask)
-    offsets = np.asarray(estimate.start_offsets).ravel() if settings.estimate_start else []
-    z0 = np.concatenate([params[estimate.free_mask], offsets, np.zeros(len(groups))])
+    base, z_estimate = _estimate_problem(log, theta, settings, estimate)
+    z0 = np.concatenate([z_estimate, np.zeros(len(groups))])
     scale = float(np.sqrt(estimate.residual_variance))
     joint = _JointProblem(base, log, theta, settings, groups, widths, scale)
 
