@@ -51,7 +51,12 @@ from dtrepro.estimation.settings import EstimatorSettings
 from dtrepro.estimation.twin_model import _TwinModel
 from dtrepro.survey import SurveyLog
 
-_DOF = ("u", "v", "w", "r")
+
+def _named(prefix: str) -> tuple[int, ...]:
+    """The entries of θ whose names start with ``prefix`` (:data:`THETA_INDEX`)."""
+    return tuple(k for name, k in THETA_INDEX.items() if name.startswith(prefix))
+
+
 #: the twin's parameter groups -> the entries of θ each scales: "mass" scales the displaced volume
 #: with the mass (the twin's trim kept: inertia only), "weight" the mass alone (W − B moves:
 #: ``vehicle.twin.mass_factor``'s kind of error, which the data cannot tell from a uniform
@@ -59,9 +64,9 @@ _DOF = ("u", "v", "w", "r")
 TWIN_PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {
     "mass": (THETA_INDEX["mass_kg"], THETA_INDEX["volume_m3"]),
     "weight": (THETA_INDEX["mass_kg"],),
-    "added_mass": tuple(THETA_INDEX[f"added_mass_{d}"] for d in _DOF),
-    "linear_damping": tuple(THETA_INDEX[f"linear_damping_{d}"] for d in _DOF),
-    "quadratic_damping": tuple(THETA_INDEX[f"quadratic_damping_{d}"] for d in _DOF),
+    "added_mass": _named("added_mass_"),
+    "linear_damping": _named("linear_damping_"),
+    "quadratic_damping": _named("quadratic_damping_"),
 }
 
 #: the correlation length of a field of Gaussian neurons of width σ_p: the autocorrelation of

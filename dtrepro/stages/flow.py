@@ -208,12 +208,10 @@ def estimate_on_grid(cfg: Scenario, ctx: StageContext) -> FlowFit:
 
 
 def twin_prior_fractions(cfg: Scenario) -> dict[str, float]:
-    """``flow.uncertainty.twin_prior`` as group -> relative 1σ."""
+    """``flow.uncertainty.twin_prior`` as group -> relative 1σ (each field ``<group>_fraction``
+    names a group of :data:`dtrepro.estimation.TWIN_PARAMETER_GROUPS`)."""
     prior = cfg.flow.uncertainty.twin_prior
-    return {"mass": prior.mass_fraction, "weight": prior.weight_fraction,
-            "added_mass": prior.added_mass_fraction,
-            "linear_damping": prior.linear_damping_fraction,
-            "quadratic_damping": prior.quadratic_damping_fraction}
+    return {name.removesuffix("_fraction"): float(value) for name, value in prior}
 
 
 def uncertainty_on_grid(cfg: Scenario, fit: FlowFit) -> FieldUncertainty:
