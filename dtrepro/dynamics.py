@@ -202,11 +202,16 @@ class VehicleParams:
         )
 
     def with_twin_errors(self, errors: TwinErrorConfig) -> VehicleParams:
-        """The twin's prior set Ξ^DT: these parameters with the configured relative errors
-        (mass, added mass, linear and quadratic damping; hull volume and environment exact)."""
+        """The twin's prior set Ξ^DT: these parameters with the configured relative errors.
+
+        ``mass_factor`` scales the mass and the displaced volume (the inertia; the trim W − B
+        scales with them), ``weight_factor`` the mass alone (W − B moves); added mass, linear
+        and quadratic damping by their factors; hull height and environment exact.
+        """
         return dataclasses.replace(
             self,
-            mass_kg=self.mass_kg * errors.mass_factor,
+            mass_kg=self.mass_kg * errors.mass_factor * errors.weight_factor,
+            volume_m3=self.volume_m3 * errors.mass_factor,
             added_mass=tuple(a * errors.added_mass_factor for a in self.added_mass),
             linear_damping=tuple(d * errors.linear_damping_factor for d in self.linear_damping),
             quadratic_damping=tuple(

@@ -384,4 +384,8 @@ def test_vehicle_params_come_from_the_config():
     assert twin.linear_damping == pytest.approx(
         tuple(errors.linear_damping_factor * d for d in p.linear_damping)
     )
-    assert twin.volume_m3 == p.volume_m3
+    assert twin.volume_m3 == pytest.approx(0.9 * p.volume_m3)  # the inertia: the trim kept
+    assert twin.weight_n == pytest.approx(twin.buoyancy_n)
+    heavy = p.with_twin_errors(TwinErrorConfig(weight_factor=1.05))  # the trim itself
+    assert heavy.volume_m3 == p.volume_m3
+    assert heavy.weight_n - heavy.buoyancy_n == pytest.approx(0.05 * p.weight_n)

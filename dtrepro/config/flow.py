@@ -458,9 +458,10 @@ class TwinPriorSigma(Strict):
         0.05, description="rigid-body mass, the displaced volume scaled with it (the twin's trim "
         "kept: inertia only)")
     weight_fraction: NonNegFloat = Field(
-        0.0, description="the mass alone, the volume kept (W - B moves: vehicle.twin.mass_factor's "
-        "kind of error). 0: the twin's trim is known. The data cannot tell a weight error from a "
-        "uniform vertical current: 1 % of the BlueROV2's weight (1.3 N) reads as ~2.4 cm/s")
+        0.0, description="the mass alone, the volume kept (W - B moves: "
+        "vehicle.twin.weight_factor's kind of error). 0: the twin's trim is known. The data "
+        "cannot tell a weight error from a uniform vertical current: 1 % of the BlueROV2's "
+        "weight (1.3 N) reads as ~2.4 cm/s")
     added_mass_fraction: NonNegFloat = 0.05
     linear_damping_fraction: NonNegFloat = 0.05
     quadratic_damping_fraction: NonNegFloat = 0.05

@@ -154,9 +154,22 @@ class VehicleParamsConfig(Strict):
 
 
 class TwinErrorConfig(Strict):
-    """How the twin's prior parameter set Ξ^DT differs from the plant's Ξ (relative factors)."""
+    """How the twin's prior parameter set Ξ^DT differs from the plant's Ξ (relative factors).
 
-    mass_factor: PositiveFloat = 1.0
+    ``mass_factor`` is an error of the twin's inertia: mass and displaced volume move together,
+    so the twin's trim W − B is the plant's scaled by the same factor (a ballasted vehicle's
+    trim is measured: the heave thrust that holds it in still water). ``weight_factor`` is an
+    error of the trim itself: the mass alone, the volume kept, so W − B moves by (f − 1) W
+    (5 % of the BlueROV2's weight is 6.6 N), which a survey cannot tell from a uniform vertical
+    current (docs/benchmarks.md, "The twin's parameters estimated with the flow").
+    """
+
+    mass_factor: PositiveFloat = Field(
+        1.0, description="the twin's mass and displaced volume together (its inertia; the trim "
+        "W - B scales with them)")
+    weight_factor: PositiveFloat = Field(
+        1.0, description="the twin's mass alone, its volume kept (a trim error: W - B moves by "
+        "(factor - 1) W)")
     added_mass_factor: PositiveFloat = 1.02
     linear_damping_factor: PositiveFloat = 0.98
     quadratic_damping_factor: PositiveFloat = 1.02

@@ -13,7 +13,7 @@ position replays per linearisation); the rest of the Jacobian is eq (7)'s own.
 
 The groups are :data:`dtrepro.estimation.uncertainty.TWIN_PARAMETER_GROUPS`: "mass" keeps the
 twin's trim (inertia only), "weight" scales the mass alone (the kind of error
-``vehicle.twin.mass_factor`` makes: W − B moves); a group is estimated when its prior width is
+``vehicle.twin.weight_factor`` makes: W − B moves); a group is estimated when its prior width is
 above 0. A weight error and a uniform vertical current move the data alike, so from eq (7)'s
 estimate in the basin such a twin bent it into, the joint fit rarely finds its way back
 (docs/benchmarks.md, "The twin's parameters estimated with the flow").

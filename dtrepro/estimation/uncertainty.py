@@ -59,7 +59,7 @@ def _named(prefix: str) -> tuple[int, ...]:
 
 #: the twin's parameter groups -> the entries of θ each scales: "mass" scales the displaced volume
 #: with the mass (the twin's trim kept: inertia only), "weight" the mass alone (W − B moves:
-#: ``vehicle.twin.mass_factor``'s kind of error, which the data cannot tell from a uniform
+#: ``vehicle.twin.weight_factor``'s kind of error, which the data cannot tell from a uniform
 #: vertical current)
 TWIN_PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {
     "mass": (THETA_INDEX["mass_kg"], THETA_INDEX["volume_m3"]),
