@@ -115,9 +115,10 @@ def ocean_seeds(path: Path = SEEDS_FILE) -> dict[str, list[int]]:
 
 
 def ocean_points(
-    seeds: dict[str, list[int]], quick: bool, extra: list[str]
+    seeds: dict[str, list[int]], quick: bool, extra: list[str], out_of_class: bool = True
 ) -> list[dict[str, object]]:
-    """Every point: geometry, ocean label, kind (random | vortex | tidal) and its overrides."""
+    """Every point: geometry, ocean label, kind (random | vortex | tidal) and its overrides
+    (``out_of_class=False``: the random oceans only)."""
     common = [*(QUICK_OVERRIDES if quick else ()), *extra]
     points = []
     for geometry, values in seeds.items():
@@ -125,7 +126,7 @@ def ocean_points(
             overrides = ["flow.truth=random", f"flow.random.seed={seed}", *common]
             points.append({"geometry": geometry, "ocean": f"random-{seed}", "kind": "random",
                            "overrides": overrides})  # fmt: skip
-        for kind in OUT_OF_CLASS:
+        for kind in OUT_OF_CLASS if out_of_class else ():
             points.append({"geometry": geometry, "ocean": kind, "kind": kind,
                            "overrides": [f"flow.truth={kind}", *common]})  # fmt: skip
     return points
@@ -455,6 +456,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
                         help="only this geometry (repeatable)")  # fmt: skip
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="config override key.path=value for every point (repeatable)")
+    parser.add_argument("--random-only", action="store_true",
+                        help="skip the out-of-class fields (vortex, tidal)")
     parser.add_argument("--force", action="store_true", help="rerun finished points")
     parser.add_argument("--summarise-only", action="store_true",
                         help="run nothing: tabulate the points recorded in --out (any code)")
@@ -462,7 +465,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     seeds = ocean_seeds(args.seeds_file)
     if args.geometry:
         seeds = {g: seeds[g] for g in args.geometry}
-    points = ocean_points(seeds, args.quick, args.overrides)
+    points = ocean_points(seeds, args.quick, args.overrides, not args.random_only)
     args.out.mkdir(parents=True, exist_ok=True)
     results = run_points(points, args.out, args.workers, args.force, args.summarise_only)
     rows = [{**{k: p[k] for k in ("geometry", "ocean", "kind")}, **r, **point_metrics(p)}
