@@ -77,6 +77,8 @@ METRICS = (
 )
 CALIBRATION_SHARE = 0.85  # issue 27: median share of grid points with |v̂ - v| <= 2 σ̂ >= 85 % ...
 OVERCONFIDENCE = 0.2  # ... and no ocean with mean σ̂ < 0.2 x its e_c
+TWIN_ERROR_FACTOR = 1.5  # issue 27: with a twin a few per cent off, e_c within 1.5 x of the
+TWIN_ERROR_SHARE = 0.8  # same ocean's with the exact twin (--against), on >= 80 % of the oceans
 #: the benchmark's bars that do not reproduce after real attempts: (geometry, verdict key of
 #: the geometry's summary, or "field:key" for an out-of-class field's) -> one-line reason. Each
 #: is judged and shown as "expected fail" (or "unexpected pass"), as ``dtrepro check`` shows a
@@ -334,6 +336,37 @@ def calibration_summary(rows: list[dict]) -> dict:
     }
 
 
+def twin_error_summary(rows: list[dict], reference: list[dict]) -> dict:
+    """Issue 27's model-error bar over a geometry's random oceans: this run's e_c against the
+    ``reference`` run's on the same ocean (e.g. a ±5 % twin against the exact one): the share
+    within :data:`TWIN_ERROR_FACTOR` (bar: >= :data:`TWIN_ERROR_SHARE`) and the ratios."""
+    ref = {r["ocean"]: r["flow.e_c_mean_mps"] for r in reference
+           if r["kind"] == "random" and r["status"] == "ok"}
+    pairs = [(r["ocean"], r["flow.e_c_mean_mps"] / ref[r["ocean"]]) for r in rows
+             if r["kind"] == "random" and r["status"] == "ok" and r["ocean"] in ref]
+    ratios = [q for _, q in pairs]
+    within = [q <= TWIN_ERROR_FACTOR for q in ratios]
+    share = sum(within) / len(within) if within else math.nan
+    return {
+        "n": len(pairs),
+        "share_within_1.5x": share,
+        "verdict_within_1.5x_on_80pct": bool(share >= TWIN_ERROR_SHARE) if within else None,
+        "ratio_median": _quantile(ratios, 0.5),
+        "ratio_max": max(ratios, default=math.nan),
+        "outside": [ocean for ocean, q in pairs if q > TWIN_ERROR_FACTOR],
+    }
+
+
+def read_points(out: Path) -> list[dict]:
+    """The rows of a finished run's ``points.csv`` (numbers as floats)."""
+    with open(out / "points.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        for key in METRICS:
+            row[key] = float(row[key]) if row.get(key) not in (None, "") else math.nan
+    return rows
+
+
 def expected_failures(summary: dict[str, dict]) -> list[str]:
     """One line per bar of :data:`EXPECTED_FAIL` in the summary: its label and reason."""
     lines = []
@@ -429,6 +462,19 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {', '.join(c['overconfident']) or 'none'} "
             f"| {_fmt(100 * c['identifiable_share_median'])} % "
             f"| {_fmt(c['e_c_identifiable_over_e_c_median'])} |")
+    if any("twin_error" in s for s in summary.values()):
+        lines += ["", "Against the reference run (--against): e_c on the same random ocean, this "
+                  "run over the reference's:", "",
+                  "| geometry | oceans | within 1.5 x (bar >= 80 %) | ratio: median, max "
+                  "| outside 1.5 x |", "|---|---|---|---|---|"]
+        for geometry, s in summary.items():
+            t = s.get("twin_error")
+            if not t:
+                continue
+            verdict = verdict_label(t["verdict_within_1.5x_on_80pct"], geometry, "twin_error")
+            lines.append(f"| {geometry} | {t['n']} | {_fmt(100 * t['share_within_1.5x'])} %: "
+                         f"{verdict} | {_fmt(t['ratio_median'])}, {_fmt(t['ratio_max'])} "
+                         f"| {', '.join(t['outside']) or 'none'} |")
     marked = expected_failures(summary)
     if marked:
         lines += ["", "Bars marked as not reproducing (they do not count as FAIL):", "", *marked]
@@ -458,6 +504,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
                         help="config override key.path=value for every point (repeatable)")
     parser.add_argument("--random-only", action="store_true",
                         help="skip the out-of-class fields (vortex, tidal)")
+    parser.add_argument("--against", type=Path, default=None,
+                        help="a finished run's --out: compare e_c ocean by ocean (e.g. an exact "
+                        "twin's run against this one's twin errors)")
     parser.add_argument("--force", action="store_true", help="rerun finished points")
     parser.add_argument("--summarise-only", action="store_true",
                         help="run nothing: tabulate the points recorded in --out (any code)")
@@ -471,6 +520,12 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     rows = [{**{k: p[k] for k in ("geometry", "ocean", "kind")}, **r, **point_metrics(p)}
             for p, r in zip(points, results, strict=True)]  # fmt: skip
     summary = summarise(points, rows)
+    if args.against is not None:
+        reference = read_points(args.against)
+        for geometry, entry in summary.items():
+            entry["twin_error"] = twin_error_summary(
+                [r for r in rows if r["geometry"] == geometry],
+                [r for r in reference if r["geometry"] == geometry])
     title = "flow on random and out-of-class oceans" + (" (quick)" if args.quick else "")
     if args.overrides:
         title += f" ({', '.join(args.overrides)})"

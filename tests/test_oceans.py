@@ -556,3 +556,27 @@ def test_calibration_summary_known_answers():
     assert c["verdict_share_median_85pct"] is True
     assert c["overconfident"] == ["vortex"] and c["verdict_never_5x_overconfident"] is False
     assert c["sigma_over_e_c_min"] == 0.15 and c["e_c_identifiable_over_e_c_median"] == 0.5
+
+
+def test_twin_error_summary_known_answers(tmp_path):
+    """bench/flow_oceans.py --against: e_c ocean by ocean over the reference run's, the share
+    within 1.5 x against 80 %; oceans missing or failed in either run and out-of-class fields
+    left out; the reference read back from its points.csv."""
+    bench = flow_oceans
+
+    def row(ocean, e_c, kind="random", status="ok"):
+        return {"geometry": "pool", "ocean": ocean, "kind": kind, "status": status,
+                "flow.e_c_mean_mps": e_c}
+
+    reference = [row("random-1", 1.0), row("random-2", 2.0), row("random-3", 1.0),
+                 row("random-4", 1.0, status="failed"), row("vortex", 1.0, kind="vortex"),
+                 row("random-5", 1.0)]
+    rows = [row("random-1", 1.4), row("random-2", 4.0), row("random-3", 0.5),
+            row("random-4", 1.0), row("vortex", 9.0, kind="vortex"), row("random-6", 1.0),
+            row("random-5", 1.5)]
+    bench.write_outputs(tmp_path, [], reference, {}, "")
+    t = bench.twin_error_summary(rows, bench.read_points(tmp_path))
+    assert t["n"] == 4 and t["outside"] == ["random-2"]
+    assert t["share_within_1.5x"] == 0.75 and t["verdict_within_1.5x_on_80pct"] is False
+    assert t["ratio_median"] == pytest.approx(1.45) and t["ratio_max"] == 2.0
+    assert bench.twin_error_summary(rows, [])["verdict_within_1.5x_on_80pct"] is None
