@@ -394,6 +394,11 @@ def _share(fraction: float, n: int) -> str:
     return "n/a" if not math.isfinite(fraction) else f"{fraction:.0%} of {n}"
 
 
+def _sections(summary: dict[str, dict], key: str) -> list[tuple[str, dict]]:
+    """(geometry, its ``key`` entry) for the geometries whose summary has one."""
+    return [(geometry, s[key]) for geometry, s in summary.items() if s.get(key)]
+
+
 def markdown(summary: dict[str, dict], title: str) -> str:
     """The two tables of the benchmark as markdown."""
     lines = [f"### {title}", "", "Random in-class oceans (e_c on the flow stage's grid over the "
@@ -455,10 +460,7 @@ def markdown(summary: dict[str, dict], title: str) -> str:
               "", "| geometry | points | random: share |v̂ − v| <= 2σ̂, median (bar >= 85 %) | p10 "
               "| mean σ̂ / e_c: min (bar >= 0.2), median | below 0.2 | identifiable share: median "
               "| e_c identifiable / e_c: median |", "|---|---|---|---|---|---|---|---|"]
-    for geometry, s in summary.items():
-        c = s.get("calibration")
-        if not c:
-            continue
+    for geometry, c in _sections(summary, "calibration"):
         share = verdict_label(c["verdict_share_median_85pct"], geometry, "calibration_share")
         never = verdict_label(c["verdict_never_5x_overconfident"], geometry, "overconfidence")
         lines.append(
@@ -468,15 +470,12 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {', '.join(c['overconfident']) or 'none'} "
             f"| {_fmt(100 * c['identifiable_share_median'])} % "
             f"| {_fmt(c['e_c_identifiable_over_e_c_median'])} |")
-    if any("twin_error" in s for s in summary.values()):
+    if _sections(summary, "twin_error"):
         lines += ["", "Against the reference run (--against): e_c on the same random ocean, this "
                   "run over the reference's:", "",
                   "| geometry | oceans | within 1.5 x (bar >= 80 %) | ratio: median, max "
                   "| outside 1.5 x |", "|---|---|---|---|---|"]
-        for geometry, s in summary.items():
-            t = s.get("twin_error")
-            if not t:
-                continue
+        for geometry, t in _sections(summary, "twin_error"):
             verdict = verdict_label(t["verdict_within_1.5x_on_80pct"], geometry,
                                     "twin_error:verdict_within_1.5x_on_80pct")
             lines.append(f"| {geometry} | {t['n']} | {_fmt(100 * t['share_within_1.5x'])} %: "
