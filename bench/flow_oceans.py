@@ -77,6 +77,7 @@ METRICS = (
 )
 CALIBRATION_SHARE = 0.85  # issue 27: median share of grid points with |v̂ - v| <= 2 σ̂ >= 85 % ...
 OVERCONFIDENCE = 0.2  # ... and no ocean with mean σ̂ < 0.2 x its e_c
+COVERS_E_C = 0.5  # on scenarios the tests never saw, 2 σ̂ (mean) >= e_c (mean): σ̂ / e_c >= 0.5
 TWIN_ERROR_FACTOR = 1.5  # issue 27: with a twin a few per cent off, e_c within 1.5 x of the
 TWIN_ERROR_SHARE = 0.8  # same ocean's with the exact twin (--against), on >= 80 % of the oceans
 #: the benchmark's bars that do not reproduce after real attempts: (geometry, verdict key of
@@ -336,6 +337,7 @@ def calibration_summary(rows: list[dict]) -> dict:
         "overconfident": [r["ocean"] for r in ok if r["flow.sigma_over_e_c"] < OVERCONFIDENCE],
         "verdict_never_5x_overconfident": (all(v >= OVERCONFIDENCE for v in ratios)
                                            if ratios else None),
+        "two_sigma_below_e_c": [r["ocean"] for r in ok if r["flow.sigma_over_e_c"] < COVERS_E_C],
         "identifiable_share_median": _quantile([r["flow.identifiable_share"] for r in ok], 0.5),
         "e_c_identifiable_over_e_c_median": _quantile(
             [r["flow.e_c_identifiable_mean_mps"] / r["flow.e_c_mean_mps"] for r in ok], 0.5),
@@ -459,7 +461,8 @@ def markdown(summary: dict[str, dict], title: str) -> str:
     lines += ["", "Calibration of the predictive σ̂ (every ok point; random: the in-class oceans):",
               "", "| geometry | points | random: share |v̂ − v| <= 2σ̂, median (bar >= 85 %) | p10 "
               "| mean σ̂ / e_c: min (bar >= 0.2), median | below 0.2 | identifiable share: median "
-              "| e_c identifiable / e_c: median |", "|---|---|---|---|---|---|---|---|"]
+              "| e_c identifiable / e_c: median | 2σ̂ < e_c (mean) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for geometry, c in _sections(summary, "calibration"):
         share = verdict_label(c["verdict_share_median_85pct"], geometry, "calibration_share")
         never = verdict_label(c["verdict_never_5x_overconfident"], geometry, "overconfidence")
@@ -469,7 +472,9 @@ def markdown(summary: dict[str, dict], title: str) -> str:
             f"| {_fmt(c['sigma_over_e_c_min'])}: {never}, {_fmt(c['sigma_over_e_c_median'])} "
             f"| {', '.join(c['overconfident']) or 'none'} "
             f"| {_fmt(100 * c['identifiable_share_median'])} % "
-            f"| {_fmt(c['e_c_identifiable_over_e_c_median'])} |")
+            f"| {_fmt(c['e_c_identifiable_over_e_c_median'])} "
+            f"| {len(c['two_sigma_below_e_c'])} of {c['n']}: "
+            f"{', '.join(c['two_sigma_below_e_c']) or 'none'} |")
     if _sections(summary, "twin_error"):
         lines += ["", "Against the reference run (--against): e_c on the same random ocean, this "
                   "run over the reference's:", "",

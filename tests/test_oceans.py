@@ -556,6 +556,7 @@ def test_calibration_summary_known_answers():
     assert c["verdict_share_median_85pct"] is True
     assert c["overconfident"] == ["vortex"] and c["verdict_never_5x_overconfident"] is False
     assert c["sigma_over_e_c_min"] == 0.15 and c["e_c_identifiable_over_e_c_median"] == 0.5
+    assert c["two_sigma_below_e_c"] == ["vortex"]  # σ̂ / e_c 0.5 counts as 2σ̂ >= e_c
 
 
 def test_twin_error_summary_known_answers(tmp_path):
