@@ -87,10 +87,11 @@ TWIN_ERROR_SHARE = 0.8  # same ocean's with the exact twin (--against), on >= 80
 _SHARE_REASON = ("{} of the 50 oceans within 1.5 x {} at session 10 (P̂ = P*): other basins of "
                  "plausible layouts and runaway neurons; docs/benchmarks.md, 'Random oceans: all "
                  "50 per geometry'")
-_TWIN_REASON = ("{} of oceans 1-8 within 1.5 x the exact twin's e_c with the twin's factors "
-                "estimated (prior: {}): where the exact twin reaches the noise floor (< 0.4 mm/s) "
-                "the factors' remaining 1-2 % error dominates, and the joint fit can settle in "
-                "another basin; docs/benchmarks.md, 'A twin a few per cent off (session 16)'")
+_TWIN_REASON = ("{} of oceans 1-16 within 1.5 x the exact twin's e_c with the twin's factors "
+                "estimated (prior: {}): 9 of the 16 misses over 3 geometries are search losses "
+                "(another basin, > 1.4 x their own data floor), 7 sit at the data floor the "
+                "estimated factors (1-2 % off) leave; docs/benchmarks.md, 'A twin a few per cent "
+                "off (session 16)'")
 EXPECTED_FAIL: dict[tuple[str, str], str] = {
     ("pool", "verdict_1.5x_oracle_on_90pct"): _SHARE_REASON.format("16 %", "the oracle"),
     ("lake", "verdict_1.5x_oracle_on_90pct"): _SHARE_REASON.format("18 %", "the oracle"),
@@ -98,8 +99,8 @@ EXPECTED_FAIL: dict[tuple[str, str], str] = {
     ("pool", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("56 %", "the data floor"),
     ("lake", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("54 %", "the data floor"),
     ("sea", "verdict_1.5x_data_floor_on_90pct"): _SHARE_REASON.format("62 %", "the data floor"),
-    ("lake", "twin_error:verdict_within_1.5x_on_80pct"): _TWIN_REASON.format("62.5 %", "75 %"),
-    ("sea", "twin_error:verdict_within_1.5x_on_80pct"): _TWIN_REASON.format("50 %", "62.5 %"),
+    ("lake", "twin_error:verdict_within_1.5x_on_80pct"): _TWIN_REASON.format("62.5 %", "68.8 %"),
+    ("sea", "twin_error:verdict_within_1.5x_on_80pct"): _TWIN_REASON.format("50 %", "56.2 %"),
     ("lake", "tidal:verdict_2x_oracle"): (
         "2.21 x the oracle at session 10: the paper's unregularised eq 7 lets a neuron run off "
         "(1.47 x with eq7_speed_prior_factor 10); docs/benchmarks.md, 'eq7_speed_prior_factor: "
