@@ -69,6 +69,7 @@ vehicle:
   plant: {}              # BlueROV2 Heavy (shared/reference/vehicle-parameters.md), trimmed neutral
   twin:                  # the twin's prior Xi^DT: the plant's parameters with modelling errors
     mass_factor: 1.0               # not given: prior errors of +-2 % on added mass and damping
+    weight_factor: 1.0             # the trim W - B known (mass_factor scales mass and volume)
     added_mass_factor: 1.02
     linear_damping_factor: 0.98
     quadratic_damping_factor: 1.02
