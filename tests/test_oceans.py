@@ -316,7 +316,7 @@ def test_quick_profile_summary_tables(quick_run, geometry):
     for index in (k for k, (g, _o) in enumerate(QUICK_POINTS) if g == geometry):
         point, _cfg, metrics, _alpha = quick_run(index)
         points.append(point)
-        rows.append({"kind": "random", "status": "ok",
+        rows.append({"ocean": point["ocean"], "kind": "random", "status": "ok",
                      **{key: float(metrics.get(key, math.nan)) for key in flow_oceans.METRICS}})
     summary = flow_oceans.summarise(points, rows)
     assert list(summary) == [geometry]
