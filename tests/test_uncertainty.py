@@ -143,7 +143,7 @@ def test_joint_twin_estimate_recovers_a_weight_error_and_the_field(truth, theta,
     1/1.03 and keeps the field; eq (7) alone with that twin bends the field."""
     settings = dataclasses.replace(configured(), max_iterations=40)
     wrong = theta.copy()
-    wrong[:, list(est.ESTIMATED_TWIN_GROUPS["weight"])] *= 1.03
+    wrong[:, list(est.TWIN_PARAMETER_GROUPS["weight"])] *= 1.03
     bent = est.estimate_flow(clean_short_log, wrong, truth.alpha, settings)
     points, v_true = flow.field_on_grid(truth, *WORKSPACE, (9, 9, 3))
 

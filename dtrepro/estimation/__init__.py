@@ -147,7 +147,6 @@ from dtrepro.estimation.static_fit import (
     static_fit_cost,
 )
 from dtrepro.estimation.twin_joint import (
-    ESTIMATED_TWIN_GROUPS,
     TwinParameterEstimate,
     estimate_flow_and_twin,
 )
@@ -162,7 +161,6 @@ from dtrepro.estimation.uncertainty import (
 
 __all__ = [
     "CENTRE_PLACEMENTS",
-    "ESTIMATED_TWIN_GROUPS",
     "CentrePlacement",
     "START_STRATEGIES",
     "TWIN_PARAMETER_GROUPS",

@@ -75,14 +75,11 @@ class _Problem:
         self.params0 = np.array(params0, dtype=float)
         self.free = np.asarray(free, dtype=bool)
         self.estimate_start = settings.estimate_start
-        sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
         self.model_kind = flow_kind
-        self.model = _TwinModel(log, twin_theta, self.schedule, flow_kind, params0.size,
-                                sens_index, self.estimate_start, settings.backend,
-                                settings.current_at)
+        self.model = self._twin_model(log, twin_theta, settings)
         self.slots = _slot_schedule(self.schedule, self.model.step_slot)
         self.n_vehicles = log.n_vehicles
-        self.n_free = len(sens_index)
+        self.n_free = int(self.free.sum())
         measured = log.position_meas[self.model.steps].transpose(1, 0, 2)  # (N, n_s, 3)
         self.p_bar = self.model.positions(_zero_current_params(flow_kind, params0))
         self.delta_e = _stack_errors(measured - self.p_bar, self.slots)
@@ -111,11 +108,16 @@ class _Problem:
         ``twin_theta`` (N, nθ): r(z) = its positions − the measured ones on the same rows (p̄
         cancels), so the residual of another twin without its own p̄ or data-validity rule."""
         other = copy.copy(self)
-        sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
-        other.model = _TwinModel(log, twin_theta, self.schedule, self.model_kind,
-                                 self.params0.size, sens_index, self.estimate_start,
-                                 settings.backend, settings.current_at)
+        other.model = self._twin_model(log, twin_theta, settings)
         return other
+
+    def _twin_model(self, log: SurveyLog, twin_theta: np.ndarray,
+                    settings: EstimatorSettings) -> _TwinModel:
+        """The twin replay of ``twin_theta`` on this problem's schedule, sensitivities in the
+        free flow parameters."""
+        sens_index = tuple(int(k) for k in np.flatnonzero(self.free))
+        return _TwinModel(log, twin_theta, self.schedule, self.model_kind, self.params0.size,
+                          sens_index, self.estimate_start, settings.backend, settings.current_at)
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Full flow parameters and start offsets (N, 3) from z."""

@@ -37,8 +37,6 @@ from dtrepro.estimation.uncertainty import TWIN_PARAMETER_GROUPS, _estimate_prob
 from dtrepro.flow import alpha_from_vector
 from dtrepro.survey import SurveyLog
 
-#: the groups a joint estimate may scale: those of the predictive uncertainty (one registry)
-ESTIMATED_TWIN_GROUPS: dict[str, tuple[int, ...]] = TWIN_PARAMETER_GROUPS
 _FD_STEP = 1e-4  # relative step of the factors' central differences
 
 
@@ -76,7 +74,7 @@ def scaled_theta(theta: np.ndarray, groups: tuple[str, ...], g: np.ndarray) -> n
     """θ with each group's entries scaled by 1 + g (N, N_THETA)."""
     out = np.array(theta, dtype=float, copy=True)
     for name, value in zip(groups, g, strict=True):
-        out[:, list(ESTIMATED_TWIN_GROUPS[name])] *= 1.0 + value
+        out[:, list(TWIN_PARAMETER_GROUPS[name])] *= 1.0 + value
     return out
 
 
